@@ -1,0 +1,81 @@
+"""Grasp attempts per second, in one process and in worker processes.
+
+    python -m experiments.benchmark_sim --out logs/benchmark_sim [--attempts 60] [--object box]
+
+Writes ``OUT/benchmark_sim.json``. The attempts are the same in every configuration: side
+grasps at random relative poses (seeded) that mix holds, touches and misses as training does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+import multiprocessing as mp
+
+from probgrasp.pose import Grasp
+from probgrasp.sim import parallel
+from probgrasp.sim.parallel import simulate_many
+
+
+def make_jobs(num_attempts: int, seed: int) -> list:
+    rng = np.random.default_rng(seed)
+    jobs = []
+    for _ in range(num_attempts):
+        x, y = rng.uniform(-0.04, 0.04, size=2)
+        jobs.append((Grasp(0.0, 0.0, float(rng.uniform(-np.pi, np.pi))), (float(x), float(y), float(rng.uniform(-np.pi, np.pi)))))
+    return jobs
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("logs/benchmark_sim"))
+    parser.add_argument("--attempts", type=int, default=60)
+    parser.add_argument("--object", default="box")
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+
+    jobs = make_jobs(args.attempts, args.seed)
+    report = {"object": args.object, "attempts": args.attempts, "seed": args.seed, "cpu_count": os.cpu_count(),
+              "python": platform.python_version(), "runs": []}
+    baseline = None
+    for workers in args.workers:
+        # Steady state: worker start-up (imports, PyBullet clients) is timed apart.
+        start = time.perf_counter()
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=parallel._init_worker, initargs=(args.object, 0, 0.0)) as pool:
+            pool.map(parallel._run, [(i, *jobs[i]) for i in range(workers)], chunksize=1)  # warm every worker
+            startup = time.perf_counter() - start
+            start = time.perf_counter()
+            results = [r for _, r in sorted(pool.imap_unordered(parallel._run, [(i, g, pose) for i, (g, pose) in enumerate(jobs)], chunksize=4))]
+            elapsed = time.perf_counter() - start
+        rate = len(jobs) / elapsed
+        baseline = baseline or rate
+        report["runs"].append({"workers": workers, "seconds": elapsed, "startup_seconds": startup, "attempts_per_s": rate,
+                               "speedup": rate / baseline,
+                               "stable_fraction": float(np.mean([r.stable for r in results])),
+                               "touched_fraction": float(np.mean([r.touched for r in results]))})
+        print(f"{workers} worker(s): {rate:.1f} attempts/s ({elapsed:.1f} s after {startup:.1f} s start-up, speed-up {rate / baseline:.2f})")
+    # The same attempts through the public entry point, start-up included, in one process.
+    start = time.perf_counter()
+    simulate_many(args.object, jobs, workers=1, progress=False)
+    report["in_process_attempts_per_s"] = len(jobs) / (time.perf_counter() - start)
+    print(f"in-process (no pool): {report['in_process_attempts_per_s']:.1f} attempts/s")
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "benchmark_sim.json"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(report, indent=2))
+    tmp.replace(path)
+    print(f"wrote {path}")
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""The ``probgrasp`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from probgrasp.sim.objects import OBJECTS
+
+
+def _grasp(args) -> int:
+    from probgrasp.pose import Grasp, Pose2D
+    from probgrasp.sim import hand
+    from probgrasp.sim.world import GraspWorld
+
+    grasp = Grasp(args.x, args.y, args.psi, approach=args.approach, spread=args.spread)
+    pose = Pose2D(args.object_x, args.object_y, args.object_theta)
+    with GraspWorld(args.object, seed=args.seed) as world:
+        result = world.execute(grasp, pose)
+    print(f"{args.object} at (x={args.object_x:+.3f} m, y={args.object_y:+.3f} m, theta={math.degrees(args.object_theta):+.1f} deg); "
+          f"{args.approach} grasp at (x={args.x:+.3f}, y={args.y:+.3f}) approaching along psi={math.degrees(args.psi):+.1f} deg")
+    print("joint angles (deg):  " + "  ".join(f"{n}={math.degrees(a):6.1f}" for n, a in zip(hand.FLEX_JOINTS, result.joint_angles)))
+    print("pads touching:       " + (", ".join(n for n, t in zip(hand.PAD_LINKS, result.pad_contacts) if t) or "none"))
+    print(f"contact points:      {len(result.contacts['points'])} (total normal force {sum(result.contacts['forces']):.1f} N)")
+    print(f"epsilon:             {result.epsilon:.4f}")
+    print(f"stable (shake test): {result.stable}")
+    print("object after:        ({:+.3f}, {:+.3f}, {:+.1f} deg)".format(*result.object_pose_after[:2], math.degrees(result.object_pose_after[2])))
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        path = args.out / "grasp.json"
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(result.to_dict(), indent=2))
+        tmp.replace(path)
+        print(f"wrote {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="probgrasp", description="Sensor-based grasp planning under object-pose uncertainty.")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    def add_grasp_arguments(p):
+        p.add_argument("--object", default="box", choices=sorted(OBJECTS))
+        p.add_argument("--object-x", type=float, default=0.0, help="object pose on the table (m)")
+        p.add_argument("--object-y", type=float, default=0.01)
+        p.add_argument("--object-theta", type=float, default=0.0, help="radians")
+        p.add_argument("--x", type=float, default=0.0, help="grasp point (m)")
+        p.add_argument("--y", type=float, default=0.0)
+        p.add_argument("--psi", type=float, default=0.0, help="approach direction (radians)")
+        p.add_argument("--approach", default="side", choices=["side", "top"])
+        p.add_argument("--spread", type=float, default=0.0)
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--out", type=Path, default=Path("logs/demo"))
+        p.set_defaults(func=_grasp)
+
+    add_grasp_arguments(commands.add_parser("grasp", help="simulate one grasp and print its sensor readings"))
+    # Until the sequential-grasping episode lands, the demo is one simulated grasp.
+    add_grasp_arguments(commands.add_parser("demo", help="the main demo (for now: one simulated grasp with its readings)"))
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,186 @@
+"""Batched planar poses (SE(2)) and grasps.
+
+Conventions: metres and radians; angles wrapped to ``(-pi, pi]``. A pose ``T_a_b`` maps
+coordinates in frame ``b`` to frame ``a``: ``p_a = R(theta) p_b + (x, y)``. Composition is
+``T_a_c = T_a_b * T_b_c`` (``T_a_b.compose(T_b_c)``).
+
+Every function broadcasts over leading dimensions, so a ``(G, 1)`` batch of grasps against an
+``(N,)`` batch of particles gives ``(G, N)`` relative poses without a Python loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+
+APPROACHES = ("side", "top")
+
+
+def wrap_angle(angle: torch.Tensor | float) -> torch.Tensor:
+    """Wrap angles to ``(-pi, pi]``; any shape.
+
+    >>> float(wrap_angle(3 * math.pi / 2))
+    -1.5707963267948966
+    """
+    angle = _as_tensor(angle)
+    wrapped = torch.remainder(angle + math.pi, 2 * math.pi) - math.pi  # [-pi, pi)
+    return torch.where(wrapped <= -math.pi, wrapped + 2 * math.pi, wrapped)
+
+
+def _as_tensor(value: Any) -> torch.Tensor:
+    if isinstance(value, torch.Tensor):
+        return value if value.is_floating_point() else value.to(torch.float64)
+    return torch.as_tensor(value, dtype=torch.float64)
+
+
+@dataclass(frozen=True)
+class Pose2D:
+    """Planar poses ``(x, y, theta)``, batched: each field is a tensor of shape ``(...,)``.
+
+    Python floats become float64 scalars; tensors keep their dtype. ``theta`` is wrapped on
+    construction.
+
+    >>> T_world_hand = Pose2D(1.0, 0.0, math.pi / 2)
+    >>> T_hand_obj = Pose2D(0.1, 0.0, 0.0)
+    >>> T_world_hand.compose(T_hand_obj).as_tensor().tolist()  # doctest: +ELLIPSIS
+    [1.0, 0.1..., 1.5707963267948966]
+    """
+
+    x: torch.Tensor
+    y: torch.Tensor
+    theta: torch.Tensor
+
+    def __post_init__(self) -> None:
+        x, y, theta = torch.broadcast_tensors(_as_tensor(self.x), _as_tensor(self.y), _as_tensor(self.theta))
+        object.__setattr__(self, "x", x)
+        object.__setattr__(self, "y", y)
+        object.__setattr__(self, "theta", wrap_angle(theta))
+
+    # -- construction and conversion ---------------------------------------------------------
+    @classmethod
+    def from_tensor(cls, poses: torch.Tensor) -> "Pose2D":
+        """From a ``(..., 3)`` tensor of ``(x, y, theta)`` rows."""
+        poses = _as_tensor(poses)
+        if poses.shape[-1:] != (3,):
+            raise ValueError(f"expected a (..., 3) tensor of (x, y, theta), got shape {tuple(poses.shape)}")
+        return cls(poses[..., 0], poses[..., 1], poses[..., 2])
+
+    @classmethod
+    def identity(cls, shape: tuple[int, ...] = (), dtype: torch.dtype = torch.float64) -> "Pose2D":
+        zeros = torch.zeros(shape, dtype=dtype)
+        return cls(zeros, zeros, zeros)
+
+    def as_tensor(self) -> torch.Tensor:
+        """``(..., 3)`` tensor of ``(x, y, theta)``."""
+        return torch.stack([self.x, self.y, self.theta], dim=-1)
+
+    @property
+    def shape(self) -> torch.Size:
+        return self.x.shape
+
+    def __getitem__(self, index) -> "Pose2D":
+        return Pose2D(self.x[index], self.y[index], self.theta[index])
+
+    def tolist(self) -> list:
+        return self.as_tensor().tolist()
+
+    def is_finite(self) -> torch.Tensor:
+        """Boolean tensor ``(...,)``: every field finite."""
+        return torch.isfinite(self.as_tensor()).all(dim=-1)
+
+    # -- group operations --------------------------------------------------------------------
+    def compose(self, other: "Pose2D") -> "Pose2D":
+        """``self * other`` (apply ``other`` in this pose's frame); broadcasts."""
+        c, s = torch.cos(self.theta), torch.sin(self.theta)
+        return Pose2D(
+            self.x + c * other.x - s * other.y,
+            self.y + s * other.x + c * other.y,
+            self.theta + other.theta,
+        )
+
+    __mul__ = compose
+
+    def inverse(self) -> "Pose2D":
+        """``self^-1`` such that ``self * self^-1`` is the identity."""
+        c, s = torch.cos(self.theta), torch.sin(self.theta)
+        return Pose2D(-c * self.x - s * self.y, s * self.x - c * self.y, -self.theta)
+
+    def relative_to(self, frame: "Pose2D") -> "Pose2D":
+        """This pose seen from ``frame``: ``frame^-1 * self``; broadcasts."""
+        return relative_pose(frame, self)
+
+    def transform_points(self, points: torch.Tensor) -> torch.Tensor:
+        """Map ``(..., P, 2)`` points from this pose's frame to its parent frame.
+
+        The pose's batch shape must broadcast against ``points.shape[:-2]``.
+        """
+        c, s = torch.cos(self.theta)[..., None], torch.sin(self.theta)[..., None]
+        px, py = points[..., 0], points[..., 1]
+        return torch.stack([self.x[..., None] + c * px - s * py, self.y[..., None] + s * px + c * py], dim=-1)
+
+
+def relative_pose(frame: Pose2D, pose: Pose2D) -> Pose2D:
+    """``frame^-1 * pose``: ``pose`` expressed in ``frame``; broadcasts, e.g. ``(G, 1)`` frames
+    against ``(N,)`` poses give ``(G, N)``."""
+    dx, dy = pose.x - frame.x, pose.y - frame.y
+    c, s = torch.cos(frame.theta), torch.sin(frame.theta)
+    return Pose2D(c * dx + s * dy, -s * dx + c * dy, pose.theta - frame.theta)
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """One planned grasp, in the world (table) frame.
+
+    ``(x, y)`` is where the hand's grasp centre (the point the closed fingers surround) should
+    end up, and ``psi`` the direction the hand approaches along: the hand frame's x axis points
+    along the approach, so ``r = G^-1 * O`` has ``r.x > 0`` when the object sits beyond the
+    grasp centre and ``r.y`` is its lateral offset. ``approach`` is ``"side"`` (palm vertical,
+    moving horizontally along ``psi``) or ``"top"`` (palm down, descending; ``psi`` then orients
+    the fingers). ``spread`` is the BH8 spread preshape in radians (0: fingers 1 and 2 side by
+    side, opposite finger 3; pi/2: T; pi: fingers 1 and 2 opposite each other... see
+    ``probgrasp.sim.hand``).
+
+    For an object at ``O``, ``Grasp(O.x, O.y, psi)`` is a centred grasp from ``psi``.
+    """
+
+    x: float
+    y: float
+    psi: float
+    approach: str = "side"
+    spread: float = 0.0
+
+    def __post_init__(self) -> None:
+        values = (self.x, self.y, self.psi, self.spread)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
+            raise ValueError(f"Grasp fields x, y, psi, spread must be finite numbers, got {values}")
+        if self.approach not in APPROACHES:
+            raise ValueError(f"unknown approach {self.approach!r}; known: {', '.join(APPROACHES)}")
+        object.__setattr__(self, "x", float(self.x))
+        object.__setattr__(self, "y", float(self.y))
+        object.__setattr__(self, "psi", float(wrap_angle(float(self.psi))))
+        object.__setattr__(self, "spread", float(self.spread))
+
+    @property
+    def pose(self) -> Pose2D:
+        """``T_world_grasp`` as a scalar ``Pose2D``."""
+        return Pose2D(self.x, self.y, self.psi)
+
+    def relative(self, object_pose: Pose2D) -> Pose2D:
+        """``r = G^-1 * O``: the object pose in this grasp's frame; broadcasts over ``O``."""
+        return relative_pose(self.pose, object_pose)
+
+    @classmethod
+    def from_relative(cls, object_pose: Pose2D, pose_in_object: Pose2D, approach: str = "side", spread: float = 0.0) -> "Grasp":
+        """The grasp whose pose in the object's frame is ``pose_in_object`` (scalar poses)."""
+        world = object_pose.compose(pose_in_object)
+        return cls(float(world.x), float(world.y), float(world.theta), approach, spread)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Grasp":
+        return cls(**data)
