@@ -46,7 +46,7 @@ DT = 1.0 / 240.0
 TABLE_HALF_EXTENT = 0.5  # the table top is a 1 m square centred on the world origin, at z = 0
 TABLE_FRICTION = 0.5
 FINGER_FRICTION = 1.0  # rubber pads; Bullet multiplies the two bodies' coefficients
-PREGRASP_DISTANCE = 0.25  # grasp centre this far behind the grasp point, along the approach
+PREGRASP_DISTANCE = 0.30  # grasp centre this far behind the grasp point, along the approach
 GUARD_DISTANCE = 0.006  # the last stretch before first contact runs in dynamics
 SWEEP_STEP = 0.005  # resolution of the kinematic free-space sweep
 APPROACH_SPEED = 0.15  # m/s in the guarded stretch

@@ -1,0 +1,139 @@
+"""Saving and loading an object's learned models, with checks that make a wrong model loud.
+
+A checkpoint is ``models/<object>/models.pt`` (``torch.save`` of plain tensors and dicts,
+loaded with ``weights_only=True``) and its JSON sidecar ``models.json``: format version,
+object and hand fingerprints, library versions, seed, data size and hash, hyperparameters,
+training time, held-out metrics, and the checkpoint file's sha256. Loading refuses (with
+``CheckpointError`` naming the problem and the command that regenerates the file):
+
+* a missing, truncated or corrupt file (unreadable, or its sha256 differs from the sidecar's);
+* another format version;
+* a checkpoint of another object than the one asked for;
+* a checkpoint trained with another hand (URDF) or another object description (size, mass,
+  friction) than this package's.
+
+Both files are written to a temporary name and renamed, so a crash never leaves half a file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+
+from probgrasp.gp.models import GraspTypeModels, LearnedGraspModels
+from probgrasp.sim.hand import HAND_URDF, MODELS_DIR
+
+FORMAT_VERSION = 1
+KIND = "probgrasp-grasp-models"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be trusted: corrupt, truncated, mismatched or of another format."""
+
+
+def regenerate_command(object_name: str) -> str:
+    return f"python -m experiments.train_models --object {object_name}"
+
+
+def checkpoint_path(object_name: str) -> Path:
+    return MODELS_DIR / object_name / "models.pt"
+
+
+def sidecar_path(path: Path) -> Path:
+    return Path(path).with_suffix(".json")
+
+
+def hand_fingerprint() -> str:
+    return hashlib.sha256(HAND_URDF.read_bytes()).hexdigest()
+
+
+def object_fingerprint(object_name: str) -> str:
+    from probgrasp.sim.objects import get_object  # the spec only: pybullet is not loaded
+
+    spec = asdict(get_object(object_name))
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()
+
+
+def _file_sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def save_models(models: LearnedGraspModels, path: Path | str | None = None, metadata: dict | None = None) -> Path:
+    """Write ``models`` (and the sidecar) to ``path`` (default ``models/<object>/models.pt``)."""
+    import io
+
+    path = Path(path) if path is not None else checkpoint_path(models.object_name)
+    payload = {
+        "kind": KIND,
+        "format_version": FORMAT_VERSION,
+        "object": models.object_name,
+        "object_fingerprint": object_fingerprint(models.object_name),
+        "hand_fingerprint": hand_fingerprint(),
+        "types": {name: m.state() for name, m in models.types.items()},
+    }
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    data = buffer.getvalue()
+    sidecar = {
+        "kind": KIND,
+        "format_version": FORMAT_VERSION,
+        "object": models.object_name,
+        "grasp_types": list(models.types),
+        "checkpoint_file": path.name,
+        "checkpoint_sha256": hashlib.sha256(data).hexdigest(),
+        "object_fingerprint": payload["object_fingerprint"],
+        "hand_fingerprint": payload["hand_fingerprint"],
+        **(metadata if metadata is not None else models.metadata),
+    }
+    _atomic_write(path, data)
+    _atomic_write(sidecar_path(path), json.dumps(sidecar, indent=2, sort_keys=True).encode())
+    models.metadata = sidecar
+    return path
+
+
+def load_models(object_name_or_path, expected_object: str | None = None) -> LearnedGraspModels:
+    """Load a checkpoint by object name (``"box"``: the shipped one) or by path."""
+    given = str(object_name_or_path)
+    path = Path(given) if given.endswith(".pt") or "/" in given else checkpoint_path(given)
+    expected_object = expected_object or (None if given.endswith(".pt") or "/" in given else given)
+    hint = regenerate_command(expected_object or "NAME")
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}; train one with `{hint}`")
+    try:
+        sidecar = json.loads(sidecar_path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"checkpoint sidecar {sidecar_path(path)} is missing or unreadable ({e}); regenerate with `{hint}`") from e
+    if _file_sha256(path) != sidecar.get("checkpoint_sha256"):
+        raise CheckpointError(f"checkpoint {path} is corrupt or truncated: its sha256 does not match {sidecar_path(path).name}; "
+                              f"regenerate with `{hint}`")
+    try:
+        payload = torch.load(path, weights_only=True)
+    except Exception as e:  # torch raises many types for a damaged file
+        raise CheckpointError(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}); regenerate with `{hint}`") from e
+    if not isinstance(payload, dict) or payload.get("kind") != KIND:
+        raise CheckpointError(f"{path} is not a probgrasp model checkpoint")
+    if payload.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {path} has format version {payload.get('format_version')}, this probgrasp reads "
+                              f"version {FORMAT_VERSION}; regenerate with `{hint}`")
+    name = payload["object"]
+    if expected_object is not None and name != expected_object:
+        raise CheckpointError(f"checkpoint {path} is for the {name!r}, not the {expected_object!r}")
+    if payload["hand_fingerprint"] != hand_fingerprint():
+        raise CheckpointError(f"checkpoint {path} was trained with a different hand (URDF changed since); regenerate with "
+                              f"`{regenerate_command(name)}`")
+    if payload["object_fingerprint"] != object_fingerprint(name):
+        raise CheckpointError(f"checkpoint {path} was trained for a different {name!r} (size, mass or friction changed since); "
+                              f"regenerate with `{regenerate_command(name)}`")
+    types = {t: GraspTypeModels.from_state(state) for t, state in payload["types"].items()}
+    return LearnedGraspModels(name, types, sidecar)

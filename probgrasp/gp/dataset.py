@@ -1,0 +1,99 @@
+"""Simulated grasp data for the learned models: relative poses and what the hand sensed.
+
+Relative poses ``r = G^-1 * O`` are sampled per grasp type from a documented mixture that
+covers the large-uncertainty prior with margin: half uniform over ``|x|, |y| <= POSITION_RANGE``
+and half Gaussian (``CORE_SIGMA``) around the centred grasp, where outcomes change fastest;
+``theta`` uniform on the circle in both. (The large prior has 25 mm per axis; a grasp placed at
+one particle and an object at another differ by about sqrt(2) of that, so 80 mm is over 2
+standard deviations of the difference beyond it.)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+POSITION_RANGE = 0.08  # m, half-width of the uniform part
+CORE_SIGMA = 0.025  # m, the Gaussian part
+CORE_FRACTION = 0.5
+
+
+def sample_relative_poses(num: int, rng: np.random.Generator) -> np.ndarray:
+    """``(num, 3)`` relative poses ``(x, y, theta)`` from the training mixture."""
+    core = rng.random(num) < CORE_FRACTION
+    xy = np.where(core[:, None], rng.normal(0.0, CORE_SIGMA, (num, 2)), rng.uniform(-POSITION_RANGE, POSITION_RANGE, (num, 2)))
+    xy = np.clip(xy, -POSITION_RANGE, POSITION_RANGE)
+    theta = rng.uniform(-math.pi, math.pi, num)
+    return np.column_stack([xy, theta])
+
+
+@dataclass
+class GraspDataset:
+    """Arrays over ``n`` simulated grasps of one object and grasp type.
+
+    ``relative (n, 3)``, ``joint_angles (n, 6)``, ``pads (n, 7)`` (0/1), ``stable (n,)`` (0/1),
+    ``epsilon (n,)``, ``approach_depth (n,)``, ``displacement (n, 3)`` (object pose after minus
+    before, for the transition model).
+    """
+
+    relative: np.ndarray
+    joint_angles: np.ndarray
+    pads: np.ndarray
+    stable: np.ndarray
+    epsilon: np.ndarray
+    approach_depth: np.ndarray
+    displacement: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.relative)
+
+    @classmethod
+    def from_results(cls, relative: np.ndarray, results) -> "GraspDataset":
+        after = np.array([r.object_pose_after for r in results])
+        before = np.array([r.object_pose for r in results])
+        shift = after - before
+        shift[:, 2] = (shift[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        return cls(
+            relative=np.asarray(relative, dtype=np.float64),
+            joint_angles=np.array([r.joint_angles for r in results], dtype=np.float64),
+            pads=np.array([r.pad_contacts for r in results], dtype=np.float64),
+            stable=np.array([r.stable for r in results], dtype=np.float64),
+            epsilon=np.array([r.epsilon for r in results], dtype=np.float64),
+            approach_depth=np.array([r.approach_depth for r in results], dtype=np.float64),
+            displacement=shift,
+        )
+
+    def subset(self, index) -> "GraspDataset":
+        return GraspDataset(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+    def to_bytes(self) -> bytes:
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **{f.name: getattr(self, f.name) for f in fields(self)})
+        return buffer.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "GraspDataset":
+        with np.load(io.BytesIO(data)) as arrays:
+            return cls(**{f.name: arrays[f.name] for f in fields(cls)})
+
+    def digest(self) -> str:
+        """sha256 over the arrays' bytes (not the compressed file), for the sidecar."""
+        h = hashlib.sha256()
+        for f in fields(self):
+            h.update(np.ascontiguousarray(getattr(self, f.name)).tobytes())
+        return h.hexdigest()
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_bytes(self.to_bytes())
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> "GraspDataset":
+        return cls.from_bytes(Path(path).read_bytes())

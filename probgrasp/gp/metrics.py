@@ -1,0 +1,76 @@
+"""Held-out accuracy of the learned models (numpy/scipy; not a hot path)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+from probgrasp.gp.prediction import Prediction
+
+
+def roc_auc(labels: np.ndarray, scores: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney, ties counted half); NaN with one class only."""
+    labels = np.asarray(labels).astype(bool)
+    ranks = stats.rankdata(scores)
+    positives, negatives = labels.sum(), (~labels).sum()
+    if positives == 0 or negatives == 0:
+        return float("nan")
+    return float((ranks[labels].sum() - positives * (positives + 1) / 2) / (positives * negatives))
+
+
+def brier(labels: np.ndarray, probs: np.ndarray) -> float:
+    return float(np.mean((np.asarray(probs) - np.asarray(labels)) ** 2))
+
+
+def r2(y: np.ndarray, prediction: np.ndarray) -> float:
+    y = np.asarray(y)
+    return float(1.0 - np.sum((y - prediction) ** 2) / max(np.sum((y - y.mean()) ** 2), 1e-300))
+
+
+def rmse(y: np.ndarray, prediction: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((np.asarray(y) - prediction) ** 2)))
+
+
+def _np(t) -> np.ndarray:
+    return t.detach().cpu().numpy()
+
+
+def joint_pit(pred: Prediction, joint_angles: np.ndarray) -> np.ndarray:
+    """Probability integral transform: the predictive CDF of each joint at its reading, ``(n, 6)``.
+
+    The marginal of joint ``j`` of finger ``f`` is ``c_f N(closed) + (1 - c_f) StudentT(stopped)``.
+    A reading lies inside the central 95% predictive interval iff its PIT is in [0.025, 0.975].
+    """
+    c = np.repeat(np.clip(_np(pred.closed_prob), 1e-6, 1 - 1e-6), 2, axis=-1)
+    closed = stats.norm.cdf(joint_angles, _np(pred.closed_mean), _np(pred.closed_scale))
+    stopped = stats.t.cdf(joint_angles, _np(pred.joint_df), _np(pred.joint_mean), _np(pred.joint_scale))
+    return c * closed + (1 - c) * stopped
+
+
+def joint_point_prediction(pred: Prediction) -> np.ndarray:
+    """The most likely regime's mean, ``(n, 6)``: the limit if ``closed_prob > 0.5``, else the GP mean."""
+    closed = np.repeat(_np(pred.closed_prob) > 0.5, 2, axis=-1)
+    return np.where(closed, _np(pred.closed_mean), _np(pred.joint_mean))
+
+
+def accuracy_report(pred: Prediction, data) -> dict:
+    """The held-out metrics of ``model_accuracy`` for a ``Prediction`` over a ``GraspDataset``."""
+    stable_p = _np(pred.stable_prob)
+    pit = joint_pit(pred, data.joint_angles)
+    joint_hat = joint_point_prediction(pred)
+    pad_p = _np(pred.pad_prob)
+    return {
+        "shake_auc": roc_auc(data.stable, stable_p),
+        "shake_accuracy": float(np.mean((stable_p > 0.5) == data.stable.astype(bool))),
+        "shake_brier": brier(data.stable, stable_p),
+        "stable_fraction": float(np.mean(data.stable)),
+        "epsilon_r2": r2(data.epsilon, _np(pred.epsilon_mean)),
+        "epsilon_rmse": rmse(data.epsilon, _np(pred.epsilon_mean)),
+        "joint_rmse": rmse(data.joint_angles, joint_hat),
+        "joint_rmse_per_joint": [rmse(data.joint_angles[:, j], joint_hat[:, j]) for j in range(data.joint_angles.shape[1])],
+        "joint_coverage95": float(np.mean((pit >= 0.025) & (pit <= 0.975))),
+        "joint_coverage95_per_joint": np.mean((pit >= 0.025) & (pit <= 0.975), axis=0).tolist(),
+        "pad_accuracy": float(np.mean((pad_p > 0.5) == data.pads.astype(bool))),
+        "pad_accuracy_per_pad": np.mean((pad_p > 0.5) == data.pads.astype(bool), axis=0).tolist(),
+        "pad_brier": brier(data.pads, pad_p),
+    }

@@ -1,0 +1,170 @@
+"""Priors over the object pose ``O = (x, y, theta)``.
+
+A prior is any callable taking no arguments whose ``pyro.sample`` sites include ``x``, ``y``
+and ``theta`` (plus, optionally, extra latent sites). It is called inside
+``pyro.plate("particles", N, dim=-1)`` (see ``probgrasp.model``), so each site draws ``N``
+values at once; write it as for a single particle and let the plate broadcast, but do not open
+plates of your own. ``theta`` may be returned unwrapped: the model wraps it to ``(-pi, pi]``.
+
+>>> import pyro, pyro.distributions as dist
+>>> def my_prior():
+...     x = pyro.sample("x", dist.Normal(0.0, 0.01))
+...     y = pyro.sample("y", dist.Normal(0.0, 0.01))
+...     theta = pyro.sample("theta", dist.VonMises(0.0, 100.0))
+
+The built-ins below are small callable classes (readable ``repr``) made by factory functions;
+their parameters are float64 tensors, so their samples are float64.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence
+
+import pyro
+import pyro.distributions as dist
+import torch
+
+# The two documented uncertainty levels (per-axis position std in metres, von Mises concentration).
+# For large kappa the von Mises std is about 1/sqrt(kappa): kappa=100 -> ~0.1 rad; for kappa=4
+# the circular std sqrt(-2 ln(I1(4)/I0(4))) is ~0.54 rad (~0.5 rad).
+SMALL_SIGMA_XY = 0.01  # m
+SMALL_KAPPA = 100.0  # ~0.1 rad std
+LARGE_SIGMA_XY = 0.025  # m
+LARGE_KAPPA = 4.0  # ~0.5 rad std
+
+
+def _vec3(value, what: str) -> torch.Tensor:
+    t = torch.as_tensor(value, dtype=torch.float64)
+    if t.shape != (3,) or not torch.isfinite(t).all():
+        raise ValueError(f"{what} must be 3 finite numbers (x, y, theta), got {value!r}")
+    return t
+
+
+def _positive(value, what: str) -> torch.Tensor:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{what} must be a positive finite number, got {value!r}")
+    return torch.tensor(float(value), dtype=torch.float64)
+
+
+def _fmt(t: torch.Tensor) -> str:
+    return "(" + ", ".join(f"{v:.4g}" for v in t.tolist()) + ")"
+
+
+class GaussianPrior:
+    """``x ~ Normal(mean_x, sigma_xy)``, ``y ~ Normal(mean_y, sigma_xy)``,
+    ``theta ~ VonMises(mean_theta, kappa)``, independent. Sites: ``x``, ``y``, ``theta``."""
+
+    def __init__(self, mean=(0.0, 0.0, 0.0), sigma_xy: float = SMALL_SIGMA_XY, kappa: float = SMALL_KAPPA, label: str | None = None):
+        self.mean = _vec3(mean, "mean")
+        self.sigma_xy = _positive(sigma_xy, "sigma_xy")
+        self.kappa = _positive(kappa, "kappa")
+        self.label = label
+
+    def __call__(self):
+        x = pyro.sample("x", dist.Normal(self.mean[0], self.sigma_xy))
+        y = pyro.sample("y", dist.Normal(self.mean[1], self.sigma_xy))
+        theta = pyro.sample("theta", dist.VonMises(self.mean[2], self.kappa))
+        return x, y, theta
+
+    def __repr__(self) -> str:
+        body = f"mean={_fmt(self.mean)}, sigma_xy={float(self.sigma_xy):g}, kappa={float(self.kappa):g}"
+        return f"{self.label}({body})" if self.label else f"gaussian_prior({body})"
+
+
+class UniformPrior:
+    """``x ~ U(x0, x1)``, ``y ~ U(y0, y1)``, ``theta ~ U(th0, th1)`` with ``-pi <= th0 < th1 <= pi``.
+
+    The uniforms are built with ``validate_args=False`` so that ``log_prob`` outside the box is
+    ``-inf`` (an MCMC proposal outside is rejected) instead of raising.
+    """
+
+    def __init__(self, low, high):
+        self.low, self.high = _vec3(low, "low"), _vec3(high, "high")
+        if not (self.low < self.high).all():
+            raise ValueError(f"uniform_prior needs low < high on every axis, got low={_fmt(self.low)}, high={_fmt(self.high)}")
+        if self.low[2] < -math.pi or self.high[2] > math.pi:
+            raise ValueError(f"uniform_prior theta range must lie within [-pi, pi], got ({float(self.low[2])}, {float(self.high[2])})")
+
+    def __call__(self):
+        lo, hi = self.low, self.high
+        x = pyro.sample("x", dist.Uniform(lo[0], hi[0], validate_args=False))
+        y = pyro.sample("y", dist.Uniform(lo[1], hi[1], validate_args=False))
+        theta = pyro.sample("theta", dist.Uniform(lo[2], hi[2], validate_args=False))
+        return x, y, theta
+
+    def __repr__(self) -> str:
+        return f"uniform_prior(low={_fmt(self.low)}, high={_fmt(self.high)})"
+
+
+class MixturePrior:
+    """Multi-modal prior: ``component ~ Categorical(weights)`` (extra latent site), then given
+    ``k = component``: ``x ~ Normal(means[k, 0], sigma_xy)``, ``y ~ Normal(means[k, 1], sigma_xy)``,
+    ``theta ~ VonMises(means[k, 2], kappa)``. Sites: ``component``, ``x``, ``y``, ``theta``."""
+
+    def __init__(self, means: Sequence, weights: Sequence[float] | None = None, sigma_xy: float = SMALL_SIGMA_XY, kappa: float = SMALL_KAPPA):
+        self.means = torch.as_tensor(means, dtype=torch.float64)
+        if self.means.ndim != 2 or self.means.shape[1] != 3 or len(self.means) == 0 or not torch.isfinite(self.means).all():
+            raise ValueError(f"mixture_prior means must be a non-empty list of (x, y, theta), got {means!r}")
+        k = len(self.means)
+        w = torch.ones(k, dtype=torch.float64) if weights is None else torch.as_tensor(weights, dtype=torch.float64)
+        if w.shape != (k,) or not torch.isfinite(w).all() or (w < 0).any() or w.sum() <= 0:
+            raise ValueError(f"mixture_prior weights must be {k} non-negative numbers with a positive sum, got {weights!r}")
+        self.weights = w / w.sum()
+        self.sigma_xy = _positive(sigma_xy, "sigma_xy")
+        self.kappa = _positive(kappa, "kappa")
+
+    def __call__(self):
+        k = pyro.sample("component", dist.Categorical(probs=self.weights))
+        m = self.means[k.long()]  # (N, 3) inside the particles plate
+        x = pyro.sample("x", dist.Normal(m[..., 0], self.sigma_xy))
+        y = pyro.sample("y", dist.Normal(m[..., 1], self.sigma_xy))
+        theta = pyro.sample("theta", dist.VonMises(m[..., 2], self.kappa))
+        return x, y, theta
+
+    def __repr__(self) -> str:
+        means = ", ".join(_fmt(m) for m in self.means)
+        weights = ", ".join(f"{w:.3g}" for w in self.weights.tolist())
+        return f"mixture_prior(means=[{means}], weights=[{weights}], sigma_xy={float(self.sigma_xy):g}, kappa={float(self.kappa):g})"
+
+
+def gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy: float = SMALL_SIGMA_XY, kappa: float = SMALL_KAPPA) -> GaussianPrior:
+    """Independent Gaussian position and von Mises heading around ``mean = (x, y, theta)``:
+    ``x ~ N(mean_x, sigma_xy^2)``, ``y ~ N(mean_y, sigma_xy^2)``, ``theta ~ VonMises(mean_theta, kappa)``
+    (density ``exp(kappa cos(theta - mean_theta)) / (2 pi I0(kappa))``; metres, radians)."""
+    return GaussianPrior(mean, sigma_xy, kappa)
+
+
+def small_uncertainty(mean=(0.0, 0.0, 0.0)) -> GaussianPrior:
+    """The paper's small uncertainty: ``gaussian_prior(mean, sigma_xy=0.01 m, kappa=100)`` (~0.1 rad)."""
+    return GaussianPrior(mean, SMALL_SIGMA_XY, SMALL_KAPPA, label="small_uncertainty")
+
+
+def large_uncertainty(mean=(0.0, 0.0, 0.0)) -> GaussianPrior:
+    """The paper's large uncertainty: ``gaussian_prior(mean, sigma_xy=0.025 m, kappa=4)`` (~0.5 rad)."""
+    return GaussianPrior(mean, LARGE_SIGMA_XY, LARGE_KAPPA, label="large_uncertainty")
+
+
+def uniform_prior(low, high) -> UniformPrior:
+    """Independent uniforms on the box ``low = (x0, y0, th0)`` to ``high = (x1, y1, th1)``; density
+    ``1 / prod(high - low)`` inside, 0 (log ``-inf``) outside. Needs ``-pi <= th0 < th1 <= pi``."""
+    return UniformPrior(low, high)
+
+
+def mixture_prior(means: Sequence, weights: Sequence[float] | None = None, sigma_xy: float = SMALL_SIGMA_XY, kappa: float = SMALL_KAPPA) -> MixturePrior:
+    """Mixture of ``K`` Gaussian/von Mises modes at ``means`` (``K`` rows of ``(x, y, theta)``)
+    with ``weights`` (normalised; default equal): ``p(O) = sum_k w_k N(x; mx_k, s) N(y; my_k, s)
+    VM(theta; mth_k, kappa)``, represented with the discrete extra site ``component``."""
+    return MixturePrior(means, weights, sigma_xy, kappa)
+
+
+PRIORS: dict[str, Callable[..., GaussianPrior]] = {"small": small_uncertainty, "large": large_uncertainty}
+
+
+def get_prior(name: str, mean=(0.0, 0.0, 0.0)):
+    """The named uncertainty level (``"small"`` or ``"large"``) centred on ``mean``."""
+    try:
+        factory = PRIORS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown prior {name!r}; known: {', '.join(PRIORS)}") from None
+    return factory(mean)

@@ -1,0 +1,215 @@
+"""The particle belief against exact answers, and its robustness."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from probgrasp import model as gm
+from probgrasp.belief import BeliefConfig, ParticleBelief, circular_mean, discrete_entropy, find_modes, knn_entropy, systematic_resample
+from probgrasp.gp.prediction import Prediction, Readings
+from probgrasp.pose import Grasp
+from probgrasp.priors import gaussian_prior, mixture_prior
+
+D = torch.float64
+NOISE = 0.01  # std of the toy joint readings
+
+
+class LinearGaussianModels:
+    """Toy sensor: joints 0 and 1 read the relative position (r_x, r_y) with Gaussian noise
+    (Student-t with 1e6 degrees of freedom), no finger ever closes, pads and outcome carry no
+    information (probability 1/2): the posterior is the Kalman filter's."""
+
+    object_name = "toy"
+
+    def predict(self, r, grasp_type):
+        b = r.shape[:-1]
+        mean = torch.zeros(b + (6,), dtype=D)
+        mean[..., 0], mean[..., 1] = r[..., 0], r[..., 1]
+        full = lambda v, w: torch.full(b + (w,), v, dtype=D)  # noqa: E731
+        return Prediction(joint_mean=mean, joint_scale=full(NOISE, 6), joint_df=full(1e6, 6), closed_prob=full(0.0, 3),
+                          closed_mean=full(2.4, 6), closed_scale=full(0.01, 6), pad_prob=full(0.5, 7),
+                          stable_prob=torch.full(b, 0.5, dtype=D), epsilon_mean=torch.zeros(b, dtype=D), epsilon_var=torch.ones(b, dtype=D))
+
+
+def reading(zx, zy):
+    return Readings(torch.tensor([zx, zy, 0, 0, 0, 0], dtype=D), torch.zeros(7, dtype=D), torch.tensor(0.0, dtype=D))
+
+
+def test_linear_gaussian_matches_kalman_filter():
+    mu0, sigma0 = np.array([0.01, -0.02]), 0.02
+    prior = gaussian_prior(mean=(mu0[0], mu0[1], 0.0), sigma_xy=sigma0, kappa=50.0)
+    belief = ParticleBelief.from_prior(prior, 20000, seed=0, models=LinearGaussianModels())
+    mean, var = mu0.copy(), np.array([sigma0**2, sigma0**2])
+    # Two attempts from grasps at the origin, psi = 0 (so r = O) and psi = pi/2 (r = R^T O).
+    observations = [(Grasp(0.0, 0.0, 0.0), np.array([0.015, -0.01])), (Grasp(0.0, 0.0, math.pi / 2), np.array([-0.012, -0.013]))]
+    for grasp, z in observations:
+        belief.update(grasp, reading(*z))
+        if grasp.psi == 0.0:
+            zx, zy = z  # reads (x, y)
+        else:
+            zx, zy = -z[1], z[0]  # r = (y, -x): reads y and -x
+        gain = var / (var + NOISE**2)
+        mean = mean + gain * (np.array([zx, zy]) - mean)
+        var = (1 - gain) * var
+    got_mean = belief.mean()[:2].numpy()
+    got_var = torch.diagonal(belief.covariance())[:2].numpy()
+    assert np.abs(got_mean - mean).max() < 0.1 * math.sqrt(var[0])
+    assert np.allclose(got_var, var, rtol=0.1)
+    # Theta is not observed: it keeps its prior spread (von Mises kappa 50, std ~0.14 rad).
+    assert belief.covariance()[2, 2].item() == pytest.approx(1 / 50, rel=0.15)
+
+
+def grid_posterior(prior, models, attempts, n=41):
+    xs = torch.linspace(-0.06, 0.06, n, dtype=D)
+    ts = torch.linspace(-math.pi, math.pi, 37, dtype=D)[:-1]
+    X, Y, T = torch.meshgrid(xs, xs, ts, indexing="ij")
+    values = {"x": X.reshape(-1), "y": Y.reshape(-1), "theta": T.reshape(-1)}
+    log_p = gm.log_joint(prior, models, attempts, values)
+    w = torch.exp(log_p - torch.logsumexp(log_p, 0))
+    return values, w
+
+
+def test_particle_posterior_matches_grid_posterior():
+    prior = gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy=0.015, kappa=10.0)
+    models = LinearGaussianModels()
+    attempts = [(Grasp(0.005, 0.0, 0.3), reading(0.012, 0.004))]
+    belief = ParticleBelief.from_prior(prior, 4000, seed=1, models=models)
+    for g, z in attempts:
+        belief.update(g, z)
+    values, w = grid_posterior(prior, models, attempts)
+    grid_mean = torch.stack([w @ values["x"], w @ values["y"]])
+    assert torch.allclose(belief.mean()[:2], grid_mean, atol=1.5e-3)
+    # Total variation between the x marginals on 1 cm bins.
+    bins = torch.linspace(-0.06, 0.06, 13, dtype=D)
+    hist = lambda x, weights: torch.zeros(12, dtype=D).index_add_(0, (torch.bucketize(x, bins) - 1).clamp(0, 11), weights)  # noqa: E731
+    tv = 0.5 * (hist(belief.poses[:, 0].contiguous(), belief.weights) - hist(values["x"], w)).abs().sum()
+    assert tv < 0.1
+
+
+def test_bimodal_belief_keeps_the_right_mode():
+    prior = mixture_prior(means=[(-0.03, 0.0, 0.0), (0.03, 0.0, 0.0)], sigma_xy=0.005, kappa=50.0)
+    belief = ParticleBelief.from_prior(prior, 2000, seed=2, models=LinearGaussianModels())
+    assert len(belief.modes()) == 2
+    belief.update(Grasp(0.0, 0.0, 0.0), reading(0.029, 0.001))
+    modes = belief.modes()
+    assert modes[0]["pose"][0] == pytest.approx(0.03, abs=0.005) and modes[0]["mass"] > 0.95
+    assert belief.mean()[0].item() == pytest.approx(0.03, abs=0.005)  # not the average of the modes
+
+
+def test_systematic_resampling_frequencies():
+    weights = torch.tensor([0.5, 0.25, 0.125, 0.0625, 0.0625], dtype=D)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        counts = torch.bincount(systematic_resample(torch.log(weights), g), minlength=5)
+        expected = 5 * weights
+        assert torch.all(counts >= torch.floor(expected)) and torch.all(counts <= torch.ceil(expected))
+        assert counts.sum() == 5
+    big = torch.rand(1000, dtype=D, generator=g)
+    counts = torch.bincount(systematic_resample(torch.log(big), g), minlength=1000)
+    expected = 1000 * big / big.sum()
+    assert torch.all((counts - expected).abs() < 1.0 + 1e-9)
+
+
+def test_circular_mean_across_the_seam():
+    theta = torch.tensor([math.pi - 0.1, -math.pi + 0.1, math.pi - 0.05, -math.pi + 0.05], dtype=D)
+    mean = circular_mean(theta, torch.full((4,), 0.25, dtype=D))
+    assert abs(abs(mean.item()) - math.pi) < 1e-9  # the arithmetic mean would say 0
+    prior = gaussian_prior(mean=(0.0, 0.0, math.pi), sigma_xy=0.01, kappa=100.0)
+    belief = ParticleBelief.from_prior(prior, 5000, seed=3)
+    assert abs(abs(belief.mean()[2].item()) - math.pi) < 0.01
+    assert belief.covariance()[2, 2].item() == pytest.approx(0.01, rel=0.1)  # 1/kappa, not ~pi^2
+
+
+def test_entropies():
+    assert discrete_entropy(torch.zeros(100, dtype=D)).item() == pytest.approx(math.log(100))
+    assert discrete_entropy(torch.tensor([0.0, -math.inf, -math.inf], dtype=D)).item() == pytest.approx(0.0)
+    # k-NN differential entropy of a Gaussian, std (1 cm, 1 cm, 0.1 rad): 1.5 log(2 pi e) + log(1e-5).
+    g = torch.Generator().manual_seed(0)
+    std = torch.tensor([0.01, 0.01, 0.1], dtype=D)
+    poses = torch.randn(2000, 3, generator=g, dtype=D) * std
+    exact = 1.5 * math.log(2 * math.pi * math.e) + math.log(1e-5)
+    assert knn_entropy(poses, torch.full((2000,), 1 / 2000, dtype=D)) == pytest.approx(exact, abs=0.15)
+    # Weighted: the same Gaussian's particles reweighted to half its spread.
+    wide = torch.randn(4000, 3, generator=g, dtype=D) * std
+    log_w = -0.5 * ((wide / (std / 2)) ** 2).sum(1) + 0.5 * ((wide / std) ** 2).sum(1)
+    narrow = exact + 3 * math.log(0.5)
+    assert knn_entropy(wide, torch.softmax(log_w, 0)) == pytest.approx(narrow, abs=0.25)
+
+
+def test_underflowing_likelihoods_stay_finite(monkeypatch):
+    belief = ParticleBelief.from_prior(gaussian_prior(), 100, seed=4, models=LinearGaussianModels())
+    ll = -900.0 - torch.arange(100, dtype=D)  # e^-900 underflows to 0 in float64
+    monkeypatch.setattr(gm, "log_likelihood", lambda *a: ll.clone())
+    info = belief.update(Grasp(0, 0, 0), reading(0, 0))
+    assert torch.isfinite(belief.log_weights).all() and not info.recovered
+    expected = torch.softmax(-torch.arange(100, dtype=D), 0)  # what linear space would give, were it not 0/0
+    assert info.ess_before_resampling == pytest.approx(1 / (expected**2).sum().item(), rel=1e-9)
+    assert info.resampled
+
+
+def test_zero_likelihood_everywhere_recovers_with_a_warning(monkeypatch):
+    belief = ParticleBelief.from_prior(gaussian_prior(sigma_xy=0.01), 200, seed=5, models=LinearGaussianModels())
+    spread_before = belief.covariance()[0, 0].item()
+    monkeypatch.setattr(gm, "log_likelihood", lambda *a: torch.full((200,), -math.inf, dtype=D))
+    monkeypatch.setattr(gm, "attempt_log_likelihoods", lambda models, attempts, poses: torch.full((1, 200), -math.inf, dtype=D))
+    with pytest.warns(RuntimeWarning, match="zero likelihood"):
+        info = belief.update(Grasp(0, 0, 0), reading(0, 0))
+    assert info.recovered
+    assert torch.isfinite(belief.log_weights).all() and not torch.isnan(belief.poses).any()
+    assert belief.covariance()[0, 0].item() > 2.0 * spread_before  # broadened (2x in std)
+
+
+def test_bad_readings_raise():
+    belief = ParticleBelief.from_prior(gaussian_prior(), 50, seed=6, models=LinearGaussianModels())
+
+    class Result:
+        joint_angles = [float("nan")] * 6
+        pad_contacts = [False] * 7
+        stable = False
+
+    with pytest.raises(ValueError, match="finite"):
+        belief.update(Grasp(0, 0, 0), Result())
+    Result.joint_angles = [0.0] * 5
+    with pytest.raises(ValueError, match="6 joint angles"):
+        belief.update(Grasp(0, 0, 0), Result())
+
+
+def test_rejuvenation_targets_the_posterior_and_adapts():
+    prior = gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy=0.02, kappa=20.0)
+    belief = ParticleBelief.from_prior(prior, 3000, seed=7, models=LinearGaussianModels(),
+                                       config=BeliefConfig(ess_threshold=1.0, mcmc_steps=20))
+    info = belief.update(Grasp(0, 0, 0), reading(0.01, 0.0))
+    assert info.resampled and 0.1 < info.acceptance < 0.7
+    distinct = len(torch.unique(belief.values["x"]))
+    assert distinct > 0.8 * belief.num_particles  # moves spread the resampled duplicates
+    post_var = 1 / (1 / 0.02**2 + 1 / NOISE**2)
+    post_mean = post_var * 0.01 / NOISE**2
+    assert belief.mean()[0].item() == pytest.approx(post_mean, abs=0.1 * math.sqrt(post_var))
+    assert belief.covariance()[0, 0].item() == pytest.approx(post_var, rel=0.15)
+
+
+def test_nuts_kernel_runs_from_the_particles():
+    belief = ParticleBelief.from_prior(gaussian_prior(sigma_xy=0.02), 200, seed=8, models=LinearGaussianModels(),
+                                       config=BeliefConfig(ess_threshold=1.0, kernel="nuts", nuts_warmup=5))
+    info = belief.update(Grasp(0, 0, 0), reading(0.01, 0.0))
+    assert info.resampled and info.acceptance > 0.5  # fraction of particles moved
+    post_var = 1 / (1 / 0.02**2 + 1 / NOISE**2)
+    assert belief.mean()[0].item() == pytest.approx(post_var * 0.01 / NOISE**2, abs=0.003)
+
+
+def test_serialisation_round_trip():
+    prior = gaussian_prior()
+    belief = ParticleBelief.from_prior(prior, 100, seed=9, models=LinearGaussianModels())
+    belief.update(Grasp(0, 0, 0), reading(0.001, 0.0))
+    again = ParticleBelief.from_dict(belief.to_dict(), prior, LinearGaussianModels())
+    assert torch.equal(again.poses, belief.poses) and torch.equal(again.log_weights, belief.log_weights)
+    assert len(again.attempts) == 1 and torch.equal(again.attempts[0][1].joint_angles, belief.attempts[0][1].joint_angles)
+
+
+def test_modes_of_a_single_gaussian():
+    belief = ParticleBelief.from_prior(gaussian_prior(sigma_xy=0.005, kappa=100.0), 1000, seed=10)
+    modes = find_modes(belief.poses, belief.weights)
+    assert len(modes) == 1 and modes[0]["mass"] > 0.95
