@@ -38,6 +38,43 @@ def _grasp(args) -> int:
     return 0
 
 
+def _demo(args) -> int:
+    from tqdm.auto import tqdm
+
+    from probgrasp.episode import run_episode
+    from probgrasp.priors import get_prior
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    recording = args.out / "episode.rrd"
+    print(f"probgrasp demo: the {args.object}, {args.uncertainty} uncertainty, {args.method} planner, seed {args.seed}")
+    header = f"{'attempt':>7}  {'mode':7}  {'E[stable]':>9}  {'E[H]':>6}  {'stable':>6}  {'epsilon':>7}  {'entropy':>7}  {'ESS':>6}  {'pos err':>8}  {'ang err':>7}"
+    lines = []
+    bar = tqdm(total=args.attempts, desc="attempts", unit="attempt", leave=False)
+
+    def report(t, a):
+        lines.append(f"{t + 1:7d}  {a.mode:7}  {a.expected_stability:9.3f}  {a.expected_entropy:6.2f}  {str(a.stable):>6}  {a.epsilon:7.3f}  "
+                     f"{a.belief['entropy']:7.2f}  {a.belief['ess']:6.0f}  {1000 * a.pose_error['position']:6.1f}mm  "
+                     f"{math.degrees(a.pose_error['angle']):5.1f}deg")
+        bar.update()
+
+    episode = run_episode(get_prior(args.uncertainty), args.object, args.method, attempts=args.attempts, seed=args.seed,
+                          recording=recording, num_particles=args.particles, progress=report)
+    bar.close()
+    print(header)
+    print("\n".join(lines))
+    outcome = f"held on attempt {episode.attempts_used}" if episode.success else f"no grasp held in {episode.attempts_used} attempts"
+    print(f"true pose ({episode.true_pose[0]:+.3f}, {episode.true_pose[1]:+.3f}, {math.degrees(episode.true_pose[2]):+.1f} deg): {outcome}")
+    path = episode.save(args.out / "episode.json")
+    print(f"wrote {path} and {recording} (open it with `probgrasp view {recording}`)")
+    return 0
+
+
+def _view(args) -> int:
+    from probgrasp.record import view
+
+    return view(args.file)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="probgrasp", description="Sensor-based grasp planning under object-pose uncertainty.")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -53,12 +90,24 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--approach", default="side", choices=["side", "top"])
         p.add_argument("--spread", type=float, default=0.0)
         p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--out", type=Path, default=Path("logs/demo"))
+        p.add_argument("--out", type=Path, default=Path("logs/grasp"))
         p.set_defaults(func=_grasp)
 
     add_grasp_arguments(commands.add_parser("grasp", help="simulate one grasp and print its sensor readings"))
-    # Until the sequential-grasping episode lands, the demo is one simulated grasp.
-    add_grasp_arguments(commands.add_parser("demo", help="the main demo (for now: one simulated grasp with its readings)"))
+    from probgrasp.planning.planners import PLANNERS
+
+    demo = commands.add_parser("demo", help="one sequential-grasping episode on the shipped models")
+    demo.add_argument("--object", default="mug", choices=sorted(OBJECTS))
+    demo.add_argument("--method", default="informative", choices=list(PLANNERS))
+    demo.add_argument("--uncertainty", default="large", choices=["small", "large"])
+    demo.add_argument("--attempts", type=int, default=5)
+    demo.add_argument("--particles", type=int, default=1000)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", type=Path, default=Path("logs/demo"))
+    demo.set_defaults(func=_demo)
+    view = commands.add_parser("view", help="open a recording (.rrd) in the rerun viewer")
+    view.add_argument("file", type=Path)
+    view.set_defaults(func=_view)
     return parser
 
 

@@ -20,6 +20,7 @@ of attempts that have readings (an attempt with ``readings=None`` is unobserved 
 
 from __future__ import annotations
 
+import math
 import re
 from typing import Callable, Protocol, Sequence
 
@@ -158,16 +159,16 @@ class ReadingDistribution(dist.TorchDistribution):
         return self.joint_log_prob(joints) + log_pads
 
 
-def reading_distribution(pred: Prediction) -> ReadingDistribution:
+def reading_distribution(pred: Prediction, validate_args=None) -> ReadingDistribution:
     """The ``z_t`` site's distribution for a prediction of batch shape ``B``."""
     return ReadingDistribution(pred.joint_mean, pred.joint_scale, pred.joint_df, pred.closed_prob, pred.closed_mean,
-                               pred.closed_scale, pred.pad_prob)
+                               pred.closed_scale, pred.pad_prob, validate_args=validate_args)
 
 
-def stability_distribution(pred: Prediction) -> dist.Bernoulli:
+def stability_distribution(pred: Prediction, validate_args=None) -> dist.Bernoulli:
     """The ``s_t`` site's distribution: ``Bernoulli(stable_prob)``, probability clamped to
     ``[PROB_EPS, 1 - PROB_EPS]``; batch shape ``B``."""
-    return dist.Bernoulli(probs=_clamp_prob(pred.stable_prob))
+    return dist.Bernoulli(probs=_clamp_prob(pred.stable_prob), validate_args=validate_args)
 
 
 # -- the model -------------------------------------------------------------------------------
@@ -384,14 +385,51 @@ def log_likelihood(models: GraspModels, grasp: Grasp, readings: Readings, poses:
     return attempt_log_likelihoods(models, [(grasp, readings)], poses)[0]
 
 
-def log_likelihood_from_prediction(pred: Prediction, readings: Readings, include_stable: bool = True) -> torch.Tensor:
+def log_likelihood_from_prediction(pred: Prediction, readings: Readings, include_stable: bool = True, validate: bool = True) -> torch.Tensor:
     """``log p(z, s | r)`` straight from a ``Prediction`` of any batch shape ``B`` (e.g.
     ``(G, N)``); ``readings`` may be batched too (``(*R,)``, broadcasting against ``B``, e.g.
     ``(G, K, 1)`` simulated readings against ``(G, 1, N)`` predictions give ``(G, K, N)``).
     Same distributions as the model's ``z_t``/``s_t`` sites; ``include_stable=False`` drops ``s``.
+    ``validate=False`` skips the argument and reading checks (for readings the package made
+    itself, in the planners' hot path).
     """
-    _check_readings(readings)
-    ll = reading_distribution(pred).log_prob(readings.vector())
+    if validate:
+        _check_readings(readings)
+    flag = None if validate else False
+    ll = reading_distribution(pred, flag).log_prob(readings.vector())
     if include_stable:
-        ll = ll + stability_distribution(pred).log_prob(readings.stable)
+        ll = ll + stability_distribution(pred, flag).log_prob(readings.stable)
     return ll
+
+
+def log_likelihood_matrix(pred: Prediction, readings: Readings, include_stable: bool = False) -> torch.Tensor:
+    """``(G, K, N)``: ``log p(z_gk | r_gn)`` of ``K`` readings per grasp (``readings`` batch
+    ``(G, K)``) under the ``(G, N)`` predictions: the planners' inner loop.
+
+    The same densities as ``ReadingDistribution`` (tested equal), arranged so that every term
+    that depends only on ``(g, n)`` is computed once rather than ``K`` times, and the pad terms are
+    one batched matrix product: ``sum_j [z_j log p_j + (1 - z_j) log(1 - p_j)]``.
+    """
+    # Per (g, n) constants, (G, 1, N, 6).
+    df, inv_scale = pred.joint_df[:, None], 1.0 / pred.joint_scale[:, None]
+    half_df1 = (df + 1) / 2
+    t_const = torch.lgamma(half_df1) - torch.lgamma(df / 2) - 0.5 * torch.log(df * math.pi) + torch.log(inv_scale)
+    c_inv = 1.0 / pred.closed_scale[:, None]
+    c_const = torch.log(c_inv) - 0.5 * math.log(2 * math.pi)
+    # Per (g, k, n, joint) terms.
+    z = readings.joint_angles[:, :, None, :]  # (G, K, 1, 6)
+    d = (z - pred.joint_mean[:, None]) * inv_scale
+    stopped = t_const - half_df1 * torch.log1p(d * d / df)
+    e = (z - pred.closed_mean[:, None]) * c_inv
+    closed = c_const - 0.5 * e * e
+    per_finger = lambda lp: lp.unflatten(-1, (NUM_FINGERS, 2)).sum(-1)  # noqa: E731
+    c = _clamp_prob(pred.closed_prob)[:, None]  # (G, 1, N, 3)
+    joints = torch.logaddexp(torch.log(c) + per_finger(closed), torch.log1p(-c) + per_finger(stopped)).sum(-1)  # (G, K, N)
+    p = _clamp_prob(pred.pad_prob)  # (G, N, 7)
+    log_p, log_q = torch.log(p), torch.log1p(-p)
+    pads = torch.bmm(readings.pads, (log_p - log_q).mT) + log_q.sum(-1)[:, None, :]
+    total = joints + pads
+    if include_stable:
+        s = _clamp_prob(pred.stable_prob)[:, None, :]  # (G, 1, N)
+        total = total + torch.where(readings.stable[:, :, None] == 1, torch.log(s), torch.log1p(-s))
+    return total

@@ -83,13 +83,15 @@ def test_masked_points_do_not_train_an_output():
 def test_fast_path_equals_model_call(type_models):
     x = features(torch.as_tensor(sample_relative_poses(300, np.random.default_rng(5))))
     fast, slow = type_models.predict_flat(x), type_models.predict_with_model(x)
-    for name in fast.__dataclass_fields__:
-        assert torch.allclose(getattr(fast, name), getattr(slow, name), rtol=1e-9, atol=1e-10), name
-    # Raw latent moments too, head by head.
+    for name in fast.__dataclass_fields__:  # the fast path runs in float32
+        assert torch.allclose(getattr(fast, name), getattr(slow, name), rtol=1e-4, atol=1e-5), name
+    # Raw latent moments head by head; in float64 the two agree to rounding.
     model = type_models.heads["pads"][0]
-    m1, v1 = FastSVGP(model).predict(x)
+    m1, v1 = FastSVGP(model, dtype=D).predict(x)
     m2, v2 = model_predict(model, x)
     assert torch.allclose(m1, m2, atol=1e-10) and torch.allclose(v1, v2, atol=1e-10)
+    m3, v3 = FastSVGP(model).to(D).predict(x)
+    assert torch.allclose(m3, m2, atol=1e-5) and torch.allclose(v3, v2, atol=1e-5)
 
 
 def test_models_learn_the_structure(type_models):
@@ -121,8 +123,8 @@ def test_batched_log_likelihood_equals_loop_over_pairs(learned):
         for n in range(N):
             single = log_likelihood(learned, grasp, readings, poses[n:n + 1])
             assert single.item() == pytest.approx(batched[g, n].item(), rel=1e-9, abs=1e-9)
-            pred = learned.predict_with_model(r[g, n][None], "side")
-            assert log_likelihood_from_prediction(pred, readings).item() == pytest.approx(batched[g, n].item(), rel=1e-9)
+            pred = learned.predict_with_model(r[g, n][None], "side")  # float64 model call vs float32 fast path
+            assert log_likelihood_from_prediction(pred, readings).item() == pytest.approx(batched[g, n].item(), rel=1e-4, abs=1e-4)
 
 
 def test_unknown_grasp_type_lists_known(learned):

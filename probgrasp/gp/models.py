@@ -52,7 +52,7 @@ def features(r: torch.Tensor) -> torch.Tensor:
 class TrainConfig:
     """Hyperparameters of one grasp type's models (stored in the checkpoint and sidecar)."""
 
-    num_inducing: int = 64
+    num_inducing: int = 32
     iterations: int = 400
     lr: float = 0.03
 
@@ -135,8 +135,10 @@ class GraspTypeModels:
         )
 
     def predict_flat(self, x: torch.Tensor) -> Prediction:
-        """Fast path on ``(n, 4)`` features."""
-        return self._assemble(*self.fast.predict(x))
+        """Fast path on ``(n, 4)`` features (computed in the fast predictor's dtype, returned in
+        float64 like the model call)."""
+        mean, var = self.fast.predict(x)
+        return self._assemble(mean.to(torch.float64), var.to(torch.float64))
 
     def predict_with_model(self, x: torch.Tensor) -> Prediction:
         """The same through the GPyTorch model calls (slower)."""

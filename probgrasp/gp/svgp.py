@@ -124,21 +124,30 @@ def model_predict(model: BatchSVGP, x: torch.Tensor, batch_size: int = 2048) -> 
 
 
 def matern52(x: torch.Tensor, z: torch.Tensor, lengthscale: torch.Tensor, outputscale: torch.Tensor) -> torch.Tensor:
-    """Matern-5/2 cross-covariance. ``x (..., O, n, d)``, ``z (O, m, d)``, ``lengthscale (O, 1, d)``,
-    ``outputscale (O,)`` -> ``(..., O, n, m)``."""
-    distance = torch.cdist(x / lengthscale, z / lengthscale).clamp_min(0.0)
-    s = math.sqrt(5.0) * distance
-    return outputscale[:, None, None] * (1.0 + s + s * s / 3.0) * torch.exp(-s)
+    """Matern-5/2 cross-covariance ``s^2 (1 + r + r^2/3) exp(-r)``, ``r = sqrt(5) |x - z| / l``.
+
+    ``x (n, d)`` or ``(O, n, d)``, ``z (O, m, d)``, ``lengthscale (O, 1, d)``, ``outputscale (O,)``
+    -> ``(O, n, m)``. Squared distances by one batched matmul and the rest in place: this is
+    the planners' hot loop.
+    """
+    xs = x / lengthscale  # (O, n, d)
+    zs = z / lengthscale
+    r = torch.baddbmm((zs * zs).sum(-1)[:, None, :], xs, zs.mT, alpha=-2.0).add_((xs * xs).sum(-1, keepdim=True))
+    r = r.clamp_min_(0.0).sqrt_().mul_(math.sqrt(5.0))
+    k = r.square().div_(3.0).add_(r).add_(1.0)
+    return k.mul_(r.neg_().exp_()).mul_(outputscale[:, None, None])
 
 
 class FastSVGP:
     """Precomputed predictive of a trained ``BatchSVGP`` (see the module docstring).
 
     ``predict(x)`` takes ``x (n, d)`` and returns latent ``mean, var`` of shape ``(O, n)``,
-    equal to ``model_predict`` up to floating-point error (tested).
+    equal to ``model_predict`` up to floating-point error (tested). The precomputation is in
+    float64; predictions run in ``dtype`` (float32 by default: twice as fast, and agreeing with
+    the float64 model call to about 1e-5).
     """
 
-    def __init__(self, model: BatchSVGP, dtype: torch.dtype = torch.float64):
+    def __init__(self, model: BatchSVGP, dtype: torch.dtype = torch.float32):
         strategy = model.variational_strategy
         with torch.no_grad():
             z = strategy.inducing_points.detach().to(torch.float64)
@@ -147,6 +156,7 @@ class FastSVGP:
             outputscale = kernel.outputscale.detach().to(torch.float64)  # (O,)
             jitter = strategy.jitter_val
             K_zz = matern52(z, z, lengthscale, outputscale)
+            K_zz = (K_zz + K_zz.mT) / 2
             L = torch.linalg.cholesky(K_zz + jitter * torch.eye(z.shape[-2], dtype=torch.float64))
             q = strategy.variational_distribution
             m = q.mean.detach().to(torch.float64)  # (O, m)
@@ -182,8 +192,16 @@ class FastSVGP:
 
     def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``x (n, d)`` -> latent ``mean (O, n)``, ``var (O, n)``."""
-        x = x.to(self.dtype)
-        K = matern52(x.unsqueeze(0), self.z, self.lengthscale, self.outputscale)  # (O, n, m)
-        mean = self.constant[:, None] + (K @ self.alpha.unsqueeze(-1)).squeeze(-1)
-        var = self.prior_var[:, None] + ((K @ self.middle) * K).sum(-1)
+        x = x.to(self.dtype).unsqueeze(0).expand(self.num_outputs, -1, -1)
+        K = matern52(x, self.z, self.lengthscale, self.outputscale)  # (O, n, m)
+        mean = self.constant[:, None] + torch.bmm(K, self.alpha.unsqueeze(-1)).squeeze(-1)
+        var = self.prior_var[:, None] + (torch.bmm(K, self.middle) * K).sum(-1)
         return mean, var.clamp_min(1e-12)
+
+    def to(self, dtype: torch.dtype) -> "FastSVGP":
+        """A copy predicting in ``dtype``."""
+        copy = FastSVGP.__new__(FastSVGP)
+        copy.dtype = dtype
+        for name in self._FIELDS:
+            setattr(copy, name, getattr(self, name).to(dtype))
+        return copy

@@ -79,7 +79,8 @@ class GraspResult:
     stopped; ``pad_contacts``: seven booleans (``hand.PAD_LINKS`` order); ``contacts``:
     ``{"links", "points", "normals", "forces"}`` at that moment, points in the world frame,
     normals into the object, normal forces in newtons. ``epsilon`` and ``stable`` describe the
-    squeezed and shaken grasp; ``object_pose_after`` is ``[x, y, theta]``.
+    squeezed and shaken grasp; ``object_pose_after`` is ``[x, y, theta]``; ``palm_pose`` the
+    palm's world position and xyzw quaternion when the readings were taken.
     """
 
     object: str
@@ -93,6 +94,7 @@ class GraspResult:
     object_pose_after: list[float]
     object_upright_after: bool
     approach_depth: float  # how far the grasp centre got along the approach, metres
+    palm_pose: list[float]  # palm position and xyzw quaternion (world) when the readings were taken
     num_steps: int
 
     @property
@@ -439,6 +441,7 @@ class GraspWorld:
             joint_angles = joint_angles + self._rng.normal(0.0, self.joint_noise_std, size=joint_angles.shape)
         contacts = self._contacts()
         pads = [name in contacts["links"] for name in hand.PAD_LINKS]
+        palm_position, palm_orientation = p.getBasePositionAndOrientation(self.hand, physicsClientId=self.client)
 
         epsilon, stable = 0.0, False
         if any(pads):
@@ -467,5 +470,6 @@ class GraspWorld:
             object_pose_after=pose_after,
             object_upright_after=upright,
             approach_depth=float(self._depth),
+            palm_pose=[float(v) for v in (*palm_position, *palm_orientation)],
             num_steps=self._steps,
         )

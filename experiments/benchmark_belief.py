@@ -1,0 +1,65 @@
+"""Time one belief update with rejuvenation (shipped box models).
+
+    python -m experiments.benchmark_belief --out logs/benchmark_belief [--particles 1000,10000]
+
+The update reweights by one real simulated attempt and then, forced (ESS threshold 1), resamples
+and runs the MH moves, so every figure includes rejuvenation. Baseline in the same run: the
+reweighting alone. Writes ``OUT/benchmark_belief.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from probgrasp.belief import BeliefConfig, ParticleBelief
+from probgrasp.gp.checkpoint import load_models
+from probgrasp.gp.prediction import Readings
+from probgrasp.pose import Grasp, Pose2D
+from probgrasp.priors import large_uncertainty
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("logs/benchmark_belief"))
+    parser.add_argument("--particles", default="1000,10000")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+    from probgrasp.sim import GraspWorld
+
+    models = load_models("box")
+    grasp = Grasp(0.0, 0.0, 0.0)
+    with GraspWorld("box") as world:
+        readings = Readings.from_result(world.execute(grasp, Pose2D(0.01, 0.008, 0.2)))
+    report = {"object": "box", "torch_threads": torch.get_num_threads(), "mcmc_steps": BeliefConfig().mcmc_steps, "runs": []}
+    for n in [int(v) for v in args.particles.split(",")]:
+        full, reweight, acceptance = [], [], []
+        for r in range(args.repeats):
+            belief = ParticleBelief.from_prior(large_uncertainty(), n, seed=r, models=models, config=BeliefConfig(ess_threshold=1.0))
+            start = time.perf_counter()
+            info = belief.update(grasp, readings)
+            full.append(time.perf_counter() - start)
+            acceptance.append(info.acceptance)
+            plain = ParticleBelief.from_prior(large_uncertainty(), n, seed=r, models=models, config=BeliefConfig(ess_threshold=0.0))
+            start = time.perf_counter()
+            plain.update(grasp, readings)
+            reweight.append(time.perf_counter() - start)
+        row = {"num_particles": n, "update_with_rejuvenation_s": sorted(full)[len(full) // 2], "reweight_only_s": sorted(reweight)[len(reweight) // 2],
+               "acceptance": sum(acceptance) / len(acceptance)}
+        row["rejuvenation_overhead_ratio"] = row["update_with_rejuvenation_s"] / row["reweight_only_s"]
+        report["runs"].append(row)
+        print(f"N={n}: update with rejuvenation {row['update_with_rejuvenation_s'] * 1000:.1f} ms (median of {args.repeats}), "
+              f"reweight only {row['reweight_only_s'] * 1000:.1f} ms, acceptance {row['acceptance']:.2f}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "benchmark_belief.json"
+    path.write_text(json.dumps(report, indent=2))
+    print(f"wrote {path}")
+    return report
+
+
+if __name__ == "__main__":
+    main()

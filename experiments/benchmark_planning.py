@@ -1,0 +1,119 @@
+"""Time one informative planning decision against a careful unbatched implementation.
+
+    python -m experiments.benchmark_planning --particles 1000 --grasps 200 --samples 16 --out DIR
+
+``informative_step_s``: one full informative decision (GP predictions for every grasp and
+particle through the fast path, expected stability, expected entropy over ``--samples``
+simulated readings), with ``tau`` above 1 so that it always explores. ``per_grasp_loop_s``: the
+same decision the way a careful unbatched implementation would compute it: a Python loop over
+grasps, each grasp's predictions through the GPyTorch model call for all particles, then its
+entropy sample by sample (vectorised over particles only), from the same random numbers. Both
+choices must agree. ``--particles`` takes a list (e.g. ``1000,10000``). Writes
+``OUT/benchmark_planning.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+from pathlib import Path
+
+import torch
+
+from probgrasp.belief import ParticleBelief, discrete_entropy
+from probgrasp.gp.checkpoint import load_models
+from probgrasp.gp.prediction import Readings
+from probgrasp.model import log_likelihood_from_prediction
+from probgrasp.planning import candidate_grasps, expected_stability, make_planner, predict_grasps
+from probgrasp.planning.expected import draw_random_numbers, sample_readings
+from probgrasp.priors import large_uncertainty
+
+
+def per_grasp_loop(belief, models, grasps, num_samples: int, seed: int) -> tuple[int, torch.Tensor]:
+    preds = [models.predict_with_model(grasps.relative(belief.poses)[g], grasps.approach[g]) for g in range(len(grasps))]
+    stability = torch.stack([p.stable_prob @ belief.weights for p in preds])
+    df = torch.stack([p.joint_df[0] for p in preds])
+    index, uniforms = draw_random_numbers(belief, df, num_samples, torch.Generator().manual_seed(seed))
+    log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
+    entropy = torch.empty(len(grasps), dtype=torch.float64)
+    for g, pred in enumerate(preds):
+        one = pred.map(lambda t: t[None])  # (1, N, ...)
+        shared = {k: (v[g:g + 1] if k == "student" else v) for k, v in uniforms.items()}
+        readings = sample_readings(one, index, shared)  # (1, K)
+        values = []
+        for k in range(num_samples):
+            z = Readings(readings.joint_angles[0, k], readings.pads[0, k], readings.stable[0, k])
+            values.append(discrete_entropy(log_w + log_likelihood_from_prediction(pred, z, include_stable=False, validate=False)))
+        entropy[g] = torch.stack(values).mean()
+    return int(torch.argmin(entropy)), stability
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int, loop: bool) -> dict:
+    belief = ParticleBelief.from_prior(large_uncertainty(), num_particles, seed=seed, models=models)
+    grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed)
+    planner = make_planner("informative", tau=1.01, num_samples=num_samples, seed=seed)
+    planner.decide(belief, grasps=grasps)  # warm-up
+    start = time.perf_counter()
+    expected_stability(belief, grasps, models)
+    stability_s = time.perf_counter() - start
+    rss_before = peak_rss_mb()
+    start = time.perf_counter()
+    decision = planner.decide(belief, grasps=grasps)
+    informative_s = time.perf_counter() - start
+    row = {"particles": num_particles, "grasps": len(grasps), "samples": num_samples, "expected_stability_s": stability_s,
+           "informative_step_s": informative_s, "chosen_grasp": decision.grasp.to_dict(), "chosen_index": decision.index,
+           "peak_memory_mb": peak_rss_mb(), "peak_memory_growth_mb": peak_rss_mb() - rss_before}
+    # Where the informative step's time goes.
+    start = time.perf_counter()
+    pred = predict_grasps(models, grasps, belief.poses)
+    row["profile_predict_s"] = time.perf_counter() - start
+    from probgrasp.planning.expected import expected_entropy
+
+    start = time.perf_counter()
+    expected_entropy(belief, grasps, num_samples=num_samples, seed=seed, pred=pred)
+    row["profile_entropy_s"] = time.perf_counter() - start
+    if loop:
+        start = time.perf_counter()
+        loop_index, _ = per_grasp_loop(belief, models, grasps, num_samples, seed)
+        row["per_grasp_loop_s"] = time.perf_counter() - start
+        row["per_grasp_loop_chosen_index"] = loop_index
+        row["decisions_agree"] = loop_index == decision.index
+        row["ratio"] = row["per_grasp_loop_s"] / informative_s
+    return row
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--particles", default="1000")
+    parser.add_argument("--grasps", type=int, default=200)
+    parser.add_argument("--samples", type=int, default=16)
+    parser.add_argument("--object", default="box")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--loop-max-particles", type=int, default=1000, help="run the slow loop baseline up to this many particles")
+    parser.add_argument("--out", type=Path, default=Path("logs/benchmark_planning"))
+    args = parser.parse_args(argv)
+    models = load_models(args.object)
+    rows = []
+    for n in [int(v) for v in args.particles.split(",")]:
+        row = run(models, n, args.grasps, args.samples, args.seed, loop=n <= args.loop_max_particles)
+        rows.append(row)
+        print(f"N={n} G={row['grasps']} K={args.samples}: stability {row['expected_stability_s'] * 1000:.0f} ms, informative step "
+              f"{row['informative_step_s'] * 1000:.0f} ms (predict {row['profile_predict_s'] * 1000:.0f}, entropy "
+              f"{row['profile_entropy_s'] * 1000:.0f})" + (f", loop {row['per_grasp_loop_s']:.1f} s, ratio {row['ratio']:.1f}, "
+                                                           f"agree {row['decisions_agree']}" if "ratio" in row else ""))
+    report = {"object": args.object, "torch_threads": torch.get_num_threads(), "rows": rows, **rows[0]}
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "benchmark_planning.json"
+    path.write_text(json.dumps(report, indent=2))
+    print(f"wrote {path}")
+    return report
+
+
+if __name__ == "__main__":
+    main()

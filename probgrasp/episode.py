@@ -1,0 +1,169 @@
+"""One sequential-grasping episode: plan -> execute -> sense -> update, until a grasp holds.
+
+This is the one place where the simulated world and the belief meet.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pyro
+import torch
+
+from probgrasp import model as gm
+from probgrasp.belief import BeliefConfig, ParticleBelief
+from probgrasp.planning import make_planner
+from probgrasp.pose import Pose2D, wrap_angle
+
+MOTIONS = ("static", "physical")
+# Physical mode's transition model: documented process noise added to every particle after an
+# attempt that may have pushed the object (world frame std, metres and radians).
+PROCESS_NOISE = (0.004, 0.004, 0.04)
+
+
+@dataclass
+class AttemptRecord:
+    grasp: dict
+    mode: str
+    expected_stability: float
+    expected_entropy: float
+    joint_angles: list[float]
+    pad_contacts: list[bool]
+    stable: bool
+    epsilon: float
+    belief: dict  # mean, covariance, ess, entropy after this attempt's update
+    pose_error: dict  # {"position": m, "angle": rad} of the belief mean after the update
+    true_pose: list[float]
+    object_pose_after: list[float]
+    timings: dict
+
+
+@dataclass
+class Episode:
+    object: str
+    method: str
+    seed: int
+    true_pose: list[float]
+    motion: str
+    num_particles: int
+    attempts: list[AttemptRecord] = field(default_factory=list)
+
+    @property
+    def success(self) -> bool:
+        return any(a.stable for a in self.attempts)
+
+    @property
+    def attempts_used(self) -> int:
+        return len(self.attempts)
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data["success"] = self.success
+        data["attempts_used"] = self.attempts_used
+        return data
+
+    def save(self, path: Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=2))
+        tmp.replace(path)
+        return path
+
+
+def seed_everything(seed: int) -> None:
+    """torch, numpy and Python's RNGs (through Pyro) from one seed."""
+    pyro.set_rng_seed(seed)
+    np.random.seed(seed % 2**32)
+
+
+def pose_error(belief_mean: torch.Tensor, true_pose) -> dict:
+    truth = torch.as_tensor(true_pose, dtype=torch.float64)
+    return {"position": float((belief_mean[:2] - truth[:2]).norm()), "angle": float(abs(wrap_angle(belief_mean[2] - truth[2])))}
+
+
+def run_episode(prior: Callable, object: str = "box", method: str = "informative", true_pose=None, attempts: int = 5, seed: int = 0,
+                recording=None, motion: str = "static", num_particles: int = 1000, models=None, planner_options: dict | None = None,
+                belief_config: BeliefConfig | None = None, progress=None) -> Episode:
+    """Run one episode and return its record.
+
+    ``prior``: any callable with ``pyro.sample`` sites ``x``, ``y``, ``theta`` (e.g.
+    ``probgrasp.priors.large_uncertainty()``); the true pose is drawn from it unless given.
+    ``method``: a planner name (``probgrasp.planning.PLANNERS``). ``recording``: a path for an
+    ``.rrd`` file, or ``None``. ``motion="static"`` puts the object back after a failed attempt
+    (the paper's setting); ``"physical"`` leaves it where physics put it and propagates the
+    particles with ``PROCESS_NOISE``. ``progress``: an optional callable ``(attempt, record)``.
+    """
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.sim import GraspWorld
+
+    if motion not in MOTIONS:
+        raise ValueError(f"unknown motion {motion!r}; known: {', '.join(MOTIONS)}")
+    if not isinstance(attempts, int) or attempts < 1:
+        raise ValueError(f"attempts must be a positive int, got {attempts!r}")
+    seed_everything(seed)
+    models = models or load_models(object)
+    planner = make_planner(method, seed=seed, **(planner_options or {}))
+    if true_pose is None:
+        drawn = gm.sample_prior(prior, 1, seed=seed + 7)
+        true_pose = [float(drawn["x"][0]), float(drawn["y"][0]), float(drawn["theta"][0])]
+    true_pose = [float(v) for v in true_pose]
+    belief = ParticleBelief.from_prior(prior, num_particles, seed=seed, models=models, config=belief_config)
+    episode = Episode(object, method, seed, true_pose, motion, num_particles)
+    recorder = None
+    if recording is not None:
+        from probgrasp.record import EpisodeRecorder
+
+        recorder = EpisodeRecorder(recording, object)
+        recorder.log_attempt(0, true_pose, belief.poses, belief.weights, belief.mean(),
+                             scalars={"entropy": belief.entropy(), "ess": belief.ess, **_error_scalars(pose_error(belief.mean(), true_pose))})
+    current = list(true_pose)
+    try:
+        with GraspWorld(object, seed=seed) as world:
+            for t in range(attempts):
+                start = time.perf_counter()
+                decision = planner.decide(belief, models, step=t)
+                planned = time.perf_counter()
+                result = world.execute(decision.grasp, Pose2D(*current))
+                executed = time.perf_counter()
+                if planner.updates_belief:
+                    belief.update(decision.grasp, result)
+                updated = time.perf_counter()
+                mean = belief.mean()
+                record = AttemptRecord(
+                    grasp=decision.grasp.to_dict(), mode=decision.mode, expected_stability=decision.expected_stability,
+                    expected_entropy=decision.expected_entropy, joint_angles=result.joint_angles, pad_contacts=result.pad_contacts,
+                    stable=result.stable, epsilon=result.epsilon,
+                    belief={"mean": mean.tolist(), "covariance": belief.covariance().tolist(), "ess": belief.ess, "entropy": belief.entropy()},
+                    pose_error=pose_error(mean, current), true_pose=list(current), object_pose_after=result.object_pose_after,
+                    timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
+                )
+                episode.attempts.append(record)
+                if recorder is not None:
+                    recorder.log_attempt(t + 1, current, belief.poses, belief.weights, mean, result=result,
+                                         scalars={"entropy": belief.entropy(), "ess": belief.ess, "expected_stability": decision.expected_stability,
+                                                  "expected_entropy": decision.expected_entropy, **_error_scalars(record.pose_error)})
+                if progress is not None:
+                    progress(t, record)
+                if result.stable:
+                    break
+                if motion == "physical":
+                    if not result.object_upright_after:
+                        break  # toppled: the planar belief no longer describes it
+                    current = list(result.object_pose_after)
+                    if planner.updates_belief:
+                        belief.predict(torch.zeros(3, dtype=torch.float64), torch.tensor(PROCESS_NOISE, dtype=torch.float64))
+    finally:
+        if recorder is not None:
+            recorder.close()
+    return episode
+
+
+def _error_scalars(error: dict) -> dict:
+    return {"pose_error_position": error["position"], "pose_error_angle": error["angle"]}
+

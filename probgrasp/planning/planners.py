@@ -1,0 +1,149 @@
+"""Planners: one interface, ``planner.decide(belief, models) -> Decision``.
+
+* ``stability`` (paper, approach 1): the candidate with the highest expected stability;
+* ``informative`` (paper, approach 2): if the best expected stability is below ``tau``, the
+  candidate with the lowest expected posterior entropy (explore); otherwise the most stable
+  (exploit). At exactly ``tau`` it exploits;
+* ``mean_pose``: the best grasp for the belief's mean pose, as if it were the truth;
+* ``no_update``: mean-pose planning on a belief that is never updated (the episode skips the
+  update when ``planner.updates_belief`` is false);
+* ``random``: a uniformly random candidate;
+* ``hybrid``: maximises ``E[S] + lambda * (H(w) - E[H(w')])``, expected stability plus
+  ``lambda`` times the expected information gain.
+
+Every decision reports the chosen grasp with its expected stability and expected entropy under
+the current belief, and whether it explored or exploited.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from probgrasp.planning.candidates import GraspSet, candidate_grasps, canonical_grasps, place_grasps
+from probgrasp.planning.expected import expected_entropy, expected_stability, predict_grasps
+from probgrasp.pose import Grasp
+
+
+@dataclass
+class Decision:
+    grasp: Grasp
+    expected_stability: float
+    expected_entropy: float
+    mode: str  # "explore" or "exploit"
+    index: int  # in the candidate set
+    num_candidates: int
+
+
+@dataclass
+class Planner:
+    """Shared settings: ``num_grasps`` candidates, ``num_samples`` simulated readings per
+    candidate for entropies, ``seed`` for candidates and readings."""
+
+    num_grasps: int = 200
+    num_samples: int = 16
+    seed: int = 0
+    name = "base"
+    updates_belief = True
+
+    def candidates(self, belief, models) -> GraspSet:
+        return candidate_grasps(belief, models.grasp_types, self.num_grasps, seed=self.seed)
+
+    def _decide(self, belief, models, grasps: GraspSet, pred, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
+        raise NotImplementedError
+
+    def decide(self, belief, models=None, step: int = 0, grasps: GraspSet | None = None) -> Decision:
+        """Plan the next grasp for ``belief``; ``step`` varies the random numbers per attempt;
+        ``grasps`` replaces the planner's own candidates."""
+        models = models or belief.models
+        grasps = grasps if grasps is not None else self.candidates(belief, models)
+        pred = predict_grasps(models, grasps, belief.poses)
+        index, mode, stability, entropy = self._decide(belief, models, grasps, pred, step)
+        chosen = pred.map(lambda t: t[index:index + 1])
+        subset = GraspSet(grasps.poses[index:index + 1], [grasps.approach[index]])
+        s = float(stability[index]) if stability is not None else float(expected_stability(belief, subset, pred=chosen)[0])
+        h = float(entropy[index]) if entropy is not None else float(
+            expected_entropy(belief, subset, num_samples=self.num_samples, seed=self.seed + step, pred=chosen)[0])
+        return Decision(grasps.grasp(index), s, h, mode, int(index), len(grasps))
+
+
+@dataclass
+class StabilityPlanner(Planner):
+    name = "stability"
+
+    def _decide(self, belief, models, grasps, pred, step):
+        stability = expected_stability(belief, grasps, pred=pred)
+        return int(torch.argmax(stability)), "exploit", stability, None
+
+
+@dataclass
+class InformativePlanner(Planner):
+    """``tau``: the expected-stability threshold below which the planner explores."""
+
+    tau: float = 0.6
+    name = "informative"
+
+    def _decide(self, belief, models, grasps, pred, step):
+        stability = expected_stability(belief, grasps, pred=pred)
+        if float(stability.max()) >= self.tau:
+            return int(torch.argmax(stability)), "exploit", stability, None
+        entropy = expected_entropy(belief, grasps, num_samples=self.num_samples, seed=self.seed + step, pred=pred)
+        return int(torch.argmin(entropy)), "explore", stability, entropy
+
+
+@dataclass
+class HybridPlanner(Planner):
+    """``lam``: weight of the expected information gain (nats) against expected stability."""
+
+    lam: float = 0.2
+    name = "hybrid"
+
+    def _decide(self, belief, models, grasps, pred, step):
+        stability = expected_stability(belief, grasps, pred=pred)
+        entropy = expected_entropy(belief, grasps, num_samples=self.num_samples, seed=self.seed + step, pred=pred)
+        gain = belief.entropy() - entropy
+        index = int(torch.argmax(stability + self.lam * gain))
+        mode = "exploit" if index == int(torch.argmax(stability)) else "explore"
+        return index, mode, stability, entropy
+
+
+@dataclass
+class MeanPosePlanner(Planner):
+    """Canonical grasps (and perturbations) at the belief's mean, scored as if the mean were true."""
+
+    name = "mean_pose"
+
+    def candidates(self, belief, models) -> GraspSet:
+        base = place_grasps(belief.mean()[None], canonical_grasps(models.grasp_types))
+        return base
+
+    def _decide(self, belief, models, grasps, pred, step):
+        at_mean = predict_grasps(models, grasps, belief.mean()[None])
+        return int(torch.argmax(at_mean.stable_prob[:, 0])), "exploit", None, None
+
+
+@dataclass
+class NoUpdatePlanner(MeanPosePlanner):
+    name = "no_update"
+    updates_belief = False
+
+
+@dataclass
+class RandomPlanner(Planner):
+    name = "random"
+
+    def _decide(self, belief, models, grasps, pred, step):
+        g = torch.Generator().manual_seed(self.seed * 7919 + step)
+        return int(torch.randint(len(grasps), (1,), generator=g)), "explore", None, None
+
+
+PLANNERS = {p.name: p for p in (InformativePlanner, StabilityPlanner, MeanPosePlanner, NoUpdatePlanner, RandomPlanner, HybridPlanner)}
+
+
+def make_planner(name: str, **kwargs) -> Planner:
+    """A planner by name; an unknown name lists the known ones."""
+    try:
+        return PLANNERS[name](**kwargs)
+    except KeyError:
+        raise ValueError(f"unknown method {name!r}; known: {', '.join(PLANNERS)}") from None

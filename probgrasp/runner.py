@@ -1,0 +1,113 @@
+"""Parallel sweeps of episodes: worker processes by default, Ray tasks when asked.
+
+Every trial is self-contained: its seed fixes the true pose, the belief, the planner and the
+simulator, and it runs with one torch thread, so a sweep gives the same results on every
+backend and worker count.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import zlib
+from dataclasses import asdict, dataclass
+
+from tqdm.auto import tqdm
+
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One episode of a sweep. ``seed`` is the trial's own; ``pose_seed`` draws the true pose,
+    shared by every method on the same (object, uncertainty, trial)."""
+
+    object: str
+    uncertainty: str
+    method: str
+    trial: int
+    seed: int
+    pose_seed: int
+    attempts: int
+    num_particles: int = 1000
+    num_grasps: int = 200
+    num_samples: int = 16
+    motion: str = "static"
+    recording: str | None = None
+
+
+def derive_seed(*parts) -> int:
+    """A stable 31-bit seed from any parts (crc32 of their text)."""
+    return zlib.crc32("/".join(str(p) for p in parts).encode()) & 0x7FFFFFFF
+
+
+def run_trial(trial: Trial) -> dict:
+    """Run one trial; returns its episode dict with the trial's settings."""
+    import torch
+
+    from probgrasp import model as gm
+    from probgrasp.episode import run_episode
+    from probgrasp.priors import get_prior
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        prior = get_prior(trial.uncertainty)
+        drawn = gm.sample_prior(prior, 1, seed=trial.pose_seed)
+        true_pose = [float(drawn[k][0]) for k in ("x", "y", "theta")]
+        episode = run_episode(prior, trial.object, trial.method, true_pose=true_pose, attempts=trial.attempts, seed=trial.seed,
+                              recording=trial.recording, motion=trial.motion, num_particles=trial.num_particles,
+                              planner_options={"num_grasps": trial.num_grasps, "num_samples": trial.num_samples})
+    finally:
+        torch.set_num_threads(threads)
+    return {"trial": asdict(trial), **episode.to_dict()}
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run_trials(trials: list[Trial], workers: int = 2, backend: str = "local", address: str | None = None,
+               progress: bool = True) -> list[dict]:
+    """Run ``trials``; results in input order. ``backend="ray"`` starts a local Ray on demand
+    (``num_cpus=workers``) or joins the cluster at ``address``."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
+    bar = tqdm(total=len(trials), desc="episodes", disable=not progress, unit="episode")
+    results: list[dict | None] = [None] * len(trials)
+    if backend == "ray":
+        try:
+            import ray
+        except ImportError as e:
+            raise RuntimeError("the ray backend needs the 'distributed' extra: pip install -e '.[distributed]'") from e
+        started_here = not ray.is_initialized()
+        if started_here:
+            ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(num_cpus=1)(run_trial)
+        pending = {remote.remote(t): i for i, t in enumerate(trials)}
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    results[pending.pop(ref)] = ray.get(ref)
+                    bar.update()
+        finally:
+            if started_here:
+                ray.shutdown()
+    elif workers <= 1:
+        for i, t in enumerate(trials):
+            results[i] = run_trial(t)
+            bar.update()
+    else:
+        with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
+            for i, result in pool.imap_unordered(_indexed, list(enumerate(trials))):
+                results[i] = result
+                bar.update()
+    bar.close()
+    return results
+
+
+def _indexed(item: tuple[int, Trial]) -> tuple[int, dict]:
+    index, trial = item
+    return index, run_trial(trial)

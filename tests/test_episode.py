@@ -1,0 +1,105 @@
+"""Episodes, the sweep runner and the study's tiny preset, on the shipped box models."""
+
+import json
+import math
+
+import pytest
+
+from probgrasp.episode import run_episode
+from probgrasp.priors import large_uncertainty
+from probgrasp.runner import Trial, derive_seed, run_trials
+from experiments.sequential_grasping import main as study_main
+from experiments.sequential_grasping import wilson
+
+SMALL = dict(num_particles=150, planner_options={"num_grasps": 40, "num_samples": 4})
+
+
+def without_timings(episode: dict) -> dict:
+    return {**episode, "attempts": [{k: v for k, v in a.items() if k != "timings"} for a in episode["attempts"]]}
+
+
+@pytest.fixture(scope="module")
+def episode(tmp_path_factory):
+    path = tmp_path_factory.mktemp("episode") / "episode.rrd"
+    return run_episode(large_uncertainty(), "box", "informative", true_pose=(0.015, -0.01, 0.4), attempts=2, seed=3, recording=path, **SMALL), path
+
+
+def test_episode_record_has_the_documented_fields(episode):
+    ep, _ = episode
+    data = ep.to_dict()
+    for key in ("object", "method", "seed", "true_pose", "success", "attempts_used", "attempts"):
+        assert key in data
+    assert 1 <= data["attempts_used"] <= 2 and data["attempts_used"] == len(data["attempts"])
+    assert data["success"] == any(a["stable"] for a in data["attempts"])
+    if data["success"]:
+        assert data["attempts"][-1]["stable"]  # an attempt that holds ends the episode
+    for a in data["attempts"]:
+        for key in ("grasp", "mode", "expected_stability", "expected_entropy", "stable", "epsilon", "belief", "pose_error"):
+            assert key in a
+        assert a["mode"] in ("explore", "exploit")
+        assert 0.0 <= a["expected_stability"] <= 1.0
+        assert set(a["pose_error"]) == {"position", "angle"} and 0 <= a["pose_error"]["angle"] <= math.pi
+        # The pose error is that of the belief mean after the update.
+        mean = a["belief"]["mean"]
+        assert a["pose_error"]["position"] == pytest.approx(math.hypot(mean[0] - 0.015, mean[1] + 0.01), rel=1e-9)
+    json.dumps(data)
+
+
+def test_episode_is_reproducible(episode):
+    ep, _ = episode
+    again = run_episode(large_uncertainty(), "box", "informative", true_pose=(0.015, -0.01, 0.4), attempts=2, seed=3, **SMALL)
+    assert without_timings(again.to_dict()) == without_timings(ep.to_dict())
+
+
+def test_episode_recording_holds_the_belief(episode):
+    from probgrasp.record import read_recording
+
+    ep, path = episode
+    data = read_recording(path)
+    entities = set(data)
+    for entity in ("/world/belief/particles", "/world/object", "/plots/entropy"):
+        assert any(e.rstrip("/").endswith(entity.rstrip("/")) or e == entity for e in entities), (entity, sorted(entities))
+
+
+def test_no_update_keeps_the_prior_and_physical_mode_runs():
+    ep = run_episode(large_uncertainty(), "box", "no_update", true_pose=(0.03, 0.02, 1.0), attempts=2, seed=4, motion="physical", **SMALL)
+    entropies = [a["belief"]["entropy"] for a in ep.to_dict()["attempts"]]
+    assert all(h == pytest.approx(math.log(150)) for h in entropies)
+
+
+@pytest.mark.parametrize("kwargs, match", [(dict(method="greedy"), "known: informative"), (dict(motion="teleport"), "known: static"),
+                                           (dict(attempts=0), "positive")])
+def test_bad_episode_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        run_episode(large_uncertainty(), "box", **{"method": "random", **kwargs, **SMALL})
+
+
+def test_wilson_interval():
+    lo, hi = wilson(7, 10)
+    assert lo < 0.7 < hi and lo == pytest.approx(0.3968, abs=1e-3) and hi == pytest.approx(0.8922, abs=1e-3)
+    assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == pytest.approx(1.0)
+
+
+def test_study_tiny_preset(tmp_path):
+    report = study_main(["--preset", "tiny", "--out", str(tmp_path), "--workers", "2", "--quiet"])
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["rows"] == report["rows"] and len(saved["rows"]) == 2
+    for row in saved["rows"]:
+        for key in ("object", "uncertainty", "method", "trials", "success_by_attempt", "success_ci", "entropy_by_attempt",
+                    "pose_error_by_attempt", "explore_fraction"):
+            assert key in row
+        s = row["success_by_attempt"]
+        assert len(s) == 2 and s[0] <= s[1] and all(lo <= v <= hi for v, (lo, hi) in zip(s, row["success_ci"]))
+    for name in ("success.png", "entropy.png", "results.md", "episodes.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert list((tmp_path / "recordings").glob("*.rrd"))
+
+
+def tiny_trials():
+    return [Trial("box", "large", m, 0, derive_seed(1, m), derive_seed(1, "pose"), 1, 120, 30, 4) for m in ("informative", "random")]
+
+
+def test_ray_backend_matches_local():
+    local = run_trials(tiny_trials(), workers=1, backend="local", progress=False)
+    remote = run_trials(tiny_trials(), workers=2, backend="ray", progress=False)
+    assert [without_timings(e) for e in remote] == [without_timings(e) for e in local]

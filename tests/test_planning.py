@@ -1,0 +1,153 @@
+"""Planners on a small synthetic problem whose best and most informative grasps are known."""
+
+import math
+
+import pytest
+import torch
+
+from probgrasp.belief import ParticleBelief, discrete_entropy
+from probgrasp.gp.prediction import Prediction, Readings
+from probgrasp.model import log_likelihood_from_prediction
+from probgrasp.planning import GraspSet, candidate_grasps, expected_entropy, expected_stability, make_planner, predict_grasps
+from probgrasp.planning.expected import draw_random_numbers, sample_readings
+from probgrasp.pose import Grasp
+from probgrasp.priors import gaussian_prior, large_uncertainty
+
+D = torch.float64
+WIDTH = 0.01  # stability falls off over 1 cm of offset
+
+
+class ToyModels:
+    """Stable when centred (Gaussian bump of offset); joint 0 reads the lateral offset r_y
+    sharply (20 rad per metre, noise 0.01): only grasps across the line between two poses tell
+    them apart."""
+
+    object_name = "toy"
+    grasp_types = ("side",)
+
+    def predict(self, r, grasp_type):
+        b = r.shape[:-1]
+        full = lambda v, w: torch.full(b + (w,), v, dtype=D)  # noqa: E731
+        mean = torch.zeros(b + (6,), dtype=D)
+        mean[..., 0] = 20 * r[..., 1]
+        return Prediction(joint_mean=mean, joint_scale=full(0.01, 6), joint_df=full(1e6, 6), closed_prob=full(0.0, 3),
+                          closed_mean=full(2.4, 6), closed_scale=full(0.01, 6), pad_prob=full(0.5, 7),
+                          stable_prob=torch.exp(-(r[..., 0] ** 2 + r[..., 1] ** 2) / (2 * WIDTH**2)),
+                          epsilon_mean=torch.exp(-(r[..., :2] ** 2).sum(-1) / WIDTH**2), epsilon_var=torch.ones(b, dtype=D))
+
+
+def two_pose_belief():
+    """Two equally weighted poses 4 cm apart along x."""
+    values = {"x": torch.tensor([-0.02, 0.02], dtype=D), "y": torch.zeros(2, dtype=D), "theta": torch.zeros(2, dtype=D)}
+    return ParticleBelief(gaussian_prior(), ToyModels(), values, torch.full((2,), -math.log(2), dtype=D))
+
+
+AT_A = Grasp(-0.02, 0.0, 0.0)  # centred on pose A, approaching along x: E[S] = (1 + e^-8) / 2
+ACROSS = Grasp(0.0, 0.0, math.pi / 2)  # between them, approaching along y: r_y = +-2 cm, tells A from B
+ALONG = Grasp(0.0, 0.0, 0.0)  # between them along x: r_y = 0 for both, tells nothing
+GRASPS = GraspSet.from_grasps([AT_A, ACROSS, ALONG])
+
+
+def test_expected_stability_closed_form():
+    s = expected_stability(two_pose_belief(), GRASPS)
+    assert s.tolist() == pytest.approx([(1 + math.exp(-8)) / 2, math.exp(-2), math.exp(-2)], rel=1e-9)
+    eps = expected_stability(two_pose_belief(), GRASPS, measure="epsilon")
+    assert eps.tolist() == pytest.approx([(1 + math.exp(-16)) / 2, math.exp(-4), math.exp(-4)], rel=1e-9)
+
+
+def test_expected_entropy_closed_form():
+    h = expected_entropy(two_pose_belief(), GRASPS, num_samples=64)  # float32
+    # At A and along x the readings are the same for both poses: the entropy stays log 2.
+    assert h[0].item() == pytest.approx(math.log(2), abs=1e-6)
+    assert h[2].item() == pytest.approx(math.log(2), abs=1e-6)
+    # Across, the readings differ by 0.8 rad against a 0.01 rad noise: the pose is revealed.
+    assert h[1].item() < 1e-6
+    # Counting the shake outcome too, grasping at A tells as well: it holds only if A is true.
+    with_outcome = expected_entropy(two_pose_belief(), GRASPS, num_samples=64, include_stable=True)
+    assert with_outcome[0].item() < 0.01 and with_outcome[2].item() == pytest.approx(math.log(2), abs=1e-6)
+    assert torch.allclose(h, expected_entropy(two_pose_belief(), GRASPS, num_samples=64, dtype=D), atol=1e-5)
+
+
+def test_planners_pick_what_they_should():
+    belief = two_pose_belief()
+    decide = lambda name, **kw: make_planner(name, **kw).decide(belief, grasps=GRASPS)  # noqa: E731
+    assert decide("stability").grasp == AT_A
+    explore = decide("informative", tau=0.6)
+    assert explore.grasp == ACROSS and explore.mode == "explore"
+    exploit = decide("informative", tau=0.4)
+    assert exploit.grasp == AT_A and exploit.mode == "exploit"
+    assert decide("hybrid", lam=1.0).grasp == ACROSS  # exp(-2) + log 2 > 0.5
+    assert decide("hybrid", lam=0.1).grasp == AT_A
+    chosen = decide("stability")
+    assert chosen.expected_stability == pytest.approx((1 + math.exp(-8)) / 2) and chosen.expected_entropy == pytest.approx(math.log(2))
+
+
+def test_informative_threshold_switch_at_and_around_tau():
+    belief = two_pose_belief()
+    best = (1 + math.exp(-8)) / 2
+    for tau, mode in [(best - 1e-9, "exploit"), (best, "exploit"), (best + 1e-9, "explore")]:
+        assert make_planner("informative", tau=tau).decide(belief, grasps=GRASPS).mode == mode, tau
+
+
+def test_batched_expected_entropy_equals_loop():
+    prior = gaussian_prior(sigma_xy=0.02, kappa=4.0)
+    belief = ParticleBelief.from_prior(prior, 40, seed=0, models=ToyModels())
+    belief.log_weights = torch.log_softmax(torch.randn(40, dtype=D, generator=torch.Generator().manual_seed(1)), 0)
+    grasps = candidate_grasps(belief, ("side",), num_grasps=12, seed=0)
+    pred = predict_grasps(belief.models, grasps, belief.poses)
+    batched = expected_entropy(belief, grasps, num_samples=5, seed=3, pred=pred, max_elements=100, dtype=D)  # forces chunking
+    index, uniforms = draw_random_numbers(belief, pred.joint_df[:, 0, :], 5, torch.Generator().manual_seed(3))
+    readings = sample_readings(pred, index, uniforms)
+    for g in range(len(grasps)):
+        values = []
+        for k in range(5):
+            z = Readings(readings.joint_angles[g, k], readings.pads[g, k], readings.stable[g, k])
+            ll = torch.stack([log_likelihood_from_prediction(pred.map(lambda t: t[g, i]), z, include_stable=False) for i in range(40)])
+            values.append(discrete_entropy(belief.log_weights + ll))
+        assert batched[g].item() == pytest.approx(torch.stack(values).mean().item(), rel=1e-10, abs=1e-12)
+
+
+def test_likelihood_matrix_equals_the_model_distributions():
+    from probgrasp.model import log_likelihood_from_prediction, log_likelihood_matrix
+
+    g = torch.Generator().manual_seed(11)
+    G, K, N = 3, 4, 5
+    u = lambda *s: torch.rand(s, generator=g, dtype=D)  # noqa: E731
+    pred = Prediction(joint_mean=u(G, N, 6) * 2, joint_scale=0.05 + u(G, N, 6) * 0.2, joint_df=2.5 + u(G, N, 6) * 5,
+                      closed_prob=u(G, N, 3), closed_mean=2.3 + u(G, N, 6) * 0.1, closed_scale=0.01 + u(G, N, 6) * 0.02,
+                      pad_prob=u(G, N, 7), stable_prob=u(G, N), epsilon_mean=u(G, N), epsilon_var=u(G, N))
+    z = Readings(u(G, K, 6) * 2.5, (u(G, K, 7) < 0.5).to(D), (u(G, K) < 0.5).to(D))
+    for include_stable in (False, True):
+        fast = log_likelihood_matrix(pred, z, include_stable=include_stable)
+        slow = log_likelihood_from_prediction(pred.map(lambda t: t[:, None]), Readings(z.joint_angles[:, :, None], z.pads[:, :, None],
+                                              z.stable[:, :, None]), include_stable=include_stable)
+        assert fast.shape == (G, K, N) and torch.allclose(fast, slow, rtol=1e-10, atol=1e-10)
+
+
+def test_expected_stability_equals_monte_carlo():
+    belief = ParticleBelief.from_prior(large_uncertainty(), 500, seed=4, models=ToyModels())
+    belief.log_weights = torch.log_softmax(-belief.poses[:, 0] * 50, 0)
+    grasps = GraspSet.from_grasps([Grasp(0.0, 0.0, 0.0), Grasp(0.01, 0.0, 1.0)])
+    exact = expected_stability(belief, grasps)
+    g = torch.Generator().manual_seed(5)
+    draws = torch.multinomial(belief.weights, 200000, replacement=True, generator=g)
+    mc = predict_grasps(belief.models, grasps, belief.poses[draws]).stable_prob.mean(1)
+    assert torch.allclose(exact, mc, atol=3e-3)
+
+
+def test_candidates_are_centred_on_the_belief():
+    belief = ParticleBelief.from_prior(gaussian_prior(mean=(0.1, -0.05, 0.3), sigma_xy=0.002, kappa=400.0), 300, seed=6, models=ToyModels())
+    grasps = candidate_grasps(belief, ("side", "top"), num_grasps=60, seed=0)
+    assert len(grasps) == 60 and set(grasps.approach) == {"side", "top"}
+    assert (grasps.poses.x - 0.1).abs().max() < 0.04 and (grasps.poses.y + 0.05).abs().max() < 0.04
+
+
+def test_mean_pose_and_random_planners():
+    belief = two_pose_belief()
+    d = make_planner("mean_pose").decide(belief)
+    assert (d.grasp.x, d.grasp.y) == pytest.approx((0.0, 0.0), abs=1e-12)  # centred on the mean, between the two poses
+    assert make_planner("no_update").updates_belief is False
+    r1 = make_planner("random", seed=1).decide(belief, grasps=GRASPS, step=0)
+    assert r1.index == make_planner("random", seed=1).decide(belief, grasps=GRASPS, step=0).index
+    with pytest.raises(ValueError, match="known: informative, stability"):
+        make_planner("greedy")
