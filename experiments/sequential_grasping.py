@@ -9,7 +9,8 @@ methods. Writes ``OUT/results.json`` (the config and a ``rows`` list, one row pe
 uncertainty, method): ``success_by_attempt`` (cumulative fraction of episodes that succeeded by
 attempt k), ``success_ci`` (95% Wilson intervals), ``entropy_by_attempt`` and
 ``pose_error_by_attempt`` (means over episodes, an episode that ended early keeps its last
-value), ``explore_fraction``), ``OUT/episodes.json`` (every episode), ``OUT/results.md``,
+value; the entropy is the particles' k-NN differential entropy, because the paper's discrete
+entropy of the weights is log N again after every resampling), ``explore_fraction``), ``OUT/episodes.json`` (every episode), ``OUT/results.md``,
 ``OUT/success.png``, ``OUT/entropy.png`` and recordings of the first ``--record-trials`` trials
 under ``OUT/recordings/``.
 """
@@ -61,7 +62,9 @@ def summarise(episodes: list[dict], attempts: int) -> dict:
         "trials": n,
         "success_by_attempt": [c / n for c in counts],
         "success_ci": [list(wilson(c, n)) for c in counts],
-        "entropy_by_attempt": by_attempt(episodes, attempts, lambda a: a["belief"]["entropy"]),
+        # The differential entropy: the discrete one returns to log N after every resampling.
+        "entropy_by_attempt": by_attempt(episodes, attempts, lambda a: a["belief"]["differential_entropy"]),
+        "discrete_entropy_by_attempt": by_attempt(episodes, attempts, lambda a: a["belief"]["entropy"]),
         "pose_error_by_attempt": by_attempt(episodes, attempts, lambda a: a["pose_error"]["position"]),
         "angle_error_by_attempt": by_attempt(episodes, attempts, lambda a: a["pose_error"]["angle"]),
         "explore_fraction": sum(m == "explore" for m in modes) / max(1, len(modes)),
@@ -159,7 +162,7 @@ def main(argv=None) -> dict:
         tmp.replace(args.out / name)
     (args.out / "results.md").write_text(markdown(rows, args.attempts))
     plot(rows, "success_by_attempt", "success by attempt", args.out / "success.png")
-    plot(rows, "entropy_by_attempt", "belief entropy (nats)", args.out / "entropy.png")
+    plot(rows, "entropy_by_attempt", "differential entropy (nats)", args.out / "entropy.png")
     if not args.quiet:
         print(markdown(rows, args.attempts))
         print(f"wrote {args.out / 'results.json'} in {report['elapsed_s']:.0f} s")

@@ -47,13 +47,13 @@ def _demo(args) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     recording = args.out / "episode.rrd"
     print(f"probgrasp demo: the {args.object}, {args.uncertainty} uncertainty, {args.method} planner, seed {args.seed}")
-    header = f"{'attempt':>7}  {'mode':7}  {'E[stable]':>9}  {'E[H]':>6}  {'stable':>6}  {'epsilon':>7}  {'entropy':>7}  {'ESS':>6}  {'pos err':>8}  {'ang err':>7}"
+    header = f"{'attempt':>7}  {'mode':7}  {'E[stable]':>9}  {'E[H]':>6}  {'stable':>6}  {'epsilon':>7}  {'H(w)':>6}  {'H(kNN)':>7}  {'ESS':>6}  {'pos err':>8}  {'ang err':>7}"
     lines = []
     bar = tqdm(total=args.attempts, desc="attempts", unit="attempt", leave=False)
 
     def report(t, a):
         lines.append(f"{t + 1:7d}  {a.mode:7}  {a.expected_stability:9.3f}  {a.expected_entropy:6.2f}  {str(a.stable):>6}  {a.epsilon:7.3f}  "
-                     f"{a.belief['entropy']:7.2f}  {a.belief['ess']:6.0f}  {1000 * a.pose_error['position']:6.1f}mm  "
+                     f"{a.belief['entropy']:6.2f}  {a.belief['differential_entropy']:7.2f}  {a.belief['ess']:6.0f}  {1000 * a.pose_error['position']:6.1f}mm  "
                      f"{math.degrees(a.pose_error['angle']):5.1f}deg")
         bar.update()
 

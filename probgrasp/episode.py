@@ -36,7 +36,10 @@ class AttemptRecord:
     pad_contacts: list[bool]
     stable: bool
     epsilon: float
-    belief: dict  # mean, covariance, ess, entropy after this attempt's update
+    # After this attempt's update: mean, covariance, ESS, the paper's discrete entropy of the
+    # weights (log N again after every resampling) and the k-NN differential entropy of the
+    # particles (which keeps falling as the belief concentrates).
+    belief: dict
     pose_error: dict  # {"position": m, "angle": rad} of the belief mean after the update
     true_pose: list[float]
     object_pose_after: list[float]
@@ -139,7 +142,8 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                     grasp=decision.grasp.to_dict(), mode=decision.mode, expected_stability=decision.expected_stability,
                     expected_entropy=decision.expected_entropy, joint_angles=result.joint_angles, pad_contacts=result.pad_contacts,
                     stable=result.stable, epsilon=result.epsilon,
-                    belief={"mean": mean.tolist(), "covariance": belief.covariance().tolist(), "ess": belief.ess, "entropy": belief.entropy()},
+                    belief={"mean": mean.tolist(), "covariance": belief.covariance().tolist(), "ess": belief.ess, "entropy": belief.entropy(),
+                            "differential_entropy": belief.differential_entropy()},
                     pose_error=pose_error(mean, current), true_pose=list(current), object_pose_after=result.object_pose_after,
                     timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
                 )
