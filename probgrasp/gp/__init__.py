@@ -1,0 +1,1 @@
+"""The learned GPyTorch models: batched SVGPs, the per-object models, checkpoints, metrics."""
