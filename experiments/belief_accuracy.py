@@ -22,7 +22,6 @@ once around the coarse grid's mass. Writes ``OUT/belief_accuracy.json`` (a ``row
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
@@ -34,6 +33,7 @@ from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief, circular_mean
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.prediction import Readings
+from probgrasp.io import write_json
 from probgrasp.pose import Grasp, Pose2D, wrap_angle
 from probgrasp.priors import LARGE_KAPPA, LARGE_SIGMA_XY, large_uncertainty, mixture_prior
 
@@ -220,11 +220,7 @@ def main(argv=None) -> dict:
     for case in args.cases.split(","):
         rows += run_case(case, counts, args.attempts, args.repeats, args.seed)
     report = {"config": vars(args) | {"out": str(args.out)}, "rows": rows}
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "belief_accuracy.json"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(path)
+    path = write_json(args.out / "belief_accuracy.json", report)
     plot(rows, args.out / "belief_accuracy.png")
     print(f"wrote {path}")
     return report

@@ -10,7 +10,6 @@ reweighting alone. Writes ``OUT/benchmark_belief.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import torch
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.prediction import Readings
+from probgrasp.io import write_json
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.priors import large_uncertainty
 
@@ -54,10 +54,7 @@ def main(argv=None) -> dict:
         report["runs"].append(row)
         print(f"N={n}: update with rejuvenation {row['update_with_rejuvenation_s'] * 1000:.1f} ms (median of {args.repeats}), "
               f"reweight only {row['reweight_only_s'] * 1000:.1f} ms, acceptance {row['acceptance']:.2f}")
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "benchmark_belief.json"
-    path.write_text(json.dumps(report, indent=2))
-    print(f"wrote {path}")
+    print(f"wrote {write_json(args.out / 'benchmark_belief.json', report)}")
     return report
 
 

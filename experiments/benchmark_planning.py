@@ -15,7 +15,6 @@ choices must agree. ``--particles`` takes a list (e.g. ``1000,10000``). Writes
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ import torch
 from probgrasp.belief import ParticleBelief, discrete_entropy
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.prediction import Readings
+from probgrasp.io import write_json
 from probgrasp.model import log_likelihood_from_prediction
 from probgrasp.planning import candidate_grasps, expected_stability, make_planner, predict_grasps
 from probgrasp.planning.expected import draw_random_numbers, sample_readings
@@ -108,10 +108,7 @@ def main(argv=None) -> dict:
               f"{row['profile_entropy_s'] * 1000:.0f})" + (f", loop {row['per_grasp_loop_s']:.1f} s, ratio {row['ratio']:.1f}, "
                                                            f"agree {row['decisions_agree']}" if "ratio" in row else ""))
     report = {"object": args.object, "torch_threads": torch.get_num_threads(), "rows": rows, **rows[0]}
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "benchmark_planning.json"
-    path.write_text(json.dumps(report, indent=2))
-    print(f"wrote {path}")
+    print(f"wrote {write_json(args.out / 'benchmark_planning.json', report)}")
     return report
 
 

@@ -9,7 +9,6 @@ grasps at random relative poses (seeded) that mix holds, touches and misses as t
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
@@ -19,6 +18,7 @@ import numpy as np
 
 import multiprocessing as mp
 
+from probgrasp.io import write_json
 from probgrasp.pose import Grasp
 from probgrasp.sim import parallel
 from probgrasp.sim.parallel import simulate_many
@@ -68,12 +68,7 @@ def main(argv=None) -> dict:
     simulate_many(args.object, jobs, workers=1, progress=False)
     report["in_process_attempts_per_s"] = len(jobs) / (time.perf_counter() - start)
     print(f"in-process (no pool): {report['in_process_attempts_per_s']:.1f} attempts/s")
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "benchmark_sim.json"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(path)
-    print(f"wrote {path}")
+    print(f"wrote {write_json(args.out / 'benchmark_sim.json', report)}")
     return report
 
 

@@ -15,7 +15,6 @@ joint GPs against a multitask (LMC) GP on the same data.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.dataset import GraspDataset
 from probgrasp.gp.metrics import accuracy_report
 from probgrasp.gp.models import GraspTypeModels, TrainConfig, closed_fingers, features
+from probgrasp.io import write_json
 
 CURVE_METRICS = ("shake_auc", "joint_coverage95", "joint_rmse", "pad_accuracy")
 
@@ -186,10 +186,7 @@ def main(argv=None) -> dict:
         config = models.types["side"].config
         report["multitask_comparison"] = compare_multitask(train, per_type_data["side"], config.num_inducing, config.iterations, args.seed)
     report["elapsed_s"] = time.perf_counter() - started
-    path = args.out / "accuracy.json"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    tmp.replace(path)
+    path = write_json(args.out / "accuracy.json", report)
     print(f"{args.object}: shake AUC {report['shake_auc']:.3f}, accuracy {report['shake_accuracy']:.3f}, joint 95% coverage "
           f"{report['joint_coverage95']:.3f}, joint RMSE {report['joint_rmse']:.3f} rad, pad accuracy {report['pad_accuracy']:.3f}, "
           f"epsilon R2 {report['epsilon_r2']:.3f}; wrote {path}")

@@ -18,13 +18,13 @@ under ``OUT/recordings/``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
 from pathlib import Path
 
 import numpy as np
 
+from probgrasp.io import write_json
 from probgrasp.runner import Trial, derive_seed, run_trials
 
 PRESETS = {
@@ -155,11 +155,8 @@ def main(argv=None) -> dict:
                 rows.append({"object": obj, "uncertainty": unc, "method": method, **summarise(chosen, args.attempts)})
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     report = {"config": config, "rows": rows, "elapsed_s": time.perf_counter() - started}
-    args.out.mkdir(parents=True, exist_ok=True)
-    for name, payload in (("results.json", report), ("episodes.json", episodes)):
-        tmp = args.out / (name + ".tmp")
-        tmp.write_text(json.dumps(payload, indent=1))
-        tmp.replace(args.out / name)
+    write_json(args.out / "results.json", report, indent=1)
+    write_json(args.out / "episodes.json", episodes, indent=1)
     (args.out / "results.md").write_text(markdown(rows, args.attempts))
     plot(rows, "success_by_attempt", "success by attempt", args.out / "success.png")
     plot(rows, "entropy_by_attempt", "differential entropy (nats)", args.out / "entropy.png")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -29,12 +28,9 @@ def _grasp(args) -> int:
     print(f"stable (shake test): {result.stable}")
     print("object after:        ({:+.3f}, {:+.3f}, {:+.1f} deg)".format(*result.object_pose_after[:2], math.degrees(result.object_pose_after[2])))
     if args.out:
-        args.out.mkdir(parents=True, exist_ok=True)
-        path = args.out / "grasp.json"
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(result.to_dict(), indent=2))
-        tmp.replace(path)
-        print(f"wrote {path}")
+        from probgrasp.io import write_json
+
+        print(f"wrote {write_json(args.out / 'grasp.json', result.to_dict())}")
     return 0
 
 

@@ -5,7 +5,6 @@ This is the one place where the simulated world and the belief meet.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -17,6 +16,7 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
+from probgrasp.io import write_json
 from probgrasp.planning import make_planner
 from probgrasp.pose import Pose2D, wrap_angle
 
@@ -71,12 +71,7 @@ class Episode:
         return data
 
     def save(self, path: Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=2))
-        tmp.replace(path)
-        return path
+        return write_json(path, self.to_dict())
 
 
 def seed_everything(seed: int) -> None:

@@ -34,10 +34,9 @@ import numpy as np
 import rerun as rr
 
 from probgrasp.sim import hand
-from probgrasp.sim.objects import ObjectSpec, get_object
+from probgrasp.sim.objects import TABLE_HALF_EXTENT, ObjectSpec, get_object
 
 ATTEMPT_TIMELINE = "attempt"
-TABLE_HALF_EXTENT = 0.5  # the table top is a 1 m square centred on the world origin, at z = 0
 TABLE_THICKNESS = 0.02
 PARTICLE_Z = 0.002  # particles are drawn just above the table
 PARTICLE_RADIUS = 0.0025

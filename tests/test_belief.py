@@ -1,7 +1,6 @@
 """The particle belief against exact answers, and its robustness."""
 
 import math
-import warnings
 
 import numpy as np
 import pytest

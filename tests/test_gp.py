@@ -83,8 +83,9 @@ def test_masked_points_do_not_train_an_output():
 def test_fast_path_equals_model_call(type_models):
     x = features(torch.as_tensor(sample_relative_poses(300, np.random.default_rng(5))))
     fast, slow = type_models.predict_flat(x), type_models.predict_with_model(x)
-    for name in fast.__dataclass_fields__:  # the fast path runs in float32
-        assert torch.allclose(getattr(fast, name), getattr(slow, name), rtol=1e-4, atol=1e-5), name
+    for name in fast.__dataclass_fields__:
+        # The fast path runs in float32: absolute errors of a few 1e-5 (radians, probabilities).
+        assert torch.allclose(getattr(fast, name), getattr(slow, name), rtol=1e-3, atol=1e-4), name
     # Raw latent moments head by head; in float64 the two agree to rounding.
     model = type_models.heads["pads"][0]
     m1, v1 = FastSVGP(model, dtype=D).predict(x)

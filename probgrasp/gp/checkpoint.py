@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 
 from probgrasp.gp.models import GraspTypeModels, LearnedGraspModels
+from probgrasp.io import atomic_write
 from probgrasp.sim.hand import HAND_URDF, MODELS_DIR
 
 FORMAT_VERSION = 1
@@ -62,13 +63,6 @@ def _file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
-
-
 def save_models(models: LearnedGraspModels, path: Path | str | None = None, metadata: dict | None = None) -> Path:
     """Write ``models`` (and the sidecar) to ``path`` (default ``models/<object>/models.pt``)."""
     import io
@@ -96,8 +90,8 @@ def save_models(models: LearnedGraspModels, path: Path | str | None = None, meta
         "hand_fingerprint": payload["hand_fingerprint"],
         **(metadata if metadata is not None else models.metadata),
     }
-    _atomic_write(path, data)
-    _atomic_write(sidecar_path(path), json.dumps(sidecar, indent=2, sort_keys=True).encode())
+    atomic_write(path, data)
+    atomic_write(sidecar_path(path), json.dumps(sidecar, indent=2, sort_keys=True))
     models.metadata = sidecar
     return path
 

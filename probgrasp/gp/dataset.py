@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from probgrasp.io import atomic_write
+
 POSITION_RANGE = 0.08  # m, half-width of the uniform part
 CORE_SIGMA = 0.025  # m, the Gaussian part
 CORE_FRACTION = 0.5
@@ -89,10 +91,7 @@ class GraspDataset:
         return h.hexdigest()
 
     def save(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_bytes(self.to_bytes())
-        tmp.replace(path)
+        atomic_write(path, self.to_bytes())
 
     @classmethod
     def load(cls, path: Path) -> "GraspDataset":

@@ -144,7 +144,7 @@ class FastSVGP:
     ``predict(x)`` takes ``x (n, d)`` and returns latent ``mean, var`` of shape ``(O, n)``,
     equal to ``model_predict`` up to floating-point error (tested). The precomputation is in
     float64; predictions run in ``dtype`` (float32 by default: twice as fast, and agreeing with
-    the float64 model call to about 1e-5).
+    the float64 model call to a few 1e-5 absolute).
     """
 
     def __init__(self, model: BatchSVGP, dtype: torch.dtype = torch.float32):

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import pybullet_data
 
+TABLE_HALF_EXTENT = 0.5  # the table top is a 1 m square centred on the world origin, at z = 0
+
 
 @dataclass(frozen=True)
 class ObjectSpec:

@@ -40,10 +40,9 @@ import pybullet as p
 from probgrasp import quality
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.sim import hand
-from probgrasp.sim.objects import DATA_PATH, ObjectSpec, base_offset_z, get_object, load_object
+from probgrasp.sim.objects import DATA_PATH, TABLE_HALF_EXTENT, ObjectSpec, base_offset_z, get_object, load_object
 
 DT = 1.0 / 240.0
-TABLE_HALF_EXTENT = 0.5  # the table top is a 1 m square centred on the world origin, at z = 0
 TABLE_FRICTION = 0.5
 FINGER_FRICTION = 1.0  # rubber pads; Bullet multiplies the two bodies' coefficients
 PREGRASP_DISTANCE = 0.30  # grasp centre this far behind the grasp point, along the approach
