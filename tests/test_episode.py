@@ -56,9 +56,13 @@ def test_episode_recording_holds_the_belief(episode):
 
     ep, path = episode
     data = read_recording(path)
-    entities = set(data)
-    for entity in ("/world/belief/particles", "/world/object", "/plots/entropy"):
-        assert any(e.rstrip("/").endswith(entity.rstrip("/")) or e == entity for e in entities), (entity, sorted(entities))
+    for entity in ("world/belief/particles", "world/object", "world/hand/palm", "world/hand/contacts", "plots/entropy", "plots/pose_error_position"):
+        assert entity in data, (entity, sorted(data))
+    assert data["timelines"]["attempt"] == list(range(ep.attempts_used + 1))  # the prior, then every attempt
+    weights = [w for w in data["world/belief/particles"]["weight"] if w is not None]
+    assert len(weights) == ep.attempts_used + 1 and all(len(w) == 150 and abs(sum(w) - 1) < 1e-9 for w in weights)
+    logged = [v for v in data["plots/pose_error_position"]["Scalars:scalars"] if v is not None][1:]
+    assert [v[0] if isinstance(v, list) else v for v in logged] == pytest.approx([a.pose_error["position"] for a in ep.attempts])
 
 
 def test_no_update_keeps_the_prior_and_physical_mode_runs():

@@ -105,7 +105,12 @@ def test_models_learn_the_structure(type_models):
     assert 0.85 < np.mean((pit > 0.025) & (pit < 0.975)) <= 1.0
 
 
-def test_batched_log_likelihood_equals_loop_over_pairs(learned):
+def test_batched_log_likelihood_equals_loop_over_pairs(type_models):
+    import copy
+
+    exact = copy.copy(type_models)
+    exact.fast = type_models.fast.to(D)  # float64, so that batch layout cannot change the rounding
+    learned = LearnedGraspModels("box", {"side": exact})
     rng = np.random.default_rng(2)
     G, N = 3, 5
     grasps = [Grasp(float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-math.pi, math.pi))) for _ in range(G)]
@@ -124,8 +129,8 @@ def test_batched_log_likelihood_equals_loop_over_pairs(learned):
         for n in range(N):
             single = log_likelihood(learned, grasp, readings, poses[n:n + 1])
             assert single.item() == pytest.approx(batched[g, n].item(), rel=1e-9, abs=1e-9)
-            pred = learned.predict_with_model(r[g, n][None], "side")  # float64 model call vs float32 fast path
-            assert log_likelihood_from_prediction(pred, readings).item() == pytest.approx(batched[g, n].item(), rel=1e-4, abs=1e-4)
+            pred = learned.predict_with_model(r[g, n][None], "side")
+            assert log_likelihood_from_prediction(pred, readings).item() == pytest.approx(batched[g, n].item(), rel=1e-9, abs=1e-9)
 
 
 def test_unknown_grasp_type_lists_known(learned):

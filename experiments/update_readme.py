@@ -1,0 +1,109 @@
+"""Refresh the README's result tables from the JSON that the experiments wrote.
+
+    python -m experiments.update_readme [--logs logs]
+
+Each table sits between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` markers and is
+rebuilt from ``logs/accuracy/<object>/accuracy.json``, ``logs/belief_accuracy``,
+``logs/benchmark_*`` and ``logs/study/results.md``: the numbers are never typed in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def accuracy_table(logs: Path) -> str:
+    lines = ["| object | held-out grasps | shake AUC | shake accuracy | Brier | joint 95% coverage | joint RMSE (rad) | pad accuracy | epsilon R2 | training time (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for obj in ("box", "cylinder", "mug"):
+        path = logs / "accuracy" / obj / "accuracy.json"
+        if not path.exists():
+            continue
+        a = json.loads(path.read_text())
+        sidecar = json.loads((Path(__file__).resolve().parents[1] / "models" / obj / "models.json").read_text())
+        lines.append(f"| {obj} | {a['grasps']} | {a['shake_auc']:.3f} | {a['shake_accuracy']:.3f} | {a['shake_brier']:.3f} | "
+                     f"{a['joint_coverage95']:.3f} | {a['joint_rmse']:.3f} | {a['pad_accuracy']:.3f} | {a['epsilon_r2']:.2f} | "
+                     f"{sidecar['training_time_s']:.0f} |")
+    box = logs / "accuracy" / "box" / "accuracy.json"
+    if box.exists() and "multitask_comparison" in json.loads(box.read_text()):
+        m = json.loads(box.read_text())["multitask_comparison"]
+        lines.append("")
+        lines.append(f"Independent against multitask (LMC, 3 latents) joint GPs, both Gaussian, box side grasps with every finger "
+                     f"stopped ({m['train_points']} training, {m['test_points']} held-out grasps): RMSE "
+                     f"{m['independent']['rmse']:.3f} vs {m['multitask_lmc']['rmse']:.3f} rad, NLPD {m['independent']['nlpd']:.2f} vs "
+                     f"{m['multitask_lmc']['nlpd']:.2f}.")
+    return "\n".join(lines)
+
+
+def belief_table(logs: Path) -> str:
+    path = logs / "belief_accuracy" / "belief_accuracy.json"
+    if not path.exists():
+        return "(run `python -m experiments.belief_accuracy --out logs/belief_accuracy`)"
+    rows = json.loads(path.read_text())["rows"]
+    lines = ["| case | attempts | particles | rejuvenation | mean error (mm) | mean error (deg) | TV distance | ms per update |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        if r["num_particles"] in (300, 1000, 10000):
+            lines.append(f"| {r['case']} | {r['attempts']} | {r['num_particles']} | {'SMC+MH' if r['rejuvenation'] else 'IS only'} | "
+                         f"{r['mean_error_mm']:.2f} | {r['mean_error_deg']:.2f} | {r['tv_distance']:.3f} | {1000 * r['update_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def benchmark_lines(logs: Path) -> str:
+    out = []
+    sim = logs / "benchmark_sim" / "benchmark_sim.json"
+    if sim.exists():
+        runs = json.loads(sim.read_text())["runs"]
+        out.append("* simulation: " + ", ".join(f"{r['attempts_per_s']:.1f} attempts/s with {r['workers']} process{'es' * (r['workers'] > 1)}"
+                                               for r in runs) + f" (speed-up {runs[-1]['speedup']:.2f})")
+    belief = logs / "benchmark_belief" / "benchmark_belief.json"
+    if belief.exists():
+        runs = json.loads(belief.read_text())["runs"]
+        out.append("* belief update with rejuvenation: " + ", ".join(f"{1000 * r['update_with_rejuvenation_s']:.0f} ms for {r['num_particles']} particles"
+                                                                  for r in runs))
+    planning = logs / "benchmark_planning" / "benchmark_planning.json"
+    if planning.exists():
+        p = json.loads(planning.read_text())
+        for r in p["rows"]:
+            text = (f"* informative decision, {r['particles']} particles x {r['grasps']} grasps x {r['samples']} readings: "
+                    f"{r['informative_step_s']:.2f} s (GP predictions {r['profile_predict_s']:.2f} s, entropy {r['profile_entropy_s']:.2f} s)")
+            if "ratio" in r:
+                text += f"; unbatched loop {r['per_grasp_loop_s']:.1f} s, ratio {r['ratio']:.1f}, same choice: {r['decisions_agree']}"
+            out.append(text)
+    return "\n".join(out)
+
+
+def study_table(logs: Path) -> str:
+    path = logs / "study" / "results.md"
+    if not path.exists():
+        return "(run the study command above)"
+    config = json.loads((logs / "study" / "results.json").read_text())["config"]
+    return (f"{config['trials']} trials per row, {config['attempts']} attempts, {config['particles']} particles, "
+            f"{config['grasps']} candidates, {config['samples']} readings per candidate, seed {config['seed']}:\n\n" + path.read_text())
+
+
+def replace(text: str, name: str, body: str) -> str:
+    pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(\n<!-- {name}:end -->)", re.S)
+    if not pattern.search(text):
+        raise ValueError(f"README has no {name} markers")
+    return pattern.sub(lambda m: m.group(1) + body + m.group(2), text)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--logs", type=Path, default=Path("logs"))
+    args = parser.parse_args(argv)
+    text = README.read_text()
+    for name, fn in (("accuracy", accuracy_table), ("belief", belief_table), ("benchmarks", benchmark_lines), ("study", study_table)):
+        text = replace(text, name, fn(args.logs))
+    README.write_text(text)
+    print(f"updated {README}")
+
+
+if __name__ == "__main__":
+    main()
