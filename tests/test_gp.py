@@ -91,8 +91,6 @@ def test_fast_path_equals_model_call(type_models):
     m1, v1 = FastSVGP(model, dtype=D).predict(x)
     m2, v2 = model_predict(model, x)
     assert torch.allclose(m1, m2, atol=1e-10) and torch.allclose(v1, v2, atol=1e-10)
-    m3, v3 = FastSVGP(model).to(D).predict(x)
-    assert torch.allclose(m3, m2, atol=1e-5) and torch.allclose(v3, v2, atol=1e-5)
 
 
 def test_models_learn_the_structure(type_models):
@@ -109,7 +107,7 @@ def test_batched_log_likelihood_equals_loop_over_pairs(type_models):
     import copy
 
     exact = copy.copy(type_models)
-    exact.fast = type_models.fast.to(D)  # float64, so that batch layout cannot change the rounding
+    exact.refresh(D)  # float64, so that batch layout cannot change the rounding
     learned = LearnedGraspModels("box", {"side": exact})
     rng = np.random.default_rng(2)
     G, N = 3, 5

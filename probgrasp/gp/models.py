@@ -79,9 +79,10 @@ class GraspTypeModels:
         self.config = config
         self.refresh()
 
-    def refresh(self) -> None:
-        """Rebuild the fast predictor from the GPyTorch modules (after training or loading)."""
-        self.fast = FastSVGP.concat([FastSVGP(self.heads[h][0]) for h in HEADS])
+    def refresh(self, dtype: torch.dtype = torch.float32) -> None:
+        """Rebuild the fast predictor from the GPyTorch modules (after training or loading),
+        predicting in ``dtype``."""
+        self.fast = FastSVGP.concat([FastSVGP(self.heads[h][0], dtype=dtype) for h in HEADS])
         joints = self.heads["joints"][1]
         self.joint_noise = joints.noise.detach().reshape(NUM_JOINTS).to(torch.float64)
         self.joint_df = joints.deg_free.detach().reshape(NUM_JOINTS).to(torch.float64)

@@ -197,11 +197,3 @@ class FastSVGP:
         mean = self.constant[:, None] + torch.bmm(K, self.alpha.unsqueeze(-1)).squeeze(-1)
         var = self.prior_var[:, None] + (torch.bmm(K, self.middle) * K).sum(-1)
         return mean, var.clamp_min(1e-12)
-
-    def to(self, dtype: torch.dtype) -> "FastSVGP":
-        """A copy predicting in ``dtype``."""
-        copy = FastSVGP.__new__(FastSVGP)
-        copy.dtype = dtype
-        for name in self._FIELDS:
-            setattr(copy, name, getattr(self, name).to(dtype))
-        return copy
