@@ -14,7 +14,7 @@ Attempt ``t`` is a side grasp centred on the prior's mean, approaching from ``ps
 ``--attempts`` attempts the particle belief (SMC with MH rejuvenation, or plain importance
 sampling from the prior when rejuvenation is off) is compared with the grid posterior: error of
 the mean (mm, degrees), relative covariance error, and total variation between the marginal
-histograms (mean over x, y, theta; 20 bins each over the grid's extent). The grid is refined
+histograms (mean over x, y, theta; 16 bins each over the grid's extent, aligned with the grid). The grid is refined
 once around the coarse grid's mass. Writes ``OUT/belief_accuracy.json`` (a ``rows`` list) and
 ``OUT/belief_accuracy.png``.
 """
@@ -37,7 +37,8 @@ from probgrasp.io import write_json
 from probgrasp.pose import Grasp, Pose2D, wrap_angle
 from probgrasp.priors import LARGE_KAPPA, LARGE_SIGMA_XY, large_uncertainty, mixture_prior
 
-BINS = 20
+GRID_FINE = 48  # fine-grid points per axis
+BINS = 16  # marginal histogram bins: 3 fine-grid points each
 CHUNK = 20000
 
 
@@ -92,7 +93,7 @@ def grid_log_posterior(prior, models, attempts, grid: dict, extras: dict | None 
 
 def grid_posterior(prior, models, attempts, extras=None):
     """Two-stage grid: coarse over +-0.1 m and the full circle, then fine around the mass."""
-    theta_full = (-math.pi, math.pi * (1 - 2 / 48))
+    theta_full = (-math.pi, math.pi * (1 - 2 / GRID_FINE))
     coarse_bounds = np.array([(-0.1, 0.1), (-0.1, 0.1), theta_full])
     coarse = _grid(coarse_bounds, (41, 41, 48))
     w = torch.softmax(grid_log_posterior(prior, models, attempts, coarse, extras), 0)
@@ -102,7 +103,7 @@ def grid_posterior(prior, models, attempts, extras=None):
     span_theta = float(coarse["theta"][keep].max() - coarse["theta"][keep].min())
     theta_bounds = theta_full if span_theta > math.pi else (float(coarse["theta"][keep].min()) - step[2], float(coarse["theta"][keep].max()) + step[2])
     fine_bounds = np.vstack([bounds, theta_bounds])
-    fine = _grid(fine_bounds, (48, 48, 48))
+    fine = _grid(fine_bounds, (GRID_FINE,) * 3)
     log_p = grid_log_posterior(prior, models, attempts, fine, extras)
     return fine, torch.softmax(log_p, 0), fine_bounds
 
@@ -114,9 +115,16 @@ def moments(poses: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.T
     return mean, (w[:, None] * residual).T @ residual
 
 
-def marginal_hist(values: torch.Tensor, w: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
-    edges = torch.linspace(lo, hi, BINS + 1, dtype=torch.float64)
-    index = (torch.bucketize(values.contiguous(), edges) - 1).clamp(0, BINS - 1)
+def marginal_hist(values: torch.Tensor, w: torch.Tensor, lo: float, hi: float, periodic: bool) -> torch.Tensor:
+    """Weighted histogram on ``BINS`` bins whose edges fall midway between grid points, so that
+    each bin holds exactly ``GRID_FINE / BINS`` grid points (misaligned bins would give the grid
+    histogram a spurious ripple). A periodic axis wraps into ``[lo - step/2, lo - step/2 + 2 pi)``."""
+    step = (hi - lo) / (GRID_FINE - 1)
+    start = lo - step / 2
+    if periodic:
+        values = start + torch.remainder(values - start, 2 * math.pi)
+    width = step * GRID_FINE / BINS
+    index = torch.floor((values.contiguous() - start) / width).long().clamp(0, BINS - 1)
     return torch.zeros(BINS, dtype=torch.float64).index_add_(0, index, w)
 
 
@@ -127,10 +135,9 @@ def compare(belief: ParticleBelief, grid: dict, grid_w: torch.Tensor, bounds: np
     tvs = []
     for k in range(3):
         lo, hi = bounds[k]
-        values = belief.poses[:, k]
-        if k == 2 and hi - lo > 1.9 * math.pi:
-            lo, hi = -math.pi, math.pi
-        tvs.append(float(0.5 * (marginal_hist(values, belief.weights, lo, hi) - marginal_hist(grid_poses[:, k], grid_w, lo, hi)).abs().sum()))
+        periodic = k == 2 and hi - lo > 1.9 * math.pi
+        tvs.append(float(0.5 * (marginal_hist(belief.poses[:, k], belief.weights, lo, hi, periodic)
+                                - marginal_hist(grid_poses[:, k], grid_w, lo, hi, periodic)).abs().sum()))
     return {
         "mean_error_mm": float(1000 * (pm[:2] - gm_[:2]).norm()),
         "mean_error_deg": float(abs(math.degrees(wrap_angle(pm[2] - gm_[2])))),

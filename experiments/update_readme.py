@@ -29,6 +29,9 @@ def accuracy_table(logs: Path) -> str:
         lines.append(f"| {obj} | {a['grasps']} | {a['shake_auc']:.3f} | {a['shake_accuracy']:.3f} | {a['shake_brier']:.3f} | "
                      f"{a['joint_coverage95']:.3f} | {a['joint_rmse']:.3f} | {a['pad_accuracy']:.3f} | {a['epsilon_r2']:.2f} | "
                      f"{sidecar['training_time_s']:.0f} |")
+    lines.append("")
+    lines.append("Training time is the sidecar's, simulation included; it depends on what else shares the 2 cores (about 4 "
+                 "minutes when training runs alone).")
     box = logs / "accuracy" / "box" / "accuracy.json"
     if box.exists() and "multitask_comparison" in json.loads(box.read_text()):
         m = json.loads(box.read_text())["multitask_comparison"]
@@ -48,7 +51,7 @@ def belief_table(logs: Path) -> str:
     lines = ["| case | attempts | particles | rejuvenation | mean error (mm) | mean error (deg) | TV distance | ms per update |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
-        if r["num_particles"] in (300, 1000, 10000):
+        if r["num_particles"] in (1000, 10000):
             lines.append(f"| {r['case']} | {r['attempts']} | {r['num_particles']} | {'SMC+MH' if r['rejuvenation'] else 'IS only'} | "
                          f"{r['mean_error_mm']:.2f} | {r['mean_error_deg']:.2f} | {r['tv_distance']:.3f} | {1000 * r['update_s']:.0f} |")
     return "\n".join(lines)
@@ -88,10 +91,10 @@ def study_table(logs: Path) -> str:
 
 
 def replace(text: str, name: str, body: str) -> str:
-    pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(\n<!-- {name}:end -->)", re.S)
+    pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(<!-- {name}:end -->)", re.S)
     if not pattern.search(text):
         raise ValueError(f"README has no {name} markers")
-    return pattern.sub(lambda m: m.group(1) + body + m.group(2), text)
+    return pattern.sub(lambda m: m.group(1) + body.rstrip("\n") + "\n" + m.group(2), text)
 
 
 def main(argv=None) -> None:
