@@ -24,6 +24,7 @@ MOTIONS = ("static", "physical")
 # Physical mode's transition model: documented process noise added to every particle after an
 # attempt that may have pushed the object (world frame std, metres and radians).
 PROCESS_NOISE = (0.004, 0.004, 0.04)
+TRACE_EVERY = 12  # simulation steps between recorded frames (20 per simulated second)
 
 
 @dataclass
@@ -127,7 +128,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                 start = time.perf_counter()
                 decision = planner.decide(belief, models, step=t)
                 planned = time.perf_counter()
-                result = world.execute(decision.grasp, Pose2D(*current))
+                result = world.execute(decision.grasp, Pose2D(*current), trace_every=TRACE_EVERY if recorder is not None else 0)
                 executed = time.perf_counter()
                 if planner.updates_belief:
                     belief.update(decision.grasp, result)
@@ -144,6 +145,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                 )
                 episode.attempts.append(record)
                 if recorder is not None:
+                    recorder.log_trajectory(t + 1, result)
                     recorder.log_attempt(t + 1, current, belief.poses, belief.weights, mean, result=result,
                                          scalars={"entropy": belief.entropy(), "ess": belief.ess, "expected_stability": decision.expected_stability,
                                                   "expected_entropy": decision.expected_entropy, **_error_scalars(record.pose_error)})

@@ -12,7 +12,10 @@ An ``EpisodeRecorder`` writes one episode to an ``.rrd`` file, never to a live v
   (``world/belief/mean``: a point and a heading arrow), the hand when a ``GraspResult`` is given
   (``world/hand/palm`` carries the palm's world pose, each finger link sits under it at
   ``world/hand/palm/<link>`` with its pose in the palm frame, and the contacts are arrows in the
-  world frame at ``world/hand/contacts``) and scalars at ``plots/<key>``.
+  world frame at ``world/hand/contacts``) and scalars at ``plots/<key>``;
+* within an attempt, on the duration timeline ``sim_time`` (``log_trajectory``): the object's
+  full 3-D pose at ``world/sim/object`` and the moving hand at ``world/sim/hand``, from the
+  frames ``GraspWorld.execute(..., trace_every=k)`` kept.
 
 The file is written under a temporary name next to ``path`` and renamed on ``close``, so a
 reader never sees a half-written recording under the final name.
@@ -37,6 +40,7 @@ from probgrasp.sim import hand
 from probgrasp.sim.objects import TABLE_HALF_EXTENT, ObjectSpec, get_object
 
 ATTEMPT_TIMELINE = "attempt"
+SIM_TIMELINE = "sim_time"
 TABLE_THICKNESS = 0.02
 PARTICLE_Z = 0.002  # particles are drawn just above the table
 PARTICLE_RADIUS = 0.0025
@@ -108,6 +112,7 @@ class EpisodeRecorder:
         self._stream.save(self._partial)
         self._kinematics = None
         self._hand_shown = False
+        self._sim_geometry_logged = False
         self._closed = False
         self._log_static()
 
@@ -177,30 +182,8 @@ class EpisodeRecorder:
                 log(f"plots/{key}", rr.Scalars(float(value)))
 
     def _log_hand(self, result) -> None:
-        import torch
-
-        from probgrasp.kinematics import HandKinematics
-
-        if self._kinematics is None:
-            self._kinematics = HandKinematics()
-        kin = self._kinematics
-        th = kin.from_readings(torch.tensor([float(result.grasp["spread"])]), torch.tensor([list(result.joint_angles)]))
-        T_palm_link = kin.frames(th, FINGER_LINKS)[0].numpy()  # (6, 4, 4)
-
+        self._log_hand_links("world/hand", result.palm_pose, float(result.grasp["spread"]), result.joint_angles)
         log = self._stream.log
-        palm_pose = _numpy(result.palm_pose)
-        log(
-            "world/hand/palm",
-            rr.Transform3D(translation=palm_pose[:3], quaternion=_rr_quaternion(palm_pose[3:])),
-            rr.Boxes3D(half_sizes=[np.asarray(hand.PALM_SIZE) / 2], colors=[_PALM_COLOR], fill_mode="solid"),
-        )
-        for name, T in zip(FINGER_LINKS, T_palm_link):
-            size = np.asarray(hand.PROXIMAL_SIZE if name.endswith("prox") else hand.DISTAL_SIZE)
-            log(
-                f"world/hand/palm/{name}",
-                rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
-                rr.Boxes3D(half_sizes=[size / 2], centers=[[0.0, 0.0, size[2] / 2]], colors=[_FINGER_COLOR], fill_mode="solid"),
-            )
 
         contacts = result.contacts
         points = _numpy(contacts.get("points", [])).reshape(-1, 3)
@@ -213,6 +196,49 @@ class EpisodeRecorder:
             rr.AnyValues(force=forces, link=[str(link) for link in contacts.get("links", [])]),
         )
         self._hand_shown = True
+
+    def _log_hand_links(self, root: str, palm_pose, spread: float, joint_angles) -> None:
+        """The palm at ``<root>/palm`` (world pose) and the six finger links under it."""
+        import torch
+
+        from probgrasp.kinematics import HandKinematics
+
+        if self._kinematics is None:
+            self._kinematics = HandKinematics()
+        kin = self._kinematics
+        th = kin.from_readings(torch.tensor([spread]), torch.tensor([list(joint_angles)]))
+        T_palm_link = kin.frames(th, FINGER_LINKS)[0].numpy()  # (6, 4, 4)
+        log = self._stream.log
+        palm_pose = _numpy(palm_pose)
+        log(
+            f"{root}/palm",
+            rr.Transform3D(translation=palm_pose[:3], quaternion=_rr_quaternion(palm_pose[3:])),
+            rr.Boxes3D(half_sizes=[np.asarray(hand.PALM_SIZE) / 2], colors=[_PALM_COLOR], fill_mode="solid"),
+        )
+        for name, T in zip(FINGER_LINKS, T_palm_link):
+            size = np.asarray(hand.PROXIMAL_SIZE if name.endswith("prox") else hand.DISTAL_SIZE)
+            log(
+                f"{root}/palm/{name}",
+                rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]),
+                rr.Boxes3D(half_sizes=[size / 2], centers=[[0.0, 0.0, size[2] / 2]], colors=[_FINGER_COLOR], fill_mode="solid"),
+            )
+
+    def log_trajectory(self, attempt: int, result) -> None:
+        """Replay an attempt's ``result.trajectory`` on the ``sim_time`` timeline (seconds within
+        the attempt): the object's full 3-D pose at ``world/sim/object`` and the hand at
+        ``world/sim/hand``."""
+        self._check_open()
+        if not self._sim_geometry_logged:
+            self._stream.log("world/sim/object/geometry", *_object_geometry(self.spec), static=True)
+            self._sim_geometry_logged = True
+        spread = float(result.grasp["spread"])
+        for frame in result.trajectory:
+            self._stream.set_time(ATTEMPT_TIMELINE, sequence=int(attempt))
+            self._stream.set_time(SIM_TIMELINE, duration=float(frame["t"]))
+            pose = _numpy(frame["object"])
+            self._stream.log("world/sim/object", rr.Transform3D(translation=pose[:3], quaternion=_rr_quaternion(pose[3:])))
+            self._log_hand_links("world/sim/hand", frame["palm"], spread, frame["joints"])
+        self._stream.reset_time()
 
     # --- life cycle ---
 

@@ -61,6 +61,9 @@ def test_episode_recording_holds_the_belief(episode):
     assert data["timelines"]["attempt"] == list(range(ep.attempts_used + 1))  # the prior, then every attempt
     weights = [w for w in data["world/belief/particles"]["weight"] if w is not None]
     assert len(weights) == ep.attempts_used + 1 and all(len(w) == 150 and abs(sum(w) - 1) < 1e-9 for w in weights)
+    sim_time = data["timelines"]["sim_time"]
+    assert len(sim_time) > 10 and sim_time == sorted(sim_time)  # frames within the attempts
+    assert "world/sim/object" in data and "world/sim/hand/palm/f3_dist" in data
     logged = [v for v in data["plots/pose_error_position"]["Scalars:scalars"] if v is not None][1:]
     assert [v[0] if isinstance(v, list) else v for v in logged] == pytest.approx([a.pose_error["position"] for a in ep.attempts])
 

@@ -82,6 +82,16 @@ def test_deterministic_for_a_seed(centred):
     assert again.to_dict() == centred.to_dict()
 
 
+def test_tracing_does_not_change_the_physics(world, centred):
+    traced = world.execute(CENTRED, Pose2D(0.0, 0.0, 0.0), trace_every=10)
+    assert {**traced.to_dict(), "trajectory": []} == centred.to_dict()
+    frames = traced.trajectory
+    assert len(frames) == traced.num_steps // 10  # a held grasp steps only through the controller
+    # The object starts on the table (frame origin at z = 0) and ends lifted in the hand.
+    assert abs(frames[0]["object"][2]) < 2e-3 and frames[-1]["object"][2] > 0.05
+    assert [f["t"] for f in frames] == sorted(f["t"] for f in frames)
+
+
 def test_two_worlds_coexist():
     with GraspWorld("box") as a, GraspWorld("cylinder") as b:
         assert a.client != b.client

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pybullet as p
@@ -95,6 +95,9 @@ class GraspResult:
     approach_depth: float  # how far the grasp centre got along the approach, metres
     palm_pose: list[float]  # palm position and xyzw quaternion (world) when the readings were taken
     num_steps: int
+    # With execute(..., trace_every=k): every k steps {"t": s, "object": [x,y,z,qx,qy,qz,qw],
+    # "palm": [...], "joints": [6 flexion angles]} (for recordings on a sim_time timeline).
+    trajectory: list = field(default_factory=list)
 
     @property
     def touched(self) -> bool:
@@ -154,6 +157,7 @@ class GraspWorld:
         self.client = p.connect(p.DIRECT)
         self._joint_index = {}
         self._link_index = {}
+        self._trace_every, self._trajectory = 0, []
 
     # -- lifetime ----------------------------------------------------------------------------
     def close(self) -> None:
@@ -253,6 +257,19 @@ class GraspWorld:
                                         forces=[self._torque[j] for j in joints], physicsClientId=self.client)
             p.stepSimulation(physicsClientId=self.client)
             self._steps += 1
+            if self._trace_every and self._steps % self._trace_every == 0:
+                self._trajectory.append(self._frame())
+
+    def _frame(self) -> dict:
+        """The scene now: the object frame's pose (origin on its base, under its centre), the
+        palm's pose and the flexion angles."""
+        c = self.client
+        position, R = self._object_state()
+        origin = position - R[:, 2] * base_offset_z(self.spec)
+        orientation = p.getBasePositionAndOrientation(self.object, physicsClientId=c)[1]
+        palm = p.getBasePositionAndOrientation(self.hand, physicsClientId=c)
+        return {"t": self._steps * DT, "object": [float(v) for v in (*origin, *orientation)], "palm": [float(v) for v in (*palm[0], *palm[1])],
+                "joints": [float(v) for v in self._joint_positions(self._flex)]}
 
     def _touching_links(self) -> set[int]:
         return {c[3] for c in p.getContactPoints(self.hand, self.object, physicsClientId=self.client)}
@@ -424,11 +441,14 @@ class GraspWorld:
             p.stepSimulation(physicsClientId=self.client)
             self._steps += 1
 
-    def execute(self, grasp: Grasp, object_pose: Pose2D) -> GraspResult:
-        """Run one grasp attempt on the object placed at ``object_pose`` (world frame)."""
+    def execute(self, grasp: Grasp, object_pose: Pose2D, trace_every: int = 0) -> GraspResult:
+        """Run one grasp attempt on the object placed at ``object_pose`` (world frame);
+        ``trace_every > 0`` keeps a frame of the scene every that many steps in
+        ``result.trajectory`` (it does not change the physics)."""
         if not isinstance(grasp, Grasp):
             raise TypeError(f"grasp must be a probgrasp.Grasp, got {type(grasp).__name__}")
         x, y, theta = self.check_object_pose(object_pose)
+        self._trace_every, self._trajectory = int(trace_every), []
         self._build_scene(x, y, theta, grasp)
         self._step(SETTLE_STEPS)
         rest_z = float(self._object_state()[0][2])
@@ -471,4 +491,5 @@ class GraspWorld:
             approach_depth=float(self._depth),
             palm_pose=[float(v) for v in (*palm_position, *palm_orientation)],
             num_steps=self._steps,
+            trajectory=self._trajectory,
         )
