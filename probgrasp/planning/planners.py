@@ -110,13 +110,12 @@ class HybridPlanner(Planner):
 
 @dataclass
 class MeanPosePlanner(Planner):
-    """Canonical grasps (and perturbations) at the belief's mean, scored as if the mean were true."""
+    """The canonical grasps at the belief's mean, scored as if the mean were the true pose."""
 
     name = "mean_pose"
 
     def candidates(self, belief, models) -> GraspSet:
-        base = place_grasps(belief.mean()[None], canonical_grasps(models.grasp_types))
-        return base
+        return place_grasps(belief.mean()[None], canonical_grasps(models.grasp_types))
 
     def _decide(self, belief, models, grasps, pred, step):
         at_mean = predict_grasps(models, grasps, belief.mean()[None])
