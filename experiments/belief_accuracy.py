@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from probgrasp import model as gm
-from probgrasp.belief import BeliefConfig, ParticleBelief, circular_mean
+from probgrasp.belief import BeliefConfig, ParticleBelief, weighted_moments
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.prediction import Readings
 from probgrasp.io import write_json
@@ -108,13 +108,6 @@ def grid_posterior(prior, models, attempts, extras=None):
     return fine, torch.softmax(log_p, 0), fine_bounds
 
 
-def moments(poses: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    mean = torch.cat([w @ poses[:, :2], circular_mean(poses[:, 2], w)[None]])
-    residual = poses - mean
-    residual[:, 2] = wrap_angle(residual[:, 2])
-    return mean, (w[:, None] * residual).T @ residual
-
-
 def marginal_hist(values: torch.Tensor, w: torch.Tensor, lo: float, hi: float, periodic: bool) -> torch.Tensor:
     """Weighted histogram on ``BINS`` bins whose edges fall midway between grid points, so that
     each bin holds exactly ``GRID_FINE / BINS`` grid points (misaligned bins would give the grid
@@ -130,8 +123,8 @@ def marginal_hist(values: torch.Tensor, w: torch.Tensor, lo: float, hi: float, p
 
 def compare(belief: ParticleBelief, grid: dict, grid_w: torch.Tensor, bounds: np.ndarray) -> dict:
     grid_poses = torch.stack([grid["x"], grid["y"], grid["theta"]], -1)
-    gm_, gc = moments(grid_poses, grid_w)
-    pm, pc = moments(belief.poses, belief.weights)
+    gm_, gc = weighted_moments(grid_poses, grid_w)
+    pm, pc = weighted_moments(belief.poses, belief.weights)
     tvs = []
     for k in range(3):
         lo, hi = bounds[k]

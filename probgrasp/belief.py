@@ -95,6 +95,15 @@ def circular_mean(theta: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
     return torch.atan2((weights * torch.sin(theta)).sum(-1), (weights * torch.cos(theta)).sum(-1))
 
 
+def weighted_moments(poses: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean ``(3,)`` (circular in theta) and covariance ``(3, 3)`` (theta residuals wrapped) of
+    poses ``(N, 3)`` with normalised weights ``(N,)``."""
+    mean = torch.cat([weights @ poses[:, :2], circular_mean(poses[:, 2], weights)[None]])
+    residual = poses - mean
+    residual[:, 2] = wrap_angle(residual[:, 2])
+    return mean, (weights[:, None] * residual).T @ residual
+
+
 def discrete_entropy(log_weights: torch.Tensor) -> torch.Tensor:
     """``-sum w log w`` of the normalised weights (the paper's estimate); ``(..., N) -> (...)``."""
     log_w = log_weights - torch.logsumexp(log_weights, -1, keepdim=True)
@@ -220,14 +229,11 @@ class ParticleBelief:
 
     def mean(self) -> torch.Tensor:
         """Weighted mean ``(3,)``; theta is the circular mean."""
-        w, poses = self.weights, self.poses
-        return torch.cat([w @ poses[:, :2], circular_mean(poses[:, 2], w)[None]])
+        return weighted_moments(self.poses, self.weights)[0]
 
     def covariance(self) -> torch.Tensor:
         """Weighted covariance ``(3, 3)`` about ``mean()``, theta residuals wrapped."""
-        w, residual = self.weights, self.poses - self.mean()
-        residual[:, 2] = wrap_angle(residual[:, 2])
-        return (w[:, None] * residual).T @ residual
+        return weighted_moments(self.poses, self.weights)[1]
 
     def entropy(self) -> float:
         """The paper's discrete entropy of the normalised weights."""

@@ -127,6 +127,11 @@ def _quat_from_matrix(R: np.ndarray) -> list[float]:
     return [x, y, z, w]
 
 
+def _tilt(R: np.ndarray) -> float:
+    """Angle between a body's z axis (rotation ``R``, 3x3) and the world's vertical."""
+    return math.acos(max(-1.0, min(1.0, R[2, 2])))
+
+
 def hand_rotation(grasp: Grasp) -> np.ndarray:
     """``R_world_palm`` (3, 3): palm +z along the approach, +x from finger 3 to fingers 1-2.
 
@@ -282,9 +287,9 @@ class GraspWorld:
         return np.array(position), np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
 
     def _object_pose2d(self) -> tuple[list[float], bool]:
+        """Planar pose ``[x, y, theta]`` of the object and whether it stands upright."""
         position, R = self._object_state()
-        tilt = math.acos(max(-1.0, min(1.0, R[2, 2])))
-        return [float(position[0]), float(position[1]), math.atan2(R[1, 0], R[0, 0])], tilt < STABLE_MAX_TILT
+        return [float(position[0]), float(position[1]), math.atan2(R[1, 0], R[0, 0])], _tilt(R) < STABLE_MAX_TILT
 
     # -- the attempt -------------------------------------------------------------------------
     def _approach(self, grasp: Grasp) -> float:
@@ -426,7 +431,7 @@ class GraspWorld:
     def _is_held(self, rest_z: float) -> bool:
         position, R = self._object_state()
         lifted = position[2] - rest_z > LIFT_HEIGHT - STABLE_DROP
-        upright = math.acos(max(-1.0, min(1.0, R[2, 2]))) < STABLE_MAX_TILT
+        upright = _tilt(R) < STABLE_MAX_TILT
         fingers = {self._link_name(link).split("_")[0] for link in self._touching_links()} - {"palm"}
         return bool(lifted and upright and len(fingers) >= 2)
 
