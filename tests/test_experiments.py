@@ -1,0 +1,47 @@
+"""Every experiment module end to end with tiny arguments (the README's commands, shrunk)."""
+
+import json
+
+from experiments import belief_accuracy, benchmark_belief, benchmark_planning, model_accuracy, train_models
+
+
+def test_train_models_tiny(tmp_path):
+    path = train_models.main(["--object", "box", "--grasps", "40", "--types", "side", "--iterations", "20", "--num-inducing", "8",
+                              "--out", str(tmp_path / "models.pt"), "--quiet", "--workers", "1"])
+    sidecar = json.loads((tmp_path / "models.json").read_text())
+    assert path.exists() and (tmp_path / "data_side.npz").exists()
+    assert sidecar["data"]["side"]["size"] == 40 and sidecar["hyperparameters"]["num_inducing"] == 8
+    assert set(sidecar["held_out_metrics"]["side"]) >= {"shake_auc", "joint_coverage95", "pad_accuracy"}
+    from probgrasp.gp.checkpoint import load_models
+
+    assert load_models(path, expected_object="box").grasp_types == ("side",)
+
+
+def test_model_accuracy_tiny(tmp_path):
+    report = model_accuracy.main(["--object", "box", "--grasps", "20", "--seed", "3", "--out", str(tmp_path), "--workers", "1",
+                                  "--curve-sizes", "30,60"])
+    saved = json.loads((tmp_path / "accuracy.json").read_text())
+    for key in ("object", "grasps", "seed", "shake_auc", "shake_accuracy", "shake_brier", "epsilon_r2", "epsilon_rmse", "joint_rmse",
+                "joint_coverage95", "pad_accuracy"):
+        assert key in saved
+    assert saved["grasps"] == 20 and report["object"] == "box"
+    assert [r["train_size"] for r in saved["learning_curve"]["rows"]] == [30, 60]
+    assert (tmp_path / "learning_curve.png").stat().st_size > 0
+
+
+def test_belief_accuracy_tiny(tmp_path):
+    belief_accuracy.main(["--out", str(tmp_path), "--cases", "gaussian", "--particles", "200", "--attempts", "1", "--repeats", "1"])
+    rows = json.loads((tmp_path / "belief_accuracy.json").read_text())["rows"]
+    assert {(r["rejuvenation"], r["num_particles"], r["attempts"]) for r in rows} == {(True, 200, 1), (False, 200, 1)}
+    for r in rows:
+        assert r["case"] == "gaussian" and 0.0 <= r["tv_distance"] <= 1.0 and r["mean_error_mm"] >= 0.0
+    assert (tmp_path / "belief_accuracy.png").stat().st_size > 0
+
+
+def test_benchmarks_tiny(tmp_path):
+    b = benchmark_belief.main(["--out", str(tmp_path), "--particles", "100", "--repeats", "1"])
+    assert b["runs"][0]["update_with_rejuvenation_s"] > 0
+    p = benchmark_planning.main(["--particles", "100", "--grasps", "12", "--samples", "2", "--out", str(tmp_path)])
+    for key in ("expected_stability_s", "informative_step_s", "per_grasp_loop_s", "ratio", "chosen_grasp", "peak_memory_mb"):
+        assert key in p
+    assert p["decisions_agree"]  # batched and unbatched computations choose the same grasp
