@@ -65,13 +65,12 @@ def draw_random_numbers(belief, joint_df: torch.Tensor, num_samples: int, genera
     index = torch.multinomial(belief.weights, K, replacement=True, generator=generator)
     u = lambda *shape: torch.rand(shape, generator=generator, dtype=dtype)  # noqa: E731
     normal = torch.randn((K, NUM_JOINTS), generator=generator, dtype=dtype)
-    # Student-t = normal / sqrt(chi2_df / df); the chi-square part per grasp's df, from shared
-    # gamma draws is not possible across dfs, so draw it per distinct df (one per grasp type).
-    df = joint_df
-    student = torch.empty((len(df), K, NUM_JOINTS), dtype=dtype)
+    # Student-t = normal / sqrt(chi2_df / df): the normals are shared by every grasp; the
+    # chi-square depends on df, so it is drawn once per distinct df (one per grasp type).
+    student = torch.empty((len(joint_df), K, NUM_JOINTS), dtype=dtype)
     t_normal = torch.randn((K, NUM_JOINTS), generator=generator, dtype=dtype)
-    for value in torch.unique(df, dim=0):
-        rows = (df == value).all(-1)
+    for value in torch.unique(joint_df, dim=0):
+        rows = (joint_df == value).all(-1)
         chi2 = torch._standard_gamma((value / 2).expand(K, NUM_JOINTS).contiguous(), generator=generator) * 2
         student[rows] = t_normal / torch.sqrt(chi2 / value)
     return index, {"closed": u(K, NUM_FINGERS), "pads": u(K, NUM_PADS), "stable": u(K), "normal": normal, "student": student}

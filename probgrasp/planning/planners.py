@@ -50,6 +50,10 @@ class Planner:
     def candidates(self, belief, models) -> GraspSet:
         return candidate_grasps(belief, models.grasp_types, self.num_grasps, seed=self.seed)
 
+    def _entropy(self, belief, grasps: GraspSet, pred, step: int) -> torch.Tensor:
+        """Expected entropies ``(G,)`` with this planner's sample count and per-attempt seed."""
+        return expected_entropy(belief, grasps, num_samples=self.num_samples, seed=self.seed + step, pred=pred)
+
     def _decide(self, belief, models, grasps: GraspSet, pred, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
         raise NotImplementedError
 
@@ -63,8 +67,7 @@ class Planner:
         chosen = pred.map(lambda t: t[index:index + 1])
         subset = GraspSet(grasps.poses[index:index + 1], [grasps.approach[index]])
         s = float(stability[index]) if stability is not None else float(expected_stability(belief, subset, pred=chosen)[0])
-        h = float(entropy[index]) if entropy is not None else float(
-            expected_entropy(belief, subset, num_samples=self.num_samples, seed=self.seed + step, pred=chosen)[0])
+        h = float(entropy[index]) if entropy is not None else float(self._entropy(belief, subset, chosen, step)[0])
         return Decision(grasps.grasp(index), s, h, mode, int(index), len(grasps))
 
 
@@ -88,7 +91,7 @@ class InformativePlanner(Planner):
         stability = expected_stability(belief, grasps, pred=pred)
         if float(stability.max()) >= self.tau:
             return int(torch.argmax(stability)), "exploit", stability, None
-        entropy = expected_entropy(belief, grasps, num_samples=self.num_samples, seed=self.seed + step, pred=pred)
+        entropy = self._entropy(belief, grasps, pred, step)
         return int(torch.argmin(entropy)), "explore", stability, entropy
 
 
@@ -101,7 +104,7 @@ class HybridPlanner(Planner):
 
     def _decide(self, belief, models, grasps, pred, step):
         stability = expected_stability(belief, grasps, pred=pred)
-        entropy = expected_entropy(belief, grasps, num_samples=self.num_samples, seed=self.seed + step, pred=pred)
+        entropy = self._entropy(belief, grasps, pred, step)
         gain = belief.entropy() - entropy
         index = int(torch.argmax(stability + self.lam * gain))
         mode = "exploit" if index == int(torch.argmax(stability)) else "explore"

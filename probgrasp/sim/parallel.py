@@ -27,8 +27,8 @@ def simulate_many(object_name: str, jobs: Sequence[tuple[Grasp, tuple[float, flo
                   seed: int = 0, joint_noise_std: float = 0.0, progress: bool = True, desc: str = "grasps") -> list[GraspResult]:
     """Execute ``(grasp, (x, y, theta))`` jobs; ``workers > 1`` spreads them over processes.
 
-    Each worker's world is seeded with ``seed + worker index`` only for encoder noise; with the
-    default ``joint_noise_std = 0`` the results do not depend on the worker count.
+    Every worker's world gets ``seed``, which matters only for encoder noise: with the default
+    ``joint_noise_std = 0`` the results do not depend on the worker count (tested).
     """
     indexed = [(i, g, tuple(float(v) for v in pose)) for i, (g, pose) in enumerate(jobs)]
     results: list[GraspResult | None] = [None] * len(indexed)

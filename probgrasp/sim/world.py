@@ -337,7 +337,6 @@ class GraspWorld:
 
     def _close_fingers(self) -> None:
         """Guarded closing with the BH8 coupling; one motor per finger."""
-        c = self.client
         dq = CLOSE_RATE * DT
         fingers = [(self._joint_index[f"{f}_j1"], self._joint_index[f"{f}_j2"]) for f in hand.FINGERS]
         state = {f: "coupled" for f in fingers}  # coupled -> distal -> stopped
@@ -374,7 +373,6 @@ class GraspWorld:
             if all(s == "stopped" for s in state.values()):
                 break
             self._step()
-        del c
 
     def _contacts(self) -> dict:
         """Contacts between hand and object: links, world points, inward normals, forces."""
