@@ -18,7 +18,7 @@ from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.io import write_json
 from probgrasp.planning import make_planner
-from probgrasp.pose import Pose2D, wrap_angle
+from probgrasp.pose import Pose2D, as_pose2d, wrap_angle
 
 MOTIONS = ("static", "physical")
 # Physical mode's transition model: documented process noise added to every particle after an
@@ -92,7 +92,8 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     """Run one episode and return its record.
 
     ``prior``: any callable with ``pyro.sample`` sites ``x``, ``y``, ``theta`` (e.g.
-    ``probgrasp.priors.large_uncertainty()``); the true pose is drawn from it unless given.
+    ``probgrasp.priors.large_uncertainty()``); the true pose is drawn from it unless given
+    (``true_pose``: a ``Pose2D``, ``(x, y, theta)`` or a ``(3,)`` tensor).
     ``method``: a planner name (``probgrasp.planning.PLANNERS``). ``recording``: a path for an
     ``.rrd`` file, or ``None``. ``motion="static"`` puts the object back after a failed attempt
     (the paper's setting); ``"physical"`` leaves it where physics put it and propagates the
@@ -111,7 +112,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     if true_pose is None:
         drawn = gm.sample_prior(prior, 1, seed=seed + 7)
         true_pose = [float(drawn["x"][0]), float(drawn["y"][0]), float(drawn["theta"][0])]
-    true_pose = [float(v) for v in true_pose]
+    true_pose = as_pose2d(true_pose, "true_pose").tolist()
     belief = ParticleBelief.from_prior(prior, num_particles, seed=seed, models=models, config=belief_config)
     episode = Episode(object, method, seed, true_pose, motion, num_particles)
     recorder = None

@@ -122,6 +122,39 @@ class Pose2D:
         return torch.stack([self.x[..., None] + c * px - s * py, self.y[..., None] + s * px + c * py], dim=-1)
 
 
+def as_pose2d(value: Any, name: str = "pose") -> Pose2D:
+    """One scalar pose from a ``Pose2D``, a sequence of three numbers ``(x, y, theta)``, a
+    ``(3,)`` tensor or array, or a dict with keys ``x``, ``y``, ``theta``.
+
+    Raises ``TypeError`` or ``ValueError`` naming ``name`` and what it got (a batch, the wrong
+    length, a non-number, NaN or infinity).
+    """
+    if isinstance(value, Pose2D):
+        pose = value
+    else:
+        if isinstance(value, dict):
+            missing = [k for k in ("x", "y", "theta") if k not in value]
+            if missing or len(value) != 3:
+                raise ValueError(f"{name} as a dict needs exactly the keys x, y, theta; got {sorted(value)}")
+            value = [value["x"], value["y"], value["theta"]]
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__"):
+            raise TypeError(f"{name} must be a Pose2D, (x, y, theta) or a (3,) tensor, got {type(value).__name__}: {value!r}")
+        if any(isinstance(v, (bool, str, bytes)) for v in (value.tolist() if hasattr(value, "tolist") else value)):
+            raise TypeError(f"{name} must hold three numbers, got {value!r}")
+        try:
+            t = torch.as_tensor(value, dtype=torch.float64)
+        except (TypeError, ValueError, RuntimeError) as e:
+            raise TypeError(f"{name} must hold three numbers (x, y, theta), got {value!r}") from e
+        if t.shape != (3,):
+            raise ValueError(f"{name} must be three numbers (x, y, theta), got shape {tuple(t.shape)}: {value!r}")
+        pose = Pose2D(t[0], t[1], t[2])
+    if pose.shape != ():
+        raise ValueError(f"{name} must be one pose, got a batch of shape {tuple(pose.shape)}")
+    if not bool(pose.is_finite()):
+        raise ValueError(f"{name} must be finite, got {pose.tolist()}")
+    return pose
+
+
 def relative_pose(frame: Pose2D, pose: Pose2D) -> Pose2D:
     """``frame^-1 * pose``: ``pose`` expressed in ``frame``; broadcasts, e.g. ``(G, 1)`` frames
     against ``(N,)`` poses give ``(G, N)``."""

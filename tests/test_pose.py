@@ -97,3 +97,15 @@ def test_grasp_from_relative_round_trip():
 def test_grasp_rejects_bad_input(kwargs, match):
     with pytest.raises(ValueError, match=match):
         Grasp(**kwargs)
+
+
+def test_as_pose2d_takes_every_pose_form_and_names_bad_ones():
+    from probgrasp.pose import as_pose2d
+
+    want = [0.045, 0.012, 0.28]
+    for value in (Pose2D(*want), want, tuple(want), torch.tensor(want), {"x": 0.045, "y": 0.012, "theta": 0.28}):
+        assert as_pose2d(value).tolist() == pytest.approx(want)
+    for bad, error in (([1.0, 2.0], ValueError), ("abc", TypeError), ([math.nan, 0.0, 0.0], ValueError), ({"x": 1.0}, ValueError),
+                       ([True, 0.0, 0.0], TypeError), (Pose2D(torch.zeros(2), 0.0, 0.0), ValueError), (None, TypeError)):
+        with pytest.raises(error, match="true_pose"):
+            as_pose2d(bad, "true_pose")

@@ -52,11 +52,19 @@ def hand_fingerprint() -> str:
     return hashlib.sha256(HAND_URDF.read_bytes()).hexdigest()
 
 
+# The ObjectSpec fields that describe the physical object. Fields added later (model-side
+# settings such as symmetries) must not silently invalidate every shipped checkpoint: a new
+# physical field joins the fingerprint only where it differs from its default.
+FINGERPRINT_FIELDS = ("name", "shape", "size", "mass", "friction", "grasp_height", "char_length", "footprint_radius", "mesh_urdf",
+                      "rgba", "extras")
+
+
 def object_fingerprint(object_name: str) -> str:
     from probgrasp.sim.objects import get_object  # the spec only: pybullet is not loaded
 
     spec = asdict(get_object(object_name))
-    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()
+    described = {k: spec[k] for k in FINGERPRINT_FIELDS}
+    return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
 
 
 def _file_sha256(path: Path) -> str:

@@ -38,7 +38,7 @@ import numpy as np
 import pybullet as p
 
 from probgrasp import quality
-from probgrasp.pose import Grasp, Pose2D
+from probgrasp.pose import Grasp, Pose2D, as_pose2d
 from probgrasp.sim import hand
 from probgrasp.sim.objects import DATA_PATH, TABLE_HALF_EXTENT, ObjectSpec, base_offset_z, get_object, load_object
 
@@ -183,13 +183,10 @@ class GraspWorld:
             pass
 
     # -- input checks ------------------------------------------------------------------------
-    def check_object_pose(self, object_pose: Pose2D) -> tuple[float, float, float]:
-        """``(x, y, theta)`` floats of a scalar pose; NaN, inf or off-table poses raise."""
-        if object_pose.shape != ():
-            raise ValueError(f"execute takes one object pose, got a batch of shape {tuple(object_pose.shape)}")
-        x, y, theta = (float(v) for v in object_pose.as_tensor())
-        if not all(math.isfinite(v) for v in (x, y, theta)):
-            raise ValueError(f"object pose must be finite, got {(x, y, theta)}")
+    def check_object_pose(self, object_pose) -> tuple[float, float, float]:
+        """``(x, y, theta)`` floats of one pose (``Pose2D``, sequence or tensor); NaN, inf,
+        batched or off-table poses raise."""
+        x, y, theta = as_pose2d(object_pose, "object_pose").tolist()
         limit = TABLE_HALF_EXTENT - self.spec.footprint_radius
         if abs(x) > limit or abs(y) > limit:
             raise ValueError(f"object pose ({x:.3f}, {y:.3f}) is off the table: |x| and |y| must be <= {limit:.3f} m "
