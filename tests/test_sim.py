@@ -129,7 +129,7 @@ def test_bad_object_pose_raises(world, pose, match):
 
 
 def test_batched_pose_is_refused(world):
-    with pytest.raises(ValueError, match="one object pose"):
+    with pytest.raises(ValueError, match="object_pose must be one pose"):
         world.execute(CENTRED, Pose2D.from_tensor(np.zeros((2, 3))))
 
 
