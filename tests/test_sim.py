@@ -150,3 +150,31 @@ def test_every_object_can_be_grasped(name):
     with GraspWorld(name) as w:
         result = w.execute(Grasp(0.0, 0.0, psi), Pose2D(0.0, 0.0, 0.0))
     assert result.stable and result.epsilon > 0
+
+
+@pytest.mark.parametrize("approach", ["side", "top"])
+def test_hand_orientation_matches_hand_rotation_over_the_whole_circle(world, approach):
+    import pybullet as p
+
+    from probgrasp.sim.world import hand_rotation
+
+    for psi in np.linspace(-math.pi, math.pi, 17):
+        grasp = Grasp(0.0, 0.0, float(psi), approach=approach)
+        world._build_scene(0.3, 0.3, 0.0, grasp)  # object out of the way: only the hand's pose matters
+        orientation = p.getBasePositionAndOrientation(world.hand, physicsClientId=world.client)[1]
+        R = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+        assert np.allclose(R, hand_rotation(grasp), atol=1e-6), (approach, psi)
+
+
+@pytest.mark.parametrize("psi_deg", [0.0, 60.0, 135.0, 180.0, -100.0])
+def test_top_grasp_readings_invariant_when_grasp_and_object_rotate_together(psi_deg):
+    # The mug has no symmetry; psi in (90, 180] degrees ran at the wrong angle before the
+    # quaternion came from scipy.
+    with GraspWorld("mug") as w:
+        r = Pose2D(0.01, 0.005, 0.4)
+        reference = w.execute(Grasp(0.0, 0.0, 0.0, approach="top"), Grasp(0.0, 0.0, 0.0).pose.compose(r))
+        grasp = Grasp(0.05, -0.03, math.radians(psi_deg), approach="top")
+        rotated = w.execute(grasp, grasp.pose.compose(r))
+    assert rotated.pad_contacts == reference.pad_contacts
+    assert np.max(np.abs(np.array(rotated.joint_angles) - np.array(reference.joint_angles))) < 0.03
+    assert rotated.approach_depth == pytest.approx(reference.approach_depth, abs=2e-3)

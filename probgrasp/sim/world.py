@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import pybullet as p
+from scipy.spatial.transform import Rotation
 
 from probgrasp import quality
 from probgrasp.pose import Grasp, Pose2D, as_pose2d
@@ -119,12 +120,9 @@ class GraspResult:
 
 
 def _quat_from_matrix(R: np.ndarray) -> list[float]:
-    """xyzw quaternion of a rotation matrix (PyBullet's order)."""
-    w = math.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2, R[2, 1] - R[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2, R[0, 2] - R[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2, R[1, 0] - R[0, 1])
-    return [x, y, z, w]
+    """xyzw quaternion (PyBullet's order) of a rotation matrix, through scipy: a conversion by
+    hand loses the relative signs when the scalar part is 0 (every top grasp's half turn)."""
+    return [float(v) for v in Rotation.from_matrix(R).as_quat()]
 
 
 def _tilt(R: np.ndarray) -> float:
