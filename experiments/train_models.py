@@ -60,13 +60,13 @@ def split(data: GraspDataset, seed: int) -> tuple[GraspDataset, GraspDataset]:
 
 
 def evaluate(models: GraspTypeModels, data: GraspDataset) -> dict:
-    return accuracy_report(models.predict_flat(features(torch.as_tensor(data.relative))), data)
+    return accuracy_report(models.predict_flat(features(torch.as_tensor(data.relative), models.symmetry)), data)
 
 
 def main(argv=None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--object", required=True)
-    parser.add_argument("--grasps", type=int, default=2000, help="simulated grasps per grasp type")
+    parser.add_argument("--grasps", type=int, default=2400, help="simulated grasps per grasp type")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--types", default=",".join(GRASP_TYPES))
@@ -79,9 +79,9 @@ def main(argv=None) -> Path:
 
     from probgrasp.sim.objects import get_object
 
-    get_object(args.object)  # unknown names fail here, listing the known ones
+    spec = get_object(args.object)  # unknown names fail here, listing the known ones
     out = args.out or checkpoint_path(args.object)
-    config = TrainConfig(num_inducing=args.num_inducing, iterations=args.iterations)
+    config = TrainConfig(num_inducing=args.num_inducing, iterations=args.iterations, symmetry=spec.symmetry)
     torch.manual_seed(args.seed)
     started = time.perf_counter()
     types, data_info, metrics, timings = {}, {}, {}, {}
@@ -116,7 +116,8 @@ def main(argv=None) -> Path:
         "sampling": {"position_range_m": POSITION_RANGE, "core_sigma_m": CORE_SIGMA, "core_fraction": CORE_FRACTION,
                      "theta": "uniform on (-pi, pi]"},
         "hyperparameters": {**config.__dict__, "position_scale_m": POSITION_SCALE, "kernel": "Matern 5/2 ARD",
-                            "joints_likelihood": "Student-t", "classifiers": "Bernoulli probit"},
+                            "joints_likelihood": "Student-t", "classifiers": "Bernoulli probit",
+                            "symmetry": config.symmetry},
         "training_time_s": time.perf_counter() - started,
         "timings_s": timings,
         "held_out_metrics": metrics,

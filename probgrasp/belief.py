@@ -4,18 +4,23 @@ transition (physical mode), and summaries.
 ``N`` particles hold every latent site of the prior (``x``, ``y``, ``theta`` and any extras,
 ``(N, ...)``) with log-weights ``(N,)``. After an attempt:
 
-1. reweight: ``log w_i += log p(z_t, s_t | O_i)`` from the Pyro model (``probgrasp.model``);
+1. reweight: ``log w_i += log p(z_t, d_t, s_t | O_i)`` from the Pyro model (``probgrasp.model``);
 2. if the effective sample size falls below ``ess_threshold * N``: systematic resampling, then
    ``mcmc_steps`` Metropolis-Hastings moves per particle, vectorised over all particles, whose
-   target is the full posterior ``log p(O) + sum_t log p(z_t, s_t | O)`` (``model.log_joint``).
-   The random-walk proposal on ``(x, y, theta)`` adapts its scale towards ``target_accept``;
-   extra prior sites (e.g. a mixture's component) are held fixed by the moves. ``kernel="nuts"``
-   runs Pyro's NUTS instead, initialised at the particles (for comparison; much slower);
+   target is the full posterior ``log p(O) + sum_t log p(z_t, d_t, s_t | O)``
+   (``model.log_joint``). The random-walk proposal on ``(x, y, theta)`` adapts its scale towards
+   ``target_accept``; discrete prior sites (a mixture's ``component``) get an exact Gibbs sweep
+   before and after the moves; other extra sites are held fixed (still invariant, not mixing).
+   In physical mode the target after a move is the transition from each particle's pre-move pose
+   times the likelihoods since (``Transition``). ``kernel="nuts"`` runs Pyro's NUTS instead,
+   initialised at the particles (for comparison; much slower);
 3. if every particle has zero likelihood (all log-likelihoods ``-inf``, or all below
-   ``min_log_likelihood``: readings that no particle can explain), it warns and restarts from
-   the prior broadened by ``recovery_broadening`` (prior draws spread about the prior mean by
-   that factor), reweighted by every attempt so far. Likelihoods that merely underflow in linear
-   space are no problem: everything stays in log space.
+   ``min_log_likelihood``: readings that no particle can explain), it warns and draws fresh
+   particles from a broadened proposal, importance-weighted by prior over proposal times every
+   likelihood so far. Likelihoods that merely underflow in linear space are no problem:
+   everything stays in log space.
+
+Updates are transactional: the new state is computed aside and committed at the end.
 
 Summaries: weighted mean (circular for theta), covariance (theta residuals wrapped), modes
 (mean shift), ESS, the paper's discrete entropy ``-sum w log w``, and a k-nearest-neighbour
@@ -34,7 +39,7 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp.gp.prediction import Readings
-from probgrasp.pose import Grasp, wrap_angle
+from probgrasp.pose import Grasp, wrap_angle, wrap_symmetric
 
 POSE_SITES = gm.POSE_SITES
 
@@ -90,17 +95,24 @@ def systematic_resample(log_weights: torch.Tensor, generator: torch.Generator) -
     return torch.searchsorted(cumulative, u).clamp_max(n - 1)
 
 
-def circular_mean(theta: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Weighted circular mean of angles ``(N,)``: ``atan2(sum w sin, sum w cos)``."""
-    return torch.atan2((weights * torch.sin(theta)).sum(-1), (weights * torch.cos(theta)).sum(-1))
+def _poses(values: dict) -> torch.Tensor:
+    return torch.stack([values["x"], values["y"], wrap_angle(values["theta"])], dim=-1).to(torch.float64)
 
 
-def weighted_moments(poses: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def circular_mean(theta: torch.Tensor, weights: torch.Tensor, symmetry: int = 1) -> torch.Tensor:
+    """Weighted circular mean of angles ``(N,)``: ``atan2(sum w sin k theta, sum w cos k theta) / k``
+    for an object of symmetry order ``k`` (``k = 0``, full symmetry: as ``k = 1``)."""
+    k = max(symmetry, 1)
+    return torch.atan2((weights * torch.sin(k * theta)).sum(-1), (weights * torch.cos(k * theta)).sum(-1)) / k
+
+
+def weighted_moments(poses: torch.Tensor, weights: torch.Tensor, symmetry: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean ``(3,)`` (circular in theta) and covariance ``(3, 3)`` (theta residuals wrapped) of
-    poses ``(N, 3)`` with normalised weights ``(N,)``."""
-    mean = torch.cat([weights @ poses[:, :2], circular_mean(poses[:, 2], weights)[None]])
+    poses ``(N, 3)`` with normalised weights ``(N,)``; theta modulo the symmetry order (a box's
+    particles at theta and theta + pi are the same pose)."""
+    mean = torch.cat([weights @ poses[:, :2], circular_mean(poses[:, 2], weights, symmetry)[None]])
     residual = poses - mean
-    residual[:, 2] = wrap_angle(residual[:, 2])
+    residual[:, 2] = wrap_symmetric(residual[:, 2], max(symmetry, 1))
     return mean, (weights[:, None] * residual).T @ residual
 
 
@@ -175,6 +187,30 @@ def find_modes(poses: torch.Tensor, weights: torch.Tensor, bandwidth: tuple[floa
 
 
 @dataclass
+class Transition:
+    """Physical mode: the particles were moved by ``O' = O + d``, ``d ~ N(mean, std)`` (world
+    frame) after attempt ``since - 1``. ``ancestors (N, 3)`` are the poses before the move, so
+    that the MCMC target of a particle is ``N(O' - ancestor; mean, std)`` times the likelihoods of
+    the attempts since (resample-move on the last state of each particle's path: the exact
+    filtering posterior's kernel, with no approximation of the predicted density)."""
+
+    ancestors: torch.Tensor
+    mean: torch.Tensor
+    std: torch.Tensor
+    since: int
+
+    def log_density(self, poses: torch.Tensor, ancestors: torch.Tensor | None = None) -> torch.Tensor:
+        """``(N,)`` log transition density of poses ``(N, 3)`` from their ancestors (theta
+        differences wrapped: the process noise is a few degrees, so the wrapped normal is a
+        normal to within rounding)."""
+        ancestors = self.ancestors if ancestors is None else ancestors
+        diff = poses - ancestors
+        diff[..., 2] = wrap_angle(diff[..., 2])
+        e = (diff - self.mean) / self.std
+        return (-0.5 * e * e - torch.log(self.std) - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+@dataclass
 class ParticleBelief:
     """A weighted particle belief over the object pose (and any extra prior sites).
 
@@ -192,11 +228,13 @@ class ParticleBelief:
     attempts: list = field(default_factory=list)  # (Grasp, Readings) pairs so far
     seed: int = 0
     scale: torch.Tensor | None = None
+    transition: Transition | None = None  # physical mode, after the first move
 
     def __post_init__(self):
         self.generator = torch.Generator().manual_seed(self.seed)
         if self.scale is None:
             self.scale = torch.tensor(self.config.initial_scale, dtype=torch.float64)
+        self._discrete = None
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -213,9 +251,14 @@ class ParticleBelief:
         return self.log_weights.shape[0]
 
     @property
+    def symmetry(self) -> int:
+        """The object's rotational symmetry order (from the models; 1 without models)."""
+        return int(getattr(self.models, "symmetry", 1))
+
+    @property
     def poses(self) -> torch.Tensor:
         """``(N, 3)`` particle poses ``(x, y, theta)``, theta wrapped."""
-        return torch.stack([self.values["x"], self.values["y"], wrap_angle(self.values["theta"])], dim=-1).to(torch.float64)
+        return _poses(self.values)
 
     @property
     def weights(self) -> torch.Tensor:
@@ -228,12 +271,13 @@ class ParticleBelief:
         return float(1.0 / (self.weights**2).sum())
 
     def mean(self) -> torch.Tensor:
-        """Weighted mean ``(3,)``; theta is the circular mean."""
-        return weighted_moments(self.poses, self.weights)[0]
+        """Weighted mean ``(3,)``; theta is the circular mean modulo the object's symmetry."""
+        return weighted_moments(self.poses, self.weights, self.symmetry)[0]
 
     def covariance(self) -> torch.Tensor:
-        """Weighted covariance ``(3, 3)`` about ``mean()``, theta residuals wrapped."""
-        return weighted_moments(self.poses, self.weights)[1]
+        """Weighted covariance ``(3, 3)`` about ``mean()``, theta residuals wrapped modulo the
+        object's symmetry."""
+        return weighted_moments(self.poses, self.weights, self.symmetry)[1]
 
     def entropy(self) -> float:
         """The paper's discrete entropy of the normalised weights."""
@@ -254,119 +298,247 @@ class ParticleBelief:
     # -- inference ---------------------------------------------------------------------------
     def update(self, grasp: Grasp, result) -> UpdateInfo:
         """Reweight by one attempt's readings (a ``GraspResult`` or ``Readings``), then resample
-        and rejuvenate if the ESS fell below the threshold."""
+        and rejuvenate if the ESS fell below the threshold.
+
+        Transactional: everything is checked first and the new state is computed aside, then
+        committed in one step; an exception (or ``KeyboardInterrupt``) anywhere leaves the belief
+        as it was, random generator included."""
         if self.models is None:
             raise ValueError("the belief has no learned models: pass models= to from_prior (e.g. LearnedGraspModels.load('box'))")
-        readings = result if isinstance(result, Readings) else Readings.from_result(result)
-        self.attempts.append((grasp, readings))
+        if not isinstance(grasp, Grasp):
+            raise TypeError(f"grasp must be a probgrasp.Grasp, got {type(grasp).__name__}")
+        readings = gm._check_readings(result if isinstance(result, Readings) else Readings.from_result(result))
+        rng_state = self.generator.get_state()
+        try:
+            state, info = self._updated(grasp, readings)
+        except BaseException:
+            self.generator.set_state(rng_state)
+            raise
+        self.values, self.log_weights, self.attempts, self.scale, self.transition = state
+        return info
+
+    def _updated(self, grasp: Grasp, readings: Readings):
+        """The state after an update, computed without touching ``self`` (but its generator)."""
+        attempts = self.attempts + [(grasp, readings)]
         log_likelihood = gm.log_likelihood(self.models, grasp, readings, self.poses)
         if torch.isnan(log_likelihood).any():
             raise ValueError("the model gave NaN log-likelihoods for these readings; check the models and readings")
+        values, transition = self.values, self.transition
         log_weights = self.log_weights + log_likelihood
         recovered = False
         if not torch.isfinite(torch.logsumexp(log_weights, 0)) or log_likelihood.max() < self.config.min_log_likelihood:
             recovered = True
-            log_weights = self._recover()
-        self.log_weights = log_weights - torch.logsumexp(log_weights, 0)
-        ess = self.ess
+            values, log_weights, transition = self._recovered(attempts)
+        log_weights = log_weights - torch.logsumexp(log_weights, 0)
+        ess = float(1.0 / torch.exp(2 * log_weights).sum())
         info = UpdateInfo(ess, False, None, self.scale.tolist(), recovered)
+        scale = self.scale
         if ess < self.config.ess_threshold * self.num_particles:
-            self.resample()
-            info.acceptance = self.rejuvenate()
+            index = systematic_resample(log_weights, self.generator)
+            values = {name: v[index] for name, v in values.items()}
+            if transition is not None:
+                transition = Transition(transition.ancestors[index], transition.mean, transition.std, transition.since)
+            log_weights = torch.full_like(log_weights, -math.log(self.num_particles))
+            values, scale, info.acceptance = self._rejuvenated(values, attempts, transition, scale)
             info.resampled = True
-            info.proposal_scale = self.scale.tolist()
-        return info
+            info.proposal_scale = scale.tolist()
+        return (values, log_weights, attempts, scale, transition), info
 
-    def _recover(self) -> torch.Tensor:
-        """Every particle has zero likelihood: restart from the prior broadened, reweighted by
-        all attempts so far. Returns the new unnormalised log-weights."""
-        warnings.warn("every particle has zero likelihood for the readings; restarting from the prior broadened by "
-                      f"{self.config.recovery_broadening}x", RuntimeWarning, stacklevel=3)
-        fresh = gm.sample_prior(self.prior, self.num_particles, seed=int(torch.randint(2**31, (1,), generator=self.generator)))
-        centre = ParticleBelief(self.prior, None, fresh, torch.zeros(self.num_particles, dtype=torch.float64)).mean()
+    def _recovered(self, attempts: list):
+        """Every particle has zero likelihood: fresh particles from a broadened proposal ``q``,
+        importance-weighted towards the posterior, ``log w = log p(O) + sum_t log L_t(O) - log q(O)``.
+
+        Static mode: ``q`` is the prior stretched about its mean by ``recovery_broadening``
+        (``O = c + k (O0 - c)``, ``O0`` a prior draw; its density by change of variables, summed
+        over the angle's wraps). Physical mode: ``q`` is the transition from the ancestors with
+        its noise broadened, and ``p`` the transition itself (mixtures over the ancestors).
+        Returns ``(values, log_weights, transition)``."""
+        warnings.warn("every particle has zero likelihood for the readings; restarting from a proposal broadened by "
+                      f"{self.config.recovery_broadening}x, importance-weighted", RuntimeWarning, stacklevel=4)
         k = self.config.recovery_broadening
-        fresh["x"] = centre[0] + k * (fresh["x"] - centre[0])
-        fresh["y"] = centre[1] + k * (fresh["y"] - centre[1])
-        fresh["theta"] = wrap_angle(centre[2] + k * wrap_angle(fresh["theta"] - centre[2]))
-        self.values = fresh
-        poses = self.poses
-        log_weights = gm.attempt_log_likelihoods(self.models, self.attempts, poses).sum(0)
+        seed = int(torch.randint(2**31, (1,), generator=self.generator))
+        if self.transition is not None:
+            return self._recovered_physical(attempts, k)
+        fresh = gm.sample_prior(self.prior, self.num_particles, seed=seed)
+        centre = weighted_moments(_poses(fresh), torch.full((self.num_particles,), 1.0 / self.num_particles, dtype=torch.float64))[0]
+        values = dict(fresh)
+        for i, name in enumerate(POSE_SITES[:2]):
+            values[name] = centre[i] + k * (fresh[name] - centre[i])
+        values["theta"] = wrap_angle(centre[2] + k * wrap_angle(fresh["theta"] - centre[2]))
+        with pyro.validation_enabled(False):
+            log_p = gm.log_prior(self.prior, values)
+            # q(O) = sum over the pre-images O0 (theta unwrapped by 2 pi n) of p(O0) / k^3.
+            images = []
+            for n in range(-math.ceil(k), math.ceil(k) + 1):
+                pre = dict(values)
+                for i, name in enumerate(POSE_SITES[:2]):
+                    pre[name] = centre[i] + (values[name] - centre[i]) / k
+                pre["theta"] = wrap_angle(centre[2] + (wrap_angle(values["theta"] - centre[2]) + 2 * math.pi * n) / k)
+                images.append(gm.log_prior(self.prior, pre))
+        log_q = torch.logsumexp(torch.stack(images), 0) - 3 * math.log(k)
+        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts, _poses(values)).sum(0)
+        log_weights = torch.where(torch.isnan(log_weights), -math.inf, log_weights)
         if not torch.isfinite(torch.logsumexp(log_weights, 0)):
-            log_weights = torch.zeros_like(log_weights)  # nothing explains the readings: keep the broadened prior
-        return log_weights
+            warnings.warn("nothing in the broadened proposal explains the readings either; keeping its draws equally weighted",
+                          RuntimeWarning, stacklevel=4)
+            log_weights = torch.zeros_like(log_weights)
+        return values, log_weights, None
+
+    def _recovered_physical(self, attempts: list, k: float):
+        t = self.transition
+        n = self.num_particles
+        pick = torch.randint(n, (n,), generator=self.generator)
+        noise = torch.randn((n, 3), generator=self.generator, dtype=torch.float64)
+        poses = t.ancestors[pick] + t.mean + k * t.std * noise
+        poses[:, 2] = wrap_angle(poses[:, 2])
+        # Mixture densities over the ancestors, (N, N) pairs.
+        pair = lambda std: Transition(t.ancestors[None], t.mean, std, t.since).log_density(poses[:, None, :].expand(n, n, 3).clone())  # noqa: E731
+        log_p_pairs = pair(t.std)
+        log_p = torch.logsumexp(log_p_pairs, 1) - math.log(n)
+        log_q = torch.logsumexp(pair(k * t.std), 1) - math.log(n)
+        values = dict(self.values)
+        for i, name in enumerate(POSE_SITES):
+            values[name] = poses[:, i]
+        ancestors = t.ancestors[torch.multinomial(torch.softmax(log_p_pairs, 1), 1, generator=self.generator)[:, 0]]
+        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts[t.since:], poses).sum(0)
+        if not torch.isfinite(torch.logsumexp(log_weights, 0)):
+            log_weights = torch.zeros_like(log_weights)
+        return values, log_weights, Transition(ancestors, t.mean, t.std, t.since)
+
+    def log_target(self, values: dict[str, torch.Tensor], attempts: list | None = None, transition: Transition | None = None) -> torch.Tensor:
+        """``(N,)`` unnormalised log target of particle values: prior plus every attempt
+        (static), or the transition from each particle's ancestor plus the attempts since
+        (physical mode, after a move).
+
+        Distribution validation is off here so that a proposal outside a prior's support scores
+        ``-inf`` (and is rejected) instead of raising."""
+        attempts = self.attempts if attempts is None else attempts
+        with pyro.validation_enabled(False):
+            if transition is None:
+                return gm.log_joint(self.prior, self.models, attempts, values)
+            poses = _poses(values)
+            return transition.log_density(poses) + gm.attempt_log_likelihoods(self.models, attempts[transition.since:], poses).sum(0)
 
     def resample(self) -> None:
         """Systematic resampling to equal weights."""
         index = systematic_resample(self.log_weights, self.generator)
         self.values = {name: v[index] for name, v in self.values.items()}
+        if self.transition is not None:
+            t = self.transition
+            self.transition = Transition(t.ancestors[index], t.mean, t.std, t.since)
         self.log_weights = torch.full_like(self.log_weights, -math.log(self.num_particles))
 
-    def log_target(self, values: dict[str, torch.Tensor]) -> torch.Tensor:
-        """``(N,)`` unnormalised log posterior of particle values (prior + all attempts).
-
-        Distribution validation is off here so that a proposal outside a prior's support scores
-        ``-inf`` (and is rejected) instead of raising."""
-        with pyro.validation_enabled(False):
-            return gm.log_joint(self.prior, self.models, self.attempts, values)
-
     def rejuvenate(self) -> float:
-        """MCMC moves on equally weighted particles; returns the mean acceptance rate."""
+        """MCMC moves on the current (equally weighted) particles; returns the mean acceptance."""
+        self.values, self.scale, acceptance = self._rejuvenated(self.values, self.attempts, self.transition, self.scale)
+        return acceptance
+
+    def _discrete_sites(self) -> dict[str, torch.Tensor]:
+        """The prior's latent sites with a finite support (e.g. a mixture's ``component``), each
+        with its support values ``(K,)``."""
+        if self._discrete is None:
+            trace = gm._run(self.prior, None, (), 1)
+            self._discrete = {}
+            for name, site in gm._sample_sites(trace).items():
+                if name in POSE_SITES or site["is_observed"] or not site["fn"].has_enumerate_support:
+                    continue
+                self._discrete[name] = site["fn"].enumerate_support(expand=False).reshape(-1)
+        return self._discrete
+
+    def _gibbs(self, values: dict, attempts: list) -> dict:
+        """One exact Gibbs sweep over the discrete prior sites: each particle's value drawn from
+        its full conditional given the pose (``K`` target evaluations per site)."""
+        for name, support in self._discrete_sites().items():
+            scores = []
+            for v in support:
+                trial = dict(values)
+                trial[name] = torch.full_like(values[name], v.item())
+                scores.append(self.log_target(trial, attempts))
+            scores = torch.stack(scores, 1)  # (N, K)
+            gumbel = -torch.log(-torch.log(torch.rand(scores.shape, generator=self.generator, dtype=torch.float64)))
+            pick = torch.argmax(torch.where(torch.isfinite(scores), scores + gumbel, -math.inf), 1)
+            values = dict(values)
+            values[name] = support.to(values[name].dtype)[pick]
+        return values
+
+    def _rejuvenated(self, values: dict, attempts: list, transition: Transition | None, scale: torch.Tensor):
+        """``mcmc_steps`` random-walk MH moves on ``(x, y, theta)`` of every particle, with an exact
+        Gibbs sweep over the discrete prior sites before and after (static mode). Returns
+        ``(values, scale, mean acceptance)``; ``self`` is not changed (its generator advances)."""
         if self.config.kernel == "nuts":
-            return self._rejuvenate_nuts()
-        current = self.log_target(self.values)
+            moved = self._rejuvenated_nuts(values, attempts, transition)
+            return moved, scale, float((_poses(moved) != _poses(values)).any(-1).double().mean())
+        gibbs = transition is None and bool(self._discrete_sites())
+        if gibbs:
+            values = self._gibbs(values, attempts)
+        values = dict(values)
+        current = self.log_target(values, attempts, transition)
+        min_scale = torch.tensor(self.config.min_scale, dtype=torch.float64)
+        max_scale = torch.tensor(self.config.max_scale, dtype=torch.float64)
         accepted = []
         for _ in range(self.config.mcmc_steps):
-            noise = torch.randn((self.num_particles, 3), generator=self.generator, dtype=torch.float64) * self.scale
-            proposal = dict(self.values)
+            noise = torch.randn((self.num_particles, 3), generator=self.generator, dtype=torch.float64) * scale
+            proposal = dict(values)
             for k, name in enumerate(POSE_SITES):
-                proposal[name] = self.values[name] + noise[:, k]
+                proposal[name] = values[name] + noise[:, k]
             proposal["theta"] = wrap_angle(proposal["theta"])
-            candidate = self.log_target(proposal)
+            candidate = self.log_target(proposal, attempts, transition)
             log_u = torch.log(torch.rand(self.num_particles, generator=self.generator, dtype=torch.float64))
             accept = log_u < (candidate - current)  # symmetric proposal; NaN or -inf never accepted
             for name in POSE_SITES:
-                self.values[name] = torch.where(accept, proposal[name], self.values[name])
+                values[name] = torch.where(accept, proposal[name], values[name])
             current = torch.where(accept, candidate, current)
             rate = float(accept.double().mean())
             accepted.append(rate)
             factor = math.exp(self.config.adapt_rate * (rate - self.config.target_accept))
-            self.scale = torch.minimum(torch.maximum(self.scale * factor, torch.tensor(self.config.min_scale, dtype=torch.float64)),
-                                       torch.tensor(self.config.max_scale, dtype=torch.float64))
-        return sum(accepted) / len(accepted)
+            scale = torch.minimum(torch.maximum(scale * factor, min_scale), max_scale)
+        if gibbs:
+            values = self._gibbs(values, attempts)
+        return values, scale, sum(accepted) / len(accepted) if accepted else None
 
-    def _rejuvenate_nuts(self) -> float:
+    def _rejuvenated_nuts(self, values: dict, attempts: list, transition: Transition | None) -> dict:
         """Pyro NUTS on the stacked particles (the target factorises over particles, so one
         chain over the ``(N, 3)`` state moves every particle under the full posterior)."""
         from pyro.infer import MCMC, NUTS
 
-        extras = {k: v for k, v in self.values.items() if k not in POSE_SITES}
+        extras = {k: v for k, v in values.items() if k not in POSE_SITES}
 
         def potential(params):
-            values = {name: params["poses"][:, k] for k, name in enumerate(POSE_SITES)} | extras
-            return -self.log_target(values).sum()
+            trial = {name: params["poses"][:, k] for k, name in enumerate(POSE_SITES)} | extras
+            return -self.log_target(trial, attempts, transition).sum()
 
         kernel = NUTS(potential_fn=potential, adapt_step_size=True, max_tree_depth=5)
         with torch.random.fork_rng():
             torch.manual_seed(int(torch.randint(2**31, (1,), generator=self.generator)))
             mcmc = MCMC(kernel, num_samples=self.config.nuts_samples, warmup_steps=self.config.nuts_warmup,
-                        initial_params={"poses": self.poses.clone()}, disable_progbar=True)
+                        initial_params={"poses": _poses(values).clone()}, disable_progbar=True)
             mcmc.run()
         final = mcmc.get_samples()["poses"][-1]
-        moved = (final != self.poses).any(-1).double().mean()
+        out = dict(values)
         for k, name in enumerate(POSE_SITES):
-            self.values[name] = final[:, k]
-        self.values["theta"] = wrap_angle(self.values["theta"])
-        return float(moved)
+            out[name] = final[:, k]
+        out["theta"] = wrap_angle(out["theta"])
+        return out
 
-    def predict(self, displacement_mean: torch.Tensor, displacement_std: torch.Tensor) -> None:
-        """Physical mode: propagate the particles through a transition model, ``O' = O + d``
-        with ``d ~ N(displacement_mean, displacement_std)`` (world frame, ``(3,)`` or ``(N, 3)``
-        each). Weights are unchanged."""
+    def propagate(self, displacement_mean: torch.Tensor, displacement_std: torch.Tensor) -> None:
+        """Physical mode: move the particles through the transition model, ``O' = O + d`` with
+        ``d ~ N(displacement_mean, displacement_std)`` (world frame, ``(3,)`` each). Weights are
+        unchanged; later rejuvenation targets the transition from each particle's pre-move pose
+        times the likelihoods of the attempts after it (``Transition``)."""
+        mean = torch.as_tensor(displacement_mean, dtype=torch.float64).expand(3)
+        std = torch.as_tensor(displacement_std, dtype=torch.float64).expand(3)
+        ancestors = self.poses
         noise = torch.randn((self.num_particles, 3), generator=self.generator, dtype=torch.float64)
-        step = torch.as_tensor(displacement_mean, dtype=torch.float64) + noise * torch.as_tensor(displacement_std, dtype=torch.float64)
+        step = mean + noise * std
         for k, name in enumerate(POSE_SITES):
             self.values[name] = self.values[name] + step[:, k]
         self.values["theta"] = wrap_angle(self.values["theta"])
+        self.transition = Transition(ancestors, mean, std, len(self.attempts))
+
+    def predict(self, displacement_mean: torch.Tensor, displacement_std: torch.Tensor) -> None:
+        """Deprecated name of ``propagate`` (it collided with the models' GP ``predict``)."""
+        warnings.warn("ParticleBelief.predict is deprecated; use ParticleBelief.propagate", DeprecationWarning, stacklevel=2)
+        self.propagate(displacement_mean, displacement_std)
 
     # -- serialisation -----------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -375,19 +547,23 @@ class ParticleBelief:
             "values": {k: v.tolist() for k, v in self.values.items()},
             "log_weights": self.log_weights.tolist(),
             "attempts": [{"grasp": g.to_dict(), "joint_angles": z.joint_angles.tolist(), "pads": z.pads.tolist(),
-                          "stable": float(z.stable)} for g, z in self.attempts],
+                          "approach": float(z.approach), "stable": float(z.stable)} for g, z in self.attempts],
             "config": asdict(self.config),
             "seed": self.seed,
             "scale": self.scale.tolist(),
+            "transition": None if self.transition is None else {
+                "ancestors": self.transition.ancestors.tolist(), "mean": self.transition.mean.tolist(),
+                "std": self.transition.std.tolist(), "since": self.transition.since},
         }
 
     @classmethod
     def from_dict(cls, data: dict, prior: Callable, models=None) -> "ParticleBelief":
         values = {k: torch.tensor(v, dtype=torch.float64) if k in POSE_SITES else torch.tensor(v) for k, v in data["values"].items()}
-        attempts = [(Grasp.from_dict(a["grasp"]), Readings(torch.tensor(a["joint_angles"], dtype=torch.float64),
-                                                         torch.tensor(a["pads"], dtype=torch.float64),
-                                                         torch.tensor(a["stable"], dtype=torch.float64))) for a in data["attempts"]]
+        t = lambda v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+        attempts = [(Grasp.from_dict(a["grasp"]), Readings(t(a["joint_angles"]), t(a["pads"]), t(a["approach"]), t(a["stable"])))
+                    for a in data["attempts"]]
         config = data["config"]
         config = BeliefConfig(**{**config, **{k: tuple(config[k]) for k in ("initial_scale", "min_scale", "max_scale")}})
-        return cls(prior, models, values, torch.tensor(data["log_weights"], dtype=torch.float64), config, attempts, data["seed"],
-                   torch.tensor(data["scale"], dtype=torch.float64))
+        saved = data.get("transition")
+        transition = None if saved is None else Transition(t(saved["ancestors"]), t(saved["mean"]), t(saved["std"]), int(saved["since"]))
+        return cls(prior, models, values, t(data["log_weights"]), config, attempts, data["seed"], t(data["scale"]), transition)

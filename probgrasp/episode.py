@@ -18,7 +18,7 @@ from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.io import write_json
 from probgrasp.planning import make_planner
-from probgrasp.pose import Pose2D, as_pose2d, wrap_angle
+from probgrasp.pose import Pose2D, as_pose2d, wrap_symmetric
 
 MOTIONS = ("static", "physical")
 # Physical mode's transition model: documented process noise added to every particle after an
@@ -81,9 +81,12 @@ def seed_everything(seed: int) -> None:
     np.random.seed(seed % 2**32)
 
 
-def pose_error(belief_mean: torch.Tensor, true_pose) -> dict:
+def pose_error(belief_mean: torch.Tensor, true_pose, symmetry: int = 1) -> dict:
+    """Position (m) and angle (rad) error of the belief mean; the angle modulo the object's
+    rotational symmetry (``probgrasp.pose.wrap_symmetric``: 0 for a fully symmetric object)."""
     truth = torch.as_tensor(true_pose, dtype=torch.float64)
-    return {"position": float((belief_mean[:2] - truth[:2]).norm()), "angle": float(abs(wrap_angle(belief_mean[2] - truth[2])))}
+    return {"position": float((belief_mean[:2] - truth[:2]).norm()),
+            "angle": float(abs(wrap_symmetric(belief_mean[2] - truth[2], symmetry)))}
 
 
 def run_episode(prior: Callable, object: str = "box", method: str = "informative", true_pose=None, attempts: int = 5, seed: int = 0,
@@ -121,7 +124,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
 
         recorder = EpisodeRecorder(recording, object)
         recorder.log_attempt(0, true_pose, belief.poses, belief.weights, belief.mean(),
-                             scalars={"entropy": belief.entropy(), "ess": belief.ess, **_error_scalars(pose_error(belief.mean(), true_pose))})
+                             scalars={"entropy": belief.entropy(), "ess": belief.ess, **_error_scalars(pose_error(belief.mean(), true_pose, belief.symmetry))})
     current = list(true_pose)
     try:
         with GraspWorld(object, seed=seed) as world:
@@ -141,7 +144,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                     stable=result.stable, epsilon=result.epsilon,
                     belief={"mean": mean.tolist(), "covariance": belief.covariance().tolist(), "ess": belief.ess, "entropy": belief.entropy(),
                             "differential_entropy": belief.differential_entropy()},
-                    pose_error=pose_error(mean, current), true_pose=list(current), object_pose_after=result.object_pose_after,
+                    pose_error=pose_error(mean, current, belief.symmetry), true_pose=list(current), object_pose_after=result.object_pose_after,
                     timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
                 )
                 episode.attempts.append(record)
@@ -159,7 +162,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                         break  # toppled: the planar belief no longer describes it
                     current = list(result.object_pose_after)
                     if planner.updates_belief:
-                        belief.predict(torch.zeros(3, dtype=torch.float64), torch.tensor(PROCESS_NOISE, dtype=torch.float64))
+                        belief.propagate(torch.zeros(3, dtype=torch.float64), torch.tensor(PROCESS_NOISE, dtype=torch.float64))
     finally:
         if recorder is not None:
             recorder.close()

@@ -217,3 +217,13 @@ class Grasp:
     @classmethod
     def from_dict(cls, data: dict) -> "Grasp":
         return cls(**data)
+
+
+def wrap_symmetric(angle: torch.Tensor | float, symmetry: int) -> torch.Tensor:
+    """Angle differences modulo an object's rotational symmetry: wrapped to ``(-pi/k, pi/k]`` for
+    ``symmetry = k >= 1`` (``k = 1``: ``wrap_angle``); all zero for ``k = 0`` (full rotational
+    symmetry: every heading looks the same)."""
+    angle = _as_tensor(angle)
+    if symmetry == 0:
+        return torch.zeros_like(angle)
+    return wrap_angle(symmetry * angle) / symmetry

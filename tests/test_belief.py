@@ -8,7 +8,7 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief, circular_mean, discrete_entropy, find_modes, knn_entropy, systematic_resample
-from probgrasp.gp.prediction import Prediction, Readings
+from probgrasp.gp.prediction import Prediction, Readings, SensorParams
 from probgrasp.pose import Grasp
 from probgrasp.priors import gaussian_prior, mixture_prior
 
@@ -23,18 +23,27 @@ class LinearGaussianModels:
 
     object_name = "toy"
 
-    def predict(self, r, grasp_type):
+    def predict(self, r, grasp_type, heads=None):
         b = r.shape[:-1]
         mean = torch.zeros(b + (6,), dtype=D)
         mean[..., 0], mean[..., 1] = r[..., 0], r[..., 1]
         full = lambda v, w: torch.full(b + (w,), v, dtype=D)  # noqa: E731
-        return Prediction(joint_mean=mean, joint_scale=full(NOISE, 6), joint_df=full(1e6, 6), closed_prob=full(0.0, 3),
-                          closed_mean=full(2.4, 6), closed_scale=full(0.01, 6), pad_prob=full(0.5, 7),
-                          stable_prob=torch.full(b, 0.5, dtype=D), epsilon_mean=torch.zeros(b, dtype=D), epsilon_var=torch.ones(b, dtype=D))
+        return Prediction(toy_params(), joint_mean=mean, joint_scale=full(NOISE, 6), closed_prob=full(0.0, 3), pad_prob=full(0.5, 7),
+                          approach_free_prob=torch.full(b, 0.5, dtype=D), approach_mean=torch.zeros(b, dtype=D),
+                          approach_scale=torch.ones(b, dtype=D), stable_prob=torch.full(b, 0.5, dtype=D),
+                          epsilon_mean=torch.zeros(b, dtype=D), epsilon_var=torch.ones(b, dtype=D))
+
+
+def toy_params():
+    """Nearly Gaussian joints (1e6 degrees of freedom), no correlation, no tie; an approach
+    reading that says nothing (its distribution does not depend on the pose)."""
+    return SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
+                        closed_scale=torch.full((6,), 0.01, dtype=D), tied=False, tie_scale=torch.full((2,), 0.01, dtype=D),
+                        approach_df=torch.tensor(5.0, dtype=D), free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D))
 
 
 def reading(zx, zy):
-    return Readings(torch.tensor([zx, zy, 0, 0, 0, 0], dtype=D), torch.zeros(7, dtype=D), torch.tensor(0.0, dtype=D))
+    return Readings(torch.tensor([zx, zy, 0, 0, 0, 0], dtype=D), torch.zeros(7, dtype=D), torch.tensor(0.0, dtype=D), torch.tensor(0.0, dtype=D))
 
 
 def test_linear_gaussian_matches_kalman_filter():
@@ -167,6 +176,7 @@ def test_bad_readings_raise():
     class Result:
         joint_angles = [float("nan")] * 6
         pad_contacts = [False] * 7
+        approach_shortfall = 0.0
         stable = False
 
     with pytest.raises(ValueError, match="finite"):
@@ -212,3 +222,131 @@ def test_modes_of_a_single_gaussian():
     belief = ParticleBelief.from_prior(gaussian_prior(sigma_xy=0.005, kappa=100.0), 1000, seed=10)
     modes = find_modes(belief.poses, belief.weights)
     assert len(modes) == 1 and modes[0]["mass"] > 0.95
+
+
+def kalman(mean, var, observations):
+    """Exact posterior of the toy's (x, y) after ``(grasp, z)`` readings from grasps at the
+    origin with psi = 0 (reads (x, y)); per axis mean and variance."""
+    for z in observations:
+        gain = var / (var + NOISE**2)
+        mean, var = mean + gain * (z - mean), (1 - gain) * var
+    return mean, var
+
+
+def tv_x(belief, values, w, bins=torch.linspace(-0.06, 0.06, 25, dtype=D)):
+    hist = lambda x, weights: torch.zeros(len(bins) - 1, dtype=D).index_add_(0, (torch.bucketize(x, bins) - 1).clamp(0, len(bins) - 2), weights)  # noqa: E731
+    return float(0.5 * (hist(belief.poses[:, 0].contiguous(), belief.weights) - hist(values["x"], w)).abs().sum())
+
+
+def test_bimodal_prior_after_three_attempts_smc_matches_the_grid_at_least_as_well_as_importance_sampling():
+    # Two modes 4 cm apart; three readings between them pull the posterior off both prior modes,
+    # where the component label of each particle must be able to follow (the Gibbs sweep).
+    prior = mixture_prior(means=[(-0.02, 0.0, 0.0), (0.02, 0.0, 0.0)], sigma_xy=0.01, kappa=20.0)
+    models = LinearGaussianModels()
+    readings = [reading(0.008, 0.0), reading(0.006, 0.001), reading(0.007, -0.001)]
+    attempts = [(Grasp(0.0, 0.0, 0.0), z) for z in readings]
+    smc = ParticleBelief.from_prior(prior, 2000, seed=11, models=models, config=BeliefConfig(mcmc_steps=10))
+    plain = ParticleBelief.from_prior(prior, 2000, seed=11, models=models, config=BeliefConfig(ess_threshold=0.0))
+    for g, z in attempts:
+        smc.update(g, z)
+        plain.update(g, z)
+    # the grid marginalises the component: the mixture's density at each pose
+    xs = torch.linspace(-0.06, 0.06, 241, dtype=D)
+    X, Y = torch.meshgrid(xs, xs, indexing="ij")
+    grid = {"x": X.reshape(-1), "y": Y.reshape(-1), "theta": torch.zeros(X.numel(), dtype=D)}
+    log_p = torch.logsumexp(torch.stack([gm.log_joint(prior, models, attempts, {**grid, "component": torch.full_like(grid["x"], k)})
+                                         for k in (0.0, 1.0)]), 0)
+    w = torch.exp(log_p - torch.logsumexp(log_p, 0))
+    grid_mean = float(w @ grid["x"])
+    assert abs(float(smc.mean()[0]) - grid_mean) <= max(abs(float(plain.mean()[0]) - grid_mean), 5e-4)
+    assert tv_x(smc, grid, w) <= tv_x(plain, grid, w) + 0.02
+    # the labels moved: particles near x = 0.007 belong to either mode with their true odds
+    assert 0 < float(smc.values["component"].double().mean()) < 1
+
+
+def test_recovery_is_importance_corrected():
+    # Force the recovery (no reading is "explainable"): the fresh particles, weighted by prior
+    # over proposal times likelihood, must describe the exact posterior.
+    prior = gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy=0.01, kappa=20.0)
+    belief = ParticleBelief.from_prior(prior, 10000, seed=12, models=LinearGaussianModels(),
+                                       config=BeliefConfig(min_log_likelihood=math.inf, ess_threshold=0.0))
+    with pytest.warns(RuntimeWarning, match="zero likelihood"):
+        info = belief.update(Grasp(0.0, 0.0, 0.0), reading(0.004, -0.003))
+    assert info.recovered
+    mean, var = kalman(np.zeros(2), np.full(2, 0.01**2), [np.array([0.004, -0.003])])
+    assert np.abs(belief.mean()[:2].numpy() - mean).max() < 0.1 * math.sqrt(var[0])
+    assert np.allclose(torch.diagonal(belief.covariance())[:2].numpy(), var, rtol=0.15)
+    # theta is unobserved: its prior, not the broadened proposal's spread
+    assert belief.covariance()[2, 2].item() == pytest.approx(1 / 20, rel=0.2)
+
+
+def test_physical_mode_rejuvenation_targets_the_filtering_posterior():
+    # Kalman filter with process noise: observe, move (noise q), observe again. The SMC+MH belief
+    # (the MH target is the transition from each particle's ancestor times the new likelihood)
+    # must match it, not the static posterior of both readings at the moved pose.
+    sigma0, q = 0.01, 0.02
+    prior = gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy=sigma0, kappa=20.0)
+    belief = ParticleBelief.from_prior(prior, 5000, seed=13, models=LinearGaussianModels(), config=BeliefConfig(ess_threshold=1.0))
+    z1, z2 = np.array([0.01, 0.0]), np.array([-0.01, 0.004])
+    belief.update(Grasp(0.0, 0.0, 0.0), reading(*z1))
+    belief.propagate(torch.zeros(3, dtype=D), torch.tensor([q, q, 0.01], dtype=D))
+    belief.update(Grasp(0.0, 0.0, 0.0), reading(*z2))
+    mean, var = kalman(np.zeros(2), np.full(2, sigma0**2), [z1])
+    mean, var = kalman(mean, var + q**2, [z2])
+    assert np.abs(belief.mean()[:2].numpy() - mean).max() < 0.15 * math.sqrt(var[0])
+    assert np.allclose(torch.diagonal(belief.covariance())[:2].numpy(), var, rtol=0.2)
+    static_mean, static_var = kalman(np.zeros(2), np.full(2, sigma0**2), [z1, z2])
+    assert np.abs(mean - static_mean).max() > 0.5 * math.sqrt(var[0]) and (var > 2 * static_var).all()  # the check can tell them apart
+
+
+def test_a_failing_update_leaves_the_belief_unchanged(monkeypatch):
+    belief = ParticleBelief.from_prior(gaussian_prior(sigma_xy=0.02), 300, seed=14, models=LinearGaussianModels(),
+                                       config=BeliefConfig(ess_threshold=1.0))
+    belief.update(Grasp(0, 0, 0), reading(0.01, 0.0))
+    before, rng = belief.to_dict(), belief.generator.get_state()
+    calls = {"n": 0}
+    real = ParticleBelief.log_target
+
+    def interrupted(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(ParticleBelief, "log_target", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        belief.update(Grasp(0, 0, 0.5), reading(0.012, 0.001))
+    assert belief.to_dict() == before and torch.equal(belief.generator.get_state(), rng)
+    monkeypatch.undo()
+    belief.update(Grasp(0, 0, 0.5), reading(0.012, 0.001))  # and it still works
+    assert len(belief.attempts) == 2
+
+
+def test_symmetric_object_summaries_are_modulo_the_symmetry():
+    class HalfTurn(LinearGaussianModels):
+        symmetry = 2
+
+    values = {"x": torch.zeros(4, dtype=D), "y": torch.zeros(4, dtype=D), "theta": torch.tensor([0.1, 0.1 + math.pi, 0.12, 0.12 - math.pi], dtype=D)}
+    belief = ParticleBelief(gaussian_prior(), HalfTurn(), values, torch.full((4,), -math.log(4), dtype=D))
+    assert wrap(belief.mean()[2].item() - 0.11, math.pi) == pytest.approx(0.0, abs=1e-9)
+    assert belief.covariance()[2, 2].item() == pytest.approx(1e-4, rel=1e-6)  # not ~pi^2 / 4
+
+
+def wrap(a, period):
+    return (a + period / 2) % period - period / 2
+
+
+def test_gibbs_sweep_draws_the_component_from_its_exact_conditional():
+    # Particles pinned at x = 0.004 between two modes: the label's conditional is
+    # p(k | x) ~ w_k N(x; m_k, s) (the readings do not depend on k).
+    prior = mixture_prior(means=[(-0.01, 0.0, 0.0), (0.02, 0.0, 0.0)], weights=[0.3, 0.7], sigma_xy=0.01, kappa=20.0)
+    n = 40000
+    values = {"component": torch.zeros(n, dtype=torch.long), "x": torch.full((n,), 0.004, dtype=D), "y": torch.zeros(n, dtype=D),
+              "theta": torch.zeros(n, dtype=D)}
+    belief = ParticleBelief(prior, LinearGaussianModels(), values, torch.full((n,), -math.log(n), dtype=D), seed=15)
+    belief.attempts = [(Grasp(0, 0, 0), reading(0.004, 0.0))]
+    moved = belief._gibbs(belief.values, belief.attempts)
+    odds = [w * math.exp(-0.5 * ((0.004 - m) / 0.01) ** 2) for w, m in ((0.3, -0.01), (0.7, 0.02))]
+    p1 = odds[1] / sum(odds)
+    assert float(moved["component"].double().mean()) == pytest.approx(p1, abs=5 * math.sqrt(p1 * (1 - p1) / n))
+    assert (moved["x"] == values["x"]).all()  # a Gibbs sweep on the label leaves the pose alone

@@ -13,7 +13,8 @@ from probgrasp.gp.metrics import joint_pit, roc_auc
 from probgrasp.gp.models import GraspTypeModels, LearnedGraspModels, TrainConfig, features
 from probgrasp.gp.prediction import Readings
 from probgrasp.gp.svgp import FastSVGP, fit_svgp, model_predict
-from probgrasp.model import log_likelihood, log_likelihood_from_prediction
+from probgrasp.model import log_likelihood
+from probgrasp.sensing import log_prob
 from probgrasp.pose import Grasp
 from probgrasp.sim.hand import DISTAL_LIMIT, PROXIMAL_LIMIT
 
@@ -36,7 +37,11 @@ def synthetic_dataset(n: int, seed: int) -> GraspDataset:
     pads = np.column_stack([(np.abs(y) < 0.03 + 0.01 * k) & (x < 0.05) for k in range(7)]).astype(float)
     stable = ((x ** 2 + y ** 2) < 0.03 ** 2).astype(float)
     epsilon = np.clip(0.2 - 3.0 * np.hypot(x, y), 0, None)
-    return GraspDataset(r, joints, pads, stable, epsilon, np.zeros(n), np.zeros((n, 3)))
+    # The object stops the approach when it sits within 4 cm of the line of approach, the
+    # nearer (smaller x) the earlier; otherwise the hand reaches the grasp point.
+    by_object = np.abs(y) < 0.04
+    shortfall = np.where(by_object, 0.1 - x + 0.002 * rng.standard_normal(n), 0.0)
+    return GraspDataset(r, joints, pads, stable, epsilon, shortfall, np.where(by_object, 2, 0), np.zeros((n, 3)))
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +88,7 @@ def test_masked_points_do_not_train_an_output():
 def test_fast_path_equals_model_call(type_models):
     x = features(torch.as_tensor(sample_relative_poses(300, np.random.default_rng(5))))
     fast, slow = type_models.predict_flat(x), type_models.predict_with_model(x)
-    for name in fast.__dataclass_fields__:
+    for name in fast.TENSORS:
         # The fast path runs in float32: absolute errors of a few 1e-5 (radians, probabilities).
         assert torch.allclose(getattr(fast, name), getattr(slow, name), rtol=1e-3, atol=1e-4), name
     # Raw latent moments head by head; in float64 the two agree to rounding.
@@ -114,13 +119,14 @@ def test_batched_log_likelihood_equals_loop_over_pairs(type_models):
     grasps = [Grasp(float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-0.02, 0.02)), float(rng.uniform(-math.pi, math.pi))) for _ in range(G)]
     poses = torch.as_tensor(rng.uniform([-0.03, -0.03, -math.pi], [0.03, 0.03, math.pi], (N, 3)))
     data = synthetic_dataset(1, 3)
-    readings = Readings(torch.as_tensor(data.joint_angles[0]), torch.as_tensor(data.pads[0]), torch.tensor(1.0, dtype=D))
+    readings = Readings(torch.as_tensor(data.joint_angles[0]), torch.as_tensor(data.pads[0]), torch.tensor(data.approach_shortfall[0], dtype=D),
+                        torch.tensor(1.0, dtype=D))
     # Batched: all (G, N) relative poses in one predict call.
     from probgrasp.pose import Pose2D
     frames = Pose2D(torch.tensor([g.x for g in grasps], dtype=D)[:, None], torch.tensor([g.y for g in grasps], dtype=D)[:, None],
                     torch.tensor([g.psi for g in grasps], dtype=D)[:, None])
     r = Pose2D.from_tensor(poses).relative_to(frames).as_tensor()  # (G, N, 3)
-    batched = log_likelihood_from_prediction(learned.predict(r, "side"), readings)
+    batched = log_prob(learned.predict(r, "side"), readings)
     assert batched.shape == (G, N)
     # Loop: one (grasp, pose) pair at a time, through the Pyro model's trace and GPyTorch calls.
     for g, grasp in enumerate(grasps):
@@ -128,7 +134,7 @@ def test_batched_log_likelihood_equals_loop_over_pairs(type_models):
             single = log_likelihood(learned, grasp, readings, poses[n:n + 1])
             assert single.item() == pytest.approx(batched[g, n].item(), rel=1e-9, abs=1e-9)
             pred = learned.predict_with_model(r[g, n][None], "side")
-            assert log_likelihood_from_prediction(pred, readings).item() == pytest.approx(batched[g, n].item(), rel=1e-9, abs=1e-9)
+            assert log_prob(pred, readings).item() == pytest.approx(batched[g, n].item(), rel=1e-9, abs=1e-9)
 
 
 def test_unknown_grasp_type_lists_known(learned):
@@ -141,10 +147,12 @@ def test_checkpoint_round_trip(tmp_path, learned):
     again = load_models(path, expected_object="box")
     r = torch.as_tensor(sample_relative_poses(50, np.random.default_rng(9)))
     a, b = learned.predict(r, "side"), again.predict(r, "side")
-    for name in a.__dataclass_fields__:
+    for name in a.TENSORS:
         assert torch.equal(getattr(a, name), getattr(b, name)), name
+    for name in a.params.__dataclass_fields__:
+        assert torch.equal(torch.as_tensor(getattr(a.params, name)), torch.as_tensor(getattr(b.params, name))), name
     sidecar = json.loads((tmp_path / "models.json").read_text())
-    assert sidecar["object"] == "box" and sidecar["format_version"] == 1 and sidecar["seed"] == 0
+    assert sidecar["object"] == "box" and sidecar["format_version"] == 2 and sidecar["seed"] == 0
 
 
 def test_corrupt_truncated_and_mismatched_checkpoints_are_refused(tmp_path, learned, monkeypatch):
@@ -168,7 +176,7 @@ def test_corrupt_truncated_and_mismatched_checkpoints_are_refused(tmp_path, lear
         load_models(path)
     monkeypatch.undo()
     monkeypatch.setattr(ckpt, "FORMAT_VERSION", 99)
-    with pytest.raises(CheckpointError, match="format version 1"):
+    with pytest.raises(CheckpointError, match="format version 2"):
         load_models(path)
     monkeypatch.undo()
     (tmp_path / "models.json").unlink()
@@ -182,7 +190,7 @@ def test_dataset_sampling_and_round_trip(tmp_path):
     a = sample_relative_poses(2000, np.random.default_rng(0))
     assert np.array_equal(a, sample_relative_poses(2000, np.random.default_rng(0)))
     assert np.abs(a[:, :2]).max() <= POSITION_RANGE and np.abs(a[:, 2]).max() <= math.pi
-    assert 0.3 < np.mean(np.abs(a[:, 0]) < 0.02) < 0.6  # the Gaussian core
+    assert 0.25 < np.mean(np.abs(a[:, 0]) < 0.02) < 0.5  # the Gaussian core
     data = synthetic_dataset(20, 0)
     data.save(tmp_path / "d.npz")
     again = GraspDataset.load(tmp_path / "d.npz")

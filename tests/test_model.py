@@ -7,22 +7,21 @@ import torch
 from pyro import poutine
 from scipy.special import i0
 
-from probgrasp.gp.prediction import Prediction, Readings
+from probgrasp.gp.prediction import Prediction, Readings, SensorParams
 from probgrasp.model import (
     PROB_EPS,
-    ReadingDistribution,
     attempt_log_likelihoods,
     check_prior,
     grasp_model,
     grasp_type,
     log_joint,
     log_likelihood,
-    log_likelihood_from_prediction,
     log_prior,
     sample_prior,
 )
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.priors import gaussian_prior, mixture_prior
+from probgrasp.sensing import ReadingDistribution, approach_log_prob, log_prob, sample, standard_noise
 
 D = torch.float64
 # Fake models: closed-form functions of r = (rx, ry, rth).
@@ -32,30 +31,44 @@ C = torch.tensor([[10.0, 0.0, 1.0], [0.0, 10.0, 0.0], [-10.0, 5.0, 0.0], [0.0, 0
 W = torch.tensor([[5.0, -3.0, 0.5], [-2.0, 4.0, -0.3], [1.0, 1.0, 0.8]], dtype=D)  # closed_prob logits per finger
 W0 = torch.tensor([-1.0, 0.5, 0.0], dtype=D)
 SCALE, DF = 0.2, 5.0  # Student-t of a stopped finger
+RHO = [0.5, -0.3, 0.0]  # distal-on-proximal residual slope per finger
 CLOSED_MEAN = [2.35, 0.81] * 3
 CLOSED_SCALE = 0.01
 S_SCALE = 0.02
 TYPE_OFFSET = {"side": 0.0, "top": 0.25}
+APPROACH_DF, FREE_MEAN, FREE_SCALE = 4.0, 0.0, 0.001
+TIE_SCALE = 0.002
+
+
+def fake_params(tied=False):
+    return SensorParams(joint_df=torch.full((6,), DF, dtype=D), joint_rho=torch.tensor(RHO, dtype=D),
+                        closed_mean=torch.tensor(CLOSED_MEAN, dtype=D), closed_scale=torch.full((6,), CLOSED_SCALE, dtype=D),
+                        tied=tied, tie_scale=torch.full((2,), TIE_SCALE, dtype=D), approach_df=torch.tensor(APPROACH_DF, dtype=D),
+                        free_mean=torch.tensor(FREE_MEAN, dtype=D), free_scale=torch.tensor(FREE_SCALE, dtype=D))
 
 
 class FakeModels:
+    """Side grasps have fingers 1 and 2 tied; top grasps do not."""
+
     object_name = "fake"
 
     def __init__(self):
         self.types = []
 
-    def predict(self, r, grasp_type):
+    def predict(self, r, grasp_type, heads=None):
         self.types.append(grasp_type)
-        off = TYPE_OFFSET[grasp_type.split("@")[0]]
+        kind = grasp_type.split("@")[0]
+        off = TYPE_OFFSET[kind]
         batch = r.shape[:-1]
         return Prediction(
+            fake_params(tied=kind == "side"),
             joint_mean=r @ A.T + B + off,
             joint_scale=torch.full(batch + (6,), SCALE, dtype=D),
-            joint_df=torch.full(batch + (6,), DF, dtype=D),
             closed_prob=torch.sigmoid(r @ W.T + W0),
-            closed_mean=torch.tensor(CLOSED_MEAN, dtype=D).expand(batch + (6,)),
-            closed_scale=torch.full(batch + (6,), CLOSED_SCALE, dtype=D),
             pad_prob=torch.sigmoid(r @ C.T),
+            approach_free_prob=torch.sigmoid(10 * r[..., 1]),
+            approach_mean=0.1 - r[..., 0],
+            approach_scale=torch.full(batch, 0.01, dtype=D),
             stable_prob=torch.sigmoid(-(r**2).sum(-1) / S_SCALE),
             epsilon_mean=torch.zeros(batch, dtype=D),
             epsilon_var=torch.ones(batch, dtype=D),
@@ -80,19 +93,36 @@ def studentt_lp(v, df, m, s):
             - (df + 1) / 2 * math.log1p(((v - m) / s) ** 2 / df))
 
 
-def joints_lp(z, closed_prob, closed_mean, closed_scale, mean, scale, df):
-    """log p(joint angles) by hand: per finger, a mixture of closed (Normal) and stopped (Student-t)."""
-    total = 0.0
+def bern_lp(y, p):
+    p = clamp(p)
+    return math.log(p) if y == 1 else math.log(1 - p)
+
+
+def reading_lp(z, pads, closed_prob, mean, scale, pad_prob, tied, rho=RHO, df=(DF,) * 6, closed_mean=CLOSED_MEAN,
+               closed_scale=(CLOSED_SCALE,) * 6, tie_scale=TIE_SCALE):
+    """log p(joints, pads) by hand: per finger a mixture of closed (Normal joints, no pad touches)
+    and stopped (Student-t proximal, distal given the proximal, Bernoulli pads); finger 2 as a
+    copy of finger 1 when tied; the palm pad on its own."""
+    total = bern_lp(pads[0], pad_prob[0])
     for f in range(3):
+        j1, j2, p1, p2 = 2 * f, 2 * f + 1, 1 + 2 * f, 2 + 2 * f
+        if tied and f == 1:
+            total += normal_lp(z[2], z[0], tie_scale) + normal_lp(z[3], z[1], tie_scale)
+            total += sum(math.log1p(-PROB_EPS) if pads[q] == pads[q - 2] else math.log(PROB_EPS) for q in (3, 4))
+            continue
         c = clamp(closed_prob[f])
-        closed = sum(normal_lp(z[j], closed_mean[j], closed_scale[j]) for j in (2 * f, 2 * f + 1))
-        stopped = sum(studentt_lp(z[j], df[j], mean[j], scale[j]) for j in (2 * f, 2 * f + 1))
+        closed = normal_lp(z[j1], closed_mean[j1], closed_scale[j1]) + normal_lp(z[j2], closed_mean[j2], closed_scale[j2])
+        closed += sum(math.log(PROB_EPS) if pads[q] == 1 else math.log1p(-PROB_EPS) for q in (p1, p2))
+        e1 = max(-3.0, min(3.0, (z[j1] - mean[j1]) / scale[j1]))
+        stopped = studentt_lp(z[j1], df[j1], mean[j1], scale[j1])
+        stopped += studentt_lp(z[j2], df[j2], mean[j2] + rho[f] * scale[j2] * e1, scale[j2] * math.sqrt(1 - rho[f] ** 2))
+        stopped += bern_lp(pads[p1], pad_prob[p1]) + bern_lp(pads[p2], pad_prob[p2])
         total += logaddexp(math.log(c) + closed, math.log(1 - c) + stopped)
     return total
 
 
 def hand_loglik(pose, grasp, readings):
-    """log p(z, s | pose) by hand with math (no torch distributions)."""
+    """log p(z, d, s | pose) by hand with math (no torch distributions)."""
     x, y, th = pose
     c, s = math.cos(grasp.psi), math.sin(grasp.psi)
     dx, dy = x - grasp.x, y - grasp.y
@@ -100,13 +130,13 @@ def hand_loglik(pose, grasp, readings):
     off = TYPE_OFFSET[grasp.approach]
     mean = [sum(A[j, k].item() * r[k] for k in range(3)) + B[j].item() + off for j in range(6)]
     closed_prob = [sigmoid(sum(W[f, k].item() * r[k] for k in range(3)) + W0[f].item()) for f in range(3)]
-    z = readings.joint_angles.tolist()
-    total = joints_lp(z, closed_prob, CLOSED_MEAN, [CLOSED_SCALE] * 6, mean, [SCALE] * 6, [DF] * 6)
-    for j in range(7):
-        p = clamp(sigmoid(sum(C[j, k].item() * r[k] for k in range(3))))
-        total += math.log(p) if readings.pads[j].item() == 1 else math.log(1 - p)
-    ps = clamp(sigmoid(-sum(v * v for v in r) / S_SCALE))
-    total += math.log(ps) if readings.stable.item() == 1 else math.log(1 - ps)
+    pad_prob = [sigmoid(sum(C[j, k].item() * r[k] for k in range(3))) for j in range(7)]
+    total = reading_lp(readings.joint_angles.tolist(), readings.pads.tolist(), closed_prob, mean, [SCALE] * 6, pad_prob,
+                       tied=grasp.approach == "side")
+    a = clamp(sigmoid(10 * r[1]))
+    d = readings.approach.item()
+    total += logaddexp(math.log(a) + normal_lp(d, FREE_MEAN, FREE_SCALE), math.log(1 - a) + studentt_lp(d, APPROACH_DF, 0.1 - r[0], 0.01))
+    total += bern_lp(readings.stable.item(), sigmoid(-sum(v * v for v in r) / S_SCALE))
     return total
 
 
@@ -118,13 +148,14 @@ def vonmises_lp(v, m, k):
     return k * math.cos(v - m) - math.log(2 * math.pi * i0(k))
 
 
-def readings(joints, pads, stable):
-    return Readings(torch.tensor(joints, dtype=D), torch.tensor(pads, dtype=D), torch.tensor(float(stable), dtype=D))
+def readings(joints, pads, stable, approach=0.05):
+    return Readings(torch.tensor(joints, dtype=D), torch.tensor(pads, dtype=D), torch.tensor(approach, dtype=D), torch.tensor(float(stable), dtype=D))
 
 
-# R1: finger 1 closed to its limit (near CLOSED_MEAN), fingers 0 and 2 stopped; R2: finger 2 closed.
-R1 = readings([0.1, 0.3, 2.36, 0.795, 0.55, 0.7], [1, 0, 1, 0, 1, 0, 0], 0)
-R2 = readings([0.3, 0.1, 0.0, 0.6, 2.34, 0.815], [0, 1, 1, 1, 0, 0, 1], 1)
+# R1: fingers 0 and 1 nearly agree (the side grasp's tie), finger 2 stopped; R2: finger 2 closed,
+# the approach free.
+R1 = readings([0.1, 0.3, 0.101, 0.298, 0.55, 0.7], [1, 1, 0, 1, 0, 1, 0], 0, approach=0.08)
+R2 = readings([0.3, 0.1, 0.0, 0.6, 2.34, 0.815], [0, 1, 1, 1, 0, 0, 0], 1, approach=0.0005)
 ATTEMPTS = [(Grasp(0.01, -0.02, 0.3), R1), (Grasp(-0.01, 0.0, 2.9, approach="top"), R2)]
 POSES = [(0.012, -0.015, 0.25), (-0.02, 0.01, -3.05)]
 PRIOR = gaussian_prior(mean=(0.0, 0.01, 3.0), sigma_xy=0.02, kappa=5.0)
@@ -170,7 +201,7 @@ def test_unobserved_attempt_adds_nothing_and_is_sampled():
     tr = poutine.trace(grasp_model).get_trace(PRIOR, models, [(Grasp(0, 0, 0), None)], 5)
     z = tr.nodes["z_0"]["value"]
     assert z.shape == (5, 13) and ((z[:, 6:] == 0) | (z[:, 6:] == 1)).all()
-    assert tr.nodes["s_0"]["value"].shape == (5,)
+    assert tr.nodes["s_0"]["value"].shape == (5,) and tr.nodes["d_0"]["value"].shape == (5,)
     ret = tr.nodes["_RETURN"]["value"]
     assert ret.shape == (5, 3) and (ret[:, 2] > -math.pi).all() and (ret[:, 2] <= math.pi).all()
 
@@ -184,21 +215,22 @@ def test_log_likelihood_trace_matches_prediction_path():
     frames = Pose2D(torch.tensor([g.x for g in grasps], dtype=D), torch.tensor([g.y for g in grasps], dtype=D), torch.tensor([g.psi for g in grasps], dtype=D))
     r = Pose2D.from_tensor(poses).relative_to(frames[:, None]).as_tensor()  # (G, N, 3)
     pred = models.predict(r, "side")
-    batched = log_likelihood_from_prediction(pred, R1)
+    batched = log_prob(pred, R1)
     assert batched.shape == (3, 4)
     assert torch.allclose(batched, loop, rtol=1e-12, atol=1e-10)
     # (G, K, N): K batched readings per grasp against (G, 1, N) predictions
     K = 2
     rk = Readings(torch.stack([R1.joint_angles, R2.joint_angles]).expand(3, K, 6)[:, :, None],
                   torch.stack([R1.pads, R2.pads]).expand(3, K, 7)[:, :, None],
+                  torch.stack([R1.approach, R2.approach]).expand(3, K)[:, :, None],
                   torch.stack([R1.stable, R2.stable]).expand(3, K)[:, :, None])
-    gkn = log_likelihood_from_prediction(pred.map(lambda t: t[:, None]), rk)
+    gkn = log_prob(pred.map(lambda t: t[:, None]), rk)
     assert gkn.shape == (3, K, 4)
     for k, rd in enumerate([R1, R2]):
         expect = torch.stack([log_likelihood(models, g, rd, poses) for g in grasps])
         assert torch.allclose(gkn[:, k], expect, rtol=1e-12, atol=1e-10)
     # dropping the stability term
-    no_s = log_likelihood_from_prediction(pred, R1, include_stable=False)
+    no_s = log_prob(pred, R1, include_stable=False)
     s_term = torch.log1p(-pred.stable_prob.clamp(PROB_EPS, 1 - PROB_EPS))  # R1.stable == 0
     assert torch.allclose(no_s + s_term, batched)
 
@@ -210,7 +242,7 @@ def test_bad_inputs_raise():
     with pytest.raises(ValueError, match="NaN"):
         log_likelihood(models, Grasp(0, 0, 0), nan, poses)
     with pytest.raises(ValueError, match="NaN"):
-        log_likelihood_from_prediction(models.predict(torch.zeros(3, 3, dtype=D), "side"), nan)
+        log_likelihood(models, Grasp(0, 0, 0), readings([0.1] * 6, [0] * 7, 1, approach=float("inf")), poses)
     with pytest.raises(ValueError, match="joint_angles"):
         log_likelihood(models, Grasp(0, 0, 0), readings([0.1] * 5, [0] * 7, 1), poses)
     with pytest.raises(ValueError, match="0 or 1"):
@@ -280,112 +312,87 @@ def test_custom_prior_with_extra_continuous_site():
         assert got[i].item() == pytest.approx(lp, rel=1e-6)  # VonMises(0., 10.) has float32 parameters
 
 
-def rd_args():
-    """Batch of 2: closed_prob includes 0 and 1 (clamped); stopped fingers are far from the limit."""
-    return dict(
-        joint_mean=torch.tensor([[0.1, -0.2, 0.3, 0.0, 1.0, 0.2], [0.0] * 6], dtype=D),
-        joint_scale=torch.tensor([0.05, 0.03, 0.05, 0.03, 0.05, 0.03], dtype=D),
-        joint_df=torch.tensor([5.0, 8.0, 12.0, 30.0, 6.0, 100.0], dtype=D),
-        closed_prob=torch.tensor([[0.2, 0.5, 0.9], [0.0, 1.0, 0.05]], dtype=D),
-        closed_mean=torch.tensor(CLOSED_MEAN, dtype=D),
-        closed_scale=torch.tensor([0.01, 0.02, 0.01, 0.015, 0.01, 0.01], dtype=D),
-        pad_prob=torch.tensor([0.0, 0.1, 0.3, 0.5, 0.7, 0.9, 1.0], dtype=D),
+def batch_prediction(tied=False):
+    """A batch of 2 predictions: closed_prob includes 0 and 1 (clamped), a finger that really mixes."""
+    return Prediction(
+        fake_params(tied),
+        joint_mean=torch.tensor([[0.1, -0.2, 0.3, 0.0, 2.2, 0.9], [0.0] * 6], dtype=D),
+        joint_scale=torch.tensor([0.05, 0.03, 0.05, 0.03, 0.1, 0.15], dtype=D).expand(2, 6),
+        closed_prob=torch.tensor([[0.2, 0.5, 0.5], [0.0, 1.0, 0.05]], dtype=D),
+        pad_prob=torch.tensor([0.0, 0.1, 0.3, 0.5, 0.7, 0.9, 1.0], dtype=D).expand(2, 7),
+        approach_free_prob=torch.tensor([0.3, 0.9], dtype=D),
+        approach_mean=torch.tensor([0.05, 0.12], dtype=D),
+        approach_scale=torch.tensor([0.01, 0.02], dtype=D),
+        stable_prob=torch.tensor([0.4, 0.0], dtype=D),
     )
 
 
-def test_reading_distribution_shapes():
-    a = rd_args()
-    d = ReadingDistribution(**a)
+@pytest.mark.parametrize("tied", [False, True])
+def test_reading_log_prob_by_hand_with_clamping(tied):
+    pred = batch_prediction(tied)
+    # sample 1: finger 0 has closed_prob 0 but reads at its limit, finger 1 has closed_prob 1 but
+    # reads stopped: both cost log(1e-6) instead of -inf. Sample 0, finger 2: both branches comparable.
+    z = torch.tensor([[0.12, -0.25, 0.121, -0.251, 2.28, 0.86], [2.355, 0.805, 0.1, -0.05, 0.02, 0.3]], dtype=D)
+    pads = torch.tensor([1, 0, 1, 0, 1, 0, 0], dtype=D)  # pad 0 (p=0) reads 1
+    got = ReadingDistribution(pred).log_prob(torch.cat([z, pads.expand(2, 7)], -1))
+    for b in range(2):
+        hand = reading_lp(z[b].tolist(), pads.tolist(), pred.closed_prob[b].tolist(), pred.joint_mean[b].tolist(),
+                          pred.joint_scale[b].tolist(), pred.pad_prob[b].tolist(), tied, closed_scale=[CLOSED_SCALE] * 6)
+        assert got[b].item() == pytest.approx(hand, rel=1e-12)
+    assert math.isfinite(got[1].item())
+
+
+def test_sampler_agrees_with_the_density():
+    torch.manual_seed(0)
+    pred = batch_prediction(tied=True)
+    n = 100_000
+    noise = standard_noise((n, 2), pred.params)
+    s = sample(pred, noise)
+    assert s.joint_angles.shape == (n, 2, 6) and s.pads.shape == (n, 2, 7) and s.approach.shape == (n, 2)
+    # closed-regime frequency per (untied) finger, and a closed finger's pads never touch
+    near = (s.joint_angles - torch.tensor(CLOSED_MEAN, dtype=D)).abs() < 0.05
+    closed = near[..., 0::2] & near[..., 1::2]  # (n, 2, 3); in batch 0 finger 2's stopped mean lies near the limit
+    p = pred.closed_prob.clamp(PROB_EPS, 1 - PROB_EPS)
+    for f, b in ((0, 0), (0, 1), (2, 1)):
+        freq = closed[:, b, f].to(D).mean()
+        assert (freq - p[b, f]).abs() <= 5 * (p[b, f] * (1 - p[b, f]) / n).sqrt() + 1e-4
+        assert not (s.pads[:, b, 1 + 2 * f:3 + 2 * f].bool() & closed[:, b, f, None]).any()
+    # the tie: finger 2 reads finger 1's joints (within tie noise) and pads
+    assert ((s.joint_angles[..., 2:4] - s.joint_angles[..., 0:2]).abs() < 10 * TIE_SCALE).all()
+    assert torch.equal(s.pads[..., 3:5], s.pads[..., 1:3])
+    # the distal joint follows the proximal: regression slope of their residuals ~ rho (finger 0,
+    # sample 0, stopped draws only; the t's clipping at 3 leaves the slope within a few percent)
+    stopped = ~closed[:, 0, 0]
+    e1 = (s.joint_angles[stopped, 0, 0] - 0.1) / 0.05
+    e2 = (s.joint_angles[stopped, 0, 1] + 0.2) / 0.03
+    keep = e1.abs() < 3
+    slope = (e1[keep] * e2[keep]).sum() / (e1[keep] ** 2).sum()
+    assert slope.item() == pytest.approx(RHO[0], abs=0.03)
+    # the approach shortfall: histogram against the density integrated over the bins
+    edges = torch.linspace(-0.01, 0.2, 43, dtype=D)
+    fine = torch.linspace(-0.01, 0.2, 42 * 200 + 1, dtype=D)
+    pdf = torch.exp(approach_log_prob(pred.map(lambda t: t[None]), fine[:, None]))  # (F, 2)
+    mass = torch.stack([torch.trapezoid(pdf[200 * i:200 * (i + 1) + 1], fine[200 * i:200 * (i + 1) + 1], dim=0) for i in range(42)])
+    counts = torch.stack([((s.approach[:, b] >= edges[:-1, None]) & (s.approach[:, b] < edges[1:, None])).sum(1) for b in range(2)], 1)
+    assert (counts / n - mass).abs().max() < 0.01
+
+
+def test_reading_distribution_shapes_and_validation():
+    pred = batch_prediction()
+    d = ReadingDistribution(pred)
     assert d.batch_shape == (2,) and d.event_shape == (13,)
-    assert d.mean.shape == (2, 13) and d.variance.shape == (2, 13)
     s = d.sample((7,))
     assert s.shape == (7, 2, 13) and s.dtype == D
     assert ((s[..., 6:] == 0) | (s[..., 6:] == 1)).all() and torch.isfinite(s).all()
-    assert d.log_prob(s).shape == (7, 2) and d.joint_log_prob(s[..., :6]).shape == (7, 2)
+    assert d.log_prob(s).shape == (7, 2)
     e = d.expand((4, 2))
     assert e.batch_shape == (4, 2) and e.sample().shape == (4, 2, 13)
     assert torch.allclose(e.log_prob(s[0]), d.log_prob(s[0]).expand(4, 2))
-    # arguments broadcast together: a single closed_prob against a batch of joint means
-    b = ReadingDistribution(**{**a, "closed_prob": a["closed_prob"][0], "joint_mean": a["joint_mean"][:, None].expand(2, 3, 6)})
-    assert b.batch_shape == (2, 3) and b.sample((5,)).shape == (5, 2, 3, 13)
-
-
-def test_reading_distribution_sample_moments_and_closed_frequency():
-    torch.manual_seed(0)
-    a = rd_args()
-    d = ReadingDistribution(**a)
-    n = 200_000
-    s = d.sample((n,))
-    mean, var = d.mean, d.variance
-    # mixture mean and variance by hand, against the properties
-    c = a["closed_prob"].clamp(PROB_EPS, 1 - PROB_EPS).repeat_interleave(2, -1)
-    cm, cs, jm, js, df = a["closed_mean"], a["closed_scale"], a["joint_mean"], a["joint_scale"], a["joint_df"]
-    m_hand = c * cm + (1 - c) * jm
-    v_hand = c * (cs**2 + (cm - m_hand) ** 2) + (1 - c) * (js**2 * df / (df - 2) + (jm - m_hand) ** 2)
-    assert torch.allclose(mean[:, :6], m_hand, rtol=1e-12) and torch.allclose(var[:, :6], v_hand, rtol=1e-10)
-    pc = a["pad_prob"].clamp(PROB_EPS, 1 - PROB_EPS)
-    assert torch.allclose(mean[:, 6:], pc.expand(2, 7)) and torch.allclose(var[:, 6:], (pc * (1 - pc)).expand(2, 7))
-    # sample moments against .mean / .variance, within 5 standard errors (plus a little for the
-    # clamped 1e-6 regimes, which 200k samples cannot resolve)
-    dev2 = (s - s.mean(0)) ** 2
-    assert ((s.mean(0) - mean).abs() <= 5 * (var / n).sqrt() + 1e-5).all()
-    assert ((dev2.mean(0) - var).abs() <= 5 * (dev2.var(0) / n).sqrt() + 5e-5).all()
-    # closed-regime frequency per finger: a joint counts as closed within 0.1 of closed_mean
-    closed = (s[..., :6] - cm).abs() < 0.1  # (n, 2, 6)
-    assert (closed[..., 0::2] == closed[..., 1::2]).all()  # a finger's two joints share the regime
-    freq = closed[..., 0::2].to(D).mean(0)  # (2, 3)
-    p = a["closed_prob"].clamp(PROB_EPS, 1 - PROB_EPS)
-    assert ((freq - p).abs() <= 5 * (p * (1 - p) / n).sqrt() + 1e-4).all()
-    assert freq[1, 0] < 1e-4 and freq[1, 1] > 1 - 1e-4  # clamped 0 and 1
-
-
-def test_reading_distribution_log_prob_by_hand_with_clamping():
-    a = rd_args()
-    # sample 1: finger 0 has closed_prob 0 but reads at its limit, finger 1 has closed_prob 1 but
-    # reads stopped: both cost log(1e-6) instead of -inf. Sample 0, finger 2: both branches comparable.
-    a["joint_mean"][0, 4:] = torch.tensor([2.2, 0.9], dtype=D)
-    a["closed_scale"][4:] = torch.tensor([0.1, 0.08], dtype=D)
-    a["joint_scale"][4:] = torch.tensor([0.1, 0.15], dtype=D)
-    a["closed_prob"][0, 2] = 0.5
-    d = ReadingDistribution(**a)
-    z = torch.tensor([[0.12, -0.25, 2.349, 0.82, 2.28, 0.86], [2.355, 0.805, 0.1, -0.05, 0.02, 0.3]], dtype=D)
-    pads = torch.tensor([1, 0, 1, 0, 1, 0, 0], dtype=D)  # pad 0 (p=0) reads 1, pad 6 (p=1) reads 0
-    lp = d.log_prob(torch.cat([z, pads.expand(2, 7)], -1))
-    pc = [clamp(p) for p in a["pad_prob"].tolist()]
-    pad_lp = sum(math.log(pc[j]) if pads[j] == 1 else math.log(1 - pc[j]) for j in range(7))
-    for b in range(2):
-        hand = joints_lp(z[b].tolist(), a["closed_prob"][b].tolist(), CLOSED_MEAN, a["closed_scale"].tolist(),
-                         a["joint_mean"][b].tolist(), a["joint_scale"].tolist(), a["joint_df"].tolist())
-        assert d.joint_log_prob(z[b])[b].item() == pytest.approx(hand, rel=1e-12)
-        assert lp[b].item() == pytest.approx(hand + pad_lp, rel=1e-12)
-    assert math.isfinite(lp[1].item()) and lp[1].item() < 2 * math.log(PROB_EPS) + 30
-    # finger 2 of sample 0 really mixes: neither branch alone gives its density
-    zc, jm = z[0].tolist(), a["joint_mean"][0].tolist()
-    df, js, cs = a["joint_df"].tolist(), a["joint_scale"].tolist(), a["closed_scale"].tolist()
-    lc = math.log(0.5) + sum(normal_lp(zc[j], CLOSED_MEAN[j], cs[j]) for j in (4, 5))
-    ls = math.log(0.5) + sum(studentt_lp(zc[j], df[j], jm[j], js[j]) for j in (4, 5))
-    assert abs(lc - ls) < 1 and logaddexp(lc, ls) - max(lc, ls) > 0.3
-
-
-def test_reading_distribution_validation():
-    a = rd_args()
-    d = ReadingDistribution(**a)
+    checked = ReadingDistribution(pred, validate_args=True)
     with pytest.raises(ValueError):
-        d.log_prob(torch.full((13,), float("nan"), dtype=D))
+        checked.log_prob(torch.full((13,), float("nan"), dtype=D))
     with pytest.raises(ValueError):
-        d.log_prob(torch.cat([torch.zeros(6, dtype=D), torch.full((7,), 0.5, dtype=D)]))
-    for name, bad in [("joint_mean", torch.zeros(5, dtype=D)), ("joint_scale", torch.ones(7, dtype=D)),
-                      ("joint_df", torch.ones(3, dtype=D)), ("closed_prob", torch.full((6,), 0.5, dtype=D)),
-                      ("closed_mean", torch.zeros(3, dtype=D)), ("closed_scale", torch.ones(12, dtype=D)),
-                      ("pad_prob", torch.full((6,), 0.5, dtype=D))]:
-        with pytest.raises(ValueError, match="width"):
-            ReadingDistribution(**{**a, name: bad})
-    for name in ("joint_scale", "joint_df", "closed_scale"):
-        with pytest.raises(ValueError):
-            ReadingDistribution(**{**a, name: -a[name]})
-    for name in ("closed_prob", "pad_prob"):
-        with pytest.raises(ValueError):
-            ReadingDistribution(**{**a, name: a[name] + 0.5})
+        checked.log_prob(torch.cat([torch.zeros(6, dtype=D), torch.full((7,), 0.5, dtype=D)]))
 
 
 def test_log_joint_is_differentiable_for_gradient_based_mcmc():

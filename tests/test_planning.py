@@ -6,10 +6,11 @@ import pytest
 import torch
 
 from probgrasp.belief import ParticleBelief, discrete_entropy
-from probgrasp.gp.prediction import Prediction, Readings
-from probgrasp.model import log_likelihood_from_prediction
+from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
+from probgrasp.gp.prediction import Prediction, SensorParams
 from probgrasp.planning import GraspSet, candidate_grasps, expected_entropy, expected_stability, make_planner, predict_grasps
-from probgrasp.planning.expected import draw_random_numbers, sample_readings
+from probgrasp.planning.expected import reading_draws, simulate_readings
+from probgrasp.sensing import log_prob
 from probgrasp.pose import Grasp
 from probgrasp.priors import gaussian_prior, large_uncertainty
 
@@ -25,13 +26,20 @@ class ToyModels:
     object_name = "toy"
     grasp_types = ("side",)
 
-    def predict(self, r, grasp_type):
+    def __init__(self):
+        self.heads = []
+
+    def predict(self, r, grasp_type, heads=None):
+        self.heads.append(tuple(heads))
         b = r.shape[:-1]
         full = lambda v, w: torch.full(b + (w,), v, dtype=D)  # noqa: E731
         mean = torch.zeros(b + (6,), dtype=D)
         mean[..., 0] = 20 * r[..., 1]
-        return Prediction(joint_mean=mean, joint_scale=full(0.01, 6), joint_df=full(1e6, 6), closed_prob=full(0.0, 3),
-                          closed_mean=full(2.4, 6), closed_scale=full(0.01, 6), pad_prob=full(0.5, 7),
+        params = SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
+                              closed_scale=torch.full((6,), 0.01, dtype=D), tied=False, tie_scale=torch.full((2,), 0.01, dtype=D),
+                              approach_df=torch.tensor(5.0, dtype=D), free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D))
+        return Prediction(params, joint_mean=mean, joint_scale=full(0.01, 6), closed_prob=full(0.0, 3), pad_prob=full(0.5, 7),
+                          approach_free_prob=full(0.5, 1)[..., 0], approach_mean=torch.zeros(b, dtype=D), approach_scale=torch.ones(b, dtype=D),
                           stable_prob=torch.exp(-(r[..., 0] ** 2 + r[..., 1] ** 2) / (2 * WIDTH**2)),
                           epsilon_mean=torch.exp(-(r[..., :2] ** 2).sum(-1) / WIDTH**2), epsilon_var=torch.ones(b, dtype=D))
 
@@ -94,34 +102,29 @@ def test_batched_expected_entropy_equals_loop():
     belief = ParticleBelief.from_prior(prior, 40, seed=0, models=ToyModels())
     belief.log_weights = torch.log_softmax(torch.randn(40, dtype=D, generator=torch.Generator().manual_seed(1)), 0)
     grasps = candidate_grasps(belief, ("side",), num_grasps=12, seed=0)
-    pred = predict_grasps(belief.models, grasps, belief.poses)
+    pred = predict_grasps(belief.models, grasps, belief.poses, SENSOR_HEADS)
     batched = expected_entropy(belief, grasps, num_samples=5, seed=3, pred=pred, max_elements=100, dtype=D)  # forces chunking
-    index, uniforms = draw_random_numbers(belief, pred.joint_df[:, 0, :], 5, torch.Generator().manual_seed(3))
-    readings = sample_readings(pred, index, uniforms)
+    (index, part), = pred.parts
+    readings = simulate_readings(part, reading_draws(belief, 5, 3), 3)
     for g in range(len(grasps)):
         values = []
         for k in range(5):
-            z = Readings(readings.joint_angles[g, k], readings.pads[g, k], readings.stable[g, k])
-            ll = torch.stack([log_likelihood_from_prediction(pred.map(lambda t: t[g, i]), z, include_stable=False) for i in range(40)])
+            z = readings.map(lambda t: t[g, k])
+            ll = torch.stack([log_prob(part.map(lambda t: t[g, i]), z, include_stable=False) for i in range(40)])
             values.append(discrete_entropy(belief.log_weights + ll))
-        assert batched[g].item() == pytest.approx(torch.stack(values).mean().item(), rel=1e-10, abs=1e-12)
+        assert batched[index[g]].item() == pytest.approx(torch.stack(values).mean().item(), rel=1e-10, abs=1e-12)
+    # a grasp's readings do not depend on the other candidates scored beside it
+    alone = expected_entropy(belief, GraspSet(grasps.poses[3:4], grasps.approach[3:4]), num_samples=5, seed=3, dtype=D)
+    assert alone.item() == pytest.approx(batched[3].item(), rel=1e-12)
 
 
-def test_likelihood_matrix_equals_the_model_distributions():
-    from probgrasp.model import log_likelihood_from_prediction, log_likelihood_matrix
-
-    g = torch.Generator().manual_seed(11)
-    G, K, N = 3, 4, 5
-    u = lambda *s: torch.rand(s, generator=g, dtype=D)  # noqa: E731
-    pred = Prediction(joint_mean=u(G, N, 6) * 2, joint_scale=0.05 + u(G, N, 6) * 0.2, joint_df=2.5 + u(G, N, 6) * 5,
-                      closed_prob=u(G, N, 3), closed_mean=2.3 + u(G, N, 6) * 0.1, closed_scale=0.01 + u(G, N, 6) * 0.02,
-                      pad_prob=u(G, N, 7), stable_prob=u(G, N), epsilon_mean=u(G, N), epsilon_var=u(G, N))
-    z = Readings(u(G, K, 6) * 2.5, (u(G, K, 7) < 0.5).to(D), (u(G, K) < 0.5).to(D))
-    for include_stable in (False, True):
-        fast = log_likelihood_matrix(pred, z, include_stable=include_stable)
-        slow = log_likelihood_from_prediction(pred.map(lambda t: t[:, None]), Readings(z.joint_angles[:, :, None], z.pads[:, :, None],
-                                              z.stable[:, :, None]), include_stable=include_stable)
-        assert fast.shape == (G, K, N) and torch.allclose(fast, slow, rtol=1e-10, atol=1e-10)
+def test_decisions_predict_only_the_heads_they_need():
+    belief = two_pose_belief()
+    make_planner("stability").decide(belief, grasps=GRASPS)
+    assert set(belief.models.heads[:-1]) == {STABILITY_HEADS}  # the last call: the chosen grasp's entropy, for the record
+    belief.models.heads.clear()
+    make_planner("informative", tau=0.6).decide(belief, grasps=GRASPS)
+    assert belief.models.heads[0] == STABILITY_HEADS and belief.models.heads[1] == SENSOR_HEADS
 
 
 def test_expected_stability_equals_monte_carlo():
@@ -131,7 +134,7 @@ def test_expected_stability_equals_monte_carlo():
     exact = expected_stability(belief, grasps)
     g = torch.Generator().manual_seed(5)
     draws = torch.multinomial(belief.weights, 200000, replacement=True, generator=g)
-    mc = predict_grasps(belief.models, grasps, belief.poses[draws]).stable_prob.mean(1)
+    mc = predict_grasps(belief.models, grasps, belief.poses[draws], STABILITY_HEADS).scatter(lambda p: p.stable_prob.mean(1))
     assert torch.allclose(exact, mc, atol=3e-3)
 
 

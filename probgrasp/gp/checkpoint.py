@@ -28,7 +28,7 @@ from probgrasp.gp.models import GraspTypeModels, LearnedGraspModels
 from probgrasp.io import atomic_write
 from probgrasp.sim.hand import HAND_URDF, MODELS_DIR
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: approach heads, symmetric features, sensor constants
 KIND = "probgrasp-grasp-models"
 
 

@@ -1,11 +1,13 @@
 """Simulated grasp data for the learned models: relative poses and what the hand sensed.
 
-Relative poses ``r = G^-1 * O`` are sampled per grasp type from a documented mixture that
-covers the large-uncertainty prior with margin: half uniform over ``|x|, |y| <= POSITION_RANGE``
-and half Gaussian (``CORE_SIGMA``) around the centred grasp, where outcomes change fastest;
-``theta`` uniform on the circle in both. (The large prior has 25 mm per axis; a grasp placed at
-one particle and an object at another differ by about sqrt(2) of that, so 80 mm is over 2
-standard deviations of the difference beyond it.)
+Relative poses ``r = G^-1 * O`` are sampled per grasp type from a documented mixture: a
+fraction ``CORE_FRACTION`` Gaussian (``CORE_SIGMA``) around the centred grasp, where outcomes
+change fastest, and the rest uniform over ``|x|, |y| <= POSITION_RANGE``; ``theta`` uniform on the
+circle in both. The uniform part reaches far beyond where any finger can touch (120 mm: the
+open hand spans about 100 mm either side of its grasp centre), so that the models learn what a
+miss looks like instead of extrapolating their constant mean: a particle that predicts a touch
+where the hand touched nothing (or the reverse) must be unlikely. (The large prior has 25 mm per
+axis; a grasp placed at one particle and an object at another differ by about sqrt(2) of that.)
 """
 
 from __future__ import annotations
@@ -20,9 +22,11 @@ import numpy as np
 
 from probgrasp.io import atomic_write
 
-POSITION_RANGE = 0.08  # m, half-width of the uniform part
+POSITION_RANGE = 0.12  # m, half-width of the uniform part
 CORE_SIGMA = 0.025  # m, the Gaussian part
-CORE_FRACTION = 0.5
+CORE_FRACTION = 0.4
+# GraspResult.approach_stop as integer codes.
+APPROACH_STOPS = ("reached", "table", "object")
 
 
 def sample_relative_poses(num: int, rng: np.random.Generator) -> np.ndarray:
@@ -39,8 +43,9 @@ class GraspDataset:
     """Arrays over ``n`` simulated grasps of one object and grasp type.
 
     ``relative (n, 3)``, ``joint_angles (n, 6)``, ``pads (n, 7)`` (0/1), ``stable (n,)`` (0/1),
-    ``epsilon (n,)``, ``approach_depth (n,)``, ``displacement (n, 3)`` (object pose after minus
-    before, for the transition model).
+    ``epsilon (n,)``, ``approach_shortfall (n,)`` (metres short of the grasp point where the guarded
+    approach stopped), ``approach_stop (n,)`` (index into ``APPROACH_STOPS``: why it stopped),
+    ``displacement (n, 3)`` (object pose after minus before, for the transition model).
     """
 
     relative: np.ndarray
@@ -48,7 +53,8 @@ class GraspDataset:
     pads: np.ndarray
     stable: np.ndarray
     epsilon: np.ndarray
-    approach_depth: np.ndarray
+    approach_shortfall: np.ndarray
+    approach_stop: np.ndarray
     displacement: np.ndarray
 
     def __len__(self) -> int:
@@ -66,7 +72,8 @@ class GraspDataset:
             pads=np.array([r.pad_contacts for r in results], dtype=np.float64),
             stable=np.array([r.stable for r in results], dtype=np.float64),
             epsilon=np.array([r.epsilon for r in results], dtype=np.float64),
-            approach_depth=np.array([r.approach_depth for r in results], dtype=np.float64),
+            approach_shortfall=np.array([r.approach_shortfall for r in results], dtype=np.float64),
+            approach_stop=np.array([APPROACH_STOPS.index(r.approach_stop) for r in results], dtype=np.int64),
             displacement=shift,
         )
 

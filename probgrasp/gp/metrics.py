@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 from scipy import stats
 
-from probgrasp.gp.prediction import Prediction
+from probgrasp import sensing
+from probgrasp.gp.dataset import APPROACH_STOPS
+from probgrasp.gp.prediction import Prediction, Readings
 
 
 def roc_auc(labels: np.ndarray, scores: np.ndarray) -> float:
@@ -42,15 +45,26 @@ def joint_pit(pred: Prediction, joint_angles: np.ndarray) -> np.ndarray:
     A reading lies inside the central 95% predictive interval iff its PIT is in [0.025, 0.975].
     """
     c = np.repeat(np.clip(_np(pred.closed_prob), 1e-6, 1 - 1e-6), 2, axis=-1)
-    closed = stats.norm.cdf(joint_angles, _np(pred.closed_mean), _np(pred.closed_scale))
-    stopped = stats.t.cdf(joint_angles, _np(pred.joint_df), _np(pred.joint_mean), _np(pred.joint_scale))
+    par = pred.params
+    closed = stats.norm.cdf(joint_angles, _np(par.closed_mean), _np(par.closed_scale))
+    stopped = stats.t.cdf(joint_angles, _np(par.joint_df), _np(pred.joint_mean), _np(pred.joint_scale))
     return c * closed + (1 - c) * stopped
+
+
+def approach_pit(pred: Prediction, shortfall: np.ndarray) -> np.ndarray:
+    """The predictive CDF of the approach shortfall at its reading, ``(n,)``: the mixture of the
+    free Normal and the stopped Student-t."""
+    a = np.clip(_np(pred.approach_free_prob), 1e-6, 1 - 1e-6)
+    par = pred.params
+    free = stats.norm.cdf(shortfall, float(par.free_mean), float(par.free_scale))
+    stopped = stats.t.cdf(shortfall, float(par.approach_df), _np(pred.approach_mean), _np(pred.approach_scale))
+    return a * free + (1 - a) * stopped
 
 
 def joint_point_prediction(pred: Prediction) -> np.ndarray:
     """The most likely regime's mean, ``(n, 6)``: the limit if ``closed_prob > 0.5``, else the GP mean."""
     closed = np.repeat(_np(pred.closed_prob) > 0.5, 2, axis=-1)
-    return np.where(closed, _np(pred.closed_mean), _np(pred.joint_mean))
+    return np.where(closed, _np(pred.params.closed_mean), _np(pred.joint_mean))
 
 
 def accuracy_report(pred: Prediction, data) -> dict:
@@ -58,7 +72,13 @@ def accuracy_report(pred: Prediction, data) -> dict:
     stable_p = _np(pred.stable_prob)
     pit = joint_pit(pred, data.joint_angles)
     joint_hat = joint_point_prediction(pred)
-    pad_p = _np(pred.pad_prob)
+    # A finger's pad probabilities are given that it was stopped: marginalise over the regime.
+    stopped = np.repeat(1 - _np(pred.closed_prob), 2, axis=-1)
+    pad_p = _np(pred.pad_prob).copy()
+    pad_p[:, 1:] *= stopped
+    approach = approach_pit(pred, data.approach_shortfall)
+    readings = Readings(*(torch.as_tensor(v, dtype=torch.float64) for v in (data.joint_angles, data.pads, data.approach_shortfall, data.stable)))
+    nlpd = -_np(sensing.log_prob(pred, readings))
     return {
         "shake_auc": roc_auc(data.stable, stable_p),
         "shake_accuracy": float(np.mean((stable_p > 0.5) == data.stable.astype(bool))),
@@ -73,4 +93,9 @@ def accuracy_report(pred: Prediction, data) -> dict:
         "pad_accuracy": float(np.mean((pad_p > 0.5) == data.pads.astype(bool))),
         "pad_accuracy_per_pad": np.mean((pad_p > 0.5) == data.pads.astype(bool), axis=0).tolist(),
         "pad_brier": brier(data.pads, pad_p),
+        "approach_coverage95": float(np.mean((approach >= 0.025) & (approach <= 0.975))),
+        "approach_free_accuracy": float(np.mean((_np(pred.approach_free_prob) > 0.5) == (data.approach_stop != APPROACH_STOPS.index("object")))),
+        # Held-out negative log predictive density of a whole attempt's readings and outcome
+        # (nats per grasp): the measure by which the sensor model's structure is chosen.
+        "nlpd": float(np.mean(nlpd)),
     }

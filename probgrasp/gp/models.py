@@ -1,60 +1,97 @@
-"""The learned models of one object: stability, sensor readings and displacement per grasp type.
+"""The learned models of one object: stability and sensor readings per grasp type.
 
-For each grasp type (``"side"``, ``"top"``) five batched SVGPs share the input encoding
-``features(r)``:
+For each grasp type (``"side"``, ``"top"``) seven batched SVGPs share the input encoding
+``features(r, symmetry)``; their structure follows the hand:
 
 * ``closed``: 3 outputs, Bernoulli-probit: did finger ``f`` close to its limit (touching
   nothing)? A finger's readings are bimodal, either near the limit or wherever contact stopped
-  it, and a single smooth GP through both regimes would be wrong in both (see the README);
+  it, and a single smooth GP through both regimes would be wrong in both;
 * ``joints``: 6 outputs, Student-t likelihood (learned scale and degrees of freedom per joint),
   each joint trained only on the grasps where its finger was stopped;
-* ``pads``: 7 outputs, Bernoulli-probit (GP classification of each pad's contact);
+* ``pads``: 7 outputs, Bernoulli-probit; a finger's two pads trained only on the grasps where
+  that finger was stopped (a closed finger touches nothing: its pads carry no evidence beyond
+  its joints), the palm on all;
+* ``approach_free``: 1 output, Bernoulli-probit: the guarded approach was not stopped by the
+  object (it reached the grasp point, or stopped on the table);
+* ``approach``: 1 output, Student-t: where the object stopped the approach (the shortfall, in
+  units of ``APPROACH_SCALE``), trained on the grasps it stopped;
 * ``stable``: 1 output, Bernoulli-probit on the shake-test outcome;
 * ``epsilon``: 1 output, Gaussian (the Ferrari-Canny epsilon regression).
 
-``LearnedGraspModels.predict(r, grasp_type)`` is the ``GraspModels`` protocol of
-``probgrasp.model``: it runs the fused fast path (``FastSVGP``) over any batch shape, in
-chunks so that memory stays bounded. ``predict_with_model`` gives the same numbers through the
-GPyTorch model calls (used to check the fast path and as the unbatched baseline).
+Constants fitted beside the GPs (``SensorParams``): the closed-finger and free-approach Normals,
+the distal-on-proximal residual correlation of each finger, and whether fingers 1 and 2 are
+*tied* (sense the same in this grasp type's data).
+
+``LearnedGraspModels.predict(r, grasp_type, heads=...)`` runs the fused fast path
+(``FastSVGP``) over any batch shape, in chunks so that memory stays bounded, for the heads asked
+for (all by default). ``predict_with_model`` gives the same numbers through the GPyTorch model
+calls (used to check the fast path and as the unbatched baseline).
 """
 
 from __future__ import annotations
+
 
 from dataclasses import asdict, dataclass
 
 import torch
 
-from probgrasp.gp.dataset import GraspDataset
-from probgrasp.gp.prediction import NUM_FINGERS, NUM_JOINTS, NUM_PADS, Prediction
-from probgrasp.sim.hand import DISTAL_LIMIT, PROXIMAL_LIMIT
+from probgrasp.gp.dataset import APPROACH_STOPS, GraspDataset
+from probgrasp.gp.prediction import NUM_FINGERS, NUM_JOINTS, NUM_PADS, Prediction, SensorParams
 from probgrasp.gp.svgp import BatchSVGP, FastSVGP, fit_svgp, make_likelihood, model_predict
+from probgrasp.sim.hand import DISTAL_LIMIT, PROXIMAL_LIMIT
 
 POSITION_SCALE = 0.04  # m; positions enter the GPs as x / POSITION_SCALE
-HEADS = ("closed", "joints", "pads", "stable", "epsilon")
-HEAD_OUTPUTS = {"closed": NUM_FINGERS, "joints": NUM_JOINTS, "pads": NUM_PADS, "stable": 1, "epsilon": 1}
-HEAD_LIKELIHOOD = {"closed": "bernoulli", "joints": "studentt", "pads": "bernoulli", "stable": "bernoulli", "epsilon": "gaussian"}
+APPROACH_SCALE = 0.01  # m; the approach shortfall is learned in centimetres
+HEADS = ("closed", "joints", "pads", "stable", "epsilon", "approach_free", "approach")
+SENSOR_HEADS = ("closed", "joints", "pads", "approach_free", "approach")
+STABILITY_HEADS = ("stable",)
+HEAD_OUTPUTS = {"closed": NUM_FINGERS, "joints": NUM_JOINTS, "pads": NUM_PADS, "stable": 1, "epsilon": 1, "approach_free": 1, "approach": 1}
+HEAD_LIKELIHOOD = {"closed": "bernoulli", "joints": "studentt", "pads": "bernoulli", "stable": "bernoulli", "epsilon": "gaussian",
+                   "approach_free": "bernoulli", "approach": "studentt"}
 # A finger whose proximal joint ends within this of its limit closed touching nothing.
 CLOSED_MARGIN = 0.3  # rad; observed readings are either below 1.0 or above 2.3
 MIN_CLOSED_SCALE = 0.005  # rad, floor on the spread of readings at the limit
+MIN_FREE_SCALE = 5e-4  # m, floor on the spread of a free approach's shortfall
+TIE_TOLERANCE = 0.02  # rad: fingers 1 and 2 agree when both joints are this close and the pads equal
+TIE_FRACTION = 0.97  # ... in at least this fraction of the data: they are tied
+MIN_TIE_SCALE = 1e-3  # rad
+RHO_CLIP = 3.0  # standardised residuals are clipped here when the correlation is estimated and used
+MAX_RHO = 0.95
 
 
-def features(r: torch.Tensor) -> torch.Tensor:
-    """``(..., 3)`` relative poses -> ``(..., 4)`` GP inputs ``(x/s, y/s, cos theta, sin theta)``.
+def features(r: torch.Tensor, symmetry: int = 1) -> torch.Tensor:
+    """``(..., 3)`` relative poses -> GP inputs ``(x/s, y/s, cos k theta, sin k theta)``.
 
-    The angle enters through its cosine and sine, so the models are periodic in theta.
+    ``symmetry = k``: the object looks the same after a turn of ``2 pi / k`` (box: 2), so the
+    models are periodic in ``k theta``; ``k = 0`` for an object of full rotational symmetry
+    (cylinder): the inputs are then ``(x/s, y/s)`` only.
     """
     if r.shape[-1] != 3:
         raise ValueError(f"relative poses must have shape (..., 3), got {tuple(r.shape)}")
-    return torch.stack([r[..., 0] / POSITION_SCALE, r[..., 1] / POSITION_SCALE, torch.cos(r[..., 2]), torch.sin(r[..., 2])], dim=-1)
+    position = [r[..., 0] / POSITION_SCALE, r[..., 1] / POSITION_SCALE]
+    if symmetry == 0:
+        return torch.stack(position, dim=-1)
+    angle = symmetry * r[..., 2]
+    return torch.stack(position + [torch.cos(angle), torch.sin(angle)], dim=-1)
+
+
+def feature_dim(symmetry: int) -> int:
+    return 2 if symmetry == 0 else 4
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Hyperparameters of one grasp type's models (stored in the checkpoint and sidecar)."""
+    """Hyperparameters of one grasp type's models (stored in the checkpoint and sidecar).
+    ``symmetry``: the object's rotational symmetry order (``features``)."""
 
     num_inducing: int = 32
     iterations: int = 400
     lr: float = 0.03
+    symmetry: int = 1
+
+    def __post_init__(self):
+        if not (isinstance(self.symmetry, int) and self.symmetry >= 0):
+            raise ValueError(f"symmetry must be a non-negative int (0: full rotational symmetry), got {self.symmetry!r}")
 
 
 def _probit(mean: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
@@ -67,31 +104,80 @@ def closed_fingers(joint_angles: torch.Tensor) -> torch.Tensor:
     return joint_angles[:, 0::2] > PROXIMAL_LIMIT - CLOSED_MARGIN
 
 
-class GraspTypeModels:
-    """The five heads of one grasp type, the closed-finger reading statistics, and the fused
-    fast predictor."""
+def finger_pad_mask(stopped: torch.Tensor) -> torch.Tensor:
+    """``(n, 3)`` stopped fingers -> ``(n, 7)``: which pad readings each pad GP learns from (the
+    palm from every grasp, a finger's pads where that finger was stopped)."""
+    return torch.cat([torch.ones_like(stopped[:, :1]), stopped.repeat_interleave(2, dim=1)], dim=1)
 
-    def __init__(self, heads: dict[str, tuple[BatchSVGP, object]], closed_mean: torch.Tensor, closed_scale: torch.Tensor,
-                 config: TrainConfig):
+
+def _head_slices() -> dict[str, slice]:
+    out, start = {}, 0
+    for head in HEADS:
+        out[head] = slice(start, start + HEAD_OUTPUTS[head])
+        start += HEAD_OUTPUTS[head]
+    return out
+
+
+HEAD_SLICES = _head_slices()
+
+
+def tie_statistics(joints: torch.Tensor, pads: torch.Tensor) -> tuple[bool, torch.Tensor]:
+    """Whether fingers 1 and 2 are tied in this data (``joints (n, 6)``, ``pads (n, 7)``), and
+    the spread of their joints' differences ``(2,)`` (median absolute deviation, floored)."""
+    diff = joints[:, 2:4] - joints[:, 0:2]
+    agree = (diff.abs() < TIE_TOLERANCE).all(1) & (pads[:, 3:5] == pads[:, 1:3]).all(1)
+    tied = bool(agree.double().mean() >= TIE_FRACTION)
+    scale = (1.4826 * (diff - diff.median(0).values).abs().median(0).values).clamp_min(MIN_TIE_SCALE)
+    return tied, scale
+
+
+def residual_correlation(z: torch.Tensor, stopped: torch.Tensor) -> torch.Tensor:
+    """``(3,)``: per finger, the least-squares slope of the distal joint's standardised residual
+    on the proximal one's (both clipped at ``RHO_CLIP``) over the grasps where it was stopped;
+    ``z (n, 6)``, ``stopped (n, 3)``."""
+    z = z.clamp(-RHO_CLIP, RHO_CLIP)
+    rho = torch.zeros(NUM_FINGERS, dtype=z.dtype)
+    for f in range(NUM_FINGERS):
+        a, b = z[stopped[:, f], 2 * f], z[stopped[:, f], 2 * f + 1]
+        if len(a) > 10:
+            rho[f] = (a * b).sum() / (a * a).sum().clamp_min(1e-12)
+    return rho.clamp(-MAX_RHO, MAX_RHO)
+
+
+class GraspTypeModels:
+    """The heads of one grasp type, its sensor constants, and the fused fast predictor."""
+
+    def __init__(self, heads: dict[str, tuple[BatchSVGP, object]], constants: dict, config: TrainConfig):
         self.heads = heads
-        self.closed_mean = closed_mean.to(torch.float64)  # (6,)
-        self.closed_scale = closed_scale.to(torch.float64)  # (6,)
+        self.constants = {k: (v.to(torch.float64) if isinstance(v, torch.Tensor) else v) for k, v in constants.items()}
         self.config = config
         self.refresh()
+
+    @property
+    def symmetry(self) -> int:
+        return self.config.symmetry
 
     def refresh(self, dtype: torch.dtype = torch.float32) -> None:
         """Rebuild the fast predictor from the GPyTorch modules (after training or loading),
         predicting in ``dtype``."""
         self.fast = FastSVGP.concat([FastSVGP(self.heads[h][0], dtype=dtype) for h in HEADS])
-        joints = self.heads["joints"][1]
+        self._selected: dict[tuple[str, ...], FastSVGP] = {}
+        joints, approach = self.heads["joints"][1], self.heads["approach"][1]
         self.joint_noise = joints.noise.detach().reshape(NUM_JOINTS).to(torch.float64)
-        self.joint_df = joints.deg_free.detach().reshape(NUM_JOINTS).to(torch.float64)
+        self.approach_noise = approach.noise.detach().reshape(()).to(torch.float64)
         self.epsilon_noise = self.heads["epsilon"][1].noise.detach().reshape(()).to(torch.float64)
+        c = self.constants
+        self.params = SensorParams(
+            joint_df=joints.deg_free.detach().reshape(NUM_JOINTS).to(torch.float64), joint_rho=c["joint_rho"],
+            closed_mean=c["closed_mean"], closed_scale=c["closed_scale"], tied=bool(c["tied"]), tie_scale=c["tie_scale"],
+            approach_df=approach.deg_free.detach().reshape(()).to(torch.float64),
+            free_mean=c["free_mean"], free_scale=c["free_scale"])
 
     @classmethod
     def fit(cls, data: GraspDataset, config: TrainConfig = TrainConfig(), seed: int = 0, progress: bool = False) -> "GraspTypeModels":
-        x = features(torch.as_tensor(data.relative, dtype=torch.float64))
+        x = features(torch.as_tensor(data.relative, dtype=torch.float64), config.symmetry)
         joints = torch.as_tensor(data.joint_angles, dtype=torch.float64)
+        pads = torch.as_tensor(data.pads, dtype=torch.float64)
         closed = closed_fingers(joints)  # (n, 3)
         closed_joint = closed.repeat_interleave(2, dim=1)  # (n, 6)
         if not (~closed).any(0).all():
@@ -101,13 +187,22 @@ class GraspTypeModels:
         closed_var = torch.where(closed_joint, (joints - closed_mean) ** 2, 0.0).sum(0) / counts
         defaults = torch.tensor([PROXIMAL_LIMIT, DISTAL_LIMIT] * NUM_FINGERS, dtype=torch.float64)
         closed_mean = torch.where(closed_joint.any(0), closed_mean, defaults)
-        closed_scale = closed_var.sqrt().clamp_min(MIN_CLOSED_SCALE)
+        shortfall = torch.as_tensor(data.approach_shortfall, dtype=torch.float64)
+        by_object = torch.as_tensor(data.approach_stop) == APPROACH_STOPS.index("object")
+        if not by_object.any():
+            raise ValueError("the approach model needs grasps in which the object stopped the approach; widen or enlarge the data")
+        free = shortfall[~by_object]
+        free_mean = free.mean() if len(free) else torch.tensor(0.0, dtype=torch.float64)
+        free_scale = (free.std() if len(free) > 1 else torch.tensor(0.0, dtype=torch.float64)).clamp_min(MIN_FREE_SCALE)
+        tied, tie_scale = tie_statistics(joints, pads)
         targets = {
             "closed": (closed.T.to(torch.float64), None),
             "joints": (joints.T, ~closed_joint.T),
-            "pads": (torch.as_tensor(data.pads.T, dtype=torch.float64), None),
+            "pads": (pads.T, finger_pad_mask(~closed).T),
             "stable": (torch.as_tensor(data.stable[None], dtype=torch.float64), None),
             "epsilon": (torch.as_tensor(data.epsilon[None], dtype=torch.float64), None),
+            "approach_free": ((~by_object)[None].to(torch.float64), None),
+            "approach": ((shortfall / APPROACH_SCALE)[None], by_object[None]),
         }
         heads = {}
         for k, head in enumerate(HEADS):
@@ -115,58 +210,79 @@ class GraspTypeModels:
             model, likelihood, _ = fit_svgp(x, y, HEAD_LIKELIHOOD[head], num_inducing=config.num_inducing, iterations=config.iterations,
                                             lr=config.lr, seed=seed + k, mask=mask, progress=progress, desc=head)
             heads[head] = (model, likelihood)
-        return cls(heads, closed_mean, closed_scale, config)
+        constants = {"closed_mean": closed_mean, "closed_scale": closed_var.sqrt().clamp_min(MIN_CLOSED_SCALE), "tied": tied,
+                     "tie_scale": tie_scale, "free_mean": free_mean, "free_scale": free_scale,
+                     "joint_rho": torch.zeros(NUM_FINGERS, dtype=torch.float64)}
+        models = cls(heads, constants, config)
+        pred = models.predict_flat(x, ("joints",))
+        z = (joints - pred.joint_mean) / pred.joint_scale
+        models.constants["joint_rho"] = residual_correlation(z, ~closed)
+        models.refresh()
+        return models
 
-    def _assemble(self, mean: torch.Tensor, var: torch.Tensor) -> Prediction:
-        """Latent ``(O, n)`` moments of the 18 stacked outputs -> a ``Prediction`` of batch ``(n,)``."""
-        c, j, p = NUM_FINGERS, NUM_FINGERS + NUM_JOINTS, NUM_FINGERS + NUM_JOINTS + NUM_PADS
-        n = mean.shape[-1]
-        dtype = mean.dtype
-        return Prediction(
-            joint_mean=mean[c:j].T,
-            joint_scale=(var[c:j] + self.joint_noise[:, None].to(dtype)).sqrt().T,
-            joint_df=self.joint_df.to(dtype).expand(n, NUM_JOINTS),
-            closed_prob=_probit(mean[:c], var[:c]).T,
-            closed_mean=self.closed_mean.to(dtype).expand(n, NUM_JOINTS),
-            closed_scale=self.closed_scale.to(dtype).expand(n, NUM_JOINTS),
-            pad_prob=_probit(mean[j:p], var[j:p]).T,
-            stable_prob=_probit(mean[p], var[p]),
-            epsilon_mean=mean[p + 1],
-            epsilon_var=var[p + 1] + self.epsilon_noise.to(dtype),
-        )
+    def _fast(self, heads: tuple[str, ...]) -> FastSVGP:
+        if heads == HEADS:
+            return self.fast
+        if heads not in self._selected:
+            rows = torch.cat([torch.arange(HEAD_SLICES[h].start, HEAD_SLICES[h].stop) for h in heads])
+            self._selected[heads] = self.fast.select(rows)
+        return self._selected[heads]
 
-    def predict_flat(self, x: torch.Tensor) -> Prediction:
-        """Fast path on ``(n, 4)`` features (computed in the fast predictor's dtype, returned in
-        float64 like the model call)."""
-        mean, var = self.fast.predict(x)
-        return self._assemble(mean.to(torch.float64), var.to(torch.float64))
+    def _assemble(self, mean: torch.Tensor, var: torch.Tensor, heads: tuple[str, ...]) -> Prediction:
+        """Latent ``(O, n)`` moments of the stacked outputs of ``heads`` -> a ``Prediction`` of
+        batch ``(n,)``."""
+        out, start = {}, 0
+        for head in heads:
+            width = HEAD_OUTPUTS[head]
+            m, v = mean[start:start + width], var[start:start + width]
+            start += width
+            if head in ("closed", "pads"):
+                out["closed_prob" if head == "closed" else "pad_prob"] = _probit(m, v).T
+            elif head == "joints":
+                out["joint_mean"] = m.T
+                out["joint_scale"] = (v + self.joint_noise[:, None].to(v.dtype)).sqrt().T
+            elif head in ("stable", "approach_free"):
+                out[f"{head}_prob"] = _probit(m[0], v[0])
+            elif head == "epsilon":
+                out["epsilon_mean"], out["epsilon_var"] = m[0], v[0] + self.epsilon_noise.to(v.dtype)
+            elif head == "approach":
+                out["approach_mean"] = m[0] * APPROACH_SCALE
+                out["approach_scale"] = (v[0] + self.approach_noise.to(v.dtype)).sqrt() * APPROACH_SCALE
+        return Prediction(self.params, **out)
 
-    def predict_with_model(self, x: torch.Tensor) -> Prediction:
+    def predict_flat(self, x: torch.Tensor, heads: tuple[str, ...] = HEADS) -> Prediction:
+        """Fast path on ``(n, d)`` features for ``heads`` (computed in the fast predictor's
+        dtype, returned in float64 like the model call)."""
+        mean, var = self._fast(heads).predict(x)
+        return self._assemble(mean.to(torch.float64), var.to(torch.float64), heads)
+
+    def predict_with_model(self, x: torch.Tensor, heads: tuple[str, ...] = HEADS) -> Prediction:
         """The same through the GPyTorch model calls (slower)."""
-        moments = [model_predict(self.heads[h][0], x) for h in HEADS]
-        return self._assemble(torch.cat([m for m, _ in moments]), torch.cat([v for _, v in moments]))
+        moments = [model_predict(self.heads[h][0], x) for h in heads]
+        return self._assemble(torch.cat([m for m, _ in moments]), torch.cat([v for _, v in moments]), heads)
 
     def state(self) -> dict:
         return {
             "config": asdict(self.config),
-            "closed_mean": self.closed_mean, "closed_scale": self.closed_scale,
+            "constants": self.constants,
             "heads": {h: {"model": m.state_dict(), "likelihood": l.state_dict(), "num_inducing": m.num_inducing} for h, (m, l) in self.heads.items()},
         }
 
     @classmethod
     def from_state(cls, state: dict) -> "GraspTypeModels":
+        config = TrainConfig(**state["config"])
         heads = {}
         for head in HEADS:
             saved = state["heads"][head]
             num_outputs = HEAD_OUTPUTS[head]
-            model = BatchSVGP(torch.zeros(num_outputs, saved["num_inducing"], 4, dtype=torch.float64)).to(torch.float64)
+            model = BatchSVGP(torch.zeros(num_outputs, saved["num_inducing"], feature_dim(config.symmetry), dtype=torch.float64)).to(torch.float64)
             likelihood = make_likelihood(HEAD_LIKELIHOOD[head], num_outputs).to(torch.float64)
             model.load_state_dict(saved["model"])
             likelihood.load_state_dict(saved["likelihood"])
             model.eval()
             likelihood.eval()
             heads[head] = (model, likelihood)
-        return cls(heads, state["closed_mean"], state["closed_scale"], TrainConfig(**state["config"]))
+        return cls(heads, state["constants"], config)
 
 
 class LearnedGraspModels:
@@ -189,25 +305,34 @@ class LearnedGraspModels:
     def grasp_types(self) -> tuple[str, ...]:
         return tuple(self.types)
 
+    @property
+    def symmetry(self) -> int:
+        """The object's rotational symmetry order the models were trained with (``features``)."""
+        return next(iter(self.types.values())).symmetry
+
     def _type(self, grasp_type: str) -> GraspTypeModels:
         try:
             return self.types[grasp_type]
         except KeyError:
             raise ValueError(f"no model for grasp type {grasp_type!r} of the {self.object_name}; known: {', '.join(self.types)}") from None
 
-    def predict(self, r: torch.Tensor, grasp_type: str) -> Prediction:
-        """Predictions at relative poses ``r (*B, 3)``; the result has batch shape ``B``."""
+    def predict(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS) -> Prediction:
+        """Predictions of ``heads`` (all by default; ``SENSOR_HEADS`` or ``STABILITY_HEADS`` for
+        a decision that needs only those) at relative poses ``r (*B, 3)``; batch shape ``B``."""
+        models = self._type(grasp_type)
+        unknown = [h for h in heads if h not in HEADS]
+        if unknown:
+            raise ValueError(f"unknown model head(s) {unknown}; known: {', '.join(HEADS)}")
+        batch = r.shape[:-1]
+        x = features(r.reshape(-1, 3).to(torch.float64), models.symmetry)
+        parts = [models.predict_flat(chunk, heads) for chunk in torch.split(x, self.chunk_size)]
+        return Prediction.cat(parts).map(lambda t: t.reshape(batch + t.shape[1:]))
+
+    def predict_with_model(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS) -> Prediction:
+        """``predict`` through the GPyTorch model calls (for checks and baselines)."""
         models = self._type(grasp_type)
         batch = r.shape[:-1]
-        x = features(r.reshape(-1, 3).to(torch.float64))
-        parts = [models.predict_flat(chunk) for chunk in torch.split(x, self.chunk_size)]
-        return Prediction(**{name: torch.cat([getattr(p, name) for p in parts]) for name in Prediction.__dataclass_fields__}).map(
-            lambda t: t.reshape(batch + t.shape[1:]))
-
-    def predict_with_model(self, r: torch.Tensor, grasp_type: str) -> Prediction:
-        """``predict`` through the GPyTorch model calls (for checks and baselines)."""
-        batch = r.shape[:-1]
-        pred = self._type(grasp_type).predict_with_model(features(r.reshape(-1, 3).to(torch.float64)))
+        pred = models.predict_with_model(features(r.reshape(-1, 3).to(torch.float64), models.symmetry), heads)
         return pred.map(lambda t: t.reshape(batch + t.shape[1:]))
 
     # Checkpoints live in probgrasp.gp.checkpoint; these are conveniences.
@@ -221,4 +346,3 @@ class LearnedGraspModels:
         from probgrasp.gp.checkpoint import load_models
 
         return load_models(object_name_or_path, expected_object)
-

@@ -1,8 +1,8 @@
 """What the learned models predict at relative poses, and the readings they predict.
 
-This is the contract between the GPs (``probgrasp.gp``) and inference (``probgrasp.model``,
-``probgrasp.belief``, ``probgrasp.planning``): inference sees only ``Prediction`` tensors and
-``Readings``; it never runs a GP itself.
+This is the contract between the GPs (``probgrasp.gp``) and inference (``probgrasp.sensing``,
+``probgrasp.model``, ``probgrasp.belief``, ``probgrasp.planning``): inference sees only
+``Prediction`` tensors and ``Readings``; it never runs a GP itself.
 """
 
 from __future__ import annotations
@@ -13,73 +13,137 @@ import torch
 
 NUM_JOINTS = 6  # flexion joints, probgrasp.sim.hand.FLEX_JOINTS order
 NUM_PADS = 7  # tactile pads, probgrasp.sim.hand.PAD_LINKS order
-NUM_FINGERS = 3  # joints 2f and 2f+1 belong to finger f
+NUM_FINGERS = 3  # joints 2f and 2f+1 belong to finger f; its pads are 1 + 2f and 2 + 2f
 READING_SIZE = NUM_JOINTS + NUM_PADS
 
 
 @dataclass
-class Prediction:
-    """Predictive distributions at a batch of relative poses ``r``, every field ``(*B, ...)``.
+class SensorParams:
+    """The constants of one grasp type's sensor model (the same for every relative pose).
 
-    A finger either closes to its limit touching nothing, or is stopped (by contact, or
-    jammed); its two joint readings are a mixture of the two regimes:
-
-    * ``closed_prob``: ``(*B, 3)``, probability that finger ``f`` closed to its limit;
-    * ``closed_mean``, ``closed_scale``: ``(*B, 6)``, the Normal of a closed finger's joints
-      (measured spread of the readings at the limit);
-    * ``joint_mean``, ``joint_scale``, ``joint_df``: ``(*B, 6)``, the Student-t of a stopped
-      finger's joints: GP mean, scale ``sqrt(GP variance + learned noise)``, learned degrees of
-      freedom (heavy tails: the readings' residuals are not Gaussian, see the README);
-    * ``pad_prob``: ``(*B, 7)``, probability that each pad touches;
-    * ``stable_prob``: ``(*B,)``, probability that the shake test holds;
-    * ``epsilon_mean``, ``epsilon_var``: ``(*B,)``, the Ferrari-Canny epsilon regression.
+    * ``joint_df (6,)``: Student-t degrees of freedom of a stopped finger's joints;
+    * ``joint_rho (3,)``: per finger, the regression of the distal joint's standardised residual
+      on the proximal one's (the distal follows the proximal: their errors are correlated);
+    * ``closed_mean, closed_scale (6,)``: the Normal of a finger closed to its limit;
+    * ``tied``: fingers 1 and 2 sense the same (a side grasp of a vertical prism puts them one
+      above the other on the same face): finger 2's readings are then finger 1's plus
+      ``tie_scale (2,)`` noise, and carry no information of their own;
+    * ``approach_df``: Student-t degrees of freedom of the approach shortfall when the object
+      stopped the hand; ``free_mean``, ``free_scale``: the Normal of the shortfall when it did not
+      (the hand reached the grasp point, or stopped on the table).
     """
 
-    joint_mean: torch.Tensor
-    joint_scale: torch.Tensor
     joint_df: torch.Tensor
-    closed_prob: torch.Tensor
+    joint_rho: torch.Tensor
     closed_mean: torch.Tensor
     closed_scale: torch.Tensor
-    pad_prob: torch.Tensor
-    stable_prob: torch.Tensor
-    epsilon_mean: torch.Tensor
-    epsilon_var: torch.Tensor
+    tied: bool
+    tie_scale: torch.Tensor
+    approach_df: torch.Tensor
+    free_mean: torch.Tensor
+    free_scale: torch.Tensor
+
+    def to(self, dtype: torch.dtype) -> "SensorParams":
+        return SensorParams(**{f.name: (v.to(dtype) if isinstance(v := getattr(self, f.name), torch.Tensor) else v) for f in fields(self)})
+
+
+@dataclass
+class Prediction:
+    """Predictive distributions at a batch of relative poses ``r`` of one grasp type, every
+    tensor field ``(*B, ...)``; ``params`` holds the type's constants.
+
+    A finger either closes to its limit touching nothing, or is stopped (by contact, or
+    jammed); its readings are a mixture of the two regimes:
+
+    * ``closed_prob (*B, 3)``: probability that finger ``f`` closed to its limit (its joints
+      then ``~ Normal(params.closed_mean, params.closed_scale)`` and its pads touch nothing);
+    * ``joint_mean``, ``joint_scale (*B, 6)``: the Student-t of a stopped finger's joints: GP
+      mean, scale ``sqrt(GP variance + learned noise)``;
+    * ``pad_prob (*B, 7)``: probability that each pad touches; for a finger's pads, given that
+      the finger was stopped (a closed finger touches nothing); for the palm, unconditional;
+    * ``approach_free_prob (*B,)``: probability that the object did not stop the approach;
+      ``approach_mean``, ``approach_scale (*B,)``: the Student-t of the shortfall (metres) when
+      it did;
+    * ``stable_prob (*B,)``: probability that the shake test holds;
+    * ``epsilon_mean``, ``epsilon_var (*B,)``: the Ferrari-Canny epsilon regression.
+
+    A model asked for some heads only (``models.predict(r, type, heads=...)``) leaves the others
+    ``None``.
+    """
+
+    params: SensorParams
+    closed_prob: torch.Tensor | None = None
+    joint_mean: torch.Tensor | None = None
+    joint_scale: torch.Tensor | None = None
+    pad_prob: torch.Tensor | None = None
+    approach_free_prob: torch.Tensor | None = None
+    approach_mean: torch.Tensor | None = None
+    approach_scale: torch.Tensor | None = None
+    stable_prob: torch.Tensor | None = None
+    epsilon_mean: torch.Tensor | None = None
+    epsilon_var: torch.Tensor | None = None
+
+    TENSORS = ("closed_prob", "joint_mean", "joint_scale", "pad_prob", "approach_free_prob", "approach_mean", "approach_scale",
+               "stable_prob", "epsilon_mean", "epsilon_var")
 
     @property
     def batch_shape(self) -> torch.Size:
-        return self.stable_prob.shape
+        for name in ("stable_prob", "approach_free_prob", "approach_mean", "epsilon_mean"):  # (*B,) fields
+            if getattr(self, name) is not None:
+                return getattr(self, name).shape
+        return next(t for t in (self.closed_prob, self.joint_mean, self.pad_prob) if t is not None).shape[:-1]
 
     def map(self, fn) -> "Prediction":
-        """Apply ``fn`` to every field (indexing, reshaping, moving)."""
-        return Prediction(**{f.name: fn(getattr(self, f.name)) for f in fields(self)})
+        """Apply ``fn`` to every tensor field (indexing, reshaping, moving); ``params`` stay."""
+        return Prediction(self.params, **{n: (None if (t := getattr(self, n)) is None else fn(t)) for n in self.TENSORS})
+
+    def to(self, dtype: torch.dtype) -> "Prediction":
+        out = self.map(lambda t: t.to(dtype))
+        out.params = self.params.to(dtype)
+        return out
+
+    @classmethod
+    def cat(cls, parts: list["Prediction"], dim: int = 0) -> "Prediction":
+        """Concatenate predictions of the same grasp type along a batch dimension."""
+        first = parts[0]
+        return cls(first.params, **{n: (None if getattr(first, n) is None else torch.cat([getattr(p, n) for p in parts], dim))
+                                    for n in cls.TENSORS})
 
 
 @dataclass
 class Readings:
-    """Sensor readings Z of one attempt, as tensors: ``joint_angles (*B, 6)``, ``pads (*B, 7)``
-    (0./1.), and the shake-test outcome ``stable (*B,)`` (0./1.)."""
+    """Sensor readings of one attempt, as tensors: ``joint_angles (*B, 6)``, ``pads (*B, 7)``
+    (0./1.), ``approach (*B,)`` (metres short of the grasp point where the guarded approach
+    stopped) and the shake-test outcome ``stable (*B,)`` (0./1.)."""
 
     joint_angles: torch.Tensor
     pads: torch.Tensor
+    approach: torch.Tensor
     stable: torch.Tensor
 
     @classmethod
     def from_result(cls, result, dtype: torch.dtype = torch.float64) -> "Readings":
-        """From a ``GraspResult`` (or anything with ``joint_angles``, ``pad_contacts``, ``stable``).
+        """From a ``GraspResult`` (or anything with ``joint_angles``, ``pad_contacts``,
+        ``approach_shortfall`` and ``stable``).
 
         NaN, infinite or wrongly sized readings raise ``ValueError``.
         """
         joints = torch.as_tensor(result.joint_angles, dtype=dtype)
         pads = torch.as_tensor([float(b) for b in result.pad_contacts], dtype=dtype)
+        approach = torch.as_tensor(float(result.approach_shortfall), dtype=dtype)
         if joints.shape != (NUM_JOINTS,):
             raise ValueError(f"expected {NUM_JOINTS} joint angles, got shape {tuple(joints.shape)}")
         if pads.shape != (NUM_PADS,):
             raise ValueError(f"expected {NUM_PADS} pad contacts, got shape {tuple(pads.shape)}")
         if not torch.isfinite(joints).all():
             raise ValueError(f"joint angle readings must be finite, got {joints.tolist()}")
-        return cls(joints, pads, torch.tensor(float(bool(result.stable)), dtype=dtype))
+        if not torch.isfinite(approach):
+            raise ValueError(f"the approach shortfall must be finite, got {float(approach)}")
+        return cls(joints, pads, approach, torch.tensor(float(bool(result.stable)), dtype=dtype))
 
     def vector(self) -> torch.Tensor:
         """``(*B, 13)``: joint angles then pads, the value of a ``z_t`` site."""
         return torch.cat([self.joint_angles, self.pads], dim=-1)
+
+    def map(self, fn) -> "Readings":
+        return Readings(fn(self.joint_angles), fn(self.pads), fn(self.approach), fn(self.stable))

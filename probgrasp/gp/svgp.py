@@ -186,6 +186,15 @@ class FastSVGP:
             setattr(fused, name, torch.cat([getattr(p, name) for p in parts]))
         return fused
 
+    def select(self, outputs: torch.Tensor) -> "FastSVGP":
+        """The predictor of a subset of the outputs (indices ``(O',)``), so that a decision that
+        needs one head computes one head's kernel matrices."""
+        part = FastSVGP.__new__(FastSVGP)
+        part.dtype = self.dtype
+        for name in self._FIELDS:
+            setattr(part, name, getattr(self, name)[outputs])
+        return part
+
     @property
     def num_outputs(self) -> int:
         return self.z.shape[0]

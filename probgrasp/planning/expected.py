@@ -1,105 +1,111 @@
 """Expected stability and expected posterior entropy of candidate grasps, batched over grasps,
 particles and simulated readings.
 
-Shapes: ``G`` grasps, ``N`` particles, ``K`` simulated readings per grasp.
+Shapes: ``G`` grasps, ``N`` particles, ``K`` simulated readings per grasp. Each decision asks the
+models only for the heads it needs: the stability head for expected stability, the sensor heads
+for expected entropy (``probgrasp.gp.models.STABILITY_HEADS``, ``SENSOR_HEADS``).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
+from probgrasp import sensing
 from probgrasp.belief import discrete_entropy
-from probgrasp.gp.prediction import NUM_FINGERS, NUM_JOINTS, NUM_PADS, Prediction, Readings
-from probgrasp.model import log_likelihood_matrix
+from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
+from probgrasp.gp.prediction import Prediction
 from probgrasp.planning.candidates import GraspSet
 
+EPSILON_HEADS = ("epsilon",)
 
-def predict_grasps(models, grasps: GraspSet, poses: torch.Tensor) -> Prediction:
-    """Predictions for every (grasp, particle) pair, batch ``(G, N)``: one batched call per grasp
-    type, scattered back into candidate order."""
+
+@dataclass
+class GraspPredictions:
+    """Predictions for every (grasp, particle) pair, one ``Prediction`` of batch ``(G_t, N)`` per
+    grasp type (types have their own sensor constants): ``parts`` is a list of
+    ``(index (G_t,), prediction)``, ``index`` the candidates of that type."""
+
+    parts: list[tuple[torch.Tensor, Prediction]]
+    num_grasps: int
+
+    def scatter(self, fn) -> torch.Tensor:
+        """``(G,)`` from ``fn(prediction) -> (G_t,)`` per type, in candidate order."""
+        out = torch.empty(self.num_grasps, dtype=torch.float64)
+        for index, pred in self.parts:
+            out[index] = fn(pred).to(torch.float64)
+        return out
+
+    def select(self, i: int) -> "GraspPredictions":
+        """The predictions of candidate ``i`` alone."""
+        for index, pred in self.parts:
+            hit = (index == i).nonzero()
+            if len(hit):
+                k = int(hit[0, 0])
+                return GraspPredictions([(torch.zeros(1, dtype=torch.long), pred.map(lambda t: t[k:k + 1]))], 1)
+        raise IndexError(f"no candidate {i} among {self.num_grasps}")
+
+
+def predict_grasps(models, grasps: GraspSet, poses: torch.Tensor, heads: tuple[str, ...]) -> GraspPredictions:
+    """The ``heads`` for every (grasp, particle) pair: one batched call per grasp type."""
     r = grasps.relative(poses)  # (G, N, 3)
-    parts = {a: (index, models.predict(r[index], a)) for a, index in grasps.types().items()}
-    first = next(iter(parts.values()))[1]
-    out = {}
-    for name in Prediction.__dataclass_fields__:
-        template = getattr(first, name)
-        full = torch.empty((len(grasps),) + template.shape[1:], dtype=template.dtype)
-        for index, pred in parts.values():
-            full[index] = getattr(pred, name)
-        out[name] = full
-    return Prediction(**out)
+    return GraspPredictions([(index, models.predict(r[index], a, heads=heads)) for a, index in grasps.types().items()], len(grasps))
 
 
-def expected_stability(belief, grasps: GraspSet, models=None, measure: str = "shake", pred: Prediction | None = None) -> torch.Tensor:
+def expected_stability(belief, grasps: GraspSet, models=None, measure: str = "shake", pred: GraspPredictions | None = None) -> torch.Tensor:
     """``(G,)``: ``sum_i w_i P(stable | r_i(G))`` (``measure="shake"``), or the expected epsilon
-    ``sum_i w_i E[epsilon | r_i(G)]`` (``measure="epsilon"``)."""
-    pred = pred if pred is not None else predict_grasps(models or belief.models, grasps, belief.poses)
-    if measure == "shake":
-        return pred.stable_prob @ belief.weights
-    if measure == "epsilon":
-        return pred.epsilon_mean @ belief.weights
-    raise ValueError(f"unknown stability measure {measure!r}; known: shake, epsilon")
+    ``sum_i w_i E[epsilon | r_i(G)]`` (``measure="epsilon"``). Predicts only that head."""
+    if measure not in ("shake", "epsilon"):
+        raise ValueError(f"unknown stability measure {measure!r}; known: shake, epsilon")
+    heads = STABILITY_HEADS if measure == "shake" else EPSILON_HEADS
+    pred = pred if pred is not None else predict_grasps(models or belief.models, grasps, belief.poses, heads)
+    weights = belief.weights
+    return pred.scatter(lambda p: (p.stable_prob if measure == "shake" else p.epsilon_mean) @ weights.to(p.params.joint_df.dtype))
 
 
-def sample_readings(pred: Prediction, particle_index: torch.Tensor, uniforms: dict[str, torch.Tensor]) -> Readings:
-    """Readings ``(G, K)`` drawn from the sensor model at the particles ``particle_index (K,)``
-    of every grasp, from shared random numbers (the same for every grasp: common random numbers
-    make grasps' expected entropies comparable with little noise).
-
-    ``uniforms``: ``closed (K, 3)``, ``pads (K, 7)``, ``stable (K,)`` in [0, 1);
-    ``normal (K, 6)`` standard normals; ``student (G, K, 6)`` standard Student-t draws with each
-    grasp's degrees of freedom.
-    """
-    at = pred.map(lambda t: t[:, particle_index])  # (G, K, ...)
-    closed = (uniforms["closed"] < at.closed_prob).repeat_interleave(2, dim=-1)
-    joints = torch.where(closed, at.closed_mean + at.closed_scale * uniforms["normal"], at.joint_mean + at.joint_scale * uniforms["student"])
-    pads = (uniforms["pads"] < at.pad_prob).to(joints.dtype)
-    stable = (uniforms["stable"] < at.stable_prob).to(joints.dtype)
-    return Readings(joints, pads, stable)
+def reading_draws(belief, num_samples: int, seed: int) -> torch.Tensor:
+    """Particle indices ``(K,)`` drawn by weight: where the simulated readings come from."""
+    generator = torch.Generator().manual_seed(seed)
+    return torch.multinomial(belief.weights, num_samples, replacement=True, generator=generator)
 
 
-def draw_random_numbers(belief, joint_df: torch.Tensor, num_samples: int, generator: torch.Generator) -> tuple[torch.Tensor, dict]:
-    """Particle indices ``(K,)`` drawn by weight, and the shared random numbers of
-    ``sample_readings``; ``joint_df (G, 6)`` are the grasps' Student-t degrees of freedom."""
-    K, dtype = num_samples, joint_df.dtype
-    index = torch.multinomial(belief.weights, K, replacement=True, generator=generator)
-    u = lambda *shape: torch.rand(shape, generator=generator, dtype=dtype)  # noqa: E731
-    normal = torch.randn((K, NUM_JOINTS), generator=generator, dtype=dtype)
-    # Student-t = normal / sqrt(chi2_df / df): the normals are shared by every grasp; the
-    # chi-square depends on df, so it is drawn once per distinct df (one per grasp type).
-    student = torch.empty((len(joint_df), K, NUM_JOINTS), dtype=dtype)
-    t_normal = torch.randn((K, NUM_JOINTS), generator=generator, dtype=dtype)
-    for value in torch.unique(joint_df, dim=0):
-        rows = (joint_df == value).all(-1)
-        chi2 = torch._standard_gamma((value / 2).expand(K, NUM_JOINTS).contiguous(), generator=generator) * 2
-        student[rows] = t_normal / torch.sqrt(chi2 / value)
-    return index, {"closed": u(K, NUM_FINGERS), "pads": u(K, NUM_PADS), "stable": u(K), "normal": normal, "student": student}
+def simulate_readings(pred: Prediction, particle_index: torch.Tensor, seed: int, dtype: torch.dtype = torch.float64):
+    """Readings ``(G_t, K)`` from the sensor model at the particles ``particle_index (K,)`` of every
+    grasp, with random numbers shared by every grasp (common random numbers make grasps'
+    expected entropies comparable with little noise) and seeded by ``seed`` alone, so that a
+    grasp's readings do not depend on which other grasps are scored beside it."""
+    noise = sensing.standard_noise((len(particle_index),), pred.params, torch.Generator().manual_seed(seed + 1), dtype=dtype)
+    return sensing.sample(pred.map(lambda t: t[:, particle_index]), noise)
 
 
-def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 16, seed: int = 0, pred: Prediction | None = None,
+def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 16, seed: int = 0, pred: GraspPredictions | None = None,
                      max_elements: int = 400_000, include_stable: bool = False, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """``(G,)``: ``E_Z[H(w'(Z, G))]``, the mean over ``K = num_samples`` simulated readings of the
     discrete entropy of the weights after updating on them.
 
     A reading is drawn from the predictive mixture (a particle by its weight, then a reading
-    from the sensor model at that particle); every particle is reweighted by its likelihood,
-    ``(G, K, N)``, processed in chunks of grasps of at most ``max_elements`` likelihoods, in
-    ``dtype`` (float32 by default: entropies to about 1e-5, twice as fast).
-    As in the paper, only the readings Z are simulated; ``include_stable=True`` also simulates
-    and conditions on the shake-test outcome (which the belief update does use).
+    from the sensor model at that particle: joints, pads and where the approach stopped); every
+    particle is reweighted by its likelihood, ``(G, K, N)``, processed in chunks of grasps of at
+    most ``max_elements`` likelihoods, in ``dtype`` (float32 by default: entropies to about
+    1e-5, twice as fast). As in the paper, the shake outcome is not simulated unless
+    ``include_stable=True`` (the belief update does use it).
     """
-    pred = pred if pred is not None else predict_grasps(models or belief.models, grasps, belief.poses)
-    generator = torch.Generator().manual_seed(seed)
-    index, uniforms = draw_random_numbers(belief, pred.joint_df[:, 0, :], num_samples, generator)
-    readings = sample_readings(pred, index, uniforms)  # (G, K)
-    pred, readings = pred.map(lambda t: t.to(dtype)), Readings(*(t.to(dtype) for t in (readings.joint_angles, readings.pads, readings.stable)))
+    heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
+    pred = pred if pred is not None else predict_grasps(models or belief.models, grasps, belief.poses, heads)
+    index = reading_draws(belief, num_samples, seed)
     log_w = (belief.log_weights - torch.logsumexp(belief.log_weights, 0)).to(dtype)
     N = belief.num_particles
     chunk = max(1, max_elements // (num_samples * N))
-    out = torch.empty(len(grasps), dtype=torch.float64)
-    for start in range(0, len(grasps), chunk):
-        sl = slice(start, start + chunk)
-        z = Readings(readings.joint_angles[sl], readings.pads[sl], readings.stable[sl])  # (g, K, ...)
-        ll = log_likelihood_matrix(pred.map(lambda t: t[sl]), z, include_stable=include_stable)  # (g, K, N)
-        out[sl] = discrete_entropy(log_w + ll).mean(-1)
-    return out
+
+    def entropy_of(p: Prediction) -> torch.Tensor:
+        p = p.to(dtype)
+        readings = simulate_readings(p, index, seed, dtype)  # (G_t, K)
+        out = torch.empty(p.batch_shape[0], dtype=dtype)
+        for start in range(0, len(out), chunk):
+            sl = slice(start, start + chunk)
+            ll = sensing.log_prob(p.map(lambda t: t[sl, None]), readings.map(lambda t: t[sl, :, None]), include_stable)  # (g, K, N)
+            out[sl] = discrete_entropy(log_w + ll).mean(-1)
+        return out
+
+    return pred.scatter(entropy_of)

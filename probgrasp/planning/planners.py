@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import torch
 
 from probgrasp.planning.candidates import GraspSet, candidate_grasps, canonical_grasps, place_grasps
+from probgrasp.gp.models import STABILITY_HEADS
 from probgrasp.planning.expected import expected_entropy, expected_stability, predict_grasps
 from probgrasp.pose import Grasp
 
@@ -50,11 +51,11 @@ class Planner:
     def candidates(self, belief, models) -> GraspSet:
         return candidate_grasps(belief, models.grasp_types, self.num_grasps, seed=self.seed)
 
-    def _entropy(self, belief, grasps: GraspSet, pred, step: int) -> torch.Tensor:
+    def _entropy(self, belief, grasps: GraspSet, models, step: int) -> torch.Tensor:
         """Expected entropies ``(G,)`` with this planner's sample count and per-attempt seed."""
-        return expected_entropy(belief, grasps, num_samples=self.num_samples, seed=self.seed + step, pred=pred)
+        return expected_entropy(belief, grasps, models, num_samples=self.num_samples, seed=self.seed + step)
 
-    def _decide(self, belief, models, grasps: GraspSet, pred, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
+    def _decide(self, belief, models, grasps: GraspSet, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
         raise NotImplementedError
 
     def decide(self, belief, models=None, step: int = 0, grasps: GraspSet | None = None) -> Decision:
@@ -62,12 +63,10 @@ class Planner:
         ``grasps`` replaces the planner's own candidates."""
         models = models or belief.models
         grasps = grasps if grasps is not None else self.candidates(belief, models)
-        pred = predict_grasps(models, grasps, belief.poses)
-        index, mode, stability, entropy = self._decide(belief, models, grasps, pred, step)
-        chosen = pred.map(lambda t: t[index:index + 1])
-        subset = GraspSet(grasps.poses[index:index + 1], [grasps.approach[index]])
-        s = float(stability[index]) if stability is not None else float(expected_stability(belief, subset, pred=chosen)[0])
-        h = float(entropy[index]) if entropy is not None else float(self._entropy(belief, subset, chosen, step)[0])
+        index, mode, stability, entropy = self._decide(belief, models, grasps, step)
+        chosen = GraspSet(grasps.poses[index:index + 1], [grasps.approach[index]])
+        s = float(stability[index]) if stability is not None else float(expected_stability(belief, chosen, models)[0])
+        h = float(entropy[index]) if entropy is not None else float(self._entropy(belief, chosen, models, step)[0])
         return Decision(grasps.grasp(index), s, h, mode, int(index), len(grasps))
 
 
@@ -75,8 +74,8 @@ class Planner:
 class StabilityPlanner(Planner):
     name = "stability"
 
-    def _decide(self, belief, models, grasps, pred, step):
-        stability = expected_stability(belief, grasps, pred=pred)
+    def _decide(self, belief, models, grasps, step):
+        stability = expected_stability(belief, grasps, models)
         return int(torch.argmax(stability)), "exploit", stability, None
 
 
@@ -87,11 +86,11 @@ class InformativePlanner(Planner):
     tau: float = 0.6
     name = "informative"
 
-    def _decide(self, belief, models, grasps, pred, step):
-        stability = expected_stability(belief, grasps, pred=pred)
+    def _decide(self, belief, models, grasps, step):
+        stability = expected_stability(belief, grasps, models)
         if float(stability.max()) >= self.tau:
             return int(torch.argmax(stability)), "exploit", stability, None
-        entropy = self._entropy(belief, grasps, pred, step)
+        entropy = self._entropy(belief, grasps, models, step)
         return int(torch.argmin(entropy)), "explore", stability, entropy
 
 
@@ -102,9 +101,9 @@ class HybridPlanner(Planner):
     lam: float = 0.2
     name = "hybrid"
 
-    def _decide(self, belief, models, grasps, pred, step):
-        stability = expected_stability(belief, grasps, pred=pred)
-        entropy = self._entropy(belief, grasps, pred, step)
+    def _decide(self, belief, models, grasps, step):
+        stability = expected_stability(belief, grasps, models)
+        entropy = self._entropy(belief, grasps, models, step)
         gain = belief.entropy() - entropy
         index = int(torch.argmax(stability + self.lam * gain))
         mode = "exploit" if index == int(torch.argmax(stability)) else "explore"
@@ -120,9 +119,9 @@ class MeanPosePlanner(Planner):
     def candidates(self, belief, models) -> GraspSet:
         return place_grasps(belief.mean()[None], canonical_grasps(models.grasp_types))
 
-    def _decide(self, belief, models, grasps, pred, step):
-        at_mean = predict_grasps(models, grasps, belief.mean()[None])
-        return int(torch.argmax(at_mean.stable_prob[:, 0])), "exploit", None, None
+    def _decide(self, belief, models, grasps, step):
+        at_mean = predict_grasps(models, grasps, belief.mean()[None], STABILITY_HEADS)
+        return int(torch.argmax(at_mean.scatter(lambda p: p.stable_prob[:, 0]))), "exploit", None, None
 
 
 @dataclass
@@ -135,7 +134,7 @@ class NoUpdatePlanner(MeanPosePlanner):
 class RandomPlanner(Planner):
     name = "random"
 
-    def _decide(self, belief, models, grasps, pred, step):
+    def _decide(self, belief, models, grasps, step):
         g = torch.Generator().manual_seed(self.seed * 7919 + step)
         return int(torch.randint(len(grasps), (1,), generator=g)), "explore", None, None
 

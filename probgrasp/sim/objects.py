@@ -22,6 +22,9 @@ class ObjectSpec:
     cylinder, the bounding body for a mesh. ``grasp_height`` is the height of a side grasp's
     centre; ``char_length`` the torque scale (metres) used by the Ferrari-Canny epsilon;
     ``footprint_radius`` bounds the object's extent on the table (for the on-table check).
+    ``symmetry`` is its rotational symmetry order about the vertical: it looks the same after a
+    turn of ``2 pi / symmetry`` (box: 2; 0 for full symmetry, the cylinder; 1 for none); the
+    learned models take the heading modulo it.
     """
 
     name: str
@@ -35,6 +38,7 @@ class ObjectSpec:
     mesh_urdf: str | None = None  # pybullet_data-relative URDF for shape == "mesh"
     rgba: tuple[float, float, float, float] = (0.8, 0.5, 0.2, 1.0)
     extras: dict = field(default_factory=dict)
+    symmetry: int = 1
 
     @property
     def height(self) -> float:
@@ -44,8 +48,8 @@ class ObjectSpec:
 OBJECTS: dict[str, ObjectSpec] = {
     spec.name: spec
     for spec in (
-        ObjectSpec("box", "box", (0.07, 0.05, 0.14), mass=0.30, friction=0.6, grasp_height=0.07, char_length=0.07, footprint_radius=0.043, rgba=(0.85, 0.55, 0.2, 1.0)),
-        ObjectSpec("cylinder", "cylinder", (0.035, 0.035, 0.14), mass=0.30, friction=0.6, grasp_height=0.07, char_length=0.07, footprint_radius=0.035, rgba=(0.2, 0.6, 0.85, 1.0)),
+        ObjectSpec("box", "box", (0.07, 0.05, 0.14), mass=0.30, friction=0.6, grasp_height=0.07, char_length=0.07, footprint_radius=0.043, rgba=(0.85, 0.55, 0.2, 1.0), symmetry=2),
+        ObjectSpec("cylinder", "cylinder", (0.035, 0.035, 0.14), mass=0.30, friction=0.6, grasp_height=0.07, char_length=0.07, footprint_radius=0.035, rgba=(0.2, 0.6, 0.85, 1.0), symmetry=0),
         # pybullet_data's mug: body radius 41 mm, 100 mm tall, handle along +y out to 81 mm.
         # Bullet collides with the convex hull of its collision mesh, so the handle's hole is filled.
         ObjectSpec("mug", "mesh", (0.041, 0.081, 0.10), mass=0.25, friction=0.6, grasp_height=0.05, char_length=0.05, footprint_radius=0.081, mesh_urdf="objects/mug.urdf", rgba=(0.9, 0.2, 0.2, 1.0)),

@@ -96,6 +96,9 @@ class GraspResult:
     approach_depth: float  # how far the grasp centre got along the approach, metres
     palm_pose: list[float]  # palm position and xyzw quaternion (world) when the readings were taken
     num_steps: int
+    # Why the guarded approach ended: "object" (a hand link touched it), "table" (backed off the
+    # table) or "reached" (the grasp centre got to the grasp point untouched).
+    approach_stop: str = "reached"
     # With execute(..., trace_every=k): every k steps {"t": s, "object": [x,y,z,qx,qy,qz,qw],
     # "palm": [...], "joints": [6 flexion angles]} (for recordings on a sim_time timeline).
     trajectory: list = field(default_factory=list)
@@ -103,6 +106,11 @@ class GraspResult:
     @property
     def touched(self) -> bool:
         return any(self.pad_contacts)
+
+    @property
+    def approach_shortfall(self) -> float:
+        """How far short of the grasp point the guarded approach stopped, metres (0: reached)."""
+        return PREGRASP_DISTANCE - self.approach_depth
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -287,8 +295,9 @@ class GraspWorld:
         return [float(position[0]), float(position[1]), math.atan2(R[1, 0], R[0, 0])], _tilt(R) < STABLE_MAX_TILT
 
     # -- the attempt -------------------------------------------------------------------------
-    def _approach(self, grasp: Grasp) -> float:
-        """Guarded approach; returns the depth reached (metres from the pre-grasp point)."""
+    def _approach(self, grasp: Grasp) -> tuple[float, str]:
+        """Guarded approach; returns the depth reached (metres from the pre-grasp point) and why
+        it stopped (``"object"``, ``"table"`` or ``"reached"``)."""
         c = self.client
         full = PREGRASP_DISTANCE
         # Kinematic sweep: the first depth (5 mm steps, then bisection to 1 mm) at which the hand
@@ -321,14 +330,14 @@ class GraspWorld:
             self._move_base(self._palm_position(grasp, depth))
             self._step()
             if self._touching_links():
-                break
+                return depth, "object"
             if p.getContactPoints(self.hand, self.table, physicsClientId=c):
                 # Fingertips on the table cannot close: back off before closing.
                 depth -= TABLE_BACKOFF
                 self._move_base(self._palm_position(grasp, depth))
                 self._step(SETTLE_STEPS // 2)
-                break
-        return depth
+                return depth, "table"
+        return depth, "reached"
 
     def _close_fingers(self) -> None:
         """Guarded closing with the BH8 coupling; one motor per finger."""
@@ -451,7 +460,7 @@ class GraspWorld:
         self._step(SETTLE_STEPS)
         rest_z = float(self._object_state()[0][2])
 
-        self._depth = self._approach(grasp)
+        self._depth, approach_stop = self._approach(grasp)
         self._close_fingers()
         joint_angles = self._joint_positions(self._flex)
         if self.joint_noise_std > 0:
@@ -489,5 +498,6 @@ class GraspWorld:
             approach_depth=float(self._depth),
             palm_pose=[float(v) for v in (*palm_position, *palm_orientation)],
             num_steps=self._steps,
+            approach_stop=approach_stop,
             trajectory=self._trajectory,
         )

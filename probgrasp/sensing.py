@@ -1,0 +1,241 @@
+"""The sensor model's one density and one sampler: what the hand reads given a ``Prediction``.
+
+Everything that scores or simulates readings goes through this module: the Pyro model's sites
+(``ReadingDistribution``, ``ApproachDistribution`` and ``stability_distribution``, used by
+``probgrasp.model``) and the planners' batched expected entropy (``log_prob`` with broadcast
+shapes, ``sample`` with shared random numbers). The structure follows the hand:
+
+* finger ``f`` closes to its limit with probability ``c_f``: its joints are then
+  ``Normal(closed_mean, closed_scale)`` and its two pads touch nothing; otherwise it was
+  stopped: the proximal joint is ``StudentT(df, mu_1, s_1)``, the distal one given the proximal
+  ``StudentT(df, mu_2 + rho s_2 clip(e_1), s_2 sqrt(1 - rho^2))`` with ``e_1`` the proximal's
+  standardised residual (the distal follows the proximal), and each pad touches with
+  ``pad_prob``;
+* where fingers 1 and 2 are tied (``params.tied``), finger 2 reads finger 1's joints plus
+  ``Normal(0, tie_scale)`` noise and finger 1's pads: it adds no evidence of its own;
+* the palm pad touches with its own probability;
+* the approach shortfall ``d``: with probability ``approach_free_prob`` the object did not stop
+  the hand, ``d ~ Normal(free_mean, free_scale)``; otherwise ``d ~ StudentT(approach_df,
+  approach_mean, approach_scale)``;
+* the shake outcome ``s ~ Bernoulli(stable_prob)``.
+
+Given the relative pose these groups are independent. Probabilities are clamped to
+``[PROB_EPS, 1 - PROB_EPS]``, so an outcome the model deems impossible costs ``log(1e-6)``
+rather than ``-inf``.
+
+Shapes: a ``Prediction`` of batch ``B`` and ``Readings`` of batch ``R`` broadcast together; the
+planners pass ``(G, 1, N)`` predictions and ``(G, K, 1)`` readings to get ``(G, K, N)``
+log-likelihoods, and every term that depends only on the prediction is computed at its shape.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pyro.distributions as dist
+import torch
+from torch.distributions import constraints
+
+from probgrasp.gp.prediction import NUM_FINGERS, NUM_JOINTS, NUM_PADS, READING_SIZE, Prediction, Readings, SensorParams
+
+PROB_EPS = 1e-6
+_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def clamp_prob(p: torch.Tensor) -> torch.Tensor:
+    return p.clamp(PROB_EPS, 1.0 - PROB_EPS)
+
+
+def _normal_lp(x, mean, scale):
+    e = (x - mean) / scale
+    return -0.5 * e * e - torch.log(scale) - _HALF_LOG_2PI
+
+
+def _student_lp(x, df, mean, scale):
+    e = (x - mean) / scale
+    const = torch.lgamma((df + 1) / 2) - torch.lgamma(df / 2) - 0.5 * torch.log(df * math.pi)
+    return const - torch.log(scale) - (df + 1) / 2 * torch.log1p(e * e / df)
+
+
+def _bernoulli_lp(y, p):
+    """``log P(y)`` for 0./1. ``y`` and probability ``p`` (clamped)."""
+    p = clamp_prob(p)
+    return torch.where(y == 1, torch.log(p), torch.log1p(-p))
+
+
+def _fingers(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(..., 6)`` -> proximal and distal ``(..., 3)`` each."""
+    return t[..., 0::2], t[..., 1::2]
+
+
+def finger_log_probs(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor) -> torch.Tensor:
+    """``(..., 3)``: ``log p(joints_f, pads_f | r)`` of each finger (finger 2's tie term where
+    tied). ``joints (*R, 6)`` and ``pads (*R, 7)`` broadcast against the prediction ``(*B, ...)``."""
+    par = pred.params
+    q1, q2 = _fingers(joints)
+    cm1, cm2 = _fingers(par.closed_mean)
+    cs1, cs2 = _fingers(par.closed_scale)
+    m1, m2 = _fingers(pred.joint_mean)
+    s1, s2 = _fingers(pred.joint_scale)
+    df1, df2 = _fingers(par.joint_df)
+    rho = par.joint_rho
+    finger_pads = pads[..., 1:].unflatten(-1, (NUM_FINGERS, 2))  # (..., 3, 2)
+    pad_p = clamp_prob(pred.pad_prob[..., 1:].unflatten(-1, (NUM_FINGERS, 2)))
+    log_none = math.log1p(-PROB_EPS)
+    closed = (math.log(PROB_EPS) - log_none) * finger_pads.sum(-1) + 2 * log_none  # pads of a closed finger: none
+    closed = closed + _normal_lp(q1, cm1, cs1) + _normal_lp(q2, cm2, cs2)
+    e1 = ((q1 - m1) / s1).clamp(-3.0, 3.0)
+    stopped = (_student_lp(q1, df1, m1, s1) + _student_lp(q2, df2, m2 + rho * s2 * e1, s2 * torch.sqrt(1 - rho * rho))
+               + torch.where(finger_pads == 1, torch.log(pad_p), torch.log1p(-pad_p)).sum(-1))
+    c = clamp_prob(pred.closed_prob)
+    per_finger = torch.logaddexp(torch.log(c) + closed, torch.log1p(-c) + stopped)
+    if par.tied:
+        tie = (_normal_lp(joints[..., 2:4], joints[..., 0:2], par.tie_scale).sum(-1)
+               + torch.where(pads[..., 3:5] == pads[..., 1:3], log_none, math.log(PROB_EPS)).sum(-1))
+        per_finger = torch.cat([per_finger[..., :1], tie.expand(per_finger.shape[:-1])[..., None], per_finger[..., 2:]], dim=-1)
+    return per_finger
+
+
+def reading_log_prob(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor) -> torch.Tensor:
+    """``log p(z | r)`` of joint angles ``(*R, 6)`` and pads ``(*R, 7)``: fingers and palm."""
+    return finger_log_probs(pred, joints, pads).sum(-1) + _bernoulli_lp(pads[..., 0], pred.pad_prob[..., 0])
+
+
+def approach_log_prob(pred: Prediction, shortfall: torch.Tensor) -> torch.Tensor:
+    """``log p(d | r)`` of the approach shortfall (metres), ``(*R,)``."""
+    par = pred.params
+    free = _normal_lp(shortfall, par.free_mean, par.free_scale)
+    stopped = _student_lp(shortfall, par.approach_df, pred.approach_mean, pred.approach_scale)
+    a = clamp_prob(pred.approach_free_prob)
+    return torch.logaddexp(torch.log(a) + free, torch.log1p(-a) + stopped)
+
+
+def log_prob(pred: Prediction, readings: Readings, include_stable: bool = True) -> torch.Tensor:
+    """``log p(z, d, s | r)`` of ``readings`` (batch ``R``) under ``pred`` (batch ``B``), broadcast;
+    ``include_stable=False`` leaves out the shake outcome."""
+    total = reading_log_prob(pred, readings.joint_angles, readings.pads) + approach_log_prob(pred, readings.approach)
+    if include_stable:
+        total = total + _bernoulli_lp(readings.stable, pred.stable_prob)
+    return total
+
+
+# -- the sampler ------------------------------------------------------------------------------
+def standard_noise(shape: torch.Size | tuple, params: SensorParams, generator: torch.Generator | None = None,
+                   dtype: torch.dtype = torch.float64) -> dict[str, torch.Tensor]:
+    """The random numbers of one batch ``shape`` of readings: uniforms (``closed (*S, 3)``,
+    ``pads (*S, 7)``, ``free (*S,)``, ``stable (*S,)``), standard normals (``normal (*S, 6)``,
+    ``tie (*S, 2)``, ``free_normal (*S,)``) and standard Student-t draws with the type's degrees
+    of freedom (``student (*S, 6)``, ``approach (*S,)``)."""
+    shape = torch.Size(shape)
+    u = lambda *tail: torch.rand(shape + tail, generator=generator, dtype=dtype)  # noqa: E731
+    n = lambda *tail: torch.randn(shape + tail, generator=generator, dtype=dtype)  # noqa: E731
+
+    def student(df: torch.Tensor, tail: tuple) -> torch.Tensor:
+        df = df.to(dtype).expand(shape + tail).contiguous()
+        chi2 = torch._standard_gamma(df / 2, generator=generator) * 2
+        return n(*tail) / torch.sqrt(chi2 / df)
+
+    return {"closed": u(NUM_FINGERS), "pads": u(NUM_PADS), "free": u(), "stable": u(), "normal": n(NUM_JOINTS), "tie": n(2),
+            "free_normal": n(), "student": student(params.joint_df, (NUM_JOINTS,)), "approach": student(params.approach_df, ())}
+
+
+def sample(pred: Prediction, noise: dict[str, torch.Tensor]) -> Readings:
+    """Readings drawn from ``pred`` with the given random numbers (``standard_noise``); the
+    noise's batch broadcasts against the prediction's, e.g. ``(K,)`` noise shared by every
+    grasp against ``(G, K)`` predictions (common random numbers). Heads the prediction lacks
+    (the shake outcome of a sensor-only prediction) come out as zeros."""
+    par = pred.params
+    closed = noise["closed"] < pred.closed_prob  # (..., 3)
+    t1, t2 = _fingers(noise["student"])
+    m1, m2 = _fingers(pred.joint_mean)
+    s1, s2 = _fingers(pred.joint_scale)
+    q1 = m1 + s1 * t1
+    q2 = m2 + par.joint_rho * s2 * t1.clamp(-3.0, 3.0) + s2 * torch.sqrt(1 - par.joint_rho**2) * t2
+    stopped = torch.stack([q1, q2], dim=-1).flatten(-2)
+    at_limit = par.closed_mean + par.closed_scale * noise["normal"]
+    joints = torch.where(closed.repeat_interleave(2, dim=-1), at_limit, stopped)
+    pads = noise["pads"] < pred.pad_prob
+    pads = torch.cat([pads[..., :1], pads[..., 1:] & ~closed.repeat_interleave(2, dim=-1)], dim=-1)
+    if par.tied:
+        joints = torch.cat([joints[..., :2], joints[..., :2] + par.tie_scale * noise["tie"], joints[..., 4:]], dim=-1)
+        pads = torch.cat([pads[..., :3], pads[..., 1:3], pads[..., 5:]], dim=-1)
+    free = noise["free"] < pred.approach_free_prob
+    approach = torch.where(free, par.free_mean + par.free_scale * noise["free_normal"], pred.approach_mean + pred.approach_scale * noise["approach"])
+    if pred.stable_prob is not None:
+        stable = (noise["stable"] < pred.stable_prob).to(joints.dtype)
+    else:
+        stable = torch.zeros(approach.shape, dtype=joints.dtype)
+    return Readings(joints, pads.to(joints.dtype), approach, stable)
+
+
+# -- Pyro distributions of the model's sites -------------------------------------------------
+class _ReadingSupport(constraints.Constraint):
+    """13-vectors: 6 finite joint angles, then 7 pads in {0, 1}."""
+
+    event_dim = 1
+
+    def check(self, value: torch.Tensor) -> torch.Tensor:
+        joints, pads = value[..., :NUM_JOINTS], value[..., NUM_JOINTS:]
+        return torch.isfinite(joints).all(-1) & ((pads == 0) | (pads == 1)).all(-1)
+
+
+class _PredictionDistribution(dist.TorchDistribution):
+    """A distribution whose parameters are a ``Prediction`` of batch ``B``."""
+
+    arg_constraints: dict = {}
+    has_rsample = False
+
+    def __init__(self, pred: Prediction, event_shape: torch.Size, validate_args=None):
+        self.pred = pred
+        super().__init__(pred.batch_shape, event_shape, validate_args=validate_args)
+
+    def expand(self, batch_shape, _instance=None):
+        batch_shape = torch.Size(batch_shape)
+        pred = self.pred.map(lambda t: t.expand(batch_shape + t.shape[len(self.batch_shape):]))
+        return type(self)(pred, validate_args=False)
+
+    def _noise(self, sample_shape) -> dict:
+        return standard_noise(torch.Size(sample_shape) + self.batch_shape, self.pred.params, dtype=self.pred.joint_mean.dtype)
+
+
+class ReadingDistribution(_PredictionDistribution):
+    """The ``z_t`` site: one attempt's readings as a 13-vector ``[joint_angles (6), pads (7)]``;
+    batch shape ``B``, event shape ``(13,)``. Needs the sensor heads."""
+
+    support = _ReadingSupport()
+
+    def __init__(self, pred: Prediction, validate_args=None):
+        super().__init__(pred, torch.Size([READING_SIZE]), validate_args=validate_args)
+
+    def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        with torch.no_grad():
+            return sample(self.pred, self._noise(sample_shape)).vector()
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        if self._validate_args:
+            self._validate_sample(value)
+        return reading_log_prob(self.pred, value[..., :NUM_JOINTS], value[..., NUM_JOINTS:])
+
+
+class ApproachDistribution(_PredictionDistribution):
+    """The ``d_t`` site: where the guarded approach stopped, metres short of the grasp point;
+    batch shape ``B``, scalar events."""
+
+    support = constraints.real
+
+    def __init__(self, pred: Prediction, validate_args=None):
+        super().__init__(pred, torch.Size([]), validate_args=validate_args)
+
+    def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        with torch.no_grad():
+            return sample(self.pred, self._noise(sample_shape)).approach
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        if self._validate_args:
+            self._validate_sample(value)
+        return approach_log_prob(self.pred, value)
+
+
+def stability_distribution(pred: Prediction, validate_args=None) -> dist.Bernoulli:
+    """The ``s_t`` site: ``Bernoulli(stable_prob)``, probability clamped; batch shape ``B``."""
+    return dist.Bernoulli(probs=clamp_prob(pred.stable_prob), validate_args=validate_args)
