@@ -23,29 +23,27 @@ import torch
 
 from probgrasp.belief import ParticleBelief, discrete_entropy
 from probgrasp.gp.checkpoint import load_models
-from probgrasp.gp.prediction import Readings
+from probgrasp.gp.models import SENSOR_HEADS
 from probgrasp.io import write_json
-from probgrasp.model import log_likelihood_from_prediction
 from probgrasp.planning import candidate_grasps, expected_stability, make_planner, predict_grasps
-from probgrasp.planning.expected import draw_random_numbers, sample_readings
+from probgrasp.planning.expected import reading_draws, simulate_readings
+from probgrasp.sensing import log_prob
 from probgrasp.priors import large_uncertainty
 
 
 def per_grasp_loop(belief, models, grasps, num_samples: int, seed: int) -> tuple[int, torch.Tensor]:
-    preds = [models.predict_with_model(grasps.relative(belief.poses)[g], grasps.approach[g]) for g in range(len(grasps))]
-    stability = torch.stack([p.stable_prob @ belief.weights for p in preds])
-    df = torch.stack([p.joint_df[0] for p in preds])
-    index, uniforms = draw_random_numbers(belief, df, num_samples, torch.Generator().manual_seed(seed))
+    """The decision one grasp at a time: predictions through the GPyTorch model call, then the
+    entropy sample by sample (vectorised over particles only), from the planner's random numbers."""
+    index = reading_draws(belief.weights, num_samples, seed)
     log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
+    stability = torch.empty(len(grasps), dtype=torch.float64)
     entropy = torch.empty(len(grasps), dtype=torch.float64)
-    for g, pred in enumerate(preds):
-        one = pred.map(lambda t: t[None])  # (1, N, ...)
-        shared = {k: (v[g:g + 1] if k == "student" else v) for k, v in uniforms.items()}
-        readings = sample_readings(one, index, shared)  # (1, K)
-        values = []
-        for k in range(num_samples):
-            z = Readings(readings.joint_angles[0, k], readings.pads[0, k], readings.stable[0, k])
-            values.append(discrete_entropy(log_w + log_likelihood_from_prediction(pred, z, include_stable=False, validate=False)))
+    relative = grasps.relative(belief.poses)
+    for g in range(len(grasps)):
+        pred = models.predict_with_model(relative[g], grasps.approach[g])
+        stability[g] = pred.stable_prob @ belief.weights
+        readings = simulate_readings(pred.map(lambda t: t[None]), index, seed)  # (1, K)
+        values = [discrete_entropy(log_w + log_prob(pred, readings.map(lambda t: t[0, k]), include_stable=False)) for k in range(num_samples)]
         entropy[g] = torch.stack(values).mean()
     return int(torch.argmin(entropy)), stability
 
@@ -71,7 +69,7 @@ def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int
            "peak_memory_mb": peak_rss_mb(), "peak_memory_growth_mb": peak_rss_mb() - rss_before}
     # Where the informative step's time goes.
     start = time.perf_counter()
-    pred = predict_grasps(models, grasps, belief.poses)
+    pred = predict_grasps(models, grasps, belief.poses, SENSOR_HEADS)
     row["profile_predict_s"] = time.perf_counter() - start
     from probgrasp.planning.expected import expected_entropy
 

@@ -44,12 +44,33 @@ def pooled(datasets: list[GraspDataset]) -> GraspDataset:
     return GraspDataset(**{f.name: np.concatenate([getattr(d, f.name) for d in datasets]) for f in fields(GraspDataset)})
 
 
+def structure_ablations(pred, data: GraspDataset) -> dict:
+    """Held-out NLPD (nats per grasp, lower is better) of the sensor model as trained and with
+    parts of its structure removed, on the same readings: fingers 1 and 2 scored independently
+    (no tie), the distal joint independent of the proximal (``rho = 0``), and both."""
+    from dataclasses import replace
+
+    from probgrasp.gp.metrics import per_grasp
+
+    variants = {"as_trained": pred.params, "no_tie": replace(pred.params, tied=False),
+                "no_joint_correlation": replace(pred.params, joint_rho=torch.zeros_like(pred.params.joint_rho)),
+                "independent": replace(pred.params, tied=False, joint_rho=torch.zeros_like(pred.params.joint_rho))}
+    out = {}
+    for name, params in variants.items():
+        variant = pred.map(lambda t: t)
+        variant.params = params
+        out[name] = float(np.mean(per_grasp(variant, data)["nlpd"]))
+    out["tied"] = bool(pred.params.tied)
+    out["joint_rho"] = pred.params.joint_rho.tolist()
+    return out
+
+
 def learning_curve(train: GraspDataset, test: GraspDataset, sizes: list[int], config: TrainConfig, seed: int) -> list[dict]:
     rows = []
     order = np.random.default_rng(seed).permutation(len(train))
     for size in sizes:
         models = GraspTypeModels.fit(train.subset(order[:size]), config, seed=seed)
-        report = accuracy_report(models.predict_flat(features(torch.as_tensor(test.relative))), test)
+        report = accuracy_report(models.predict_flat(features(torch.as_tensor(test.relative), config.symmetry)), test)
         rows.append({"train_size": size, **{k: report[k] for k in CURVE_METRICS}})
     return rows
 
@@ -76,7 +97,7 @@ def plot_curve(rows: list[dict], path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def compare_multitask(train: GraspDataset, test: GraspDataset, num_inducing: int, iterations: int, seed: int) -> dict:
+def compare_multitask(train: GraspDataset, test: GraspDataset, num_inducing: int, iterations: int, seed: int, symmetry: int = 1) -> dict:
     """Independent SVGPs against an LMC multitask SVGP for the six joint angles, both with
     Gaussian likelihoods, on the grasps where no finger closed to its limit (both models then see
     the same points). Held-out RMSE and mean negative log predictive density."""
@@ -85,9 +106,9 @@ def compare_multitask(train: GraspDataset, test: GraspDataset, num_inducing: int
     from probgrasp.gp.svgp import fit_svgp, model_predict
 
     keep = lambda d: ~closed_fingers(torch.as_tensor(d.joint_angles)).any(1).numpy()  # noqa: E731
-    xtr = features(torch.as_tensor(train.relative[keep(train)]))
+    xtr = features(torch.as_tensor(train.relative[keep(train)]), symmetry)
     ytr = torch.as_tensor(train.joint_angles[keep(train)])
-    xte = features(torch.as_tensor(test.relative[keep(test)]))
+    xte = features(torch.as_tensor(test.relative[keep(test)]), symmetry)
     yte = torch.as_tensor(test.joint_angles[keep(test)])
 
     start = time.perf_counter()
@@ -106,7 +127,7 @@ def compare_multitask(train: GraspDataset, test: GraspDataset, num_inducing: int
             base = gpytorch.variational.VariationalStrategy(self, z.expand(num_latents, -1, -1).clone(), q, learn_inducing_locations=True)
             super().__init__(gpytorch.variational.LMCVariationalStrategy(base, num_tasks=num_tasks, num_latents=num_latents, latent_dim=-1))
             self.mean_module = gpytorch.means.ConstantMean(batch_shape=batch)
-            self.covar_module = gpytorch.kernels.ScaleKernel(gpytorch.kernels.MaternKernel(nu=2.5, ard_num_dims=4, batch_shape=batch), batch_shape=batch)
+            self.covar_module = gpytorch.kernels.ScaleKernel(gpytorch.kernels.MaternKernel(nu=2.5, ard_num_dims=xtr.shape[-1], batch_shape=batch), batch_shape=batch)
 
         def forward(self, x):
             return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
@@ -153,16 +174,14 @@ def main(argv=None) -> dict:
     for k, approach in enumerate(models.grasp_types):
         data = fresh_dataset(args.object, approach, share, args.seed, k, args.workers)
         per_type_data[approach] = data
-        pred = models.types[approach].predict_flat(features(torch.as_tensor(data.relative)))
-        per_type[approach] = {"grasps": len(data), **accuracy_report(pred, data)}
+        type_models = models.types[approach]
+        pred = type_models.predict_flat(features(torch.as_tensor(data.relative), type_models.symmetry))
+        per_type[approach] = {"grasps": len(data), **accuracy_report(pred, data), "structure": structure_ablations(pred, data)}
         per_type[approach]["_pred"] = pred
     # Pooled metrics: every fresh grasp with its own type's prediction.
     all_data = pooled(list(per_type_data.values()))
-    preds = [per_type[t].pop("_pred") for t in models.grasp_types]
-    from probgrasp.gp.prediction import Prediction
-
-    pooled_pred = Prediction(**{name: torch.cat([getattr(p, name) for p in preds]) for name in Prediction.__dataclass_fields__})
-    report = {"object": args.object, "grasps": len(all_data), "seed": args.seed, **accuracy_report(pooled_pred, all_data),
+    pairs = [(per_type[t].pop("_pred"), per_type_data[t]) for t in models.grasp_types]
+    report = {"object": args.object, "grasps": len(all_data), "seed": args.seed, **accuracy_report(pairs),
               "per_type": per_type, "training": models.metadata.get("data", {}),
               "training_seed": models.metadata.get("seed"), "held_out_stream": f"SeedSequence([{args.seed}, 7919, type_index])"}
 
@@ -184,7 +203,8 @@ def main(argv=None) -> dict:
         k = list(models.grasp_types).index("side")
         train, _ = split(GraspDataset.load(data_dir / "data_side.npz"), models.metadata["seed"] + k)
         config = models.types["side"].config
-        report["multitask_comparison"] = compare_multitask(train, per_type_data["side"], config.num_inducing, config.iterations, args.seed)
+        report["multitask_comparison"] = compare_multitask(train, per_type_data["side"], config.num_inducing, config.iterations, args.seed,
+                                                           config.symmetry)
     report["elapsed_s"] = time.perf_counter() - started
     path = write_json(args.out / "accuracy.json", report)
     print(f"{args.object}: shake AUC {report['shake_auc']:.3f}, accuracy {report['shake_accuracy']:.3f}, joint 95% coverage "

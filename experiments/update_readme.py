@@ -18,8 +18,10 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def accuracy_table(logs: Path) -> str:
-    lines = ["| object | held-out grasps | shake AUC | shake accuracy | Brier | joint 95% coverage | joint RMSE (rad) | pad accuracy | epsilon R2 | training time (s) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| object | held-out grasps | shake AUC | shake accuracy | Brier | joint 95% coverage | joint RMSE (rad) | pad accuracy | "
+             "approach 95% coverage | NLPD (nats) | epsilon R2 | training time (s) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    ablations = []
     for obj in ("box", "cylinder", "mug"):
         path = logs / "accuracy" / obj / "accuracy.json"
         if not path.exists():
@@ -27,8 +29,19 @@ def accuracy_table(logs: Path) -> str:
         a = json.loads(path.read_text())
         sidecar = json.loads((Path(__file__).resolve().parents[1] / "models" / obj / "models.json").read_text())
         lines.append(f"| {obj} | {a['grasps']} | {a['shake_auc']:.3f} | {a['shake_accuracy']:.3f} | {a['shake_brier']:.3f} | "
-                     f"{a['joint_coverage95']:.3f} | {a['joint_rmse']:.3f} | {a['pad_accuracy']:.3f} | {a['epsilon_r2']:.2f} | "
-                     f"{sidecar['training_time_s']:.0f} |")
+                     f"{a['joint_coverage95']:.3f} | {a['joint_rmse']:.3f} | {a['pad_accuracy']:.3f} | {a['approach_coverage95']:.3f} | "
+                     f"{a['nlpd']:.2f} | {a['epsilon_r2']:.2f} | {sidecar['training_time_s']:.0f} |")
+        for grasp_type, t in a["per_type"].items():
+            if "structure" in t:
+                v = t["structure"]
+                ablations.append(f"| {obj} | {grasp_type} | {'yes' if v['tied'] else 'no'} | {', '.join(f'{r:.2f}' for r in v['joint_rho'])} | "
+                                 f"{v['as_trained']:.2f} | {v['no_tie']:.2f} | {v['no_joint_correlation']:.2f} | {v['independent']:.2f} |")
+    if ablations:
+        lines += ["", "Held-out NLPD (nats per grasp, lower is better) of the sensor model's structure on the same fresh grasps: as "
+                  "trained, with fingers 1 and 2 scored independently although tied, with the distal joint independent of the "
+                  "proximal (rho = 0), and both (the previous release's structure, less the approach reading):", "",
+                  "| object | grasp type | fingers 1, 2 tied | rho per finger | as trained | no tie | no joint correlation | independent |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- |"] + ablations
     lines.append("")
     lines.append("Training time is the sidecar's, simulation included; it depends on what else shares the 2 cores (about 4 "
                  "minutes when training runs alone).")
@@ -81,6 +94,15 @@ def benchmark_lines(logs: Path) -> str:
     return "\n".join(out)
 
 
+def calibration_table(logs: Path) -> str:
+    path = logs / "calibration" / "calibration.md"
+    if not path.exists():
+        return "(run `python -m experiments.calibration --out logs/calibration`)"
+    config = json.loads((logs / "calibration" / "calibration.json").read_text())["config"]
+    return (f"{config['poses']} true poses per object, planner `{config['method']}`, {config['particles']} particles, "
+            f"{config['grasps']} candidates, seed {config['seed']}; 95% Wilson intervals:\n\n" + path.read_text())
+
+
 def study_table(logs: Path) -> str:
     path = logs / "study" / "results.md"
     if not path.exists():
@@ -102,7 +124,8 @@ def main(argv=None) -> None:
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     args = parser.parse_args(argv)
     text = README.read_text()
-    for name, fn in (("accuracy", accuracy_table), ("belief", belief_table), ("benchmarks", benchmark_lines), ("study", study_table)):
+    for name, fn in (("accuracy", accuracy_table), ("belief", belief_table), ("calibration", calibration_table),
+                     ("benchmarks", benchmark_lines), ("study", study_table)):
         text = replace(text, name, fn(args.logs))
     README.write_text(text)
     print(f"updated {README}")

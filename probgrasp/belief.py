@@ -84,14 +84,15 @@ class UpdateInfo:
     recovered: bool
 
 
-def systematic_resample(log_weights: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """Indices ``(N,)`` of a systematic resample of normalised ``log_weights (N,)``: one uniform
-    offset, ``N`` evenly spaced points through the weights' cumulative sum."""
+def systematic_resample(log_weights: torch.Tensor, generator: torch.Generator, num: int | None = None) -> torch.Tensor:
+    """Indices ``(M,)`` of a systematic resample of ``log_weights (N,)`` (``M = num``, default
+    ``N``): one uniform offset, ``M`` evenly spaced points through the weights' cumulative sum."""
     n = log_weights.shape[0]
+    m = n if num is None else num
     weights = torch.exp(log_weights - torch.logsumexp(log_weights, 0))
     cumulative = torch.cumsum(weights, 0)
     cumulative[-1] = 1.0
-    u = (torch.rand((), generator=generator, dtype=weights.dtype) + torch.arange(n, dtype=weights.dtype)) / n
+    u = (torch.rand((), generator=generator, dtype=weights.dtype) + torch.arange(m, dtype=weights.dtype)) / m
     return torch.searchsorted(cumulative, u).clamp_max(n - 1)
 
 

@@ -117,12 +117,28 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
         if missing:
             raise ValueError(f"prior {prior!r} has no pyro.sample site(s) {', '.join(map(repr, missing))}")
         pose = Pose2D(*(torch.as_tensor(sites[name]["value"]).to(torch.float64) for name in POSE_SITES))
-        for t, (grasp, readings) in enumerate(attempts):
-            pred = models.predict(grasp.relative(pose).as_tensor(), grasp_type(grasp), heads=LIKELIHOOD_HEADS)
+        preds = _predict_attempts(models, [grasp for grasp, _ in attempts], pose)
+        for t, ((grasp, readings), pred) in enumerate(zip(attempts, preds)):
             pyro.sample(f"z_{t}", reading_distribution(pred), obs=None if readings is None else readings.vector())
             pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
             pyro.sample(f"s_{t}", stability_distribution(pred), obs=None if readings is None else readings.stable)
     return pose.as_tensor()
+
+
+def _predict_attempts(models: GraspModels, grasps: list[Grasp], pose: Pose2D) -> list[Prediction]:
+    """The likelihood heads at ``r_t = G_t^-1 * O`` for every attempt, ``(N,)`` each: one batched
+    ``(T_type, N)`` call per grasp type rather than one per attempt (the MCMC target calls this
+    for every move)."""
+    groups: dict[str, list[int]] = {}
+    for t, grasp in enumerate(grasps):
+        groups.setdefault(grasp_type(grasp), []).append(t)
+    preds: list = [None] * len(grasps)
+    for kind, ts in groups.items():
+        r = torch.stack([grasps[t].relative(pose).as_tensor() for t in ts])  # (T_type, N, 3)
+        batch = models.predict(r, kind, heads=LIKELIHOOD_HEADS)
+        for i, t in enumerate(ts):
+            preds[t] = batch.map(lambda v, i=i: v[i])
+    return preds
 
 
 # -- traces ----------------------------------------------------------------------------------

@@ -45,3 +45,30 @@ def test_benchmarks_tiny(tmp_path):
     for key in ("expected_stability_s", "informative_step_s", "per_grasp_loop_s", "ratio", "chosen_grasp", "peak_memory_mb"):
         assert key in p
     assert p["decisions_agree"]  # batched and unbatched computations choose the same grasp
+
+
+def test_calibration_tiny(tmp_path):
+    from experiments import calibration
+
+    report = calibration.main(["--preset", "tiny", "--out", str(tmp_path), "--quiet"])
+    saved = json.loads((tmp_path / "calibration.json").read_text())
+    rows = saved["rows"]
+    assert {(r["attempt"], r["axis"]) for r in rows} == {(t, a) for t in (1, 2) for a in ("x", "y", "theta")}
+    for r in rows:
+        assert r["n"] == 3 and 0.0 <= r["coverage90"] <= 1.0 and r["coverage90_ci"][0] <= r["coverage90"] <= r["coverage90_ci"][1]
+        assert all(0.0 <= u <= 1.0 for u in r["pit"]) and sum(r["histogram"]) == 3
+    assert len(report["runs"]) == 3 and (tmp_path / "rank_histograms.png").stat().st_size > 0
+    assert "| box | large | 1 | x | 3 |" in (tmp_path / "calibration.md").read_text()
+
+
+def test_posterior_cdf_and_coverage_by_hand():
+    import torch
+
+    from experiments.calibration import posterior_cdf, wilson
+
+    v = torch.tensor([0.1, 0.2, 0.3, 0.4])
+    w = torch.tensor([0.1, 0.2, 0.3, 0.4])
+    assert abs(posterior_cdf(v, w, 0.25) - 0.3) < 1e-6
+    assert abs(posterior_cdf(v, w, 0.3) - (0.3 + 0.15)) < 1e-6  # a tie counts half
+    lo, hi = wilson(90, 100)
+    assert 0.82 < lo < 0.84 and 0.94 < hi < 0.95

@@ -105,7 +105,7 @@ def test_batched_expected_entropy_equals_loop():
     pred = predict_grasps(belief.models, grasps, belief.poses, SENSOR_HEADS)
     batched = expected_entropy(belief, grasps, num_samples=5, seed=3, pred=pred, max_elements=100, dtype=D)  # forces chunking
     (index, part), = pred.parts
-    readings = simulate_readings(part, reading_draws(belief, 5, 3), 3)
+    readings = simulate_readings(part, reading_draws(belief.weights, 5, 3), 3)
     for g in range(len(grasps)):
         values = []
         for k in range(5):
@@ -154,3 +154,18 @@ def test_mean_pose_and_random_planners():
     assert r1.index == make_planner("random", seed=1).decide(belief, grasps=GRASPS, step=0).index
     with pytest.raises(ValueError, match="known: informative, stability"):
         make_planner("greedy")
+
+
+def test_subsampled_expected_entropy_is_the_full_one_on_a_thinned_belief():
+    # 100 distinct particles, each held 4 times: a systematic subsample of 100 keeps one copy of
+    # each, so its expected entropy is the full one less log 4 (up to the simulated readings).
+    prior = gaussian_prior(sigma_xy=0.02, kappa=4.0)
+    distinct = ParticleBelief.from_prior(prior, 100, seed=2, models=ToyModels())
+    values = {k: v.repeat_interleave(4) for k, v in distinct.values.items()}
+    belief = ParticleBelief(prior, ToyModels(), values, torch.full((400,), -math.log(400), dtype=D))
+    grasps = candidate_grasps(distinct, ("side",), num_grasps=12, seed=1)
+    full = expected_entropy(belief, grasps, num_samples=256, seed=5, dtype=D)
+    assert torch.allclose(expected_entropy(belief, grasps, num_samples=256, seed=5, dtype=D, max_particles=400), full)
+    thin = expected_entropy(belief, grasps, num_samples=256, seed=5, dtype=D, max_particles=100)
+    assert (thin - (full - math.log(4))).abs().max() < 0.05
+    assert full.max() - full.min() > 0.2  # the grasps differ by more than that

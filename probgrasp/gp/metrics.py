@@ -67,35 +67,45 @@ def joint_point_prediction(pred: Prediction) -> np.ndarray:
     return np.where(closed, _np(pred.params.closed_mean), _np(pred.joint_mean))
 
 
-def accuracy_report(pred: Prediction, data) -> dict:
-    """The held-out metrics of ``model_accuracy`` for a ``Prediction`` over a ``GraspDataset``."""
-    stable_p = _np(pred.stable_prob)
-    pit = joint_pit(pred, data.joint_angles)
-    joint_hat = joint_point_prediction(pred)
+def per_grasp(pred: Prediction, data) -> dict:
+    """Per-grasp quantities of the held-out metrics for a ``Prediction`` over a ``GraspDataset``
+    of one grasp type (arrays over its ``n`` grasps)."""
     # A finger's pad probabilities are given that it was stopped: marginalise over the regime.
     stopped = np.repeat(1 - _np(pred.closed_prob), 2, axis=-1)
     pad_p = _np(pred.pad_prob).copy()
     pad_p[:, 1:] *= stopped
-    approach = approach_pit(pred, data.approach_shortfall)
     readings = Readings(*(torch.as_tensor(v, dtype=torch.float64) for v in (data.joint_angles, data.pads, data.approach_shortfall, data.stable)))
-    nlpd = -_np(sensing.log_prob(pred, readings))
+    return {"stable": data.stable, "stable_p": _np(pred.stable_prob), "epsilon": data.epsilon, "epsilon_mean": _np(pred.epsilon_mean),
+            "joints": data.joint_angles, "joint_hat": joint_point_prediction(pred), "pit": joint_pit(pred, data.joint_angles),
+            "pads": data.pads, "pad_p": pad_p, "approach_pit": approach_pit(pred, data.approach_shortfall),
+            "free": data.approach_stop != APPROACH_STOPS.index("object"), "free_p": _np(pred.approach_free_prob),
+            "nlpd": -_np(sensing.log_prob(pred, readings))}
+
+
+def accuracy_report(pred: Prediction | list, data=None) -> dict:
+    """The held-out metrics of ``model_accuracy``: for one ``Prediction`` over a ``GraspDataset``,
+    or pooled over a list of ``(prediction, dataset)`` pairs (one per grasp type)."""
+    pairs = pred if isinstance(pred, list) else [(pred, data)]
+    parts = [per_grasp(p, d) for p, d in pairs]
+    a = {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}
+    pit, approach = a["pit"], a["approach_pit"]
     return {
-        "shake_auc": roc_auc(data.stable, stable_p),
-        "shake_accuracy": float(np.mean((stable_p > 0.5) == data.stable.astype(bool))),
-        "shake_brier": brier(data.stable, stable_p),
-        "stable_fraction": float(np.mean(data.stable)),
-        "epsilon_r2": r2(data.epsilon, _np(pred.epsilon_mean)),
-        "epsilon_rmse": rmse(data.epsilon, _np(pred.epsilon_mean)),
-        "joint_rmse": rmse(data.joint_angles, joint_hat),
-        "joint_rmse_per_joint": [rmse(data.joint_angles[:, j], joint_hat[:, j]) for j in range(data.joint_angles.shape[1])],
+        "shake_auc": roc_auc(a["stable"], a["stable_p"]),
+        "shake_accuracy": float(np.mean((a["stable_p"] > 0.5) == a["stable"].astype(bool))),
+        "shake_brier": brier(a["stable"], a["stable_p"]),
+        "stable_fraction": float(np.mean(a["stable"])),
+        "epsilon_r2": r2(a["epsilon"], a["epsilon_mean"]),
+        "epsilon_rmse": rmse(a["epsilon"], a["epsilon_mean"]),
+        "joint_rmse": rmse(a["joints"], a["joint_hat"]),
+        "joint_rmse_per_joint": [rmse(a["joints"][:, j], a["joint_hat"][:, j]) for j in range(a["joints"].shape[1])],
         "joint_coverage95": float(np.mean((pit >= 0.025) & (pit <= 0.975))),
         "joint_coverage95_per_joint": np.mean((pit >= 0.025) & (pit <= 0.975), axis=0).tolist(),
-        "pad_accuracy": float(np.mean((pad_p > 0.5) == data.pads.astype(bool))),
-        "pad_accuracy_per_pad": np.mean((pad_p > 0.5) == data.pads.astype(bool), axis=0).tolist(),
-        "pad_brier": brier(data.pads, pad_p),
+        "pad_accuracy": float(np.mean((a["pad_p"] > 0.5) == a["pads"].astype(bool))),
+        "pad_accuracy_per_pad": np.mean((a["pad_p"] > 0.5) == a["pads"].astype(bool), axis=0).tolist(),
+        "pad_brier": brier(a["pads"], a["pad_p"]),
         "approach_coverage95": float(np.mean((approach >= 0.025) & (approach <= 0.975))),
-        "approach_free_accuracy": float(np.mean((_np(pred.approach_free_prob) > 0.5) == (data.approach_stop != APPROACH_STOPS.index("object")))),
+        "approach_free_accuracy": float(np.mean((a["free_p"] > 0.5) == a["free"])),
         # Held-out negative log predictive density of a whole attempt's readings and outcome
         # (nats per grasp): the measure by which the sensor model's structure is chosen.
-        "nlpd": float(np.mean(nlpd)),
+        "nlpd": float(np.mean(a["nlpd"])),
     }

@@ -8,12 +8,13 @@ for expected entropy (``probgrasp.gp.models.STABILITY_HEADS``, ``SENSOR_HEADS``)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
 from probgrasp import sensing
-from probgrasp.belief import discrete_entropy
+from probgrasp.belief import discrete_entropy, systematic_resample
 from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
 from probgrasp.gp.prediction import Prediction
 from probgrasp.planning.candidates import GraspSet
@@ -64,10 +65,10 @@ def expected_stability(belief, grasps: GraspSet, models=None, measure: str = "sh
     return pred.scatter(lambda p: (p.stable_prob if measure == "shake" else p.epsilon_mean) @ weights.to(p.params.joint_df.dtype))
 
 
-def reading_draws(belief, num_samples: int, seed: int) -> torch.Tensor:
-    """Particle indices ``(K,)`` drawn by weight: where the simulated readings come from."""
+def reading_draws(weights: torch.Tensor, num_samples: int, seed: int) -> torch.Tensor:
+    """Particle indices ``(K,)`` drawn by ``weights (N,)``: where the simulated readings come from."""
     generator = torch.Generator().manual_seed(seed)
-    return torch.multinomial(belief.weights, num_samples, replacement=True, generator=generator)
+    return torch.multinomial(weights, num_samples, replacement=True, generator=generator)
 
 
 def simulate_readings(pred: Prediction, particle_index: torch.Tensor, seed: int, dtype: torch.dtype = torch.float64):
@@ -79,8 +80,21 @@ def simulate_readings(pred: Prediction, particle_index: torch.Tensor, seed: int,
     return sensing.sample(pred.map(lambda t: t[:, particle_index]), noise)
 
 
+def entropy_particles(belief, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The particles the expected entropy is computed on: all of them (poses ``(N, 3)`` and
+    normalised log-weights ``(N,)``), or above ``max_particles`` a systematic resample of that
+    many, equally weighted (an unbiased thinning of the belief: the cost of the ``(G, K, N)``
+    likelihoods and of the sensor predictions falls with it)."""
+    log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
+    if max_particles is None or belief.num_particles <= max_particles:
+        return belief.poses, log_w
+    index = systematic_resample(log_w, torch.Generator().manual_seed(seed + 2), max_particles)
+    return belief.poses[index], torch.full((max_particles,), -math.log(max_particles), dtype=log_w.dtype)
+
+
 def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 16, seed: int = 0, pred: GraspPredictions | None = None,
-                     max_elements: int = 400_000, include_stable: bool = False, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+                     max_elements: int = 400_000, include_stable: bool = False, dtype: torch.dtype = torch.float32,
+                     max_particles: int | None = None) -> torch.Tensor:
     """``(G,)``: ``E_Z[H(w'(Z, G))]``, the mean over ``K = num_samples`` simulated readings of the
     discrete entropy of the weights after updating on them.
 
@@ -89,13 +103,16 @@ def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 1
     particle is reweighted by its likelihood, ``(G, K, N)``, processed in chunks of grasps of at
     most ``max_elements`` likelihoods, in ``dtype`` (float32 by default: entropies to about
     1e-5, twice as fast). As in the paper, the shake outcome is not simulated unless
-    ``include_stable=True`` (the belief update does use it).
+    ``include_stable=True`` (the belief update does use it). ``max_particles``: compute it on a
+    systematic subsample of that many particles (``entropy_particles``); ``pred``, if given,
+    must then be for those particles.
     """
     heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
-    pred = pred if pred is not None else predict_grasps(models or belief.models, grasps, belief.poses, heads)
-    index = reading_draws(belief, num_samples, seed)
-    log_w = (belief.log_weights - torch.logsumexp(belief.log_weights, 0)).to(dtype)
-    N = belief.num_particles
+    poses, log_w = entropy_particles(belief, max_particles, seed)
+    pred = pred if pred is not None else predict_grasps(models or belief.models, grasps, poses, heads)
+    index = reading_draws(torch.exp(log_w), num_samples, seed)
+    log_w = log_w.to(dtype)
+    N = len(log_w)
     chunk = max(1, max_elements // (num_samples * N))
 
     def entropy_of(p: Prediction) -> torch.Tensor:

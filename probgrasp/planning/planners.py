@@ -23,7 +23,8 @@ import torch
 
 from probgrasp.planning.candidates import GraspSet, candidate_grasps, canonical_grasps, place_grasps
 from probgrasp.gp.models import STABILITY_HEADS
-from probgrasp.planning.expected import expected_entropy, expected_stability, predict_grasps
+from probgrasp.belief import discrete_entropy
+from probgrasp.planning.expected import entropy_particles, expected_entropy, expected_stability, predict_grasps
 from probgrasp.pose import Grasp
 
 
@@ -40,11 +41,13 @@ class Decision:
 @dataclass
 class Planner:
     """Shared settings: ``num_grasps`` candidates, ``num_samples`` simulated readings per
-    candidate for entropies, ``seed`` for candidates and readings."""
+    candidate for entropies, ``entropy_particles`` the particles entropies are computed on (a
+    systematic subsample above it; ``None``: all), ``seed`` for candidates and readings."""
 
     num_grasps: int = 200
     num_samples: int = 16
     seed: int = 0
+    entropy_particles: int | None = None
     name = "base"
     updates_belief = True
 
@@ -53,7 +56,8 @@ class Planner:
 
     def _entropy(self, belief, grasps: GraspSet, models, step: int) -> torch.Tensor:
         """Expected entropies ``(G,)`` with this planner's sample count and per-attempt seed."""
-        return expected_entropy(belief, grasps, models, num_samples=self.num_samples, seed=self.seed + step)
+        return expected_entropy(belief, grasps, models, num_samples=self.num_samples, seed=self.seed + step,
+                                max_particles=self.entropy_particles)
 
     def _decide(self, belief, models, grasps: GraspSet, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
         raise NotImplementedError
@@ -104,7 +108,9 @@ class HybridPlanner(Planner):
     def _decide(self, belief, models, grasps, step):
         stability = expected_stability(belief, grasps, models)
         entropy = self._entropy(belief, grasps, models, step)
-        gain = belief.entropy() - entropy
+        # The gain is measured on the particles the expected entropy was computed on.
+        prior = float(discrete_entropy(entropy_particles(belief, self.entropy_particles, self.seed + step)[1]))
+        gain = prior - entropy
         index = int(torch.argmax(stability + self.lam * gain))
         mode = "exploit" if index == int(torch.argmax(stability)) else "explore"
         return index, mode, stability, entropy

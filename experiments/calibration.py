@@ -1,0 +1,218 @@
+"""Simulation-based calibration of the belief against the simulator.
+
+    python -m experiments.calibration --objects box,cylinder,mug --uncertainty large --poses 200 \\
+        --attempts 3 --out logs/calibration [--particles 500] [--grasps 60] [--method stability] [--workers 2]
+
+For each object and uncertainty level, ``--poses`` true poses are drawn from the prior; in each,
+the planner chooses ``--attempts`` grasps in turn, the simulator executes them at the true pose
+and the belief is updated on what the hand sensed (every attempt is made, a held grasp does not
+end the run: this measures the belief, not the episode). After each attempt it records the
+posterior CDF at the truth of x, y and theta (theta modulo the object's symmetry, the circle cut
+opposite the posterior's circular mean; the cylinder's heading is not reported):
+
+    u = sum_i w_i [v_i < v_true] + 0.5 sum_i w_i [v_i = v_true]
+
+For a calibrated belief ``u`` is uniform: the truth falls inside the central 90% interval
+(``0.05 <= u <= 0.95``) in 90% of runs and inside the 50% one in 50%. Writes ``OUT/calibration.json``
+(per object, level, attempt and axis: coverage of both intervals with 95% Wilson intervals, the
+PIT values, a 10-bin histogram), ``OUT/calibration.md`` and ``OUT/rank_histograms.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing as mp
+import time
+from pathlib import Path
+
+import numpy as np
+
+from probgrasp.io import atomic_write, write_json
+from probgrasp.runner import derive_seed
+
+PRESETS = {"tiny": dict(objects="box", uncertainty="large", poses=3, attempts=2, particles=100, grasps=20, workers=1)}
+AXES = ("x", "y", "theta")
+_MODELS: dict = {}
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def posterior_cdf(values, weights, truth: float) -> float:
+    """Weighted empirical CDF at ``truth`` (ties count half): ``values``, ``weights`` ``(N,)``."""
+    below = float(weights[values < truth].sum())
+    tied = float(weights[values == truth].sum())
+    return below + 0.5 * tied
+
+
+def pit(belief, truth) -> dict:
+    """Posterior CDF at the truth of each axis (theta modulo the object's symmetry)."""
+    import torch
+
+    from probgrasp.pose import wrap_symmetric
+
+    poses, weights = belief.poses, belief.weights
+    out = {"x": posterior_cdf(poses[:, 0], weights, float(truth[0])), "y": posterior_cdf(poses[:, 1], weights, float(truth[1]))}
+    k = belief.symmetry
+    if k >= 1:
+        centre = belief.mean()[2]
+        theta = wrap_symmetric(poses[:, 2] - centre, k)
+        out["theta"] = posterior_cdf(theta, weights, float(wrap_symmetric(torch.tensor(float(truth[2])) - centre, k)))
+    return out
+
+
+def run_one(job: dict) -> dict:
+    """One true pose: ``attempts`` planned grasps at it, the PIT after each update."""
+    import torch
+
+    from probgrasp import model as gm
+    from probgrasp.belief import ParticleBelief
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.planning import make_planner
+    from probgrasp.pose import Pose2D
+    from probgrasp.priors import get_prior
+    from probgrasp.sim import GraspWorld
+
+    torch.set_num_threads(1)
+    obj = job["object"]
+    if obj not in _MODELS:
+        _MODELS[obj] = load_models(obj)
+    models = _MODELS[obj]
+    prior = get_prior(job["uncertainty"])
+    drawn = gm.sample_prior(prior, 1, seed=job["pose_seed"])
+    truth = [float(drawn[k][0]) for k in AXES]
+    belief = ParticleBelief.from_prior(prior, job["particles"], seed=job["seed"], models=models)
+    planner = make_planner(job["method"], seed=job["seed"], num_grasps=job["grasps"], num_samples=8)
+    rows = []
+    with GraspWorld(obj, seed=job["seed"]) as world:
+        for t in range(job["attempts"]):
+            decision = planner.decide(belief, models, step=t)
+            result = world.execute(decision.grasp, Pose2D(*truth))
+            info = belief.update(decision.grasp, result)
+            rows.append({"attempt": t + 1, "pit": pit(belief, truth), "stable": result.stable, "touched": result.touched,
+                         "ess": info.ess_before_resampling, "recovered": info.recovered})
+    return {**job, "truth": truth, "attempts_log": rows}
+
+
+def summarise(runs: list[dict], attempts: int) -> list[dict]:
+    rows = []
+    keys = sorted({(r["object"], r["uncertainty"]) for r in runs})
+    for obj, unc in keys:
+        chosen = [r for r in runs if r["object"] == obj and r["uncertainty"] == unc]
+        for t in range(attempts):
+            for axis in AXES:
+                u = np.array([r["attempts_log"][t]["pit"][axis] for r in chosen if axis in r["attempts_log"][t]["pit"]])
+                if len(u) == 0:
+                    continue
+                n = len(u)
+                in90, in50 = int(((u >= 0.05) & (u <= 0.95)).sum()), int(((u >= 0.25) & (u <= 0.75)).sum())
+                rows.append({"object": obj, "uncertainty": unc, "attempt": t + 1, "axis": axis, "n": n,
+                             "coverage90": in90 / n, "coverage90_ci": list(wilson(in90, n)),
+                             "coverage50": in50 / n, "coverage50_ci": list(wilson(in50, n)),
+                             "histogram": np.histogram(u, bins=10, range=(0, 1))[0].tolist(), "pit": u.tolist()})
+    return rows
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| object | uncertainty | attempt | axis | n | 90% interval holds truth | 95% CI | 50% interval holds truth | 95% CI |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        lines.append(f"| {r['object']} | {r['uncertainty']} | {r['attempt']} | {r['axis']} | {r['n']} | {r['coverage90']:.2f} | "
+                     f"{r['coverage90_ci'][0]:.2f}-{r['coverage90_ci'][1]:.2f} | {r['coverage50']:.2f} | "
+                     f"{r['coverage50_ci'][0]:.2f}-{r['coverage50_ci'][1]:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = sorted({(r["object"], r["uncertainty"], r["axis"]) for r in rows})
+    attempts = sorted({r["attempt"] for r in rows})
+    fig, axes = plt.subplots(len(panels), len(attempts), figsize=(2.6 * len(attempts), 1.9 * len(panels)), squeeze=False)
+    for i, (obj, unc, axis) in enumerate(panels):
+        for j, t in enumerate(attempts):
+            ax = axes[i, j]
+            r = next((r for r in rows if (r["object"], r["uncertainty"], r["axis"], r["attempt"]) == (obj, unc, axis, t)), None)
+            if r is None:
+                ax.axis("off")
+                continue
+            ax.bar(np.arange(10) / 10 + 0.05, np.array(r["histogram"]) / r["n"], width=0.09, color="tab:blue")
+            ax.axhline(0.1, color="k", lw=0.8, ls="--")
+            ax.set_ylim(0, max(0.3, max(r["histogram"]) / r["n"] * 1.1))
+            ax.set_title(f"{obj} {unc} {axis}, after {t}", fontsize=8)
+            ax.tick_params(labelsize=6)
+    fig.suptitle("posterior CDF at the truth (uniform when calibrated)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--objects", default="box,cylinder,mug")
+    parser.add_argument("--uncertainty", default="large")
+    parser.add_argument("--poses", type=int, default=200, help="true poses per object and uncertainty level")
+    parser.add_argument("--attempts", type=int, default=3)
+    parser.add_argument("--particles", type=int, default=500)
+    parser.add_argument("--grasps", type=int, default=60, help="planner candidates per decision")
+    parser.add_argument("--method", default="stability")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    if args.preset:
+        for key, value in PRESETS[args.preset].items():
+            setattr(args, key, value)
+    for name in ("poses", "attempts", "particles", "grasps", "workers"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be at least 1, got {getattr(args, name)}")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"--out {args.out} is a file, not a directory")
+
+    from tqdm.auto import tqdm
+
+    jobs = [{"object": obj, "uncertainty": unc, "trial": i, "pose_seed": derive_seed(args.seed, "calibration", obj, unc, i),
+             "seed": derive_seed(args.seed, "calibration-run", obj, unc, i), "attempts": args.attempts, "particles": args.particles,
+             "grasps": args.grasps, "method": args.method}
+            for obj in args.objects.split(",") for unc in args.uncertainty.split(",") for i in range(args.poses)]
+    started = time.perf_counter()
+    bar = tqdm(total=len(jobs), desc="calibration", unit="pose", disable=args.quiet)
+    runs = []
+    if args.workers <= 1:
+        for job in jobs:
+            runs.append(run_one(job))
+            bar.update()
+    else:
+        with mp.get_context("spawn").Pool(args.workers) as pool:
+            for run in pool.imap_unordered(run_one, jobs):
+                runs.append(run)
+                bar.update()
+    bar.close()
+    runs.sort(key=lambda r: (r["object"], r["uncertainty"], r["trial"]))
+    rows = summarise(runs, args.attempts)
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    report = {"config": config, "rows": rows, "runs": runs, "elapsed_s": time.perf_counter() - started}
+    write_json(args.out / "calibration.json", report, indent=1)
+    atomic_write(args.out / "calibration.md", markdown(rows))
+    plot(rows, args.out / "rank_histograms.png")
+    if not args.quiet:
+        print(markdown(rows))
+        print(f"wrote {args.out / 'calibration.json'} in {report['elapsed_s']:.0f} s")
+    return report
+
+
+if __name__ == "__main__":
+    main()
