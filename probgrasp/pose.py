@@ -11,12 +11,30 @@ Every function broadcasts over leading dimensions, so a ``(G, 1)`` batch of gras
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
 import torch
 
 APPROACHES = ("side", "top")
+# The hand's spread joint range (probgrasp.sim.hand.SPREAD_LIMIT; not imported: pose must not
+# load pybullet). A test checks the two agree.
+SPREAD_LIMIT = math.pi
+
+
+def _finite_number(value: Any, name: str) -> float:
+    """``value`` as a finite float: a real number (not a bool, not a string) or a one-element
+    tensor or array; anything else raises naming ``name``."""
+    if isinstance(value, (torch.Tensor, np.ndarray)) and np.prod(value.shape, dtype=int) == 1:
+        value = value.item()
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}: {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
 
 
 def wrap_angle(angle: torch.Tensor | float) -> torch.Tensor:
@@ -34,6 +52,22 @@ def _as_tensor(value: Any) -> torch.Tensor:
     if isinstance(value, torch.Tensor):
         return value if value.is_floating_point() else value.to(torch.float64)
     return torch.as_tensor(value, dtype=torch.float64)
+
+
+def _pose_field(value: Any, name: str) -> torch.Tensor:
+    if isinstance(value, torch.Tensor):
+        if value.dtype == torch.bool or value.is_complex():
+            raise TypeError(f"{name} must be a real tensor, got dtype {value.dtype}")
+        return _as_tensor(value)
+    if isinstance(value, (str, bytes, bool, np.bool_, dict)) or value is None:
+        raise TypeError(f"{name} must be a number, a sequence of numbers or a tensor, got {type(value).__name__}: {value!r}")
+    try:
+        t = torch.as_tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise TypeError(f"{name} must be a number, a sequence of numbers or a tensor, got {type(value).__name__}: {value!r}") from e
+    if isinstance(value, np.ndarray) and value.dtype == np.bool_:
+        raise TypeError(f"{name} must be real numbers, got a boolean array")
+    return t
 
 
 @dataclass(frozen=True)
@@ -54,7 +88,14 @@ class Pose2D:
     theta: torch.Tensor
 
     def __post_init__(self) -> None:
-        x, y, theta = torch.broadcast_tensors(_as_tensor(self.x), _as_tensor(self.y), _as_tensor(self.theta))
+        # Types and shapes only (cheap: Pose2D is built in hot paths); finiteness is checked
+        # where one pose enters from outside (``as_pose2d``).
+        fields = {name: _pose_field(getattr(self, name), f"Pose2D.{name}") for name in ("x", "y", "theta")}
+        try:
+            x, y, theta = torch.broadcast_tensors(*fields.values())
+        except RuntimeError:
+            shapes = {name: tuple(t.shape) for name, t in fields.items()}
+            raise ValueError(f"Pose2D fields must broadcast to one shape, got shapes {shapes}") from None
         object.__setattr__(self, "x", x)
         object.__setattr__(self, "y", y)
         object.__setattr__(self, "theta", wrap_angle(theta))
@@ -186,15 +227,13 @@ class Grasp:
     spread: float = 0.0
 
     def __post_init__(self) -> None:
-        values = (self.x, self.y, self.psi, self.spread)
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
-            raise ValueError(f"Grasp fields x, y, psi, spread must be finite numbers, got {values}")
-        if self.approach not in APPROACHES:
-            raise ValueError(f"unknown approach {self.approach!r}; known: {', '.join(APPROACHES)}")
-        object.__setattr__(self, "x", float(self.x))
-        object.__setattr__(self, "y", float(self.y))
-        object.__setattr__(self, "psi", float(wrap_angle(float(self.psi))))
-        object.__setattr__(self, "spread", float(self.spread))
+        for name in ("x", "y", "psi", "spread"):
+            object.__setattr__(self, name, _finite_number(getattr(self, name), f"Grasp.{name}"))
+        if not isinstance(self.approach, str) or self.approach not in APPROACHES:
+            raise ValueError(f"unknown approach {self.approach!r}: Grasp.approach must be one of {', '.join(APPROACHES)}")
+        if not 0.0 <= self.spread <= SPREAD_LIMIT:
+            raise ValueError(f"Grasp.spread must be within the hand's spread joint limits [0, {SPREAD_LIMIT:.4f}] rad, got {self.spread!r}")
+        object.__setattr__(self, "psi", float(wrap_angle(self.psi)))
 
     @property
     def pose(self) -> Pose2D:
@@ -216,6 +255,14 @@ class Grasp:
 
     @classmethod
     def from_dict(cls, data: dict) -> "Grasp":
+        """From ``to_dict``'s keys: ``x``, ``y``, ``psi`` (required), ``approach``, ``spread``."""
+        if not isinstance(data, dict):
+            raise TypeError(f"a grasp dict must be a dict, got {type(data).__name__}: {data!r}")
+        fields = ("x", "y", "psi", "approach", "spread")
+        missing = [k for k in fields[:3] if k not in data]
+        unknown = sorted(str(k) for k in data if k not in fields)
+        if missing or unknown:
+            raise ValueError(f"a grasp dict needs the keys x, y, psi (optional: approach, spread); missing {missing}, unknown {unknown}")
         return cls(**data)
 
 

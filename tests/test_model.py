@@ -238,15 +238,15 @@ def test_log_likelihood_trace_matches_prediction_path():
 def test_bad_inputs_raise():
     models = FakeModels()
     poses = torch.tensor(POSES, dtype=D)
-    nan = readings([0.1, float("nan"), 0, 0, 0, 0], [0] * 7, 1)
+    # Bad readings are refused when the Readings are made, before any model sees them.
     with pytest.raises(ValueError, match="NaN"):
-        log_likelihood(models, Grasp(0, 0, 0), nan, poses)
+        readings([0.1, float("nan"), 0, 0, 0, 0], [0] * 7, 1)
     with pytest.raises(ValueError, match="NaN"):
-        log_likelihood(models, Grasp(0, 0, 0), readings([0.1] * 6, [0] * 7, 1, approach=float("inf")), poses)
+        readings([0.1] * 6, [0] * 7, 1, approach=float("inf"))
     with pytest.raises(ValueError, match="joint_angles"):
-        log_likelihood(models, Grasp(0, 0, 0), readings([0.1] * 5, [0] * 7, 1), poses)
+        readings([0.1] * 5, [0] * 7, 1)
     with pytest.raises(ValueError, match="0 or 1"):
-        log_likelihood(models, Grasp(0, 0, 0), readings([0.1] * 6, [0.5] * 7, 1), poses)
+        readings([0.1] * 6, [0.5] * 7, 1)
     for bad in (poses[:, :2], poses[0], poses[None]):
         with pytest.raises(ValueError, match=r"\(N, 3\)"):
             log_likelihood(models, Grasp(0, 0, 0), R1, bad)

@@ -114,32 +114,55 @@ class Prediction:
 class Readings:
     """Sensor readings of one attempt, as tensors: ``joint_angles (*B, 6)``, ``pads (*B, 7)``
     (0./1.), ``approach (*B,)`` (metres short of the grasp point where the guarded approach
-    stopped) and the shake-test outcome ``stable (*B,)`` (0./1.)."""
+    stopped) and the shake-test outcome ``stable (*B,)`` (0./1.).
+
+    Construction checks (one vectorised pass, so simulated batches of readings stay cheap):
+    real floating tensors (numbers and sequences are converted, to float64), those widths and
+    a common batch shape ``B``, finite joint angles and approach, pads and stable exactly 0 or
+    1. Anything else raises ``TypeError`` or ``ValueError`` naming the field.
+    """
 
     joint_angles: torch.Tensor
     pads: torch.Tensor
     approach: torch.Tensor
     stable: torch.Tensor
 
+    def __post_init__(self) -> None:
+        for name in ("joint_angles", "pads", "approach", "stable"):
+            setattr(self, name, _reading_tensor(getattr(self, name), f"Readings.{name}"))
+        j, p, a, s = self.joint_angles, self.pads, self.approach, self.stable
+        if j.shape[-1:] != (NUM_JOINTS,):
+            raise ValueError(f"Readings.joint_angles must hold {NUM_JOINTS} joint angles (shape (*B, {NUM_JOINTS})), got shape {tuple(j.shape)}")
+        if p.shape[-1:] != (NUM_PADS,):
+            raise ValueError(f"Readings.pads must hold {NUM_PADS} pad contacts (shape (*B, {NUM_PADS})), got shape {tuple(p.shape)}")
+        if not j.shape[:-1] == p.shape[:-1] == a.shape == s.shape:
+            raise ValueError(f"Readings need one batch shape B: joint_angles (*B, {NUM_JOINTS}), pads (*B, {NUM_PADS}), approach (*B,), "
+                             f"stable (*B,); got {tuple(j.shape)}, {tuple(p.shape)}, {tuple(a.shape)} and {tuple(s.shape)}")
+        for name, t in (("joint_angles", j), ("approach", a)):
+            if not torch.isfinite(t).all():
+                raise ValueError(f"Readings.{name} must be finite (no NaN or inf), got {t.tolist() if t.numel() <= 12 else 'NaN or inf among them'}")
+        for name, t in (("pads", p), ("stable", s)):
+            if not ((t == 0) | (t == 1)).all():
+                raise ValueError(f"Readings.{name} must be 0 or 1, got {t.tolist() if t.numel() <= 12 else 'other values'}")
+
     @classmethod
     def from_result(cls, result, dtype: torch.dtype = torch.float64) -> "Readings":
         """From a ``GraspResult`` (or anything with ``joint_angles``, ``pad_contacts``,
         ``approach_shortfall`` and ``stable``).
 
-        NaN, infinite or wrongly sized readings raise ``ValueError``.
+        NaN, infinite or wrongly sized readings, pads or a ``stable`` that is not a boolean
+        raise ``ValueError``/``TypeError``.
         """
-        joints = torch.as_tensor(result.joint_angles, dtype=dtype)
+        missing = [k for k in ("joint_angles", "pad_contacts", "approach_shortfall", "stable") if not hasattr(result, k)]
+        if missing:
+            raise TypeError(f"readings must be Readings or a GraspResult; {type(result).__name__} has no {', '.join(missing)}")
+        for name, values in (("pad_contacts", result.pad_contacts), ("stable", [result.stable])):
+            if isinstance(values, (str, bytes)) or not all(isinstance(b, (bool, int)) or getattr(b, "dtype", None) == bool for b in values):
+                raise TypeError(f"{type(result).__name__}.{name} must be booleans, got {values!r}")
+        joints = _reading_tensor(result.joint_angles, "joint_angles", dtype)
         pads = torch.as_tensor([float(b) for b in result.pad_contacts], dtype=dtype)
-        approach = torch.as_tensor(float(result.approach_shortfall), dtype=dtype)
-        if joints.shape != (NUM_JOINTS,):
-            raise ValueError(f"expected {NUM_JOINTS} joint angles, got shape {tuple(joints.shape)}")
-        if pads.shape != (NUM_PADS,):
-            raise ValueError(f"expected {NUM_PADS} pad contacts, got shape {tuple(pads.shape)}")
-        if not torch.isfinite(joints).all():
-            raise ValueError(f"joint angle readings must be finite, got {joints.tolist()}")
-        if not torch.isfinite(approach):
-            raise ValueError(f"the approach shortfall must be finite, got {float(approach)}")
-        return cls(joints, pads, approach, torch.tensor(float(bool(result.stable)), dtype=dtype))
+        approach = _reading_tensor(result.approach_shortfall, "approach_shortfall", dtype)
+        return cls(joints, pads, approach, torch.tensor(float(result.stable), dtype=dtype))
 
     def vector(self) -> torch.Tensor:
         """``(*B, 13)``: joint angles then pads, the value of a ``z_t`` site."""
@@ -147,3 +170,18 @@ class Readings:
 
     def map(self, fn) -> "Readings":
         return Readings(fn(self.joint_angles), fn(self.pads), fn(self.approach), fn(self.stable))
+
+
+def _reading_tensor(value, name: str, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    if isinstance(value, torch.Tensor):
+        if not value.is_floating_point():
+            if value.dtype == torch.bool or value.is_complex():
+                raise TypeError(f"{name} must be a real tensor, got dtype {value.dtype}")
+            value = value.to(dtype)
+        return value
+    if isinstance(value, (str, bytes, dict)) or value is None:
+        raise TypeError(f"{name} must be a tensor or a sequence of numbers, got {type(value).__name__}: {value!r}")
+    try:
+        return torch.as_tensor(value, dtype=dtype)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise TypeError(f"{name} must be a tensor or a sequence of numbers, got {value!r}") from e

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import pybullet as p
@@ -69,6 +69,10 @@ STABLE_DROP = 0.03
 STABLE_MAX_TILT = math.radians(30.0)
 SETTLE_STEPS = 24
 BASE_MAX_FORCE = 400.0  # N, the constraint that carries the palm (the "arm")
+# An upper bound on how far from its grasp centre the hand can touch anything (metres): from the
+# grasp centre to a knuckle, plus a whole open finger, plus a pad's thickness.
+HAND_REACH = (math.hypot(hand.KNUCKLE_X, hand.SPREAD_Y, hand.PALM_SIZE[2] / 2 + hand.KNUCKLE_HEIGHT - hand.GRASP_CENTRE_Z)
+              + hand.PROXIMAL_SIZE[2] + hand.DISTAL_SIZE[2] + hand.PROXIMAL_SIZE[0])
 
 
 @dataclass
@@ -120,11 +124,93 @@ class GraspResult:
 
     @classmethod
     def from_dict(cls, data: dict) -> "GraspResult":
-        return cls(**data)
+        """Parse ``to_dict``'s output, checking every field's type, length and range (a
+        ``"False"`` string or ``1.5`` is not a boolean); raises ``ValueError``/``TypeError``
+        naming the field."""
+        if not isinstance(data, dict):
+            raise TypeError(f"a GraspResult dict must be a dict, got {type(data).__name__}")
+        names = [f.name for f in fields(cls)]
+        missing = [n for n in names if n not in data and n != "trajectory"]
+        unknown = sorted(str(k) for k in data if k not in names)
+        if missing or unknown:
+            raise ValueError(f"GraspResult fields missing: {missing}, unknown: {unknown}")
+        if not isinstance(data["object"], str):
+            raise TypeError(f"GraspResult.object must be a string, got {data['object']!r}")
+        contacts = data["contacts"]
+        keys = ("links", "points", "normals", "forces")
+        if not isinstance(contacts, dict) or sorted(contacts) != sorted(keys):
+            raise ValueError(f"GraspResult.contacts must be a dict with keys {', '.join(keys)}, got {contacts!r}")
+        count = len(contacts["links"]) if isinstance(contacts["links"], list) else -1
+        if count < 0 or not all(isinstance(v, str) for v in contacts["links"]):
+            raise TypeError(f"GraspResult.contacts['links'] must be a list of link names, got {contacts['links']!r}")
+        for key in ("points", "normals"):
+            if not isinstance(contacts[key], list) or len(contacts[key]) != count:
+                raise ValueError(f"GraspResult.contacts[{key!r}] must be a list of {count} points, got {contacts[key]!r}")
+            for item in contacts[key]:
+                _numbers(item, f"GraspResult.contacts[{key!r}] entry", 3)
+        forces = _numbers(contacts["forces"], "GraspResult.contacts['forces']", count)
+        trajectory = data.get("trajectory", [])
+        if not isinstance(trajectory, list):
+            raise TypeError(f"GraspResult.trajectory must be a list, got {type(trajectory).__name__}")
+        epsilon = _numbers([data["epsilon"]], "GraspResult.epsilon", 1)[0]
+        if epsilon < 0:
+            raise ValueError(f"GraspResult.epsilon must be >= 0, got {epsilon!r}")
+        num_steps = data["num_steps"]
+        if isinstance(num_steps, bool) or not isinstance(num_steps, int) or num_steps < 0:
+            raise ValueError(f"GraspResult.num_steps must be an int >= 0, got {num_steps!r}")
+        return cls(
+            object=data["object"],
+            grasp=Grasp.from_dict(data["grasp"]).to_dict(),
+            object_pose=as_pose2d(data["object_pose"], "GraspResult.object_pose").tolist(),
+            joint_angles=_numbers(data["joint_angles"], "GraspResult.joint_angles", len(hand.FLEX_JOINTS)),
+            pad_contacts=[_boolean(v, "GraspResult.pad_contacts entry") for v in _sized(data["pad_contacts"], "GraspResult.pad_contacts", len(hand.PAD_LINKS))],
+            contacts={"links": list(contacts["links"]), "points": [[float(v) for v in pt] for pt in contacts["points"]],
+                      "normals": [[float(v) for v in n] for n in contacts["normals"]], "forces": forces},
+            epsilon=epsilon,
+            stable=_boolean(data["stable"], "GraspResult.stable"),
+            object_pose_after=as_pose2d(data["object_pose_after"], "GraspResult.object_pose_after").tolist(),
+            object_upright_after=_boolean(data["object_upright_after"], "GraspResult.object_upright_after"),
+            approach_depth=_numbers([data["approach_depth"]], "GraspResult.approach_depth", 1)[0],
+            palm_pose=_numbers(data["palm_pose"], "GraspResult.palm_pose", 7),
+            num_steps=num_steps,
+            trajectory=trajectory,
+        )
 
     @classmethod
-    def from_json(cls, text: str) -> "GraspResult":
-        return cls.from_dict(json.loads(text))
+    def from_json(cls, text: str | bytes) -> "GraspResult":
+        if not isinstance(text, (str, bytes, bytearray)):
+            raise TypeError(f"GraspResult.from_json takes a JSON string, got {type(text).__name__}")
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"GraspResult.from_json: not valid JSON ({e})") from e
+        return cls.from_dict(data)
+
+
+def _sized(value, name: str, size: int) -> list:
+    if not isinstance(value, (list, tuple)):
+        raise TypeError(f"{name} must be a list of {size}, got {type(value).__name__}: {value!r}")
+    if len(value) != size:
+        raise ValueError(f"{name} must have {size} entries, got {len(value)}: {value!r}")
+    return list(value)
+
+
+def _numbers(value, name: str, size: int) -> list[float]:
+    """``size`` finite real numbers (bools and strings refused)."""
+    out = []
+    for v in _sized(value, name, size):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise TypeError(f"{name} must hold real numbers, got {type(v).__name__}: {v!r}")
+        if not math.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+        out.append(float(v))
+    return out
+
+
+def _boolean(value, name: str) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be true or false, got {type(value).__name__}: {value!r}")
+    return bool(value)
 
 
 def _quat_from_matrix(R: np.ndarray) -> list[float]:
@@ -198,6 +284,28 @@ class GraspWorld:
             raise ValueError(f"object pose ({x:.3f}, {y:.3f}) is off the table: |x| and |y| must be <= {limit:.3f} m "
                              f"for the {self.spec.name}")
         return x, y, theta
+
+    def check_grasp(self, grasp: Grasp, object_pose: tuple[float, float, float]) -> None:
+        """Refuse a grasp the hand cannot carry out on this object: its grasp point off the
+        table, or the object beyond the hand's reach from anywhere on the approach (pre-grasp
+        to grasp point for a side grasp, the grasp point itself for a top grasp). Such a grasp
+        would only ever "fail", which says nothing about the object."""
+        if not isinstance(grasp, Grasp):
+            raise TypeError(f"grasp must be a probgrasp.Grasp, got {type(grasp).__name__}: {grasp!r}")
+        if abs(grasp.x) > TABLE_HALF_EXTENT or abs(grasp.y) > TABLE_HALF_EXTENT:
+            raise ValueError(f"grasp point ({grasp.x:.3f}, {grasp.y:.3f}) is off the table (|x|, |y| <= {TABLE_HALF_EXTENT} m)")
+        point = np.array([grasp.x, grasp.y])
+        start = point
+        if grasp.approach == "side":
+            start = point - PREGRASP_DISTANCE * np.array([math.cos(grasp.psi), math.sin(grasp.psi)])
+        segment = point - start
+        centre = np.array(object_pose[:2])
+        u = 0.0 if not segment.any() else float(np.clip((centre - start) @ segment / (segment @ segment), 0.0, 1.0))
+        distance = float(np.linalg.norm(centre - (start + u * segment)))
+        reach = HAND_REACH + self.spec.footprint_radius
+        if distance > reach:
+            raise ValueError(f"grasp {grasp} cannot reach the {self.spec.name} at ({centre[0]:.3f}, {centre[1]:.3f}): its approach "
+                             f"passes {distance:.3f} m from the object, beyond the hand's reach of {reach:.3f} m")
 
     # -- the scene ---------------------------------------------------------------------------
     def _build_scene(self, x: float, y: float, theta: float, grasp: Grasp) -> None:
@@ -452,10 +560,13 @@ class GraspWorld:
         """Run one grasp attempt on the object placed at ``object_pose`` (world frame);
         ``trace_every > 0`` keeps a frame of the scene every that many steps in
         ``result.trajectory`` (it does not change the physics)."""
-        if not isinstance(grasp, Grasp):
-            raise TypeError(f"grasp must be a probgrasp.Grasp, got {type(grasp).__name__}")
+        if self.client is None:
+            raise RuntimeError("this GraspWorld is closed; create a new one (or use it as a `with` block) to execute grasps")
         x, y, theta = self.check_object_pose(object_pose)
-        self._trace_every, self._trajectory = int(trace_every), []
+        self.check_grasp(grasp, (x, y, theta))
+        if isinstance(trace_every, bool) or not isinstance(trace_every, int) or trace_every < 0:
+            raise ValueError(f"trace_every must be an int >= 0, got {trace_every!r}")
+        self._trace_every, self._trajectory = trace_every, []
         self._build_scene(x, y, theta, grasp)
         self._step(SETTLE_STEPS)
         rest_z = float(self._object_state()[0][2])
