@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Callable
 
 import pyro
@@ -67,10 +67,58 @@ class BeliefConfig:
     nuts_samples: int = 1
 
     def __post_init__(self):
-        if not 0.0 <= self.ess_threshold <= 1.0:
-            raise ValueError(f"ess_threshold must be in [0, 1], got {self.ess_threshold}")
+        _real(self.ess_threshold, "BeliefConfig.ess_threshold", 0.0, 1.0)
+        _integer(self.mcmc_steps, "BeliefConfig.mcmc_steps", 1, hint=" (ess_threshold=0 never resamples)")
         if self.kernel not in ("mh", "nuts"):
-            raise ValueError(f"unknown MCMC kernel {self.kernel!r}; known: mh, nuts")
+            raise ValueError(f"unknown MCMC kernel {self.kernel!r}: BeliefConfig.kernel must be mh or nuts")
+        scales = {}
+        for name in ("initial_scale", "min_scale", "max_scale"):
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 3:
+                raise ValueError(f"BeliefConfig.{name} must be 3 positive numbers (x, y, theta), got {value!r}")
+            scales[name] = tuple(_real(v, f"BeliefConfig.{name}", 0.0, math.inf, open_low=True) for v in value)
+            object.__setattr__(self, name, scales[name])
+        low, start, high = scales["min_scale"], scales["initial_scale"], scales["max_scale"]
+        if not all(lo <= s <= hi for lo, s, hi in zip(low, start, high)):
+            raise ValueError(f"BeliefConfig needs min_scale <= initial_scale <= max_scale on every axis, got min_scale={low}, "
+                             f"initial_scale={start}, max_scale={high}")
+        _real(self.target_accept, "BeliefConfig.target_accept", 0.0, 1.0, open_low=True, open_high=True)
+        _real(self.adapt_rate, "BeliefConfig.adapt_rate", 0.0, math.inf)
+        _real(self.recovery_broadening, "BeliefConfig.recovery_broadening", 0.0, math.inf, open_low=True)
+        if isinstance(self.min_log_likelihood, bool) or not isinstance(self.min_log_likelihood, (int, float)) \
+                or math.isnan(self.min_log_likelihood) or self.min_log_likelihood == math.inf:
+            raise ValueError(f"BeliefConfig.min_log_likelihood must be a number below +inf (-inf: never recover early), "
+                             f"got {self.min_log_likelihood!r}")
+        _integer(self.nuts_warmup, "BeliefConfig.nuts_warmup", 0)
+        _integer(self.nuts_samples, "BeliefConfig.nuts_samples", 1)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "BeliefConfig":
+        """From ``asdict(config)`` (lists for the scales are fine); unknown keys are refused."""
+        if not isinstance(data, dict):
+            raise TypeError(f"a BeliefConfig dict must be a dict, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(str(k) for k in data if k not in known)
+        if unknown:
+            raise ValueError(f"unknown BeliefConfig field(s) {unknown}; known: {', '.join(sorted(known))}")
+        return cls(**data)
+
+
+def _real(value, name: str, low: float, high: float, open_low: bool = False, open_high: bool = False) -> float:
+    """``value`` as a float in ``[low, high]`` (bounds open where asked); bools and NaN refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}: {value!r}")
+    ok = (value > low if open_low else value >= low) and (value < high if open_high else value <= high)
+    if not ok or math.isnan(value) or math.isinf(value):
+        interval = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
+        raise ValueError(f"{name} must be finite and in {interval}, got {value!r}")
+    return float(value)
+
+
+def _integer(value, name: str, low: int, hint: str = "") -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name} must be an int >= {low}{hint}, got {value!r}")
+    return value
 
 
 @dataclass
@@ -240,9 +288,21 @@ class ParticleBelief:
     # -- construction ------------------------------------------------------------------------
     @classmethod
     def from_prior(cls, prior: Callable, num_particles: int, seed: int = 0, models=None, config: BeliefConfig | None = None) -> "ParticleBelief":
-        """``num_particles`` equally weighted draws from ``prior`` (one vectorised trace)."""
+        """``num_particles`` equally weighted draws from ``prior`` (one vectorised trace).
+
+        Refuses a non-int or non-positive ``num_particles`` or ``seed``, a ``config`` that is
+        not a ``BeliefConfig``, ``models`` without ``predict``, and a prior whose draws are not
+        finite (an infinite scale, say)."""
+        _integer(num_particles, "num_particles", 1)
+        _integer(seed, "seed", 0)
+        if config is not None and not isinstance(config, BeliefConfig):
+            raise TypeError(f"config must be a BeliefConfig or None, got {type(config).__name__}: {config!r}")
+        _check_models(models)
         gm.check_prior(prior)
         values = gm.sample_prior(prior, num_particles, seed=seed)
+        bad = [name for name in POSE_SITES if not torch.isfinite(values[name]).all()]
+        if bad:
+            raise ValueError(f"prior {prior!r} drew non-finite values for {', '.join(bad)} (an infinite or NaN parameter?)")
         n = values["x"].shape[0]
         return cls(prior, models, values, torch.full((n,), -math.log(n), dtype=torch.float64), config or BeliefConfig(), seed=seed)
 
@@ -559,12 +619,91 @@ class ParticleBelief:
 
     @classmethod
     def from_dict(cls, data: dict, prior: Callable, models=None) -> "ParticleBelief":
-        values = {k: torch.tensor(v, dtype=torch.float64) if k in POSE_SITES else torch.tensor(v) for k, v in data["values"].items()}
-        t = lambda v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
-        attempts = [(Grasp.from_dict(a["grasp"]), Readings(t(a["joint_angles"]), t(a["pads"]), t(a["approach"]), t(a["stable"])))
-                    for a in data["attempts"]]
-        config = data["config"]
-        config = BeliefConfig(**{**config, **{k: tuple(config[k]) for k in ("initial_scale", "min_scale", "max_scale")}})
-        saved = data.get("transition")
-        transition = None if saved is None else Transition(t(saved["ancestors"]), t(saved["mean"]), t(saved["std"]), int(saved["since"]))
-        return cls(prior, models, values, t(data["log_weights"]), config, attempts, data["seed"], t(data["scale"]), transition)
+        """The belief ``to_dict`` saved, with ``prior`` and ``models`` given again. Every field is
+        checked (the prior's sites, particle counts, finite values and log-weights, attempts,
+        config, seed, scale) before anything is built; a bad one raises naming it."""
+        if not isinstance(data, dict):
+            raise TypeError(f"a belief dict must be a dict, got {type(data).__name__}")
+        keys = ("values", "log_weights", "attempts", "config", "seed", "scale", "transition")
+        missing = [k for k in keys if k not in data and k != "transition"]  # older files have no transition
+        unknown = sorted(str(k) for k in data if k not in keys)
+        if missing or unknown:
+            raise ValueError(f"a belief dict needs the keys {', '.join(keys)}; missing {missing}, unknown {unknown}")
+        _check_models(models)
+        sites = gm.check_prior(prior)
+        given = data["values"]
+        if not isinstance(given, dict) or sorted(given) != sorted(sites):
+            raise ValueError(f"belief values must be given for exactly the prior's sites {list(sites)}, got "
+                             f"{sorted(given) if isinstance(given, dict) else type(given).__name__}")
+        values = {k: _float_list(given[k], f"values[{k!r}]") if k in POSE_SITES else _tensor(given[k], f"values[{k!r}]")
+                  for k in sites}
+        n = len(values["x"])
+        if n < 1 or any(len(v) != n for v in values.values()):
+            raise ValueError(f"belief values need the same number (>= 1) of particles per site, got "
+                             f"{ {k: len(v) for k, v in values.items()} }")
+        log_weights = _float_list(data["log_weights"], "log_weights", allow_neg_inf=True)
+        if len(log_weights) != n:
+            raise ValueError(f"log_weights must have one entry per particle ({n}), got {len(log_weights)}")
+        if not torch.isfinite(log_weights).any():
+            raise ValueError("log_weights are all -inf: no particle carries weight")
+        if not isinstance(data["attempts"], list):
+            raise TypeError(f"attempts must be a list, got {type(data['attempts']).__name__}")
+        attempts = []
+        for t, a in enumerate(data["attempts"]):
+            if not isinstance(a, dict) or sorted(a) != ["approach", "grasp", "joint_angles", "pads", "stable"]:
+                raise ValueError(f"attempts[{t}] must be a dict with keys grasp, joint_angles, pads, approach, stable, got {a!r}")
+            try:
+                attempts.append((Grasp.from_dict(a["grasp"]), Readings(*(_tensor(a[k], k, torch.float64)
+                                                                       for k in ("joint_angles", "pads", "approach", "stable")))))
+            except (TypeError, ValueError) as e:
+                raise type(e)(f"attempts[{t}]: {e}") from e
+        config = BeliefConfig.from_dict(data["config"])
+        seed = _integer(data["seed"], "seed", 0)
+        scale = _float_list(data["scale"], "scale")
+        if scale.shape != (3,) or not (scale > 0).all():
+            raise ValueError(f"scale must be 3 positive numbers, got {data['scale']!r}")
+        return cls(prior, models, values, log_weights, config, attempts, seed, scale, _transition(data.get("transition"), n, len(attempts)))
+
+
+def _transition(saved, n: int, num_attempts: int) -> "Transition | None":
+    """The saved physical-mode transition: ``ancestors (N, 3)``, ``mean``/``std`` ``(3,)`` or
+    ``(N, 3)`` finite (std >= 0), ``since`` an attempt index."""
+    if saved is None:
+        return None
+    if not isinstance(saved, dict) or sorted(saved) != ["ancestors", "mean", "since", "std"]:
+        raise ValueError(f"transition must be None or a dict with keys ancestors, mean, std, since, got {str(saved)[:80]}")
+    parts = {k: _tensor(saved[k], f"transition[{k!r}]", torch.float64) for k in ("ancestors", "mean", "std")}
+    if parts["ancestors"].shape != (n, 3) or any(parts[k].shape not in ((3,), (n, 3)) for k in ("mean", "std")):
+        raise ValueError(f"transition needs ancestors ({n}, 3) and mean, std (3,) or ({n}, 3); got "
+                         f"{ {k: tuple(v.shape) for k, v in parts.items()} }")
+    if not all(torch.isfinite(v).all() for v in parts.values()) or (parts["std"] < 0).any():
+        raise ValueError("transition tensors must be finite, with std >= 0")
+    since = _integer(saved["since"], "transition['since']", 0)
+    if since > num_attempts:
+        raise ValueError(f"transition['since'] = {since} is beyond the {num_attempts} attempts")
+    return Transition(parts["ancestors"], parts["mean"], parts["std"], since)
+
+
+def _check_models(models) -> None:
+    if models is not None and not callable(getattr(models, "predict", None)):
+        raise TypeError(f"models must provide predict(r, grasp_type) (e.g. load_models('box')) or be None, got {type(models).__name__}")
+
+
+def _tensor(value, name: str, dtype: torch.dtype | None = None) -> torch.Tensor:
+    if isinstance(value, (str, bytes, dict, bool)) or value is None:
+        raise TypeError(f"{name} must be a list of numbers, got {type(value).__name__}: {value!r}")
+    try:
+        return torch.tensor(value, dtype=dtype)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise TypeError(f"{name} must be a list of numbers, got {value!r}") from e
+
+
+def _float_list(value, name: str, allow_neg_inf: bool = False) -> torch.Tensor:
+    """A flat list of finite numbers (``-inf`` too where allowed) as a float64 ``(N,)`` tensor."""
+    if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+        raise TypeError(f"{name} must be a list of numbers, got {str(value)[:80]}")
+    t = torch.tensor(value, dtype=torch.float64).reshape(-1)
+    ok = torch.isfinite(t) | ((t == -math.inf) if allow_neg_inf else False)
+    if not ok.all():
+        raise ValueError(f"{name} must be finite{' or -inf' if allow_neg_inf else ''}, got {t[~ok][:3].tolist()} among them")
+    return t

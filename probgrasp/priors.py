@@ -34,15 +34,36 @@ LARGE_SIGMA_XY = 0.025  # m
 LARGE_KAPPA = 4.0  # ~0.5 rad std
 
 
+def _numbers(value, what: str) -> torch.Tensor:
+    """A float64 tensor of ``value``; strings, bools and non-numbers raise naming ``what``."""
+    if isinstance(value, torch.Tensor):
+        if value.dtype == torch.bool or value.is_complex():
+            raise TypeError(f"{what} must be real numbers, got a {value.dtype} tensor")
+        return value.to(torch.float64)
+    if not _plain_numbers(value):
+        raise TypeError(f"{what} must be real numbers, got {value!r}")
+    try:
+        return torch.as_tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise TypeError(f"{what} must be real numbers, got {value!r}") from e
+
+
+def _plain_numbers(value) -> bool:
+    """Numbers, or (nested) lists and tuples of numbers; no bools, strings or None."""
+    if isinstance(value, (list, tuple)):
+        return all(_plain_numbers(v) for v in value)
+    return not isinstance(value, (bool, str, bytes, dict)) and value is not None
+
+
 def _vec3(value, what: str) -> torch.Tensor:
-    t = torch.as_tensor(value, dtype=torch.float64)
+    t = _numbers(value, what)
     if t.shape != (3,) or not torch.isfinite(t).all():
         raise ValueError(f"{what} must be 3 finite numbers (x, y, theta), got {value!r}")
     return t
 
 
 def _positive(value, what: str) -> torch.Tensor:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise ValueError(f"{what} must be a positive finite number, got {value!r}")
     return torch.tensor(float(value), dtype=torch.float64)
 
@@ -103,11 +124,11 @@ class MixturePrior:
     ``theta ~ VonMises(means[k, 2], kappa)``. Sites: ``component``, ``x``, ``y``, ``theta``."""
 
     def __init__(self, means: Sequence, weights: Sequence[float] | None = None, sigma_xy: float = SMALL_SIGMA_XY, kappa: float = SMALL_KAPPA):
-        self.means = torch.as_tensor(means, dtype=torch.float64)
+        self.means = _numbers(means, "mixture_prior means")
         if self.means.ndim != 2 or self.means.shape[1] != 3 or len(self.means) == 0 or not torch.isfinite(self.means).all():
             raise ValueError(f"mixture_prior means must be a non-empty list of (x, y, theta), got {means!r}")
         k = len(self.means)
-        w = torch.ones(k, dtype=torch.float64) if weights is None else torch.as_tensor(weights, dtype=torch.float64)
+        w = torch.ones(k, dtype=torch.float64) if weights is None else _numbers(weights, "mixture_prior weights")
         if w.shape != (k,) or not torch.isfinite(w).all() or (w < 0).any() or w.sum() <= 0:
             raise ValueError(f"mixture_prior weights must be {k} non-negative numbers with a positive sum, got {weights!r}")
         self.weights = w / w.sum()
