@@ -5,6 +5,7 @@ This is the one place where the simulated world and the belief meet.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -103,69 +104,97 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     particles with ``PROCESS_NOISE``. ``progress``: an optional callable ``(attempt, record)``.
     """
     from probgrasp.gp.checkpoint import load_models
+    from probgrasp.planning.planners import PLANNERS
     from probgrasp.sim import GraspWorld
+    from probgrasp.sim.objects import OBJECTS
 
+    # Every argument is checked here, before any model is loaded or any grasp simulated.
+    if not isinstance(object, str) or object not in OBJECTS:
+        raise ValueError(f"unknown object {object!r}; known: {', '.join(OBJECTS)}")
+    if not isinstance(method, str) or method not in PLANNERS:
+        raise ValueError(f"unknown method {method!r}; known: {', '.join(PLANNERS)}")
     if motion not in MOTIONS:
         raise ValueError(f"unknown motion {motion!r}; known: {', '.join(MOTIONS)}")
-    if not isinstance(attempts, int) or attempts < 1:
-        raise ValueError(f"attempts must be a positive int, got {attempts!r}")
+    for name, value, low in (("attempts", attempts, 1), ("num_particles", num_particles, 1), ("seed", seed, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be {'a positive int' if low else 'an int >= 0'}, got {value!r}")
+    gm.check_prior(prior)
+    if true_pose is not None:
+        true_pose = as_pose2d(true_pose, "true_pose")
+    if models is not None and getattr(models, "object_name", None) != object:
+        raise ValueError(f"models are for the {getattr(models, 'object_name', None)!r}, not the {object!r}: load them with "
+                         f"load_models({object!r})")
+    if planner_options is not None and not isinstance(planner_options, dict):
+        raise TypeError(f"planner_options must be a dict or None, got {type(planner_options).__name__}")
+    options = dict(planner_options or {})
+    known = {f for f in PLANNERS[method].__dataclass_fields__ if f != "seed"}
+    unknown = sorted(str(k) for k in options if k not in known)
+    if unknown:
+        raise ValueError(f"unknown planner option(s) {unknown} for the {method} planner; known: {', '.join(sorted(known))} "
+                         f"(its seed is the episode's)")
+    if belief_config is not None and not isinstance(belief_config, BeliefConfig):
+        raise TypeError(f"belief_config must be a BeliefConfig or None, got {type(belief_config).__name__}")
+    if progress is not None and not callable(progress):
+        raise TypeError(f"progress must be a callable (attempt, record) or None, got {type(progress).__name__}")
+    if recording is not None:
+        from probgrasp.record import EpisodeRecorder, check_recording_path
+
+        recording = check_recording_path(recording)
+
     seed_everything(seed)
+    planner = make_planner(method, seed=seed, **options)
     models = models or load_models(object)
-    planner = make_planner(method, seed=seed, **(planner_options or {}))
     if true_pose is None:
         drawn = gm.sample_prior(prior, 1, seed=seed + 7)
         true_pose = [float(drawn["x"][0]), float(drawn["y"][0]), float(drawn["theta"][0])]
     true_pose = as_pose2d(true_pose, "true_pose").tolist()
-    belief = ParticleBelief.from_prior(prior, num_particles, seed=seed, models=models, config=belief_config)
     episode = Episode(object, method, seed, true_pose, motion, num_particles)
-    recorder = None
-    if recording is not None:
-        from probgrasp.record import EpisodeRecorder
-
-        recorder = EpisodeRecorder(recording, object)
-        recorder.log_attempt(0, true_pose, belief.poses, belief.weights, belief.mean(),
-                             scalars={"entropy": belief.entropy(), "ess": belief.ess, **_error_scalars(pose_error(belief.mean(), true_pose, belief.symmetry))})
     current = list(true_pose)
-    try:
-        with GraspWorld(object, seed=seed) as world:
-            for t in range(attempts):
-                start = time.perf_counter()
-                decision = planner.decide(belief, models, step=t)
-                planned = time.perf_counter()
-                result = world.execute(decision.grasp, Pose2D(*current), trace_every=TRACE_EVERY if recorder is not None else 0)
-                executed = time.perf_counter()
+    # The recorder leaves the stack first: on an exception (or Ctrl-C, or SIGTERM turned into
+    # SystemExit by the runner) it drops its partial file instead of finishing it.
+    with GraspWorld(object, seed=seed) as world, contextlib.ExitStack() as stack:
+        world.check_object_pose(true_pose)
+        belief = ParticleBelief.from_prior(prior, num_particles, seed=seed, models=models, config=belief_config)
+        recorder = None
+        if recording is not None:
+            recorder = stack.enter_context(EpisodeRecorder(recording, object))
+            recorder.log_attempt(0, true_pose, belief.poses, belief.weights, belief.mean(),
+                                 scalars={"entropy": belief.entropy(), "ess": belief.ess, **_error_scalars(pose_error(belief.mean(), true_pose, belief.symmetry))})
+        for t in range(attempts):
+            start = time.perf_counter()
+            decision = planner.decide(belief, models, step=t)
+            planned = time.perf_counter()
+            result = world.execute(decision.grasp, Pose2D(*current), trace_every=TRACE_EVERY if recorder is not None else 0)
+            executed = time.perf_counter()
+            if planner.updates_belief:
+                belief.update(decision.grasp, result)
+            updated = time.perf_counter()
+            mean = belief.mean()
+            record = AttemptRecord(
+                grasp=decision.grasp.to_dict(), mode=decision.mode, expected_stability=decision.expected_stability,
+                expected_entropy=decision.expected_entropy, joint_angles=result.joint_angles, pad_contacts=result.pad_contacts,
+                stable=result.stable, epsilon=result.epsilon,
+                belief={"mean": mean.tolist(), "covariance": belief.covariance().tolist(), "ess": belief.ess, "entropy": belief.entropy(),
+                        "differential_entropy": belief.differential_entropy()},
+                pose_error=pose_error(mean, current, belief.symmetry), true_pose=list(current), object_pose_after=result.object_pose_after,
+                timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
+            )
+            episode.attempts.append(record)
+            if recorder is not None:
+                recorder.log_trajectory(t + 1, result)
+                recorder.log_attempt(t + 1, current, belief.poses, belief.weights, mean, result=result,
+                                     scalars={"entropy": belief.entropy(), "ess": belief.ess, "expected_stability": decision.expected_stability,
+                                              "expected_entropy": decision.expected_entropy, **_error_scalars(record.pose_error)})
+            if progress is not None:
+                progress(t, record)
+            if result.stable:
+                break
+            if motion == "physical":
+                if not result.object_upright_after:
+                    break  # toppled: the planar belief no longer describes it
+                current = list(result.object_pose_after)
                 if planner.updates_belief:
-                    belief.update(decision.grasp, result)
-                updated = time.perf_counter()
-                mean = belief.mean()
-                record = AttemptRecord(
-                    grasp=decision.grasp.to_dict(), mode=decision.mode, expected_stability=decision.expected_stability,
-                    expected_entropy=decision.expected_entropy, joint_angles=result.joint_angles, pad_contacts=result.pad_contacts,
-                    stable=result.stable, epsilon=result.epsilon,
-                    belief={"mean": mean.tolist(), "covariance": belief.covariance().tolist(), "ess": belief.ess, "entropy": belief.entropy(),
-                            "differential_entropy": belief.differential_entropy()},
-                    pose_error=pose_error(mean, current, belief.symmetry), true_pose=list(current), object_pose_after=result.object_pose_after,
-                    timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
-                )
-                episode.attempts.append(record)
-                if recorder is not None:
-                    recorder.log_trajectory(t + 1, result)
-                    recorder.log_attempt(t + 1, current, belief.poses, belief.weights, mean, result=result,
-                                         scalars={"entropy": belief.entropy(), "ess": belief.ess, "expected_stability": decision.expected_stability,
-                                                  "expected_entropy": decision.expected_entropy, **_error_scalars(record.pose_error)})
-                if progress is not None:
-                    progress(t, record)
-                if result.stable:
-                    break
-                if motion == "physical":
-                    if not result.object_upright_after:
-                        break  # toppled: the planar belief no longer describes it
-                    current = list(result.object_pose_after)
-                    if planner.updates_belief:
-                        belief.propagate(torch.zeros(3, dtype=torch.float64), torch.tensor(PROCESS_NOISE, dtype=torch.float64))
-    finally:
-        if recorder is not None:
-            recorder.close()
+                    belief.propagate(torch.zeros(3, dtype=torch.float64), torch.tensor(PROCESS_NOISE, dtype=torch.float64))
     return episode
 
 

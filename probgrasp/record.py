@@ -102,9 +102,9 @@ class EpisodeRecorder:
     """
 
     def __init__(self, path, object_name: str, application_id: str = "probgrasp"):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = check_recording_path(path)
         self.spec = get_object(object_name)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         self._partial = self.path.with_name(f".{self.path.name}.{uuid.uuid4().hex[:8]}.partial")
         self._stream = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
         if not rr.is_enabled(self._stream):
@@ -253,13 +253,47 @@ class EpisodeRecorder:
         self._closed = True
         self._stream.flush()
         self._stream.disconnect()  # closes the file sink, which writes the footer
-        os.replace(self._partial, self.path)
+        try:
+            os.replace(self._partial, self.path)
+        except OSError:
+            self._partial.unlink(missing_ok=True)
+            raise
+
+    def abort(self) -> None:
+        """Drop the recording: nothing is written under ``path`` and the partial file goes."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stream.disconnect()
+        self._partial.unlink(missing_ok=True)
 
     def __enter__(self) -> "EpisodeRecorder":
         return self
 
-    def __exit__(self, *exc_info) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc_info) -> None:
+        # An episode that failed (or was interrupted) leaves no recording, not half of one.
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def check_recording_path(path) -> Path:
+    """``path`` as a ``Path`` if a recording can be written there: not an existing directory,
+    and no file where a parent directory should be. Checked before any work starts."""
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)) or str(path) == "":
+        raise TypeError(f"recording must be a file path (str or Path), got {type(path).__name__}: {path!r}")
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"recording {path} is a directory; give a file path such as {path / 'episode.rrd'}")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"recording {path}: {parent} is a file, not a directory")
+            if not os.access(parent, os.W_OK):
+                raise ValueError(f"recording {path}: directory {parent} is not writable")
+            break
+    return path
 
 
 def _plain(column) -> list:

@@ -17,6 +17,7 @@ the current belief, and whether it explored or exploited.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -50,6 +51,18 @@ class Planner:
     entropy_particles: int | None = None
     name = "base"
     updates_belief = True
+
+    def __post_init__(self) -> None:
+        # Checked once here, never in the planners' inner loops.
+        for field_name, low in (("num_grasps", 1), ("num_samples", 1), ("seed", 0)):
+            value = getattr(self, field_name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{self.name} planner option {field_name} must be an int >= {low}, got {value!r}")
+
+    def _check_real(self, field_name: str, low: float, high: float) -> None:
+        value = getattr(self, field_name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not low <= value <= high:
+            raise ValueError(f"{self.name} planner option {field_name} must be a finite number in [{low:g}, {high:g}], got {value!r}")
 
     def candidates(self, belief, models) -> GraspSet:
         return candidate_grasps(belief, models.grasp_types, self.num_grasps, seed=self.seed)
@@ -90,6 +103,10 @@ class InformativePlanner(Planner):
     tau: float = 0.6
     name = "informative"
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._check_real("tau", 0.0, 1.0)  # an expected stability; NaN would always explore
+
     def _decide(self, belief, models, grasps, step):
         stability = expected_stability(belief, grasps, models)
         if float(stability.max()) >= self.tau:
@@ -104,6 +121,10 @@ class HybridPlanner(Planner):
 
     lam: float = 0.2
     name = "hybrid"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._check_real("lam", 0.0, math.inf)
 
     def _decide(self, belief, models, grasps, step):
         stability = expected_stability(belief, grasps, models)
