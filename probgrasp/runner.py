@@ -7,7 +7,10 @@ backend and worker count.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
+import signal
+import threading
 import zlib
 from dataclasses import asdict, dataclass
 
@@ -62,10 +65,31 @@ def run_trial(trial: Trial) -> dict:
     return {"trial": asdict(trial), **episode.to_dict()}
 
 
+def _exit_on_signal(signum, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
+@contextlib.contextmanager
+def sigterm_as_exit():
+    """While active, SIGTERM (a ``kill``, a scheduler stopping the job) raises ``SystemExit``
+    like Ctrl-C raises ``KeyboardInterrupt``, so cleanup runs: an episode's recorder drops its
+    partial file. Only the main thread can take signals; elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _exit_on_signal)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _init_worker() -> None:
     import torch
 
     torch.set_num_threads(1)
+    # The pool terminates its workers with SIGTERM (when the sweep fails or is killed).
+    signal.signal(signal.SIGTERM, _exit_on_signal)
 
 
 def run_trials(trials: list[Trial], workers: int = 2, backend: str = "local", address: str | None = None,
@@ -74,6 +98,15 @@ def run_trials(trials: list[Trial], workers: int = 2, backend: str = "local", ad
     (``num_cpus=workers``) or joins the cluster at ``address``."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if not all(isinstance(t, Trial) for t in trials):
+        raise TypeError(f"trials must be a list of Trial, got {[type(t).__name__ for t in trials if not isinstance(t, Trial)][:3]}")
+    with sigterm_as_exit():
+        return _run_trials(trials, workers, backend, address, progress)
+
+
+def _run_trials(trials: list[Trial], workers: int, backend: str, address: str | None, progress: bool) -> list[dict]:
     bar = tqdm(total=len(trials), desc="episodes", disable=not progress, unit="episode")
     results: list[dict | None] = [None] * len(trials)
     if backend == "ray":

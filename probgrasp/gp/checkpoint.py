@@ -24,7 +24,8 @@ from pathlib import Path
 
 import torch
 
-from probgrasp.gp.models import GraspTypeModels, LearnedGraspModels
+from probgrasp.gp.models import HEAD_OUTPUTS, HEADS, GraspTypeModels, LearnedGraspModels
+from probgrasp.gp.prediction import NUM_JOINTS
 from probgrasp.io import atomic_write
 from probgrasp.sim.hand import HAND_URDF, MODELS_DIR
 
@@ -137,5 +138,51 @@ def load_models(object_name_or_path, expected_object: str | None = None) -> Lear
     if payload["object_fingerprint"] != object_fingerprint(name):
         raise CheckpointError(f"checkpoint {path} was trained for a different {name!r} (size, mass or friction changed since); "
                               f"regenerate with `{regenerate_command(name)}`")
+    check_payload_tensors(payload, path, hint)
     types = {t: GraspTypeModels.from_state(state) for t, state in payload["types"].items()}
     return LearnedGraspModels(name, types, sidecar)
+
+
+def check_payload_tensors(payload: dict, path, hint: str) -> None:
+    """Refuse a loaded checkpoint whose tensors cannot be right even though its hash matches
+    (written by a buggy or diverged training run): every grasp type needs every head; every
+    tensor must be finite (constraint bounds may be infinite) and lead with the head's output
+    count; the inducing points must be ``(outputs, num_inducing, 4)``; ``closed_mean`` and
+    ``closed_scale`` ``(6,)`` with a positive scale. Raises ``CheckpointError`` naming the entry."""
+    def bad(what: str) -> CheckpointError:
+        return CheckpointError(f"checkpoint {path}: {what}; regenerate with `{hint}`")
+
+    types = payload.get("types")
+    if not isinstance(types, dict) or not types:
+        raise bad("it holds no grasp types")
+    for name, state in types.items():
+        if not isinstance(state, dict) or not isinstance(state.get("heads"), dict):
+            raise bad(f"grasp type {name!r} has no heads")
+        for key in ("closed_mean", "closed_scale"):
+            t = state.get(key)
+            if not isinstance(t, torch.Tensor) or t.shape != (NUM_JOINTS,) or not torch.isfinite(t).all():
+                raise bad(f"{name}.{key} must be {NUM_JOINTS} finite numbers, got {t!r}")
+        if not (state["closed_scale"] > 0).all():
+            raise bad(f"{name}.closed_scale must be positive, got {state['closed_scale'].tolist()}")
+        missing = [h for h in HEADS if h not in state["heads"]]
+        if missing:
+            raise bad(f"grasp type {name!r} lacks the head(s) {missing}")
+        for head in HEADS:
+            saved, outputs = state["heads"][head], HEAD_OUTPUTS[head]
+            m = saved.get("num_inducing")
+            if isinstance(m, bool) or not isinstance(m, int) or m < 1:
+                raise bad(f"{name}.{head}.num_inducing must be a positive int, got {m!r}")
+            for part in ("model", "likelihood"):
+                for key, t in saved.get(part, {}).items():
+                    where = f"{name}.{head}.{part}[{key!r}]"
+                    if not isinstance(t, torch.Tensor):
+                        raise bad(f"{where} is not a tensor")
+                    bound = "_constraint." in key  # a constraint's bound may be infinite, never NaN
+                    if t.is_floating_point() and (torch.isnan(t).any() or (not bound and torch.isinf(t).any())):
+                        raise bad(f"{where} holds NaN or infinite values")
+                    if t.ndim > 0 and not bound and t.shape[0] != outputs:
+                        raise bad(f"{where} has shape {tuple(t.shape)}; the {head} head has {outputs} output(s)")
+            points = saved.get("model", {}).get("variational_strategy.inducing_points")
+            if points is None or tuple(points.shape) != (outputs, m, 4):
+                raise bad(f"{name}.{head} inducing points must have shape {(outputs, m, 4)}, got "
+                          f"{None if points is None else tuple(points.shape)}")
