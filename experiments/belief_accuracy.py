@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from experiments._args import choice_list, nonnegative_int, output_dir, positive_int, positive_int_list
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief, weighted_moments
 from probgrasp.gp.checkpoint import load_models
@@ -40,6 +41,9 @@ from probgrasp.priors import LARGE_KAPPA, LARGE_SIGMA_XY, large_uncertainty, mix
 GRID_FINE = 48  # fine-grid points per axis
 BINS = 16  # marginal histogram bins: 3 fine-grid points each
 CHUNK = 20000
+
+
+CASES = ("gaussian", "bimodal", "cylinder")
 
 
 def case_setup(case: str, rng: np.random.Generator):
@@ -55,7 +59,7 @@ def case_setup(case: str, rng: np.random.Generator):
         prior = large_uncertainty()
         truth = (rng.normal(0, LARGE_SIGMA_XY), rng.normal(0, LARGE_SIGMA_XY), float(rng.uniform(-math.pi, math.pi)))
         return "cylinder", prior, truth, (0.0, 0.0, 0.0)
-    raise ValueError(f"unknown case {case!r}; known: gaussian, bimodal, cylinder")
+    raise ValueError(f"unknown case {case!r}; known: {', '.join(CASES)}")
 
 
 def simulate_attempts(object_name: str, truth, prior_mean, num_attempts: int) -> list:
@@ -208,16 +212,16 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--cases", default="gaussian,bimodal,cylinder")
-    parser.add_argument("--particles", default="100,300,1000,3000,10000")
-    parser.add_argument("--attempts", type=int, default=3)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=output_dir, required=True)
+    parser.add_argument("--cases", type=choice_list(CASES), default=list(CASES))
+    parser.add_argument("--particles", type=positive_int_list, default=[100, 300, 1000, 3000, 10000])
+    parser.add_argument("--attempts", type=positive_int, default=3)
+    parser.add_argument("--repeats", type=positive_int, default=3)
+    parser.add_argument("--seed", type=nonnegative_int, default=0)
     args = parser.parse_args(argv)
-    counts = [int(v) for v in args.particles.split(",")]
+    counts = args.particles
     rows = []
-    for case in args.cases.split(","):
+    for case in args.cases:
         rows += run_case(case, counts, args.attempts, args.repeats, args.seed)
     report = {"config": vars(args) | {"out": str(args.out)}, "rows": rows}
     path = write_json(args.out / "belief_accuracy.json", report)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from experiments._args import output_dir, positive_int, positive_int_list
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.prediction import Readings
@@ -25,9 +26,9 @@ from probgrasp.priors import large_uncertainty
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path("logs/benchmark_belief"))
-    parser.add_argument("--particles", default="1000,10000")
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--out", type=output_dir, default=Path("logs/benchmark_belief"))
+    parser.add_argument("--particles", type=positive_int_list, default=[1000, 10000])
+    parser.add_argument("--repeats", type=positive_int, default=5)
     args = parser.parse_args(argv)
     from probgrasp.sim import GraspWorld
 
@@ -36,7 +37,7 @@ def main(argv=None) -> dict:
     with GraspWorld("box") as world:
         readings = Readings.from_result(world.execute(grasp, Pose2D(0.01, 0.008, 0.2)))
     report = {"object": "box", "torch_threads": torch.get_num_threads(), "mcmc_steps": BeliefConfig().mcmc_steps, "runs": []}
-    for n in [int(v) for v in args.particles.split(",")]:
+    for n in args.particles:
         full, reweight, acceptance = [], [], []
         for r in range(args.repeats):
             belief = ParticleBelief.from_prior(large_uncertainty(), n, seed=r, models=models, config=BeliefConfig(ess_threshold=1.0))

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 
+from experiments._args import nonnegative_int, object_name, output_dir, positive_int, positive_int_list
 from probgrasp.belief import ParticleBelief, discrete_entropy
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.models import SENSOR_HEADS
@@ -88,17 +89,17 @@ def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--particles", default="1000")
-    parser.add_argument("--grasps", type=int, default=200)
-    parser.add_argument("--samples", type=int, default=16)
-    parser.add_argument("--object", default="box")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--loop-max-particles", type=int, default=1000, help="run the slow loop baseline up to this many particles")
-    parser.add_argument("--out", type=Path, default=Path("logs/benchmark_planning"))
+    parser.add_argument("--particles", type=positive_int_list, default=[1000])
+    parser.add_argument("--grasps", type=positive_int, default=200)
+    parser.add_argument("--samples", type=positive_int, default=16)
+    parser.add_argument("--object", type=object_name, default="box")
+    parser.add_argument("--seed", type=nonnegative_int, default=0)
+    parser.add_argument("--loop-max-particles", type=nonnegative_int, default=1000, help="run the slow loop baseline up to this many particles")
+    parser.add_argument("--out", type=output_dir, default=Path("logs/benchmark_planning"))
     args = parser.parse_args(argv)
     models = load_models(args.object)
     rows = []
-    for n in [int(v) for v in args.particles.split(",")]:
+    for n in args.particles:
         row = run(models, n, args.grasps, args.samples, args.seed, loop=n <= args.loop_max_particles)
         rows.append(row)
         print(f"N={n} G={row['grasps']} K={args.samples}: stability {row['expected_stability_s'] * 1000:.0f} ms, informative step "

@@ -18,6 +18,7 @@ import numpy as np
 
 import multiprocessing as mp
 
+from experiments._args import nonnegative_int, object_name, output_dir, positive_int
 from probgrasp.io import write_json
 from probgrasp.pose import Grasp
 from probgrasp.sim import parallel
@@ -35,11 +36,11 @@ def make_jobs(num_attempts: int, seed: int) -> list:
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path("logs/benchmark_sim"))
-    parser.add_argument("--attempts", type=int, default=60)
-    parser.add_argument("--object", default="box")
-    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=output_dir, default=Path("logs/benchmark_sim"))
+    parser.add_argument("--attempts", type=positive_int, default=60)
+    parser.add_argument("--object", type=object_name, default="box")
+    parser.add_argument("--workers", type=positive_int, nargs="+", default=[1, 2])
+    parser.add_argument("--seed", type=nonnegative_int, default=0)
     args = parser.parse_args(argv)
 
     jobs = make_jobs(args.attempts, args.seed)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from experiments._args import nonnegative_int, object_name, output_dir, positive_int
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.dataset import GraspDataset
 from probgrasp.gp.metrics import accuracy_report
@@ -157,18 +158,23 @@ def compare_multitask(train: GraspDataset, test: GraspDataset, num_inducing: int
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--object", required=True)
-    parser.add_argument("--grasps", type=int, default=600, help="fresh grasps in all, split over the grasp types")
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--object", type=object_name, required=True)
+    parser.add_argument("--grasps", type=positive_int, default=600, help="fresh grasps in all, split over the grasp types")
+    parser.add_argument("--seed", type=nonnegative_int, default=1)
+    parser.add_argument("--out", type=output_dir, required=True)
+    parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--curve-type", default="side", help="grasp type whose learning curve is drawn ('' for none)")
     parser.add_argument("--curve-sizes", default="100,200,400,800,all")
     parser.add_argument("--compare-multitask", action="store_true")
     args = parser.parse_args(argv)
+    sizes = [item.strip() for item in args.curve_sizes.split(",")]
+    if not all(s == "all" or (s.isdigit() and int(s) > 0) for s in sizes):
+        parser.error(f"argument --curve-sizes: must be ints >= 1 or 'all', comma-separated, got {args.curve_sizes!r}")
 
     started = time.perf_counter()
     models = load_models(args.object)
+    if args.curve_type and args.curve_type not in models.grasp_types:
+        parser.error(f"argument --curve-type: unknown grasp type {args.curve_type!r}; known: {', '.join(models.grasp_types)} ('' for none)")
     per_type_data, per_type = {}, {}
     share = max(1, args.grasps // len(models.grasp_types))
     for k, approach in enumerate(models.grasp_types):
@@ -193,7 +199,7 @@ def main(argv=None) -> dict:
     if args.curve_type:
         k = list(models.grasp_types).index(args.curve_type)
         train, _ = split(GraspDataset.load(data_dir / f"data_{args.curve_type}.npz"), models.metadata["seed"] + k)
-        sizes = [len(train) if s == "all" else min(int(s), len(train)) for s in args.curve_sizes.split(",")]
+        sizes = [len(train) if s == "all" else min(int(s), len(train)) for s in sizes]
         config = models.types[args.curve_type].config
         report["learning_curve"] = {"grasp_type": args.curve_type,
                                     "rows": learning_curve(train, per_type_data[args.curve_type], sizes, config, args.seed)}

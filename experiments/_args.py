@@ -1,0 +1,67 @@
+"""Argument types for the experiment modules' command lines: a bad value is an argparse error
+naming the option and the value, raised before any work starts (and before any output
+directory is made)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def _int(text: str, low: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an int >= {low}, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be an int >= {low}, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    return _int(text, 1)
+
+
+def nonnegative_int(text: str) -> int:
+    return _int(text, 0)
+
+
+def positive_int_list(text: str) -> list[int]:
+    """``"100,300"`` -> ``[100, 300]``; every entry an int >= 1."""
+    items = [item.strip() for item in text.split(",")]
+    if not text.strip() or any(not item for item in items):
+        raise argparse.ArgumentTypeError(f"must be a comma-separated list of ints >= 1, got {text!r}")
+    return [_int(item, 1) for item in items]
+
+
+def choice_list(known: tuple[str, ...]):
+    """A comma-separated list of names out of ``known``."""
+    def parse(text: str) -> list[str]:
+        items = [item.strip() for item in text.split(",")]
+        unknown = [item for item in items if item not in known]
+        if not text.strip() or unknown:
+            raise argparse.ArgumentTypeError(f"unknown {unknown or [text]}; known: {', '.join(known)}")
+        return items
+    return parse
+
+
+def output_dir(text: str) -> Path:
+    """A directory to write into: not an existing file, and no file where a parent should be.
+    Not created here: the run creates it when it writes its first result."""
+    if not text:
+        raise argparse.ArgumentTypeError("must be a directory path, got ''")
+    path = Path(text)
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            if not candidate.is_dir():
+                raise argparse.ArgumentTypeError(f"{candidate} is a file, not a directory" + ("" if candidate == path else f" (in {path})"))
+            break
+    return path
+
+
+def object_name(text: str) -> str:
+    from probgrasp.sim.objects import OBJECTS
+
+    if text not in OBJECTS:
+        raise argparse.ArgumentTypeError(f"unknown object {text!r}; known: {', '.join(OBJECTS)}")
+    return text
