@@ -11,25 +11,24 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
-from probgrasp.gp.prediction import Prediction, Readings
+from probgrasp.gp.prediction import Prediction, Readings, SensorParams
 from probgrasp.pose import Grasp
 from probgrasp.priors import gaussian_prior, mixture_prior
 
 D = torch.float64
 NOISE = 0.01
-TRANSACTIONAL = pytest.mark.xfail(strict=True, reason="transactional update lands with the belief rewrite")
 
 
 class ToyModels:
     """Joints 0 and 1 read the relative position with Gaussian noise; nothing else informs.
-    ``fail_on``: the predict call (1-based) that raises ``error`` instead; ``nan``: predict NaN."""
+    ``fail_on``: the predict call (1-based) from which on it raises ``error``; ``nan``: predict NaN."""
 
     object_name = "toy"
 
     def __init__(self, fail_on: int | None = None, error: BaseException | None = None, nan: bool = False):
         self.calls, self.fail_on, self.error, self.nan = 0, fail_on, error, nan
 
-    def predict(self, r, grasp_type):
+    def predict(self, r, grasp_type, heads=None):
         self.calls += 1
         if self.fail_on is not None and self.calls >= self.fail_on:
             raise self.error
@@ -39,13 +38,20 @@ class ToyModels:
         mean[..., 0], mean[..., 1] = r[..., 0], r[..., 1]
         if self.nan:
             mean = mean * math.nan
-        return Prediction(joint_mean=mean, joint_scale=full(NOISE, 6), joint_df=full(1e6, 6), closed_prob=full(0.0, 3),
-                          closed_mean=full(2.4, 6), closed_scale=full(0.01, 6), pad_prob=full(0.5, 7),
-                          stable_prob=torch.full(b, 0.5, dtype=D), epsilon_mean=torch.zeros(b, dtype=D), epsilon_var=torch.ones(b, dtype=D))
+        return Prediction(toy_params(), joint_mean=mean, joint_scale=full(NOISE, 6), closed_prob=full(0.0, 3), pad_prob=full(0.5, 7),
+                          approach_free_prob=torch.full(b, 0.5, dtype=D), approach_mean=torch.zeros(b, dtype=D),
+                          approach_scale=torch.ones(b, dtype=D), stable_prob=torch.full(b, 0.5, dtype=D),
+                          epsilon_mean=torch.zeros(b, dtype=D), epsilon_var=torch.ones(b, dtype=D))
+
+
+def toy_params():
+    return SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
+                        closed_scale=torch.full((6,), 0.01, dtype=D), tied=False, tie_scale=torch.full((2,), 0.01, dtype=D),
+                        approach_df=torch.tensor(5.0, dtype=D), free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D))
 
 
 def reading(zx, zy):
-    return Readings(torch.tensor([zx, zy, 0, 0, 0, 0], dtype=D), torch.zeros(7, dtype=D), torch.tensor(0.0, dtype=D))
+    return Readings(torch.tensor([zx, zy, 0, 0, 0, 0], dtype=D), torch.zeros(7, dtype=D), torch.tensor(0.0, dtype=D), torch.tensor(0.0, dtype=D))
 
 
 def make_belief(prior=None):
@@ -93,6 +99,7 @@ def test_snapshot_sees_a_successful_update():
 class NaNResult:
     joint_angles = [0.0, math.nan, 0.0, 0.0, 0.0, 0.0]
     pad_contacts = [False] * 7
+    approach_shortfall = 0.0
     stable = False
 
 
@@ -116,7 +123,6 @@ def _readings_changed_after_construction(kind):
     return z
 
 
-@TRANSACTIONAL
 @pytest.mark.parametrize("kind", ["nan", "shape", "pads"])
 def test_readings_broken_after_construction_leave_the_belief_as_it_was(kind):
     belief = make_belief()
@@ -127,7 +133,6 @@ def test_readings_broken_after_construction_leave_the_belief_as_it_was(kind):
     assert_later_update_unaffected(belief, ToyModels())
 
 
-@TRANSACTIONAL
 @pytest.mark.parametrize("grasp", [(0.0, 0.0, 0.0), {"x": 0.0, "y": 0.0, "psi": 0.0}, None], ids=["tuple", "dict", "none"])
 def test_a_grasp_that_is_not_a_grasp_leaves_the_belief_as_it_was(grasp):
     belief = make_belief()
@@ -138,7 +143,6 @@ def test_a_grasp_that_is_not_a_grasp_leaves_the_belief_as_it_was(grasp):
     assert_later_update_unaffected(belief, ToyModels())
 
 
-@TRANSACTIONAL
 @pytest.mark.parametrize("fail_on", [1, 2, 4], ids=["reweight", "rejuvenation-start", "mid-moves"])
 @pytest.mark.parametrize("error", [RuntimeError("GP blew up"), KeyboardInterrupt()], ids=["error", "ctrl-c"])
 def test_models_that_raise_inside_leave_the_belief_as_it_was(fail_on, error):
@@ -153,7 +157,6 @@ def test_models_that_raise_inside_leave_the_belief_as_it_was(fail_on, error):
     assert_later_update_unaffected(belief, ToyModels())
 
 
-@TRANSACTIONAL
 def test_nan_likelihoods_leave_the_belief_as_it_was():
     belief = make_belief()
     before = snapshot(belief)
@@ -165,7 +168,6 @@ def test_nan_likelihoods_leave_the_belief_as_it_was():
     assert_later_update_unaffected(belief, ToyModels())
 
 
-@TRANSACTIONAL
 @pytest.mark.parametrize("target", ["log_target", "log_joint"])
 @pytest.mark.parametrize("nth", [1, 3])
 def test_keyboard_interrupt_during_rejuvenation_leaves_the_belief_as_it_was(monkeypatch, target, nth):
@@ -175,11 +177,11 @@ def test_keyboard_interrupt_during_rejuvenation_leaves_the_belief_as_it_was(monk
     if target == "log_target":
         original = ParticleBelief.log_target
 
-        def interrupted(self, values):
+        def interrupted(self, *args, **kwargs):
             calls["n"] += 1
             if calls["n"] == nth:
                 raise KeyboardInterrupt
-            return original(self, values)
+            return original(self, *args, **kwargs)
 
         monkeypatch.setattr(ParticleBelief, "log_target", interrupted)
     else:
@@ -200,7 +202,6 @@ def test_keyboard_interrupt_during_rejuvenation_leaves_the_belief_as_it_was(monk
     assert_later_update_unaffected(belief, ToyModels())
 
 
-@TRANSACTIONAL
 def test_failure_in_recovery_leaves_the_belief_as_it_was():
     # Readings no particle can explain send the update into recovery (a fresh broadened prior,
     # reweighted by every attempt); the models fail there.
@@ -213,7 +214,6 @@ def test_failure_in_recovery_leaves_the_belief_as_it_was():
     assert_unchanged(belief, before)
 
 
-@TRANSACTIONAL
 def test_mixture_prior_belief_is_restored_with_its_discrete_site():
     belief = make_belief(mixture_prior([(-0.02, 0.0, 0.0), (0.02, 0.0, 0.0)], sigma_xy=0.01, kappa=20.0))
     before = snapshot(belief)

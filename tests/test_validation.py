@@ -111,7 +111,8 @@ def valid_result_dict():
             "pad_contacts": [False, True, False, True, False, True, False],
             "contacts": {"links": ["f1_prox"], "points": [[0.0, 0.0, 0.07]], "normals": [[1.0, 0.0, 0.0]], "forces": [1.5]},
             "epsilon": 0.1, "stable": True, "object_pose_after": [0.0, 0.01, 0.2], "object_upright_after": True, "approach_depth": 0.3,
-            "palm_pose": [0.0, 0.0, 0.07, 0.0, 0.0, 0.0, 1.0], "num_steps": 900, "trajectory": []}
+            "palm_pose": [0.0, 0.0, 0.07, 0.0, 0.0, 0.0, 1.0], "num_steps": 900, "approach_stop": "object",
+            "trajectory": []}
 
 
 BAD_RESULT_FIELDS = {
@@ -125,6 +126,7 @@ BAD_RESULT_FIELDS = {
     "object_pose": st.one_of(st.lists(st.floats(-1, 1), max_size=5).filter(lambda v: len(v) != 3), st.lists(non_finite, min_size=3, max_size=3)),
     "palm_pose": st.lists(st.floats(-1, 1), max_size=9).filter(lambda v: len(v) != 7),
     "num_steps": st.one_of(st.integers(max_value=-1), st.floats(0, 10), st.booleans()),
+    "approach_stop": st.one_of(st.text(max_size=4), st.none(), st.integers()),
     "object": st.one_of(st.integers(), st.none()),
     "contacts": st.one_of(st.none(), st.just({"links": ["f1_prox"]}),
                           st.just({"links": ["f1_prox"], "points": [], "normals": [[1.0, 0.0, 0.0]], "forces": [1.0]})),
@@ -168,21 +170,27 @@ def test_grasp_result_missing_unknown_and_not_json():
 @given(joints=st.one_of(st.lists(st.floats(-1, 1), max_size=8).filter(lambda v: len(v) != 6),
                         st.lists(st.one_of(st.floats(-1, 1), non_finite), min_size=6, max_size=6).filter(lambda v: not all(map(math.isfinite, v)))))
 def test_readings_refuse_bad_joint_angles(joints):
-    raises_naming("joint_angles", Readings, joints, [0.0] * 7, 0.0)
+    raises_naming("joint_angles", Readings, joints, [0.0] * 7, 0.0, 0.0)
 
 
 @FAST
 @given(pads=st.lists(st.floats(-2, 2), min_size=7, max_size=7).filter(lambda v: any(p not in (0.0, 1.0) for p in v)),
        stable=st.floats(-2, 2).filter(lambda s: s not in (0.0, 1.0)))
 def test_readings_refuse_pads_and_outcomes_other_than_0_or_1(pads, stable):
-    raises_naming("Readings.pads", Readings, [0.0] * 6, pads, 0.0)
-    raises_naming("Readings.stable", Readings, [0.0] * 6, [0.0] * 7, stable)
+    raises_naming("Readings.pads", Readings, [0.0] * 6, pads, 0.0, 0.0)
+    raises_naming("Readings.stable", Readings, [0.0] * 6, [0.0] * 7, 0.0, stable)
+
+
+@FAST
+@given(approach=st.one_of(non_finite, st.lists(st.floats(0, 1), min_size=1, max_size=3), st.text(max_size=2)))
+def test_readings_refuse_a_bad_approach_reading(approach):
+    raises_naming("approach", Readings, [0.0] * 6, [0.0] * 7, approach, 0.0)
 
 
 def test_readings_refuse_mismatched_batches_and_non_numbers():
-    raises_naming("batch shape", Readings, torch.zeros(2, 6), torch.zeros(2, 7), torch.zeros(3))
-    raises_naming("joint_angles", Readings, "abc", [0.0] * 7, 0.0)
-    raises_naming("pads", Readings, [0.0] * 6, torch.ones(7, dtype=torch.bool), 0.0)
+    raises_naming("batch shape", Readings, torch.zeros(2, 6), torch.zeros(2, 7), torch.zeros(2), torch.zeros(3))
+    raises_naming("joint_angles", Readings, "abc", [0.0] * 7, 0.0, 0.0)
+    raises_naming("pads", Readings, [0.0] * 6, torch.ones(7, dtype=torch.bool), 0.0, 0.0)
 
 
 # -- BeliefConfig and priors -----------------------------------------------------------------
@@ -266,13 +274,13 @@ def test_from_prior_refuses_a_prior_with_an_infinite_scale_and_bad_arguments():
 def saved_belief():
     prior = mixture_prior([(0, 0, 0), (0.02, 0, 0)])
     belief = ParticleBelief.from_prior(prior, 20, seed=1)
-    belief.attempts.append((Grasp(0.0, 0.0, 0.0), Readings([0.1] * 6, [0.0] * 7, 0.0)))
+    belief.attempts.append((Grasp(0.0, 0.0, 0.0), Readings([0.1] * 6, [0.0] * 7, 0.02, 0.0)))
     return prior, belief
 
 
 def _corrupt(data, draw):
     kind = draw(st.sampled_from(["nan-log-weight", "short-log-weights", "all-minus-inf", "nan-value", "short-values", "missing-key",
-                                 "unknown-site", "bad-config", "bad-attempt", "bad-scale", "bad-seed", "string-weights"]))
+                                 "unknown-site", "bad-config", "bad-attempt", "bad-scale", "bad-seed", "string-weights", "bad-transition"]))
     n = len(data["log_weights"])
     i = draw(st.integers(0, n - 1))
     if kind == "nan-log-weight":
@@ -286,7 +294,7 @@ def _corrupt(data, draw):
     elif kind == "short-values":
         data["values"]["y"] = data["values"]["y"][:i]
     elif kind == "missing-key":
-        del data[draw(st.sampled_from(sorted(data)))]
+        del data[draw(st.sampled_from(sorted(k for k in data if k != "transition")))]  # transition is optional
     elif kind == "unknown-site":
         data["values"]["bogus"] = [0.0] * n
     elif kind == "bad-config":
@@ -297,6 +305,11 @@ def _corrupt(data, draw):
         data["scale"] = draw(st.sampled_from([[0.0, 0.1, 0.1], [0.1, 0.1], [math.nan] * 3]))
     elif kind == "bad-seed":
         data["seed"] = draw(st.sampled_from([-1, 1.5, "0", True]))
+    elif kind == "bad-transition":
+        good = {"ancestors": [[0.0, 0.0, 0.0]] * n, "mean": [0.0] * 3, "std": [0.01] * 3, "since": 1}
+        key, value = draw(st.sampled_from([("ancestors", [[0.0, 0.0, 0.0]] * (n - 1)), ("std", [-0.01] * 3), ("mean", [math.nan] * 3),
+                                           ("since", 5), ("since", -1), ("std", "abc")]))
+        data["transition"] = {**good, key: value}
     else:
         data["log_weights"] = ["0"] * n
     return kind
@@ -473,13 +486,30 @@ def test_sigterm_during_a_recording_leaves_no_partial_file(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def _resaved_checkpoint(tmp_path, change):
-    """The shipped box checkpoint with ``change(payload)`` applied and a sidecar whose hash matches."""
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A valid (untrained) box checkpoint of the current format: every head at its inducing
+    points' initial values. Built, not trained, so that the test needs no simulation."""
+    from probgrasp.gp.checkpoint import save_models
+    from probgrasp.gp.models import HEAD_LIKELIHOOD, HEAD_OUTPUTS, HEADS, GraspTypeModels, LearnedGraspModels, TrainConfig
+    from probgrasp.gp.svgp import BatchSVGP, make_likelihood
+
+    d = torch.float64
+    heads = {h: (BatchSVGP(torch.randn(HEAD_OUTPUTS[h], 4, 4, dtype=d)).to(d), make_likelihood(HEAD_LIKELIHOOD[h], HEAD_OUTPUTS[h]).to(d))
+             for h in HEADS}
+    constants = {"closed_mean": torch.full((6,), 1.0, dtype=d), "closed_scale": torch.full((6,), 0.02, dtype=d), "tied": False,
+                 "tie_scale": torch.full((2,), 0.01, dtype=d), "free_mean": torch.tensor(0.0, dtype=d),
+                 "free_scale": torch.tensor(0.01, dtype=d), "joint_rho": torch.zeros(3, dtype=d)}
+    models = LearnedGraspModels("box", {"side": GraspTypeModels(heads, constants, TrainConfig(num_inducing=4))}, {"seed": 0})
+    return save_models(models, tmp_path_factory.mktemp("ckpt") / "models.pt")
+
+
+def _resaved(tmp_path, source, change):
+    """``source`` with ``change(payload)`` applied and a sidecar whose hash matches the new file."""
     import hashlib
 
-    from probgrasp.gp.checkpoint import checkpoint_path, sidecar_path
+    from probgrasp.gp.checkpoint import sidecar_path
 
-    source = checkpoint_path("box")
     payload = torch.load(source, weights_only=True)
     change(payload)
     path = tmp_path / "models.pt"
@@ -495,24 +525,41 @@ def _nan_mean(p):
 
 
 def _short_points(p):
-    head = p["types"]["top"]["heads"]["pads"]["model"]
-    head["variational_strategy.inducing_points"] = head["variational_strategy.inducing_points"][:, :5]
+    head = p["types"]["side"]["heads"]["pads"]["model"]
+    head["variational_strategy.inducing_points"] = head["variational_strategy.inducing_points"][:, :2]
+
+
+def _wrong_outputs(p):
+    head = p["types"]["side"]["heads"]["closed"]["model"]
+    head["mean_module.raw_constant"] = torch.zeros(5, dtype=torch.float64)
 
 
 def _bad_scale(p):
-    p["types"]["side"]["closed_scale"] = -p["types"]["side"]["closed_scale"]
+    p["types"]["side"]["constants"]["closed_scale"] = -p["types"]["side"]["constants"]["closed_scale"]
+
+
+def _nan_constant(p):
+    p["types"]["side"]["constants"]["free_mean"] = torch.tensor(math.nan, dtype=torch.float64)
 
 
 def _no_head(p):
     del p["types"]["side"]["heads"]["stable"]
 
 
-@pytest.mark.parametrize("change, named", [(_nan_mean, "side.joints.model"), (_short_points, "top.pads"), (_bad_scale, "closed_scale"),
-                                           (_no_head, "stable")])
-def test_checkpoint_with_a_matching_hash_but_bad_tensors_is_refused(tmp_path, change, named):
+def _unchanged(p):
+    pass
+
+
+@pytest.mark.parametrize("change, named", [(_nan_mean, "side.joints.model"), (_short_points, "side.pads inducing points"),
+                                           (_wrong_outputs, "closed head has 3 output"), (_bad_scale, "closed_scale"),
+                                           (_nan_constant, "free_mean"), (_no_head, "stable"), (_unchanged, None)])
+def test_checkpoint_with_a_matching_hash_but_bad_tensors_is_refused(tmp_path, tiny_checkpoint, change, named):
     from probgrasp.gp.checkpoint import CheckpointError, load_models
 
-    path = _resaved_checkpoint(tmp_path, change)
+    path = _resaved(tmp_path, tiny_checkpoint, change)
+    if named is None:  # the control: the same round trip without a change loads
+        assert load_models(path, expected_object="box").grasp_types == ("side",)
+        return
     with pytest.raises(CheckpointError, match=named.replace(".", r"\.")):
         load_models(path, expected_object="box")
 

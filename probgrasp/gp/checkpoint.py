@@ -24,8 +24,8 @@ from pathlib import Path
 
 import torch
 
-from probgrasp.gp.models import HEAD_OUTPUTS, HEADS, GraspTypeModels, LearnedGraspModels
-from probgrasp.gp.prediction import NUM_JOINTS
+from probgrasp.gp.models import HEAD_OUTPUTS, HEADS, GraspTypeModels, LearnedGraspModels, feature_dim
+from probgrasp.gp.prediction import NUM_FINGERS, NUM_JOINTS
 from probgrasp.io import atomic_write
 from probgrasp.sim.hand import HAND_URDF, MODELS_DIR
 
@@ -147,8 +147,9 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
     """Refuse a loaded checkpoint whose tensors cannot be right even though its hash matches
     (written by a buggy or diverged training run): every grasp type needs every head; every
     tensor must be finite (constraint bounds may be infinite) and lead with the head's output
-    count; the inducing points must be ``(outputs, num_inducing, 4)``; ``closed_mean`` and
-    ``closed_scale`` ``(6,)`` with a positive scale. Raises ``CheckpointError`` naming the entry."""
+    count; the inducing points must be ``(outputs, num_inducing, feature_dim)``; the sensor
+    constants finite, ``closed_mean``/``closed_scale`` ``(6,)``, ``joint_rho`` ``(3,)`` in
+    [-1, 1], scales positive. Raises ``CheckpointError`` naming the entry."""
     def bad(what: str) -> CheckpointError:
         return CheckpointError(f"checkpoint {path}: {what}; regenerate with `{hint}`")
 
@@ -156,17 +157,26 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
     if not isinstance(types, dict) or not types:
         raise bad("it holds no grasp types")
     for name, state in types.items():
-        if not isinstance(state, dict) or not isinstance(state.get("heads"), dict):
-            raise bad(f"grasp type {name!r} has no heads")
-        for key in ("closed_mean", "closed_scale"):
-            t = state.get(key)
-            if not isinstance(t, torch.Tensor) or t.shape != (NUM_JOINTS,) or not torch.isfinite(t).all():
-                raise bad(f"{name}.{key} must be {NUM_JOINTS} finite numbers, got {t!r}")
-        if not (state["closed_scale"] > 0).all():
-            raise bad(f"{name}.closed_scale must be positive, got {state['closed_scale'].tolist()}")
+        if not isinstance(state, dict) or not isinstance(state.get("heads"), dict) or not isinstance(state.get("constants"), dict):
+            raise bad(f"grasp type {name!r} has no heads or sensor constants")
+        constants = state["constants"]
+        for key, value in constants.items():
+            if isinstance(value, torch.Tensor) and not torch.isfinite(value).all():
+                raise bad(f"{name}.constants[{key!r}] holds NaN or infinite values")
+        shapes = {"closed_mean": (NUM_JOINTS,), "closed_scale": (NUM_JOINTS,), "joint_rho": (NUM_FINGERS,)}
+        for key, shape in shapes.items():
+            t = constants.get(key)
+            if not isinstance(t, torch.Tensor) or tuple(t.shape) != shape:
+                raise bad(f"{name}.constants[{key!r}] must be a {shape} tensor, got {t if not isinstance(t, torch.Tensor) else tuple(t.shape)}")
+        for key in ("closed_scale", "tie_scale", "free_scale"):
+            if key in constants and not (torch.as_tensor(constants[key]) > 0).all():
+                raise bad(f"{name}.constants[{key!r}] must be positive, got {torch.as_tensor(constants[key]).tolist()}")
+        if not (constants["joint_rho"].abs() <= 1).all():
+            raise bad(f"{name}.constants['joint_rho'] must be correlations in [-1, 1], got {constants['joint_rho'].tolist()}")
         missing = [h for h in HEADS if h not in state["heads"]]
         if missing:
             raise bad(f"grasp type {name!r} lacks the head(s) {missing}")
+        dim = feature_dim(state.get("config", {}).get("symmetry", 1))
         for head in HEADS:
             saved, outputs = state["heads"][head], HEAD_OUTPUTS[head]
             m = saved.get("num_inducing")
@@ -183,6 +193,6 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
                     if t.ndim > 0 and not bound and t.shape[0] != outputs:
                         raise bad(f"{where} has shape {tuple(t.shape)}; the {head} head has {outputs} output(s)")
             points = saved.get("model", {}).get("variational_strategy.inducing_points")
-            if points is None or tuple(points.shape) != (outputs, m, 4):
-                raise bad(f"{name}.{head} inducing points must have shape {(outputs, m, 4)}, got "
+            if points is None or tuple(points.shape) != (outputs, m, dim):
+                raise bad(f"{name}.{head} inducing points must have shape {(outputs, m, dim)}, got "
                           f"{None if points is None else tuple(points.shape)}")

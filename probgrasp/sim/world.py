@@ -75,6 +75,9 @@ HAND_REACH = (math.hypot(hand.KNUCKLE_X, hand.SPREAD_Y, hand.PALM_SIZE[2] / 2 + 
               + hand.PROXIMAL_SIZE[2] + hand.DISTAL_SIZE[2] + hand.PROXIMAL_SIZE[0])
 
 
+APPROACH_STOPS = ("object", "table", "reached")  # GraspResult.approach_stop
+
+
 @dataclass
 class GraspResult:
     """What one attempt produced; round-trips through JSON (``to_json`` / ``from_json``).
@@ -130,7 +133,8 @@ class GraspResult:
         if not isinstance(data, dict):
             raise TypeError(f"a GraspResult dict must be a dict, got {type(data).__name__}")
         names = [f.name for f in fields(cls)]
-        missing = [n for n in names if n not in data and n != "trajectory"]
+        optional = ("approach_stop", "trajectory")  # have defaults: older results lack them
+        missing = [n for n in names if n not in data and n not in optional]
         unknown = sorted(str(k) for k in data if k not in names)
         if missing or unknown:
             raise ValueError(f"GraspResult fields missing: {missing}, unknown: {unknown}")
@@ -155,6 +159,9 @@ class GraspResult:
         epsilon = _numbers([data["epsilon"]], "GraspResult.epsilon", 1)[0]
         if epsilon < 0:
             raise ValueError(f"GraspResult.epsilon must be >= 0, got {epsilon!r}")
+        approach_stop = data.get("approach_stop", "reached")
+        if approach_stop not in APPROACH_STOPS:
+            raise ValueError(f"GraspResult.approach_stop must be one of {', '.join(APPROACH_STOPS)}, got {approach_stop!r}")
         num_steps = data["num_steps"]
         if isinstance(num_steps, bool) or not isinstance(num_steps, int) or num_steps < 0:
             raise ValueError(f"GraspResult.num_steps must be an int >= 0, got {num_steps!r}")
@@ -173,6 +180,7 @@ class GraspResult:
             approach_depth=_numbers([data["approach_depth"]], "GraspResult.approach_depth", 1)[0],
             palm_pose=_numbers(data["palm_pose"], "GraspResult.palm_pose", 7),
             num_steps=num_steps,
+            approach_stop=approach_stop,
             trajectory=trajectory,
         )
 
