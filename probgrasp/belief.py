@@ -85,10 +85,10 @@ class BeliefConfig:
         _real(self.target_accept, "BeliefConfig.target_accept", 0.0, 1.0, open_low=True, open_high=True)
         _real(self.adapt_rate, "BeliefConfig.adapt_rate", 0.0, math.inf)
         _real(self.recovery_broadening, "BeliefConfig.recovery_broadening", 0.0, math.inf, open_low=True)
+        # -inf: recover only when every likelihood is zero; +inf: always recover (tests use it).
         if isinstance(self.min_log_likelihood, bool) or not isinstance(self.min_log_likelihood, (int, float)) \
-                or math.isnan(self.min_log_likelihood) or self.min_log_likelihood == math.inf:
-            raise ValueError(f"BeliefConfig.min_log_likelihood must be a number below +inf (-inf: never recover early), "
-                             f"got {self.min_log_likelihood!r}")
+                or math.isnan(self.min_log_likelihood):
+            raise ValueError(f"BeliefConfig.min_log_likelihood must be a number (not NaN), got {self.min_log_likelihood!r}")
         _integer(self.nuts_warmup, "BeliefConfig.nuts_warmup", 0)
         _integer(self.nuts_samples, "BeliefConfig.nuts_samples", 1)
 

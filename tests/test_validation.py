@@ -205,7 +205,7 @@ BAD_CONFIG = {
     "target_accept": st.one_of(bad_real, st.floats(1.0, 10.0), st.floats(-10.0, 0.0)),
     "adapt_rate": st.one_of(bad_real, negative),
     "recovery_broadening": st.one_of(bad_real, st.floats(-10, 0)),
-    "min_log_likelihood": st.one_of(st.just(math.nan), st.just(math.inf), not_a_number),
+    "min_log_likelihood": st.one_of(st.just(math.nan), not_a_number),
     "nuts_warmup": st.one_of(st.integers(max_value=-1), st.floats(0.5, 2), st.booleans()),
     "nuts_samples": bad_count,
 }
