@@ -230,3 +230,16 @@ def test_update_without_models_changes_nothing():
     with pytest.raises(ValueError, match="models"):
         belief.update(Grasp(0.0, 0.0, 0.0), reading(0.0, 0.0))
     assert_unchanged(belief, before)
+
+
+def test_physical_mode_failure_keeps_the_transition():
+    # After a move the target involves the saved transition; a failing update keeps it as it was.
+    belief = make_belief()
+    belief.propagate(torch.zeros(3, dtype=D), torch.tensor([0.004, 0.004, 0.04], dtype=D))
+    before = snapshot(belief)
+    belief.models = ToyModels(fail_on=2, error=KeyboardInterrupt())
+    with pytest.raises(KeyboardInterrupt):
+        belief.update(Grasp(0.0, 0.0, 0.0), reading(0.001, 0.0))
+    belief.models = before["models"]
+    assert_unchanged(belief, before)
+    assert belief.transition is not None and belief.to_dict()["transition"] == before["dict"]["transition"]
