@@ -178,3 +178,14 @@ def test_top_grasp_readings_invariant_when_grasp_and_object_rotate_together(psi_
     assert rotated.pad_contacts == reference.pad_contacts
     assert np.max(np.abs(np.array(rotated.joint_angles) - np.array(reference.joint_angles))) < 0.03
     assert rotated.approach_depth == pytest.approx(reference.approach_depth, abs=2e-3)
+
+
+def test_a_touch_on_the_way_to_the_pre_grasp_pose_is_a_reading(world):
+    # The box sits where the hand's pre-grasp pose would be: a real hand moving there touches it
+    # first. The approach starts further back and stops on the box: a shortfall beyond the
+    # pre-grasp distance, not an error.
+    from probgrasp.sim.world import PREGRASP_DISTANCE
+
+    result = world.execute(CENTRED, Pose2D(-0.33, 0.0, 0.0))
+    assert result.approach_stop == "object" and result.approach_shortfall > PREGRASP_DISTANCE
+    assert result.touched

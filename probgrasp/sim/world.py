@@ -69,6 +69,7 @@ STABLE_DROP = 0.03
 STABLE_MAX_TILT = math.radians(30.0)
 SETTLE_STEPS = 24
 BASE_MAX_FORCE = 400.0  # N, the constraint that carries the palm (the "arm")
+PARK_HEIGHT = 2.0  # m: where the hand waits while the object settles, if its pre-grasp pose overlaps it
 # An upper bound on how far from its grasp centre the hand can touch anything (metres): from the
 # grasp centre to a knuckle, plus a whole open finger, plus a pad's thickness.
 HAND_REACH = (math.hypot(hand.KNUCKLE_X, hand.SPREAD_Y, hand.PALM_SIZE[2] / 2 + hand.KNUCKLE_HEIGHT - hand.GRASP_CENTRE_Z)
@@ -424,11 +425,16 @@ class GraspWorld:
             return not (p.getClosestPoints(self.hand, self.object, GUARD_DISTANCE, physicsClientId=c)
                         or p.getClosestPoints(self.hand, self.table, 0.0, physicsClientId=c))
 
-        if not clear(0.0):
-            raise ValueError("the hand collides at the pre-grasp pose: the grasp point is too far from the object, "
-                             "or too close to the table")
-        lo, hi = 0.0, full
-        for depth in np.arange(SWEEP_STEP, full + SWEEP_STEP / 2, SWEEP_STEP):
+        start = 0.0
+        while not clear(start):
+            # A hand moving in to the pre-grasp pose would have touched the object on the way:
+            # start the guarded approach further back; it then stops on the object at once (a
+            # reading like any other: a shortfall beyond PREGRASP_DISTANCE), not an error.
+            start -= SWEEP_STEP
+            if start < -full:
+                raise ValueError("the hand collides with the object or the table wherever it starts along this approach")
+        lo, hi = start, full
+        for depth in np.arange(start + SWEEP_STEP, full + SWEEP_STEP / 2, SWEEP_STEP):
             if not clear(min(depth, full)):
                 hi = min(depth, full)
                 break
@@ -576,6 +582,12 @@ class GraspWorld:
             raise ValueError(f"trace_every must be an int >= 0, got {trace_every!r}")
         self._trace_every, self._trajectory = trace_every, []
         self._build_scene(x, y, theta, grasp)
+        if p.getClosestPoints(self.hand, self.object, 0.0, physicsClientId=self.client):
+            # The pre-grasp pose overlaps the object: keep the hand out of the way while the
+            # object settles (the approach then starts further back, see _approach).
+            parked = [x, y, PARK_HEIGHT]
+            p.resetBasePositionAndOrientation(self.hand, parked, self._orientation, physicsClientId=self.client)
+            self._move_base(parked)
         self._step(SETTLE_STEPS)
         rest_z = float(self._object_state()[0][2])
 
