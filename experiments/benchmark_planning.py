@@ -53,7 +53,31 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int, loop: bool) -> dict:
+def subsample_accuracy(models, num_particles: int, num_grasps: int, num_samples: int, subsample: int, seed: int, trials: int) -> dict:
+    """How often the informative choice on a systematic subsample of ``subsample`` particles is
+    the full computation's, and the regret when not: the full expected entropy of the thinned
+    choice minus the full minimum (nats), over ``trials`` beliefs (prior draws reweighted by one
+    simulated-looking random tilt, so that the weights are uneven as after an update)."""
+    from probgrasp.planning.expected import expected_entropy
+
+    same, regrets = 0, []
+    for t in range(trials):
+        belief = ParticleBelief.from_prior(large_uncertainty(), num_particles, seed=seed + 100 + t, models=models)
+        g = torch.Generator().manual_seed(seed + 200 + t)
+        belief.log_weights = torch.log_softmax(-((belief.poses[:, :2] - 0.02 * torch.randn(2, generator=g, dtype=torch.float64)) ** 2).sum(1)
+                                               / (2 * 0.02**2), 0)
+        grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed + t)
+        full = expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + t)
+        thin = expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + t, max_particles=subsample)
+        choice = int(torch.argmin(thin))
+        same += int(choice == int(torch.argmin(full)))
+        regrets.append(float(full[choice] - full.min()))
+    return {"trials": trials, "same_choice_fraction": same / trials, "mean_regret_nats": sum(regrets) / trials,
+            "max_regret_nats": max(regrets)}
+
+
+def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int, loop: bool, subsample: int = 0,
+        trials: int = 10) -> dict:
     belief = ParticleBelief.from_prior(large_uncertainty(), num_particles, seed=seed, models=models)
     grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed)
     planner = make_planner("informative", tau=1.01, num_samples=num_samples, seed=seed)
@@ -77,6 +101,13 @@ def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int
     start = time.perf_counter()
     expected_entropy(belief, grasps, num_samples=num_samples, seed=seed, pred=pred)
     row["profile_entropy_s"] = time.perf_counter() - start
+    if subsample and num_particles > subsample:
+        thin = make_planner("informative", tau=1.01, num_samples=num_samples, seed=seed, entropy_particles=subsample)
+        start = time.perf_counter()
+        thin.decide(belief, grasps=grasps)
+        row["subsampled_particles"] = subsample
+        row["informative_step_subsampled_s"] = time.perf_counter() - start
+        row["subsample_accuracy"] = subsample_accuracy(models, num_particles, num_grasps, num_samples, subsample, seed, trials)
     if loop:
         start = time.perf_counter()
         loop_index, _ = per_grasp_loop(belief, models, grasps, num_samples, seed)
@@ -95,17 +126,24 @@ def main(argv=None) -> dict:
     parser.add_argument("--object", type=object_name, default="box")
     parser.add_argument("--seed", type=nonnegative_int, default=0)
     parser.add_argument("--loop-max-particles", type=nonnegative_int, default=1000, help="run the slow loop baseline up to this many particles")
+    parser.add_argument("--subsample", type=nonnegative_int, default=250,
+                        help="also time the informative step on a systematic subsample of this many particles and measure its accuracy (0: off)")
+    parser.add_argument("--subsample-trials", type=positive_int, default=10, help="beliefs over which the subsample's accuracy is measured")
     parser.add_argument("--out", type=output_dir, default=Path("logs/benchmark_planning"))
     args = parser.parse_args(argv)
     models = load_models(args.object)
     rows = []
     for n in args.particles:
-        row = run(models, n, args.grasps, args.samples, args.seed, loop=n <= args.loop_max_particles)
+        row = run(models, n, args.grasps, args.samples, args.seed, loop=n <= args.loop_max_particles, subsample=args.subsample,
+                  trials=args.subsample_trials)
         rows.append(row)
         print(f"N={n} G={row['grasps']} K={args.samples}: stability {row['expected_stability_s'] * 1000:.0f} ms, informative step "
               f"{row['informative_step_s'] * 1000:.0f} ms (predict {row['profile_predict_s'] * 1000:.0f}, entropy "
               f"{row['profile_entropy_s'] * 1000:.0f})" + (f", loop {row['per_grasp_loop_s']:.1f} s, ratio {row['ratio']:.1f}, "
-                                                           f"agree {row['decisions_agree']}" if "ratio" in row else ""))
+                                                           f"agree {row['decisions_agree']}" if "ratio" in row else "")
+              + (f"; on {row['subsampled_particles']} particles {row['informative_step_subsampled_s'] * 1000:.0f} ms, same choice "
+                 f"{row['subsample_accuracy']['same_choice_fraction']:.2f}, mean regret {row['subsample_accuracy']['mean_regret_nats']:.3f} nats"
+                 if "subsampled_particles" in row else ""))
     report = {"object": args.object, "torch_threads": torch.get_num_threads(), "rows": rows, **rows[0]}
     print(f"wrote {write_json(args.out / 'benchmark_planning.json', report)}")
     return report

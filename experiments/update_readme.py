@@ -91,6 +91,14 @@ def benchmark_lines(logs: Path) -> str:
             if "ratio" in r:
                 text += f"; unbatched loop {r['per_grasp_loop_s']:.1f} s, ratio {r['ratio']:.1f}, same choice: {r['decisions_agree']}"
             out.append(text)
+            out.append(f"* stability decision (expected stability of every candidate, stability head only), {r['particles']} particles: "
+                       f"{1000 * r['expected_stability_s']:.0f} ms")
+            if "subsampled_particles" in r:
+                a = r["subsample_accuracy"]
+                out.append(f"* informative decision with the entropy on a systematic subsample of {r['subsampled_particles']} of "
+                           f"{r['particles']} particles: {r['informative_step_subsampled_s']:.2f} s; over {a['trials']} beliefs it "
+                           f"chose the full computation's grasp {a['same_choice_fraction']:.0%} of the time, mean regret "
+                           f"{a['mean_regret_nats']:.3f} nats of expected entropy (max {a['max_regret_nats']:.3f})")
     return "\n".join(out)
 
 
