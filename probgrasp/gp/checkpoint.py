@@ -1,6 +1,6 @@
 """Saving and loading an object's learned models, with checks that make a wrong model loud.
 
-A checkpoint is ``models/<object>/models.pt`` (``torch.save`` of plain tensors and dicts,
+A checkpoint is ``<models dir>/<object>/models.pt`` (``torch.save`` of plain tensors and dicts,
 loaded with ``weights_only=True``) and its JSON sidecar ``models.json``: format version,
 object and hand fingerprints, library versions, seed, data size and hash, hyperparameters,
 training time, held-out metrics, and the checkpoint file's sha256. Loading refuses (with
@@ -13,6 +13,10 @@ training time, held-out metrics, and the checkpoint file's sha256. Loading refus
   friction) than this package's.
 
 Both files are written to a temporary name and renamed, so a crash never leaves half a file.
+
+Lookup by object name: the user's models directory first (``models_dir``, else
+``$PROBGRASP_MODELS_DIR``, else the user's data directory: ``probgrasp.paths``), then the shipped
+models. A user object's description (``object.json``) beside the checkpoint is read with it.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ import torch
 from probgrasp.gp.models import HEAD_OUTPUTS, HEADS, GraspTypeModels, LearnedGraspModels, feature_dim
 from probgrasp.gp.prediction import NUM_FINGERS, NUM_JOINTS
 from probgrasp.io import atomic_write
-from probgrasp.sim.hand import HAND_URDF, MODELS_DIR
+from probgrasp.paths import search_dirs, user_models_dir
+from probgrasp.sim.hand import HAND_URDF
 
 FORMAT_VERSION = 2  # 2: approach heads, symmetric features, sensor constants
 KIND = "probgrasp-grasp-models"
@@ -38,11 +43,16 @@ class CheckpointError(RuntimeError):
 
 
 def regenerate_command(object_name: str) -> str:
-    return f"python -m experiments.train_models --object {object_name}"
+    return f"probgrasp train --object {object_name}"
 
 
-def checkpoint_path(object_name: str) -> Path:
-    return MODELS_DIR / object_name / "models.pt"
+def checkpoint_path(object_name: str, models_dir=None) -> Path:
+    """``<dir>/<object>/models.pt`` in the first of ``search_dirs(models_dir)`` that has one,
+    else where a new one is written: in the user's models directory."""
+    for directory in search_dirs(models_dir):
+        if (directory / object_name / "models.pt").exists():
+            return directory / object_name / "models.pt"
+    return user_models_dir(models_dir) / object_name / "models.pt"
 
 
 def sidecar_path(path: Path) -> Path:
@@ -58,13 +68,20 @@ def hand_fingerprint() -> str:
 # physical field joins the fingerprint only where it differs from its default.
 FINGERPRINT_FIELDS = ("name", "shape", "size", "mass", "friction", "grasp_height", "char_length", "footprint_radius", "mesh_urdf",
                       "rgba", "extras")
+# A user object's geometry: in the fingerprint only when set, and then its files' hash stands
+# for their location (a models directory may move).
+OPTIONAL_FINGERPRINT_FIELDS = {"files_sha256": None, "center_of_mass": None, "origin_height": 0.0}
 
 
-def object_fingerprint(object_name: str) -> str:
-    from probgrasp.sim.objects import get_object  # the spec only: pybullet is not loaded
+def object_fingerprint(object_name) -> str:
+    """sha256 of an object's physical description (a name, or an ``ObjectSpec``)."""
+    from probgrasp.sim.objects import get_object
 
     spec = asdict(get_object(object_name))
     described = {k: spec[k] for k in FINGERPRINT_FIELDS}
+    described.update({k: spec[k] for k, default in OPTIONAL_FINGERPRINT_FIELDS.items() if spec[k] != default})
+    if spec["files_sha256"] is not None:
+        described["mesh_urdf"] = None
     return hashlib.sha256(json.dumps(described, sort_keys=True).encode()).hexdigest()
 
 
@@ -72,11 +89,11 @@ def _file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def save_models(models: LearnedGraspModels, path: Path | str | None = None, metadata: dict | None = None) -> Path:
-    """Write ``models`` (and the sidecar) to ``path`` (default ``models/<object>/models.pt``)."""
+def save_models(models: LearnedGraspModels, path: Path | str | None = None, metadata: dict | None = None, models_dir=None) -> Path:
+    """Write ``models`` (and the sidecar) to ``path`` (default ``<user models dir>/<object>/models.pt``)."""
     import io
 
-    path = Path(path) if path is not None else checkpoint_path(models.object_name)
+    path = Path(path) if path is not None else user_models_dir(models_dir) / models.object_name / "models.pt"
     payload = {
         "kind": KIND,
         "format_version": FORMAT_VERSION,
@@ -105,14 +122,18 @@ def save_models(models: LearnedGraspModels, path: Path | str | None = None, meta
     return path
 
 
-def load_models(object_name_or_path, expected_object: str | None = None) -> LearnedGraspModels:
-    """Load a checkpoint by object name (``"box"``: the shipped one) or by path."""
+def load_models(object_name_or_path, expected_object: str | None = None, models_dir=None) -> LearnedGraspModels:
+    """Load a checkpoint by object name (the user's models directory first, then the shipped
+    ones: ``checkpoint_path``) or by path."""
     given = str(object_name_or_path)
-    path = Path(given) if given.endswith(".pt") or "/" in given else checkpoint_path(given)
-    expected_object = expected_object or (None if given.endswith(".pt") or "/" in given else given)
+    by_path = given.endswith(".pt") or "/" in given
+    path = Path(given) if by_path else checkpoint_path(given, models_dir)
+    expected_object = expected_object or (None if by_path else given)
     hint = regenerate_command(expected_object or "NAME")
     if not path.exists():
-        raise FileNotFoundError(f"no checkpoint at {path}; train one with `{hint}`")
+        looked = "" if by_path else f" (looked in {', '.join(str(d) for d in search_dirs(models_dir))})"
+        raise FileNotFoundError(f"no checkpoint at {path}{looked}; train one with `{hint}` (in a checkout, a shipped object: "
+                                f"`python -m experiments.train_models --object {expected_object or 'NAME'}`)")
     try:
         sidecar = json.loads(sidecar_path(path).read_text())
     except (OSError, json.JSONDecodeError) as e:
@@ -130,6 +151,10 @@ def load_models(object_name_or_path, expected_object: str | None = None) -> Lear
         raise CheckpointError(f"checkpoint {path} has format version {payload.get('format_version')}, this probgrasp reads "
                               f"version {FORMAT_VERSION}; regenerate with `{hint}`")
     name = payload["object"]
+    if (path.parent / "object.json").is_file():  # a user object: its description lies beside its models
+        from probgrasp.sim.objects import read_object, register_object
+
+        register_object(read_object(path.parent / "object.json"))
     if expected_object is not None and name != expected_object:
         raise CheckpointError(f"checkpoint {path} is for the {name!r}, not the {expected_object!r}")
     if payload["hand_fingerprint"] != hand_fingerprint():

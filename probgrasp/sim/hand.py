@@ -22,7 +22,9 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+from probgrasp.paths import shipped_models_dir
+
+MODELS_DIR = shipped_models_dir()  # models/ in a checkout, the probgrasp._models package when installed
 HAND_URDF = MODELS_DIR / "hand" / "bh8.urdf"
 
 # Dimensions in metres, masses in kg (BH8-282: 1.2 kg, 125 mm fingers; palm widened so that the

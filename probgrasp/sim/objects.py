@@ -2,16 +2,30 @@
 
 Each object's frame has its origin on the table under its centre (the mug's: under the centre
 of its cylindrical body), z up; a planar pose ``(x, y, theta)`` places that frame on the table.
+
+Three objects ship with the package (``OBJECTS``). A researcher's own object (a mesh or a URDF,
+made by ``probgrasp.sim.custom.create_object``) is described by ``<models dir>/<name>/object.json``;
+``get_object(name, models_dir=...)`` reads it from there (or from ``$PROBGRASP_MODELS_DIR``) and
+keeps it in this process's registry, so that ``GraspWorld(name)`` finds it afterwards.
 """
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass, field
+import re
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
 
 import pybullet_data
 
+from probgrasp.io import atomic_write
+
 TABLE_HALF_EXTENT = 0.5  # the table top is a 1 m square centred on the world origin, at z = 0
+OBJECT_SIDECAR = "object.json"
+OBJECT_KIND = "probgrasp-object"
+OBJECT_FORMAT_VERSION = 1
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
 @dataclass(frozen=True)
@@ -35,10 +49,20 @@ class ObjectSpec:
     grasp_height: float
     char_length: float
     footprint_radius: float
-    mesh_urdf: str | None = None  # pybullet_data-relative URDF for shape == "mesh"
+    mesh_urdf: str | None = None  # URDF for shape == "mesh": pybullet_data-relative (the mug) or absolute
     rgba: tuple[float, float, float, float] = (0.8, 0.5, 0.2, 1.0)
     extras: dict = field(default_factory=dict)
     symmetry: int = 1
+    # A user mesh object: its visual mesh and collision parts (OBJ, already in the object frame,
+    # metres), their sha256, the centre of mass (object frame); a URDF object: the height of its
+    # base origin above the table. Shipped objects leave them at their defaults.
+    mesh_file: str | None = None
+    collision_file: str | None = None
+    files_sha256: str | None = None
+    center_of_mass: tuple[float, float, float] | None = None
+    origin_height: float = 0.0
+    # Object-frame canonical grasps ``((psi, approach), ...)`` for the planners; None: the default set.
+    canonical_grasps: tuple[tuple[float, str], ...] | None = None
 
     @property
     def height(self) -> float:
@@ -57,19 +81,120 @@ OBJECTS: dict[str, ObjectSpec] = {
 }
 
 
-def get_object(name: str) -> ObjectSpec:
-    """The registered object called ``name``; an unknown name lists the known ones."""
-    try:
+_USER_OBJECTS: dict[str, ObjectSpec] = {}  # this process's user objects, by name
+
+
+def get_object(name, models_dir=None) -> ObjectSpec:
+    """The object called ``name`` (an ``ObjectSpec`` is returned as it is).
+
+    Shipped objects first; with ``models_dir``, ``<models_dir>/<name>/object.json`` (registered
+    for this process); without, an object registered earlier in this process, else the
+    description in the default models directory (``$PROBGRASP_MODELS_DIR``, else the user's data
+    directory: ``probgrasp.paths``). An unknown name lists the known ones.
+    """
+    if isinstance(name, ObjectSpec):
+        return name
+    if not isinstance(name, str):
+        raise TypeError(f"object must be a name or an ObjectSpec, got {type(name).__name__}")
+    if name in OBJECTS:
         return OBJECTS[name]
-    except KeyError:
-        raise ValueError(f"unknown object {name!r}; known objects: {', '.join(sorted(OBJECTS))}") from None
+    if models_dir is None and name in _USER_OBJECTS:
+        return _USER_OBJECTS[name]
+    from probgrasp.paths import user_models_dir
+
+    directory = user_models_dir(models_dir)
+    if (directory / name / OBJECT_SIDECAR).is_file():
+        return register_object(read_object(directory / name / OBJECT_SIDECAR))
+    raise ValueError(f"unknown object {name!r} (looked in {directory}); known objects: {', '.join(known_objects(models_dir))}")
+
+
+def registered_object(name: str) -> ObjectSpec | None:
+    """The shipped or registered object called ``name``, or None (no files are read)."""
+    return OBJECTS.get(name) or _USER_OBJECTS.get(name)
+
+
+def known_objects(models_dir=None) -> list[str]:
+    """Shipped, registered and (in the user's models directory) described objects, sorted."""
+    from probgrasp.paths import user_models_dir
+
+    directory = user_models_dir(models_dir)
+    described = [p.parent.name for p in directory.glob(f"*/{OBJECT_SIDECAR}")] if directory.is_dir() else []
+    return sorted({*OBJECTS, *_USER_OBJECTS, *described})
+
+
+def register_object(spec: ObjectSpec) -> ObjectSpec:
+    """Make a user object known to this process by its name (a shipped name is refused)."""
+    if not isinstance(spec, ObjectSpec):
+        raise TypeError(f"spec must be an ObjectSpec, got {type(spec).__name__}")
+    check_object_name(spec.name)
+    _USER_OBJECTS[spec.name] = spec
+    return spec
+
+
+def check_object_name(name: str) -> str:
+    """A name a user object may take: letters, digits, ``_ . -``; not a shipped object's."""
+    if not isinstance(name, str) or not NAME_PATTERN.match(name):
+        raise ValueError(f"object name {name!r} must be 1 to 64 letters, digits, '_', '.' or '-', starting with a letter or digit")
+    if name in OBJECTS:
+        raise ValueError(f"object name {name!r} is a shipped object's; choose another name")
+    return name
+
+
+_FILE_FIELDS = ("mesh_file", "collision_file")
+
+
+def write_object(spec: ObjectSpec, directory, source: dict | None = None) -> Path:
+    """Write ``spec`` as ``directory/object.json`` (atomically); file fields are stored relative to
+    ``directory`` when they lie inside it, so the directory can be moved. ``source``: provenance."""
+    directory = Path(directory)
+    data = asdict(spec)
+    for key in _FILE_FIELDS:
+        if data[key] is not None and Path(data[key]).parent == directory.resolve():
+            data[key] = Path(data[key]).name
+    payload = {"kind": OBJECT_KIND, "format_version": OBJECT_FORMAT_VERSION, **data, "source": source or {}}
+    return atomic_write(directory / OBJECT_SIDECAR, json.dumps(payload, indent=2))
+
+
+def read_object(path) -> ObjectSpec:
+    """The ``ObjectSpec`` described by an ``object.json`` (``write_object``)."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"object description {path} is missing or unreadable ({e})") from e
+    if not isinstance(data, dict) or data.get("kind") != OBJECT_KIND:
+        raise ValueError(f"{path} is not a probgrasp object description")
+    if data.get("format_version") != OBJECT_FORMAT_VERSION:
+        raise ValueError(f"object description {path} has format version {data.get('format_version')}, this probgrasp reads "
+                         f"version {OBJECT_FORMAT_VERSION}")
+    names = {f.name for f in fields(ObjectSpec)}
+    values = {k: v for k, v in data.items() if k in names}
+    for key in _FILE_FIELDS:
+        if values.get(key) is not None:
+            values[key] = str((path.parent / values[key]).resolve())
+            if not Path(values[key]).is_file():
+                raise ValueError(f"object description {path} names {key} {values[key]}, which does not exist")
+    for key in ("size", "rgba", "center_of_mass"):
+        if values.get(key) is not None:
+            values[key] = tuple(values[key])
+    if values.get("canonical_grasps") is not None:
+        values["canonical_grasps"] = tuple((float(psi), str(approach)) for psi, approach in values["canonical_grasps"])
+    return ObjectSpec(**values)
 
 
 def load_object(client: int, spec: ObjectSpec, position, orientation) -> int:
     """Create ``spec`` in PyBullet client ``client`` at a base position and xyzw quaternion."""
-    import pybullet as p
+    from probgrasp.sim.bullet import pybullet as p
 
-    if spec.shape == "mesh":
+    if spec.mesh_file is not None:
+        # A user mesh, already in the object frame: the collision OBJ's parts become a compound
+        # of convex hulls (one part: the mesh's hull).
+        collision = p.createCollisionShape(p.GEOM_MESH, fileName=spec.collision_file, physicsClientId=client)
+        visual = p.createVisualShape(p.GEOM_MESH, fileName=spec.mesh_file, rgbaColor=spec.rgba, physicsClientId=client)
+        body = p.createMultiBody(spec.mass, collision, visual, basePosition=position, baseOrientation=orientation,
+                                 baseInertialFramePosition=list(spec.center_of_mass or (0.0, 0.0, spec.height / 2)),
+                                 physicsClientId=client)
+    elif spec.shape == "mesh":
         body = p.loadURDF(spec.mesh_urdf, position, orientation, physicsClientId=client)
     else:
         if spec.shape == "box":
@@ -97,7 +222,7 @@ def _prism_vertices(radius: float, height: float, sides: int = 32) -> list[list[
 
 def base_offset_z(spec: ObjectSpec) -> float:
     """Height of the PyBullet body origin above the object frame (primitives are centred)."""
-    return 0.0 if spec.shape == "mesh" else spec.height / 2
+    return spec.origin_height if spec.shape == "mesh" else spec.height / 2
 
 
 DATA_PATH = pybullet_data.getDataPath()
