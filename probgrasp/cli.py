@@ -1,4 +1,9 @@
-"""The ``probgrasp`` command line."""
+"""The ``probgrasp`` command line: ``train``, ``demo``, ``grasp``, ``view`` and ``study``.
+
+Arguments are checked before any work starts (a bad count, an output path that is a file, an
+unknown object or option: ``error: ...`` and exit status 2); a failure while running (a missing
+or corrupt checkpoint, say) prints ``probgrasp CMD: error: ...`` and exits with status 1.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,80 @@ import math
 import sys
 from pathlib import Path
 
-from probgrasp.sim.objects import OBJECTS
+from probgrasp.paths import ENV_VAR
+
+MODELS_DIR_HELP = f"user models directory, read before the shipped models (default: ${ENV_VAR}, else ~/.local/share/probgrasp/models)"
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative finite number, got {text}")
+    return value
+
+
+def directory(text: str) -> Path:
+    """A directory to write into: absent (created later) or a directory, not a file."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, not a directory")
+    return path
+
+
+def existing_file(text: str) -> Path:
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"no file at {text}")
+    return path
+
+
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    pass
+
+
+def _check_object(parser: argparse.ArgumentParser, name: str, models_dir) -> None:
+    from probgrasp.sim.objects import get_object
+
+    try:
+        get_object(name, models_dir=models_dir)
+    except ValueError as e:
+        parser.error(f"argument --object: {e}")
+
+
+# --- commands -------------------------------------------------------------------------------
 
 
 def _grasp(args) -> int:
@@ -38,8 +116,10 @@ def _demo(args) -> int:
     from tqdm.auto import tqdm
 
     from probgrasp.episode import run_episode
+    from probgrasp.gp.checkpoint import load_models
     from probgrasp.priors import get_prior
 
+    models = load_models(args.object, models_dir=args.models_dir)  # fails before anything is written
     args.out.mkdir(parents=True, exist_ok=True)
     recording = args.out / "episode.rrd"
     print(f"probgrasp demo: the {args.object}, {args.uncertainty} uncertainty, {args.method} planner, seed {args.seed}")
@@ -54,7 +134,8 @@ def _demo(args) -> int:
         bar.update()
 
     episode = run_episode(get_prior(args.uncertainty), args.object, args.method, attempts=args.attempts, seed=args.seed,
-                          recording=recording, num_particles=args.particles, progress=report)
+                          recording=recording, num_particles=args.particles, models=models, progress=report,
+                          models_dir=args.models_dir)
     bar.close()
     print(header)
     print("\n".join(lines))
@@ -65,51 +146,188 @@ def _demo(args) -> int:
     return 0
 
 
+def _train(args) -> int:
+    from probgrasp.gp.models import TrainConfig
+    from probgrasp.gp.training import train_object
+    from probgrasp.paths import user_models_dir
+
+    root = user_models_dir(args.models_dir)
+    name = args.name if args.mesh is not None else args.object
+    if args.mesh is not None:
+        from probgrasp.sim.custom import create_object
+
+        create_object(name, args.mesh, root / name, scale=args.scale, mass=args.mass, friction=args.friction, up=args.up)
+        print(f"described {args.mesh} as {name!r} in {root / name / 'object.json'}")
+    command = "probgrasp " + " ".join(sys.argv[1:] if args.argv is None else args.argv)
+    train_object(name, root / name / "models.pt", grasps=args.grasps, workers=args.workers, seed=args.seed, types=tuple(args.types.split(",")),
+                 config=TrainConfig(num_inducing=args.num_inducing, iterations=args.iterations), reuse_data=args.reuse_data,
+                 progress=not args.quiet, command=command)
+    print(f"next: probgrasp demo --object {name} --models-dir {root}")
+    return 0
+
+
 def _view(args) -> int:
     from probgrasp.record import view
 
-    return view(args.file)
+    return view(args.file, web=args.web)
+
+
+def _study(args) -> int:
+    from probgrasp.study import run
+
+    run(args)
+    return 0
+
+
+# --- the parser -----------------------------------------------------------------------------
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="probgrasp", description="Sensor-based grasp planning under object-pose uncertainty.")
-    commands = parser.add_subparsers(dest="command", required=True)
-
-    def add_grasp_arguments(p):
-        p.add_argument("--object", default="box", choices=sorted(OBJECTS))
-        p.add_argument("--object-x", type=float, default=0.0, help="object pose on the table (m)")
-        p.add_argument("--object-y", type=float, default=0.01)
-        p.add_argument("--object-theta", type=float, default=0.0, help="radians")
-        p.add_argument("--x", type=float, default=0.0, help="grasp point (m)")
-        p.add_argument("--y", type=float, default=0.0)
-        p.add_argument("--psi", type=float, default=0.0, help="approach direction (radians)")
-        p.add_argument("--approach", default="side", choices=["side", "top"])
-        p.add_argument("--spread", type=float, default=0.0)
-        p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--out", type=Path, default=Path("logs/grasp"))
-        p.set_defaults(func=_grasp)
-
-    add_grasp_arguments(commands.add_parser("grasp", help="simulate one grasp and print its sensor readings"))
     from probgrasp.planning.planners import PLANNERS
+    from probgrasp.priors import PRIORS
 
-    demo = commands.add_parser("demo", help="one sequential-grasping episode on the shipped models")
-    demo.add_argument("--object", default="mug", choices=sorted(OBJECTS))
-    demo.add_argument("--method", default="informative", choices=list(PLANNERS))
-    demo.add_argument("--uncertainty", default="large", choices=["small", "large"])
-    demo.add_argument("--attempts", type=int, default=5)
-    demo.add_argument("--particles", type=int, default=1000)
+    parser = argparse.ArgumentParser(prog="probgrasp", description="Sensor-based grasp planning under object-pose uncertainty.",
+                                     epilog="`probgrasp COMMAND --help` describes each command's options.")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    parser.commands = {}  # name -> its parser, for errors reported in the command's own words
+
+    def command(name: str, help: str, description: str):
+        parser.commands[name] = commands.add_parser(name, help=help, description=description, formatter_class=_Formatter)
+        return parser.commands[name]
+
+    train = command("train", "simulate grasps of an object and fit its models",
+                    "Simulate grasps of a shipped object (--object) or of your own mesh or URDF (--mesh PATH --name NAME),\n"
+                    "fit its learned models and write MODELS_DIR/NAME/: object.json (a mesh's or URDF's description),\n"
+                    "data_<type>.npz, models.pt and models.json. Then: probgrasp demo --object NAME --models-dir MODELS_DIR.")
+    what = train.add_mutually_exclusive_group(required=True)
+    what.add_argument("--mesh", type=existing_file, help="an OBJ or STL mesh (decomposed into convex parts if concave) or a URDF")
+    what.add_argument("--object", help="retrain a shipped object, or a user object already described in MODELS_DIR")
+    train.add_argument("--name", help="the new object's name (with --mesh)")
+    train.add_argument("--scale", type=positive_float, default=1.0, help="mesh units to metres (0.001 for millimetres)")
+    train.add_argument("--up", default="z", choices=["z", "y", "x", "-z", "-y", "-x"], help="the mesh axis that points up")
+    train.add_argument("--mass", type=positive_float, default=0.3, help="kg")
+    train.add_argument("--friction", type=non_negative_float, default=0.6, help="lateral friction coefficient")
+    train.add_argument("--grasps", type=positive_int, default=2400, help="simulated grasps per grasp type")
+    train.add_argument("--types", default="side,top", help="grasp types to model")
+    train.add_argument("--iterations", type=positive_int, default=400, help="optimiser steps per GP")
+    train.add_argument("--num-inducing", type=positive_int, default=32, help="inducing points per GP")
+    train.add_argument("--workers", type=positive_int, default=2, help="simulation processes")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--reuse-data", action="store_true", help="refit on the stored data_<type>.npz without simulating")
+    train.add_argument("--models-dir", type=directory, default=None, help="where to write NAME/ (default: $" + ENV_VAR
+                       + ", else ~/.local/share/probgrasp/models)")
+    train.add_argument("--quiet", action="store_true")
+    train.set_defaults(func=_train)
+
+    demo = command("demo", "one sequential-grasping episode", "One sequential-grasping episode on an object's learned models: a table of\n"
+                   "every attempt, OUT/episode.json and the recording OUT/episode.rrd.")
+    demo.add_argument("--object", default="mug", help="a shipped object (box, cylinder, mug) or one trained with `probgrasp train`")
+    demo.add_argument("--method", default="informative", choices=list(PLANNERS), help="planner")
+    demo.add_argument("--uncertainty", default="large", choices=list(PRIORS), help="prior over the object's pose")
+    demo.add_argument("--attempts", type=positive_int, default=5, help="at most this many grasp attempts")
+    demo.add_argument("--particles", type=positive_int, default=1000, help="belief particles")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--out", type=Path, default=Path("logs/demo"))
+    demo.add_argument("--out", type=directory, default=Path("logs/demo"), help="output directory")
+    demo.add_argument("--models-dir", type=directory, default=None, help=MODELS_DIR_HELP)
     demo.set_defaults(func=_demo)
-    view = commands.add_parser("view", help="open a recording (.rrd) in the rerun viewer")
-    view.add_argument("file", type=Path)
+
+    grasp = command("grasp", "simulate one grasp and print its sensor readings",
+                    "Simulate one grasp of an object at a given pose and print the hand's readings; OUT/grasp.json.")
+    grasp.add_argument("--object", default="box", help="a shipped object or one trained with `probgrasp train`")
+    grasp.add_argument("--object-x", type=float, default=0.0, help="object pose on the table (m)")
+    grasp.add_argument("--object-y", type=float, default=0.01, help="(m)")
+    grasp.add_argument("--object-theta", type=float, default=0.0, help="(radians)")
+    grasp.add_argument("--x", type=float, default=0.0, help="grasp point (m)")
+    grasp.add_argument("--y", type=float, default=0.0, help="(m)")
+    grasp.add_argument("--psi", type=float, default=0.0, help="approach direction (radians)")
+    grasp.add_argument("--approach", default="side", choices=["side", "top"])
+    grasp.add_argument("--spread", type=float, default=0.0, help="finger spread (radians)")
+    grasp.add_argument("--seed", type=int, default=0)
+    grasp.add_argument("--out", type=directory, default=Path("logs/grasp"), help="output directory")
+    grasp.add_argument("--models-dir", type=directory, default=None, help=MODELS_DIR_HELP)
+    grasp.set_defaults(func=_grasp)
+
+    view = command("view", "open a recording (.rrd) in the rerun viewer", "Open a recording in the rerun viewer (needs a display, or --web).")
+    view.add_argument("file", type=existing_file, help="an .rrd file")
+    view.add_argument("--web", action="store_true", help="serve the web viewer instead of opening a window")
     view.set_defaults(func=_view)
+
+    from probgrasp.study import add_arguments
+
+    study = command("study", "the sequential-grasping study (every method on the same true poses)",
+                    "The paper's study: success by attempt for every planner, object and uncertainty level;\n"
+                    "OUT/results.json, episodes.json, results.md, success.png, entropy.png, recordings/.")
+    add_arguments(study)
+    study.set_defaults(func=_study)
     return parser
 
 
+def _check(parser: argparse.ArgumentParser, args) -> None:
+    """What argparse cannot check alone, before any work."""
+    sub = parser.commands[args.command]
+    if args.command == "train":
+        if args.mesh is not None:
+            if not args.name:
+                sub.error("--mesh needs --name NAME")
+            from probgrasp.sim.objects import check_object_name
+
+            try:
+                check_object_name(args.name)
+            except ValueError as e:
+                sub.error(f"argument --name: {e}")
+            if args.mesh.suffix.lower() not in (".obj", ".stl", ".urdf"):
+                sub.error(f"argument --mesh: {args.mesh} is neither OBJ, STL nor URDF")
+        else:
+            if args.name:
+                sub.error("--name goes with --mesh; to retrain an object give --object NAME")
+            _check_object(sub, args.object, args.models_dir)
+        unknown = [t for t in args.types.split(",") if t not in ("side", "top")]
+        if unknown:
+            sub.error(f"argument --types: unknown grasp types {', '.join(unknown)}; known: side, top")
+    if args.command in ("demo", "grasp"):
+        _check_object(sub, args.object, args.models_dir)
+    if args.command == "study":
+        for name in ("trials", "attempts", "particles", "grasps", "samples", "workers"):
+            if getattr(args, name) < 1:
+                sub.error(f"argument --{name}: must be a positive integer, got {getattr(args, name)}")
+        if args.record_trials < 0:
+            sub.error(f"argument --record-trials: must be a non-negative integer, got {args.record_trials}")
+        if args.out.exists() and not args.out.is_dir():
+            sub.error(f"argument --out: {args.out} is a file, not a directory")
+        for obj in args.objects.split(","):
+            _check_object(sub, obj, args.models_dir)
+        from probgrasp.planning.planners import PLANNERS
+        from probgrasp.priors import PRIORS
+
+        for option, given, known in (("methods", args.methods, PLANNERS), ("uncertainty", args.uncertainty, PRIORS)):
+            unknown = [v for v in given.split(",") if v not in known]
+            if unknown:
+                sub.error(f"argument --{option}: unknown {', '.join(unknown)}; known: {', '.join(known)}")
+    if getattr(args, "models_dir", None) is not None:
+        from probgrasp.paths import user_models_dir
+
+        try:
+            user_models_dir(args.models_dir)
+        except ValueError as e:
+            sub.error(f"argument --models-dir: {e}")
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    return args.func(args)
+    parser = build_parser()
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        (parser.commands[args.command] if args.command else parser).error(f"unrecognized arguments: {' '.join(unknown)}")
+    if args.command is None:
+        parser.error("choose a command: " + ", ".join(parser.commands))
+    args.argv = None if argv is None else list(argv)
+    from probgrasp.gp.checkpoint import CheckpointError
+    _check(parser, args)
+    try:
+        return args.func(args)
+    except (FileNotFoundError, ValueError, CheckpointError) as e:
+        print(f"probgrasp {args.command}: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -92,7 +92,7 @@ def pose_error(belief_mean: torch.Tensor, true_pose, symmetry: int = 1) -> dict:
 
 def run_episode(prior: Callable, object: str = "box", method: str = "informative", true_pose=None, attempts: int = 5, seed: int = 0,
                 recording=None, motion: str = "static", num_particles: int = 1000, models=None, planner_options: dict | None = None,
-                belief_config: BeliefConfig | None = None, progress=None) -> Episode:
+                belief_config: BeliefConfig | None = None, progress=None, models_dir=None) -> Episode:
     """Run one episode and return its record.
 
     ``prior``: any callable with ``pyro.sample`` sites ``x``, ``y``, ``theta`` (e.g.
@@ -102,15 +102,18 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     ``.rrd`` file, or ``None``. ``motion="static"`` puts the object back after a failed attempt
     (the paper's setting); ``"physical"`` leaves it where physics put it and propagates the
     particles with ``PROCESS_NOISE``. ``progress``: an optional callable ``(attempt, record)``.
+    ``models_dir``: the user models directory to load ``object``'s models (and a user object's
+    description) from, before the shipped ones (default ``$PROBGRASP_MODELS_DIR``: ``probgrasp.paths``).
     """
     from probgrasp.gp.checkpoint import load_models
     from probgrasp.planning.planners import PLANNERS
     from probgrasp.sim import GraspWorld
-    from probgrasp.sim.objects import OBJECTS
+    from probgrasp.sim.objects import OBJECTS, get_object
 
     # Every argument is checked here, before any model is loaded or any grasp simulated.
-    if not isinstance(object, str) or object not in OBJECTS:
+    if not isinstance(object, str):
         raise ValueError(f"unknown object {object!r}; known: {', '.join(OBJECTS)}")
+    get_object(object, models_dir=models_dir)  # shipped, or a user object described in models_dir; else a ValueError
     if not isinstance(method, str) or method not in PLANNERS:
         raise ValueError(f"unknown method {method!r}; known: {', '.join(PLANNERS)}")
     if motion not in MOTIONS:
@@ -143,7 +146,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
 
     seed_everything(seed)
     planner = make_planner(method, seed=seed, **options)
-    models = models or load_models(object)
+    models = models or load_models(object, models_dir=models_dir)
     if true_pose is None:
         drawn = gm.sample_prior(prior, 1, seed=seed + 7)
         true_pose = [float(drawn["x"][0]), float(drawn["y"][0]), float(drawn["theta"][0])]

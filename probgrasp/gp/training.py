@@ -1,0 +1,149 @@
+"""Simulate training grasps for one object and fit its learned models.
+
+For each grasp type (side and top approaches, spread 0) ``train_object`` samples relative poses
+``r = G^-1 * O`` from the documented training mixture (``probgrasp.gp.dataset``), simulates them
+with ``GraspWorld`` in worker processes, keeps ``HELD_OUT_FRACTION`` aside, fits the GPs on the
+rest and writes ``<dir>/<object>/``: ``data_<type>.npz`` (every simulated grasp), ``models.pt``
+and its sidecar ``models.json`` (versions, seed, data sizes and hashes, hyperparameters, training
+time, held-out metrics). For a user object (``probgrasp.sim.custom``) it then orders and extends
+the object's canonical grasps with the directions whose simulated grasps held
+(``probgrasp.planning.candidates.canonical_from_data``) and rewrites its ``object.json``.
+
+``python -m experiments.train_models`` and ``probgrasp train`` are its command lines.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from probgrasp.gp.checkpoint import save_models
+from probgrasp.gp.dataset import CORE_FRACTION, CORE_SIGMA, POSITION_RANGE, GraspDataset, sample_relative_poses
+from probgrasp.gp.metrics import accuracy_report
+from probgrasp.gp.models import POSITION_SCALE, GraspTypeModels, LearnedGraspModels, TrainConfig, features
+from probgrasp.pose import Grasp, Pose2D
+
+GRASP_TYPES = ("side", "top")
+HELD_OUT_FRACTION = 0.2
+
+
+def library_versions() -> dict:
+    names = ["probgrasp", "torch", "gpytorch", "pyro-ppl", "pybullet", "numpy"]
+    versions = {name: metadata.version(name) for name in names}
+    versions["python"] = platform.python_version()
+    return versions
+
+
+def simulate_dataset(obj, approach: str, num_grasps: int, seed: int, workers: int, progress: bool = True) -> GraspDataset:
+    """``num_grasps`` grasps of type ``approach`` at relative poses drawn with ``seed``, on the
+    object ``obj`` (a name or an ``ObjectSpec``; a spec travels to the worker processes as it is).
+
+    The grasp sits at the world origin and the object at ``G * r``: physics on the flat table
+    depends only on ``r`` (tested in ``tests/test_sim.py``).
+    """
+    from probgrasp.sim.objects import get_object
+    from probgrasp.sim.parallel import simulate_many
+
+    spec = get_object(obj)
+    relative = sample_relative_poses(num_grasps, np.random.default_rng(seed))
+    grasp = Grasp(0.0, 0.0, 0.0, approach=approach)
+    jobs = [(grasp, tuple(grasp.pose.compose(Pose2D(*r)).as_tensor().tolist())) for r in relative]
+    results = simulate_many(spec, jobs, workers=workers, progress=progress, desc=f"{spec.name} {approach}")
+    return GraspDataset.from_results(relative, results)
+
+
+def split(data: GraspDataset, seed: int) -> tuple[GraspDataset, GraspDataset]:
+    order = np.random.default_rng(seed).permutation(len(data))
+    cut = int(round(len(data) * (1 - HELD_OUT_FRACTION)))
+    return data.subset(order[:cut]), data.subset(order[cut:])
+
+
+def evaluate(models: GraspTypeModels, data: GraspDataset) -> dict:
+    return accuracy_report(models.predict_flat(features(torch.as_tensor(data.relative), models.symmetry)), data)
+
+
+def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed: int = 0, types: tuple[str, ...] = GRASP_TYPES,
+                 config: TrainConfig = TrainConfig(), reuse_data: bool = False, progress: bool = True, command: str | None = None) -> Path:
+    """Simulate (or, with ``reuse_data``, reload) the data of ``obj`` (a known object's name),
+    fit its models and write them to ``out`` (``.../<object>/models.pt``); returns ``out``.
+    ``config.symmetry`` is taken from the object."""
+    from probgrasp.sim.objects import OBJECTS, get_object
+
+    spec = get_object(obj)  # unknown names fail here, listing the known ones
+    config = dataclasses.replace(config, symmetry=spec.symmetry)
+    for name, value in (("grasps", grasps), ("workers", workers)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    unknown = [t for t in types if t not in GRASP_TYPES]
+    if unknown or not types:
+        raise ValueError(f"types must be some of {', '.join(GRASP_TYPES)}, got {','.join(types) or 'none'}")
+    out = Path(out)
+    torch.manual_seed(seed)
+    started = time.perf_counter()
+    models, data_info, metrics, timings, datasets = {}, {}, {}, {}, {}
+    for k, approach in enumerate(types):
+        data_file = out.parent / f"data_{approach}.npz"
+        t0 = time.perf_counter()
+        if reuse_data:
+            if not data_file.is_file():
+                raise FileNotFoundError(f"no stored data at {data_file} to reuse; train without reuse_data (--reuse-data) first")
+            data = GraspDataset.load(data_file)
+        else:
+            data = simulate_dataset(spec, approach, grasps, seed + 1000 * k, workers, progress=progress)
+            data.save(data_file)
+        datasets[approach] = data
+        t1 = time.perf_counter()
+        train, held_out = split(data, seed + k)
+        models[approach] = GraspTypeModels.fit(train, config, seed=seed + 10 * k, progress=progress)
+        t2 = time.perf_counter()
+        metrics[approach] = evaluate(models[approach], held_out)
+        data_info[approach] = {"file": data_file.name, "size": len(data), "train_size": len(train), "held_out_size": len(held_out),
+                               "sha256": data.digest(), "stable_fraction": float(data.stable.mean()), "seed": seed + 1000 * k}
+        timings[approach] = {"simulate_s": t1 - t0, "fit_s": t2 - t1}
+        if progress:
+            m = metrics[approach]
+            print(f"{spec.name} {approach}: {len(data)} grasps ({data.stable.mean():.0%} stable); held-out shake AUC "
+                  f"{m['shake_auc']:.3f}, joint 95% coverage {m['joint_coverage95']:.3f}, joint RMSE {m['joint_rmse']:.3f} rad, "
+                  f"pad accuracy {m['pad_accuracy']:.3f} ({t1 - t0:.0f} s simulating, {t2 - t1:.0f} s fitting)")
+    meta = {
+        "versions": library_versions(),
+        "seed": seed,
+        "command": command or f"probgrasp train --object {spec.name} --grasps {grasps} --seed {seed}",
+        "data": data_info,
+        "sampling": {"position_range_m": POSITION_RANGE, "core_sigma_m": CORE_SIGMA, "core_fraction": CORE_FRACTION,
+                     "theta": "uniform on (-pi, pi]"},
+        "hyperparameters": {**config.__dict__, "position_scale_m": POSITION_SCALE, "kernel": "Matern 5/2 ARD",
+                            "joints_likelihood": "Student-t", "classifiers": "Bernoulli probit",
+                            "symmetry": config.symmetry},
+        "training_time_s": time.perf_counter() - started,
+        "timings_s": timings,
+        "held_out_metrics": metrics,
+    }
+    if spec.name not in OBJECTS and spec.canonical_grasps is not None:
+        _refine_canonical(spec, datasets, out.parent)
+    path = save_models(LearnedGraspModels(spec.name, models), out, meta)
+    if progress:
+        print(f"wrote {path} and {path.with_suffix('.json').name} in {meta['training_time_s']:.0f} s")
+    return path
+
+
+def _refine_canonical(spec, datasets: dict[str, GraspDataset], directory: Path) -> None:
+    """Reorder and extend a user object's canonical grasps from its simulated data; rewrite
+    ``object.json`` (the canonical grasps are planning hints, outside the object fingerprint)."""
+    from probgrasp.planning.candidates import canonical_from_data
+    from probgrasp.sim.objects import OBJECT_SIDECAR, register_object, write_object
+
+    canonical = canonical_from_data(list(spec.canonical_grasps), {t: d.relative for t, d in datasets.items()},
+                                    {t: d.stable for t, d in datasets.items()})
+    refined = dataclasses.replace(spec, canonical_grasps=tuple(canonical))
+    sidecar = Path(directory) / OBJECT_SIDECAR
+    source = json.loads(sidecar.read_text()).get("source", {}) if sidecar.is_file() else {}
+    write_object(refined, directory, {**source, "canonical_grasps": "principal axes, ordered and extended by stable training grasps"})
+    register_object(refined)
