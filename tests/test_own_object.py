@@ -91,7 +91,7 @@ def test_convex_mesh_object_is_described_measured_and_relocatable(tmp_path, regi
     assert len(spec.canonical_grasps) == 10 and {a for _, a in spec.canonical_grasps} == {"side", "top"}
     sidecar = json.loads((tmp_path / "models" / "brick" / "object.json").read_text())
     assert sidecar["mesh_file"] == "visual.obj" and sidecar["mass"] == 0.2 and sidecar["friction"] == 0.8
-    assert sidecar["source"]["path"] == str(stl) and sidecar["source"]["convex"] is True
+    assert sidecar["source"]["path"] == str(stl) and sidecar["source"]["convex"] is True and sidecar["source"]["principal_axis"] == 0.0
     # Moving the directory keeps the description and the fingerprint (the files' hash, not their place).
     moved = shutil.copytree(tmp_path / "models", tmp_path / "elsewhere")
     again = read_object(moved / "brick" / "object.json")

@@ -137,13 +137,14 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
 def _refine_canonical(spec, datasets: dict[str, GraspDataset], directory: Path) -> None:
     """Reorder and extend a user object's canonical grasps from its simulated data; rewrite
     ``object.json`` (the canonical grasps are planning hints, outside the object fingerprint)."""
-    from probgrasp.planning.candidates import canonical_from_data
+    from probgrasp.planning.candidates import canonical_from_axes, canonical_from_data
     from probgrasp.sim.objects import OBJECT_SIDECAR, register_object, write_object
 
-    canonical = canonical_from_data(list(spec.canonical_grasps), {t: d.relative for t, d in datasets.items()},
-                                    {t: d.stable for t, d in datasets.items()})
-    refined = dataclasses.replace(spec, canonical_grasps=tuple(canonical))
     sidecar = Path(directory) / OBJECT_SIDECAR
     source = json.loads(sidecar.read_text()).get("source", {}) if sidecar.is_file() else {}
+    # From the principal axes again, so that retraining does not pile up extra directions.
+    base = canonical_from_axes(source["principal_axis"]) if "principal_axis" in source else list(spec.canonical_grasps)
+    canonical = canonical_from_data(base, {t: d.relative for t, d in datasets.items()}, {t: d.stable for t, d in datasets.items()})
+    refined = dataclasses.replace(spec, canonical_grasps=tuple(canonical))
     write_object(refined, directory, {**source, "canonical_grasps": "principal axes, ordered and extended by stable training grasps"})
     register_object(refined)

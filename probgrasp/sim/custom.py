@@ -75,10 +75,11 @@ def create_object(name: str, path, directory, scale: float = 1.0, mass: float = 
                          f"{MAX_FOOTPRINT_RADIUS * 100:.0f} cm of their centre (is the mesh in millimetres? try --scale 0.001)")
     from probgrasp.planning.candidates import canonical_from_axes
 
+    axis = source["principal_axis"] = fields.pop("axis_angle")  # training re-derives the canonical grasps from it
     spec = ObjectSpec(name, "mesh", (radius, radius, height), mass=mass, friction=friction,
                       grasp_height=min(max(height / 2, MIN_GRASP_HEIGHT), height), char_length=height / 2,
                       footprint_radius=radius, rgba=tuple(rgba),
-                      canonical_grasps=tuple(canonical_from_axes(fields.pop("axis_angle"))), **fields)
+                      canonical_grasps=tuple(canonical_from_axes(axis)), **fields)
     write_object(spec, directory, source)
     return register_object(spec)
 

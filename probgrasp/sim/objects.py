@@ -105,7 +105,9 @@ def get_object(name, models_dir=None) -> ObjectSpec:
     directory = user_models_dir(models_dir)
     if (directory / name / OBJECT_SIDECAR).is_file():
         return register_object(read_object(directory / name / OBJECT_SIDECAR))
-    raise ValueError(f"unknown object {name!r} (looked in {directory}); known objects: {', '.join(known_objects(models_dir))}")
+    theirs = [n for n in known_objects(models_dir) if n not in OBJECTS]
+    raise ValueError(f"unknown object {name!r} (looked in {directory}); known objects: {', '.join(sorted(OBJECTS))}"
+                     + (f"; user objects: {', '.join(theirs)}" if theirs else ""))
 
 
 def registered_object(name: str) -> ObjectSpec | None:
