@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from probgrasp import paths
-from probgrasp.gp.checkpoint import checkpoint_path, load_models, object_fingerprint
+from probgrasp.gp.checkpoint import CheckpointError, checkpoint_path, load_models, object_fingerprint
 from probgrasp.sim import hand
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,13 +36,19 @@ def test_checkout_finds_the_shipped_assets():
 
 
 @pytest.mark.parametrize("name", SHIPPED)
-def test_shipped_checkpoints_still_load_with_unchanged_fingerprints(name, tmp_path, monkeypatch):
+def test_shipped_objects_keep_their_fingerprints(name):
+    # The fields user objects added (files, centre of mass, canonical grasps...) sit at their
+    # defaults for the shipped objects and stay out of the fingerprint.
+    sidecar = json.loads((REPO / "models" / name / "models.json").read_text())
+    assert object_fingerprint(name) == sidecar["object_fingerprint"]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_checkpoints_load_as_the_fallback(name, tmp_path, monkeypatch):
     monkeypatch.setenv(paths.ENV_VAR, str(tmp_path))  # an empty user directory: the shipped ones are the fallback
     assert checkpoint_path(name) == REPO / "models" / name / "models.pt"
     models = load_models(name)
     assert models.object_name == name and models.grasp_types == ("side", "top")
-    sidecar = json.loads((REPO / "models" / name / "models.json").read_text())
-    assert object_fingerprint(name) == sidecar["object_fingerprint"]
 
 
 def test_user_models_dir_order_and_refusals(tmp_path, monkeypatch):
@@ -64,10 +70,10 @@ def test_user_models_dir_order_and_refusals(tmp_path, monkeypatch):
 
 def test_a_user_checkpoint_comes_before_the_shipped_one(tmp_path):
     (tmp_path / "box").mkdir()
-    shutil.copy(REPO / "models" / "box" / "models.pt", tmp_path / "box" / "models.pt")
-    shutil.copy(REPO / "models" / "box" / "models.json", tmp_path / "box" / "models.json")
+    (tmp_path / "box" / "models.pt").write_bytes(b"mine")  # read first: its (missing) sidecar is the error
     assert checkpoint_path("box", models_dir=tmp_path) == (tmp_path / "box" / "models.pt").resolve()
-    assert load_models("box", models_dir=tmp_path).object_name == "box"
+    with pytest.raises(CheckpointError, match=f"sidecar {tmp_path.resolve()}/box/models.json"):
+        load_models("box", models_dir=tmp_path)
     with pytest.raises(FileNotFoundError, match=f"looked in {tmp_path.resolve()}"):
         load_models("teapot", models_dir=tmp_path)
 
