@@ -156,7 +156,8 @@ def _train(args) -> int:
     if args.mesh is not None:
         from probgrasp.sim.custom import create_object
 
-        create_object(name, args.mesh, root / name, scale=args.scale, mass=args.mass, friction=args.friction, up=args.up)
+        create_object(name, args.mesh, root / name, scale=args.scale, mass=args.mass, friction=args.friction, up=args.up,
+                      symmetry=args.symmetry)
         print(f"described {args.mesh} as {name!r} in {root / name / 'object.json'}")
     command = "probgrasp " + " ".join(sys.argv[1:] if args.argv is None else args.argv)
     train_object(name, root / name / "models.pt", grasps=args.grasps, workers=args.workers, seed=args.seed, types=tuple(args.types.split(",")),
@@ -206,6 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--name", help="the new object's name (with --mesh)")
     train.add_argument("--scale", type=positive_float, default=1.0, help="mesh units to metres (0.001 for millimetres)")
     train.add_argument("--up", default="z", choices=["z", "y", "x", "-z", "-y", "-x"], help="the mesh axis that points up")
+    train.add_argument("--symmetry", type=non_negative_int, default=1,
+                       help="rotational symmetry order about the vertical (1 none, 2 like a box, 0 a body of revolution)")
     train.add_argument("--mass", type=positive_float, default=0.3, help="kg")
     train.add_argument("--friction", type=non_negative_float, default=0.6, help="lateral friction coefficient")
     train.add_argument("--grasps", type=positive_int, default=2400, help="simulated grasps per grasp type")

@@ -83,7 +83,8 @@ def test_mesh_errors_name_the_problem(tmp_path):
 
 def test_convex_mesh_object_is_described_measured_and_relocatable(tmp_path, registry):
     stl = _write_stl(tmp_path / "brick.stl", CUBE_V * [60, 40, 120], CUBE_F, binary=True)  # millimetres
-    spec = create_object("brick", stl, tmp_path / "models" / "brick", scale=0.001, mass=0.2, friction=0.8)
+    spec = create_object("brick", stl, tmp_path / "models" / "brick", scale=0.001, mass=0.2, friction=0.8, symmetry=2)
+    assert spec.symmetry == 2
     assert spec.size == pytest.approx((math.hypot(0.03, 0.02), math.hypot(0.03, 0.02), 0.12))
     assert spec.grasp_height == pytest.approx(0.06) and spec.char_length == pytest.approx(0.06)
     assert spec.center_of_mass == pytest.approx((0.0, 0.0, 0.06))
@@ -114,6 +115,8 @@ def test_create_object_refuses_bad_input(tmp_path, registry):
         create_object("duck", DUCK, tmp_path / "d", scale=0.0)
     with pytest.raises(ValueError, match="mass must be a positive"):
         create_object("duck", DUCK, tmp_path / "d", mass=-1.0)
+    with pytest.raises(ValueError, match="symmetry must be a non-negative int"):
+        create_object("duck", DUCK, tmp_path / "d", symmetry=-1)
     with pytest.raises(ValueError, match="up must be one of"):
         create_object("duck", DUCK, tmp_path / "d", up="w")
     with pytest.raises(ValueError, match="try --scale"):  # about 1.6 m tall at scale 1

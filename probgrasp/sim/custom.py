@@ -44,9 +44,13 @@ def _check_positive(value, name: str, allow_zero: bool = False) -> float:
 
 
 def create_object(name: str, path, directory, scale: float = 1.0, mass: float = 0.3, friction: float = 0.6, up: str = "z",
-                  rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.65, 1.0)) -> ObjectSpec:
-    """Describe the mesh or URDF at ``path`` as object ``name`` in ``directory`` and register it."""
+                  symmetry: int = 1, rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.65, 1.0)) -> ObjectSpec:
+    """Describe the mesh or URDF at ``path`` as object ``name`` in ``directory`` and register it.
+    ``symmetry``: its rotational symmetry order about the vertical (``ObjectSpec.symmetry``:
+    1 none, 2 a box, 0 a body of revolution); the models take the heading modulo it."""
     check_object_name(name)
+    if isinstance(symmetry, bool) or not isinstance(symmetry, int) or symmetry < 0:
+        raise ValueError(f"symmetry must be a non-negative int (0: full rotational symmetry), got {symmetry!r}")
     scale = _check_positive(scale, "scale")
     mass = _check_positive(mass, "mass")
     friction = _check_positive(friction, "friction", allow_zero=True)
@@ -78,7 +82,7 @@ def create_object(name: str, path, directory, scale: float = 1.0, mass: float = 
     axis = source["principal_axis"] = fields.pop("axis_angle")  # training re-derives the canonical grasps from it
     spec = ObjectSpec(name, "mesh", (radius, radius, height), mass=mass, friction=friction,
                       grasp_height=min(max(height / 2, MIN_GRASP_HEIGHT), height), char_length=height / 2,
-                      footprint_radius=radius, rgba=tuple(rgba),
+                      footprint_radius=radius, rgba=tuple(rgba), symmetry=symmetry,
                       canonical_grasps=tuple(canonical_from_axes(axis)), **fields)
     write_object(spec, directory, source)
     return register_object(spec)
