@@ -59,8 +59,8 @@ def principal_axis_angle(points: np.ndarray) -> float:
 def canonical_from_axes(axis_angle: float) -> list[tuple[float, str]]:
     """The default set turned onto a footprint's principal axes: 8 side directions 45 degrees
     apart and 2 top orientations, starting at ``axis_angle``."""
-    side = [(float(wrap_angle(torch.tensor(axis_angle + k * math.pi / 4))), "side") for k in range(8)]
-    top = [(float(wrap_angle(torch.tensor(axis_angle + k * math.pi / 2))), "top") for k in range(2)]
+    side = [(float(wrap_angle(axis_angle + k * math.pi / 4)), "side") for k in range(8)]
+    top = [(float(wrap_angle(axis_angle + k * math.pi / 2)), "top") for k in range(2)]
     return side + top
 
 
