@@ -191,3 +191,13 @@ def test_a_mesh_never_seen_is_trained_and_grasped_from_the_command_line(tmp_path
     saved = json.loads((out / "episode.json").read_text())
     assert saved["object"] == "duck" and len(saved["attempts"]) == 1
     assert "probgrasp demo: the duck" in capsys.readouterr().out
+
+    # The study runs on it too: its trials run in spawned workers, which find the object
+    # through the models directory (passed on in the environment).
+    objects._USER_OBJECTS.clear()
+    study = tmp_path / "study"
+    assert cli_main(["study", "--objects", "duck", "--uncertainty", "large", "--methods", "informative", "--trials", "2", "--attempts", "1",
+                     "--particles", "100", "--grasps", "30", "--samples", "4", "--record-trials", "0", "--workers", "2",
+                     "--models-dir", str(models_dir), "--out", str(study), "--quiet"]) == 0
+    results = json.loads((study / "results.json").read_text())
+    assert [(r["object"], r["trials"]) for r in results["rows"]] == [("duck", 2)]
