@@ -331,7 +331,7 @@ def test_from_dict_refuses_corrupt_beliefs_and_changes_nothing(data):
 
 
 # -- planners and episodes -------------------------------------------------------------------
-BAD_OPTIONS = {"num_grasps": bad_count, "num_samples": bad_count, "tau": st.one_of(bad_real, st.floats(1.001, 10), negative)}
+BAD_OPTIONS = {"num_grasps": bad_count, "num_samples": bad_count, "tau": st.one_of(bad_real, negative)}
 
 
 @FAST

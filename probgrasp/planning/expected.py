@@ -76,8 +76,9 @@ def simulate_readings(pred: Prediction, particle_index: torch.Tensor, seed: int,
     grasp, with random numbers shared by every grasp (common random numbers make grasps'
     expected entropies comparable with little noise) and seeded by ``seed`` alone, so that a
     grasp's readings do not depend on which other grasps are scored beside it."""
-    noise = sensing.standard_noise((len(particle_index),), pred.params, torch.Generator().manual_seed(seed + 1), dtype=dtype)
-    return sensing.sample(pred.map(lambda t: t[:, particle_index]), noise)
+    # Drawn in float64 whatever ``dtype``: the same seed gives the same readings in any precision.
+    noise = sensing.standard_noise((len(particle_index),), pred.params.to(torch.float64), torch.Generator().manual_seed(seed + 1))
+    return sensing.sample(pred.map(lambda t: t[:, particle_index]), {k: v.to(dtype) for k, v in noise.items()})
 
 
 def entropy_particles(belief, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor]:

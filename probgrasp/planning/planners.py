@@ -58,6 +58,9 @@ class Planner:
             value = getattr(self, field_name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{self.name} planner option {field_name} must be an int >= {low}, got {value!r}")
+        m = self.entropy_particles
+        if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
+            raise ValueError(f"{self.name} planner option entropy_particles must be None or an int >= 1, got {m!r}")
 
     def _check_real(self, field_name: str, low: float, high: float) -> None:
         value = getattr(self, field_name)
@@ -105,7 +108,9 @@ class InformativePlanner(Planner):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        self._check_real("tau", 0.0, 1.0)  # an expected stability; NaN would always explore
+        # An expected-stability threshold; NaN would always explore, and so does any tau above 1
+        # (on purpose: the planning benchmark times the exploring step that way).
+        self._check_real("tau", 0.0, math.inf)
 
     def _decide(self, belief, models, grasps, step):
         stability = expected_stability(belief, grasps, models)
