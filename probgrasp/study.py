@@ -150,6 +150,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return parser
 
 
+def stage_totals(episodes: list[dict]) -> dict:
+    """Seconds spent planning, simulating and updating, summed over every attempt of every
+    episode (so over all workers: compare with ``elapsed_s`` times the worker count)."""
+    return {stage: float(sum(a["timings"][stage] for ep in episodes for a in ep["attempts"])) for stage in ("plan_s", "execute_s", "update_s")}
+
+
 def run(args: argparse.Namespace) -> dict:
     """Run the study described by parsed ``args`` (``add_arguments``) and write its outputs."""
     if args.preset:
@@ -168,7 +174,7 @@ def run(args: argparse.Namespace) -> dict:
                 chosen = [e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == method]
                 rows.append({"object": obj, "uncertainty": unc, "method": method, **summarise(chosen, args.attempts)})
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"}
-    report = {"config": config, "rows": rows, "elapsed_s": time.perf_counter() - started}
+    report = {"config": config, "rows": rows, "elapsed_s": time.perf_counter() - started, "stage_totals_s": stage_totals(episodes)}
     write_json(args.out / "results.json", report, indent=1)
     write_json(args.out / "episodes.json", episodes, indent=1)
     (args.out / "results.md").write_text(markdown(rows, args.attempts))
@@ -176,7 +182,9 @@ def run(args: argparse.Namespace) -> dict:
     plot(rows, "entropy_by_attempt", "differential entropy (nats)", args.out / "entropy.png")
     if not args.quiet:
         print(markdown(rows, args.attempts))
-        print(f"wrote {args.out / 'results.json'} in {report['elapsed_s']:.0f} s")
+        totals = report["stage_totals_s"]
+        print(f"wrote {args.out / 'results.json'} in {report['elapsed_s']:.0f} s (summed over workers: planning {totals['plan_s']:.0f} s, "
+              f"simulation {totals['execute_s']:.0f} s, belief updates {totals['update_s']:.0f} s)")
     return report
 
 

@@ -100,6 +100,11 @@ def test_study_tiny_preset(tmp_path):
     for name in ("success.png", "entropy.png", "results.md", "episodes.json"):
         assert (tmp_path / name).stat().st_size > 0
     assert list((tmp_path / "recordings").glob("*.rrd"))
+    # The stage totals are the sums of the episodes' per-attempt timings.
+    episodes = json.loads((tmp_path / "episodes.json").read_text())
+    plan = sum(a["timings"]["plan_s"] for ep in episodes for a in ep["attempts"])
+    assert saved["stage_totals_s"]["plan_s"] == pytest.approx(plan) and set(saved["stage_totals_s"]) == {"plan_s", "execute_s", "update_s"}
+    assert 0 < saved["stage_totals_s"]["execute_s"] < 2 * saved["elapsed_s"]
 
 
 def tiny_trials():
