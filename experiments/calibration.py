@@ -21,7 +21,6 @@ PIT values, a 10-bin histogram), ``OUT/calibration.md`` and ``OUT/rank_histogram
 from __future__ import annotations
 
 import argparse
-import math
 import multiprocessing as mp
 import time
 from pathlib import Path
@@ -30,20 +29,11 @@ import numpy as np
 
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import derive_seed
+from probgrasp.study import wilson
 
 PRESETS = {"tiny": dict(objects="box", uncertainty="large", poses=3, attempts=2, particles=100, grasps=20, workers=1)}
 AXES = ("x", "y", "theta")
 _MODELS: dict = {}
-
-
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a binomial proportion."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def posterior_cdf(values, weights, truth: float) -> float:
@@ -69,6 +59,41 @@ def pit(belief, truth) -> dict:
     return out
 
 
+ABLATIONS = ("approach", "stable", "tie", "rho")
+
+
+class AblatedModels:
+    """The belief's view of the models with parts of the sensor model removed (for measuring
+    what each part does to calibration; the planner keeps the full models): ``approach`` and
+    ``stable`` make that reading's density the same at every pose (it then carries no
+    information), ``tie`` scores fingers 1 and 2 independently, ``rho`` drops the distal joint's
+    dependence on the proximal one."""
+
+    def __init__(self, models, drop: tuple[str, ...]):
+        self.models, self.drop = models, drop
+        self.object_name, self.grasp_types, self.symmetry = models.object_name, models.grasp_types, models.symmetry
+
+    def predict(self, r, grasp_type, heads=None):
+        import dataclasses
+
+        import torch
+
+        pred = self.models.predict(r, grasp_type, heads=heads) if heads is not None else self.models.predict(r, grasp_type)
+        params = pred.params
+        if "tie" in self.drop:
+            params = dataclasses.replace(params, tied=False)
+        if "rho" in self.drop:
+            params = dataclasses.replace(params, joint_rho=torch.zeros_like(params.joint_rho))
+        pred.params = params
+        if "approach" in self.drop and pred.approach_mean is not None:
+            pred.approach_free_prob = torch.full_like(pred.approach_free_prob, 0.5)
+            pred.approach_mean = torch.full_like(pred.approach_mean, 0.1)
+            pred.approach_scale = torch.full_like(pred.approach_scale, 1.0)
+        if "stable" in self.drop and pred.stable_prob is not None:
+            pred.stable_prob = torch.full_like(pred.stable_prob, 0.5)
+        return pred
+
+
 def run_one(job: dict) -> dict:
     """One true pose: ``attempts`` planned grasps at it, the PIT after each update."""
     import torch
@@ -89,7 +114,8 @@ def run_one(job: dict) -> dict:
     prior = get_prior(job["uncertainty"])
     drawn = gm.sample_prior(prior, 1, seed=job["pose_seed"])
     truth = [float(drawn[k][0]) for k in AXES]
-    belief = ParticleBelief.from_prior(prior, job["particles"], seed=job["seed"], models=models)
+    sensed = AblatedModels(models, tuple(job["ablate"])) if job["ablate"] else models
+    belief = ParticleBelief.from_prior(prior, job["particles"], seed=job["seed"], models=sensed)
     planner = make_planner(job["method"], seed=job["seed"], num_grasps=job["grasps"], num_samples=8)
     rows = []
     with GraspWorld(obj, seed=job["seed"]) as world:
@@ -168,6 +194,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--grasps", type=int, default=60, help="planner candidates per decision")
     parser.add_argument("--method", default="stability")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ablate", default="", help=f"comma-separated parts of the sensor model the belief ignores ({', '.join(ABLATIONS)})")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
@@ -179,6 +206,9 @@ def main(argv=None) -> dict:
     for name in ("poses", "attempts", "particles", "grasps", "workers"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be at least 1, got {getattr(args, name)}")
+    ablate = [a for a in args.ablate.split(",") if a]
+    if any(a not in ABLATIONS for a in ablate):
+        parser.error(f"--ablate takes {', '.join(ABLATIONS)}; got {args.ablate!r}")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} is a file, not a directory")
 
@@ -186,7 +216,7 @@ def main(argv=None) -> dict:
 
     jobs = [{"object": obj, "uncertainty": unc, "trial": i, "pose_seed": derive_seed(args.seed, "calibration", obj, unc, i),
              "seed": derive_seed(args.seed, "calibration-run", obj, unc, i), "attempts": args.attempts, "particles": args.particles,
-             "grasps": args.grasps, "method": args.method}
+             "grasps": args.grasps, "method": args.method, "ablate": ablate}
             for obj in args.objects.split(",") for unc in args.uncertainty.split(",") for i in range(args.poses)]
     started = time.perf_counter()
     bar = tqdm(total=len(jobs), desc="calibration", unit="pose", disable=args.quiet)

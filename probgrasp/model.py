@@ -9,8 +9,8 @@ trace of it.
         O = Pose2D(x, y, wrap(theta))
         for t, (G_t, Z_t) in enumerate(attempts):
             pred = models.predict(G_t^-1 * O, grasp_type(G_t))       # batch (N,)
-            z_t ~ ReadingDistribution(pred)       # (N, 13): 6 joint angles, 7 pads (per-finger mixture)
             d_t ~ ApproachDistribution(pred)      # (N,): where the guarded approach stopped
+            z_t ~ ReadingDistribution(pred, d_t)  # (N, 13): 6 joint angles, 7 pads (per-finger mixture)
             s_t ~ Bernoulli(pred.stable_prob)     # (N,)
 
 The distributions, and the planners' batched density and sampler, are ``probgrasp.sensing``.
@@ -64,9 +64,10 @@ def grasp_type(grasp: Grasp) -> str:
 
 
 # -- the sites' distributions -----------------------------------------------------------------
-def reading_distribution(pred: Prediction, validate_args=None) -> sensing.ReadingDistribution:
-    """The ``z_t`` site's distribution for a prediction of batch shape ``B``."""
-    return sensing.ReadingDistribution(pred, validate_args=validate_args)
+def reading_distribution(pred: Prediction, approach: torch.Tensor, validate_args=None) -> sensing.ReadingDistribution:
+    """The ``z_t`` site's distribution for a prediction of batch shape ``B``, given the attempt's
+    approach stop ``approach`` (the ``d_t`` site's value)."""
+    return sensing.ReadingDistribution(pred, approach, validate_args=validate_args)
 
 
 def approach_distribution(pred: Prediction, validate_args=None) -> sensing.ApproachDistribution:
@@ -119,8 +120,8 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
         pose = Pose2D(*(torch.as_tensor(sites[name]["value"]).to(torch.float64) for name in POSE_SITES))
         preds = _predict_attempts(models, [grasp for grasp, _ in attempts], pose)
         for t, ((grasp, readings), pred) in enumerate(zip(attempts, preds)):
-            pyro.sample(f"z_{t}", reading_distribution(pred), obs=None if readings is None else readings.vector())
-            pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
+            d = pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
+            pyro.sample(f"z_{t}", reading_distribution(pred, d), obs=None if readings is None else readings.vector())
             pyro.sample(f"s_{t}", stability_distribution(pred), obs=None if readings is None else readings.stable)
     return pose.as_tensor()
 

@@ -68,9 +68,12 @@ def _fingers(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return t[..., 0::2], t[..., 1::2]
 
 
-def finger_log_probs(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor) -> torch.Tensor:
+def finger_log_probs(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor, approach_residual: torch.Tensor | None = None) -> torch.Tensor:
     """``(..., 3)``: ``log p(joints_f, pads_f | r)`` of each finger (finger 2's tie term where
-    tied). ``joints (*R, 6)`` and ``pads (*R, 7)`` broadcast against the prediction ``(*B, ...)``."""
+    tied). ``joints (*R, 6)`` and ``pads (*R, 7)`` broadcast against the prediction ``(*B, ...)``.
+    ``approach_residual (...,)``: the approach shortfall's standardised residual (clipped) when
+    the object stopped the approach; a stopped finger's proximal joint is then conditioned on it
+    (``params.approach_beta``)."""
     par = pred.params
     q1, q2 = _fingers(joints)
     cm1, cm2 = _fingers(par.closed_mean)
@@ -84,8 +87,13 @@ def finger_log_probs(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor)
     log_none = math.log1p(-PROB_EPS)
     closed = (math.log(PROB_EPS) - log_none) * finger_pads.sum(-1) + 2 * log_none  # pads of a closed finger: none
     closed = closed + _normal_lp(q1, cm1, cs1) + _normal_lp(q2, cm2, cs2)
-    e1 = ((q1 - m1) / s1).clamp(-3.0, 3.0)
-    stopped = (_student_lp(q1, df1, m1, s1) + _student_lp(q2, df2, m2 + rho * s2 * e1, s2 * torch.sqrt(1 - rho * rho))
+    e1 = ((q1 - m1) / s1).clamp(-3.0, 3.0)  # the distal follows the proximal's marginal residual
+    if approach_residual is None:
+        proximal = _student_lp(q1, df1, m1, s1)
+    else:
+        beta = par.approach_beta
+        proximal = _student_lp(q1, df1, m1 + beta * s1 * approach_residual[..., None], s1 * torch.sqrt(1 - beta * beta))
+    stopped = (proximal + _student_lp(q2, df2, m2 + rho * s2 * e1, s2 * torch.sqrt(1 - rho * rho))
                + torch.where(finger_pads == 1, torch.log(pad_p), torch.log1p(-pad_p)).sum(-1))
     c = clamp_prob(pred.closed_prob)
     per_finger = torch.logaddexp(torch.log(c) + closed, torch.log1p(-c) + stopped)
@@ -96,24 +104,38 @@ def finger_log_probs(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor)
     return per_finger
 
 
-def reading_log_prob(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor) -> torch.Tensor:
-    """``log p(z | r)`` of joint angles ``(*R, 6)`` and pads ``(*R, 7)``: fingers and palm."""
-    return finger_log_probs(pred, joints, pads).sum(-1) + _bernoulli_lp(pads[..., 0], pred.pad_prob[..., 0])
+def _approach_branches(pred: Prediction, shortfall: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``log P(free) + log p(d | free)``, ``log P(stopped) + log p(d | stopped)`` and the
+    standardised residual of ``d`` under the stopped branch (clipped), all ``(...,)``."""
+    par = pred.params
+    a = clamp_prob(pred.approach_free_prob)
+    free = torch.log(a) + _normal_lp(shortfall, par.free_mean, par.free_scale)
+    stopped = torch.log1p(-a) + _student_lp(shortfall, par.approach_df, pred.approach_mean, pred.approach_scale)
+    residual = ((shortfall - pred.approach_mean) / pred.approach_scale).clamp(-3.0, 3.0)
+    return free, stopped, residual
+
+
+def reading_log_prob(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor, shortfall: torch.Tensor) -> torch.Tensor:
+    """``log p(z | d, r)`` of joint angles ``(*R, 6)`` and pads ``(*R, 7)`` given the approach
+    shortfall ``d (*R,)``: fingers (conditioned on the approach where the object stopped it, with
+    that branch's posterior probability given ``d``) and palm."""
+    free, stopped, residual = _approach_branches(pred, shortfall)
+    norm = torch.logaddexp(free, stopped)
+    fingers = torch.logaddexp(free - norm + finger_log_probs(pred, joints, pads).sum(-1),
+                              stopped - norm + finger_log_probs(pred, joints, pads, residual).sum(-1))
+    return fingers + _bernoulli_lp(pads[..., 0], pred.pad_prob[..., 0])
 
 
 def approach_log_prob(pred: Prediction, shortfall: torch.Tensor) -> torch.Tensor:
     """``log p(d | r)`` of the approach shortfall (metres), ``(*R,)``."""
-    par = pred.params
-    free = _normal_lp(shortfall, par.free_mean, par.free_scale)
-    stopped = _student_lp(shortfall, par.approach_df, pred.approach_mean, pred.approach_scale)
-    a = clamp_prob(pred.approach_free_prob)
-    return torch.logaddexp(torch.log(a) + free, torch.log1p(-a) + stopped)
+    free, stopped, _ = _approach_branches(pred, shortfall)
+    return torch.logaddexp(free, stopped)
 
 
 def log_prob(pred: Prediction, readings: Readings, include_stable: bool = True) -> torch.Tensor:
     """``log p(z, d, s | r)`` of ``readings`` (batch ``R``) under ``pred`` (batch ``B``), broadcast;
     ``include_stable=False`` leaves out the shake outcome."""
-    total = reading_log_prob(pred, readings.joint_angles, readings.pads) + approach_log_prob(pred, readings.approach)
+    total = reading_log_prob(pred, readings.joint_angles, readings.pads, readings.approach) + approach_log_prob(pred, readings.approach)
     if include_stable:
         total = total + _bernoulli_lp(readings.stable, pred.stable_prob)
     return total
@@ -145,12 +167,18 @@ def sample(pred: Prediction, noise: dict[str, torch.Tensor]) -> Readings:
     grasp against ``(G, K)`` predictions (common random numbers). Heads the prediction lacks
     (the shake outcome of a sensor-only prediction) come out as zeros."""
     par = pred.params
+    free = noise["free"] < pred.approach_free_prob
+    approach = torch.where(free, par.free_mean + par.free_scale * noise["free_normal"], pred.approach_mean + pred.approach_scale * noise["approach"])
     closed = noise["closed"] < pred.closed_prob  # (..., 3)
     t1, t2 = _fingers(noise["student"])
     m1, m2 = _fingers(pred.joint_mean)
     s1, s2 = _fingers(pred.joint_scale)
-    q1 = m1 + s1 * t1
-    q2 = m2 + par.joint_rho * s2 * t1.clamp(-3.0, 3.0) + s2 * torch.sqrt(1 - par.joint_rho**2) * t2
+    # Where the object stopped the approach, the proximal joints follow its residual.
+    beta = torch.where(free[..., None], 0.0, par.approach_beta)
+    residual = ((approach - pred.approach_mean) / pred.approach_scale).clamp(-3.0, 3.0)
+    q1 = m1 + s1 * (beta * residual[..., None] + torch.sqrt(1 - beta * beta) * t1)
+    e1 = ((q1 - m1) / s1).clamp(-3.0, 3.0)
+    q2 = m2 + par.joint_rho * s2 * e1 + s2 * torch.sqrt(1 - par.joint_rho**2) * t2
     stopped = torch.stack([q1, q2], dim=-1).flatten(-2)
     at_limit = par.closed_mean + par.closed_scale * noise["normal"]
     joints = torch.where(closed.repeat_interleave(2, dim=-1), at_limit, stopped)
@@ -159,8 +187,6 @@ def sample(pred: Prediction, noise: dict[str, torch.Tensor]) -> Readings:
     if par.tied:
         joints = torch.cat([joints[..., :2], joints[..., :2] + par.tie_scale * noise["tie"], joints[..., 4:]], dim=-1)
         pads = torch.cat([pads[..., :3], pads[..., 1:3], pads[..., 5:]], dim=-1)
-    free = noise["free"] < pred.approach_free_prob
-    approach = torch.where(free, par.free_mean + par.free_scale * noise["free_normal"], pred.approach_mean + pred.approach_scale * noise["approach"])
     if pred.stable_prob is not None:
         stable = (noise["stable"] < pred.stable_prob).to(joints.dtype)
     else:
@@ -199,22 +225,36 @@ class _PredictionDistribution(dist.TorchDistribution):
 
 
 class ReadingDistribution(_PredictionDistribution):
-    """The ``z_t`` site: one attempt's readings as a 13-vector ``[joint_angles (6), pads (7)]``;
-    batch shape ``B``, event shape ``(13,)``. Needs the sensor heads."""
+    """The ``z_t`` site: one attempt's readings as a 13-vector ``[joint_angles (6), pads (7)]``
+    given where the approach stopped (``approach``: the ``d_t`` site's value, broadcasting
+    against ``B``); batch shape ``B``, event shape ``(13,)``. Needs the sensor heads."""
 
     support = _ReadingSupport()
 
-    def __init__(self, pred: Prediction, validate_args=None):
+    def __init__(self, pred: Prediction, approach: torch.Tensor, validate_args=None):
+        self.approach = torch.as_tensor(approach, dtype=pred.joint_mean.dtype)
         super().__init__(pred, torch.Size([READING_SIZE]), validate_args=validate_args)
 
+    def expand(self, batch_shape, _instance=None):
+        batch_shape = torch.Size(batch_shape)
+        pred = self.pred.map(lambda t: t.expand(batch_shape + t.shape[len(self.batch_shape):]))
+        return ReadingDistribution(pred, self.approach.expand(batch_shape), validate_args=False)
+
     def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        # Given d: the approach's regime from its posterior P(regime | d), then the fingers given
+        # that regime and d's residual (noise set so that ``sample`` reproduces both).
         with torch.no_grad():
-            return sample(self.pred, self._noise(sample_shape)).vector()
+            noise = self._noise(sample_shape)
+            free, stopped, residual = _approach_branches(self.pred, self.approach)
+            is_free = torch.rand(noise["free"].shape, dtype=free.dtype) < torch.sigmoid(free - stopped)
+            noise["free"] = torch.where(is_free, -1.0, 2.0)  # below / above any probability
+            noise["approach"] = residual.expand(noise["approach"].shape)
+            return sample(self.pred, noise).vector()
 
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
         if self._validate_args:
             self._validate_sample(value)
-        return reading_log_prob(self.pred, value[..., :NUM_JOINTS], value[..., NUM_JOINTS:])
+        return reading_log_prob(self.pred, value[..., :NUM_JOINTS], value[..., NUM_JOINTS:], self.approach)
 
 
 class ApproachDistribution(_PredictionDistribution):

@@ -37,7 +37,7 @@ class LinearGaussianModels:
 def toy_params():
     """Nearly Gaussian joints (1e6 degrees of freedom), no correlation, no tie; an approach
     reading that says nothing (its distribution does not depend on the pose)."""
-    return SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
+    return SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), approach_beta=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
                         closed_scale=torch.full((6,), 0.01, dtype=D), tied=False, tie_scale=torch.full((2,), 0.01, dtype=D),
                         approach_df=torch.tensor(5.0, dtype=D), free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D))
 

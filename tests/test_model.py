@@ -32,6 +32,7 @@ W = torch.tensor([[5.0, -3.0, 0.5], [-2.0, 4.0, -0.3], [1.0, 1.0, 0.8]], dtype=D
 W0 = torch.tensor([-1.0, 0.5, 0.0], dtype=D)
 SCALE, DF = 0.2, 5.0  # Student-t of a stopped finger
 RHO = [0.5, -0.3, 0.0]  # distal-on-proximal residual slope per finger
+BETA = [0.4, 0.0, -0.2]  # proximal-on-approach residual slope per finger
 CLOSED_MEAN = [2.35, 0.81] * 3
 CLOSED_SCALE = 0.01
 S_SCALE = 0.02
@@ -41,7 +42,7 @@ TIE_SCALE = 0.002
 
 
 def fake_params(tied=False):
-    return SensorParams(joint_df=torch.full((6,), DF, dtype=D), joint_rho=torch.tensor(RHO, dtype=D),
+    return SensorParams(joint_df=torch.full((6,), DF, dtype=D), joint_rho=torch.tensor(RHO, dtype=D), approach_beta=torch.tensor(BETA, dtype=D),
                         closed_mean=torch.tensor(CLOSED_MEAN, dtype=D), closed_scale=torch.full((6,), CLOSED_SCALE, dtype=D),
                         tied=tied, tie_scale=torch.full((2,), TIE_SCALE, dtype=D), approach_df=torch.tensor(APPROACH_DF, dtype=D),
                         free_mean=torch.tensor(FREE_MEAN, dtype=D), free_scale=torch.tensor(FREE_SCALE, dtype=D))
@@ -98,12 +99,12 @@ def bern_lp(y, p):
     return math.log(p) if y == 1 else math.log(1 - p)
 
 
-def reading_lp(z, pads, closed_prob, mean, scale, pad_prob, tied, rho=RHO, df=(DF,) * 6, closed_mean=CLOSED_MEAN,
-               closed_scale=(CLOSED_SCALE,) * 6, tie_scale=TIE_SCALE):
-    """log p(joints, pads) by hand: per finger a mixture of closed (Normal joints, no pad touches)
-    and stopped (Student-t proximal, distal given the proximal, Bernoulli pads); finger 2 as a
-    copy of finger 1 when tied; the palm pad on its own."""
-    total = bern_lp(pads[0], pad_prob[0])
+def fingers_lp(z, pads, closed_prob, mean, scale, pad_prob, tied, approach_residual=None, rho=RHO, beta=BETA, df=(DF,) * 6,
+               closed_mean=CLOSED_MEAN, closed_scale=(CLOSED_SCALE,) * 6, tie_scale=TIE_SCALE):
+    """log p(finger joints, finger pads) by hand: per finger a mixture of closed (Normal joints,
+    no pad touches) and stopped (Student-t proximal, conditioned on the approach's residual when
+    given, distal given the proximal, Bernoulli pads); finger 2 as a copy of finger 1 when tied."""
+    total = 0.0
     for f in range(3):
         j1, j2, p1, p2 = 2 * f, 2 * f + 1, 1 + 2 * f, 2 + 2 * f
         if tied and f == 1:
@@ -114,11 +115,27 @@ def reading_lp(z, pads, closed_prob, mean, scale, pad_prob, tied, rho=RHO, df=(D
         closed = normal_lp(z[j1], closed_mean[j1], closed_scale[j1]) + normal_lp(z[j2], closed_mean[j2], closed_scale[j2])
         closed += sum(math.log(PROB_EPS) if pads[q] == 1 else math.log1p(-PROB_EPS) for q in (p1, p2))
         e1 = max(-3.0, min(3.0, (z[j1] - mean[j1]) / scale[j1]))
-        stopped = studentt_lp(z[j1], df[j1], mean[j1], scale[j1])
+        if approach_residual is None:
+            stopped = studentt_lp(z[j1], df[j1], mean[j1], scale[j1])
+        else:
+            stopped = studentt_lp(z[j1], df[j1], mean[j1] + beta[f] * scale[j1] * approach_residual, scale[j1] * math.sqrt(1 - beta[f] ** 2))
         stopped += studentt_lp(z[j2], df[j2], mean[j2] + rho[f] * scale[j2] * e1, scale[j2] * math.sqrt(1 - rho[f] ** 2))
         stopped += bern_lp(pads[p1], pad_prob[p1]) + bern_lp(pads[p2], pad_prob[p2])
         total += logaddexp(math.log(c) + closed, math.log(1 - c) + stopped)
     return total
+
+
+def reading_lp(z, pads, closed_prob, mean, scale, pad_prob, tied, d, free_prob, approach_mean, approach_scale, **kw):
+    """log p(joints, pads | d): the palm pad, and the fingers mixed over the approach's regime
+    given d (free: fingers on their own; stopped by the object: conditioned on d's residual)."""
+    a = clamp(free_prob)
+    free = math.log(a) + normal_lp(d, FREE_MEAN, FREE_SCALE)
+    stopped = math.log(1 - a) + studentt_lp(d, APPROACH_DF, approach_mean, approach_scale)
+    norm = logaddexp(free, stopped)
+    residual = max(-3.0, min(3.0, (d - approach_mean) / approach_scale))
+    fingers = logaddexp(free - norm + fingers_lp(z, pads, closed_prob, mean, scale, pad_prob, tied, **kw),
+                        stopped - norm + fingers_lp(z, pads, closed_prob, mean, scale, pad_prob, tied, residual, **kw))
+    return bern_lp(pads[0], pad_prob[0]) + fingers
 
 
 def hand_loglik(pose, grasp, readings):
@@ -131,10 +148,10 @@ def hand_loglik(pose, grasp, readings):
     mean = [sum(A[j, k].item() * r[k] for k in range(3)) + B[j].item() + off for j in range(6)]
     closed_prob = [sigmoid(sum(W[f, k].item() * r[k] for k in range(3)) + W0[f].item()) for f in range(3)]
     pad_prob = [sigmoid(sum(C[j, k].item() * r[k] for k in range(3))) for j in range(7)]
-    total = reading_lp(readings.joint_angles.tolist(), readings.pads.tolist(), closed_prob, mean, [SCALE] * 6, pad_prob,
-                       tied=grasp.approach == "side")
-    a = clamp(sigmoid(10 * r[1]))
     d = readings.approach.item()
+    total = reading_lp(readings.joint_angles.tolist(), readings.pads.tolist(), closed_prob, mean, [SCALE] * 6, pad_prob,
+                       tied=grasp.approach == "side", d=d, free_prob=sigmoid(10 * r[1]), approach_mean=0.1 - r[0], approach_scale=0.01)
+    a = clamp(sigmoid(10 * r[1]))
     total += logaddexp(math.log(a) + normal_lp(d, FREE_MEAN, FREE_SCALE), math.log(1 - a) + studentt_lp(d, APPROACH_DF, 0.1 - r[0], 0.01))
     total += bern_lp(readings.stable.item(), sigmoid(-sum(v * v for v in r) / S_SCALE))
     return total
@@ -334,10 +351,13 @@ def test_reading_log_prob_by_hand_with_clamping(tied):
     # reads stopped: both cost log(1e-6) instead of -inf. Sample 0, finger 2: both branches comparable.
     z = torch.tensor([[0.12, -0.25, 0.121, -0.251, 2.28, 0.86], [2.355, 0.805, 0.1, -0.05, 0.02, 0.3]], dtype=D)
     pads = torch.tensor([1, 0, 1, 0, 1, 0, 0], dtype=D)  # pad 0 (p=0) reads 1
-    got = ReadingDistribution(pred).log_prob(torch.cat([z, pads.expand(2, 7)], -1))
+    d = torch.tensor([0.06, 0.001], dtype=D)  # sample 0: the object stopped the hand; sample 1: mostly free
+    got = ReadingDistribution(pred, d).log_prob(torch.cat([z, pads.expand(2, 7)], -1))
     for b in range(2):
         hand = reading_lp(z[b].tolist(), pads.tolist(), pred.closed_prob[b].tolist(), pred.joint_mean[b].tolist(),
-                          pred.joint_scale[b].tolist(), pred.pad_prob[b].tolist(), tied, closed_scale=[CLOSED_SCALE] * 6)
+                          pred.joint_scale[b].tolist(), pred.pad_prob[b].tolist(), tied, d=d[b].item(),
+                          free_prob=pred.approach_free_prob[b].item(), approach_mean=pred.approach_mean[b].item(),
+                          approach_scale=pred.approach_scale[b].item(), closed_scale=[CLOSED_SCALE] * 6)
         assert got[b].item() == pytest.approx(hand, rel=1e-12)
     assert math.isfinite(got[1].item())
 
@@ -368,6 +388,12 @@ def test_sampler_agrees_with_the_density():
     keep = e1.abs() < 3
     slope = (e1[keep] * e2[keep]).sum() / (e1[keep] ** 2).sum()
     assert slope.item() == pytest.approx(RHO[0], abs=0.03)
+    # the proximal joint follows the approach where the object stopped it: slope ~ beta
+    by_object = stopped & (s.approach[:, 0] > 0.01)
+    res = (s.approach[by_object, 0] - 0.05) / 0.01
+    e1 = (s.joint_angles[by_object, 0, 0] - 0.1) / 0.05
+    keep = res.abs() < 3  # (truncating e1 too would bias the slope)
+    assert ((res[keep] * e1[keep]).sum() / (res[keep] ** 2).sum()).item() == pytest.approx(BETA[0], abs=0.04)
     # the approach shortfall: histogram against the density integrated over the bins
     edges = torch.linspace(-0.01, 0.2, 43, dtype=D)
     fine = torch.linspace(-0.01, 0.2, 42 * 200 + 1, dtype=D)
@@ -379,7 +405,7 @@ def test_sampler_agrees_with_the_density():
 
 def test_reading_distribution_shapes_and_validation():
     pred = batch_prediction()
-    d = ReadingDistribution(pred)
+    d = ReadingDistribution(pred, torch.tensor([0.05, 0.0], dtype=D))
     assert d.batch_shape == (2,) and d.event_shape == (13,)
     s = d.sample((7,))
     assert s.shape == (7, 2, 13) and s.dtype == D
@@ -388,7 +414,7 @@ def test_reading_distribution_shapes_and_validation():
     e = d.expand((4, 2))
     assert e.batch_shape == (4, 2) and e.sample().shape == (4, 2, 13)
     assert torch.allclose(e.log_prob(s[0]), d.log_prob(s[0]).expand(4, 2))
-    checked = ReadingDistribution(pred, validate_args=True)
+    checked = ReadingDistribution(pred, torch.tensor([0.05, 0.0], dtype=D), validate_args=True)
     with pytest.raises(ValueError):
         checked.log_prob(torch.full((13,), float("nan"), dtype=D))
     with pytest.raises(ValueError):

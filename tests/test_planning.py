@@ -35,7 +35,7 @@ class ToyModels:
         full = lambda v, w: torch.full(b + (w,), v, dtype=D)  # noqa: E731
         mean = torch.zeros(b + (6,), dtype=D)
         mean[..., 0] = 20 * r[..., 1]
-        params = SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
+        params = SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), approach_beta=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
                               closed_scale=torch.full((6,), 0.01, dtype=D), tied=False, tie_scale=torch.full((2,), 0.01, dtype=D),
                               approach_df=torch.tensor(5.0, dtype=D), free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D))
         return Prediction(params, joint_mean=mean, joint_scale=full(0.01, 6), closed_prob=full(0.0, 3), pad_prob=full(0.5, 7),

@@ -188,7 +188,8 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
         for key, value in constants.items():
             if isinstance(value, torch.Tensor) and not torch.isfinite(value).all():
                 raise bad(f"{name}.constants[{key!r}] holds NaN or infinite values")
-        shapes = {"closed_mean": (NUM_JOINTS,), "closed_scale": (NUM_JOINTS,), "joint_rho": (NUM_FINGERS,)}
+        shapes = {"closed_mean": (NUM_JOINTS,), "closed_scale": (NUM_JOINTS,), "joint_rho": (NUM_FINGERS,), "approach_beta": (NUM_FINGERS,)}
+        constants.setdefault("approach_beta", torch.zeros(NUM_FINGERS, dtype=torch.float64))  # absent: no coupling
         for key, shape in shapes.items():
             t = constants.get(key)
             if not isinstance(t, torch.Tensor) or tuple(t.shape) != shape:
@@ -196,8 +197,9 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
         for key in ("closed_scale", "tie_scale", "free_scale"):
             if key in constants and not (torch.as_tensor(constants[key]) > 0).all():
                 raise bad(f"{name}.constants[{key!r}] must be positive, got {torch.as_tensor(constants[key]).tolist()}")
-        if not (constants["joint_rho"].abs() <= 1).all():
-            raise bad(f"{name}.constants['joint_rho'] must be correlations in [-1, 1], got {constants['joint_rho'].tolist()}")
+        for key in ("joint_rho", "approach_beta"):
+            if not (constants[key].abs() < 1).all():
+                raise bad(f"{name}.constants[{key!r}] must be correlations in (-1, 1), got {constants[key].tolist()}")
         missing = [h for h in HEADS if h not in state["heads"]]
         if missing:
             raise bad(f"grasp type {name!r} lacks the head(s) {missing}")

@@ -144,6 +144,20 @@ def residual_correlation(z: torch.Tensor, stopped: torch.Tensor) -> torch.Tensor
     return rho.clamp(-MAX_RHO, MAX_RHO)
 
 
+def approach_correlation(z_approach: torch.Tensor, z_proximal: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    """``(3,)``: per finger, the least-squares slope of the proximal joint's standardised residual
+    ``z_proximal (n, 3)`` on the approach shortfall's ``z_approach (n,)`` (both clipped at
+    ``RHO_CLIP``), over the grasps where both are in their continuous regime (``present (n, 3)``)."""
+    a = z_approach.clamp(-RHO_CLIP, RHO_CLIP)
+    b = z_proximal.clamp(-RHO_CLIP, RHO_CLIP)
+    beta = torch.zeros(NUM_FINGERS, dtype=a.dtype)
+    for f in range(NUM_FINGERS):
+        keep = present[:, f]
+        if keep.sum() > 10:
+            beta[f] = (a[keep] * b[keep, f]).sum() / (a[keep] ** 2).sum().clamp_min(1e-12)
+    return beta.clamp(-MAX_RHO, MAX_RHO)
+
+
 class GraspTypeModels:
     """The heads of one grasp type, its sensor constants, and the fused fast predictor."""
 
@@ -169,6 +183,7 @@ class GraspTypeModels:
         c = self.constants
         self.params = SensorParams(
             joint_df=joints.deg_free.detach().reshape(NUM_JOINTS).to(torch.float64), joint_rho=c["joint_rho"],
+            approach_beta=c.get("approach_beta", torch.zeros(NUM_FINGERS, dtype=torch.float64)),
             closed_mean=c["closed_mean"], closed_scale=c["closed_scale"], tied=bool(c["tied"]), tie_scale=c["tie_scale"],
             approach_df=approach.deg_free.detach().reshape(()).to(torch.float64),
             free_mean=c["free_mean"], free_scale=c["free_scale"])
@@ -214,11 +229,23 @@ class GraspTypeModels:
                      "tie_scale": tie_scale, "free_mean": free_mean, "free_scale": free_scale,
                      "joint_rho": torch.zeros(NUM_FINGERS, dtype=torch.float64)}
         models = cls(heads, constants, config)
-        pred = models.predict_flat(x, ("joints",))
-        z = (joints - pred.joint_mean) / pred.joint_scale
-        models.constants["joint_rho"] = residual_correlation(z, ~closed)
-        models.refresh()
+        models.fit_correlations(data)
         return models
+
+    def fit_correlations(self, data: GraspDataset) -> None:
+        """Estimate the residual correlations of the sensor constants from (training) data with
+        the trained GP heads: ``joint_rho`` (distal on proximal) and ``approach_beta``
+        (proximal on the approach shortfall). Also brings older checkpoints up to date."""
+        x = features(torch.as_tensor(data.relative, dtype=torch.float64), self.config.symmetry)
+        joints = torch.as_tensor(data.joint_angles, dtype=torch.float64)
+        stopped = ~closed_fingers(joints)
+        pred = self.predict_flat(x, ("joints", "approach"))
+        z = (joints - pred.joint_mean) / pred.joint_scale
+        self.constants["joint_rho"] = residual_correlation(z, stopped)
+        by_object = torch.as_tensor(data.approach_stop) == APPROACH_STOPS.index("object")
+        z_approach = (torch.as_tensor(data.approach_shortfall, dtype=torch.float64) - pred.approach_mean) / pred.approach_scale
+        self.constants["approach_beta"] = approach_correlation(z_approach, z[:, 0::2], stopped & by_object[:, None])
+        self.refresh()
 
     def _fast(self, heads: tuple[str, ...]) -> FastSVGP:
         if heads == HEADS:

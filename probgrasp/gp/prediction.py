@@ -24,6 +24,9 @@ class SensorParams:
     * ``joint_df (6,)``: Student-t degrees of freedom of a stopped finger's joints;
     * ``joint_rho (3,)``: per finger, the regression of the distal joint's standardised residual
       on the proximal one's (the distal follows the proximal: their errors are correlated);
+    * ``approach_beta (3,)``: per finger, the regression of the proximal joint's standardised
+      residual on the approach shortfall's, when the object stopped the approach (a hand that
+      stopped later than predicted closes its fingers less: their errors are correlated);
     * ``closed_mean, closed_scale (6,)``: the Normal of a finger closed to its limit;
     * ``tied``: fingers 1 and 2 sense the same (a side grasp of a vertical prism puts them one
       above the other on the same face): finger 2's readings are then finger 1's plus
@@ -35,6 +38,7 @@ class SensorParams:
 
     joint_df: torch.Tensor
     joint_rho: torch.Tensor
+    approach_beta: torch.Tensor
     closed_mean: torch.Tensor
     closed_scale: torch.Tensor
     tied: bool
