@@ -43,8 +43,8 @@ def accuracy_table(logs: Path) -> str:
                   "| object | grasp type | fingers 1, 2 tied | rho per finger | as trained | no tie | no joint correlation | independent |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- |"] + ablations
     lines.append("")
-    lines.append("Training time is the sidecar's, simulation included; it depends on what else shares the 2 cores (about 4 "
-                 "minutes when training runs alone).")
+    lines.append("Training time is the sidecar's: the GP fits (the shipped models were refitted on stored data, "
+                 "`--reuse-data`), on 2 cores shared with other jobs.")
     box = logs / "accuracy" / "box" / "accuracy.json"
     if box.exists() and "multitask_comparison" in json.loads(box.read_text()):
         m = json.loads(box.read_text())["multitask_comparison"]

@@ -291,22 +291,9 @@ def _check(parser: argparse.ArgumentParser, args) -> None:
     if args.command in ("demo", "grasp"):
         _check_object(sub, args.object, args.models_dir)
     if args.command == "study":
-        for name in ("trials", "attempts", "particles", "grasps", "samples", "workers"):
-            if getattr(args, name) < 1:
-                sub.error(f"argument --{name}: must be a positive integer, got {getattr(args, name)}")
-        if args.record_trials < 0:
-            sub.error(f"argument --record-trials: must be a non-negative integer, got {args.record_trials}")
-        if args.out.exists() and not args.out.is_dir():
-            sub.error(f"argument --out: {args.out} is a file, not a directory")
-        for obj in args.objects.split(","):
-            _check_object(sub, obj, args.models_dir)
-        from probgrasp.planning.planners import PLANNERS
-        from probgrasp.priors import PRIORS
+        from probgrasp.study import check_arguments
 
-        for option, given, known in (("methods", args.methods, PLANNERS), ("uncertainty", args.uncertainty, PRIORS)):
-            unknown = [v for v in given.split(",") if v not in known]
-            if unknown:
-                sub.error(f"argument --{option}: unknown {', '.join(unknown)}; known: {', '.join(known)}")
+        check_arguments(sub, args)
     if getattr(args, "models_dir", None) is not None:
         from probgrasp.paths import user_models_dir
 

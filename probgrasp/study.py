@@ -188,9 +188,36 @@ def run(args: argparse.Namespace) -> dict:
     return report
 
 
+def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """What argparse cannot check alone, before any work: counts, the output path, the objects,
+    methods and uncertainty levels (``parser.error`` names the option and the value)."""
+    for name in ("trials", "attempts", "particles", "grasps", "samples", "workers"):
+        if getattr(args, name) < 1:
+            parser.error(f"argument --{name}: must be a positive integer, got {getattr(args, name)}")
+    if args.record_trials < 0:
+        parser.error(f"argument --record-trials: must be a non-negative integer, got {args.record_trials}")
+    if args.out.exists() and not args.out.is_dir():
+        parser.error(f"argument --out: {args.out} is a file, not a directory")
+    from probgrasp.planning.planners import PLANNERS
+    from probgrasp.priors import PRIORS
+    from probgrasp.sim.objects import get_object
+
+    for obj in args.objects.split(","):
+        try:
+            get_object(obj, models_dir=args.models_dir)
+        except ValueError as e:
+            parser.error(f"argument --objects: {e}")
+    for option, given, known in (("methods", args.methods, PLANNERS), ("uncertainty", args.uncertainty, PRIORS)):
+        unknown = [v for v in given.split(",") if v not in known]
+        if unknown:
+            parser.error(f"argument --{option}: unknown {', '.join(unknown)}; known: {', '.join(known)}")
+
+
 def main(argv=None) -> dict:
     parser = add_arguments(argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter))
-    return run(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    check_arguments(parser, args)
+    return run(args)
 
 
 if __name__ == "__main__":

@@ -201,3 +201,11 @@ def test_dataset_sampling_and_round_trip(tmp_path):
 def test_roc_auc_and_pit_against_known_values():
     assert roc_auc([0, 0, 1, 1], [0.1, 0.4, 0.35, 0.8]) == pytest.approx(0.75)
     assert roc_auc([0, 1], [0.2, 0.9]) == 1.0
+
+
+def test_a_checkpoint_directory_is_taken_or_refused_by_name(tmp_path, learned):
+    save_models(learned, tmp_path / "box" / "models.pt", {})
+    assert load_models(tmp_path / "box", expected_object="box").object_name == "box"
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="is a directory without a models.pt"):
+        load_models(tmp_path / "empty")

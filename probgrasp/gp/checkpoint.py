@@ -128,6 +128,12 @@ def load_models(object_name_or_path, expected_object: str | None = None, models_
     given = str(object_name_or_path)
     by_path = given.endswith(".pt") or "/" in given
     path = Path(given) if by_path else checkpoint_path(given, models_dir)
+    if by_path and path.is_dir():
+        # An object's directory (models/box): its checkpoint inside, if there is one.
+        if not (path / "models.pt").is_file():
+            raise FileNotFoundError(f"{path} is a directory without a models.pt; pass a checkpoint file (.pt), its object's "
+                                    f"directory, or an object name")
+        path = path / "models.pt"
     expected_object = expected_object or (None if by_path else given)
     hint = regenerate_command(expected_object or "NAME")
     if not path.exists():

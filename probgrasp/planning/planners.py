@@ -149,7 +149,7 @@ class MeanPosePlanner(Planner):
     name = "mean_pose"
 
     def candidates(self, belief, models) -> GraspSet:
-        return place_grasps(belief.mean()[None], canonical_grasps(models.grasp_types))
+        return place_grasps(belief.mean()[None], canonical_grasps(models.grasp_types, getattr(models, "object_name", None)))
 
     def _decide(self, belief, models, grasps, step):
         at_mean = predict_grasps(models, grasps, belief.mean()[None], STABILITY_HEADS)
