@@ -75,3 +75,13 @@ def test_posterior_cdf_and_coverage_by_hand():
     assert abs(posterior_cdf(v, w, 0.3) - (0.3 + 0.15)) < 1e-6  # a tie counts half
     lo, hi = wilson(90, 100)
     assert 0.82 < lo < 0.84 and 0.94 < hi < 0.95
+
+
+def test_reading_calibration_tiny(tmp_path):
+    from experiments import reading_calibration
+
+    report = reading_calibration.main(["--object", "box", "--truths", "4", "--particles", "300", "--out", str(tmp_path)])
+    saved = json.loads((tmp_path / "reading_calibration.json").read_text())
+    assert set(saved["parts"]) == set(reading_calibration.PARTS) and report["truths"] == 4
+    for row in saved["parts"].values():
+        assert set(row["coverage90"]) == {"x", "y", "theta"} and all(0.0 <= v <= 1.0 for v in row["coverage90"].values())
