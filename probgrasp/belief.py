@@ -417,10 +417,9 @@ class ParticleBelief:
         warnings.warn("every particle has zero likelihood for the readings; restarting from a proposal broadened by "
                       f"{self.config.recovery_broadening}x, importance-weighted", RuntimeWarning, stacklevel=4)
         k = self.config.recovery_broadening
-        seed = int(torch.randint(2**31, (1,), generator=self.generator))
         if self.transition is not None:
             return self._recovered_physical(attempts, k)
-        fresh = gm.sample_prior(self.prior, self.num_particles, seed=seed)
+        fresh = gm.sample_prior(self.prior, self.num_particles, seed=int(torch.randint(2**31, (1,), generator=self.generator)))
         centre = weighted_moments(_poses(fresh), torch.full((self.num_particles,), 1.0 / self.num_particles, dtype=torch.float64))[0]
         values = dict(fresh)
         for i, name in enumerate(POSE_SITES[:2]):
@@ -446,6 +445,9 @@ class ParticleBelief:
         return values, log_weights, None
 
     def _recovered_physical(self, attempts: list, k: float):
+        """``_recovered`` after a move: fresh poses from the ancestors with ``k`` times the
+        process noise, weighted by the transition mixture over the proposal mixture times the
+        likelihoods since the move; each new pose's ancestor drawn from its exact conditional."""
         t = self.transition
         n = self.num_particles
         pick = torch.randint(n, (n,), generator=self.generator)

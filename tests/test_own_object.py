@@ -41,7 +41,7 @@ def _write_stl(path: Path, vertices, faces, binary: bool) -> Path:
         body = b"".join(struct.pack("<12fH", 0, 0, 0, *t.ravel(), 0) for t in tris)
         path.write_bytes(b"\0" * 80 + struct.pack("<I", len(tris)) + body)
     else:
-        lines = ["solid cube"] + [f"facet normal 0 0 0\nouter loop\n" + "".join(f"vertex {a} {b} {c}\n" for a, b, c in t) + "endloop\nendfacet"
+        lines = ["solid cube"] + ["facet normal 0 0 0\nouter loop\n" + "".join(f"vertex {a} {b} {c}\n" for a, b, c in t) + "endloop\nendfacet"
                                   for t in tris] + ["endsolid cube"]
         path.write_text("\n".join(lines))
     return path

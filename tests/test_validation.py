@@ -8,12 +8,10 @@ issue 13. The transactional belief update is tested in ``test_transactional_upda
 import copy
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pyro
