@@ -137,6 +137,10 @@ def _run_trials(trials: list[Trial], workers: int, backend: str, address: str | 
             for i, result in pool.imap_unordered(_indexed, list(enumerate(trials))):
                 results[i] = result
                 bar.update()
+            # Let idle workers exit on their own: the pool's exit would SIGTERM them, which the
+            # workers turn into SystemExit (for cleanup mid-trial) and report as noise.
+            pool.close()
+            pool.join()
     bar.close()
     return results
 
