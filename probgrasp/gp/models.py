@@ -19,8 +19,9 @@ For each grasp type (``"side"``, ``"top"``) seven batched SVGPs share the input 
 * ``epsilon``: 1 output, Gaussian (the Ferrari-Canny epsilon regression).
 
 Constants fitted beside the GPs (``SensorParams``): the closed-finger and free-approach Normals,
-the distal-on-proximal residual correlation of each finger, and whether fingers 1 and 2 are
-*tied* (sense the same in this grasp type's data).
+the residual correlations of each finger (distal on proximal, ``joint_rho``; proximal on the
+approach stop, ``approach_beta``; ``fit_correlations``), and whether fingers 1 and 2 are *tied*
+(sense the same in this grasp type's data).
 
 ``LearnedGraspModels.predict(r, grasp_type, heads=...)`` runs the fused fast path
 (``FastSVGP``) over any batch shape, in chunks so that memory stays bounded, for the heads asked
@@ -29,7 +30,6 @@ calls (used to check the fast path and as the unbatched baseline).
 """
 
 from __future__ import annotations
-
 
 from dataclasses import asdict, dataclass
 
