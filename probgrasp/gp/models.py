@@ -42,11 +42,17 @@ from probgrasp.sim.hand import DISTAL_LIMIT, PROXIMAL_LIMIT
 
 POSITION_SCALE = 0.04  # m; positions enter the GPs as x / POSITION_SCALE
 APPROACH_SCALE = 0.01  # m; the approach shortfall is learned in centimetres
-HEADS = ("closed", "joints", "pads", "stable", "epsilon", "approach_free", "approach")
+HEADS = ("closed", "joints", "pads", "stable", "epsilon", "approach_free", "approach", "joint_logscale", "approach_logscale")
+# Each continuous reading's noise scale varies with the pose (heteroscedastic): a companion GP of
+# its log absolute standardised residual rescales it, predicted whenever the reading is.
+COMPANIONS = {"joints": "joint_logscale", "approach": "approach_logscale"}
+LOGSCALE_DELTA = 0.1  # the regression target is log(|residual| + delta): finite at zero residuals
 SENSOR_HEADS = ("closed", "joints", "pads", "approach_free", "approach")
 STABILITY_HEADS = ("stable",)
-HEAD_OUTPUTS = {"closed": NUM_FINGERS, "joints": NUM_JOINTS, "pads": NUM_PADS, "stable": 1, "epsilon": 1, "approach_free": 1, "approach": 1}
+HEAD_OUTPUTS = {"closed": NUM_FINGERS, "joints": NUM_JOINTS, "pads": NUM_PADS, "stable": 1, "epsilon": 1, "approach_free": 1, "approach": 1,
+                "joint_logscale": NUM_JOINTS, "approach_logscale": 1}
 HEAD_LIKELIHOOD = {"closed": "bernoulli", "joints": "studentt", "pads": "bernoulli", "stable": "bernoulli", "epsilon": "gaussian",
+                   "joint_logscale": "gaussian", "approach_logscale": "gaussian",
                    "approach_free": "bernoulli", "approach": "studentt"}
 # A finger whose proximal joint ends within this of its limit closed touching nothing.
 CLOSED_MARGIN = 0.3  # rad; observed readings are either below 1.0 or above 2.3
@@ -220,14 +226,31 @@ class GraspTypeModels:
             "approach": ((shortfall / APPROACH_SCALE)[None], by_object[None]),
         }
         heads = {}
-        for k, head in enumerate(HEADS):
+
+        def fit_head(k: int, head: str) -> None:
             y, mask = targets[head]
             model, likelihood, _ = fit_svgp(x, y, HEAD_LIKELIHOOD[head], num_inducing=config.num_inducing, iterations=config.iterations,
                                             lr=config.lr, seed=seed + k, mask=mask, progress=progress, desc=head)
             heads[head] = (model, likelihood)
+
+        for k, head in enumerate(HEADS):
+            if head in COMPANIONS.values():
+                continue
+            fit_head(k, head)
+        # The companions: log |standardised residual| of the (homoscedastic) fit, in sample.
+        centres = {}
+        for head, companion in COMPANIONS.items():
+            (model, likelihood), (y, mask) = heads[head], targets[head]
+            mean, var = FastSVGP(model, dtype=torch.float64).predict(x)
+            residual = (y - mean) / (var + likelihood.noise.detach().reshape(-1, 1)).sqrt()
+            log_abs = torch.log(residual.abs() + LOGSCALE_DELTA)
+            targets[companion] = (log_abs, mask)
+            centres[companion] = torch.stack([log_abs[o][mask[o]].mean() for o in range(len(log_abs))])
+            fit_head(HEADS.index(companion), companion)
         constants = {"closed_mean": closed_mean, "closed_scale": closed_var.sqrt().clamp_min(MIN_CLOSED_SCALE), "tied": tied,
                      "tie_scale": tie_scale, "free_mean": free_mean, "free_scale": free_scale,
-                     "joint_rho": torch.zeros(NUM_FINGERS, dtype=torch.float64)}
+                     "joint_rho": torch.zeros(NUM_FINGERS, dtype=torch.float64),
+                     "joint_logscale_centre": centres["joint_logscale"], "approach_logscale_centre": centres["approach_logscale"].reshape(())}
         models = cls(heads, constants, config)
         models.fit_correlations(data)
         return models
@@ -246,6 +269,11 @@ class GraspTypeModels:
         z_approach = (torch.as_tensor(data.approach_shortfall, dtype=torch.float64) - pred.approach_mean) / pred.approach_scale
         self.constants["approach_beta"] = approach_correlation(z_approach, z[:, 0::2], stopped & by_object[:, None])
         self.refresh()
+
+    @staticmethod
+    def _with_companions(heads: tuple[str, ...]) -> tuple[str, ...]:
+        """``heads`` and, after them, the noise-scale companions of those that have one."""
+        return tuple(heads) + tuple(COMPANIONS[h] for h in heads if h in COMPANIONS and COMPANIONS[h] not in heads)
 
     def _fast(self, heads: tuple[str, ...]) -> FastSVGP:
         if heads == HEADS:
@@ -275,16 +303,22 @@ class GraspTypeModels:
             elif head == "approach":
                 out["approach_mean"] = m[0] * APPROACH_SCALE
                 out["approach_scale"] = (v[0] + self.approach_noise.to(v.dtype)).sqrt() * APPROACH_SCALE
+            elif head == "joint_logscale" and "joint_scale" in out:
+                out["joint_scale"] = out["joint_scale"] * torch.exp(m.T - self.constants["joint_logscale_centre"].to(m.dtype))
+            elif head == "approach_logscale" and "approach_scale" in out:
+                out["approach_scale"] = out["approach_scale"] * torch.exp(m[0] - self.constants["approach_logscale_centre"].to(m.dtype))
         return Prediction(self.params, **out)
 
     def predict_flat(self, x: torch.Tensor, heads: tuple[str, ...] = HEADS) -> Prediction:
         """Fast path on ``(n, d)`` features for ``heads`` (computed in the fast predictor's
         dtype, returned in float64 like the model call)."""
+        heads = self._with_companions(heads)
         mean, var = self._fast(heads).predict(x)
         return self._assemble(mean.to(torch.float64), var.to(torch.float64), heads)
 
     def predict_with_model(self, x: torch.Tensor, heads: tuple[str, ...] = HEADS) -> Prediction:
         """The same through the GPyTorch model calls (slower)."""
+        heads = self._with_companions(heads)
         moments = [model_predict(self.heads[h][0], x) for h in heads]
         return self._assemble(torch.cat([m for m, _ in moments]), torch.cat([v for _, v in moments]), heads)
 
