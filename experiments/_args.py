@@ -7,23 +7,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-
-def _int(text: str, low: int) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an int >= {low}, got {text!r}") from None
-    if value < low:
-        raise argparse.ArgumentTypeError(f"must be an int >= {low}, got {value}")
-    return value
+from probgrasp import cli
 
 
-def positive_int(text: str) -> int:
-    return _int(text, 1)
-
-
-def nonnegative_int(text: str) -> int:
-    return _int(text, 0)
+# The same integer types as the package's command line.
+positive_int = cli.positive_int
+nonnegative_int = cli.non_negative_int
 
 
 def positive_int_list(text: str) -> list[int]:
@@ -31,7 +20,10 @@ def positive_int_list(text: str) -> list[int]:
     items = [item.strip() for item in text.split(",")]
     if not text.strip() or any(not item for item in items):
         raise argparse.ArgumentTypeError(f"must be a comma-separated list of ints >= 1, got {text!r}")
-    return [_int(item, 1) for item in items]
+    try:
+        return [positive_int(item) for item in items]
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be a comma-separated list of ints >= 1, got {text!r}") from None
 
 
 def choice_list(known: tuple[str, ...]):

@@ -27,13 +27,6 @@ PARTS = {"all": ("approach", "f1", "f2", "f3", "palm", "stable"), "approach": ("
          "fingers": ("f1", "f2", "f3"), "palm": ("palm",), "stable": ("stable",)}
 
 
-def bernoulli(y: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-    from probgrasp.sensing import clamp_prob
-
-    p = clamp_prob(p)
-    return torch.where(y == 1, torch.log(p), torch.log1p(-p))
-
-
 def coverage90(weights: torch.Tensor, particles: torch.Tensor, truths: torch.Tensor, symmetry: int) -> dict:
     """Fraction of truths inside the posterior's 90% central interval, per axis; ``weights
     (T, N)``, ``particles (N, 3)``, ``truths (T, 3)``; theta modulo the symmetry about each
@@ -90,8 +83,8 @@ def main(argv=None) -> dict:
         fingers = sensing.finger_log_probs(pred, z.joint_angles, z.pads)  # not conditioned on the approach
         for f in range(3):
             terms[f"f{f + 1}"].append(fingers[:, f])
-        terms["palm"].append(bernoulli(z.pads[0], pred.pad_prob[:, 0]))
-        terms["stable"].append(bernoulli(z.stable, pred.stable_prob))
+        terms["palm"].append(sensing.bernoulli_log_prob(z.pads[0], pred.pad_prob[:, 0]))
+        terms["stable"].append(sensing.bernoulli_log_prob(z.stable, pred.stable_prob))
     terms = {k: torch.stack(v) for k, v in terms.items()}  # (T, N)
     touched = torch.tensor([r.touched for r in results])
     rows = {}

@@ -395,11 +395,7 @@ class ParticleBelief:
         info = UpdateInfo(ess, False, None, self.scale.tolist(), recovered)
         scale = self.scale
         if ess < self.config.ess_threshold * self.num_particles:
-            index = systematic_resample(log_weights, self.generator)
-            values = {name: v[index] for name, v in values.items()}
-            if transition is not None:
-                transition = Transition(transition.ancestors[index], transition.mean, transition.std, transition.since)
-            log_weights = torch.full_like(log_weights, -math.log(self.num_particles))
+            values, log_weights, transition = self._resampled(values, log_weights, transition)
             values, scale, info.acceptance = self._rejuvenated(values, attempts, transition, scale)
             info.resampled = True
             info.proposal_scale = scale.tolist()
@@ -482,14 +478,17 @@ class ParticleBelief:
             poses = _poses(values)
             return transition.log_density(poses) + gm.attempt_log_likelihoods(self.models, attempts[transition.since:], poses).sum(0)
 
+    def _resampled(self, values: dict, log_weights: torch.Tensor, transition: Transition | None):
+        """Systematic resample of a state to equal weights (ancestors travel with their
+        particles); returns ``(values, log_weights, transition)``."""
+        index = systematic_resample(log_weights, self.generator)
+        if transition is not None:
+            transition = Transition(transition.ancestors[index], transition.mean, transition.std, transition.since)
+        return {name: v[index] for name, v in values.items()}, torch.full_like(log_weights, -math.log(len(index))), transition
+
     def resample(self) -> None:
         """Systematic resampling to equal weights."""
-        index = systematic_resample(self.log_weights, self.generator)
-        self.values = {name: v[index] for name, v in self.values.items()}
-        if self.transition is not None:
-            t = self.transition
-            self.transition = Transition(t.ancestors[index], t.mean, t.std, t.since)
-        self.log_weights = torch.full_like(self.log_weights, -math.log(self.num_particles))
+        self.values, self.log_weights, self.transition = self._resampled(self.values, self.log_weights, self.transition)
 
     def rejuvenate(self) -> float:
         """MCMC moves on the current (equally weighted) particles; returns the mean acceptance."""

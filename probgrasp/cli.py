@@ -17,44 +17,27 @@ from probgrasp.paths import ENV_VAR
 MODELS_DIR_HELP = f"user models directory, read before the shipped models (default: ${ENV_VAR}, else ~/.local/share/probgrasp/models)"
 
 
-def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
-    return value
+def _number(convert, what: str, positive: bool):
+    """An argparse type: ``convert`` the text (int or float), finite, above 0 (``positive``) or
+    at least 0; the error names what was expected and what was given."""
+    expected = f"a {'positive' if positive else 'non-negative'} {what}"
+
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {expected}, got {text!r}") from None
+        if not math.isfinite(value) or value < 0 or (positive and value == 0):
+            raise argparse.ArgumentTypeError(f"must be {expected}, got {text}")
+        return value
+
+    return parse
 
 
-def non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {value}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
-    return value
-
-
-def non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative finite number, got {text}")
-    return value
+positive_int = _number(int, "integer", positive=True)
+non_negative_int = _number(int, "integer", positive=False)
+positive_float = _number(float, "finite number", positive=True)
+non_negative_float = _number(float, "finite number", positive=False)
 
 
 def directory(text: str) -> Path:

@@ -57,7 +57,7 @@ def _student_lp(x, df, mean, scale):
     return const - torch.log(scale) - (df + 1) / 2 * torch.log1p(e * e / df)
 
 
-def _bernoulli_lp(y, p):
+def bernoulli_log_prob(y, p):
     """``log P(y)`` for 0./1. ``y`` and probability ``p`` (clamped)."""
     p = clamp_prob(p)
     return torch.where(y == 1, torch.log(p), torch.log1p(-p))
@@ -123,7 +123,7 @@ def reading_log_prob(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor,
     norm = torch.logaddexp(free, stopped)
     fingers = torch.logaddexp(free - norm + finger_log_probs(pred, joints, pads).sum(-1),
                               stopped - norm + finger_log_probs(pred, joints, pads, residual).sum(-1))
-    return fingers + _bernoulli_lp(pads[..., 0], pred.pad_prob[..., 0])
+    return fingers + bernoulli_log_prob(pads[..., 0], pred.pad_prob[..., 0])
 
 
 def approach_log_prob(pred: Prediction, shortfall: torch.Tensor) -> torch.Tensor:
@@ -137,7 +137,7 @@ def log_prob(pred: Prediction, readings: Readings, include_stable: bool = True) 
     ``include_stable=False`` leaves out the shake outcome."""
     total = reading_log_prob(pred, readings.joint_angles, readings.pads, readings.approach) + approach_log_prob(pred, readings.approach)
     if include_stable:
-        total = total + _bernoulli_lp(readings.stable, pred.stable_prob)
+        total = total + bernoulli_log_prob(readings.stable, pred.stable_prob)
     return total
 
 
