@@ -47,15 +47,19 @@ def pooled(datasets: list[GraspDataset]) -> GraspDataset:
 
 def structure_ablations(pred, data: GraspDataset) -> dict:
     """Held-out NLPD (nats per grasp, lower is better) of the sensor model as trained and with
-    parts of its structure removed, on the same readings: fingers 1 and 2 scored independently
-    (no tie), the distal joint independent of the proximal (``rho = 0``), and both."""
+    parts of its structure removed, on the same readings: only the couplings within a finger and
+    to the approach (``joint_rho``, ``approach_beta``: no coupling across fingers), fingers 1 and
+    2 scored independently (no tie), the distal joint independent of the proximal too, and
+    all of these."""
     from dataclasses import replace
 
     from probgrasp.gp.metrics import per_grasp
 
-    variants = {"as_trained": pred.params, "no_tie": replace(pred.params, tied=False),
-                "no_joint_correlation": replace(pred.params, joint_rho=torch.zeros_like(pred.params.joint_rho)),
-                "independent": replace(pred.params, tied=False, joint_rho=torch.zeros_like(pred.params.joint_rho))}
+    p = pred.params
+    within = replace(p, chain=None, chain_corr=None)
+    variants = {"as_trained": p, "within_finger": within, "no_tie": replace(p, tied=False),
+                "no_joint_correlation": replace(within, joint_rho=torch.zeros_like(p.joint_rho)),
+                "independent": replace(within, tied=False, joint_rho=torch.zeros_like(p.joint_rho))}
     out = {}
     for name, params in variants.items():
         variant = pred.map(lambda t: t)

@@ -36,7 +36,7 @@ import pyro.distributions as dist
 import torch
 from torch.distributions import constraints
 
-from probgrasp.gp.prediction import NUM_FINGERS, NUM_JOINTS, NUM_PADS, READING_SIZE, Prediction, Readings, SensorParams
+from probgrasp.gp.prediction import CLOSED_MARGIN, NUM_FINGERS, NUM_JOINTS, NUM_PADS, READING_SIZE, Prediction, Readings, SensorParams
 
 PROB_EPS = 1e-6
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
@@ -68,33 +68,78 @@ def _fingers(t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return t[..., 0::2], t[..., 1::2]
 
 
+# Chain components of each finger's joints, and which pairs of components belong to one finger
+# (a finger's own residuals couple in its stopped branch; another finger's only if it was stopped).
+_FINGER_OF = torch.tensor([-1] + [f for f in range(NUM_FINGERS) for _ in range(2)])
+_SAME_FINGER = (_FINGER_OF[:, None] == _FINGER_OF[None, :]) & (_FINGER_OF[:, None] >= 0)
+MIN_CHAIN_VAR = 0.05  # floor on a conditional variance (standardised units)
+
+
+def observed_stopped(joints: torch.Tensor, params: SensorParams) -> torch.Tensor:
+    """``(..., 3)`` booleans: finger ``f``'s proximal joint reads more than ``CLOSED_MARGIN``
+    short of the closed finger's mean (it was stopped): the training data's rule
+    (``probgrasp.gp.models.closed_fingers``), with the closed mean standing for the limit."""
+    return joints[..., 0::2] < params.closed_mean[0::2] - CLOSED_MARGIN
+
+
+def _split_chain(params: SensorParams) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The coupling's coefficients within a finger, across readings, and its correlations."""
+    chain, corr = params.coupling()
+    same = _SAME_FINGER.to(chain.device)
+    return torch.where(same, chain, 0.0), torch.where(same, 0.0, chain), corr
+
+
+def _chain_spread(params: SensorParams, present: torch.Tensor) -> torch.Tensor:
+    """Each reading's conditional standard deviation ``(..., 7)`` given which readings are in
+    their continuous regime, ``present (..., 7)`` (0./1., chain order): ``sqrt(1 - 2 b.c + b'Cb)``
+    for the coefficients ``b`` left once those on absent readings are dropped (the variance of the
+    regression residual under the fitted correlations ``C``)."""
+    within, across, corr = _split_chain(params)
+    b = within + across * present[..., None, :]  # (..., 7, 7)
+    var = 1.0 - 2.0 * (b * corr).sum(-1) + ((b @ corr) * b).sum(-1)
+    return var.clamp_min(MIN_CHAIN_VAR).sqrt()
+
+
+def _chain_shift(params: SensorParams, e: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    """``(..., 7)``: each reading's conditional mean (standardised units) given the clipped
+    residuals ``e (..., 7)`` of the readings before it; across readings only those ``present``
+    count. Two small matrix products, whatever the batch."""
+    within, across, _ = _split_chain(params)
+    return e @ within.T + (e * present) @ across.T
+
+
 def finger_log_probs(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor, approach_residual: torch.Tensor | None = None) -> torch.Tensor:
-    """``(..., 3)``: ``log p(joints_f, pads_f | r)`` of each finger (finger 2's tie term where
-    tied). ``joints (*R, 6)`` and ``pads (*R, 7)`` broadcast against the prediction ``(*B, ...)``.
-    ``approach_residual (...,)``: the approach shortfall's standardised residual (clipped) when
-    the object stopped the approach; a stopped finger's proximal joint is then conditioned on it
-    (``params.approach_beta``)."""
+    """``(..., 3)``: ``log p(joints_f, pads_f | earlier readings, r)`` of each finger (finger 2's
+    tie term where tied). ``joints (*R, 6)`` and ``pads (*R, 7)`` broadcast against the prediction
+    ``(*B, ...)``. ``approach_residual (...,)``: the approach shortfall's standardised residual
+    (clipped) when the object stopped the approach.
+
+    A stopped finger's joints are Student-t about the GP mean shifted by the residual coupling
+    (``SensorParams.coupling``): each joint's standardised residual regressed on those of the
+    readings before it in ``CHAIN_ORDER`` that are in their continuous regime (the approach if the
+    object stopped it, the fingers read as stopped), with the regression's residual spread. The
+    factorisation is a chain, so the product over fingers is a joint density."""
     par = pred.params
     q1, q2 = _fingers(joints)
     cm1, cm2 = _fingers(par.closed_mean)
     cs1, cs2 = _fingers(par.closed_scale)
-    m1, m2 = _fingers(pred.joint_mean)
-    s1, s2 = _fingers(pred.joint_scale)
-    df1, df2 = _fingers(par.joint_df)
-    rho = par.joint_rho
     finger_pads = pads[..., 1:].unflatten(-1, (NUM_FINGERS, 2))  # (..., 3, 2)
     pad_p = clamp_prob(pred.pad_prob[..., 1:].unflatten(-1, (NUM_FINGERS, 2)))
     log_none = math.log1p(-PROB_EPS)
     closed = (math.log(PROB_EPS) - log_none) * finger_pads.sum(-1) + 2 * log_none  # pads of a closed finger: none
     closed = closed + _normal_lp(q1, cm1, cs1) + _normal_lp(q2, cm2, cs2)
-    e1 = ((q1 - m1) / s1).clamp(-3.0, 3.0)  # the distal follows the proximal's marginal residual
-    if approach_residual is None:
-        proximal = _student_lp(q1, df1, m1, s1)
-    else:
-        beta = par.approach_beta
-        proximal = _student_lp(q1, df1, m1 + beta * s1 * approach_residual[..., None], s1 * torch.sqrt(1 - beta * beta))
-    stopped = (proximal + _student_lp(q2, df2, m2 + rho * s2 * e1, s2 * torch.sqrt(1 - rho * rho))
-               + torch.where(finger_pads == 1, torch.log(pad_p), torch.log1p(-pad_p)).sum(-1))
+    # Readings in their continuous regime, chain order (a function of the readings alone).
+    stopped_f = observed_stopped(joints, par).to(joints.dtype)
+    approach_on = torch.zeros_like(stopped_f[..., :1]) + (0.0 if approach_residual is None else 1.0)
+    present = torch.cat([approach_on, stopped_f.repeat_interleave(2, dim=-1)], dim=-1)
+    spread = _chain_spread(par, present)  # (*R, 7)
+    e = ((joints - pred.joint_mean) / pred.joint_scale).clamp(-3.0, 3.0)
+    a = torch.zeros_like(e[..., :1]) if approach_residual is None else approach_residual[..., None]
+    e = torch.cat([a.expand(e.shape[:-1] + (1,)), e], dim=-1)  # (..., 7)
+    shift = _chain_shift(par, e, present)[..., 1:]
+    joint_lp = _student_lp(joints, par.joint_df, pred.joint_mean + pred.joint_scale * shift, pred.joint_scale * spread[..., 1:])
+    p1, p2 = _fingers(joint_lp)
+    stopped = p1 + p2 + torch.where(finger_pads == 1, torch.log(pad_p), torch.log1p(-pad_p)).sum(-1)
     c = clamp_prob(pred.closed_prob)
     per_finger = torch.logaddexp(torch.log(c) + closed, torch.log1p(-c) + stopped)
     if par.tied:
@@ -170,16 +215,18 @@ def sample(pred: Prediction, noise: dict[str, torch.Tensor]) -> Readings:
     free = noise["free"] < pred.approach_free_prob
     approach = torch.where(free, par.free_mean + par.free_scale * noise["free_normal"], pred.approach_mean + pred.approach_scale * noise["approach"])
     closed = noise["closed"] < pred.closed_prob  # (..., 3)
-    t1, t2 = _fingers(noise["student"])
-    m1, m2 = _fingers(pred.joint_mean)
-    s1, s2 = _fingers(pred.joint_scale)
-    # Where the object stopped the approach, the proximal joints follow its residual.
-    beta = torch.where(free[..., None], 0.0, par.approach_beta)
-    residual = ((approach - pred.approach_mean) / pred.approach_scale).clamp(-3.0, 3.0)
-    q1 = m1 + s1 * (beta * residual[..., None] + torch.sqrt(1 - beta * beta) * t1)
-    e1 = ((q1 - m1) / s1).clamp(-3.0, 3.0)
-    q2 = m2 + par.joint_rho * s2 * e1 + s2 * torch.sqrt(1 - par.joint_rho**2) * t2
-    stopped = torch.stack([q1, q2], dim=-1).flatten(-2)
+    # The continuous readings in chain order, each given those before it (finger_log_probs).
+    present = torch.cat([(~free)[..., None], (~closed).repeat_interleave(2, dim=-1)], dim=-1).to(approach.dtype)
+    spread = _chain_spread(par, present)  # (..., 7)
+    within, across, _ = _split_chain(par)
+    b = within + across * present[..., None, :]
+    clipped = [((approach - pred.approach_mean) / pred.approach_scale).clamp(-3.0, 3.0)]
+    raw = []
+    for i in range(1, 1 + NUM_JOINTS):
+        mean = (b[..., i, :i] * torch.stack(clipped, dim=-1)).sum(-1)
+        raw.append(mean + spread[..., i] * noise["student"][..., i - 1])
+        clipped.append(raw[-1].clamp(-3.0, 3.0))
+    stopped = pred.joint_mean + pred.joint_scale * torch.stack(raw, dim=-1)
     at_limit = par.closed_mean + par.closed_scale * noise["normal"]
     joints = torch.where(closed.repeat_interleave(2, dim=-1), at_limit, stopped)
     pads = noise["pads"] < pred.pad_prob

@@ -36,7 +36,7 @@ from dataclasses import asdict, dataclass
 import torch
 
 from probgrasp.gp.dataset import APPROACH_STOPS, GraspDataset
-from probgrasp.gp.prediction import NUM_FINGERS, NUM_JOINTS, NUM_PADS, Prediction, SensorParams
+from probgrasp.gp.prediction import CHAIN_SIZE, CLOSED_MARGIN, NUM_FINGERS, NUM_JOINTS, NUM_PADS, Prediction, SensorParams
 from probgrasp.gp.svgp import BatchSVGP, FastSVGP, fit_svgp, make_likelihood, model_predict
 from probgrasp.sim.hand import DISTAL_LIMIT, PROXIMAL_LIMIT
 
@@ -54,8 +54,6 @@ HEAD_OUTPUTS = {"closed": NUM_FINGERS, "joints": NUM_JOINTS, "pads": NUM_PADS, "
 HEAD_LIKELIHOOD = {"closed": "bernoulli", "joints": "studentt", "pads": "bernoulli", "stable": "bernoulli", "epsilon": "gaussian",
                    "joint_logscale": "gaussian", "approach_logscale": "gaussian",
                    "approach_free": "bernoulli", "approach": "studentt"}
-# A finger whose proximal joint ends within this of its limit closed touching nothing.
-CLOSED_MARGIN = 0.3  # rad; observed readings are either below 1.0 or above 2.3
 MIN_CLOSED_SCALE = 0.005  # rad, floor on the spread of readings at the limit
 MIN_FREE_SCALE = 5e-4  # m, floor on the spread of a free approach's shortfall
 TIE_TOLERANCE = 0.02  # rad: fingers 1 and 2 agree when both joints are this close and the pads equal
@@ -63,6 +61,8 @@ TIE_FRACTION = 0.97  # ... in at least this fraction of the data: they are tied
 MIN_TIE_SCALE = 1e-3  # rad
 RHO_CLIP = 3.0  # standardised residuals are clipped here when the correlation is estimated and used
 MAX_RHO = 0.95
+MIN_PAIRS = 20  # fewer grasps with both readings present: no correlation is estimated
+MIN_EIGEN = 0.05  # floor on the residual correlation matrix's eigenvalues
 
 
 def features(r: torch.Tensor, symmetry: int = 1) -> torch.Tensor:
@@ -137,31 +137,37 @@ def tie_statistics(joints: torch.Tensor, pads: torch.Tensor) -> tuple[bool, torc
     return tied, scale
 
 
-def residual_correlation(z: torch.Tensor, stopped: torch.Tensor) -> torch.Tensor:
-    """``(3,)``: per finger, the least-squares slope of the distal joint's standardised residual
-    on the proximal one's (both clipped at ``RHO_CLIP``) over the grasps where it was stopped;
-    ``z (n, 6)``, ``stopped (n, 3)``."""
-    z = z.clamp(-RHO_CLIP, RHO_CLIP)
-    rho = torch.zeros(NUM_FINGERS, dtype=z.dtype)
-    for f in range(NUM_FINGERS):
-        a, b = z[stopped[:, f], 2 * f], z[stopped[:, f], 2 * f + 1]
-        if len(a) > 10:
-            rho[f] = (a * b).sum() / (a * a).sum().clamp_min(1e-12)
-    return rho.clamp(-MAX_RHO, MAX_RHO)
+def reading_coupling(residuals: torch.Tensor, present: torch.Tensor, exclude: tuple[int, ...] = ()) -> tuple[torch.Tensor, torch.Tensor]:
+    """The residual coupling of the continuous readings (``SensorParams.chain``): from
+    standardised residuals ``residuals (n, 7)`` in ``CHAIN_ORDER`` (clipped at ``RHO_CLIP``) and
+    where each is in its continuous regime, ``present (n, 7)``:
 
+    * ``chain_corr (7, 7)``: pairwise correlations over the grasps where both are present (none
+      under ``MIN_PAIRS`` pairs), made positive definite (eigenvalues floored at
+      ``MIN_EIGEN``, unit diagonal);
+    * ``chain (7, 7)``, strictly lower triangular: row ``i`` regresses reading ``i`` on all
+      before it, ``C[P, P]^-1 C[P, i]``.
 
-def approach_correlation(z_approach: torch.Tensor, z_proximal: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-    """``(3,)``: per finger, the least-squares slope of the proximal joint's standardised residual
-    ``z_proximal (n, 3)`` on the approach shortfall's ``z_approach (n,)`` (both clipped at
-    ``RHO_CLIP``), over the grasps where both are in their continuous regime (``present (n, 3)``)."""
-    a = z_approach.clamp(-RHO_CLIP, RHO_CLIP)
-    b = z_proximal.clamp(-RHO_CLIP, RHO_CLIP)
-    beta = torch.zeros(NUM_FINGERS, dtype=a.dtype)
-    for f in range(NUM_FINGERS):
-        keep = present[:, f]
-        if keep.sum() > 10:
-            beta[f] = (a[keep] * b[keep, f]).sum() / (a[keep] ** 2).sum().clamp_min(1e-12)
-    return beta.clamp(-MAX_RHO, MAX_RHO)
+    ``exclude``: readings that take no part (finger 2's joints where fingers 1 and 2 are tied)."""
+    e = torch.where(present, residuals.clamp(-RHO_CLIP, RHO_CLIP), 0.0)
+    both = present.to(e.dtype).T @ present.to(e.dtype)  # pair counts
+    cross = e.T @ e
+    sq = (e * e).T @ present.to(e.dtype)  # sq[j, k]: sum of e_j^2 where j and k are present
+    corr = cross / (sq * sq.T).sqrt().clamp_min(1e-12)
+    keep = torch.ones(CHAIN_SIZE, dtype=torch.bool)
+    keep[list(exclude)] = False
+    corr = torch.where((both >= MIN_PAIRS) & keep[:, None] & keep[None, :], corr, 0.0)
+    corr.fill_diagonal_(1.0)
+    values, vectors = torch.linalg.eigh(corr)
+    corr = vectors @ torch.diag(values.clamp_min(MIN_EIGEN)) @ vectors.T
+    d = corr.diagonal().sqrt()
+    corr = corr / (d[:, None] * d[None, :])
+    chain = torch.zeros_like(corr)
+    for i in range(1, CHAIN_SIZE):
+        before = torch.arange(i)[keep[:i]]
+        if keep[i] and len(before):
+            chain[i, before] = torch.linalg.solve(corr[before][:, before], corr[before, i])
+    return chain, corr
 
 
 class GraspTypeModels:
@@ -192,7 +198,7 @@ class GraspTypeModels:
             approach_beta=c.get("approach_beta", torch.zeros(NUM_FINGERS, dtype=torch.float64)),
             closed_mean=c["closed_mean"], closed_scale=c["closed_scale"], tied=bool(c["tied"]), tie_scale=c["tie_scale"],
             approach_df=approach.deg_free.detach().reshape(()).to(torch.float64),
-            free_mean=c["free_mean"], free_scale=c["free_scale"])
+            free_mean=c["free_mean"], free_scale=c["free_scale"], chain=c.get("chain"), chain_corr=c.get("chain_corr"))
 
     @classmethod
     def fit(cls, data: GraspDataset, config: TrainConfig = TrainConfig(), seed: int = 0, progress: bool = False) -> "GraspTypeModels":
@@ -256,18 +262,24 @@ class GraspTypeModels:
         return models
 
     def fit_correlations(self, data: GraspDataset) -> None:
-        """Estimate the residual correlations of the sensor constants from (training) data with
-        the trained GP heads: ``joint_rho`` (distal on proximal) and ``approach_beta``
-        (proximal on the approach shortfall). Also brings older checkpoints up to date."""
+        """Estimate the residual coupling of the continuous readings from (training) data with
+        the trained GP heads: ``chain`` and ``chain_corr`` (``reading_coupling``), and for the
+        record the pairwise correlations ``joint_rho`` (distal with proximal) and
+        ``approach_beta`` (proximal with the approach stop). Also brings older checkpoints up
+        to date."""
         x = features(torch.as_tensor(data.relative, dtype=torch.float64), self.config.symmetry)
         joints = torch.as_tensor(data.joint_angles, dtype=torch.float64)
         stopped = ~closed_fingers(joints)
         pred = self.predict_flat(x, ("joints", "approach"))
         z = (joints - pred.joint_mean) / pred.joint_scale
-        self.constants["joint_rho"] = residual_correlation(z, stopped)
         by_object = torch.as_tensor(data.approach_stop) == APPROACH_STOPS.index("object")
         z_approach = (torch.as_tensor(data.approach_shortfall, dtype=torch.float64) - pred.approach_mean) / pred.approach_scale
-        self.constants["approach_beta"] = approach_correlation(z_approach, z[:, 0::2], stopped & by_object[:, None])
+        residuals = torch.cat([z_approach[:, None], z], dim=1)
+        present = torch.cat([by_object[:, None], stopped.repeat_interleave(2, dim=1)], dim=1)
+        chain, corr = reading_coupling(residuals, present, exclude=(3, 4) if self.constants["tied"] else ())
+        self.constants["chain"], self.constants["chain_corr"] = chain, corr
+        self.constants["joint_rho"] = corr[torch.arange(2, CHAIN_SIZE, 2), torch.arange(1, CHAIN_SIZE, 2)].clamp(-MAX_RHO, MAX_RHO)
+        self.constants["approach_beta"] = corr[torch.arange(1, CHAIN_SIZE, 2), 0].clamp(-MAX_RHO, MAX_RHO)
         self.refresh()
 
     @staticmethod

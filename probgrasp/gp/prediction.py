@@ -15,6 +15,12 @@ NUM_JOINTS = 6  # flexion joints, probgrasp.sim.hand.FLEX_JOINTS order
 NUM_PADS = 7  # tactile pads, probgrasp.sim.hand.PAD_LINKS order
 NUM_FINGERS = 3  # joints 2f and 2f+1 belong to finger f; its pads are 1 + 2f and 2 + 2f
 READING_SIZE = NUM_JOINTS + NUM_PADS
+# The continuous readings in the order of their residual coupling: the approach shortfall, then
+# the joints (finger f's proximal at 1 + 2f, its distal at 2 + 2f).
+CHAIN_ORDER = ("approach",) + tuple(f"joint_{j}" for j in range(NUM_JOINTS))
+CHAIN_SIZE = len(CHAIN_ORDER)
+# A finger whose proximal joint ends within this of its limit closed touching nothing.
+CLOSED_MARGIN = 0.3  # rad; observed readings are either below 1.0 or above 2.3
 
 
 @dataclass
@@ -33,7 +39,13 @@ class SensorParams:
       ``tie_scale (2,)`` noise, and carry no information of their own;
     * ``approach_df``: Student-t degrees of freedom of the approach shortfall when the object
       stopped the hand; ``free_mean``, ``free_scale``: the Normal of the shortfall when it did not
-      (the hand reached the grasp point, or stopped on the table).
+      (the hand reached the grasp point, or stopped on the table);
+    * ``chain``, ``chain_corr (7, 7)`` (optional): the residual coupling of all continuous
+      readings, in ``CHAIN_ORDER`` (the approach shortfall, then the six joints): ``chain[i, j]``
+      regresses reading ``i``'s standardised residual on reading ``j``'s (``j < i``, strictly
+      lower triangular), ``chain_corr`` their correlations (which give the conditional spreads,
+      ``probgrasp.sensing``). Absent, the coupling is ``joint_rho`` and ``approach_beta`` alone
+      (``coupling()``).
     """
 
     joint_df: torch.Tensor
@@ -46,9 +58,23 @@ class SensorParams:
     approach_df: torch.Tensor
     free_mean: torch.Tensor
     free_scale: torch.Tensor
+    chain: torch.Tensor | None = None
+    chain_corr: torch.Tensor | None = None
 
     def to(self, dtype: torch.dtype) -> "SensorParams":
         return SensorParams(**{f.name: (v.to(dtype) if isinstance(v := getattr(self, f.name), torch.Tensor) else v) for f in fields(self)})
+
+    def coupling(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(chain, chain_corr)``, both ``(7, 7)``: the fitted ones, or those that
+        ``joint_rho`` and ``approach_beta`` alone make (each finger's distal on its proximal,
+        each proximal on the approach)."""
+        if self.chain is not None:
+            return self.chain, self.chain_corr
+        b = torch.zeros(CHAIN_SIZE, CHAIN_SIZE, dtype=self.joint_rho.dtype)
+        for f in range(NUM_FINGERS):
+            b[1 + 2 * f, 0] = self.approach_beta[f]
+            b[2 + 2 * f, 1 + 2 * f] = self.joint_rho[f]
+        return b, torch.eye(CHAIN_SIZE, dtype=b.dtype) + b + b.T
 
 
 @dataclass

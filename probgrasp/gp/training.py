@@ -134,6 +134,28 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
     return path
 
 
+def refit_coupling(path: Path, progress: bool = True) -> Path:
+    """Re-estimate the readings' residual coupling (``GraspTypeModels.fit_correlations``) of the
+    checkpoint at ``path`` on its stored training split, leaving the GPs as they are (seconds,
+    where a refit of the GPs takes minutes); rewrites the checkpoint and its sidecar."""
+    from probgrasp.gp.checkpoint import load_models
+
+    path = Path(path)
+    models = load_models(path)
+    meta = dict(models.metadata)
+    seed = int(meta.get("seed", 0))
+    for k, (approach, type_models) in enumerate(models.types.items()):
+        data = GraspDataset.load(path.parent / meta["data"][approach]["file"])
+        train, _ = split(data, seed + k)  # the split train_object fitted on
+        type_models.fit_correlations(train)
+        if progress:
+            chain = type_models.constants["chain"]
+            print(f"{models.object_name} {approach}: coupling refit on {len(train)} grasps; largest coefficient {chain.abs().max():.2f}")
+    meta["coupling_command"] = f"python -m experiments.train_models --object {models.object_name} --refit-coupling"
+    header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
+    return save_models(models, path, {k: v for k, v in meta.items() if k not in header})
+
+
 def _refine_canonical(spec, datasets: dict[str, GraspDataset], directory: Path) -> None:
     """Reorder and extend a user object's canonical grasps from its simulated data; rewrite
     ``object.json`` (the canonical grasps are planning hints, outside the object fingerprint)."""

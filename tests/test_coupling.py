@@ -1,0 +1,124 @@
+"""The residual coupling of the continuous readings (``SensorParams.chain``): the density is the
+chain factorisation of a multivariate normal, the sampler draws from it, readings out of their
+continuous regime drop out, and ``reading_coupling`` recovers the coupling from data."""
+
+import math
+
+import torch
+
+from probgrasp.gp.models import reading_coupling
+from probgrasp.gp.prediction import CHAIN_SIZE, Prediction, Readings, SensorParams
+from probgrasp.sensing import finger_log_probs, log_prob, sample, standard_noise
+
+D = torch.float64
+BIG_DF = 1e7  # Student-t with these degrees of freedom is a normal to ~1e-7
+
+
+def random_corr(seed: int, exclude=()) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    a = torch.randn(CHAIN_SIZE, CHAIN_SIZE, generator=g, dtype=D)
+    cov = a @ a.T + 2.0 * torch.eye(CHAIN_SIZE, dtype=D)
+    d = cov.diagonal().sqrt()
+    corr = cov / (d[:, None] * d[None, :])
+    for i in exclude:
+        corr[i, :] = corr[:, i] = 0.0
+        corr[i, i] = 1.0
+    return corr
+
+
+def chain_of(corr: torch.Tensor) -> torch.Tensor:
+    chain = torch.zeros_like(corr)
+    for i in range(1, CHAIN_SIZE):
+        chain[i, :i] = torch.linalg.solve(corr[:i, :i], corr[:i, i])
+    return chain
+
+
+def params_with(corr: torch.Tensor) -> SensorParams:
+    return SensorParams(joint_df=torch.full((6,), BIG_DF, dtype=D), joint_rho=torch.zeros(3, dtype=D), approach_beta=torch.zeros(3, dtype=D),
+                        closed_mean=torch.tensor([2.35, 0.81] * 3, dtype=D), closed_scale=torch.full((6,), 0.01, dtype=D), tied=False,
+                        tie_scale=torch.full((2,), 0.002, dtype=D), approach_df=torch.tensor(BIG_DF, dtype=D),
+                        free_mean=torch.tensor(1.0, dtype=D), free_scale=torch.tensor(1e-3, dtype=D), chain=chain_of(corr), chain_corr=corr)
+
+
+def prediction(params: SensorParams, batch=(), closed_prob=1e-9) -> Prediction:
+    ones = lambda *tail: torch.ones(batch + tail, dtype=D)  # noqa: E731
+    return Prediction(params, closed_prob=closed_prob * ones(3), joint_mean=torch.tensor([0.5, 0.3, 0.6, 0.2, 0.4, 0.35], dtype=D) * ones(6),
+                      joint_scale=torch.tensor([0.05, 0.04, 0.06, 0.03, 0.05, 0.045], dtype=D) * ones(6), pad_prob=0.5 * ones(7),
+                      approach_free_prob=1e-9 * ones(), approach_mean=0.02 * ones(), approach_scale=0.004 * ones(), stable_prob=0.5 * ones())
+
+
+def readings_at(pred: Prediction, e: torch.Tensor) -> Readings:
+    """Readings whose standardised residuals (chain order) are ``e (n, 7)``."""
+    n = len(e)
+    return Readings(pred.joint_mean + pred.joint_scale * e[:, 1:], torch.zeros(n, 7, dtype=D),
+                    pred.approach_mean + pred.approach_scale * e[:, 0], torch.zeros(n, dtype=D))
+
+
+def test_chain_density_is_the_multivariate_normal_of_its_correlations():
+    corr = random_corr(0)
+    pred = prediction(params_with(corr))
+    e = torch.distributions.MultivariateNormal(torch.zeros(CHAIN_SIZE, dtype=D), corr).sample((2000,))
+    e = e[(e.abs() < 3).all(1)][:200]  # the coupling clips residuals at 3
+    got = log_prob(pred, readings_at(pred, e), include_stable=False)
+    scales = torch.cat([pred.approach_scale[None], pred.joint_scale])
+    expected = (torch.distributions.MultivariateNormal(torch.zeros(CHAIN_SIZE, dtype=D), corr).log_prob(e)
+                - torch.log(scales).sum() + 7 * math.log(0.5))
+    assert torch.allclose(got, expected, atol=1e-4), (got - expected).abs().max()
+
+
+def test_sampler_draws_the_coupled_residuals():
+    corr = random_corr(1)
+    pred = prediction(params_with(corr), batch=(40_000,))
+    readings = sample(pred, standard_noise((40_000,), pred.params, torch.Generator().manual_seed(0)))
+    e = torch.cat([((readings.approach - pred.approach_mean) / pred.approach_scale)[:, None],
+                   (readings.joint_angles - pred.joint_mean) / pred.joint_scale], dim=1)
+    assert (torch.corrcoef(e.T) - corr).abs().max() < 0.03
+
+
+def test_a_closed_finger_drops_out_of_the_others_conditionals():
+    corr = random_corr(2)
+    params = params_with(corr)
+    pred = prediction(params)
+    e = torch.tensor([[0.0, 0.0, 0.0, 0.4, -0.2, 0.7, -0.5]], dtype=D)
+    readings = readings_at(pred, e)
+    at_limit = readings.joint_angles.clone()
+    at_limit[:, 0:2] = params.closed_mean[0:2]  # finger 1 closed to its limit
+    lp = finger_log_probs(pred, at_limit, readings.pads)  # approach not stopped by the object: absent too
+    moved = at_limit.clone()
+    moved[:, 0] += 0.005
+    assert torch.allclose(finger_log_probs(pred, moved, readings.pads)[:, 1:], lp[:, 1:])  # its value no longer matters
+    # Finger 3 by hand: its proximal given finger 2's joints, its distal given those and its proximal.
+    chain = params.chain
+    sd = lambda b: math.sqrt(1 - 2 * float(b @ corr[:, i]) + float(b @ corr @ b))  # noqa: E731
+    total = 2 * math.log(0.5)  # its two pads
+    for i in (5, 6):
+        b = chain[i].clone()
+        b[[0, 1, 2]] = 0.0  # the approach and finger 1 are absent
+        s = float(pred.joint_scale[i - 1])
+        mean = float(pred.joint_mean[i - 1]) + s * float(b @ e[0])
+        total += torch.distributions.Normal(mean, s * sd(b)).log_prob(at_limit[0, i - 1]).item()
+    assert abs(float(lp[0, 2]) - total) < 1e-4
+
+
+def test_reading_coupling_recovers_correlations_and_regressions():
+    corr = random_corr(3, exclude=(3, 4))
+    g = torch.Generator().manual_seed(4)
+    e = torch.randn(30_000, CHAIN_SIZE, generator=g, dtype=D) @ torch.linalg.cholesky(corr).T
+    present = torch.rand(30_000, CHAIN_SIZE, generator=g, dtype=D) > 0.3
+    chain, fitted = reading_coupling(e, present, exclude=(3, 4))
+    keep = e.abs().lt(3).all(1)  # clipping at 3 barely moves unit-variance correlations
+    assert keep.float().mean() > 0.9
+    assert (fitted - corr).abs().max() < 0.04
+    assert (chain[:, [3, 4]] == 0).all() and (chain[[3, 4]] == 0).all()
+    assert (chain.triu() == 0).all()
+    i, before = 6, [0, 1, 2, 5]
+    assert torch.allclose(chain[i, before], torch.linalg.solve(fitted[before][:, before], fitted[before, i]))
+
+
+def test_without_a_chain_the_coupling_is_rho_and_beta():
+    p = params_with(random_corr(5))
+    old = SensorParams(**{**p.__dict__, "chain": None, "chain_corr": None, "joint_rho": torch.tensor([0.5, -0.3, 0.1], dtype=D),
+                          "approach_beta": torch.tensor([0.4, 0.0, -0.2], dtype=D)})
+    chain, corr = old.coupling()
+    assert chain[2, 1] == 0.5 and chain[4, 3] == -0.3 and chain[1, 0] == 0.4 and chain[5, 0] == -0.2
+    assert chain.count_nonzero() == 5 and torch.allclose(corr, corr.T) and (corr.diagonal() == 1).all()
