@@ -4,8 +4,8 @@
 
 Writes ``models/<object>/`` of this checkout (the shipped models; ``--out`` elsewhere):
 ``data_<type>.npz``, ``models.pt`` and ``models.json``. ``--reuse-data`` refits on the stored data
-without simulating again; ``--refit-coupling`` re-estimates only the readings' residual coupling
-(seconds). ``probgrasp train`` does the same for user models and objects.
+without simulating again; ``--refit-constants`` re-estimates only the readings' residual coupling
+and the likelihood's learning rate (a minute). ``probgrasp train`` does the same for user models and objects.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 
 from probgrasp.gp.models import TrainConfig
-from probgrasp.gp.training import GRASP_TYPES, HELD_OUT_FRACTION, evaluate, library_versions, refit_coupling, simulate_dataset, split, train_object
+from probgrasp.gp.training import GRASP_TYPES, HELD_OUT_FRACTION, evaluate, library_versions, refit_constants, simulate_dataset, split, train_object
 from probgrasp.paths import shipped_models_dir
 
 __all__ = ["GRASP_TYPES", "HELD_OUT_FRACTION", "evaluate", "library_versions", "main", "simulate_dataset", "split"]
@@ -31,12 +31,12 @@ def main(argv=None) -> Path:
     parser.add_argument("--iterations", type=int, default=TrainConfig.iterations)
     parser.add_argument("--out", type=Path, default=None, help="checkpoint path (default models/<object>/models.pt)")
     parser.add_argument("--reuse-data", action="store_true", help="fit on the stored data_<type>.npz instead of simulating")
-    parser.add_argument("--refit-coupling", action="store_true", help="re-estimate only the readings' residual coupling of the checkpoint")
+    parser.add_argument("--refit-constants", action="store_true", help="re-estimate only the readings' residual coupling and the likelihood's learning rate")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     out = args.out or shipped_models_dir() / args.object / "models.pt"
-    if args.refit_coupling:
-        return refit_coupling(out, progress=not args.quiet)
+    if args.refit_constants:
+        return refit_constants(out, progress=not args.quiet)
     command = (f"python -m experiments.train_models --object {args.object} --grasps {args.grasps} --seed {args.seed}"
                + ("" if args.types == ",".join(GRASP_TYPES) else f" --types {args.types}"))
     return train_object(args.object, out, grasps=args.grasps,

@@ -120,9 +120,11 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
         pose = Pose2D(*(torch.as_tensor(sites[name]["value"]).to(torch.float64) for name in POSE_SITES))
         preds = _predict_attempts(models, [grasp for grasp, _ in attempts], pose)
         for t, ((grasp, readings), pred) in enumerate(zip(attempts, preds)):
-            d = pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
-            pyro.sample(f"z_{t}", reading_distribution(pred, d), obs=None if readings is None else readings.vector())
-            pyro.sample(f"s_{t}", stability_distribution(pred), obs=None if readings is None else readings.stable)
+            # An attempt's readings count with the models' learning rate (probgrasp.gp.tempering).
+            with poutine.scale(scale=sensing.learning_rate(pred.params)):
+                d = pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
+                pyro.sample(f"z_{t}", reading_distribution(pred, d), obs=None if readings is None else readings.vector())
+                pyro.sample(f"s_{t}", stability_distribution(pred), obs=None if readings is None else readings.stable)
     return pose.as_tensor()
 
 

@@ -186,6 +186,12 @@ def log_prob(pred: Prediction, readings: Readings, include_stable: bool = True) 
     return total
 
 
+def learning_rate(params: SensorParams):
+    """The power of the likelihood that updates use (``SensorParams.temperature``; 1 if absent):
+    a tensor or the float 1.0."""
+    return 1.0 if params.temperature is None else params.temperature
+
+
 # -- the sampler ------------------------------------------------------------------------------
 def standard_noise(shape: torch.Size | tuple, params: SensorParams, generator: torch.Generator | None = None,
                    dtype: torch.dtype = torch.float64) -> dict[str, torch.Tensor]:

@@ -31,6 +31,7 @@ calls (used to check the fast path and as the unbatched baseline).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import torch
@@ -137,6 +138,23 @@ def tie_statistics(joints: torch.Tensor, pads: torch.Tensor) -> tuple[bool, torc
     return tied, scale
 
 
+SCALE_FACTORS = torch.exp(torch.linspace(math.log(0.1), math.log(3.0), 60, dtype=torch.float64))
+DEGREES_OF_FREEDOM = torch.exp(torch.linspace(math.log(1.5), math.log(100.0), 30, dtype=torch.float64))
+
+
+def noise_shape(z: torch.Tensor) -> tuple[float, float]:
+    """The scale factor and degrees of freedom ``(k, df)`` maximising the likelihood of
+    standardised residuals ``z (n,)`` under ``StudentT(df, 0, k)``, on the grid ``SCALE_FACTORS``
+    x ``DEGREES_OF_FREEDOM``; ``(1, 5)`` with fewer than 10 residuals."""
+    if len(z) < 10:
+        return 1.0, 5.0
+    k = SCALE_FACTORS[:, None, None]
+    df = DEGREES_OF_FREEDOM[None, :, None]
+    ll = torch.distributions.StudentT(df, 0.0, k).log_prob(z[None, None, :]).sum(-1)  # (K, D)
+    best = int(torch.argmax(ll))
+    return float(SCALE_FACTORS[best // len(DEGREES_OF_FREEDOM)]), float(DEGREES_OF_FREEDOM[best % len(DEGREES_OF_FREEDOM)])
+
+
 def reading_coupling(residuals: torch.Tensor, present: torch.Tensor, exclude: tuple[int, ...] = ()) -> tuple[torch.Tensor, torch.Tensor]:
     """The residual coupling of the continuous readings (``SensorParams.chain``): from
     standardised residuals ``residuals (n, 7)`` in ``CHAIN_ORDER`` (clipped at ``RHO_CLIP``) and
@@ -194,11 +212,12 @@ class GraspTypeModels:
         self.epsilon_noise = self.heads["epsilon"][1].noise.detach().reshape(()).to(torch.float64)
         c = self.constants
         self.params = SensorParams(
-            joint_df=joints.deg_free.detach().reshape(NUM_JOINTS).to(torch.float64), joint_rho=c["joint_rho"],
+            joint_df=c.get("joint_df", joints.deg_free.detach().reshape(NUM_JOINTS).to(torch.float64)), joint_rho=c["joint_rho"],
             approach_beta=c.get("approach_beta", torch.zeros(NUM_FINGERS, dtype=torch.float64)),
             closed_mean=c["closed_mean"], closed_scale=c["closed_scale"], tied=bool(c["tied"]), tie_scale=c["tie_scale"],
-            approach_df=approach.deg_free.detach().reshape(()).to(torch.float64),
-            free_mean=c["free_mean"], free_scale=c["free_scale"], chain=c.get("chain"), chain_corr=c.get("chain_corr"))
+            approach_df=c.get("approach_df", approach.deg_free.detach().reshape(()).to(torch.float64)),
+            free_mean=c["free_mean"], free_scale=c["free_scale"], chain=c.get("chain"), chain_corr=c.get("chain_corr"),
+            temperature=c.get("temperature"))
 
     @classmethod
     def fit(cls, data: GraspDataset, config: TrainConfig = TrainConfig(), seed: int = 0, progress: bool = False) -> "GraspTypeModels":
@@ -258,8 +277,33 @@ class GraspTypeModels:
                      "joint_rho": torch.zeros(NUM_FINGERS, dtype=torch.float64),
                      "joint_logscale_centre": centres["joint_logscale"], "approach_logscale_centre": centres["approach_logscale"].reshape(())}
         models = cls(heads, constants, config)
+        models.fit_noise_shape(data)
         models.fit_correlations(data)
         return models
+
+    def fit_noise_shape(self, data: GraspDataset) -> None:
+        """Refit the spread and tails of each continuous reading's Student-t on its standardised
+        residuals on (training) data: a scale factor and the degrees of freedom per joint and for
+        the approach shortfall, by maximum likelihood on a grid (``noise_shape``). The
+        variational fit leaves the scales too wide once the pose-dependent noise rescales them
+        (held-out residuals had an RMS of half a scale, the joints' 95% intervals held 99%)."""
+        for key in ("joint_scale_factor", "joint_df", "approach_scale_factor", "approach_df"):
+            self.constants.pop(key, None)
+        self.refresh()
+        x = features(torch.as_tensor(data.relative, dtype=torch.float64), self.config.symmetry)
+        joints = torch.as_tensor(data.joint_angles, dtype=torch.float64)
+        stopped = (~closed_fingers(joints)).repeat_interleave(2, dim=1)
+        by_object = torch.as_tensor(data.approach_stop) == APPROACH_STOPS.index("object")
+        pred = self.predict_flat(x, ("joints", "approach"))
+        z = (joints - pred.joint_mean) / pred.joint_scale
+        z_approach = (torch.as_tensor(data.approach_shortfall, dtype=torch.float64) - pred.approach_mean) / pred.approach_scale
+        shapes = [noise_shape(z[stopped[:, j], j]) for j in range(NUM_JOINTS)]
+        self.constants["joint_scale_factor"] = torch.tensor([k for k, _ in shapes], dtype=torch.float64)
+        self.constants["joint_df"] = torch.tensor([df for _, df in shapes], dtype=torch.float64)
+        k, df = noise_shape(z_approach[by_object])
+        self.constants["approach_scale_factor"] = torch.tensor(k, dtype=torch.float64)
+        self.constants["approach_df"] = torch.tensor(df, dtype=torch.float64)
+        self.refresh()
 
     def fit_correlations(self, data: GraspDataset) -> None:
         """Estimate the residual coupling of the continuous readings from (training) data with
@@ -284,8 +328,11 @@ class GraspTypeModels:
 
     @staticmethod
     def _with_companions(heads: tuple[str, ...]) -> tuple[str, ...]:
-        """``heads`` and, after them, the noise-scale companions of those that have one."""
-        return tuple(heads) + tuple(COMPANIONS[h] for h in heads if h in COMPANIONS and COMPANIONS[h] not in heads)
+        """``heads`` less the noise-scale companions, then the companions of those that have one
+        (and any asked for): the companions last, whose variances ``predict_flat`` leaves out."""
+        companions = set(COMPANIONS.values())
+        base = tuple(h for h in heads if h not in companions)
+        return base + tuple(c for c in COMPANIONS.values() if c in heads or any(COMPANIONS.get(h) == c for h in base))
 
     def _fast(self, heads: tuple[str, ...]) -> FastSVGP:
         if heads == HEADS:
@@ -319,13 +366,18 @@ class GraspTypeModels:
                 out["joint_scale"] = out["joint_scale"] * torch.exp(m.T - self.constants["joint_logscale_centre"].to(m.dtype))
             elif head == "approach_logscale" and "approach_scale" in out:
                 out["approach_scale"] = out["approach_scale"] * torch.exp(m[0] - self.constants["approach_logscale_centre"].to(m.dtype))
+        for key, factor in (("joint_scale", "joint_scale_factor"), ("approach_scale", "approach_scale_factor")):
+            if key in out and factor in self.constants:
+                out[key] = out[key] * self.constants[factor].to(out[key].dtype)
         return Prediction(self.params, **out)
 
     def predict_flat(self, x: torch.Tensor, heads: tuple[str, ...] = HEADS) -> Prediction:
         """Fast path on ``(n, d)`` features for ``heads`` (computed in the fast predictor's
         dtype, returned in float64 like the model call)."""
         heads = self._with_companions(heads)
-        mean, var = self._fast(heads).predict(x)
+        # The companions come last and only their means are used (``_assemble``).
+        var_outputs = sum(HEAD_OUTPUTS[h] for h in heads if h not in COMPANIONS.values())
+        mean, var = self._fast(heads).predict(x, var_outputs)
         return self._assemble(mean.to(torch.float64), var.to(torch.float64), heads)
 
     def predict_with_model(self, x: torch.Tensor, heads: tuple[str, ...] = HEADS) -> Prediction:
@@ -367,7 +419,9 @@ class LearnedGraspModels:
     torch.Size([200, 1000, 6])
     """
 
-    chunk_size = 16384  # relative poses per fast-path call: bounds memory at O * chunk * m floats
+    # Relative poses per fast-path call: the (outputs, chunk, inducing) kernel matrix then stays in
+    # cache (1024: 2.6x faster than 16384 for the 25 sensor outputs, experiments.benchmark_planning).
+    chunk_size = 1024
 
     def __init__(self, object_name: str, types: dict[str, GraspTypeModels], metadata: dict | None = None):
         self.object_name = object_name

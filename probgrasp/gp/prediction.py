@@ -45,7 +45,10 @@ class SensorParams:
       regresses reading ``i``'s standardised residual on reading ``j``'s (``j < i``, strictly
       lower triangular), ``chain_corr`` their correlations (which give the conditional spreads,
       ``probgrasp.sensing``). Absent, the coupling is ``joint_rho`` and ``approach_beta`` alone
-      (``coupling()``).
+      (``coupling()``);
+    * ``temperature`` (optional, scalar): the learning rate ``w`` of this type's likelihood: an
+      update multiplies the log-likelihood of an attempt's readings by it
+      (``probgrasp.gp.tempering``); absent, 1.
     """
 
     joint_df: torch.Tensor
@@ -60,6 +63,7 @@ class SensorParams:
     free_scale: torch.Tensor
     chain: torch.Tensor | None = None
     chain_corr: torch.Tensor | None = None
+    temperature: torch.Tensor | None = None
 
     def to(self, dtype: torch.dtype) -> "SensorParams":
         return SensorParams(**{f.name: (v.to(dtype) if isinstance(v := getattr(self, f.name), torch.Tensor) else v) for f in fields(self)})

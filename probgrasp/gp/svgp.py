@@ -199,10 +199,13 @@ class FastSVGP:
     def num_outputs(self) -> int:
         return self.z.shape[0]
 
-    def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``x (n, d)`` -> latent ``mean (O, n)``, ``var (O, n)``."""
+    def predict(self, x: torch.Tensor, var_outputs: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x (n, d)`` -> latent ``mean (O, n)``, ``var (V, n)``: the variances of the first
+        ``V = var_outputs`` outputs only (all by default; the variance costs ``m`` times the
+        mean, so outputs whose variance nobody uses go last and are left out)."""
         x = x.to(self.dtype).unsqueeze(0).expand(self.num_outputs, -1, -1)
         K = matern52(x, self.z, self.lengthscale, self.outputscale)  # (O, n, m)
         mean = self.constant[:, None] + torch.bmm(K, self.alpha.unsqueeze(-1)).squeeze(-1)
-        var = self.prior_var[:, None] + (torch.bmm(K, self.middle) * K).sum(-1)
+        V = self.num_outputs if var_outputs is None else var_outputs
+        var = self.prior_var[:V, None] + (torch.bmm(K[:V], self.middle[:V]) * K[:V]).sum(-1)
         return mean, var.clamp_min(1e-12)

@@ -28,6 +28,7 @@ from probgrasp.gp.checkpoint import save_models
 from probgrasp.gp.dataset import CORE_FRACTION, CORE_SIGMA, POSITION_RANGE, GraspDataset, sample_relative_poses
 from probgrasp.gp.metrics import accuracy_report
 from probgrasp.gp.models import POSITION_SCALE, GraspTypeModels, LearnedGraspModels, TrainConfig, features
+from probgrasp.gp.tempering import estimate_temperature
 from probgrasp.pose import Grasp, Pose2D
 
 GRASP_TYPES = ("side", "top")
@@ -87,7 +88,7 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
     out = Path(out)
     torch.manual_seed(seed)
     started = time.perf_counter()
-    models, data_info, metrics, timings, datasets = {}, {}, {}, {}, {}
+    models, data_info, metrics, timings, datasets, tempering = {}, {}, {}, {}, {}, {}
     for k, approach in enumerate(types):
         data_file = out.parent / f"data_{approach}.npz"
         t0 = time.perf_counter()
@@ -102,6 +103,7 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
         t1 = time.perf_counter()
         train, held_out = split(data, seed + k)
         models[approach] = GraspTypeModels.fit(train, config, seed=seed + 10 * k, progress=progress)
+        tempering[approach] = fit_temperature(models[approach], held_out)
         t2 = time.perf_counter()
         metrics[approach] = evaluate(models[approach], held_out)
         data_info[approach] = {"file": data_file.name, "size": len(data), "train_size": len(train), "held_out_size": len(held_out),
@@ -125,6 +127,7 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
         "training_time_s": time.perf_counter() - started,
         "timings_s": timings,
         "held_out_metrics": metrics,
+        "tempering": tempering,
     }
     if spec.name not in OBJECTS and spec.canonical_grasps is not None:
         _refine_canonical(spec, datasets, out.parent)
@@ -134,24 +137,39 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
     return path
 
 
-def refit_coupling(path: Path, progress: bool = True) -> Path:
-    """Re-estimate the readings' residual coupling (``GraspTypeModels.fit_correlations``) of the
-    checkpoint at ``path`` on its stored training split, leaving the GPs as they are (seconds,
-    where a refit of the GPs takes minutes); rewrites the checkpoint and its sidecar."""
+def fit_temperature(models: GraspTypeModels, held_out: GraspDataset) -> dict:
+    """Estimate the likelihood's learning rate on ``held_out`` grasps (``probgrasp.gp.tempering``),
+    store it in ``models``; returns the estimate's report (for the sidecar)."""
+    report = estimate_temperature(models, held_out)
+    models.constants["temperature"] = torch.tensor(report["temperature"], dtype=torch.float64)
+    models.refresh()
+    return report
+
+
+def refit_constants(path: Path, progress: bool = True) -> Path:
+    """Re-estimate the readings' noise shape and residual coupling
+    (``GraspTypeModels.fit_noise_shape``, ``fit_correlations``, on the stored training split) and the likelihood's learning rate (``fit_temperature``, on the
+    held-out split) of the checkpoint at ``path``, leaving the GPs as they are (a minute, where a
+    refit of the GPs takes many); rewrites the checkpoint and its sidecar."""
     from probgrasp.gp.checkpoint import load_models
 
     path = Path(path)
     models = load_models(path)
     meta = dict(models.metadata)
     seed = int(meta.get("seed", 0))
+    meta["tempering"] = {}
     for k, (approach, type_models) in enumerate(models.types.items()):
         data = GraspDataset.load(path.parent / meta["data"][approach]["file"])
-        train, _ = split(data, seed + k)  # the split train_object fitted on
+        train, held_out = split(data, seed + k)  # the split train_object fitted on
+        type_models.fit_noise_shape(train)
         type_models.fit_correlations(train)
+        meta["tempering"][approach] = fit_temperature(type_models, held_out)
         if progress:
-            chain = type_models.constants["chain"]
-            print(f"{models.object_name} {approach}: coupling refit on {len(train)} grasps; largest coefficient {chain.abs().max():.2f}")
-    meta["coupling_command"] = f"python -m experiments.train_models --object {models.object_name} --refit-coupling"
+            t = meta["tempering"][approach]
+            print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; learning rate {t['temperature']:.3f} "
+                  f"(unclamped {t['unclamped']:.3f}) on {len(held_out)} held-out grasps")
+    meta["constants_command"] = f"python -m experiments.train_models --object {models.object_name} --refit-constants"
+    meta.pop("coupling_command", None)
     header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
     return save_models(models, path, {k: v for k, v in meta.items() if k not in header})
 

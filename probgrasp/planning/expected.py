@@ -123,6 +123,7 @@ def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 1
         for start in range(0, len(out), chunk):
             sl = slice(start, start + chunk)
             ll = sensing.log_prob(p.map(lambda t: t[sl, None]), readings.map(lambda t: t[sl, :, None]), include_stable)  # (g, K, N)
+            ll = ll * sensing.learning_rate(p.params)  # the belief's update is tempered alike
             out[sl] = discrete_entropy(log_w + ll).mean(-1)
         return out
 

@@ -1,14 +1,17 @@
-"""The residual coupling of the continuous readings (``SensorParams.chain``): the density is the
-chain factorisation of a multivariate normal, the sampler draws from it, readings out of their
-continuous regime drop out, and ``reading_coupling`` recovers the coupling from data."""
+"""The sensor constants fitted beside the GPs: the residual coupling of the continuous readings
+(``SensorParams.chain``: the density is the chain factorisation of a multivariate normal, the
+sampler draws from it, readings out of their continuous regime drop out, ``reading_coupling``
+recovers it from data), the noise shape (``noise_shape``) and the likelihood's learning rate
+(``probgrasp.gp.tempering``, and how updates apply it)."""
 
 import math
 
 import torch
 
-from probgrasp.gp.models import reading_coupling
+from probgrasp.gp.models import noise_shape, reading_coupling
+from probgrasp.gp.tempering import sandwich_temperature, score_and_curvature
 from probgrasp.gp.prediction import CHAIN_SIZE, Prediction, Readings, SensorParams
-from probgrasp.sensing import finger_log_probs, log_prob, sample, standard_noise
+from probgrasp.sensing import finger_log_probs, learning_rate, log_prob, sample, standard_noise
 
 D = torch.float64
 BIG_DF = 1e7  # Student-t with these degrees of freedom is a normal to ~1e-7
@@ -122,3 +125,58 @@ def test_without_a_chain_the_coupling_is_rho_and_beta():
     chain, corr = old.coupling()
     assert chain[2, 1] == 0.5 and chain[4, 3] == -0.3 and chain[1, 0] == 0.4 and chain[5, 0] == -0.2
     assert chain.count_nonzero() == 5 and torch.allclose(corr, corr.T) and (corr.diagonal() == 1).all()
+
+
+def test_noise_shape_recovers_scale_and_tails():
+    z = torch.distributions.StudentT(4.0, 0.0, 0.4).sample((20_000,))
+    k, df = noise_shape(z)
+    assert abs(k - 0.4) < 0.03 and 3.0 < df < 5.5
+
+
+def test_finite_differences_of_a_quadratic_are_exact():
+    A = torch.tensor([[2.0, 0.3, -0.1], [0.3, 1.0, 0.2], [-0.1, 0.2, 0.5]], dtype=D)
+    b = torch.tensor([0.5, -1.0, 2.0], dtype=D)
+    r = torch.randn(5, 3, dtype=D)
+    grad, hess = score_and_curvature(lambda x: -0.5 * ((x @ A) * x).sum(-1) + x @ b, r, (0, 1, 2))
+    assert torch.allclose(grad, b - r @ A, atol=1e-6)
+    assert torch.allclose(hess, -A.expand(5, 3, 3), atol=1e-4)
+
+
+def test_learning_rate_of_readings_that_err_together():
+    """K readings z_k = r + u + e_k with a shared error u ~ N(0, tau^2), scored as independent
+    N(r, 1): the score's variance is K^2 tau^2 + K against a curvature of K, so w = 1 / (K tau^2 + 1)."""
+    K, tau, n = 4, 0.5, 40_000
+    g = torch.Generator().manual_seed(0)
+    u = tau * torch.randn(n, 1, generator=g, dtype=D)
+    z = u + torch.randn(n, K, generator=g, dtype=D)  # at r = 0
+    grad, hess = score_and_curvature(lambda x: -0.5 * ((z - x[..., :1]) ** 2).sum(-1), torch.zeros(n, 3, dtype=D), (0,))
+    w = sandwich_temperature(grad, hess)
+    assert abs(w["unclamped"] - 1 / (K * tau**2 + 1)) < 0.02
+    independent = score_and_curvature(lambda x: -0.5 * ((z - u - x[..., :1]) ** 2).sum(-1), torch.zeros(n, 3, dtype=D), (0,))
+    assert abs(sandwich_temperature(*independent)["temperature"] - 1.0) < 0.03  # a correct model: w = 1
+
+
+def test_updates_use_the_learning_rate():
+    from dataclasses import replace
+
+    from probgrasp.model import log_likelihood
+    from probgrasp.pose import Grasp
+
+    class Models:
+        grasp_types = ("side",)
+
+        def __init__(self, temperature):
+            self.params = replace(params_with(random_corr(6)), temperature=None if temperature is None else torch.tensor(temperature, dtype=D))
+
+        def predict(self, r, grasp_type, heads=None):
+            pred = prediction(self.params, batch=r.shape[:-1])
+            pred.joint_mean = pred.joint_mean + r[..., :1]  # the likelihood varies with the pose
+            return pred
+
+    readings = readings_at(prediction(params_with(random_corr(6))), torch.full((1, CHAIN_SIZE), 0.3, dtype=D))
+    readings = readings.map(lambda t: t[0])
+    poses = torch.randn(7, 3, dtype=D) * 0.02
+    plain = log_likelihood(Models(None), Grasp(0.0, 0.0, 0.0), readings, poses)
+    tempered = log_likelihood(Models(0.4), Grasp(0.0, 0.0, 0.0), readings, poses)
+    assert torch.allclose(tempered, 0.4 * plain)
+    assert learning_rate(Models(None).params) == 1.0

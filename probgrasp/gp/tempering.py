@@ -1,0 +1,105 @@
+"""How much of the learned likelihood to believe: the sandwich-matched learning rate.
+
+The sensor model scores an attempt's readings as if, given the pose, the errors of its GPs were
+the whole story. On grasps it never saw they are not: the GP means of different readings err
+together where the simulator's response has a feature they smooth over, so a posterior built
+from the full likelihood is narrower than the spread of the truth about it (the calibration
+against the simulator shows it: `experiments.calibration`).
+
+The generalised-Bayes remedy for a misspecified likelihood is a power ``p(z | r)^w``, with the
+learning rate ``w`` set so that the posterior's curvature matches the sampling variability of
+the score (Pauli, Racugno and Ventura 2011; Lyddon, Holmes and Walker 2019):
+
+    w = p / tr(H^-1 J),   H = E[-d^2 l / dr^2],   J = E[dl/dr dl/dr'],
+
+the expectations over simulated grasps the models were not fitted on (the held-out split), the
+derivatives with respect to the ``p`` identifiable axes of the relative pose (``x, y, theta``;
+``x, y`` for an object of full rotational symmetry), by central differences. For a correct
+model ``J = H`` (the information identity) and ``w = 1``; readings that err together make
+``J > H`` and ``w < 1``. It is estimated once per grasp type from data, never from a study or
+the calibration experiment, and stored with the models (``SensorParams.temperature``). The
+density stays the density (held-out NLPD, simulated readings); the belief's update and the
+planners' simulated updates use its power (``probgrasp.sensing.learning_rate``).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import torch
+
+from probgrasp import sensing
+from probgrasp.gp.dataset import GraspDataset
+from probgrasp.gp.prediction import Readings
+
+STEPS = (1e-3, 1e-3, 1e-2)  # m, m, rad: central-difference steps of the relative pose
+MIN_TEMPERATURE, MAX_TEMPERATURE = 0.05, 1.0
+
+
+def readings_of(data: GraspDataset) -> Readings:
+    return Readings(torch.as_tensor(data.joint_angles, dtype=torch.float64), torch.as_tensor(data.pads, dtype=torch.float64),
+                    torch.as_tensor(data.approach_shortfall, dtype=torch.float64), torch.as_tensor(data.stable, dtype=torch.float64))
+
+
+def score_and_curvature(log_lik, r: torch.Tensor, axes: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Central differences of ``log_lik(r (S, n, 3)) -> (S, n)`` at ``r (n, 3)`` along ``axes``:
+    the gradient ``(n, p)`` and the Hessian ``(n, p, p)``, from one batched call on the
+    ``1 + 2p + 2p(p - 1)`` shifted poses."""
+    p = len(axes)
+    h = torch.tensor([STEPS[a] for a in axes], dtype=r.dtype)
+    shifts = [torch.zeros(p, dtype=r.dtype)]
+    for i in range(p):
+        for sign in (1.0, -1.0):
+            e = torch.zeros(p, dtype=r.dtype)
+            e[i] = sign
+            shifts.append(e)
+    pairs = list(itertools.combinations(range(p), 2))
+    for i, j in pairs:
+        for si, sj in itertools.product((1.0, -1.0), repeat=2):
+            e = torch.zeros(p, dtype=r.dtype)
+            e[i], e[j] = si, sj
+            shifts.append(e)
+    shifts = torch.stack(shifts)  # (S, p)
+    moved = r[None].repeat(len(shifts), 1, 1)
+    moved[..., list(axes)] += (shifts * h)[:, None, :]
+    values = log_lik(moved)  # (S, n)
+    centre = values[0]
+    plus, minus = values[1:1 + 2 * p:2], values[2:2 + 2 * p:2]  # (p, n)
+    grad = ((plus - minus) / (2 * h[:, None])).T
+    hess = torch.diag_embed(((plus - 2 * centre + minus) / (h[:, None] ** 2)).T)
+    corners = values[1 + 2 * p:].reshape(len(pairs), 4, values.shape[1])  # (++, +-, -+, --) per pair
+    for k, (i, j) in enumerate(pairs):
+        mixed = (corners[k, 0] - corners[k, 1] - corners[k, 2] + corners[k, 3]) / (4 * h[i] * h[j])
+        hess[:, i, j] = hess[:, j, i] = mixed
+    return grad, hess
+
+
+def sandwich_temperature(grad: torch.Tensor, hess: torch.Tensor) -> dict:
+    """``w = p / tr(H^-1 J)`` from per-grasp scores ``grad (n, p)`` and Hessians ``hess (n, p, p)``
+    of the log-likelihood, clamped to ``[MIN_TEMPERATURE, MAX_TEMPERATURE]`` (the model is not
+    sharpened beyond its own likelihood). Returns the rate and both matrices."""
+    H = -hess.mean(0)
+    J = (grad[:, :, None] * grad[:, None, :]).mean(0)
+    p = grad.shape[1]
+    ratio = float(torch.trace(torch.linalg.solve(H, J)))
+    w = p / ratio if ratio > 0 else MIN_TEMPERATURE
+    return {"temperature": min(max(w, MIN_TEMPERATURE), MAX_TEMPERATURE), "unclamped": w, "H": H.tolist(), "J": J.tolist()}
+
+
+def estimate_temperature(models, data: GraspDataset) -> dict:
+    """The learning rate of one grasp type's ``models`` (``GraspTypeModels``) on held-out
+    ``data``: the full likelihood of each grasp's readings (joints, pads, approach, shake),
+    through the GPyTorch model call in float64 (finite differences need the precision)."""
+    from probgrasp.gp.models import features
+
+    readings = readings_of(data)
+    r = torch.as_tensor(data.relative, dtype=torch.float64)
+    axes = (0, 1) if models.symmetry == 0 else (0, 1, 2)
+
+    def log_lik(moved: torch.Tensor) -> torch.Tensor:
+        flat = features(moved.reshape(-1, 3), models.symmetry)
+        pred = models.predict_with_model(flat).map(lambda t: t.reshape(moved.shape[:2] + t.shape[1:]))
+        return sensing.log_prob(pred, readings.map(lambda t: t[None]), include_stable=True)
+
+    grad, hess = score_and_curvature(log_lik, r, axes)
+    return {**sandwich_temperature(grad, hess), "grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)]}
