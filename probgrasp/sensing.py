@@ -7,21 +7,24 @@ shapes, ``sample`` with shared random numbers). The structure follows the hand:
 
 * finger ``f`` closes to its limit with probability ``c_f``: its joints are then
   ``Normal(closed_mean, closed_scale)`` and its two pads touch nothing; otherwise it was
-  stopped: the proximal joint is ``StudentT(df, mu_1, s_1)``, the distal one given the proximal
-  ``StudentT(df, mu_2 + rho s_2 clip(e_1), s_2 sqrt(1 - rho^2))`` with ``e_1`` the proximal's
-  standardised residual (the distal follows the proximal), and each pad touches with
-  ``pad_prob``;
+  stopped: each joint is ``StudentT(df, mu + s m, s v)``, where ``m`` and ``v`` are the
+  conditional mean and spread of its standardised residual given those of the continuous
+  readings before it (the approach stop, then the joints in finger order), from the fitted
+  residual coupling (``SensorParams.coupling``: a Gaussian chain; the distal follows the
+  proximal, a hand that stopped late closes less, one finger's error goes with another's), and
+  each pad touches with ``pad_prob``;
 * where fingers 1 and 2 are tied (``params.tied``), finger 2 reads finger 1's joints plus
   ``Normal(0, tie_scale)`` noise and finger 1's pads: it adds no evidence of its own;
 * the palm pad touches with its own probability;
 * the approach shortfall ``d``: with probability ``approach_free_prob`` the object did not stop
   the hand, ``d ~ Normal(free_mean, free_scale)``; otherwise ``d ~ StudentT(approach_df,
-  approach_mean, approach_scale)``;
+  approach_mean, approach_scale)``, and only then does its residual enter the chain;
 * the shake outcome ``s ~ Bernoulli(stable_prob)``.
 
-Given the relative pose these groups are independent. Probabilities are clamped to
-``[PROB_EPS, 1 - PROB_EPS]``, so an outcome the model deems impossible costs ``log(1e-6)``
-rather than ``-inf``.
+Beyond the chain, these groups are independent given the relative pose. Probabilities are
+clamped to ``[PROB_EPS, 1 - PROB_EPS]``, so an outcome the model deems impossible costs
+``log(1e-6)`` rather than ``-inf``. ``log_prob`` is the density itself (held-out NLPD scores
+it); updates raise it to the power ``learning_rate(params)`` (``probgrasp.gp.tempering``).
 
 Shapes: a ``Prediction`` of batch ``B`` and ``Readings`` of batch ``R`` broadcast together; the
 planners pass ``(G, 1, N)`` predictions and ``(G, K, 1)`` readings to get ``(G, K, N)``

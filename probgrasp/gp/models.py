@@ -19,9 +19,10 @@ For each grasp type (``"side"``, ``"top"``) seven batched SVGPs share the input 
 * ``epsilon``: 1 output, Gaussian (the Ferrari-Canny epsilon regression).
 
 Constants fitted beside the GPs (``SensorParams``): the closed-finger and free-approach Normals,
-the residual correlations of each finger (distal on proximal, ``joint_rho``; proximal on the
-approach stop, ``approach_beta``; ``fit_correlations``), and whether fingers 1 and 2 are *tied*
-(sense the same in this grasp type's data).
+whether fingers 1 and 2 are *tied* (sense the same in this grasp type's data), each continuous
+reading's Student-t scale factor and degrees of freedom (``fit_noise_shape``), the residual
+coupling of the continuous readings (``chain``, ``fit_correlations``), and, on the held-out
+split, the likelihood's learning rate (``probgrasp.gp.tempering``, set by the training code).
 
 ``LearnedGraspModels.predict(r, grasp_type, heads=...)`` runs the fused fast path
 (``FastSVGP``) over any batch shape, in chunks so that memory stays bounded, for the heads asked
