@@ -35,13 +35,17 @@ def accuracy_table(logs: Path) -> str:
             if "structure" in t:
                 v = t["structure"]
                 ablations.append(f"| {obj} | {grasp_type} | {'yes' if v['tied'] else 'no'} | {', '.join(f'{r:.2f}' for r in v['joint_rho'])} | "
-                                 f"{v['as_trained']:.2f} | {v['no_tie']:.2f} | {v['no_joint_correlation']:.2f} | {v['independent']:.2f} |")
+                                 f"{v['as_trained']:.2f} | {v['within_finger']:.2f} | {v['no_tie']:.2f} | {v['no_joint_correlation']:.2f} | "
+                                 f"{v['independent']:.2f} | {sidecar.get('tempering', {}).get(grasp_type, {}).get('temperature', 1.0):.2f} |")
     if ablations:
         lines += ["", "Held-out NLPD (nats per grasp, lower is better) of the sensor model's structure on the same fresh grasps: as "
-                  "trained, with fingers 1 and 2 scored independently although tied, with the distal joint independent of the "
-                  "proximal (rho = 0), and both (the previous release's structure, less the approach reading):", "",
-                  "| object | grasp type | fingers 1, 2 tied | rho per finger | as trained | no tie | no joint correlation | independent |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- |"] + ablations
+                  "trained; with the residual coupling only within a finger and to the approach (no coupling across fingers); "
+                  "with fingers 1 and 2 scored independently although tied; with the distal joint independent of the proximal "
+                  "too (rho = 0); and with none of these. The last column is the likelihood's learning rate w that updates use "
+                  "(`probgrasp.gp.tempering`, from the held-out split):", "",
+                  "| object | grasp type | fingers 1, 2 tied | distal-proximal correlation per finger | as trained | within finger | "
+                  "no tie | no joint correlation | independent | w |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"] + ablations
     lines.append("")
     lines.append("Training time is the sidecar's: the GP fits (the shipped models were refitted on stored data, "
                  "`--reuse-data`), on 2 cores shared with other jobs.")
