@@ -38,7 +38,7 @@ def test_readings_the_models_predict_cover_what_the_simulator_reads(box_models):
     # pose lies within the spread of log-likelihoods of readings the model itself samples there.
     from probgrasp.model import log_likelihood
     from probgrasp.planning.expected import simulate_readings
-    from probgrasp.sensing import log_prob
+    from probgrasp.sensing import learning_rate, log_prob
 
     g = torch.Generator().manual_seed(0)
     with GraspWorld("box") as world:
@@ -52,5 +52,5 @@ def test_readings_the_models_predict_cover_what_the_simulator_reads(box_models):
             ll = float(log_likelihood(box_models, grasp, readings, torch.tensor([truth], dtype=torch.float64))[0])
             pred = box_models.predict(grasp.relative(Pose2D(*truth)).as_tensor()[None], "side")
             sampled = simulate_readings(pred.map(lambda t: t[None]), torch.zeros(400, dtype=torch.long), seed=k)
-            own = log_prob(pred.map(lambda t: t[None]), sampled).reshape(-1)
+            own = log_prob(pred.map(lambda t: t[None]), sampled).reshape(-1) * learning_rate(pred.params)  # updates are tempered
             assert ll > float(torch.quantile(own, 0.005)), (k, ll, float(own.median()))

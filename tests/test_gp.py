@@ -150,7 +150,8 @@ def test_checkpoint_round_trip(tmp_path, learned):
     for name in a.TENSORS:
         assert torch.equal(getattr(a, name), getattr(b, name)), name
     for name in a.params.__dataclass_fields__:
-        assert torch.equal(torch.as_tensor(getattr(a.params, name)), torch.as_tensor(getattr(b.params, name))), name
+        va, vb = getattr(a.params, name), getattr(b.params, name)
+        assert (va is None and vb is None) or torch.equal(torch.as_tensor(va), torch.as_tensor(vb)), name
     sidecar = json.loads((tmp_path / "models.json").read_text())
     assert sidecar["object"] == "box" and sidecar["format_version"] == 2 and sidecar["seed"] == 0
 
