@@ -24,14 +24,32 @@ from typing import Callable, Sequence
 import pyro
 import pyro.distributions as dist
 import torch
+from torch.distributions import constraints
 
-# The two documented uncertainty levels (per-axis position std in metres, von Mises concentration).
+# The documented uncertainty levels (per-axis position std in metres, von Mises concentration).
 # For large kappa the von Mises std is about 1/sqrt(kappa): kappa=100 -> ~0.1 rad; for kappa=4
-# the circular std sqrt(-2 ln(I1(4)/I0(4))) is ~0.54 rad (~0.5 rad).
+# the circular std sqrt(-2 ln(I1(4)/I0(4))) is ~0.54 rad (~0.5 rad); kappa=0 is any heading.
 SMALL_SIGMA_XY = 0.01  # m
 SMALL_KAPPA = 100.0  # ~0.1 rad std
 LARGE_SIGMA_XY = 0.025  # m
 LARGE_KAPPA = 4.0  # ~0.5 rad std
+# 4 cm per axis: 3 std is the +-12 cm of relative positions the GPs were trained on
+# (probgrasp.gp.dataset.POSITION_RANGE); wider and the models would extrapolate.
+VERY_LARGE_SIGMA_XY = 0.04  # m
+VERY_LARGE_KAPPA = 0.0  # any orientation
+
+
+class CircularUniform(dist.Uniform):
+    """The uniform heading on the circle: samples in ``[-pi, pi)``, density ``1 / (2 pi)`` at
+    every real angle (periodic, like a von Mises's), so that an MCMC move across ``+-pi`` is not
+    rejected the way ``Uniform(-pi, pi)``'s ``-inf`` outside would reject it. The von Mises
+    limit ``kappa -> 0``; Pyro's ``VonMises`` sampler never returns at ``kappa = 0``."""
+
+    support = constraints.real
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        value = torch.as_tensor(value, dtype=self.low.dtype)
+        return torch.full(torch.broadcast_shapes(value.shape, self.batch_shape), -math.log(2 * math.pi), dtype=self.low.dtype)
 
 
 def _numbers(value, what: str) -> torch.Tensor:
@@ -62,10 +80,17 @@ def _vec3(value, what: str) -> torch.Tensor:
     return t
 
 
-def _positive(value, what: str) -> torch.Tensor:
-    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ValueError(f"{what} must be a positive finite number, got {value!r}")
+def _positive(value, what: str, allow_zero: bool = False) -> torch.Tensor:
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 or (allow_zero and value == 0))):
+        raise ValueError(f"{what} must be a {'non-negative' if allow_zero else 'positive'} finite number, got {value!r}")
     return torch.tensor(float(value), dtype=torch.float64)
+
+
+def _heading(mean: torch.Tensor, kappa: torch.Tensor):
+    """``VonMises(mean, kappa)``, or ``CircularUniform`` at ``kappa = 0``."""
+    if float(kappa) == 0.0:
+        return CircularUniform(torch.tensor(-math.pi, dtype=torch.float64), torch.tensor(math.pi, dtype=torch.float64))
+    return dist.VonMises(mean, kappa)
 
 
 def _fmt(t: torch.Tensor) -> str:
@@ -74,18 +99,19 @@ def _fmt(t: torch.Tensor) -> str:
 
 class GaussianPrior:
     """``x ~ Normal(mean_x, sigma_xy)``, ``y ~ Normal(mean_y, sigma_xy)``,
-    ``theta ~ VonMises(mean_theta, kappa)``, independent. Sites: ``x``, ``y``, ``theta``."""
+    ``theta ~ VonMises(mean_theta, kappa)`` (``kappa = 0``: ``CircularUniform``, any heading),
+    independent. Sites: ``x``, ``y``, ``theta``."""
 
     def __init__(self, mean=(0.0, 0.0, 0.0), sigma_xy: float = SMALL_SIGMA_XY, kappa: float = SMALL_KAPPA, label: str | None = None):
         self.mean = _vec3(mean, "mean")
         self.sigma_xy = _positive(sigma_xy, "sigma_xy")
-        self.kappa = _positive(kappa, "kappa")
+        self.kappa = _positive(kappa, "kappa", allow_zero=True)
         self.label = label
 
     def __call__(self):
         x = pyro.sample("x", dist.Normal(self.mean[0], self.sigma_xy))
         y = pyro.sample("y", dist.Normal(self.mean[1], self.sigma_xy))
-        theta = pyro.sample("theta", dist.VonMises(self.mean[2], self.kappa))
+        theta = pyro.sample("theta", _heading(self.mean[2], self.kappa))
         return x, y, theta
 
     def __repr__(self) -> str:
@@ -152,7 +178,8 @@ class MixturePrior:
 def gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy: float = SMALL_SIGMA_XY, kappa: float = SMALL_KAPPA) -> GaussianPrior:
     """Independent Gaussian position and von Mises heading around ``mean = (x, y, theta)``:
     ``x ~ N(mean_x, sigma_xy^2)``, ``y ~ N(mean_y, sigma_xy^2)``, ``theta ~ VonMises(mean_theta, kappa)``
-    (density ``exp(kappa cos(theta - mean_theta)) / (2 pi I0(kappa))``; metres, radians)."""
+    (density ``exp(kappa cos(theta - mean_theta)) / (2 pi I0(kappa))``; metres, radians).
+    ``kappa = 0`` is the uniform heading, density ``1 / (2 pi)`` (``CircularUniform``)."""
     return GaussianPrior(mean, sigma_xy, kappa)
 
 
@@ -164,6 +191,16 @@ def small_uncertainty(mean=(0.0, 0.0, 0.0)) -> GaussianPrior:
 def large_uncertainty(mean=(0.0, 0.0, 0.0)) -> GaussianPrior:
     """The paper's large uncertainty: ``gaussian_prior(mean, sigma_xy=0.025 m, kappa=4)`` (~0.5 rad)."""
     return GaussianPrior(mean, LARGE_SIGMA_XY, LARGE_KAPPA, label="large_uncertainty")
+
+
+def very_large_uncertainty(mean=(0.0, 0.0, 0.0)) -> GaussianPrior:
+    """Beyond the paper: ``gaussian_prior(mean, sigma_xy=0.04 m, kappa=0)``, several centimetres
+    and any orientation. Why 4 cm: the learned models were trained on relative positions within
+    +-12 cm (``probgrasp.gp.dataset.POSITION_RANGE``), 3 standard deviations of this prior, so
+    nearly every true pose still lies where the models are informed; a wider prior would have
+    the planners and the belief trust extrapolations. Why any orientation: the heading is where
+    a coarse detector is least reliable, and the models cover every relative angle already."""
+    return GaussianPrior(mean, VERY_LARGE_SIGMA_XY, VERY_LARGE_KAPPA, label="very_large_uncertainty")
 
 
 def uniform_prior(low, high) -> UniformPrior:
@@ -179,11 +216,12 @@ def mixture_prior(means: Sequence, weights: Sequence[float] | None = None, sigma
     return MixturePrior(means, weights, sigma_xy, kappa)
 
 
-PRIORS: dict[str, Callable[..., GaussianPrior]] = {"small": small_uncertainty, "large": large_uncertainty}
+PRIORS: dict[str, Callable[..., GaussianPrior]] = {"small": small_uncertainty, "large": large_uncertainty,
+                                                   "very_large": very_large_uncertainty}
 
 
 def get_prior(name: str, mean=(0.0, 0.0, 0.0)):
-    """The named uncertainty level (``"small"`` or ``"large"``) centred on ``mean``."""
+    """The named uncertainty level (``"small"``, ``"large"`` or ``"very_large"``) centred on ``mean``."""
     try:
         factory = PRIORS[name]
     except (KeyError, TypeError):

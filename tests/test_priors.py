@@ -11,6 +11,7 @@ from probgrasp.priors import (
     LARGE_KAPPA,
     LARGE_SIGMA_XY,
     SMALL_KAPPA,
+    VERY_LARGE_SIGMA_XY,
     SMALL_SIGMA_XY,
     gaussian_prior,
     get_prior,
@@ -18,7 +19,9 @@ from probgrasp.priors import (
     mixture_prior,
     small_uncertainty,
     uniform_prior,
+    very_large_uncertainty,
 )
+from probgrasp.gp.dataset import POSITION_RANGE
 
 N = 10_000
 
@@ -173,8 +176,31 @@ def test_raw_theta_comes_back_wrapped():
 def test_get_prior():
     assert repr(get_prior("small", (0.1, 0, 0))) == repr(small_uncertainty((0.1, 0, 0)))
     assert float(get_prior("large").kappa) == LARGE_KAPPA
-    with pytest.raises(ValueError, match="small, large"):
+    assert repr(get_prior("very_large")) == repr(very_large_uncertainty())
+    with pytest.raises(ValueError, match="small, large, very_large"):
         get_prior("huge")
+
+
+def test_very_large_uncertainty_any_heading_within_the_models_range():
+    prior = very_large_uncertainty((0.01, 0.0, 0.0))
+    v = sample_prior(prior, N, seed=3)
+    for k, m in (("x", 0.01), ("y", 0.0)):
+        assert abs(v[k].mean().item() - m) < 4 * VERY_LARGE_SIGMA_XY / math.sqrt(N)
+        assert v[k].std().item() == pytest.approx(VERY_LARGE_SIGMA_XY, rel=0.03)
+    assert 3 * VERY_LARGE_SIGMA_XY <= POSITION_RANGE  # the GPs' training range covers 3 std
+    assert_wrapped(v["theta"])
+    _, resultant = circular_stats(v["theta"])
+    assert resultant < 4 / math.sqrt(N)  # uniform heading: no preferred direction
+    counts = torch.histc(v["theta"], bins=8, min=-math.pi, max=math.pi)
+    assert (counts / N - 1 / 8).abs().max() < 0.02
+    # The density is 1/(2 pi) at every angle, periodic: an MCMC move across +-pi is not rejected.
+    values = {"x": torch.zeros(3, dtype=torch.float64), "y": torch.zeros(3, dtype=torch.float64),
+              "theta": torch.tensor([0.0, math.pi + 0.1, -7.0], dtype=torch.float64)}
+    lp = log_prior(prior, values)
+    assert torch.isfinite(lp).all() and torch.allclose(lp, lp[0].expand(3))
+    normal = torch.distributions.Normal(torch.tensor(0.0, dtype=torch.float64), VERY_LARGE_SIGMA_XY)
+    expected = normal.log_prob(torch.tensor(-0.01, dtype=torch.float64)) + normal.log_prob(torch.tensor(0.0, dtype=torch.float64)) - math.log(2 * math.pi)
+    assert lp[0].item() == pytest.approx(expected.item(), abs=1e-9)
 
 
 def test_bad_parameters_raise():

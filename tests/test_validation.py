@@ -226,7 +226,8 @@ def test_belief_config_issue_cases(kwargs):
 @FAST
 @given(which=st.sampled_from(["sigma_xy", "kappa"]), value=st.one_of(bad_real, negative, st.just(0.0)))
 def test_priors_refuse_bad_scales(which, value):
-    raises_naming(which, gaussian_prior, **{which: value})
+    if not (which == "kappa" and value == 0.0):  # gaussian_prior's kappa=0 is the uniform heading
+        raises_naming(which, gaussian_prior, **{which: value})
     raises_naming(which, mixture_prior, [(0, 0, 0)], **{which: value})
 
 
