@@ -10,6 +10,8 @@ from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
 from probgrasp.gp.prediction import Prediction, SensorParams
 from probgrasp.planning import GraspSet, candidate_grasps, expected_entropy, expected_stability, make_planner, predict_grasps
 from probgrasp.planning.expected import reading_draws, simulate_readings
+from probgrasp.planning.lookahead import lookahead_values, next_grasp_set
+from probgrasp.planning.planners import parse_method
 from probgrasp.sensing import log_prob
 from probgrasp.pose import Grasp
 from probgrasp.priors import gaussian_prior, large_uncertainty
@@ -169,3 +171,108 @@ def test_subsampled_expected_entropy_is_the_full_one_on_a_thinned_belief():
     thin = expected_entropy(belief, grasps, num_samples=256, seed=5, dtype=D, max_particles=100)
     assert (thin - (full - math.log(4))).abs().max() < 0.05
     assert full.max() - full.min() > 0.2  # the grasps differ by more than that
+
+
+# -- the lookahead planner on a problem solved by hand ------------------------------------------
+# Two equally likely poses, A at x=0 and B at x=1; candidate j sits at y=10 j approaching along
+# x, so r = (particle's x, -10 j, 0) tells the model which (candidate, pose) pair it is asked about.
+# P(stable) per candidate at (A, B), and whether joint 0 reads the pose (1 rad apart, 0.01 noise).
+TABLE = [((0.5, 0.5), False),  # 0: greedy, the most stable now, tells nothing
+         ((0.4, 0.4), True),  # 1: a probe that may hold, and reveals the pose when it fails
+         ((0.9, 0.0), False),  # 2: at A
+         ((0.0, 0.85), False),  # 3: at B
+         ((0.0, 0.0), True)]  # 4: a probe that never holds
+PROBE_GRASPS = GraspSet.from_grasps([Grasp(0.0, 10.0 * j, 0.0) for j in range(len(TABLE))])
+
+
+class TableModels(ToyModels):
+    def predict(self, r, grasp_type, heads=None):
+        pred = super().predict(r, grasp_type, heads)
+        pose = r[..., 0].round().long().clamp(0, 1)
+        grasp = (-r[..., 1] / 10).round().long()
+        stable = torch.tensor([s for s, _ in TABLE], dtype=D)
+        informative = torch.tensor([i for _, i in TABLE], dtype=D)
+        pred.stable_prob = stable[grasp, pose]
+        pred.joint_mean = torch.zeros(r.shape[:-1] + (6,), dtype=D)
+        pred.joint_mean[..., 0] = informative[grasp] * pose
+        return pred
+
+
+def table_belief():
+    values = {"x": torch.tensor([0.0, 1.0], dtype=D), "y": torch.zeros(2, dtype=D), "theta": torch.zeros(2, dtype=D)}
+    return ParticleBelief(gaussian_prior(), TableModels(), values, torch.full((2,), -math.log(2), dtype=D))
+
+
+def test_lookahead_values_closed_form():
+    # V(g) = P(S|g) + (1 - P(S|g)) E_z[max_g' sum_i w'_i p_i(g')], by hand:
+    # 0: the failure leaves (1/2, 1/2); the best next is itself: 0.5 + 0.5 * 0.5.
+    # 1: the failure leaves (1/2, 1/2) and the reading reveals the pose: next 2 at A (0.9), 3 at B (0.85).
+    # 2: the failure leaves (0.05, 0.5)/0.55 -> next 3: 0.85 * 0.5 / 0.55.
+    # 3: the failure leaves (0.5, 0.075)/0.575 -> next 2: 0.9 * 0.5 / 0.575.
+    # 4: never holds; reveals the pose.
+    expected = [0.5 + 0.5 * 0.5, 0.4 + 0.6 * (0.5 * 0.9 + 0.5 * 0.85), 0.45 + 0.55 * (0.85 * 0.5 / 0.55),
+                0.425 + 0.575 * (0.9 * 0.5 / 0.575), 0.9 * 0.5 + 0.85 * 0.5]
+    planner = make_planner("lookahead", num_samples=16, next_grasps=5)
+    values, next_index = planner.values(table_belief(), TableModels(), PROBE_GRASPS)
+    assert values.tolist() == pytest.approx(expected, abs=1e-5)
+    assert sorted(next_index.tolist()) == [0, 1, 2, 3, 4]
+    chosen = planner.decide(table_belief(), grasps=PROBE_GRASPS)
+    assert chosen.index == 1 and chosen.mode == "explore"  # the probe, then success
+    greedy = make_planner("stability").decide(table_belief(), grasps=PROBE_GRASPS)
+    assert greedy.index == 0 and greedy.mode == "exploit"
+    assert chosen.expected_stability == pytest.approx(0.4) and greedy.expected_stability == pytest.approx(0.5)
+
+
+def test_lookahead_next_grasp_set_and_its_size():
+    belief = table_belief()
+    (_, part), = predict_grasps(belief.models, PROBE_GRASPS, belief.poses, STABILITY_HEADS).parts
+    stable = part.stable_prob  # (G, N), one grasp type
+    # Three next grasps: the two most stable (0, then 2 at A), then the best for B's mass (3).
+    assert next_grasp_set(stable, belief.weights, 3).tolist() == [0, 2, 3]
+    assert next_grasp_set(stable, belief.weights, 9).tolist() == [0, 1, 2, 3, 4]
+    values, _ = make_planner("lookahead", num_samples=16, next_grasps=3).values(belief, belief.models, PROBE_GRASPS)
+    assert values[1].item() == pytest.approx(0.4 + 0.6 * (0.5 * 0.9 + 0.5 * 0.85), abs=1e-5)
+    # With the greedy grasp alone as the next one, probing is worth 0.4 + 0.6 * 0.5 < 0.75: greedy wins.
+    one = make_planner("lookahead", num_samples=16, next_grasps=1)
+    values, next_index = one.values(belief, belief.models, PROBE_GRASPS)
+    assert next_index.tolist() == [0] and values[1].item() == pytest.approx(0.7, abs=1e-5)
+    assert one.decide(belief, grasps=PROBE_GRASPS).index == 0
+
+
+def test_lookahead_values_do_not_depend_on_the_other_candidates():
+    belief = ParticleBelief.from_prior(gaussian_prior(sigma_xy=0.02, kappa=4.0), 40, seed=0, models=ToyModels())
+    grasps = candidate_grasps(belief, ("side",), num_grasps=12, seed=0)
+    planner = make_planner("lookahead", num_samples=8, next_grasps=12, seed=2)
+    values, _ = planner.values(belief, belief.models, grasps)
+    assert ((values >= expected_stability(belief, grasps) - 1e-6) & (values <= 1 + 1e-6)).all()  # a second try never hurts
+    chunked = lookahead_values(predict_grasps(belief.models, grasps, belief.poses, STABILITY_HEADS + SENSOR_HEADS),
+                               belief.log_weights - torch.logsumexp(belief.log_weights, 0), num_samples=8, seed=2, num_next=12,
+                               max_elements=50, dtype=D)[0]
+    assert torch.allclose(values.to(D), chunked, atol=1e-5)
+
+
+def test_lookahead_options_and_method_specs():
+    with pytest.raises(ValueError, match="next_grasps"):
+        make_planner("lookahead", next_grasps=0)
+    assert parse_method("informative@tau=0.3") == ("informative", {"tau": 0.3})
+    assert parse_method("lookahead@next_grasps=40@entropy_particles=none") == ("lookahead", {"next_grasps": 40, "entropy_particles": None})
+    assert make_planner("informative@tau=0.9").tau == 0.9
+    for bad, match in [("informative@tau", "OPTION=VALUE"), ("informative@lam=1", "lam"), ("informative@tau=x", "tau must be a number"),
+                       ("informative@tau=1@tau=2", "twice"), ("greedy@tau=1", "unknown method 'greedy'")]:
+        with pytest.raises(ValueError, match=match):
+            parse_method(bad)
+    with pytest.raises(ValueError, match="tau"):
+        make_planner("informative@tau=-1")
+    with pytest.raises(ValueError, match="given again"):
+        make_planner("informative@tau=0.3", tau=0.4)
+
+
+def test_realised_entropy_is_what_the_expected_entropy_averages():
+    belief = two_pose_belief()
+    pred = predict_grasps(belief.models, GRASPS, belief.poses, SENSOR_HEADS)
+    (_, part), = pred.parts
+    readings = simulate_readings(part, torch.tensor([0]), seed=0)  # a reading of pose A at every grasp
+    planner = make_planner("informative")
+    realised = [planner.realised_entropy(belief, GRASPS.grasp(g), readings.map(lambda t: t[g, 0])) for g in range(3)]
+    assert realised[0] == pytest.approx(math.log(2), abs=1e-9) and realised[2] == pytest.approx(math.log(2), abs=1e-9)
+    assert realised[1] < 1e-6  # across: the reading tells A from B

@@ -16,8 +16,9 @@ import torch
 from probgrasp import sensing
 from probgrasp.belief import discrete_entropy, systematic_resample
 from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
-from probgrasp.gp.prediction import Prediction
+from probgrasp.gp.prediction import Prediction, Readings
 from probgrasp.planning.candidates import GraspSet
+from probgrasp.pose import Grasp
 
 EPSILON_HEADS = ("epsilon",)
 
@@ -72,13 +73,28 @@ def reading_draws(weights: torch.Tensor, num_samples: int, seed: int) -> torch.T
 
 
 def simulate_readings(pred: Prediction, particle_index: torch.Tensor, seed: int, dtype: torch.dtype = torch.float64):
-    """Readings ``(G_t, K)`` from the sensor model at the particles ``particle_index (K,)`` of every
-    grasp, with random numbers shared by every grasp (common random numbers make grasps'
-    expected entropies comparable with little noise) and seeded by ``seed`` alone, so that a
-    grasp's readings do not depend on which other grasps are scored beside it."""
+    """Readings ``(G_t, K)`` from the sensor model of ``pred (G_t, N)`` at the particles
+    ``particle_index``: ``(K,)`` the same for every grasp, or ``(G_t, K)`` each grasp's own. The
+    random numbers are shared by every grasp (common random numbers make grasps' expected
+    values comparable with little noise) and seeded by ``seed`` alone, so that a grasp's
+    readings do not depend on which other grasps are scored beside it."""
     # Drawn in float64 whatever ``dtype``: the same seed gives the same readings in any precision.
-    noise = sensing.standard_noise((len(particle_index),), pred.params.to(torch.float64), torch.Generator().manual_seed(seed + 1))
-    return sensing.sample(pred.map(lambda t: t[:, particle_index]), {k: v.to(dtype) for k, v in noise.items()})
+    noise = sensing.standard_noise((particle_index.shape[-1],), pred.params.to(torch.float64), torch.Generator().manual_seed(seed + 1))
+    if particle_index.ndim == 1:
+        at = pred.map(lambda t: t[:, particle_index])
+    else:
+        rows = torch.arange(particle_index.shape[0])[:, None]
+        at = pred.map(lambda t: t[rows, particle_index])
+    return sensing.sample(at, {k: v.to(dtype) for k, v in noise.items()})
+
+
+def realised_entropy(models, grasp: Grasp, readings: Readings, poses: torch.Tensor, log_weights: torch.Tensor) -> float:
+    """The discrete entropy of the weights ``log_weights (N,)`` of ``poses (N, 3)`` after
+    reweighting by one attempt's ``readings`` at ``grasp`` (joints, pads and where the approach
+    stopped; not the shake outcome): what ``expected_entropy`` predicts, realised."""
+    pred = predict_grasps(models, GraspSet.from_grasps([grasp]), poses, SENSOR_HEADS)
+    (_, part), = pred.parts
+    return float(discrete_entropy(log_weights + sensing.log_prob(part.map(lambda t: t[0]), readings, include_stable=False)))
 
 
 def entropy_particles(belief, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor]:

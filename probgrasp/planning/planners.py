@@ -9,7 +9,14 @@
   update when ``planner.updates_belief`` is false);
 * ``random``: a uniformly random candidate;
 * ``hybrid``: maximises ``E[S] + lambda * (H(w) - E[H(w')])``, expected stability plus
-  ``lambda`` times the expected information gain.
+  ``lambda`` times the expected information gain;
+* ``lookahead``: maximises the value of this attempt and the best next one after a failure's
+  readings, ``P(S | g) + (1 - P(S | g)) E_z[max_g' E[S | b'(z, fail), g']]``
+  (``probgrasp.planning.lookahead``); it exploits when that is the most stable candidate.
+
+A method is named by a spec, ``NAME`` or ``NAME@OPTION=VALUE[@OPTION=VALUE...]`` with numeric
+values (``informative@tau=0.3``, ``lookahead@next_grasps=40``): ``parse_method`` splits it,
+``make_planner`` accepts it.
 
 Every decision reports the chosen grasp with its expected stability and expected entropy under
 the current belief, and whether it explored or exploited.
@@ -23,9 +30,10 @@ from dataclasses import dataclass
 import torch
 
 from probgrasp.planning.candidates import GraspSet, candidate_grasps, canonical_grasps, place_grasps
-from probgrasp.gp.models import STABILITY_HEADS
+from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
 from probgrasp.belief import discrete_entropy
-from probgrasp.planning.expected import entropy_particles, expected_entropy, expected_stability, predict_grasps
+from probgrasp.planning.expected import entropy_particles, expected_entropy, expected_stability, predict_grasps, realised_entropy
+from probgrasp.planning.lookahead import lookahead_values
 from probgrasp.pose import Grasp
 
 
@@ -74,6 +82,13 @@ class Planner:
         """Expected entropies ``(G,)`` with this planner's sample count and per-attempt seed."""
         return expected_entropy(belief, grasps, models, num_samples=self.num_samples, seed=self.seed + step,
                                 max_particles=self.entropy_particles)
+
+    def realised_entropy(self, belief, grasp: Grasp, readings, models=None, step: int = 0) -> float:
+        """What this planner's expected entropy predicted for ``grasp`` at ``step``, realised: the
+        discrete entropy after reweighting by the attempt's ``readings`` (no shake outcome) on the
+        same particles (``entropy_particles``), before any resampling."""
+        poses, log_w = entropy_particles(belief, self.entropy_particles, self.seed + step)
+        return realised_entropy(models or belief.models, grasp, readings, poses, log_w)
 
     def _decide(self, belief, models, grasps: GraspSet, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
         raise NotImplementedError
@@ -143,6 +158,35 @@ class HybridPlanner(Planner):
 
 
 @dataclass
+class LookaheadPlanner(Planner):
+    """``next_grasps``: how many candidates the second attempt may choose from
+    (``probgrasp.planning.lookahead.next_grasp_set``). The value is computed on
+    ``entropy_particles`` particles when set (a systematic subsample), its readings are
+    ``num_samples`` per candidate."""
+
+    next_grasps: int = 20
+    name = "lookahead"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        value = self.next_grasps
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{self.name} planner option next_grasps must be an int >= 1, got {value!r}")
+
+    def values(self, belief, models, grasps: GraspSet, step: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+        """Lookahead values ``(G,)`` of ``grasps`` and the next-grasp indices ``(M,)``."""
+        poses, log_w = entropy_particles(belief, self.entropy_particles, self.seed + step)
+        pred = predict_grasps(models, grasps, poses, STABILITY_HEADS + SENSOR_HEADS)
+        return lookahead_values(pred, log_w, num_samples=self.num_samples, seed=self.seed + step, num_next=self.next_grasps)
+
+    def _decide(self, belief, models, grasps, step):
+        values, _ = self.values(belief, models, grasps, step)
+        stability = expected_stability(belief, grasps, models)
+        index = int(torch.argmax(values))
+        return index, "exploit" if index == int(torch.argmax(stability)) else "explore", stability, None
+
+
+@dataclass
 class MeanPosePlanner(Planner):
     """The canonical grasps at the belief's mean, scored as if the mean were the true pose."""
 
@@ -171,12 +215,58 @@ class RandomPlanner(Planner):
         return int(torch.randint(len(grasps), (1,), generator=g)), "explore", None, None
 
 
-PLANNERS = {p.name: p for p in (InformativePlanner, StabilityPlanner, MeanPosePlanner, NoUpdatePlanner, RandomPlanner, HybridPlanner)}
+PLANNERS = {p.name: p for p in (InformativePlanner, StabilityPlanner, MeanPosePlanner, NoUpdatePlanner, RandomPlanner, HybridPlanner,
+                                 LookaheadPlanner)}
 
 
-def make_planner(name: str, **kwargs) -> Planner:
-    """A planner by name; an unknown name lists the known ones."""
+def planner_options(name: str) -> tuple[str, ...]:
+    """The options a spec or ``planner_options`` may set for planner ``name`` (not its seed: an
+    episode's)."""
+    return tuple(f for f in PLANNERS[name].__dataclass_fields__ if f != "seed")
+
+
+def parse_method(spec: str) -> tuple[str, dict]:
+    """``"NAME"`` or ``"NAME@OPTION=VALUE[@OPTION=VALUE...]"`` -> ``(name, options)``; values are
+    ints (``next_grasps=40``) or floats (``tau=0.3``), ``entropy_particles=none`` is ``None``.
+    An unknown planner or option, a repeated option or a value that is not a number raises
+    ``ValueError`` naming it; the values' ranges are the planner's to check (``make_planner``)."""
+    if not isinstance(spec, str):
+        raise ValueError(f"method must be a string NAME or NAME@OPTION=VALUE, got {spec!r}")
+    name, *assignments = spec.strip().split("@")
+    if name not in PLANNERS:
+        raise ValueError(f"unknown method {name!r}; known: {', '.join(PLANNERS)}")
+    known = planner_options(name)
+    options: dict = {}
+    for assignment in assignments:
+        key, sep, text = (part.strip() for part in assignment.partition("="))
+        if not sep or key not in known:
+            raise ValueError(f"method {spec!r}: {assignment!r} is not OPTION=VALUE with an option of the {name} planner "
+                             f"({', '.join(known)})")
+        if key in options:
+            raise ValueError(f"method {spec!r}: option {key} given twice")
+        options[key] = _option_value(spec, key, text)
+    return name, options
+
+
+def _option_value(spec: str, key: str, text: str):
+    if text.lower() == "none":
+        return None
     try:
-        return PLANNERS[name](**kwargs)
-    except KeyError:
-        raise ValueError(f"unknown method {name!r}; known: {', '.join(PLANNERS)}") from None
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"method {spec!r}: option {key} must be a number, got {text!r}") from None
+
+
+def make_planner(method: str, **kwargs) -> Planner:
+    """A planner by method spec (``parse_method``: a name, or a name with options) and keyword
+    options; an unknown name lists the known ones, an option both in the spec and in ``kwargs``
+    raises ``ValueError``."""
+    name, options = parse_method(method)
+    both = sorted(set(options) & set(kwargs))
+    if both:
+        raise ValueError(f"method {method!r} sets {', '.join(both)}, given again as keyword options")
+    return PLANNERS[name](**options, **kwargs)
