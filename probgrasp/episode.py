@@ -33,7 +33,11 @@ class AttemptRecord:
     grasp: dict
     mode: str
     expected_stability: float
+    # The planner's expected posterior entropy of this grasp's readings, and the realised one:
+    # the discrete entropy after reweighting by the readings sensed (joints, pads, approach stop;
+    # not the shake outcome, like the prediction), on the same particles, before any resampling.
     expected_entropy: float
+    realised_entropy: float
     joint_angles: list[float]
     pad_contacts: list[bool]
     stable: bool
@@ -98,7 +102,9 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     ``prior``: any callable with ``pyro.sample`` sites ``x``, ``y``, ``theta`` (e.g.
     ``probgrasp.priors.large_uncertainty()``); the true pose is drawn from it unless given
     (``true_pose``: a ``Pose2D``, ``(x, y, theta)`` or a ``(3,)`` tensor).
-    ``method``: a planner name (``probgrasp.planning.PLANNERS``). ``recording``: a path for an
+    ``method``: a planner name (``probgrasp.planning.PLANNERS``) or a method spec with options,
+    ``NAME@OPTION=VALUE[@...]`` (``probgrasp.planning.parse_method``: ``"informative@tau=0.3"``);
+    an option may be in the spec or in ``planner_options``, not both. ``recording``: a path for an
     ``.rrd`` file, or ``None``. ``motion="static"`` puts the object back after a failed attempt
     (the paper's setting); ``"physical"`` leaves it where physics put it and propagates the
     particles with ``PROCESS_NOISE``. ``progress``: an optional callable ``(attempt, record)``.
@@ -106,7 +112,8 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     description) from, before the shipped ones (default ``$PROBGRASP_MODELS_DIR``: ``probgrasp.paths``).
     """
     from probgrasp.gp.checkpoint import load_models
-    from probgrasp.planning.planners import PLANNERS
+    from probgrasp.gp.prediction import Readings
+    from probgrasp.planning.planners import parse_method, planner_options as options_of
     from probgrasp.sim import GraspWorld
     from probgrasp.sim.objects import OBJECTS, get_object
 
@@ -114,8 +121,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     if not isinstance(object, str):
         raise ValueError(f"unknown object {object!r}; known: {', '.join(OBJECTS)}")
     get_object(object, models_dir=models_dir)  # shipped, or a user object described in models_dir; else a ValueError
-    if not isinstance(method, str) or method not in PLANNERS:
-        raise ValueError(f"unknown method {method!r}; known: {', '.join(PLANNERS)}")
+    name, spec_options = parse_method(method)
     if motion not in MOTIONS:
         raise ValueError(f"unknown motion {motion!r}; known: {', '.join(MOTIONS)}")
     for name, value, low in (("attempts", attempts, 1), ("num_particles", num_particles, 1), ("seed", seed, 0)):
@@ -130,11 +136,14 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     if planner_options is not None and not isinstance(planner_options, dict):
         raise TypeError(f"planner_options must be a dict or None, got {type(planner_options).__name__}")
     options = dict(planner_options or {})
-    known = {f for f in PLANNERS[method].__dataclass_fields__ if f != "seed"}
+    known = set(options_of(name))
     unknown = sorted(str(k) for k in options if k not in known)
     if unknown:
-        raise ValueError(f"unknown planner option(s) {unknown} for the {method} planner; known: {', '.join(sorted(known))} "
+        raise ValueError(f"unknown planner option(s) {unknown} for the {name} planner; known: {', '.join(sorted(known))} "
                          f"(its seed is the episode's)")
+    both = sorted(set(options) & set(spec_options))
+    if both:
+        raise ValueError(f"method {method!r} sets {', '.join(both)}, given again in planner_options")
     if belief_config is not None and not isinstance(belief_config, BeliefConfig):
         raise TypeError(f"belief_config must be a BeliefConfig or None, got {type(belief_config).__name__}")
     if progress is not None and not callable(progress):
@@ -169,13 +178,14 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
             planned = time.perf_counter()
             result = world.execute(decision.grasp, Pose2D(*current), trace_every=TRACE_EVERY if recorder is not None else 0)
             executed = time.perf_counter()
+            realised = planner.realised_entropy(belief, decision.grasp, Readings.from_result(result), models, step=t)
             if planner.updates_belief:
                 belief.update(decision.grasp, result)
             updated = time.perf_counter()
             mean = belief.mean()
             record = AttemptRecord(
                 grasp=decision.grasp.to_dict(), mode=decision.mode, expected_stability=decision.expected_stability,
-                expected_entropy=decision.expected_entropy, joint_angles=result.joint_angles, pad_contacts=result.pad_contacts,
+                expected_entropy=decision.expected_entropy, realised_entropy=realised, joint_angles=result.joint_angles, pad_contacts=result.pad_contacts,
                 stable=result.stable, epsilon=result.epsilon,
                 belief={"mean": mean.tolist(), "covariance": belief.covariance().tolist(), "ess": belief.ess, "entropy": belief.entropy(),
                         "differential_entropy": belief.differential_entropy()},

@@ -21,8 +21,9 @@ BACKENDS = ("local", "ray")
 
 @dataclass(frozen=True)
 class Trial:
-    """One episode of a sweep. ``seed`` is the trial's own; ``pose_seed`` draws the true pose,
-    shared by every method on the same (object, uncertainty, trial)."""
+    """One episode of a sweep. ``method`` is a method spec (``probgrasp.planning.parse_method``);
+    ``seed`` is the trial's own; ``pose_seed`` draws the true pose, shared by every method on the
+    same (object, uncertainty, trial)."""
 
     object: str
     uncertainty: str
@@ -49,6 +50,7 @@ def run_trial(trial: Trial) -> dict:
 
     from probgrasp import model as gm
     from probgrasp.episode import run_episode
+    from probgrasp.planning.planners import parse_method
     from probgrasp.priors import get_prior
 
     threads = torch.get_num_threads()
@@ -57,9 +59,12 @@ def run_trial(trial: Trial) -> dict:
         prior = get_prior(trial.uncertainty)
         drawn = gm.sample_prior(prior, 1, seed=trial.pose_seed)
         true_pose = [float(drawn[k][0]) for k in ("x", "y", "theta")]
+        # The sweep's sizes, unless the method's spec sets its own (``lookahead@num_samples=4``).
+        sizes = {"num_grasps": trial.num_grasps, "num_samples": trial.num_samples}
+        spec_options = parse_method(trial.method)[1]
         episode = run_episode(prior, trial.object, trial.method, true_pose=true_pose, attempts=trial.attempts, seed=trial.seed,
                               recording=trial.recording, motion=trial.motion, num_particles=trial.num_particles,
-                              planner_options={"num_grasps": trial.num_grasps, "num_samples": trial.num_samples})
+                              planner_options={k: v for k, v in sizes.items() if k not in spec_options})
     finally:
         torch.set_num_threads(threads)
     return {"trial": asdict(trial), **episode.to_dict()}

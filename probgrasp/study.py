@@ -1,21 +1,41 @@
 """The paper's study: success by attempt for every planner, object and uncertainty level.
 
-    probgrasp study --objects box,cylinder,mug --uncertainty small,large \\
-        --methods informative,stability,mean_pose,no_update,random,hybrid --trials 10 --attempts 4 \\
+    probgrasp study --objects box,cylinder,mug --uncertainty small,large,very_large \\
+        --methods stability,informative,informative@tau=0.3,lookahead --trials 10 --attempts 4 \\
         --seed 0 --out logs/study [--workers 2] [--backend local|ray] [--address ADDR] [--preset tiny] \\
-        [--models-dir DIR]
+        [--models-dir DIR] [--bootstrap 2000]
 
 (``python -m experiments.sequential_grasping`` takes the same options.)
 
-Every (object, uncertainty, trial) has one true pose drawn from the prior, shared by all
-methods. Writes ``OUT/results.json`` (the config and a ``rows`` list, one row per (object,
-uncertainty, method): ``success_by_attempt`` (cumulative fraction of episodes that succeeded by
-attempt k), ``success_ci`` (95% Wilson intervals), ``entropy_by_attempt`` and
-``pose_error_by_attempt`` (means over episodes, an episode that ended early keeps its last
-value; the entropy is the particles' k-NN differential entropy, because the paper's discrete
-entropy of the weights is log N again after every resampling), ``explore_fraction``), ``OUT/episodes.json`` (every episode), ``OUT/results.md``,
-``OUT/success.png``, ``OUT/entropy.png`` and recordings of the first ``--record-trials`` trials
-under ``OUT/recordings/``.
+``--methods`` takes method specs (``probgrasp.planning.parse_method``): a planner name, or a
+name with options, ``NAME@OPTION=VALUE[@OPTION=VALUE...]``; each spec is a method of its own,
+labelled by its text, so ``informative@tau=0.3,informative@tau=0.9`` sweeps the threshold.
+
+Every (object, uncertainty, trial) has one true pose drawn from the prior and one episode seed,
+shared by all methods (``make_trials``): the methods are compared on the same problems. Writes
+``OUT/results.json``:
+
+* ``rows``, one per (object, uncertainty, method): ``success_by_attempt`` (cumulative fraction
+  of episodes that succeeded by attempt k), ``success_ci`` (95% Wilson intervals),
+  ``mean_attempts`` (attempts to the first success, a failure counted as ``attempts + 1``),
+  ``mean_attempts_used`` (attempts made, a failure counted as ``attempts``),
+  ``entropy_by_attempt`` and ``pose_error_by_attempt`` (means over episodes, an episode that
+  ended early keeps its last value; the entropy is the particles' k-NN differential entropy,
+  because the paper's discrete entropy of the weights is log N again after every resampling),
+  ``explore_fraction``;
+* ``comparisons``, one per (object, uncertainty, method, baseline, metric) for every method
+  against ``stability`` (when it ran): ``metric`` is ``success_by_attempt_<k>`` (k = 1..attempts)
+  or ``mean_attempts``, ``difference`` the method's mean minus the baseline's over the paired
+  trials, ``ci95`` its 95% paired bootstrap interval (trial indices resampled with replacement,
+  ``--bootstrap`` times, seeded by ``--seed``);
+* ``information``, one per (object, uncertainty, method): the planner's expected posterior
+  entropy of each attempt against the realised one (``expected_mean``, ``realised_mean``,
+  ``correlation`` over attempts; discrete entropies of the weights, in nats).
+
+Also ``OUT/episodes.json`` (every episode), ``OUT/results.md`` (the rows' and the comparisons'
+tables), ``OUT/success.png``, ``OUT/entropy.png``, ``OUT/comparisons.png`` (the differences
+with their intervals) and recordings of the first ``--record-trials`` trials under
+``OUT/recordings/``.
 """
 
 from __future__ import annotations
@@ -33,7 +53,7 @@ from probgrasp.paths import ENV_VAR, user_models_dir
 from probgrasp.runner import Trial, derive_seed, run_trials
 
 PRESETS = {
-    "tiny": dict(objects="box", uncertainty="large", methods="informative,no_update", trials=2, attempts=2, particles=150,
+    "tiny": dict(objects="box", uncertainty="large", methods="stability,informative", trials=2, attempts=2, particles=150,
                  grasps=40, samples=4, record_trials=1),
 }
 
@@ -58,6 +78,82 @@ def by_attempt(episodes: list[dict], attempts: int, value) -> list[float]:
     return table.mean(0).tolist()
 
 
+BASELINE = "stability"
+
+
+def names(text: str) -> list[str]:
+    """A comma-separated option's entries, stripped."""
+    return [item.strip() for item in text.split(",")]
+
+
+def attempts_to_success(episode: dict, attempts: int) -> int:
+    """The attempt (1-based) that first held, or ``attempts + 1`` if none did."""
+    return next((k + 1 for k, a in enumerate(episode["attempts"]) if a["stable"]), attempts + 1)
+
+
+def episode_metrics(episode: dict, attempts: int) -> list[float]:
+    """``[success by attempt 1, ..., success by attempt T, attempts to success]`` of one episode
+    (``metric_names``)."""
+    first = attempts_to_success(episode, attempts)
+    return [float(first <= k) for k in range(1, attempts + 1)] + [float(first)]
+
+
+def metric_names(attempts: int) -> list[str]:
+    return [f"success_by_attempt_{k}" for k in range(1, attempts + 1)] + ["mean_attempts"]
+
+
+def paired_bootstrap(differences: np.ndarray, num_resamples: int, seed: int) -> np.ndarray:
+    """95% percentile intervals ``(m, 2)`` of the means of paired ``differences (n, m)`` (trials by
+    metrics): the trials resampled with replacement ``num_resamples`` times, the same resamples
+    for every metric."""
+    n = len(differences)
+    index = np.random.default_rng(seed).integers(0, n, size=(num_resamples, n))
+    means = differences[index].mean(1)  # (B, m)
+    return np.percentile(means, [2.5, 97.5], axis=0).T
+
+
+def comparisons(episodes: list[dict], objects: list[str], levels: list[str], methods: list[str], attempts: int,
+                num_resamples: int, seed: int) -> list[dict]:
+    """Every method against ``BASELINE`` on the same trials (none when the baseline did not run):
+    paired differences of ``metric_names`` with paired bootstrap intervals. A trial whose two
+    episodes do not share the true pose and seed raises ``RuntimeError`` (they would not be paired)."""
+    if BASELINE not in methods:
+        return []
+    out = []
+    for obj in objects:
+        for unc in levels:
+            by_method = {m: {e["trial"]["trial"]: e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc
+                             and e["method"] == m} for m in methods}
+            base = by_method[BASELINE]
+            for method in methods:
+                if method == BASELINE:
+                    continue
+                trials = sorted(by_method[method])
+                for t in trials:
+                    a, b = by_method[method][t], base[t]
+                    if a["true_pose"] != b["true_pose"] or a["seed"] != b["seed"]:
+                        raise RuntimeError(f"{obj}, {unc}, trial {t}: {method} and {BASELINE} episodes do not share the true pose and seed")
+                diff = np.array([np.subtract(episode_metrics(by_method[method][t], attempts), episode_metrics(base[t], attempts))
+                                 for t in trials])
+                ci = paired_bootstrap(diff, num_resamples, derive_seed(seed, "bootstrap", obj, unc, method))
+                for j, metric in enumerate(metric_names(attempts)):
+                    out.append({"object": obj, "uncertainty": unc, "method": method, "baseline": BASELINE, "metric": metric,
+                                "trials": len(trials), "difference": float(diff[:, j].mean()), "ci95": [float(ci[j, 0]), float(ci[j, 1])]})
+    return out
+
+
+def information(episodes: list[dict]) -> dict:
+    """Expected against realised posterior entropy over every attempt of ``episodes``: the
+    number of attempts, the mean of each, and their Pearson correlation (``None`` with fewer
+    than 2 attempts or a constant series)."""
+    pairs = np.array([(a["expected_entropy"], a["realised_entropy"]) for ep in episodes for a in ep["attempts"]], dtype=float).reshape(-1, 2)
+    correlation = None
+    if len(pairs) >= 2 and pairs.std(0).min() > 0:
+        correlation = float(np.corrcoef(pairs.T)[0, 1])
+    return {"attempts": len(pairs), "expected_mean": float(pairs[:, 0].mean()) if len(pairs) else None,
+            "realised_mean": float(pairs[:, 1].mean()) if len(pairs) else None, "correlation": correlation}
+
+
 def summarise(episodes: list[dict], attempts: int) -> dict:
     n = len(episodes)
     first_success = [next((k for k, a in enumerate(ep["attempts"]) if a["stable"]), None) for ep in episodes]
@@ -73,17 +169,20 @@ def summarise(episodes: list[dict], attempts: int) -> dict:
         "pose_error_by_attempt": by_attempt(episodes, attempts, lambda a: a["pose_error"]["position"]),
         "angle_error_by_attempt": by_attempt(episodes, attempts, lambda a: a["pose_error"]["angle"]),
         "explore_fraction": sum(m == "explore" for m in modes) / max(1, len(modes)),
+        "mean_attempts": float(np.mean([attempts_to_success(ep, attempts) for ep in episodes])),
         "mean_attempts_used": float(np.mean([ep["attempts_used"] for ep in episodes])),
     }
 
 
 def make_trials(args) -> list[Trial]:
+    """Every (object, uncertainty, trial, method); the true pose's seed and the episode's seed
+    depend on (object, uncertainty, trial) only, so every method meets the same problems."""
     trials = []
-    for obj in args.objects.split(","):
-        for unc in args.uncertainty.split(","):
+    for obj in names(args.objects):
+        for unc in names(args.uncertainty):
             for trial in range(args.trials):
                 pose_seed = derive_seed(args.seed, obj, unc, trial)
-                for method in args.methods.split(","):
+                for method in names(args.methods):
                     recording = None
                     if trial < args.record_trials:
                         recording = str(args.out / "recordings" / f"{obj}_{unc}_{method}_{trial}.rrd")
@@ -117,6 +216,46 @@ def plot(rows: list[dict], key: str, ylabel: str, path: Path) -> None:
     plt.close(fig)
 
 
+def plot_comparisons(comparisons: list[dict], path: Path) -> None:
+    """Each method's difference from the baseline with its 95% interval, per metric, one panel
+    per (object, uncertainty)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = sorted({(c["object"], c["uncertainty"]) for c in comparisons})
+    fig, axes = plt.subplots(1, max(1, len(panels)), figsize=(5.0 * max(1, len(panels)), 3.8), squeeze=False)
+    for ax, (obj, unc) in zip(axes[0], panels):
+        chosen = [c for c in comparisons if c["object"] == obj and c["uncertainty"] == unc]
+        metrics = list(dict.fromkeys(c["metric"] for c in chosen))
+        methods = list(dict.fromkeys(c["method"] for c in chosen))
+        width = 0.8 / max(1, len(methods))
+        for j, method in enumerate(methods):
+            rows = [next(c for c in chosen if c["method"] == method and c["metric"] == m) for m in metrics]
+            x = np.arange(len(metrics)) - 0.4 + width * (j + 0.5)
+            d = np.array([r["difference"] for r in rows])
+            lo, hi = np.array([r["ci95"] for r in rows]).T
+            ax.errorbar(x, d, yerr=[d - lo, hi - d], fmt="o", capsize=3, label=method)
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_xticks(np.arange(len(metrics)), [m.replace("success_by_attempt_", "success by ") for m in metrics], rotation=30, fontsize=7)
+        ax.set_title(f"{obj}, {unc} uncertainty: minus {chosen[0]['baseline']}", fontsize=9)
+        ax.set_ylabel("paired difference (95% CI)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def comparisons_markdown(comparisons: list[dict]) -> str:
+    lines = ["| object | uncertainty | method | baseline | metric | trials | difference | 95% CI |", "|" + " --- |" * 8]
+    for c in comparisons:
+        lines.append(f"| {c['object']} | {c['uncertainty']} | {c['method']} | {c['baseline']} | {c['metric']} | {c['trials']} | "
+                     f"{c['difference']:+.2f} | [{c['ci95'][0]:+.2f}, {c['ci95'][1]:+.2f}] |")
+    return "\n".join(lines) + "\n"
+
+
 def markdown(rows: list[dict], attempts: int) -> str:
     head = "| object | uncertainty | method | trials | " + " | ".join(f"success by {k}" for k in range(1, attempts + 1)) + " | explore |"
     lines = [head, "|" + " --- |" * (5 + attempts)]
@@ -129,8 +268,9 @@ def markdown(rows: list[dict], attempts: int) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The study's options (shared by ``probgrasp study`` and ``python -m experiments.sequential_grasping``)."""
     parser.add_argument("--objects", default="box,cylinder,mug", help="comma-separated object names")
-    parser.add_argument("--uncertainty", default="small,large", help="comma-separated prior levels")
-    parser.add_argument("--methods", default="informative,stability,mean_pose,no_update,random,hybrid", help="comma-separated planners")
+    parser.add_argument("--uncertainty", default="small,large", help="comma-separated prior levels (small, large, very_large)")
+    parser.add_argument("--methods", default="informative,stability,mean_pose,no_update,random,hybrid,lookahead",
+                        help="comma-separated method specs: NAME or NAME@OPTION=VALUE[@OPTION=VALUE...], e.g. informative@tau=0.3")
     parser.add_argument("--trials", type=int, default=10, help="true poses per (object, uncertainty)")
     parser.add_argument("--attempts", type=int, default=4, help="attempts per episode")
     parser.add_argument("--seed", type=int, default=0)
@@ -143,6 +283,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--samples", type=int, default=8, help="simulated readings per candidate")
     parser.add_argument("--motion", default="static", choices=["static", "physical"])
     parser.add_argument("--record-trials", type=int, default=1, help="record the first N trials of every row")
+    parser.add_argument("--bootstrap", type=int, default=2000, help="paired bootstrap resamples of the comparisons' intervals")
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None, help="override the sizes with a named preset")
     parser.add_argument("--models-dir", type=Path, default=None,
                         help=f"user models directory (default ${ENV_VAR}, then the shipped models)")
@@ -167,21 +308,28 @@ def run(args: argparse.Namespace) -> dict:
 
     started = time.perf_counter()
     episodes = run_trials(make_trials(args), workers=args.workers, backend=args.backend, address=args.address, progress=not args.quiet)
-    rows = []
-    for obj in args.objects.split(","):
-        for unc in args.uncertainty.split(","):
-            for method in args.methods.split(","):
+    objects, levels, methods = names(args.objects), names(args.uncertainty), names(args.methods)
+    rows, info = [], []
+    for obj in objects:
+        for unc in levels:
+            for method in methods:
                 chosen = [e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == method]
                 rows.append({"object": obj, "uncertainty": unc, "method": method, **summarise(chosen, args.attempts)})
+                info.append({"object": obj, "uncertainty": unc, "method": method, **information(chosen)})
+    compared = comparisons(episodes, objects, levels, methods, args.attempts, args.bootstrap, args.seed)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"}
-    report = {"config": config, "rows": rows, "elapsed_s": time.perf_counter() - started, "stage_totals_s": stage_totals(episodes)}
+    report = {"config": config, "rows": rows, "comparisons": compared, "information": info, "elapsed_s": time.perf_counter() - started,
+              "stage_totals_s": stage_totals(episodes)}
     write_json(args.out / "results.json", report, indent=1)
     write_json(args.out / "episodes.json", episodes, indent=1)
-    (args.out / "results.md").write_text(markdown(rows, args.attempts))
+    tables = markdown(rows, args.attempts) + (f"\nAgainst {BASELINE}, paired over trials:\n\n" + comparisons_markdown(compared) if compared else "")
+    (args.out / "results.md").write_text(tables)
     plot(rows, "success_by_attempt", "success by attempt", args.out / "success.png")
     plot(rows, "entropy_by_attempt", "differential entropy (nats)", args.out / "entropy.png")
+    if compared:
+        plot_comparisons(compared, args.out / "comparisons.png")
     if not args.quiet:
-        print(markdown(rows, args.attempts))
+        print(tables)
         totals = report["stage_totals_s"]
         print(f"wrote {args.out / 'results.json'} in {report['elapsed_s']:.0f} s (summed over workers: planning {totals['plan_s']:.0f} s, "
               f"simulation {totals['execute_s']:.0f} s, belief updates {totals['update_s']:.0f} s)")
@@ -191,26 +339,34 @@ def run(args: argparse.Namespace) -> dict:
 def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """What argparse cannot check alone, before any work: counts, the output path, the objects,
     methods and uncertainty levels (``parser.error`` names the option and the value)."""
-    for name in ("trials", "attempts", "particles", "grasps", "samples", "workers"):
+    for name in ("trials", "attempts", "particles", "grasps", "samples", "workers", "bootstrap"):
         if getattr(args, name) < 1:
             parser.error(f"argument --{name}: must be a positive integer, got {getattr(args, name)}")
     if args.record_trials < 0:
         parser.error(f"argument --record-trials: must be a non-negative integer, got {args.record_trials}")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"argument --out: {args.out} is a file, not a directory")
-    from probgrasp.planning.planners import PLANNERS
+    from probgrasp.planning.planners import make_planner
     from probgrasp.priors import PRIORS
     from probgrasp.sim.objects import get_object
 
-    for obj in args.objects.split(","):
+    for obj in names(args.objects):
         try:
             get_object(obj, models_dir=args.models_dir)
         except ValueError as e:
             parser.error(f"argument --objects: {e}")
-    for option, given, known in (("methods", args.methods, PLANNERS), ("uncertainty", args.uncertainty, PRIORS)):
-        unknown = [v for v in given.split(",") if v not in known]
-        if unknown:
-            parser.error(f"argument --{option}: unknown {', '.join(unknown)}; known: {', '.join(known)}")
+    unknown = [v for v in names(args.uncertainty) if v not in PRIORS]
+    if unknown:
+        parser.error(f"argument --uncertainty: unknown {', '.join(unknown)}; known: {', '.join(PRIORS)}")
+    for option in ("objects", "uncertainty", "methods"):
+        given = names(getattr(args, option))
+        if len(set(given)) < len(given):
+            parser.error(f"argument --{option}: {getattr(args, option)!r} names an entry twice")
+    for spec in names(args.methods):
+        try:
+            make_planner(spec)  # the spec's syntax, planner, options and their ranges
+        except ValueError as e:
+            parser.error(f"argument --methods: {e}")
 
 
 def main(argv=None) -> dict:

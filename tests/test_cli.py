@@ -54,7 +54,10 @@ def test_unknown_option_is_reported_as_such(capsys):
     (["train"], "one of the arguments --mesh --object is required"),
     (["train", "--object", "box", "--types", "side,under"], "unknown grasp types under"),
     (["study", "--out", "x", "--trials", "0"], "argument --trials: must be a positive integer, got 0"),
-    (["study", "--out", "x", "--methods", "informative,psychic"], "argument --methods: unknown psychic"),
+    (["study", "--out", "x", "--methods", "informative,psychic"], "argument --methods: unknown method 'psychic'"),
+    (["study", "--out", "x", "--methods", "stability,informative@tau=x"], "argument --methods: method 'informative@tau=x': option tau must be a number"),
+    (["study", "--out", "x", "--methods", "stability,stability"], "argument --methods: 'stability,stability' names an entry twice"),
+    (["study", "--out", "x", "--uncertainty", "huge"], "argument --uncertainty: unknown huge; known: small, large, very_large"),
     (["view", "absent.rrd"], "argument file: no file at absent.rrd"),
 ])
 def test_bad_arguments_are_clear_errors(argv, message, capsys, tmp_path, monkeypatch):

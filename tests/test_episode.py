@@ -34,8 +34,9 @@ def test_episode_record_has_the_documented_fields(episode):
     if data["success"]:
         assert data["attempts"][-1]["stable"]  # an attempt that holds ends the episode
     for a in data["attempts"]:
-        for key in ("grasp", "mode", "expected_stability", "expected_entropy", "stable", "epsilon", "belief", "pose_error"):
+        for key in ("grasp", "mode", "expected_stability", "expected_entropy", "realised_entropy", "stable", "epsilon", "belief", "pose_error"):
             assert key in a
+        assert 0.0 <= a["realised_entropy"] <= math.log(150) + 1e-9
         assert a["mode"] in ("explore", "exploit")
         assert 0.0 <= a["expected_stability"] <= 1.0
         assert set(a["pose_error"]) == {"position", "angle"} and 0 <= a["pose_error"]["angle"] <= math.pi
@@ -97,8 +98,20 @@ def test_study_tiny_preset(tmp_path):
             assert key in row
         s = row["success_by_attempt"]
         assert len(s) == 2 and s[0] <= s[1] and all(lo <= v <= hi for v, (lo, hi) in zip(s, row["success_ci"]))
-    for name in ("success.png", "entropy.png", "results.md", "episodes.json"):
+    # stability and informative on the same two trials: one comparison per metric, paired.
+    metrics = [c["metric"] for c in saved["comparisons"]]
+    assert metrics == ["success_by_attempt_1", "success_by_attempt_2", "mean_attempts"]
+    rows = {r["method"]: r for r in saved["rows"]}
+    for c in saved["comparisons"]:
+        assert (c["method"], c["baseline"], c["trials"]) == ("informative", "stability", 2)
+        assert c["ci95"][0] <= c["difference"] <= c["ci95"][1]
+    assert saved["comparisons"][2]["difference"] == pytest.approx(rows["informative"]["mean_attempts"] - rows["stability"]["mean_attempts"])
+    assert saved["comparisons"][0]["difference"] == pytest.approx(rows["informative"]["success_by_attempt"][0] - rows["stability"]["success_by_attempt"][0])
+    info = {i["method"]: i for i in saved["information"]}
+    assert set(info) == {"stability", "informative"} and all(i["attempts"] >= 2 and i["realised_mean"] >= 0 for i in info.values())
+    for name in ("success.png", "entropy.png", "comparisons.png", "results.md", "episodes.json"):
         assert (tmp_path / name).stat().st_size > 0
+    assert "Against stability" in (tmp_path / "results.md").read_text()
     assert list((tmp_path / "recordings").glob("*.rrd"))
     # The stage totals are the sums of the episodes' per-attempt timings.
     episodes = json.loads((tmp_path / "episodes.json").read_text())
@@ -115,3 +128,24 @@ def test_ray_backend_matches_local():
     local = run_trials(tiny_trials(), workers=1, backend="local", progress=False)
     remote = run_trials(tiny_trials(), workers=2, backend="ray", progress=False)
     assert [without_timings(e) for e in remote] == [without_timings(e) for e in local]
+
+
+@pytest.mark.parametrize("method", ["stability", "informative", "lookahead"])
+def test_very_large_uncertainty_episodes_do_not_crash(method):
+    """Any heading and 4 cm per axis: grasps the planners choose may touch the object on the way
+    to the pre-grasp pose; each is a reading, never a crash."""
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.priors import very_large_uncertainty
+
+    models = load_models("box")
+    for seed in range(3):
+        ep = run_episode(very_large_uncertainty(), "box", method, attempts=2, seed=seed, models=models, num_particles=80,
+                         planner_options={"num_grasps": 20, "num_samples": 2})
+        assert 1 <= ep.attempts_used <= 2 and all(math.isfinite(a.realised_entropy) for a in ep.attempts)
+
+
+def test_episode_takes_a_method_spec():
+    ep = run_episode(large_uncertainty(), "box", "informative@tau=0.0", true_pose=(0.0, 0.0, 0.0), attempts=1, seed=1, **SMALL)
+    assert ep.method == "informative@tau=0.0" and ep.attempts[0].mode == "exploit"  # tau 0 never explores
+    with pytest.raises(ValueError, match="given again"):
+        run_episode(large_uncertainty(), "box", "informative@num_grasps=10", attempts=1, **SMALL)

@@ -1,0 +1,89 @@
+"""The study's pairing and paired statistics, on made-up episodes (no simulation)."""
+
+import argparse
+
+import numpy as np
+import pytest
+
+from probgrasp.study import add_arguments, check_arguments, comparisons, episode_metrics, information, make_trials, paired_bootstrap
+
+
+def args_for(*argv):
+    return add_arguments(argparse.ArgumentParser()).parse_args(["--out", "/tmp/unused", *argv])
+
+
+def test_make_trials_pairs_methods_on_the_same_pose_and_seed():
+    trials = make_trials(args_for("--objects", "box,mug", "--uncertainty", "large,very_large", "--trials", "3",
+                                  "--methods", "stability, informative@tau=0.3,lookahead"))
+    assert len(trials) == 2 * 2 * 3 * 3 and {t.method for t in trials} == {"stability", "informative@tau=0.3", "lookahead"}
+    problems = {}
+    for t in trials:
+        problems.setdefault((t.object, t.uncertainty, t.trial), set()).add((t.pose_seed, t.seed))
+    assert all(len(v) == 1 for v in problems.values())  # every method meets the same pose and seed
+    assert len({next(iter(v)) for v in problems.values()}) == len(problems)  # and the problems differ
+
+
+def fake_episode(method, trial, first_success, attempts=3, pose=(0.0, 0.0, 0.0), seed=None, entropies=((1.0, 0.5),)):
+    used = first_success or attempts
+    records = [{"stable": k + 1 == first_success, "expected_entropy": entropies[k % len(entropies)][0],
+                "realised_entropy": entropies[k % len(entropies)][1]} for k in range(used)]
+    return {"object": "box", "method": method, "trial": {"uncertainty": "large", "trial": trial}, "true_pose": list(pose),
+            "seed": trial if seed is None else seed, "attempts": records}
+
+
+def test_episode_metrics_count_a_failure_as_attempts_plus_one():
+    assert episode_metrics(fake_episode("m", 0, 2), 3) == [0.0, 1.0, 1.0, 2.0]
+    assert episode_metrics(fake_episode("m", 0, None), 3) == [0.0, 0.0, 0.0, 4.0]
+
+
+def test_paired_bootstrap_equals_a_loop_and_is_seeded():
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(30, 2))
+    ci = paired_bootstrap(d, 500, seed=7)
+    index = np.random.default_rng(7).integers(0, 30, size=(500, 30))
+    means = np.array([[d[row, j].mean() for j in range(2)] for row in index])
+    assert np.allclose(ci, np.percentile(means, [2.5, 97.5], axis=0).T)
+    assert np.array_equal(ci, paired_bootstrap(d, 500, seed=7)) and not np.array_equal(ci, paired_bootstrap(d, 500, seed=8))
+    assert np.allclose(paired_bootstrap(np.full((10, 1), 0.5), 100, seed=0), 0.5)  # no spread, no width
+    assert (ci[:, 0] < d.mean(0)).all() and (d.mean(0) < ci[:, 1]).all()
+
+
+def test_comparisons_are_paired_differences_by_hand():
+    # stability holds at attempt 1 on trials 0, 1 and fails trial 2; lookahead holds at 2, 1, 3.
+    episodes = [fake_episode("stability", t, f) for t, f in enumerate([1, 1, None])]
+    episodes += [fake_episode("lookahead", t, f) for t, f in enumerate([2, 1, 3])]
+    out = comparisons(episodes, ["box"], ["large"], ["stability", "lookahead"], 3, 1000, seed=0)
+    by_metric = {c["metric"]: c for c in out}
+    assert list(by_metric) == ["success_by_attempt_1", "success_by_attempt_2", "success_by_attempt_3", "mean_attempts"]
+    assert by_metric["success_by_attempt_1"]["difference"] == pytest.approx(-1 / 3)
+    assert by_metric["success_by_attempt_2"]["difference"] == pytest.approx(0.0)
+    assert by_metric["success_by_attempt_3"]["difference"] == pytest.approx(1 / 3)
+    assert by_metric["mean_attempts"]["difference"] == pytest.approx((2 + 1 + 3) / 3 - (1 + 1 + 4) / 3)
+    for c in out:
+        assert {"object", "uncertainty", "method", "baseline", "metric", "difference", "ci95"} <= set(c)
+        assert (c["method"], c["baseline"], c["object"], c["uncertainty"]) == ("lookahead", "stability", "box", "large")
+        assert c["ci95"][0] <= c["difference"] <= c["ci95"][1]
+    assert by_metric["success_by_attempt_2"]["ci95"] == [0.0, 0.0]  # equal on every trial
+    assert comparisons(episodes, ["box"], ["large"], ["lookahead"], 3, 100, seed=0) == []  # no baseline run
+    episodes[3]["true_pose"] = [0.01, 0.0, 0.0]
+    with pytest.raises(RuntimeError, match="do not share the true pose"):
+        comparisons(episodes, ["box"], ["large"], ["stability", "lookahead"], 3, 100, seed=0)
+
+
+def test_information_means_and_correlation():
+    episodes = [fake_episode("m", 0, None, entropies=((1.0, 0.8), (2.0, 1.9), (3.0, 2.5)))]
+    info = information(episodes)
+    assert info["attempts"] == 3 and info["expected_mean"] == pytest.approx(2.0) and info["realised_mean"] == pytest.approx(5.2 / 3)
+    assert info["correlation"] == pytest.approx(np.corrcoef([1, 2, 3], [0.8, 1.9, 2.5])[0, 1])
+    assert information([fake_episode("m", 0, 1)])["correlation"] is None  # one attempt
+
+
+@pytest.mark.parametrize("methods, message", [("stability,informative@tau=-1", "tau must be a finite number"),
+                                              ("stability,lookahead@next_grasps=0", "next_grasps must be an int >= 1"),
+                                              ("informative@gamma=2", "'gamma=2' is not OPTION=VALUE")])
+def test_bad_method_specs_are_argument_errors(methods, message, capsys):
+    parser = add_arguments(argparse.ArgumentParser())
+    with pytest.raises(SystemExit):
+        check_arguments(parser, parser.parse_args(["--out", "/tmp/unused", "--objects", "box", "--methods", methods]))
+    err = capsys.readouterr().err
+    assert "argument --methods: " in err and message in err
