@@ -13,6 +13,7 @@ from probgrasp import cli
 # The same integer types as the package's command line.
 positive_int = cli.positive_int
 nonnegative_int = cli.non_negative_int
+method_spec = cli.method_spec
 
 
 def positive_int_list(text: str) -> list[int]:
@@ -56,4 +57,13 @@ def object_name(text: str) -> str:
 
     if text not in OBJECTS:
         raise argparse.ArgumentTypeError(f"unknown object {text!r}; known: {', '.join(OBJECTS)}")
+    return text
+
+
+def uncertainty_levels(text: str) -> str:
+    """A comma-separated list of prior levels (``probgrasp.priors.PRIORS``: small, large,
+    very_large), returned as given."""
+    from probgrasp.priors import PRIORS
+
+    choice_list(tuple(PRIORS))(text)
     return text

@@ -8,7 +8,12 @@ simulated readings), with ``tau`` above 1 so that it always explores. ``per_gras
 same decision the way a careful unbatched implementation would compute it: a Python loop over
 grasps, each grasp's predictions through the GPyTorch model call for all particles, then its
 entropy sample by sample (vectorised over particles only), from the same random numbers. Both
-choices must agree. ``--particles`` takes a list (e.g. ``1000,10000``). Writes
+choices must agree. ``lookahead_step_s``: one lookahead decision (this attempt and the best next
+one, ``--next-grasps-default`` next grasps) on the same belief and candidates.
+``next_grasps_effect``: over ``--lookahead-trials`` beliefs, how often the lookahead choice with
+each second-step set size of ``--next-grasps`` is the choice with every candidate as a possible
+next grasp, and the regret when not (the all-candidates value of the reference choice minus
+that of the smaller set's choice). ``--particles`` takes a list (e.g. ``1000,10000``). Writes
 ``OUT/benchmark_planning.json``.
 """
 
@@ -76,8 +81,44 @@ def subsample_accuracy(models, num_particles: int, num_grasps: int, num_samples:
             "max_regret_nats": max(regrets)}
 
 
+def tilted_belief(models, num_particles: int, seed: int) -> ParticleBelief:
+    """A prior draw reweighted by a random tilt, so that the weights are uneven as after an update."""
+    belief = ParticleBelief.from_prior(large_uncertainty(), num_particles, seed=seed + 100, models=models)
+    g = torch.Generator().manual_seed(seed + 200)
+    belief.log_weights = torch.log_softmax(-((belief.poses[:, :2] - 0.02 * torch.randn(2, generator=g, dtype=torch.float64)) ** 2).sum(1)
+                                           / (2 * 0.02**2), 0)
+    return belief
+
+
+def next_grasps_effect(models, num_particles: int, num_grasps: int, num_samples: int, sizes: list[int], seed: int, trials: int) -> dict:
+    """Per second-step set size ``M``: the fraction of ``trials`` beliefs on which the lookahead
+    choice is the one with all candidates as next grasps, and the mean and max regret (in the
+    all-candidates value). The predictions are made once per belief and shared by every size."""
+    from probgrasp.gp.models import STABILITY_HEADS
+    from probgrasp.planning.lookahead import lookahead_values
+
+    same = {m: 0 for m in sizes}
+    regrets = {m: [] for m in sizes}
+    changed_from_default = 0
+    for t in range(trials):
+        belief = tilted_belief(models, num_particles, seed + t)
+        grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed + t)
+        pred = predict_grasps(models, grasps, belief.poses, STABILITY_HEADS + SENSOR_HEADS)
+        log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
+        reference, _ = lookahead_values(pred, log_w, num_samples=num_samples, seed=seed + t, num_next=len(grasps))
+        best = int(torch.argmax(reference))
+        for m in sizes:
+            values, _ = lookahead_values(pred, log_w, num_samples=num_samples, seed=seed + t, num_next=m)
+            choice = int(torch.argmax(values))
+            same[m] += int(choice == best)
+            regrets[m].append(float(reference[best] - reference[choice]))
+    return {"trials": trials, "reference_next_grasps": num_grasps,
+            "by_size": [{"next_grasps": m, "same_choice_fraction": same[m] / trials, "mean_regret": sum(regrets[m]) / trials,
+                         "max_regret": max(regrets[m])} for m in sizes]}
+
+
 def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int, loop: bool, subsample: int = 0,
-        trials: int = 10) -> dict:
+        trials: int = 10, next_grasps: int = 20, next_sizes: tuple[int, ...] = (), lookahead_trials: int = 0) -> dict:
     belief = ParticleBelief.from_prior(large_uncertainty(), num_particles, seed=seed, models=models)
     grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed)
     planner = make_planner("informative", tau=1.01, num_samples=num_samples, seed=seed)
@@ -101,6 +142,15 @@ def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int
     start = time.perf_counter()
     expected_entropy(belief, grasps, num_samples=num_samples, seed=seed, pred=pred)
     row["profile_entropy_s"] = time.perf_counter() - start
+    lookahead = make_planner("lookahead", num_samples=num_samples, seed=seed, next_grasps=next_grasps)
+    start = time.perf_counter()
+    chosen = lookahead.decide(belief, grasps=grasps)
+    row["lookahead_step_s"] = time.perf_counter() - start
+    row["lookahead_next_grasps"] = next_grasps
+    row["lookahead_over_informative"] = row["lookahead_step_s"] / informative_s
+    row["lookahead_mode"] = chosen.mode
+    if next_sizes and lookahead_trials:
+        row["next_grasps_effect"] = next_grasps_effect(models, num_particles, num_grasps, num_samples, list(next_sizes), seed, lookahead_trials)
     if subsample and num_particles > subsample:
         thin = make_planner("informative", tau=1.01, num_samples=num_samples, seed=seed, entropy_particles=subsample)
         start = time.perf_counter()
@@ -129,13 +179,18 @@ def main(argv=None) -> dict:
     parser.add_argument("--subsample", type=nonnegative_int, default=250,
                         help="also time the informative step on a systematic subsample of this many particles and measure its accuracy (0: off)")
     parser.add_argument("--subsample-trials", type=positive_int, default=10, help="beliefs over which the subsample's accuracy is measured")
+    parser.add_argument("--next-grasps-default", type=positive_int, default=20, help="the lookahead's second-step set size for its timing")
+    parser.add_argument("--next-grasps", type=positive_int_list, default=[5, 10, 20, 40],
+                        help="second-step set sizes whose choices are compared with all candidates as next grasps")
+    parser.add_argument("--lookahead-trials", type=nonnegative_int, default=10, help="beliefs for the set-size comparison (0: off)")
     parser.add_argument("--out", type=output_dir, default=Path("logs/benchmark_planning"))
     args = parser.parse_args(argv)
     models = load_models(args.object)
     rows = []
     for n in args.particles:
         row = run(models, n, args.grasps, args.samples, args.seed, loop=n <= args.loop_max_particles, subsample=args.subsample,
-                  trials=args.subsample_trials)
+                  trials=args.subsample_trials, next_grasps=args.next_grasps_default, next_sizes=tuple(args.next_grasps),
+                  lookahead_trials=args.lookahead_trials if n == args.particles[0] else 0)
         rows.append(row)
         print(f"N={n} G={row['grasps']} K={args.samples}: stability {row['expected_stability_s'] * 1000:.0f} ms, informative step "
               f"{row['informative_step_s'] * 1000:.0f} ms (predict {row['profile_predict_s'] * 1000:.0f}, entropy "
@@ -143,7 +198,11 @@ def main(argv=None) -> dict:
                                                            f"agree {row['decisions_agree']}" if "ratio" in row else "")
               + (f"; on {row['subsampled_particles']} particles {row['informative_step_subsampled_s'] * 1000:.0f} ms, same choice "
                  f"{row['subsample_accuracy']['same_choice_fraction']:.2f}, mean regret {row['subsample_accuracy']['mean_regret_nats']:.3f} nats"
-                 if "subsampled_particles" in row else ""))
+                 if "subsampled_particles" in row else "")
+              + f"; lookahead step {row['lookahead_step_s'] * 1000:.0f} ms ({row['lookahead_over_informative']:.2f} x informative)")
+        for size in row.get("next_grasps_effect", {}).get("by_size", []):
+            print(f"  lookahead with {size['next_grasps']} next grasps: same choice as with all {row['grasps']} "
+                  f"{size['same_choice_fraction']:.2f}, mean regret {size['mean_regret']:.4f}, max {size['max_regret']:.4f}")
     report = {"object": args.object, "torch_threads": torch.get_num_threads(), "rows": rows, **rows[0]}
     print(f"wrote {write_json(args.out / 'benchmark_planning.json', report)}")
     return report

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from experiments._args import method_spec, uncertainty_levels
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import derive_seed
 from probgrasp.study import wilson
@@ -187,12 +188,12 @@ def plot(rows: list[dict], path: Path) -> None:
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--objects", default="box,cylinder,mug")
-    parser.add_argument("--uncertainty", default="large")
+    parser.add_argument("--uncertainty", type=uncertainty_levels, default="large", help="comma-separated prior levels (small, large, very_large)")
     parser.add_argument("--poses", type=int, default=200, help="true poses per object and uncertainty level")
     parser.add_argument("--attempts", type=int, default=3)
     parser.add_argument("--particles", type=int, default=500)
     parser.add_argument("--grasps", type=int, default=60, help="planner candidates per decision")
-    parser.add_argument("--method", default="stability")
+    parser.add_argument("--method", type=method_spec, default="stability", help="a method spec (NAME or NAME@OPTION=VALUE)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--ablate", default="", help=f"comma-separated parts of the sensor model the belief ignores ({', '.join(ABLATIONS)})")
     parser.add_argument("--workers", type=int, default=2)

@@ -48,6 +48,18 @@ def directory(text: str) -> Path:
     return path
 
 
+def method_spec(text: str) -> str:
+    """A planner name or ``NAME@OPTION=VALUE[@...]`` (``probgrasp.planning.parse_method``), its
+    options in range; returned as given."""
+    from probgrasp.planning.planners import make_planner
+
+    try:
+        make_planner(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def existing_file(text: str) -> Path:
     path = Path(text)
     if not path.is_file():
@@ -209,7 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo = command("demo", "one sequential-grasping episode", "One sequential-grasping episode on an object's learned models: a table of\n"
                    "every attempt, OUT/episode.json and the recording OUT/episode.rrd.")
     demo.add_argument("--object", default="mug", help="a shipped object (box, cylinder, mug) or one trained with `probgrasp train`")
-    demo.add_argument("--method", default="informative", choices=list(PLANNERS), help="planner")
+    demo.add_argument("--method", default="informative", type=method_spec,
+                      help=f"planner ({', '.join(PLANNERS)}), optionally with options: NAME@OPTION=VALUE, e.g. informative@tau=0.3")
     demo.add_argument("--uncertainty", default="large", choices=list(PRIORS), help="prior over the object's pose")
     demo.add_argument("--attempts", type=positive_int, default=5, help="at most this many grasp attempts")
     demo.add_argument("--particles", type=positive_int, default=1000, help="belief particles")

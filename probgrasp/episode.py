@@ -121,7 +121,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     if not isinstance(object, str):
         raise ValueError(f"unknown object {object!r}; known: {', '.join(OBJECTS)}")
     get_object(object, models_dir=models_dir)  # shipped, or a user object described in models_dir; else a ValueError
-    name, spec_options = parse_method(method)
+    planner_name, spec_options = parse_method(method)
     if motion not in MOTIONS:
         raise ValueError(f"unknown motion {motion!r}; known: {', '.join(MOTIONS)}")
     for name, value, low in (("attempts", attempts, 1), ("num_particles", num_particles, 1), ("seed", seed, 0)):
@@ -136,10 +136,10 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     if planner_options is not None and not isinstance(planner_options, dict):
         raise TypeError(f"planner_options must be a dict or None, got {type(planner_options).__name__}")
     options = dict(planner_options or {})
-    known = set(options_of(name))
+    known = set(options_of(planner_name))
     unknown = sorted(str(k) for k in options if k not in known)
     if unknown:
-        raise ValueError(f"unknown planner option(s) {unknown} for the {name} planner; known: {', '.join(sorted(known))} "
+        raise ValueError(f"unknown planner option(s) {unknown} for the {planner_name} planner; known: {', '.join(sorted(known))} "
                          f"(its seed is the episode's)")
     both = sorted(set(options) & set(spec_options))
     if both:

@@ -42,12 +42,16 @@ def test_benchmarks_tiny(tmp_path):
     b = benchmark_belief.main(["--out", str(tmp_path), "--particles", "100", "--repeats", "1"])
     assert b["runs"][0]["update_with_rejuvenation_s"] > 0
     p = benchmark_planning.main(["--particles", "100", "--grasps", "12", "--samples", "2", "--out", str(tmp_path), "--subsample", "40",
-                                 "--subsample-trials", "2"])
+                                 "--subsample-trials", "2", "--lookahead-trials", "2", "--next-grasps", "2,12"])
     for key in ("expected_stability_s", "informative_step_s", "per_grasp_loop_s", "ratio", "chosen_grasp", "peak_memory_mb"):
         assert key in p
     assert p["decisions_agree"]  # batched and unbatched computations choose the same grasp
     accuracy = p["subsample_accuracy"]
     assert accuracy["trials"] == 2 and 0.0 <= accuracy["same_choice_fraction"] <= 1.0 and accuracy["mean_regret_nats"] >= 0.0
+    assert p["lookahead_step_s"] > 0 and p["lookahead_mode"] in ("explore", "exploit")
+    small, every = p["next_grasps_effect"]["by_size"]
+    assert small["next_grasps"] == 2 and small["mean_regret"] >= 0.0
+    assert every["same_choice_fraction"] == 1.0 and every["max_regret"] == 0.0  # all 12 candidates: the reference itself
 
 
 def test_calibration_tiny(tmp_path):
