@@ -118,7 +118,7 @@ def next_grasps_effect(models, num_particles: int, num_grasps: int, num_samples:
 
 
 def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int, loop: bool, subsample: int = 0,
-        trials: int = 10, next_grasps: int = 20, next_sizes: tuple[int, ...] = (), lookahead_trials: int = 0) -> dict:
+        trials: int = 10, next_grasps: int = 40, next_sizes: tuple[int, ...] = (), lookahead_trials: int = 0) -> dict:
     belief = ParticleBelief.from_prior(large_uncertainty(), num_particles, seed=seed, models=models)
     grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed)
     planner = make_planner("informative", tau=1.01, num_samples=num_samples, seed=seed)
@@ -179,7 +179,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--subsample", type=nonnegative_int, default=250,
                         help="also time the informative step on a systematic subsample of this many particles and measure its accuracy (0: off)")
     parser.add_argument("--subsample-trials", type=positive_int, default=10, help="beliefs over which the subsample's accuracy is measured")
-    parser.add_argument("--next-grasps-default", type=positive_int, default=20, help="the lookahead's second-step set size for its timing")
+    parser.add_argument("--next-grasps-default", type=positive_int, default=40, help="the lookahead's second-step set size for its timing")
     parser.add_argument("--next-grasps", type=positive_int_list, default=[5, 10, 20, 40],
                         help="second-step set sizes whose choices are compared with all candidates as next grasps")
     parser.add_argument("--lookahead-trials", type=nonnegative_int, default=10, help="beliefs for the set-size comparison (0: off)")

@@ -56,7 +56,7 @@ def failure_draws(log_fail: torch.Tensor, uniforms: torch.Tensor) -> torch.Tenso
     return index.clamp(max=log_fail.shape[-1] - 1)
 
 
-def lookahead_values(pred: GraspPredictions, log_weights: torch.Tensor, num_samples: int = 16, seed: int = 0, num_next: int = 20,
+def lookahead_values(pred: GraspPredictions, log_weights: torch.Tensor, num_samples: int = 16, seed: int = 0, num_next: int = 40,
                      max_elements: int = 400_000, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
     """``(G,)`` lookahead values ``V(g)`` (module docstring) and the next-grasp indices ``(M,)``.
 

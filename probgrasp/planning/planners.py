@@ -164,7 +164,7 @@ class LookaheadPlanner(Planner):
     ``entropy_particles`` particles when set (a systematic subsample), its readings are
     ``num_samples`` per candidate."""
 
-    next_grasps: int = 20
+    next_grasps: int = 40
     name = "lookahead"
 
     def __post_init__(self) -> None:
