@@ -276,3 +276,21 @@ def test_realised_entropy_is_what_the_expected_entropy_averages():
     realised = [planner.realised_entropy(belief, GRASPS.grasp(g), readings.map(lambda t: t[g, 0])) for g in range(3)]
     assert realised[0] == pytest.approx(math.log(2), abs=1e-9) and realised[2] == pytest.approx(math.log(2), abs=1e-9)
     assert realised[1] < 1e-6  # across: the reading tells A from B
+
+
+def test_lookahead_tempers_the_update_as_the_belief_does():
+    from dataclasses import replace
+
+    class Tempered(TableModels):
+        def predict(self, r, grasp_type, heads=None):
+            pred = super().predict(r, grasp_type, heads)
+            pred.params = replace(pred.params, temperature=torch.tensor(0.5, dtype=D))
+            return pred
+
+    values = {"x": torch.tensor([0.0, 1.0], dtype=D), "y": torch.zeros(2, dtype=D), "theta": torch.zeros(2, dtype=D)}
+    belief = ParticleBelief(gaussian_prior(), Tempered(), values, torch.full((2,), -math.log(2), dtype=D))
+    got, _ = make_planner("lookahead", num_samples=16, next_grasps=5).values(belief, belief.models, PROBE_GRASPS)
+    # Failing at 2 (at A) leaves w ∝ (0.1^0.5, 1): the next grasp 3 at B then holds with 0.85 * P(B).
+    b = 1 / (1 + 0.1**0.5)
+    assert got[2].item() == pytest.approx(0.45 + 0.55 * 0.85 * b, abs=1e-5)
+    assert got[1].item() == pytest.approx(0.4 + 0.6 * (0.5 * 0.9 + 0.5 * 0.85), abs=1e-5)  # the probe's reading still decides

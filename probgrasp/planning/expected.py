@@ -94,7 +94,8 @@ def realised_entropy(models, grasp: Grasp, readings: Readings, poses: torch.Tens
     stopped; not the shake outcome): what ``expected_entropy`` predicts, realised."""
     pred = predict_grasps(models, GraspSet.from_grasps([grasp]), poses, SENSOR_HEADS)
     (_, part), = pred.parts
-    return float(discrete_entropy(log_weights + sensing.log_prob(part.map(lambda t: t[0]), readings, include_stable=False)))
+    ll = sensing.log_prob(part.map(lambda t: t[0]), readings, include_stable=False) * sensing.learning_rate(part.params)  # tempered as updates are
+    return float(discrete_entropy(log_weights + ll))
 
 
 def entropy_particles(belief, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -7,7 +7,9 @@ For a candidate ``g`` with ``p_i = P(stable | r_i(g))`` at particle ``i`` of wei
 
 with ``P(S | g) = sum_i w_i p_i``, the failure's posterior ``w_i (1 - p_i) / (1 - P(S | g))``,
 readings ``z`` drawn from it (a particle, then a reading from the sensor model there) and
-``w'_i(z) ∝ w_i (1 - p_i) p(z | r_i(g))`` the belief after failing at ``g`` and reading ``z``.
+``w'_i(z) ∝ w_i [(1 - p_i) p(z | r_i(g))]^lambda`` the belief after failing at ``g`` and reading
+``z``, tempered by the models' learning rate ``lambda`` (``sensing.learning_rate``) as the
+belief's own update is (readings are drawn from the untempered model).
 The shake outcome enters once, as the failure; the readings are the sensor heads (joints, pads,
 where the approach stopped), as in ``expected_entropy``.
 
@@ -78,15 +80,18 @@ def lookahead_values(pred: GraspPredictions, log_weights: torch.Tensor, num_samp
 
     def value_of(p) -> torch.Tensor:
         p = p.to(dtype)
-        log_fail = log_w + sensing.bernoulli_log_prob(torch.zeros((), dtype=dtype), p.stable_prob)  # (G_t, N)
+        rate = sensing.learning_rate(p.params)  # the belief's update is tempered alike
+        log_failure = sensing.bernoulli_log_prob(torch.zeros((), dtype=dtype), p.stable_prob)  # (G_t, N) log(1 - p_i)
+        log_fail = log_w + log_failure
         fail_mass = torch.logsumexp(log_fail, -1)  # (G_t,) log P(fail | g)
         index = failure_draws(log_fail - fail_mass[:, None], uniforms)
         readings = simulate_readings(p, index, seed, dtype)  # (G_t, K)
+        log_updated = log_w + rate * log_failure  # the belief after the failure, before the readings
         second = torch.empty(len(fail_mass), dtype=dtype)
         for start in range(0, len(second), chunk):
             sl = slice(start, start + chunk)
             ll = sensing.log_prob(p.map(lambda t: t[sl, None]), readings.map(lambda t: t[sl, :, None]), include_stable=False)  # (g, K, N)
-            posterior = torch.softmax(log_fail[sl, None, :] + ll, -1)
+            posterior = torch.softmax(log_updated[sl, None, :] + rate * ll, -1)
             second[sl] = (posterior @ next_stable.T).amax(-1).mean(-1)
         now = p.stable_prob @ weights.to(dtype)  # (G_t,) P(S | g)
         return now + (1 - now) * second
