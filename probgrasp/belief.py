@@ -39,6 +39,7 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp.gp.prediction import Readings
+from probgrasp.identity import OBJECT_SITE, ObjectModels
 from probgrasp.pose import Grasp, wrap_angle, wrap_symmetric
 
 POSE_SITES = gm.POSE_SITES
@@ -313,8 +314,59 @@ class ParticleBelief:
 
     @property
     def symmetry(self) -> int:
-        """The object's rotational symmetry order (from the models; 1 without models)."""
+        """The object's rotational symmetry order (from the models; 1 without models). With an
+        ``object`` site: the most probable object's."""
+        if self.object_labels is not None:
+            return self.given_object(self.most_probable_object()).symmetry
         return int(getattr(self.models, "symmetry", 1))
+
+    # -- the object's identity (a prior with an ``object`` site, models an ``ObjectModels``) --
+    @property
+    def object_labels(self) -> torch.Tensor | None:
+        """``(N,)`` each particle's object label (an index into ``object_names``), or ``None``
+        for a belief over one known object."""
+        labels = self.values.get(OBJECT_SITE)
+        return None if labels is None else labels.long()
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        """The objects the labels index (the prior's ``objects``, else the models' names); one
+        known object: its name (``()`` without models)."""
+        names = getattr(self.prior, "objects", None) or getattr(self.models, "names", None)
+        if names is not None:
+            return tuple(names)
+        name = getattr(self.models, "object_name", None)
+        return () if name is None else (name,)
+
+    def object_probs(self) -> dict[str, float]:
+        """``{object name: posterior probability}``: the weight of each object's particles
+        (``{name: 1.0}`` for a belief over one known object)."""
+        names = self.object_names
+        if self.object_labels is None:
+            return {name: 1.0 for name in names}
+        mass = torch.zeros(len(names), dtype=torch.float64).index_add_(0, self.object_labels, self.weights)
+        return dict(zip(names, mass.tolist()))
+
+    def most_probable_object(self) -> str:
+        probs = self.object_probs()
+        return max(probs, key=probs.get)
+
+    def given_object(self, name: str) -> "ParticleBelief":
+        """The belief conditioned on the object being ``name``: its particles, weights
+        renormalised, that object's models (a view for summaries and candidates; it shares the
+        tensors and is not updated). Raises ``ValueError`` for an object without particles."""
+        if self.object_labels is None:
+            return self
+        if name not in self.object_names:
+            raise ValueError(f"unknown object {name!r}; this belief's objects are {list(self.object_names)}")
+        keep = (self.object_labels == self.object_names.index(name)).nonzero().reshape(-1)
+        if len(keep) == 0:
+            raise ValueError(f"no particle of this belief is a {name}")
+        models = self.models.of(name) if isinstance(self.models, ObjectModels) else None
+        view = ParticleBelief(self.prior, models, {k: v[keep] for k, v in self.values.items()}, self.log_weights[keep], self.config,
+                              seed=self.seed)
+        view.values.pop(OBJECT_SITE)
+        return view
 
     @property
     def poses(self) -> torch.Tensor:
@@ -332,12 +384,18 @@ class ParticleBelief:
         return float(1.0 / (self.weights**2).sum())
 
     def mean(self) -> torch.Tensor:
-        """Weighted mean ``(3,)``; theta is the circular mean modulo the object's symmetry."""
+        """Weighted mean ``(3,)``; theta is the circular mean modulo the object's symmetry.
+        With an ``object`` site: the mean given the most probable object (a box's and a mug's
+        headings cannot be averaged, and a cylinder has none), ``given_object(...).mean()``."""
+        if self.object_labels is not None:
+            return self.given_object(self.most_probable_object()).mean()
         return weighted_moments(self.poses, self.weights, self.symmetry)[0]
 
     def covariance(self) -> torch.Tensor:
         """Weighted covariance ``(3, 3)`` about ``mean()``, theta residuals wrapped modulo the
-        object's symmetry."""
+        object's symmetry; with an ``object`` site, given the most probable object, as ``mean``."""
+        if self.object_labels is not None:
+            return self.given_object(self.most_probable_object()).covariance()
         return weighted_moments(self.poses, self.weights, self.symmetry)[1]
 
     def entropy(self) -> float:
@@ -351,10 +409,11 @@ class ParticleBelief:
         return find_modes(self.poses, self.weights, **kwargs)
 
     def summary(self) -> dict:
-        """JSON-friendly summary: mean, covariance, ESS, entropies, modes."""
+        """JSON-friendly summary: mean, covariance, ESS, entropies, modes, ``object_probs``
+        (with an ``object`` site, mean and covariance are given the most probable object)."""
         return {"mean": self.mean().tolist(), "covariance": self.covariance().tolist(), "ess": self.ess,
                 "entropy": self.entropy(), "differential_entropy": self.differential_entropy(), "modes": self.modes(),
-                "num_particles": self.num_particles}
+                "num_particles": self.num_particles, "object_probs": self.object_probs()}
 
     # -- inference ---------------------------------------------------------------------------
     def update(self, grasp: Grasp, result) -> UpdateInfo:
@@ -381,7 +440,7 @@ class ParticleBelief:
     def _updated(self, grasp: Grasp, readings: Readings):
         """The state after an update, computed without touching ``self`` (but its generator)."""
         attempts = self.attempts + [(grasp, readings)]
-        log_likelihood = gm.log_likelihood(self.models, grasp, readings, self.poses)
+        log_likelihood = gm.log_likelihood(self.models, grasp, readings, self.poses, self.object_labels)
         if torch.isnan(log_likelihood).any():
             raise ValueError("the model gave NaN log-likelihoods for these readings; check the models and readings")
         values, transition = self.values, self.transition
@@ -432,7 +491,7 @@ class ParticleBelief:
                 pre["theta"] = wrap_angle(centre[2] + (wrap_angle(values["theta"] - centre[2]) + 2 * math.pi * n) / k)
                 images.append(gm.log_prior(self.prior, pre))
         log_q = torch.logsumexp(torch.stack(images), 0) - 3 * math.log(k)
-        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts, _poses(values)).sum(0)
+        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts, _poses(values), values.get(OBJECT_SITE)).sum(0)
         log_weights = torch.where(torch.isnan(log_weights), -math.inf, log_weights)
         if not torch.isfinite(torch.logsumexp(log_weights, 0)):
             warnings.warn("nothing in the broadened proposal explains the readings either; keeping its draws equally weighted",
@@ -459,7 +518,7 @@ class ParticleBelief:
         for i, name in enumerate(POSE_SITES):
             values[name] = poses[:, i]
         ancestors = t.ancestors[torch.multinomial(torch.softmax(log_p_pairs, 1), 1, generator=self.generator)[:, 0]]
-        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts[t.since:], poses).sum(0)
+        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts[t.since:], poses, values.get(OBJECT_SITE)).sum(0)
         if not torch.isfinite(torch.logsumexp(log_weights, 0)):
             log_weights = torch.zeros_like(log_weights)
         return values, log_weights, Transition(ancestors, t.mean, t.std, t.since)
@@ -476,7 +535,8 @@ class ParticleBelief:
             if transition is None:
                 return gm.log_joint(self.prior, self.models, attempts, values)
             poses = _poses(values)
-            return transition.log_density(poses) + gm.attempt_log_likelihoods(self.models, attempts[transition.since:], poses).sum(0)
+            return transition.log_density(poses) + gm.attempt_log_likelihoods(self.models, attempts[transition.since:], poses,
+                                                                               values.get(OBJECT_SITE)).sum(0)
 
     def _resampled(self, values: dict, log_weights: torch.Tensor, transition: Transition | None):
         """Systematic resample of a state to equal weights (ancestors travel with their

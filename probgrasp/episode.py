@@ -17,6 +17,7 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
+from probgrasp.identity import OBJECT_SITE, ObjectModels
 from probgrasp.io import write_json
 from probgrasp.planning import make_planner
 from probgrasp.pose import Pose2D, as_pose2d, wrap_symmetric
@@ -104,6 +105,12 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     particles with ``PROCESS_NOISE``. ``progress``: an optional callable ``(attempt, record)``.
     ``models_dir``: the user models directory to load ``object``'s models (and a user object's
     description) from, before the shipped ones (default ``$PROBGRASP_MODELS_DIR``: ``probgrasp.paths``).
+
+    A prior over the object's identity (``probgrasp.priors.unknown_object``, with ``objects``):
+    ``object`` is the object really there (the world spawns it; it must be one of the prior's),
+    the belief starts from the prior's identity, every object's models are loaded
+    (``ObjectModels``; or pass them as ``models``) and each attempt record's ``belief`` carries
+    ``object_probs``. A true pose drawn from such a prior ignores its drawn object.
     """
     from probgrasp.gp.checkpoint import load_models
     from probgrasp.planning.planners import PLANNERS
@@ -121,10 +128,20 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     for name, value, low in (("attempts", attempts, 1), ("num_particles", num_particles, 1), ("seed", seed, 0)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be {'a positive int' if low else 'an int >= 0'}, got {value!r}")
-    gm.check_prior(prior)
+    sites = gm.check_prior(prior)
     if true_pose is not None:
         true_pose = as_pose2d(true_pose, "true_pose")
-    if models is not None and getattr(models, "object_name", None) != object:
+    identity = getattr(prior, "objects", None)
+    if identity is None and OBJECT_SITE in sites and not isinstance(models, ObjectModels):
+        raise ValueError(f"prior {prior!r} has an {OBJECT_SITE!r} site but no objects list: pass models=ObjectModels(...) of its objects")
+    if isinstance(models, ObjectModels):
+        identity = identity or models.names
+        if tuple(identity) != models.names:
+            raise ValueError(f"models are for the objects {list(models.names)}, the prior for {list(identity)}: load them with "
+                             f"ObjectModels.load(prior.objects)")
+    if identity is not None and object not in identity:
+        raise ValueError(f"object {object!r} is not among the prior's objects {list(identity)}")
+    if identity is None and models is not None and getattr(models, "object_name", None) != object:
         raise ValueError(f"models are for the {getattr(models, 'object_name', None)!r}, not the {object!r}: load them with "
                          f"load_models({object!r})")
     if planner_options is not None and not isinstance(planner_options, dict):
@@ -146,7 +163,9 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
 
     seed_everything(seed)
     planner = make_planner(method, seed=seed, **options)
-    models = models or load_models(object, models_dir=models_dir)
+    if models is None:
+        models = ObjectModels.load(identity, models_dir=models_dir) if identity is not None else load_models(object, models_dir=models_dir)
+
     if true_pose is None:
         drawn = gm.sample_prior(prior, 1, seed=seed + 7)
         true_pose = [float(drawn["x"][0]), float(drawn["y"][0]), float(drawn["theta"][0])]
@@ -158,11 +177,15 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     with GraspWorld(object, seed=seed) as world, contextlib.ExitStack() as stack:
         world.check_object_pose(true_pose)
         belief = ParticleBelief.from_prior(prior, num_particles, seed=seed, models=models, config=belief_config)
+        # The pose error is measured modulo the symmetry of the object really there.
+        symmetry = int(models.of(object).symmetry) if identity is not None else belief.symmetry
         recorder = None
         if recording is not None:
             recorder = stack.enter_context(EpisodeRecorder(recording, object))
             recorder.log_attempt(0, true_pose, belief.poses, belief.weights, belief.mean(),
-                                 scalars={"entropy": belief.entropy(), "ess": belief.ess, **_error_scalars(pose_error(belief.mean(), true_pose, belief.symmetry))})
+                                 scalars={"entropy": belief.entropy(), "ess": belief.ess,
+                                          **_error_scalars(pose_error(belief.mean(), true_pose, symmetry))},
+                                 **_identity_logs(belief))
         for t in range(attempts):
             start = time.perf_counter()
             decision = planner.decide(belief, models, step=t)
@@ -178,8 +201,8 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                 expected_entropy=decision.expected_entropy, joint_angles=result.joint_angles, pad_contacts=result.pad_contacts,
                 stable=result.stable, epsilon=result.epsilon,
                 belief={"mean": mean.tolist(), "covariance": belief.covariance().tolist(), "ess": belief.ess, "entropy": belief.entropy(),
-                        "differential_entropy": belief.differential_entropy()},
-                pose_error=pose_error(mean, current, belief.symmetry), true_pose=list(current), object_pose_after=result.object_pose_after,
+                        "differential_entropy": belief.differential_entropy(), "object_probs": belief.object_probs()},
+                pose_error=pose_error(mean, current, symmetry), true_pose=list(current), object_pose_after=result.object_pose_after,
                 timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
             )
             episode.attempts.append(record)
@@ -187,7 +210,8 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                 recorder.log_trajectory(t + 1, result)
                 recorder.log_attempt(t + 1, current, belief.poses, belief.weights, mean, result=result,
                                      scalars={"entropy": belief.entropy(), "ess": belief.ess, "expected_stability": decision.expected_stability,
-                                              "expected_entropy": decision.expected_entropy, **_error_scalars(record.pose_error)})
+                                              "expected_entropy": decision.expected_entropy, **_error_scalars(record.pose_error)},
+                                     **_identity_logs(belief))
             if progress is not None:
                 progress(t, record)
             if result.stable:
@@ -199,6 +223,15 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                 if planner.updates_belief:
                     belief.propagate(torch.zeros(3, dtype=torch.float64), torch.tensor(PROCESS_NOISE, dtype=torch.float64))
     return episode
+
+
+def _identity_logs(belief) -> dict:
+    """The recorder's identity arguments: particles' object names and ``object_probs``."""
+    labels = belief.object_labels
+    if labels is None:
+        return {}
+    names = belief.object_names
+    return {"particle_objects": [names[k] for k in labels.tolist()], "object_probs": belief.object_probs()}
 
 
 def _error_scalars(error: dict) -> dict:

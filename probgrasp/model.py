@@ -5,10 +5,11 @@ trace of it.
 ::
 
     with pyro.plate("particles", N, dim=-1):
-        prior()                                   # sites x, y, theta (+ extras), each (N,)
+        prior()                                   # sites x, y, theta (+ extras, e.g. object), each (N,)
         O = Pose2D(x, y, wrap(theta))
         for t, (G_t, Z_t) in enumerate(attempts):
-            pred = models.predict(G_t^-1 * O, grasp_type(G_t))       # batch (N,)
+            pred = models.predict(G_t^-1 * O, grasp_type(G_t))       # batch (N,); with an object site,
+                                                  # particle i's from its object's models
             d_t ~ ApproachDistribution(pred)      # (N,): where the guarded approach stopped
             z_t ~ ReadingDistribution(pred, d_t)  # (N, 13): 6 joint angles, 7 pads (per-finger mixture)
             s_t ~ Bernoulli(pred.stable_prob)     # (N,)
@@ -35,6 +36,7 @@ from torch.distributions import constraints
 
 from probgrasp import sensing
 from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, Prediction, Readings
+from probgrasp.identity import OBJECT_SITE, ObjectModels, object_groups
 from probgrasp.pose import Grasp, Pose2D, wrap_angle
 
 POSE_SITES = ("x", "y", "theta")
@@ -118,12 +120,86 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
         if missing:
             raise ValueError(f"prior {prior!r} has no pyro.sample site(s) {', '.join(map(repr, missing))}")
         pose = Pose2D(*(torch.as_tensor(sites[name]["value"]).to(torch.float64) for name in POSE_SITES))
-        preds = _predict_attempts(models, [grasp for grasp, _ in attempts], pose)
-        for t, ((grasp, readings), pred) in enumerate(zip(attempts, preds)):
-            d = pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
-            pyro.sample(f"z_{t}", reading_distribution(pred, d), obs=None if readings is None else readings.vector())
-            pyro.sample(f"s_{t}", stability_distribution(pred), obs=None if readings is None else readings.stable)
+        if not attempts:
+            return pose.as_tensor()
+        groups = _object_groups(prior, models, sites, num_particles)
+        grasps = [grasp for grasp, _ in attempts]
+        if groups is None:
+            preds = _predict_attempts(models, grasps, pose)
+            for t, ((grasp, readings), pred) in enumerate(zip(attempts, preds)):
+                d = pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
+                pyro.sample(f"z_{t}", reading_distribution(pred, d), obs=None if readings is None else readings.vector())
+                pyro.sample(f"s_{t}", stability_distribution(pred), obs=None if readings is None else readings.stable)
+        else:  # each particle's sites from its own object's models
+            index = [ix for _, ix in groups]
+            per_object = [_predict_attempts(models.of(k), grasps, pose[ix]) for k, ix in groups]
+            batch = torch.Size([num_particles])
+            for t, (grasp, readings) in enumerate(attempts):
+                preds = [p[t] for p in per_object]
+                d = pyro.sample(f"d_{t}", ObjectSwitch(index, [approach_distribution(p) for p in preds], batch),
+                                obs=None if readings is None else readings.approach)
+                d_all = torch.as_tensor(d).expand(batch)
+                pyro.sample(f"z_{t}", ObjectSwitch(index, [reading_distribution(p, d_all[ix]) for p, ix in zip(preds, index)], batch),
+                            obs=None if readings is None else readings.vector())
+                pyro.sample(f"s_{t}", ObjectSwitch(index, [stability_distribution(p) for p in preds], batch),
+                            obs=None if readings is None else readings.stable)
     return pose.as_tensor()
+
+
+class ObjectSwitch(dist.TorchDistribution):
+    """A site whose particles follow different distributions: particle ``i`` in ``index[k]``
+    follows ``parts[k]`` (batch ``(N_k,)``); batch shape ``batch_shape = (N,)``, the parts' event
+    shape. ``log_prob`` and ``sample`` scatter the parts' results (one call per part)."""
+
+    arg_constraints: dict = {}
+
+    def __init__(self, index: list[torch.Tensor], parts: list, batch_shape: torch.Size, validate_args=None):
+        self.index, self.parts = index, parts
+        super().__init__(torch.Size(batch_shape), parts[0].event_shape, validate_args=False)
+
+    @property
+    def support(self):
+        return self.parts[0].support
+
+    def _scatter(self, values: list[torch.Tensor], lead: torch.Size, tail: torch.Size) -> torch.Tensor:
+        out = values[0].new_empty(lead + self.batch_shape + tail)
+        for ix, v in zip(self.index, values):
+            out.index_copy_(len(lead), ix, v)
+        return out
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        value = torch.as_tensor(value)
+        event = len(self.event_shape)
+        value = value.expand(torch.broadcast_shapes(value.shape, self.batch_shape + self.event_shape))
+        dim = value.ndim - event - 1
+        lps = [part.log_prob(value.index_select(dim, ix)) for ix, part in zip(self.index, self.parts)]
+        return self._scatter([lp.to(torch.float64) for lp in lps], value.shape[:dim], torch.Size())
+
+    def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        sample_shape = torch.Size(sample_shape)
+        return self._scatter([part.sample(sample_shape) for part in self.parts], sample_shape, self.event_shape)
+
+
+def _object_groups(prior, models, sites: dict, num_particles: int) -> list[tuple[int, torch.Tensor]] | None:
+    """``(k, index (N_k,))`` of the particles of each object when the prior has an ``object``
+    site (its values index ``models.names``, an ``ObjectModels``); ``None`` without one."""
+    site = sites.get(OBJECT_SITE)
+    if site is None or site["type"] != "sample":
+        if isinstance(models, ObjectModels):
+            raise ValueError(f"ObjectModels {models!r} need a prior with an {OBJECT_SITE!r} site; prior {prior!r} has none")
+        return None
+    if not isinstance(models, ObjectModels):
+        raise TypeError(f"prior {prior!r} has an {OBJECT_SITE!r} site: the models must be probgrasp.identity.ObjectModels of its objects "
+                        f"(ObjectModels.load(prior.objects)), got {type(models).__name__}")
+    names = getattr(prior, "objects", None)
+    if names is not None and tuple(names) != models.names:
+        raise ValueError(f"prior {prior!r} is over the objects {list(names)}, the models over {list(models.names)}: load them with "
+                         f"ObjectModels.load(prior.objects)")
+    labels = torch.as_tensor(site["value"]).long().expand(num_particles)
+    if (labels < 0).any() or (labels >= len(models)).any():
+        raise ValueError(f"the {OBJECT_SITE!r} site's values must index the {len(models)} objects {list(models.names)}, got "
+                         f"{labels.unique().tolist()}")
+    return object_groups(labels, len(models))
 
 
 def _predict_attempts(models: GraspModels, grasps: list[Grasp], pose: Pose2D) -> list[Prediction]:
@@ -286,13 +362,27 @@ def _check_poses(poses) -> torch.Tensor:
     return poses
 
 
-def attempt_log_likelihoods(models: GraspModels, attempts: Sequence[Attempt], poses: torch.Tensor) -> torch.Tensor:
+def _conditioned_pose_and_object():
+    """``_conditioned_pose`` with an ``object`` site too (always conditioned, log-density 0)."""
+    pyro.sample(OBJECT_SITE, dist.ImproperUniform(constraints.nonnegative_integer, (), ()))
+    _conditioned_pose()
+
+
+def attempt_log_likelihoods(models: GraspModels, attempts: Sequence[Attempt], poses: torch.Tensor,
+                            objects: torch.Tensor | None = None) -> torch.Tensor:
     """``(T, N)``: row ``t`` is ``log p(z_t, d_t, s_t | O_i)`` for the ``(N, 3)`` poses (0 for an
-    attempt without readings). One trace for all attempts."""
+    attempt without readings). One trace for all attempts. ``objects (N,)``: each particle's
+    object label (``models`` an ``ObjectModels``), or ``None`` for one object's models."""
     poses = _check_poses(poses)
     values = {name: poses[:, i] for i, name in enumerate(POSE_SITES)}
     attempts = list(attempts)
-    trace, n = _observed_log_prob(_conditioned_pose, models, attempts, values)
+    placeholder = _conditioned_pose
+    if objects is not None:
+        objects = torch.as_tensor(objects)
+        if objects.shape != (len(poses),):
+            raise ValueError(f"objects must be ({len(poses)},) labels, one per pose, got shape {tuple(objects.shape)}")
+        values[OBJECT_SITE], placeholder = objects, _conditioned_pose_and_object
+    trace, n = _observed_log_prob(placeholder, models, attempts, values)
     zero = torch.zeros(n, dtype=torch.float64)
     rows = []
     for t in range(len(attempts)):
@@ -301,9 +391,11 @@ def attempt_log_likelihoods(models: GraspModels, attempts: Sequence[Attempt], po
     return torch.stack(rows) if rows else torch.zeros(0, n, dtype=torch.float64)
 
 
-def log_likelihood(models: GraspModels, grasp: Grasp, readings: Readings, poses: torch.Tensor) -> torch.Tensor:
-    """``(N,)`` ``log p(z, d, s | O_i)`` of one attempt's ``readings`` for the ``(N, 3)`` poses,
-    from a trace of ``grasp_model``. NaN or wrongly shaped readings raise ``ValueError``."""
+def log_likelihood(models: GraspModels, grasp: Grasp, readings: Readings, poses: torch.Tensor,
+                   objects: torch.Tensor | None = None) -> torch.Tensor:
+    """``(N,)`` ``log p(z, d, s | O_i)`` of one attempt's ``readings`` for the ``(N, 3)`` poses
+    (of the objects ``objects (N,)`` with ``ObjectModels``), from a trace of ``grasp_model``. NaN
+    or wrongly shaped readings raise ``ValueError``."""
     if readings is None:
         raise ValueError("log_likelihood needs readings (got None)")
-    return attempt_log_likelihoods(models, [(grasp, readings)], poses)[0]
+    return attempt_log_likelihoods(models, [(grasp, readings)], poses, objects)[0]

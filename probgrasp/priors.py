@@ -179,6 +179,56 @@ def mixture_prior(means: Sequence, weights: Sequence[float] | None = None, sigma
     return MixturePrior(means, weights, sigma_xy, kappa)
 
 
+class UnknownObjectPrior:
+    """"One of these objects, somewhere about here": ``object ~ Categorical(probs)`` over the
+    names ``objects`` (the site's value ``k`` means ``objects[k]``), then the pose sites of
+    ``pose`` (any prior over ``x``, ``y``, ``theta``; independent of the object). Sites:
+    ``object``, then ``pose``'s."""
+
+    def __init__(self, objects: Sequence[str], pose: Callable, probs: Sequence[float] | None = None, models_dir=None):
+        if isinstance(objects, str) or not isinstance(objects, (list, tuple)) or not objects:
+            raise TypeError(f"unknown_object objects must be a non-empty list of object names, got {objects!r}")
+        if not all(isinstance(o, str) for o in objects) or len(set(objects)) != len(objects):
+            raise ValueError(f"unknown_object objects must be distinct object names, got {objects!r}")
+        missing = [o for o in objects if not _has_models(o, models_dir)]
+        if missing:
+            raise ValueError(f"unknown_object objects {missing} have no learned models (looked for <object>/models.pt in the "
+                             f"user's and the shipped models directories; train one with `probgrasp train --object NAME`)")
+        if not callable(pose) or isinstance(pose, UnknownObjectPrior):
+            raise TypeError(f"unknown_object pose must be a pose prior (e.g. large_uncertainty()), got {pose!r}")
+        k = len(objects)
+        p = torch.ones(k, dtype=torch.float64) if probs is None else _numbers(probs, "unknown_object probs")
+        if p.shape != (k,) or not torch.isfinite(p).all() or (p < 0).any() or p.sum() <= 0:
+            raise ValueError(f"unknown_object probs must be {k} non-negative numbers with a positive sum, got {probs!r}")
+        self.objects, self.pose, self.probs = tuple(objects), pose, p / p.sum()
+
+    def __call__(self):
+        pyro.sample("object", dist.Categorical(probs=self.probs))
+        return self.pose()
+
+    def __repr__(self) -> str:
+        probs = ", ".join(f"{o}: {w:.3g}" for o, w in zip(self.objects, self.probs.tolist()))
+        return f"unknown_object({{{probs}}}, pose={self.pose!r})"
+
+
+def _has_models(name: str, models_dir) -> bool:
+    from probgrasp.gp.checkpoint import checkpoint_path
+
+    return checkpoint_path(name, models_dir).is_file()
+
+
+def unknown_object(objects: Sequence[str], pose: Callable | None = None, probs: Sequence[float] | None = None,
+                   models_dir=None) -> UnknownObjectPrior:
+    """A prior over which object it is and where: ``object ~ Categorical(probs)`` (default
+    uniform) over ``objects``, each needing learned models (shipped, or in ``models_dir``), and
+    the pose from ``pose`` (default ``large_uncertainty()``). Beliefs over it carry the object per
+    particle and report ``object_probs``; ``run_episode`` loads every object's models.
+
+    >>> prior = unknown_object(["box", "cylinder", "mug"], pose=large_uncertainty())   # doctest: +SKIP
+    """
+    return UnknownObjectPrior(objects, large_uncertainty() if pose is None else pose, probs, models_dir)
+
+
 PRIORS: dict[str, Callable[..., GaussianPrior]] = {"small": small_uncertainty, "large": large_uncertainty}
 
 

@@ -94,6 +94,17 @@ def _object_geometry(spec: ObjectSpec) -> list:
     return parts
 
 
+def _object_colors(names: list[str], weights: np.ndarray) -> np.ndarray:
+    """``(N, 4)`` uint8: each particle in its object's colour (``ObjectSpec.rgba``), from a
+    third of it for the lightest to all of it for the heaviest particle."""
+    peak = weights.max() if weights.size else 0.0
+    scaled = np.clip(weights / peak, 0.0, 1.0) if peak > 0 else np.zeros_like(weights)
+    base = {n: np.asarray(get_object(n).rgba[:3], dtype=np.float64) for n in set(names)}
+    rgb = np.stack([base[n] for n in names]) if names else np.zeros((0, 3))
+    rgb = rgb * (1 / 3 + 2 / 3 * scaled[:, None])
+    return np.column_stack([np.round(rgb * 255), np.full(len(names), 255)]).astype(np.uint8)
+
+
 class EpisodeRecorder:
     """Writes one episode to an ``.rrd`` file (a file sink of its own ``RecordingStream``; no viewer).
 
@@ -137,13 +148,18 @@ class EpisodeRecorder:
 
     # --- per attempt ---
 
-    def log_attempt(self, attempt: int, true_pose, particles, weights, belief_mean, result=None, scalars: dict | None = None) -> None:
+    def log_attempt(self, attempt: int, true_pose, particles, weights, belief_mean, result=None, scalars: dict | None = None,
+                    particle_objects=None, object_probs: dict | None = None) -> None:
         """Log attempt ``attempt`` (the ``attempt`` timeline's value).
 
         ``true_pose (3,)`` and ``belief_mean (3,)`` are ``[x, y, theta]``; ``particles (N, 3)``
         the same per particle with ``weights (N,)`` (normalised or not; colours scale by the
         largest); ``result`` a ``GraspResult`` (or anything with its fields) of the grasp made
         at this attempt; ``scalars`` a dict of numbers (``None`` skipped) logged at ``plots/<key>``.
+        A belief over the object's identity: ``particle_objects`` the ``N`` particles' object
+        names (the particles are then coloured by object, each in its object's colour darkened
+        by weight, and carry ``object`` beside ``weight``) and ``object_probs`` ``{name: p}``,
+        logged at ``plots/object_probs/<name>``.
         """
         self._check_open()
         self._stream.set_time(ATTEMPT_TIMELINE, sequence=int(attempt))
@@ -157,11 +173,23 @@ class EpisodeRecorder:
         if len(weights) != len(particles):
             raise ValueError(f"got {len(particles)} particles but {len(weights)} weights")
         positions = np.column_stack([particles[:, :2], np.full(len(particles), PARTICLE_Z)])
-        log(
-            "world/belief/particles",
-            rr.Points3D(positions, radii=PARTICLE_RADIUS, colors=_weight_colors(weights)),
-            rr.AnyValues(weight=weights),
-        )
+        if particle_objects is None:
+            log(
+                "world/belief/particles",
+                rr.Points3D(positions, radii=PARTICLE_RADIUS, colors=_weight_colors(weights)),
+                rr.AnyValues(weight=weights),
+            )
+        else:
+            names = [str(n) for n in particle_objects]
+            if len(names) != len(particles):
+                raise ValueError(f"got {len(particles)} particles but {len(names)} particle_objects")
+            log(
+                "world/belief/particles",
+                rr.Points3D(positions, radii=PARTICLE_RADIUS, colors=_object_colors(names, weights)),
+                rr.AnyValues(weight=weights, object=names),
+            )
+        for name, p in (object_probs or {}).items():
+            log(f"plots/object_probs/{name}", rr.Scalars(float(p)))
 
         mx, my, mtheta = _numpy(belief_mean)
         origin = [[mx, my, 2 * PARTICLE_Z]]

@@ -148,13 +148,38 @@ def place_grasps(anchors: torch.Tensor, canonical: list[tuple[float, str]]) -> G
     return GraspSet(Pose2D(a[:, 0], a[:, 1], wrap_angle(a[:, 2] + psi)), [c[1] for c in canonical] * len(anchors))
 
 
+PLAUSIBLE = 0.02  # an object whose particles hold less posterior mass gets no canonical grasps of its own
+
+
+def plausible_objects(belief, threshold: float = PLAUSIBLE) -> list[str]:
+    """The objects of a belief with an ``object`` site whose probability is at least
+    ``threshold`` (the most probable always), most probable first."""
+    probs = belief.object_probs()
+    ranked = sorted(probs, key=probs.get, reverse=True)
+    return [name for i, name in enumerate(ranked) if i == 0 or probs[name] >= threshold]
+
+
+def _canonical_at_anchors(belief, grasp_types: tuple[str, ...]) -> GraspSet:
+    if getattr(belief, "object_labels", None) is None:
+        object_name = getattr(getattr(belief, "models", None), "object_name", None)
+        return place_grasps(anchor_poses(belief), canonical_grasps(grasp_types, object_name))
+    sets = [place_grasps(anchor_poses(belief.given_object(name)), canonical_grasps(grasp_types, name)) for name in plausible_objects(belief)]
+    # Interleaved (each object's first grasp, then each one's second...), so that a cut to fewer
+    # candidates keeps every plausible object's best-anchored grasps.
+    order = torch.argsort(torch.cat([torch.arange(len(g)) for g in sets]), stable=True)
+    poses = Pose2D(*(torch.cat([getattr(g.poses, a) for g in sets])[order] for a in ("x", "y", "theta")))
+    approach = [a for g in sets for a in g.approach]
+    return GraspSet(poses, [approach[i] for i in order])
+
+
 def candidate_grasps(belief, grasp_types: tuple[str, ...], num_grasps: int = 200, seed: int = 0,
                      position_noise: float = 0.008, angle_noise: float = 0.15) -> GraspSet:
     """``num_grasps`` candidates: canonical grasps at the belief's anchors first, then local
     perturbations of them (Gaussian, ``position_noise`` m, ``angle_noise`` rad) up to the count.
-    The canonical grasps are those of the belief's models' object (``canonical_grasps``)."""
-    object_name = getattr(getattr(belief, "models", None), "object_name", None)
-    base = place_grasps(anchor_poses(belief), canonical_grasps(grasp_types, object_name))
+    The canonical grasps are those of the belief's models' object (``canonical_grasps``); for a
+    belief over the object's identity, every plausible object's (``plausible_objects``) at the
+    anchors of its own particles, the most probable object first."""
+    base = _canonical_at_anchors(belief, grasp_types)
     if len(base) >= num_grasps:
         keep = torch.arange(num_grasps)
         return GraspSet(base.poses[keep], [base.approach[i] for i in keep])

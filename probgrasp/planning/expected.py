@@ -4,6 +4,12 @@ particles and simulated readings.
 Shapes: ``G`` grasps, ``N`` particles, ``K`` simulated readings per grasp. Each decision asks the
 models only for the heads it needs: the stability head for expected stability, the sensor heads
 for expected entropy (``probgrasp.gp.models.STABILITY_HEADS``, ``SENSOR_HEADS``).
+
+A belief over the object's identity (an ``object`` site, ``ObjectModels``) scores every
+candidate against each particle's own object: the models are bound to the particles' labels
+(``particle_models``), each object's models predict on that object's particles only, and the
+results are scattered back (``probgrasp.identity.ObjectPrediction``), so expected stability and
+entropy mix the objects by their particles' weights.
 """
 
 from __future__ import annotations
@@ -16,7 +22,8 @@ import torch
 from probgrasp import sensing
 from probgrasp.belief import discrete_entropy, systematic_resample
 from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
-from probgrasp.gp.prediction import Prediction
+from probgrasp.gp.prediction import Prediction, Readings
+from probgrasp.identity import ObjectModels, ObjectPrediction
 from probgrasp.planning.candidates import GraspSet
 
 EPSILON_HEADS = ("epsilon",)
@@ -48,8 +55,19 @@ class GraspPredictions:
         raise IndexError(f"no candidate {i} among {self.num_grasps}")
 
 
+def particle_models(models, labels: torch.Tensor | None):
+    """``models`` as ``predict_grasps`` needs them for particles of the objects ``labels (N,)``:
+    ``ObjectModels`` bound to the labels, anything else unchanged."""
+    if isinstance(models, ObjectModels):
+        if labels is None:
+            raise ValueError(f"{models!r} need the particles' object labels (a belief with an 'object' site)")
+        return models.for_particles(labels)
+    return models
+
+
 def predict_grasps(models, grasps: GraspSet, poses: torch.Tensor, heads: tuple[str, ...]) -> GraspPredictions:
-    """The ``heads`` for every (grasp, particle) pair: one batched call per grasp type."""
+    """The ``heads`` for every (grasp, particle) pair: one batched call per grasp type (per
+    object too, with models bound to the particles' objects: ``particle_models``)."""
     r = grasps.relative(poses)  # (G, N, 3)
     return GraspPredictions([(index, models.predict(r[index], a, heads=heads)) for a, index in grasps.types().items()], len(grasps))
 
@@ -60,9 +78,21 @@ def expected_stability(belief, grasps: GraspSet, models=None, measure: str = "sh
     if measure not in ("shake", "epsilon"):
         raise ValueError(f"unknown stability measure {measure!r}; known: shake, epsilon")
     heads = STABILITY_HEADS if measure == "shake" else EPSILON_HEADS
-    pred = pred if pred is not None else predict_grasps(models or belief.models, grasps, belief.poses, heads)
+    if pred is None:
+        pred = predict_grasps(particle_models(models or belief.models, _labels(belief)), grasps, belief.poses, heads)
     weights = belief.weights
-    return pred.scatter(lambda p: (p.stable_prob if measure == "shake" else p.epsilon_mean) @ weights.to(p.params.joint_df.dtype))
+
+    def mixed(p) -> torch.Tensor:
+        values = p.stable_prob if measure == "shake" else p.epsilon_mean  # (G_t, N)
+        return values @ weights.to(values.dtype)
+
+    return pred.scatter(mixed)
+
+
+def _labels(belief, index: torch.Tensor | None = None) -> torch.Tensor | None:
+    """The belief's particles' object labels ``(N,)`` (at ``index``), or ``None`` for one object."""
+    labels = getattr(belief, "object_labels", None)
+    return labels if labels is None or index is None else labels[index]
 
 
 def reading_draws(weights: torch.Tensor, num_samples: int, seed: int) -> torch.Tensor:
@@ -76,9 +106,44 @@ def simulate_readings(pred: Prediction, particle_index: torch.Tensor, seed: int,
     grasp, with random numbers shared by every grasp (common random numbers make grasps'
     expected entropies comparable with little noise) and seeded by ``seed`` alone, so that a
     grasp's readings do not depend on which other grasps are scored beside it."""
+    if isinstance(pred, ObjectPrediction):
+        return _simulate_object_readings(pred, particle_index, seed, dtype)
     # Drawn in float64 whatever ``dtype``: the same seed gives the same readings in any precision.
     noise = sensing.standard_noise((len(particle_index),), pred.params.to(torch.float64), torch.Generator().manual_seed(seed + 1))
     return sensing.sample(pred.map(lambda t: t[:, particle_index]), {k: v.to(dtype) for k, v in noise.items()})
+
+
+def _simulate_object_readings(pred: ObjectPrediction, particle_index: torch.Tensor, seed: int, dtype: torch.dtype) -> Readings:
+    """``simulate_readings`` where each drawn particle's reading comes from its own object's
+    sensor model: per object, that object's draws with the noise (seeded by ``seed``) of those
+    draws, scattered back into ``(G_t, K)``."""
+    parts = []
+    for k, index, p in pred.parts:
+        position = torch.full((pred.num_particles,), -1, dtype=torch.long)
+        position[index] = torch.arange(len(index))
+        draws = (pred.labels[particle_index] == k).nonzero().reshape(-1)  # which of the K readings are this object's
+        if len(draws) == 0:
+            continue
+        noise = sensing.standard_noise((len(particle_index),), p.params.to(torch.float64), torch.Generator().manual_seed(seed + 1))
+        local = position[particle_index[draws]]
+        parts.append((draws, sensing.sample(p.map(lambda t: t[:, local]), {n: v[draws].to(dtype) for n, v in noise.items()})))
+
+    def scatter(get) -> torch.Tensor:
+        first = get(parts[0][1])
+        out = first.new_empty(first.shape[:1] + (len(particle_index),) + first.shape[2:])
+        for draws, readings in parts:
+            out[:, draws] = get(readings)
+        return out
+
+    return Readings(*(scatter(lambda r, n=n: getattr(r, n)) for n in ("joint_angles", "pads", "approach", "stable")))
+
+
+def _log_prob(pred, readings: Readings, include_stable: bool) -> torch.Tensor:
+    """``sensing.log_prob`` of ``readings (..., 1)`` under ``pred (..., N)``, each particle under
+    its own object's model for an ``ObjectPrediction``: ``(..., N)``."""
+    if not isinstance(pred, ObjectPrediction):
+        return sensing.log_prob(pred, readings, include_stable)
+    return pred.assemble(lambda p: sensing.log_prob(p, readings, include_stable))
 
 
 def entropy_particles(belief, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -87,10 +152,19 @@ def entropy_particles(belief, max_particles: int | None, seed: int) -> tuple[tor
     many, equally weighted (an unbiased thinning of the belief: the cost of the ``(G, K, N)``
     likelihoods and of the sensor predictions falls with it)."""
     log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
-    if max_particles is None or belief.num_particles <= max_particles:
+    index = _entropy_subsample(belief, max_particles, seed)
+    if index is None:
         return belief.poses, log_w
-    index = systematic_resample(log_w, torch.Generator().manual_seed(seed + 2), max_particles)
     return belief.poses[index], torch.full((max_particles,), -math.log(max_particles), dtype=log_w.dtype)
+
+
+def _entropy_subsample(belief, max_particles: int | None, seed: int) -> torch.Tensor | None:
+    """The indices ``(max_particles,)`` of ``entropy_particles``' systematic subsample, or
+    ``None`` when it keeps every particle."""
+    if max_particles is None or belief.num_particles <= max_particles:
+        return None
+    log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
+    return systematic_resample(log_w, torch.Generator().manual_seed(seed + 2), max_particles)
 
 
 def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 16, seed: int = 0, pred: GraspPredictions | None = None,
@@ -109,8 +183,10 @@ def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 1
     must then be for those particles.
     """
     heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
+    subsample = _entropy_subsample(belief, max_particles, seed)
     poses, log_w = entropy_particles(belief, max_particles, seed)
-    pred = pred if pred is not None else predict_grasps(models or belief.models, grasps, poses, heads)
+    if pred is None:
+        pred = predict_grasps(particle_models(models or belief.models, _labels(belief, subsample)), grasps, poses, heads)
     index = reading_draws(torch.exp(log_w), num_samples, seed)
     log_w = log_w.to(dtype)
     N = len(log_w)
@@ -122,7 +198,7 @@ def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 1
         out = torch.empty(p.batch_shape[0], dtype=dtype)
         for start in range(0, len(out), chunk):
             sl = slice(start, start + chunk)
-            ll = sensing.log_prob(p.map(lambda t: t[sl, None]), readings.map(lambda t: t[sl, :, None]), include_stable)  # (g, K, N)
+            ll = _log_prob(p.map(lambda t: t[sl, None]), readings.map(lambda t: t[sl, :, None]), include_stable)  # (g, K, N)
             out[sl] = discrete_entropy(log_w + ll).mean(-1)
         return out
 

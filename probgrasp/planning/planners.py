@@ -25,6 +25,7 @@ import torch
 from probgrasp.planning.candidates import GraspSet, candidate_grasps, canonical_grasps, place_grasps
 from probgrasp.gp.models import STABILITY_HEADS
 from probgrasp.belief import discrete_entropy
+from probgrasp.identity import ObjectModels
 from probgrasp.planning.expected import entropy_particles, expected_entropy, expected_stability, predict_grasps
 from probgrasp.pose import Grasp
 
@@ -144,16 +145,23 @@ class HybridPlanner(Planner):
 
 @dataclass
 class MeanPosePlanner(Planner):
-    """The canonical grasps at the belief's mean, scored as if the mean were the true pose."""
+    """The canonical grasps at the belief's mean, scored as if the mean were the true pose (and,
+    over the object's identity, the most probable object the true one)."""
 
     name = "mean_pose"
 
     def candidates(self, belief, models) -> GraspSet:
+        models = _most_probable_models(belief, models)
         return place_grasps(belief.mean()[None], canonical_grasps(models.grasp_types, getattr(models, "object_name", None)))
 
     def _decide(self, belief, models, grasps, step):
-        at_mean = predict_grasps(models, grasps, belief.mean()[None], STABILITY_HEADS)
+        at_mean = predict_grasps(_most_probable_models(belief, models), grasps, belief.mean()[None], STABILITY_HEADS)
         return int(torch.argmax(at_mean.scatter(lambda p: p.stable_prob[:, 0]))), "exploit", None, None
+
+
+def _most_probable_models(belief, models):
+    """The most probable object's models, for ``ObjectModels``; ``models`` otherwise."""
+    return models.of(belief.most_probable_object()) if isinstance(models, ObjectModels) else models
 
 
 @dataclass
