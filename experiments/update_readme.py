@@ -4,7 +4,8 @@
 
 Each table sits between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` markers and is
 rebuilt from ``logs/accuracy/<object>/accuracy.json``, ``logs/belief_accuracy``,
-``logs/benchmark_*`` and ``logs/study/results.md``: the numbers are never typed in.
+``logs/benchmark_*``, ``logs/study/results.md`` and ``logs/identity/identity.md``: the numbers are
+never typed in.
 """
 
 from __future__ import annotations
@@ -120,6 +121,19 @@ def study_table(logs: Path) -> str:
             f"{config['grasps']} candidates, {config['samples']} readings per candidate, seed {config['seed']}:\n\n" + path.read_text())
 
 
+def identity_table(logs: Path) -> str:
+    path = logs / "identity" / "identity.md"
+    if not path.exists():
+        return "(run the identity command above)"
+    report = json.loads((logs / "identity" / "identity.json").read_text())
+    c = report["config"]
+    return (f"Uniform prior over {', '.join(c['objects'])}, {c['uncertainty']} pose uncertainty; {c['trials']} trials per true object, "
+            f"{c['attempts']} attempts, {c['particles']} particles, {c['grasps']} candidates, {c['samples']} readings per candidate, "
+            f"seed {c['seed']}; {report['elapsed_s'] / 60:.1f} min with {c['workers']} workers. Last column: the fraction of episodes "
+            f"with P(true object) >= 0.9 after attempt 2 (or at the end of an episode that ended sooner), 95% Wilson interval:\n\n"
+            + path.read_text())
+
+
 def replace(text: str, name: str, body: str) -> str:
     pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(<!-- {name}:end -->)", re.S)
     if not pattern.search(text):
@@ -133,7 +147,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     text = README.read_text()
     for name, fn in (("accuracy", accuracy_table), ("belief", belief_table), ("calibration", calibration_table),
-                     ("benchmarks", benchmark_lines), ("study", study_table)):
+                     ("benchmarks", benchmark_lines), ("study", study_table), ("identity", identity_table)):
         text = replace(text, name, fn(args.logs))
     README.write_text(text)
     print(f"updated {README}")

@@ -85,3 +85,33 @@ def test_reading_calibration_tiny(tmp_path):
     assert set(saved["parts"]) == set(reading_calibration.PARTS) and report["truths"] == 4
     for row in saved["parts"].values():
         assert set(row["coverage90"]) == {"x", "y", "theta"} and all(0.0 <= v <= 1.0 for v in row["coverage90"].values())
+
+
+def test_identity_tiny(tmp_path):
+    from experiments import identity
+
+    report = identity.main(["--preset", "tiny", "--out", str(tmp_path), "--quiet"])
+    saved = json.loads((tmp_path / "identity.json").read_text())
+    rows = saved["rows"]
+    assert {(r["object"], r["method"]) for r in rows} == {(o, m) for o in ("box", "cylinder") for m in ("stability", "known:stability")}
+    for r in rows:
+        assert len(r["success_by_attempt"]) == 2 and len(r["p_true_by_attempt"]) == 2
+        assert 0.0 <= r["identified_fraction"] <= 1.0 and all(0.0 <= p <= 1.0 + 1e-9 for p in r["p_true_by_attempt"])
+        if r["method"].startswith("known:"):  # the baseline knows the object
+            assert r["p_true_by_attempt"] == [1.0, 1.0] and r["identified_fraction"] == 1.0
+    for run in saved["runs"]:
+        for a in run["attempts_log"]:
+            assert a["p_true"] == a["object_probs"][run["object"]]
+    assert report["config"]["methods"] == ["stability", "known:stability"]
+    assert (tmp_path / "identity.png").stat().st_size > 0 and "P(true)" in (tmp_path / "identity.md").read_text()
+
+
+def test_identity_refuses_bad_arguments(capsys):
+    import pytest
+
+    from experiments import identity
+
+    for argv in (["--methods", "stability,known:nonsense"], ["--objects", "box,sphere"], ["--trials", "0"]):
+        with pytest.raises(SystemExit):
+            identity.main(argv + ["--out", "/tmp/never-written-identity"])
+        assert "error" in capsys.readouterr().err

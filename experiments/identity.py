@@ -1,0 +1,223 @@
+"""Which object is it? Grasping with the object's identity unknown.
+
+    python -m experiments.identity --objects box,cylinder,mug --methods stability,informative,known:stability \\
+        --trials 50 --attempts 3 --out logs/identity [--particles 300] [--grasps 60] [--samples 8] [--seed 0] \\
+        [--workers 2] [--preset tiny]
+
+The prior is uniform over ``--objects`` with the ``--uncertainty`` pose prior
+(``probgrasp.priors.unknown_object``). For each true object and trial a true pose is drawn from
+the pose prior; every method runs an episode on it (the same pose and episode seed for every
+method: paired). A method is a planner name (``stability``, ``informative``, ``lookahead`` where
+it exists...), or ``known:NAME``: planner ``NAME`` with the known-object prior (the pose prior
+alone, the true object's models), the baseline that knows which object it is. By default the
+methods are ``stability``, ``informative``, ``lookahead`` if ``probgrasp.planning.PLANNERS`` has
+it, and ``known:stability``.
+
+Per (true object, method) it reports the success by attempt (cumulative, 95% Wilson
+intervals), the mean P(true object) after each attempt (an episode that ended early keeps its
+last value) and the fraction of episodes with P(true object) >= 0.9 after attempt 2, or at the
+end of an episode that ended sooner (``identified``). Writes ``OUT/identity.json`` (config,
+rows, every episode's summary), ``OUT/identity.md`` and ``OUT/identity.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import time
+from pathlib import Path
+
+import numpy as np
+
+from experiments._args import nonnegative_int, output_dir, positive_int
+from probgrasp.io import atomic_write, write_json
+from probgrasp.runner import derive_seed
+from probgrasp.study import wilson
+
+PRESETS = {"tiny": dict(objects="box,cylinder", methods="stability,known:stability", trials=1, attempts=2, particles=80, grasps=20,
+                        samples=2, workers=1)}
+IDENTIFIED = 0.9  # P(true object) that counts as identified
+IDENTIFIED_BY = 2  # ... after this attempt (or at the end of an episode that ended sooner)
+KNOWN = "known:"
+_MODELS: dict = {}
+
+
+def default_methods() -> str:
+    from probgrasp.planning import PLANNERS
+
+    return ",".join(["stability", "informative"] + (["lookahead"] if "lookahead" in PLANNERS else []) + [KNOWN + "stability"])
+
+
+def check_methods(text: str) -> list[str]:
+    """``"stability,known:stability"`` -> the list; each a planner name, or ``known:`` one."""
+    from probgrasp.planning import PLANNERS
+
+    methods = [m.strip() for m in text.split(",")]
+    bad = [m for m in methods if (m[len(KNOWN):] if m.startswith(KNOWN) else m) not in PLANNERS]
+    if not text.strip() or bad:
+        raise argparse.ArgumentTypeError(f"unknown method(s) {bad or [text]}; known: {', '.join(PLANNERS)}, each also as known:NAME")
+    return methods
+
+
+def check_objects(text: str) -> list[str]:
+    from probgrasp.priors import unknown_object
+
+    objects = [o.strip() for o in text.split(",")]
+    try:
+        unknown_object(objects)
+    except (TypeError, ValueError) as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return objects
+
+
+def run_one(job: dict) -> dict:
+    """One episode: ``job``'s true object and pose, its method; a summary per attempt."""
+    import torch
+
+    from probgrasp import model as gm
+    from probgrasp.episode import run_episode
+    from probgrasp.identity import ObjectModels
+    from probgrasp.priors import get_prior, unknown_object
+
+    torch.set_num_threads(1)
+    pose_prior = get_prior(job["uncertainty"])
+    drawn = gm.sample_prior(pose_prior, 1, seed=job["pose_seed"])
+    truth = [float(drawn[k][0]) for k in ("x", "y", "theta")]
+    known = job["method"].startswith(KNOWN)
+    objects = tuple(job["objects"])
+    if objects not in _MODELS:
+        _MODELS[objects] = ObjectModels.load(objects)
+    models = _MODELS[objects]
+    prior = pose_prior if known else unknown_object(list(objects), pose=pose_prior)
+    episode = run_episode(prior, object=job["object"], method=job["method"][len(KNOWN):] if known else job["method"], true_pose=truth,
+                          attempts=job["attempts"], seed=job["seed"], num_particles=job["particles"],
+                          models=models.of(job["object"]) if known else models,
+                          planner_options={"num_grasps": job["grasps"], "num_samples": job["samples"]})
+    attempts = [{"stable": a.stable, "mode": a.mode, "p_true": a.belief["object_probs"][job["object"]],
+                 "object_probs": a.belief["object_probs"], "plan_s": a.timings["plan_s"]} for a in episode.attempts]
+    return {**job, "truth": truth, "attempts_log": attempts}
+
+
+def summarise(runs: list[dict], attempts: int) -> list[dict]:
+    rows = []
+    for obj in dict.fromkeys(r["object"] for r in runs):
+        for method in dict.fromkeys(r["method"] for r in runs):
+            chosen = [r for r in runs if r["object"] == obj and r["method"] == method]
+            n = len(chosen)
+            first = [next((k for k, a in enumerate(r["attempts_log"]) if a["stable"]), None) for r in chosen]
+            counts = [sum(1 for f in first if f is not None and f <= k) for k in range(attempts)]
+            p_true = np.array([[a["p_true"] for a in r["attempts_log"]] + [r["attempts_log"][-1]["p_true"]] * (attempts - len(r["attempts_log"]))
+                               for r in chosen])
+            at = min(IDENTIFIED_BY, attempts) - 1  # an episode that ended sooner keeps its last value there
+            identified = int((p_true[:, at] >= IDENTIFIED).sum())
+            rows.append({"object": obj, "method": method, "trials": n, "success_by_attempt": [c / n for c in counts],
+                         "success_ci": [list(wilson(c, n)) for c in counts], "p_true_by_attempt": p_true.mean(0).tolist(),
+                         "identified_fraction": identified / n, "identified_ci": list(wilson(identified, n)),
+                         "mean_plan_s": float(np.mean([a["plan_s"] for r in chosen for a in r["attempts_log"]]))})
+    return rows
+
+
+def markdown(rows: list[dict], attempts: int) -> str:
+    head = " | ".join(f"success by {k + 1}" for k in range(attempts))
+    ptrue = " | ".join(f"P(true) after {k + 1}" for k in range(attempts))
+    lines = [f"| true object | method | trials | {head} | {ptrue} | P(true) >= {IDENTIFIED} after {IDENTIFIED_BY} |",
+             "| --- | --- | --- | " + "--- | " * (2 * attempts) + "--- |"]
+    for r in rows:
+        success = " | ".join(f"{s:.2f}" for s in r["success_by_attempt"])
+        p = " | ".join(f"{v:.2f}" for v in r["p_true_by_attempt"])
+        lo, hi = r["identified_ci"]
+        lines.append(f"| {r['object']} | {r['method']} | {r['trials']} | {success} | {p} | {r['identified_fraction']:.2f} ({lo:.2f}-{hi:.2f}) |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    objects = list(dict.fromkeys(r["object"] for r in rows))
+    fig, axes = plt.subplots(2, len(objects), figsize=(4.0 * len(objects), 6.0), squeeze=False)
+    for j, obj in enumerate(objects):
+        for r in (r for r in rows if r["object"] == obj):
+            k = np.arange(1, len(r["success_by_attempt"]) + 1)
+            axes[0, j].plot(k, r["success_by_attempt"], marker="o", label=r["method"])
+            axes[1, j].plot(k, r["p_true_by_attempt"], marker="o", label=r["method"])
+        axes[0, j].set_title(f"true object: {obj}")
+        axes[0, j].set_ylabel("success by attempt")
+        axes[1, j].set_ylabel("mean P(true object)")
+        for ax in axes[:, j]:
+            ax.set_xlabel("attempt")
+            ax.set_ylim(0, 1.02)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--objects", type=check_objects, default="box,cylinder,mug",
+                        help="the prior's objects (uniform), each also the true object in turn")
+    parser.add_argument("--methods", type=check_methods, default=None, help="planners, and known:NAME baselines (default: %(default)s)")
+    parser.add_argument("--uncertainty", default="large", help="the pose prior's level (probgrasp.priors.PRIORS)")
+    parser.add_argument("--trials", type=positive_int, default=50, help="true poses per true object")
+    parser.add_argument("--attempts", type=positive_int, default=3)
+    parser.add_argument("--particles", type=positive_int, default=300)
+    parser.add_argument("--grasps", type=positive_int, default=60, help="planner candidates per decision")
+    parser.add_argument("--samples", type=positive_int, default=8, help="simulated readings per candidate (informative)")
+    parser.add_argument("--seed", type=nonnegative_int, default=0)
+    parser.add_argument("--workers", type=positive_int, default=2)
+    parser.add_argument("--out", type=output_dir, required=True)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    if args.preset:
+        for key, value in PRESETS[args.preset].items():
+            setattr(args, key, value)
+    for name, check in (("objects", check_objects), ("methods", check_methods)):
+        if isinstance(getattr(args, name), str):
+            setattr(args, name, check(getattr(args, name)))
+    if args.methods is None:
+        args.methods = check_methods(default_methods())
+    from probgrasp.priors import PRIORS
+
+    if args.uncertainty not in PRIORS:
+        parser.error(f"--uncertainty must be one of {', '.join(PRIORS)}, got {args.uncertainty!r}")
+
+    from tqdm.auto import tqdm
+
+    jobs = [{"object": obj, "objects": args.objects, "uncertainty": args.uncertainty, "trial": i, "method": method,
+             "pose_seed": derive_seed(args.seed, "identity", obj, i), "seed": derive_seed(args.seed, "identity-episode", obj, i),
+             "attempts": args.attempts, "particles": args.particles, "grasps": args.grasps, "samples": args.samples}
+            for obj in args.objects for i in range(args.trials) for method in args.methods]
+    started = time.perf_counter()
+    bar = tqdm(total=len(jobs), desc="identity", unit="episode", disable=args.quiet)
+    runs = []
+    if args.workers <= 1:
+        for job in jobs:
+            runs.append(run_one(job))
+            bar.update()
+    else:
+        with mp.get_context("spawn").Pool(args.workers) as pool:
+            for run in pool.imap_unordered(run_one, jobs):
+                runs.append(run)
+                bar.update()
+    bar.close()
+    order = {(j["object"], j["trial"], j["method"]): i for i, j in enumerate(jobs)}
+    runs.sort(key=lambda r: order[(r["object"], r["trial"], r["method"])])
+    rows = summarise(runs, args.attempts)
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    report = {"config": config, "rows": rows, "runs": runs, "elapsed_s": time.perf_counter() - started}
+    write_json(args.out / "identity.json", report, indent=1)
+    atomic_write(args.out / "identity.md", markdown(rows, args.attempts))
+    plot(rows, args.out / "identity.png")
+    if not args.quiet:
+        print(markdown(rows, args.attempts))
+        print(f"wrote {args.out / 'identity.json'} in {report['elapsed_s']:.0f} s")
+    return report
+
+
+if __name__ == "__main__":
+    main()

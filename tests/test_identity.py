@@ -1,0 +1,310 @@
+"""The object's identity as a latent site: the prior, the model's per-particle objects, the Gibbs
+move over the object, the planners' mixing and an episode with ``object=``, on the shipped models
+(compared with single-object computations, never with numbers from the checkpoints)."""
+
+import math
+
+import pytest
+import torch
+
+from probgrasp import model as gm
+from probgrasp import sensing
+from probgrasp.belief import BeliefConfig, ParticleBelief, discrete_entropy
+from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
+from probgrasp.gp.prediction import Readings
+from probgrasp.identity import ObjectModels, ObjectPrediction
+from probgrasp.planning import candidate_grasps, expected_entropy, expected_stability, predict_grasps
+from probgrasp.planning.candidates import canonical_grasps
+from probgrasp.planning.expected import particle_models, reading_draws, simulate_readings
+from probgrasp.pose import Grasp
+from probgrasp.priors import large_uncertainty, small_uncertainty, unknown_object
+
+OBJECTS = ["box", "cylinder", "mug"]
+
+
+@pytest.fixture(scope="module")
+def models():
+    return ObjectModels.load(OBJECTS)
+
+
+def readings(seed: int = 0) -> Readings:
+    g = torch.Generator().manual_seed(seed)
+    joints = 0.6 + 0.3 * torch.rand(6, generator=g, dtype=torch.float64)
+    return Readings(joints, torch.tensor([1.0, 1, 0, 1, 0, 0, 0], dtype=torch.float64), torch.tensor(0.004, dtype=torch.float64),
+                    torch.tensor(0.0, dtype=torch.float64))
+
+
+ATTEMPTS = [(Grasp(0.01, 0.0, 0.3), readings(0)), (Grasp(0.0, -0.01, 1.9, approach="top"), readings(1))]
+
+
+# -- the prior ---------------------------------------------------------------------------------
+def test_unknown_object_prior_sites_and_probabilities():
+    prior = unknown_object(OBJECTS, pose=small_uncertainty(), probs=[2, 1, 1])
+    assert gm.check_prior(prior) == ("object", "x", "y", "theta")
+    assert prior.objects == tuple(OBJECTS)
+    torch.testing.assert_close(prior.probs, torch.tensor([0.5, 0.25, 0.25], dtype=torch.float64))
+    values = gm.sample_prior(prior, 20000, seed=0)
+    freq = torch.bincount(values["object"], minlength=3).double() / 20000
+    torch.testing.assert_close(freq, prior.probs, atol=0.015, rtol=0)
+    assert float(values["x"].std()) == pytest.approx(0.01, rel=0.05)  # the pose prior's
+    uniform = unknown_object(OBJECTS)  # default: uniform, large pose uncertainty
+    torch.testing.assert_close(uniform.probs, torch.full((3,), 1 / 3, dtype=torch.float64))
+    assert "large_uncertainty" in repr(uniform) and "cylinder" in repr(uniform)
+
+
+@pytest.mark.parametrize("objects, kwargs, error, match", [
+    (["box", "sphere"], {}, ValueError, "sphere"),
+    ("box", {}, TypeError, "list of object names"),
+    ([], {}, TypeError, "non-empty"),
+    (["box", "box"], {}, ValueError, "distinct"),
+    (["box", "mug"], {"probs": [1.0]}, ValueError, "probs"),
+    (["box", "mug"], {"probs": [1.0, -1.0]}, ValueError, "probs"),
+    (["box", "mug"], {"pose": 3}, TypeError, "pose"),
+])
+def test_unknown_object_prior_refuses_bad_input(objects, kwargs, error, match):
+    with pytest.raises(error, match=match):
+        unknown_object(objects, **kwargs)
+
+
+def test_object_models_refuse_wrong_use(models):
+    prior = unknown_object(OBJECTS)
+    values = gm.sample_prior(prior, 5, seed=0)
+    with pytest.raises(TypeError, match="ObjectModels"):
+        gm.log_joint(prior, models.of("box"), ATTEMPTS, values)
+    with pytest.raises(ValueError, match="objects"):
+        gm.log_joint(unknown_object(["box", "cylinder"]), models, ATTEMPTS, values)
+    pose_only = {k: v for k, v in values.items() if k != "object"}
+    with pytest.raises(ValueError, match="object' site"):
+        gm.log_joint(large_uncertainty(), models, ATTEMPTS, pose_only)
+    with pytest.raises(TypeError, match="for_particles"):
+        models.predict(torch.zeros(2, 3), "side")
+
+
+# -- the model ---------------------------------------------------------------------------------
+def test_per_particle_objects_match_single_object_models(models):
+    """Every particle's log joint is its own object's single-object log joint plus log P(object)."""
+    prior = unknown_object(OBJECTS, probs=[0.5, 0.3, 0.2])
+    values = gm.sample_prior(prior, 60, seed=4)
+    assert set(values["object"].tolist()) == {0, 1, 2}
+    mixed = gm.log_joint(prior, models, ATTEMPTS, values)
+    pose = {k: v for k, v in values.items() if k != "object"}
+    for k, name in enumerate(OBJECTS):
+        single = gm.log_joint(prior.pose, models.of(name), ATTEMPTS, pose) + math.log(float(prior.probs[k]))
+        mine = values["object"] == k
+        torch.testing.assert_close(mixed[mine], single[mine], rtol=1e-10, atol=1e-9)
+    # Particles of one object only: the whole vector equals the single-object model's.
+    one = dict(values, object=torch.full_like(values["object"], 2))
+    torch.testing.assert_close(gm.log_joint(prior, models, ATTEMPTS, one),
+                               gm.log_joint(prior.pose, models.of("mug"), ATTEMPTS, pose) + math.log(0.2), rtol=1e-10, atol=1e-9)
+    poses = torch.stack([values[k] for k in ("x", "y", "theta")], -1)
+    rows = gm.attempt_log_likelihoods(models, ATTEMPTS, poses, values["object"])
+    for k, name in enumerate(OBJECTS):
+        mine = values["object"] == k
+        torch.testing.assert_close(rows[:, mine], gm.attempt_log_likelihoods(models.of(name), ATTEMPTS, poses[mine]), rtol=1e-10, atol=1e-9)
+
+
+def test_model_samples_each_particles_readings_from_its_object(models):
+    """Unobserved attempts are sampled from the mixed sites: shapes and supports hold."""
+    import pyro
+    from pyro import poutine
+
+    prior = unknown_object(OBJECTS)
+    trace = poutine.trace(gm.grasp_model).get_trace(prior, models, [(Grasp(0.0, 0.0, 0.0), None)], 30)
+    z, d = trace.nodes["z_0"]["value"], trace.nodes["d_0"]["value"]
+    assert z.shape == (30, 13) and d.shape == (30,) and torch.isfinite(z).all()
+    assert ((z[:, 6:] == 0) | (z[:, 6:] == 1)).all()
+    pyro.clear_param_store()
+
+
+# -- the belief: Gibbs over the object ---------------------------------------------------------
+def model_reading(models_k, grasp: Grasp, pose, seed: int) -> Readings:
+    """One reading drawn from an object's sensor and stability models at ``pose``."""
+    from probgrasp.gp.models import HEADS
+    from probgrasp.pose import Pose2D
+
+    r = grasp.relative(Pose2D(*torch.tensor(pose, dtype=torch.float64))).as_tensor()[None, None]
+    pred = models_k.predict(r, gm.grasp_type(grasp), heads=HEADS)
+    return simulate_readings(pred, torch.zeros(1, dtype=torch.long), seed).map(lambda t: t[0, 0])
+
+
+def test_gibbs_move_draws_the_exact_conditional_of_the_object(models):
+    """Copies of the three poses (of 400 prior draws) whose object is most uncertain after a
+    reading from the cylinder's model, one sweep: each copy's object frequency matches
+    ``P(k | pose, data) ∝ P(k) prod_t L_k(pose)`` computed from the single-object models."""
+    prior = unknown_object(OBJECTS, probs=[0.2, 0.3, 0.5])
+    grasp = Grasp(0.05, 0.0, 0.4)
+    attempts = [(grasp, model_reading(models.of("cylinder"), grasp, (0.0, 0.0, 0.3), seed=0))]
+    drawn = gm.sample_prior(large_uncertainty(), 400, seed=1)
+    candidates = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
+    log_l = torch.stack([gm.attempt_log_likelihoods(models.of(k), attempts, candidates)[0] for k in range(3)], 1)  # (400, K)
+    exact = torch.softmax(log_l + torch.log(prior.probs), 1)
+    ambiguous = torch.argsort((exact * exact).sum(1))[:3]  # least concentrated
+    poses, exact = candidates[ambiguous], exact[ambiguous]
+    assert float(exact.max()) < 0.9  # the test means something: no pose's object is (nearly) certain
+    copies = 4000
+    rep = poses.repeat_interleave(copies, 0)
+    values = {"object": torch.zeros(len(rep), dtype=torch.long), "x": rep[:, 0], "y": rep[:, 1], "theta": rep[:, 2]}
+    belief = ParticleBelief(prior, models, values, torch.full((len(rep),), -math.log(len(rep)), dtype=torch.float64), seed=3)
+    moved = belief._gibbs(values, attempts)
+    freq = torch.stack([torch.bincount(moved["object"][i * copies:(i + 1) * copies], minlength=3) for i in range(3)]).double() / copies
+    sigma = torch.sqrt(exact * (1 - exact) / copies)
+    assert (torch.abs(freq - exact) <= 4 * sigma + 1e-3).all(), (freq, exact)
+    assert torch.equal(moved["x"], values["x"])  # the pose is left as it was
+    prior_only = ParticleBelief(prior, models, values, belief.log_weights, seed=4)._gibbs(values, [])  # no data: the prior
+    torch.testing.assert_close(torch.bincount(prior_only["object"], minlength=3).double() / len(rep), prior.probs, atol=0.01, rtol=0)
+
+
+def test_belief_reports_object_probs_and_views_given_an_object(models):
+    prior = unknown_object(OBJECTS, probs=[0.6, 0.3, 0.1])
+    belief = ParticleBelief.from_prior(prior, 3000, seed=0, models=models)
+    probs = belief.object_probs()
+    assert list(probs) == OBJECTS and sum(probs.values()) == pytest.approx(1.0)
+    assert probs["box"] == pytest.approx(0.6, abs=0.03)
+    assert belief.summary()["object_probs"] == probs
+    assert belief.most_probable_object() == "box"
+    box = belief.given_object("box")
+    assert box.models is models.of("box") and box.num_particles == int((belief.object_labels == 0).sum())
+    assert float(box.weights.sum()) == pytest.approx(1.0) and "object" not in box.values
+    # Mean and covariance: given the most probable object, modulo its symmetry (the box's, 2).
+    torch.testing.assert_close(belief.mean(), box.mean())
+    torch.testing.assert_close(belief.covariance(), box.covariance())
+    assert belief.symmetry == 2
+    with pytest.raises(ValueError, match="sphere"):
+        belief.given_object("sphere")
+    known = ParticleBelief.from_prior(large_uncertainty(), 50, seed=0, models=models.of("mug"))
+    assert known.object_probs() == {"mug": 1.0} and known.object_labels is None
+
+
+def test_update_with_objects_reweights_each_particle_by_its_own_object(models):
+    prior = unknown_object(OBJECTS)
+    config = BeliefConfig(ess_threshold=0.0, min_log_likelihood=-math.inf)  # reweighting alone
+    belief = ParticleBelief.from_prior(prior, 400, seed=1, models=models, config=config)
+    grasp = Grasp(0.0, 0.0, 0.4)
+    reading = model_reading(models.of("mug"), grasp, (0.0, 0.0, 0.3), seed=2)
+    expected = torch.zeros(400, dtype=torch.float64)
+    for k, name in enumerate(OBJECTS):
+        mine = belief.object_labels == k
+        expected[mine] = gm.log_likelihood(models.of(name), grasp, reading, belief.poses[mine])
+    expected = belief.log_weights + expected
+    info = belief.update(grasp, reading)
+    assert not info.resampled and not info.recovered
+    torch.testing.assert_close(belief.log_weights, expected - torch.logsumexp(expected, 0))
+    assert sum(belief.object_probs().values()) == pytest.approx(1.0)
+    assert belief.most_probable_object() == "mug"  # one centred grasp on the mug tells it apart
+
+
+# -- planners: mixing over objects -------------------------------------------------------------
+@pytest.fixture(scope="module")
+def mixed_belief(models):
+    prior = unknown_object(OBJECTS)
+    belief = ParticleBelief.from_prior(prior, 240, seed=2, models=models)
+    g = torch.Generator().manual_seed(0)
+    belief.log_weights = torch.log_softmax(torch.randn(240, generator=g, dtype=torch.float64), 0)
+    return belief
+
+
+def test_expected_stability_is_the_object_weighted_combination(mixed_belief, models):
+    grasps = candidate_grasps(mixed_belief, models.grasp_types, 30, seed=0)
+    mixed = expected_stability(mixed_belief, grasps, models)
+    probs = mixed_belief.object_probs()
+    combined = sum(probs[name] * expected_stability(mixed_belief.given_object(name), grasps, models.of(name)) for name in OBJECTS)
+    torch.testing.assert_close(mixed, combined, rtol=1e-9, atol=1e-12)
+    eps = expected_stability(mixed_belief, grasps, models, measure="epsilon")
+    combined = sum(probs[n] * expected_stability(mixed_belief.given_object(n), grasps, models.of(n), measure="epsilon") for n in OBJECTS)
+    torch.testing.assert_close(eps, combined, rtol=1e-6, atol=1e-9)
+
+
+def test_mixed_readings_come_from_each_drawn_particles_object(mixed_belief, models):
+    grasps = candidate_grasps(mixed_belief, models.grasp_types, 12, seed=0)
+    side = grasps.types()["side"]
+    pred = predict_grasps(particle_models(models, mixed_belief.object_labels), grasps, mixed_belief.poses, SENSOR_HEADS)
+    mixed_pred = next(p for index, p in pred.parts if torch.equal(index, side))
+    assert isinstance(mixed_pred, ObjectPrediction)
+    draws = reading_draws(mixed_belief.weights, 32, seed=5)
+    mixed = simulate_readings(mixed_pred, draws, seed=5)
+    r = grasps.relative(mixed_belief.poses)[side]
+    labels = mixed_belief.object_labels
+    for k, name in enumerate(OBJECTS):
+        single = simulate_readings(models.of(name).predict(r, "side", heads=SENSOR_HEADS), draws, seed=5)
+        mine = labels[draws] == k
+        assert mine.any()
+        for field in ("joint_angles", "pads", "approach"):
+            torch.testing.assert_close(getattr(mixed, field)[:, mine], getattr(single, field)[:, mine])
+
+
+def test_expected_entropy_scores_each_particle_under_its_own_object(mixed_belief, models):
+    """Against the expected entropy assembled by hand from single-object likelihoods."""
+    grasps = candidate_grasps(mixed_belief, models.grasp_types, 10, seed=1)
+    seed, num_samples = 4, 6
+    mixed = expected_entropy(mixed_belief, grasps, models, num_samples=num_samples, seed=seed, dtype=torch.float64)
+    labels, poses = mixed_belief.object_labels, mixed_belief.poses
+    log_w = mixed_belief.log_weights - torch.logsumexp(mixed_belief.log_weights, 0)
+    draws = reading_draws(torch.exp(log_w), num_samples, seed)
+    expected = torch.empty(len(grasps), dtype=torch.float64)
+    for grasp_type, index in grasps.types().items():
+        r = grasps.relative(poses)[index]
+        full = [models.of(name).predict(r, grasp_type, heads=SENSOR_HEADS) for name in OBJECTS]  # every object at every particle
+        # the reading of draw j from the drawn particle's object
+        sims = [simulate_readings(p, draws, seed) for p in full]
+        pick = labels[draws]
+        reading = Readings(*(torch.stack([getattr(s, f) for s in sims])[pick, :, torch.arange(num_samples)].transpose(0, 1)
+                             for f in ("joint_angles", "pads", "approach", "stable")))
+        ll = torch.stack([sensing.log_prob(p.map(lambda t: t[:, None]), reading.map(lambda t: t[:, :, None]), False) for p in full])  # (K_obj, G, S, N)
+        ll = ll.gather(0, labels.expand(1, *ll.shape[1:]))[0]  # each particle under its own object
+        expected[index] = discrete_entropy(log_w + ll).mean(-1)
+    torch.testing.assert_close(mixed, expected, rtol=1e-9, atol=1e-9)
+
+
+def test_one_object_population_plans_as_the_known_object(models):
+    """An identity belief whose particles are all boxes scores grasps as the box-only belief."""
+    prior = unknown_object(OBJECTS)
+    known = ParticleBelief.from_prior(large_uncertainty(), 150, seed=3, models=models.of("box"))
+    values = dict(known.values, object=torch.zeros(150, dtype=torch.long))
+    belief = ParticleBelief(prior, models, values, known.log_weights.clone(), seed=3)
+    grasps = candidate_grasps(known, ("side", "top"), 20, seed=0)
+    torch.testing.assert_close(expected_stability(belief, grasps), expected_stability(known, grasps))
+    torch.testing.assert_close(expected_entropy(belief, grasps, num_samples=4, seed=1), expected_entropy(known, grasps, num_samples=4, seed=1))
+    torch.testing.assert_close(expected_entropy(belief, grasps, num_samples=4, seed=1, max_particles=60),
+                               expected_entropy(known, grasps, num_samples=4, seed=1, max_particles=60))
+
+
+def test_candidates_hold_every_plausible_objects_canonical_grasps(models):
+    prior = unknown_object(OBJECTS, probs=[0.49, 0.49, 0.02 / 3])
+    belief = ParticleBelief.from_prior(prior, 600, seed=0, models=models)
+    probs = belief.object_probs()
+    grasps = candidate_grasps(belief, models.grasp_types, 400, seed=0)
+    assert probs["mug"] < 0.02 <= min(probs["box"], probs["cylinder"])
+    for name in OBJECTS:
+        anchor = belief.given_object(name).mean()  # each object's own mean is one of its anchors
+        at = (torch.abs(grasps.poses.x - anchor[0]) < 1e-12) & (torch.abs(grasps.poses.y - anchor[1]) < 1e-12)
+        found = {round(math.remainder(float(t), 2 * math.pi), 6) for t in grasps.poses.theta[at]}
+        wanted = {round(math.remainder(float(anchor[2]) + psi, 2 * math.pi), 6) for psi, _ in canonical_grasps(models.grasp_types, name)}
+        if name == "mug":  # not plausible: none of its own
+            assert not at.any()
+        else:
+            assert wanted <= found, name
+
+
+# -- an episode --------------------------------------------------------------------------------
+def test_episode_with_a_true_object_reports_object_probs(tmp_path, models):
+    from probgrasp.episode import run_episode
+    from probgrasp.record import read_recording
+
+    prior = unknown_object(OBJECTS)
+    path = tmp_path / "identity.rrd"
+    ep = run_episode(prior, object="cylinder", method="stability", true_pose=(0.01, 0.0, 0.3), attempts=2, seed=0, num_particles=120,
+                     planner_options={"num_grasps": 24}, recording=path)
+    assert ep.object == "cylinder"
+    for a in ep.attempts:
+        probs = a.belief["object_probs"]
+        assert list(probs) == OBJECTS and sum(probs.values()) == pytest.approx(1.0)
+    data = read_recording(path)
+    for name in OBJECTS:
+        assert f"plots/object_probs/{name}" in data
+    particles = data["world/belief/particles"]
+    objects = [o for o in particles["object"] if o is not None]
+    assert objects and set(objects[0]) <= set(OBJECTS) and len(objects[0]) == 120
+    with pytest.raises(ValueError, match="not among the prior's objects"):
+        run_episode(unknown_object(["box", "mug"]), object="cylinder", attempts=1, num_particles=10)
+    with pytest.raises(ValueError, match="objects"):
+        run_episode(prior, object="box", models=ObjectModels([models.of("box"), models.of("mug")]), attempts=1, num_particles=10)
