@@ -9,8 +9,8 @@ transition (physical mode), and summaries.
    ``mcmc_steps`` Metropolis-Hastings moves per particle, vectorised over all particles, whose
    target is the full posterior ``log p(O) + sum_t log p(z_t, d_t, s_t | O)``
    (``model.log_joint``). The random-walk proposal on ``(x, y, theta)`` adapts its scale towards
-   ``target_accept``; discrete prior sites (a mixture's ``component``) get an exact Gibbs sweep
-   before and after the moves; other extra sites are held fixed (still invariant, not mixing).
+   ``target_accept``; discrete prior sites (a mixture's ``component``, the object's identity
+   ``object``) get an exact Gibbs sweep before and after the moves; other extra sites are held fixed (still invariant, not mixing).
    In physical mode the target after a move is the transition from each particle's pre-move pose
    times the likelihoods since (``Transition``). ``kernel="nuts"`` runs Pyro's NUTS instead,
    initialised at the particles (for comparison; much slower);
@@ -24,7 +24,11 @@ Updates are transactional: the new state is computed aside and committed at the 
 
 Summaries: weighted mean (circular for theta), covariance (theta residuals wrapped), modes
 (mean shift), ESS, the paper's discrete entropy ``-sum w log w``, and a k-nearest-neighbour
-differential entropy.
+differential entropy. With an ``object`` site (``probgrasp.priors.unknown_object``, models a
+``probgrasp.identity.ObjectModels``), each particle is scored by its own object's models,
+``object_probs`` reports each object's weight, and mean, covariance and symmetry are those given
+the most probable object (objects' headings and symmetries differ: a box's theta is modulo a half
+turn, a cylinder has none): ``given_object(name)``.
 """
 
 from __future__ import annotations
