@@ -87,10 +87,6 @@ class ObjectModels:
         """One object's models, by name or label."""
         return self.models[self.index(name_or_index) if isinstance(name_or_index, str) else int(name_or_index)]
 
-    def symmetries(self) -> torch.Tensor:
-        """``(K,)`` each object's rotational symmetry order."""
-        return torch.tensor([int(getattr(m, "symmetry", 1)) for m in self.models])
-
     def for_particles(self, labels: torch.Tensor) -> "ParticleObjectModels":
         """These models bound to particles whose objects are ``labels (N,)`` (ints in ``[0, K)``)."""
         return ParticleObjectModels(self, labels)
@@ -105,7 +101,7 @@ class ParticleObjectModels:
 
     def __init__(self, models: ObjectModels, labels: torch.Tensor):
         labels = torch.as_tensor(labels)
-        if labels.ndim != 1 or labels.is_floating_point() and not (labels == labels.round()).all():
+        if labels.ndim != 1 or (labels.is_floating_point() and not (labels == labels.round()).all()):
             raise ValueError(f"labels must be (N,) object indices, got shape {tuple(labels.shape)}")
         labels = labels.long()
         if len(labels) and (labels.min() < 0 or labels.max() >= len(models)):
