@@ -1,8 +1,8 @@
 """Which object is it? Grasping with the object's identity unknown.
 
     python -m experiments.identity --objects box,cylinder,mug --methods stability,informative,known:stability \\
-        --trials 50 --attempts 3 --out logs/identity [--particles 300] [--grasps 60] [--samples 8] [--seed 0] \\
-        [--workers 2] [--preset tiny]
+        --trials 50 --attempts 3 --out logs/identity [--true-objects box] [--particles 300] [--grasps 60] [--samples 8] \\
+        [--seed 0] [--workers 2] [--preset tiny]
 
 The prior is uniform over ``--objects`` with the ``--uncertainty`` pose prior
 (``probgrasp.priors.unknown_object``). For each true object and trial a true pose is drawn from
@@ -160,6 +160,7 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--objects", type=check_objects, default="box,cylinder,mug",
                         help="the prior's objects (uniform), each also the true object in turn")
+    parser.add_argument("--true-objects", type=check_objects, default=None, help="the objects really there (default: every one of --objects)")
     parser.add_argument("--methods", type=check_methods, default=None, help="planners, and known:NAME baselines (default: %(default)s)")
     parser.add_argument("--uncertainty", default="large", help="the pose prior's level (probgrasp.priors.PRIORS)")
     parser.add_argument("--trials", type=positive_int, default=50, help="true poses per true object")
@@ -181,6 +182,9 @@ def main(argv=None) -> dict:
             setattr(args, name, check(getattr(args, name)))
     if args.methods is None:
         args.methods = check_methods(default_methods())
+    args.true_objects = args.true_objects or args.objects
+    if any(o not in args.objects for o in args.true_objects):
+        parser.error(f"--true-objects {args.true_objects} must be among --objects {args.objects}")
     from probgrasp.priors import PRIORS
 
     if args.uncertainty not in PRIORS:
@@ -191,7 +195,7 @@ def main(argv=None) -> dict:
     jobs = [{"object": obj, "objects": args.objects, "uncertainty": args.uncertainty, "trial": i, "method": method,
              "pose_seed": derive_seed(args.seed, "identity", obj, i), "seed": derive_seed(args.seed, "identity-episode", obj, i),
              "attempts": args.attempts, "particles": args.particles, "grasps": args.grasps, "samples": args.samples}
-            for obj in args.objects for i in range(args.trials) for method in args.methods]
+            for obj in args.true_objects for i in range(args.trials) for method in args.methods]
     started = time.perf_counter()
     bar = tqdm(total=len(jobs), desc="identity", unit="episode", disable=args.quiet)
     runs = []

@@ -10,7 +10,9 @@ transition (physical mode), and summaries.
    target is the full posterior ``log p(O) + sum_t log p(z_t, d_t, s_t | O)``
    (``model.log_joint``). The random-walk proposal on ``(x, y, theta)`` adapts its scale towards
    ``target_accept``; discrete prior sites (a mixture's ``component``, the object's identity
-   ``object``) get an exact Gibbs sweep before and after the moves; other extra sites are held fixed (still invariant, not mixing).
+   ``object``) get an exact Gibbs sweep before and after the moves; with an ``object`` site the
+   resampling is within each object (``resample_by_object``), so that every plausible object
+   keeps particles near its own pose posterior; other extra sites are held fixed (still invariant, not mixing).
    In physical mode the target after a move is the transition from each particle's pre-move pose
    times the likelihoods since (``Transition``). ``kernel="nuts"`` runs Pyro's NUTS instead,
    initialised at the particles (for comparison; much slower);
@@ -147,6 +149,54 @@ def systematic_resample(log_weights: torch.Tensor, generator: torch.Generator, n
     cumulative[-1] = 1.0
     u = (torch.rand((), generator=generator, dtype=weights.dtype) + torch.arange(m, dtype=weights.dtype)) / m
     return torch.searchsorted(cumulative, u).clamp_max(n - 1)
+
+
+MIN_OBJECT_PROB = 1e-4  # resampling drops the particles of an object less probable than this
+
+
+def object_counts(probs: torch.Tensor, num: int, min_prob: float = MIN_OBJECT_PROB) -> torch.Tensor:
+    """How many of ``num`` particles each of ``K`` objects keeps when resampling within objects:
+    in proportion to ``max(P(k), 1/K)`` among the objects with ``P(k) >= min_prob`` (the most
+    probable always), at least one each, by largest remainders; ``(K,)`` ints summing to ``num``.
+
+    The floor ``1/K`` keeps a less probable object represented by enough particles to estimate
+    its marginal likelihood at the next attempt (its pose posterior has its own modes, which
+    the Gibbs move over the object cannot carry particles to)."""
+    k = len(probs)
+    alive = probs >= min_prob
+    alive[torch.argsort(probs, descending=True)[num:]] = False  # no more objects than particles
+    alive[torch.argmax(probs)] = True
+    share = torch.where(alive, torch.clamp(probs, min=1.0 / k), torch.zeros_like(probs))
+    share = share / share.sum() * num
+    counts = torch.floor(share).long()
+    counts = torch.where(alive, counts.clamp_min(1), counts)
+    while counts.sum() > num:  # the at-least-one rule overshot: take from the largest
+        counts[torch.argmax(counts)] -= 1
+    remainder = share - torch.floor(share)
+    for i in torch.argsort(torch.where(alive, remainder, -1.0), descending=True)[: num - int(counts.sum())]:
+        counts[i] += 1
+    return counts
+
+
+def resample_by_object(log_weights: torch.Tensor, labels: torch.Tensor, num_objects: int,
+                       generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Systematic resampling within each object: ``object_counts`` particles of object ``k``,
+    drawn from its particles by their weights, each weighted ``P(k) / N_k`` (the objects'
+    probabilities are kept; an object below ``MIN_OBJECT_PROB`` is dropped and the rest
+    renormalised). ``log_weights``, ``labels``: ``(N,)``; returns indices ``(N,)`` and their
+    normalised log-weights ``(N,)``."""
+    log_w = log_weights - torch.logsumexp(log_weights, 0)
+    probs = torch.zeros(num_objects, dtype=torch.float64).index_add_(0, labels, torch.exp(log_w))
+    counts = object_counts(probs, len(log_weights))
+    index, new_log_w = [], []
+    for k in range(num_objects):
+        if counts[k] == 0:
+            continue
+        mine = (labels == k).nonzero().reshape(-1)
+        index.append(mine[systematic_resample(log_w[mine], generator, int(counts[k]))])
+        new_log_w.append(torch.full((int(counts[k]),), math.log(float(probs[k])) - math.log(int(counts[k])), dtype=log_w.dtype))
+    new_log_w = torch.cat(new_log_w)
+    return torch.cat(index), new_log_w - torch.logsumexp(new_log_w, 0)
 
 
 def _poses(values: dict) -> torch.Tensor:
@@ -543,15 +593,22 @@ class ParticleBelief:
                                                                                values.get(OBJECT_SITE)).sum(0)
 
     def _resampled(self, values: dict, log_weights: torch.Tensor, transition: Transition | None):
-        """Systematic resample of a state to equal weights (ancestors travel with their
-        particles); returns ``(values, log_weights, transition)``."""
-        index = systematic_resample(log_weights, self.generator)
+        """Systematic resample of a state to equal weights, or within each object with an
+        ``object`` site (ancestors travel with their particles); returns ``(values, log_weights,
+        transition)``."""
+        labels = values.get(OBJECT_SITE)
+        if labels is None:
+            index = systematic_resample(log_weights, self.generator)
+            log_weights = torch.full_like(log_weights, -math.log(len(index)))
+        else:
+            index, log_weights = resample_by_object(log_weights, labels.long(), len(self.object_names), self.generator)
         if transition is not None:
             transition = Transition(transition.ancestors[index], transition.mean, transition.std, transition.since)
-        return {name: v[index] for name, v in values.items()}, torch.full_like(log_weights, -math.log(len(index))), transition
+        return {name: v[index] for name, v in values.items()}, log_weights, transition
 
     def resample(self) -> None:
-        """Systematic resampling to equal weights."""
+        """Systematic resampling to equal weights; over the object's identity, within each
+        object (``resample_by_object``)."""
         self.values, self.log_weights, self.transition = self._resampled(self.values, self.log_weights, self.transition)
 
     def rejuvenate(self) -> float:

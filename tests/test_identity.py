@@ -9,7 +9,7 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp import sensing
-from probgrasp.belief import BeliefConfig, ParticleBelief, discrete_entropy
+from probgrasp.belief import BeliefConfig, ParticleBelief, discrete_entropy, object_counts
 from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
 from probgrasp.gp.prediction import Readings
 from probgrasp.identity import ObjectModels, ObjectPrediction
@@ -191,6 +191,34 @@ def test_update_with_objects_reweights_each_particle_by_its_own_object(models):
     torch.testing.assert_close(belief.log_weights, expected - torch.logsumexp(expected, 0))
     assert sum(belief.object_probs().values()) == pytest.approx(1.0)
     assert belief.most_probable_object() == "mug"  # one centred grasp on the mug tells it apart
+
+
+def test_resampling_within_objects_keeps_the_object_probabilities(models):
+    prior = unknown_object(OBJECTS)
+    belief = ParticleBelief.from_prior(prior, 300, seed=5, models=models)
+    g = torch.Generator().manual_seed(1)
+    belief.log_weights = torch.log_softmax(3 * torch.randn(300, generator=g, dtype=torch.float64), 0)
+    probs = torch.tensor(list(belief.object_probs().values()), dtype=torch.float64)
+    x_given = [float((belief.given_object(n).weights * belief.given_object(n).poses[:, 0]).sum()) for n in OBJECTS]
+    belief.resample()
+    torch.testing.assert_close(torch.tensor(list(belief.object_probs().values()), dtype=torch.float64), probs)
+    counts = torch.bincount(belief.object_labels, minlength=3)
+    assert counts.tolist() == object_counts(probs, 300).tolist() and counts.min() >= 300 // 4  # every object keeps particles
+    for k, name in enumerate(OBJECTS):
+        view = belief.given_object(name)
+        assert torch.allclose(view.log_weights, view.log_weights[0])  # equal within an object
+        assert float(view.poses[:, 0].mean()) == pytest.approx(x_given[k], abs=0.01)  # the same distribution, resampled
+
+
+@pytest.mark.parametrize("probs, num, expected", [
+    ([1 / 3, 1 / 3, 1 / 3], 300, [100, 100, 100]),
+    ([0.999, 0.001, 0.0], 300, [225, 75, 0]),  # floor 1/K for the plausible, nothing for the impossible
+    ([0.2, 0.3, 0.5], 1, [0, 0, 1]),  # fewer particles than objects: the most probable first
+    ([0.5, 0.5 - 1e-5, 1e-5], 10, [5, 5, 0]),  # below MIN_OBJECT_PROB: dropped
+])
+def test_object_counts(probs, num, expected):
+    counts = object_counts(torch.tensor(probs, dtype=torch.float64), num)
+    assert counts.tolist() == expected and int(counts.sum()) == num
 
 
 # -- planners: mixing over objects -------------------------------------------------------------
