@@ -180,7 +180,7 @@ def mixture_prior(means: Sequence, weights: Sequence[float] | None = None, sigma
 
 
 class UnknownObjectPrior:
-    """"One of these objects, somewhere about here": ``object ~ Categorical(probs)`` over the
+    """A prior over "one of these objects, somewhere about here": ``object ~ Categorical(probs)`` over the
     names ``objects`` (the site's value ``k`` means ``objects[k]``), then the pose sites of
     ``pose`` (any prior over ``x``, ``y``, ``theta``; independent of the object). Sites:
     ``object``, then ``pose``'s."""
