@@ -16,7 +16,10 @@ it, and ``known:stability``.
 Per (true object, method) it reports the success by attempt (cumulative, 95% Wilson
 intervals), the mean P(true object) after each attempt (an episode that ended early keeps its
 last value) and the fraction of episodes with P(true object) >= 0.9 after attempt 2, or at the
-end of an episode that ended sooner (``identified``). Writes ``OUT/identity.json`` (config,
+end of an episode that ended sooner (``identified``). With ``--reference-particles M`` it also
+computes that P(true object) by importance sampling with ``M`` pose-prior draws per object from
+the same readings: the model's own answer, which tells the belief's particle error from the
+learned models' (``reference_p_true``). Writes ``OUT/identity.json`` (config,
 rows, every episode's summary), ``OUT/identity.md`` and ``OUT/identity.png``.
 """
 
@@ -35,7 +38,7 @@ from probgrasp.runner import derive_seed
 from probgrasp.study import wilson
 
 PRESETS = {"tiny": dict(objects="box,cylinder", methods="stability,known:stability", trials=1, attempts=2, particles=80, grasps=20,
-                        samples=2, workers=1)}
+                        samples=2, workers=1, reference_particles=200)}
 IDENTIFIED = 0.9  # P(true object) that counts as identified
 IDENTIFIED_BY = 2  # ... after this attempt (or at the end of an episode that ended sooner)
 KNOWN = "known:"
@@ -95,7 +98,33 @@ def run_one(job: dict) -> dict:
                           planner_options={"num_grasps": job["grasps"], "num_samples": job["samples"]})
     attempts = [{"stable": a.stable, "mode": a.mode, "p_true": a.belief["object_probs"][job["object"]],
                  "object_probs": a.belief["object_probs"], "plan_s": a.timings["plan_s"]} for a in episode.attempts]
-    return {**job, "truth": truth, "attempts_log": attempts}
+    out = {**job, "truth": truth, "attempts_log": attempts}
+    if job["reference_particles"] and not known:
+        t = min(IDENTIFIED_BY, len(episode.attempts))
+        out["reference_p_true"] = reference_object_probs(prior, models, episode.attempts[:t], job["reference_particles"], job["seed"])[job["object"]]
+    return out
+
+
+def reference_object_probs(prior, models, records: list, num_particles: int, seed: int) -> dict[str, float]:
+    """``P(object | the attempts' readings)`` by importance sampling from the pose prior,
+    ``num_particles`` draws shared by every object: ``P(k) * mean_i prod_t L_k(z_t | O_i)``,
+    normalised. With many draws this is the model's own answer, free of the belief's particle
+    approximation (what the belief's ``object_probs`` estimate)."""
+    import math
+
+    import torch
+
+    from probgrasp import model as gm
+    from probgrasp.gp.prediction import Readings
+    from probgrasp.pose import Grasp
+
+    attempts = [(Grasp.from_dict(a.grasp), Readings(a.joint_angles, [float(b) for b in a.pad_contacts], a.approach_shortfall, float(a.stable)))
+                for a in records]
+    drawn = gm.sample_prior(prior.pose, num_particles, seed=seed + 11)
+    poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
+    log_ml = torch.stack([torch.logsumexp(gm.attempt_log_likelihoods(models.of(k), attempts, poses).sum(0), 0) - math.log(num_particles)
+                          for k in range(len(models))])
+    return dict(zip(models.names, torch.softmax(log_ml + torch.log(prior.probs), 0).tolist()))
 
 
 def summarise(runs: list[dict], attempts: int) -> list[dict]:
@@ -110,23 +139,33 @@ def summarise(runs: list[dict], attempts: int) -> list[dict]:
                                for r in chosen])
             at = min(IDENTIFIED_BY, attempts) - 1  # an episode that ended sooner keeps its last value there
             identified = int((p_true[:, at] >= IDENTIFIED).sum())
-            rows.append({"object": obj, "method": method, "trials": n, "success_by_attempt": [c / n for c in counts],
-                         "success_ci": [list(wilson(c, n)) for c in counts], "p_true_by_attempt": p_true.mean(0).tolist(),
-                         "identified_fraction": identified / n, "identified_ci": list(wilson(identified, n)),
-                         "mean_plan_s": float(np.mean([a["plan_s"] for r in chosen for a in r["attempts_log"]]))})
+            row = {"object": obj, "method": method, "trials": n, "success_by_attempt": [c / n for c in counts],
+                   "success_ci": [list(wilson(c, n)) for c in counts], "p_true_by_attempt": p_true.mean(0).tolist(),
+                   "identified_fraction": identified / n, "identified_ci": list(wilson(identified, n)),
+                   "mean_plan_s": float(np.mean([a["plan_s"] for r in chosen for a in r["attempts_log"]]))}
+            if all("reference_p_true" in r for r in chosen):
+                reference = np.array([r["reference_p_true"] for r in chosen])
+                row["reference_p_true"] = float(reference.mean())
+                row["reference_identified_fraction"] = float((reference >= IDENTIFIED).mean())
+            rows.append(row)
     return rows
 
 
 def markdown(rows: list[dict], attempts: int) -> str:
     head = " | ".join(f"success by {k + 1}" for k in range(attempts))
     ptrue = " | ".join(f"P(true) after {k + 1}" for k in range(attempts))
-    lines = [f"| true object | method | trials | {head} | {ptrue} | P(true) >= {IDENTIFIED} after {IDENTIFIED_BY} |",
-             "| --- | --- | --- | " + "--- | " * (2 * attempts) + "--- |"]
+    reference = any("reference_p_true" in r for r in rows)
+    extra = f" reference P(true) after {IDENTIFIED_BY} | reference P(true) >= {IDENTIFIED} |" if reference else ""
+    lines = [f"| true object | method | trials | {head} | {ptrue} | P(true) >= {IDENTIFIED} after {IDENTIFIED_BY} |{extra}",
+             "| --- | --- | --- | " + "--- | " * (2 * attempts) + "--- |" + (" --- | --- |" if reference else "")]
     for r in rows:
         success = " | ".join(f"{s:.2f}" for s in r["success_by_attempt"])
         p = " | ".join(f"{v:.2f}" for v in r["p_true_by_attempt"])
         lo, hi = r["identified_ci"]
-        lines.append(f"| {r['object']} | {r['method']} | {r['trials']} | {success} | {p} | {r['identified_fraction']:.2f} ({lo:.2f}-{hi:.2f}) |")
+        line = f"| {r['object']} | {r['method']} | {r['trials']} | {success} | {p} | {r['identified_fraction']:.2f} ({lo:.2f}-{hi:.2f}) |"
+        if reference:
+            line += f" {r['reference_p_true']:.2f} | {r['reference_identified_fraction']:.2f} |" if "reference_p_true" in r else " - | - |"
+        lines.append(line)
     return "\n".join(lines) + "\n"
 
 
@@ -168,6 +207,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--particles", type=positive_int, default=300)
     parser.add_argument("--grasps", type=positive_int, default=60, help="planner candidates per decision")
     parser.add_argument("--samples", type=positive_int, default=8, help="simulated readings per candidate (informative)")
+    parser.add_argument("--reference-particles", type=nonnegative_int, default=0,
+                        help="also compute P(true object) after attempt 2 by importance sampling with this many pose-prior draws "
+                             "per object (the model's answer without the belief's particle approximation); 0: off")
     parser.add_argument("--seed", type=nonnegative_int, default=0)
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--out", type=output_dir, required=True)
@@ -194,7 +236,8 @@ def main(argv=None) -> dict:
 
     jobs = [{"object": obj, "objects": args.objects, "uncertainty": args.uncertainty, "trial": i, "method": method,
              "pose_seed": derive_seed(args.seed, "identity", obj, i), "seed": derive_seed(args.seed, "identity-episode", obj, i),
-             "attempts": args.attempts, "particles": args.particles, "grasps": args.grasps, "samples": args.samples}
+             "attempts": args.attempts, "particles": args.particles, "grasps": args.grasps, "samples": args.samples,
+             "reference_particles": args.reference_particles}
             for obj in args.true_objects for i in range(args.trials) for method in args.methods]
     started = time.perf_counter()
     bar = tqdm(total=len(jobs), desc="identity", unit="episode", disable=args.quiet)

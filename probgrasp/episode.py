@@ -47,6 +47,7 @@ class AttemptRecord:
     true_pose: list[float]
     object_pose_after: list[float]
     timings: dict
+    approach_shortfall: float = 0.0  # where the guarded approach stopped, metres short of the grasp point
 
 
 @dataclass
@@ -204,6 +205,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                         "differential_entropy": belief.differential_entropy(), "object_probs": belief.object_probs()},
                 pose_error=pose_error(mean, current, symmetry), true_pose=list(current), object_pose_after=result.object_pose_after,
                 timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
+                approach_shortfall=float(result.approach_shortfall),
             )
             episode.attempts.append(record)
             if recorder is not None:

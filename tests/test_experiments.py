@@ -102,6 +102,10 @@ def test_identity_tiny(tmp_path):
     for run in saved["runs"]:
         for a in run["attempts_log"]:
             assert a["p_true"] == a["object_probs"][run["object"]]
+        assert ("reference_p_true" in run) == (not run["method"].startswith("known:"))
+    for r in rows:
+        if not r["method"].startswith("known:"):
+            assert 0.0 <= r["reference_p_true"] <= 1.0 and "reference P(true)" in (tmp_path / "identity.md").read_text()
     assert report["config"]["methods"] == ["stability", "known:stability"]
     assert (tmp_path / "identity.png").stat().st_size > 0 and "P(true)" in (tmp_path / "identity.md").read_text()
 
