@@ -199,6 +199,14 @@ def resample_by_object(log_weights: torch.Tensor, labels: torch.Tensor, num_obje
     return torch.cat(index), new_log_w - torch.logsumexp(new_log_w, 0)
 
 
+def _attempt_log_likelihoods(models, attempts: list, poses: torch.Tensor, labels: torch.Tensor | None) -> torch.Tensor:
+    """``(T, N)`` ``model.attempt_log_likelihoods``, given the particles' objects ``labels (N,)``
+    where the prior has an ``object`` site (the one-object call is unchanged otherwise)."""
+    if labels is None:
+        return gm.attempt_log_likelihoods(models, attempts, poses)
+    return gm.attempt_log_likelihoods(models, attempts, poses, labels)
+
+
 def _poses(values: dict) -> torch.Tensor:
     return torch.stack([values["x"], values["y"], wrap_angle(values["theta"])], dim=-1).to(torch.float64)
 
@@ -494,7 +502,9 @@ class ParticleBelief:
     def _updated(self, grasp: Grasp, readings: Readings):
         """The state after an update, computed without touching ``self`` (but its generator)."""
         attempts = self.attempts + [(grasp, readings)]
-        log_likelihood = gm.log_likelihood(self.models, grasp, readings, self.poses, self.object_labels)
+        labels = self.object_labels  # the one-object call is unchanged without an object site
+        log_likelihood = (gm.log_likelihood(self.models, grasp, readings, self.poses) if labels is None
+                          else gm.log_likelihood(self.models, grasp, readings, self.poses, labels))
         if torch.isnan(log_likelihood).any():
             raise ValueError("the model gave NaN log-likelihoods for these readings; check the models and readings")
         values, transition = self.values, self.transition
@@ -545,7 +555,7 @@ class ParticleBelief:
                 pre["theta"] = wrap_angle(centre[2] + (wrap_angle(values["theta"] - centre[2]) + 2 * math.pi * n) / k)
                 images.append(gm.log_prior(self.prior, pre))
         log_q = torch.logsumexp(torch.stack(images), 0) - 3 * math.log(k)
-        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts, _poses(values), values.get(OBJECT_SITE)).sum(0)
+        log_weights = log_p - log_q + _attempt_log_likelihoods(self.models, attempts, _poses(values), values.get(OBJECT_SITE)).sum(0)
         log_weights = torch.where(torch.isnan(log_weights), -math.inf, log_weights)
         if not torch.isfinite(torch.logsumexp(log_weights, 0)):
             warnings.warn("nothing in the broadened proposal explains the readings either; keeping its draws equally weighted",
@@ -572,7 +582,7 @@ class ParticleBelief:
         for i, name in enumerate(POSE_SITES):
             values[name] = poses[:, i]
         ancestors = t.ancestors[torch.multinomial(torch.softmax(log_p_pairs, 1), 1, generator=self.generator)[:, 0]]
-        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts[t.since:], poses, values.get(OBJECT_SITE)).sum(0)
+        log_weights = log_p - log_q + _attempt_log_likelihoods(self.models, attempts[t.since:], poses, values.get(OBJECT_SITE)).sum(0)
         if not torch.isfinite(torch.logsumexp(log_weights, 0)):
             log_weights = torch.zeros_like(log_weights)
         return values, log_weights, Transition(ancestors, t.mean, t.std, t.since)
@@ -589,8 +599,8 @@ class ParticleBelief:
             if transition is None:
                 return gm.log_joint(self.prior, self.models, attempts, values)
             poses = _poses(values)
-            return transition.log_density(poses) + gm.attempt_log_likelihoods(self.models, attempts[transition.since:], poses,
-                                                                               values.get(OBJECT_SITE)).sum(0)
+            since = attempts[transition.since:]
+            return transition.log_density(poses) + _attempt_log_likelihoods(self.models, since, poses, values.get(OBJECT_SITE)).sum(0)
 
     def _resampled(self, values: dict, log_weights: torch.Tensor, transition: Transition | None):
         """Systematic resample of a state to equal weights, or within each object with an
