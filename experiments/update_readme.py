@@ -143,12 +143,19 @@ def replace(text: str, name: str, body: str) -> str:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
+              "study": study_table, "identity": identity_table}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
+    parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
+                                                     f"default: all, a table whose results are missing says how to make them)")
     args = parser.parse_args(argv)
+    only = list(tables) if args.only is None else [t.strip() for t in args.only.split(",")]
+    unknown = [t for t in only if t not in tables]
+    if unknown:
+        parser.error(f"--only: unknown table(s) {unknown}; known: {', '.join(tables)}")
     text = README.read_text()
-    for name, fn in (("accuracy", accuracy_table), ("belief", belief_table), ("calibration", calibration_table),
-                     ("benchmarks", benchmark_lines), ("study", study_table), ("identity", identity_table)):
-        text = replace(text, name, fn(args.logs))
+    for name in only:
+        text = replace(text, name, tables[name](args.logs))
     README.write_text(text)
     print(f"updated {README}")
 
