@@ -4,7 +4,8 @@
 
 Each table sits between ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` markers and is
 rebuilt from ``logs/accuracy/<object>/accuracy.json``, ``logs/belief_accuracy``,
-``logs/benchmark_*`` and ``logs/study/results.md``: the numbers are never typed in.
+``logs/benchmark_*``, ``logs/study/results.md`` and ``logs/identity/identity.md``: the numbers are
+never typed in.
 """
 
 from __future__ import annotations
@@ -124,6 +125,19 @@ def study_table(logs: Path) -> str:
             f"{config['grasps']} candidates, {config['samples']} readings per candidate, seed {config['seed']}:\n\n" + path.read_text())
 
 
+def identity_table(logs: Path) -> str:
+    path = logs / "identity" / "identity.md"
+    if not path.exists():
+        return "(run the identity command above)"
+    report = json.loads((logs / "identity" / "identity.json").read_text())
+    c = report["config"]
+    return (f"Uniform prior over {', '.join(c['objects'])}, {c['uncertainty']} pose uncertainty; {c['trials']} trials per true object, "
+            f"{c['attempts']} attempts, {c['particles']} particles, {c['grasps']} candidates, {c['samples']} readings per candidate, "
+            f"seed {c['seed']}; {report['elapsed_s'] / 60:.1f} min with {c['workers']} workers. Last column: the fraction of episodes "
+            f"with P(true object) >= 0.9 after attempt 2 (or at the end of an episode that ended sooner), 95% Wilson interval:\n\n"
+            + path.read_text())
+
+
 def replace(text: str, name: str, body: str) -> str:
     pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(<!-- {name}:end -->)", re.S)
     if not pattern.search(text):
@@ -133,12 +147,19 @@ def replace(text: str, name: str, body: str) -> str:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
+              "study": study_table, "identity": identity_table}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
+    parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
+                                                     f"default: all, a table whose results are missing says how to make them)")
     args = parser.parse_args(argv)
+    only = list(tables) if args.only is None else [t.strip() for t in args.only.split(",")]
+    unknown = [t for t in only if t not in tables]
+    if unknown:
+        parser.error(f"--only: unknown table(s) {unknown}; known: {', '.join(tables)}")
     text = README.read_text()
-    for name, fn in (("accuracy", accuracy_table), ("belief", belief_table), ("calibration", calibration_table),
-                     ("benchmarks", benchmark_lines), ("study", study_table)):
-        text = replace(text, name, fn(args.logs))
+    for name in only:
+        text = replace(text, name, tables[name](args.logs))
     README.write_text(text)
     print(f"updated {README}")
 

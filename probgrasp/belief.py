@@ -9,8 +9,10 @@ transition (physical mode), and summaries.
    ``mcmc_steps`` Metropolis-Hastings moves per particle, vectorised over all particles, whose
    target is the full posterior ``log p(O) + sum_t log p(z_t, d_t, s_t | O)``
    (``model.log_joint``). The random-walk proposal on ``(x, y, theta)`` adapts its scale towards
-   ``target_accept``; discrete prior sites (a mixture's ``component``) get an exact Gibbs sweep
-   before and after the moves; other extra sites are held fixed (still invariant, not mixing).
+   ``target_accept``; discrete prior sites (a mixture's ``component``, the object's identity
+   ``object``) get an exact Gibbs sweep before and after the moves; with an ``object`` site the
+   resampling is within each object (``resample_by_object``), so that every plausible object
+   keeps particles near its own pose posterior; other extra sites are held fixed (still invariant, not mixing).
    In physical mode the target after a move is the transition from each particle's pre-move pose
    times the likelihoods since (``Transition``). ``kernel="nuts"`` runs Pyro's NUTS instead,
    initialised at the particles (for comparison; much slower);
@@ -24,7 +26,11 @@ Updates are transactional: the new state is computed aside and committed at the 
 
 Summaries: weighted mean (circular for theta), covariance (theta residuals wrapped), modes
 (mean shift), ESS, the paper's discrete entropy ``-sum w log w``, and a k-nearest-neighbour
-differential entropy.
+differential entropy. With an ``object`` site (``probgrasp.priors.unknown_object``, models a
+``probgrasp.identity.ObjectModels``), each particle is scored by its own object's models,
+``object_probs`` reports each object's weight, and mean, covariance and symmetry are those given
+the most probable object (objects' headings and symmetries differ: a box's theta is modulo a half
+turn, a cylinder has none): ``given_object(name)``.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp.gp.prediction import Readings
+from probgrasp.identity import OBJECT_SITE, ObjectModels
 from probgrasp.pose import Grasp, wrap_angle, wrap_symmetric
 
 POSE_SITES = gm.POSE_SITES
@@ -142,6 +149,62 @@ def systematic_resample(log_weights: torch.Tensor, generator: torch.Generator, n
     cumulative[-1] = 1.0
     u = (torch.rand((), generator=generator, dtype=weights.dtype) + torch.arange(m, dtype=weights.dtype)) / m
     return torch.searchsorted(cumulative, u).clamp_max(n - 1)
+
+
+MIN_OBJECT_PROB = 1e-4  # resampling drops the particles of an object less probable than this
+
+
+def object_counts(probs: torch.Tensor, num: int, min_prob: float = MIN_OBJECT_PROB) -> torch.Tensor:
+    """How many of ``num`` particles each of ``K`` objects keeps when resampling within objects:
+    in proportion to ``max(P(k), 1/K)`` among the objects with ``P(k) >= min_prob`` (the most
+    probable always), at least one each, by largest remainders; ``(K,)`` ints summing to ``num``.
+
+    The floor ``1/K`` keeps a less probable object represented by enough particles to estimate
+    its marginal likelihood at the next attempt (its pose posterior has its own modes, which
+    the Gibbs move over the object cannot carry particles to)."""
+    k = len(probs)
+    alive = probs >= min_prob
+    alive[torch.argsort(probs, descending=True)[num:]] = False  # no more objects than particles
+    alive[torch.argmax(probs)] = True
+    share = torch.where(alive, torch.clamp(probs, min=1.0 / k), torch.zeros_like(probs))
+    share = share / share.sum() * num
+    counts = torch.floor(share).long()
+    counts = torch.where(alive, counts.clamp_min(1), counts)
+    while counts.sum() > num:  # the at-least-one rule overshot: take from the largest
+        counts[torch.argmax(counts)] -= 1
+    remainder = share - torch.floor(share)
+    for i in torch.argsort(torch.where(alive, remainder, -1.0), descending=True)[: num - int(counts.sum())]:
+        counts[i] += 1
+    return counts
+
+
+def resample_by_object(log_weights: torch.Tensor, labels: torch.Tensor, num_objects: int,
+                       generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Systematic resampling within each object: ``object_counts`` particles of object ``k``,
+    drawn from its particles by their weights, each weighted ``P(k) / N_k`` (the objects'
+    probabilities are kept; an object below ``MIN_OBJECT_PROB`` is dropped and the rest
+    renormalised). ``log_weights``, ``labels``: ``(N,)``; returns indices ``(N,)`` and their
+    normalised log-weights ``(N,)``."""
+    log_w = log_weights - torch.logsumexp(log_weights, 0)
+    probs = torch.zeros(num_objects, dtype=torch.float64).index_add_(0, labels, torch.exp(log_w))
+    counts = object_counts(probs, len(log_weights))
+    index, new_log_w = [], []
+    for k in range(num_objects):
+        if counts[k] == 0:
+            continue
+        mine = (labels == k).nonzero().reshape(-1)
+        index.append(mine[systematic_resample(log_w[mine], generator, int(counts[k]))])
+        new_log_w.append(torch.full((int(counts[k]),), math.log(float(probs[k])) - math.log(int(counts[k])), dtype=log_w.dtype))
+    new_log_w = torch.cat(new_log_w)
+    return torch.cat(index), new_log_w - torch.logsumexp(new_log_w, 0)
+
+
+def _attempt_log_likelihoods(models, attempts: list, poses: torch.Tensor, labels: torch.Tensor | None) -> torch.Tensor:
+    """``(T, N)`` ``model.attempt_log_likelihoods``, given the particles' objects ``labels (N,)``
+    where the prior has an ``object`` site (the one-object call is unchanged otherwise)."""
+    if labels is None:
+        return gm.attempt_log_likelihoods(models, attempts, poses)
+    return gm.attempt_log_likelihoods(models, attempts, poses, labels)
 
 
 def _poses(values: dict) -> torch.Tensor:
@@ -313,8 +376,59 @@ class ParticleBelief:
 
     @property
     def symmetry(self) -> int:
-        """The object's rotational symmetry order (from the models; 1 without models)."""
+        """The object's rotational symmetry order (from the models; 1 without models). With an
+        ``object`` site: the most probable object's."""
+        if self.object_labels is not None:
+            return self.given_object(self.most_probable_object()).symmetry
         return int(getattr(self.models, "symmetry", 1))
+
+    # -- the object's identity (a prior with an ``object`` site, models an ``ObjectModels``) --
+    @property
+    def object_labels(self) -> torch.Tensor | None:
+        """``(N,)`` each particle's object label (an index into ``object_names``), or ``None``
+        for a belief over one known object."""
+        labels = self.values.get(OBJECT_SITE)
+        return None if labels is None else labels.long()
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        """The objects the labels index (the prior's ``objects``, else the models' names); one
+        known object: its name (``()`` without models)."""
+        names = getattr(self.prior, "objects", None) or getattr(self.models, "names", None)
+        if names is not None:
+            return tuple(names)
+        name = getattr(self.models, "object_name", None)
+        return () if name is None else (name,)
+
+    def object_probs(self) -> dict[str, float]:
+        """``{object name: posterior probability}``: the weight of each object's particles
+        (``{name: 1.0}`` for a belief over one known object)."""
+        names = self.object_names
+        if self.object_labels is None:
+            return {name: 1.0 for name in names}
+        mass = torch.zeros(len(names), dtype=torch.float64).index_add_(0, self.object_labels, self.weights)
+        return dict(zip(names, mass.tolist()))
+
+    def most_probable_object(self) -> str:
+        probs = self.object_probs()
+        return max(probs, key=probs.get)
+
+    def given_object(self, name: str) -> "ParticleBelief":
+        """The belief conditioned on the object being ``name``: its particles, weights
+        renormalised, that object's models (a view for summaries and candidates; it shares the
+        tensors and is not updated). Raises ``ValueError`` for an object without particles."""
+        if self.object_labels is None:
+            return self
+        if name not in self.object_names:
+            raise ValueError(f"unknown object {name!r}; this belief's objects are {list(self.object_names)}")
+        keep = (self.object_labels == self.object_names.index(name)).nonzero().reshape(-1)
+        if len(keep) == 0:
+            raise ValueError(f"no particle of this belief is a {name}")
+        models = self.models.of(name) if isinstance(self.models, ObjectModels) else None
+        view = ParticleBelief(self.prior, models, {k: v[keep] for k, v in self.values.items()}, self.log_weights[keep], self.config,
+                              seed=self.seed)
+        view.values.pop(OBJECT_SITE)
+        return view
 
     @property
     def poses(self) -> torch.Tensor:
@@ -332,12 +446,18 @@ class ParticleBelief:
         return float(1.0 / (self.weights**2).sum())
 
     def mean(self) -> torch.Tensor:
-        """Weighted mean ``(3,)``; theta is the circular mean modulo the object's symmetry."""
+        """Weighted mean ``(3,)``; theta is the circular mean modulo the object's symmetry.
+        With an ``object`` site: the mean given the most probable object (a box's and a mug's
+        headings cannot be averaged, and a cylinder has none), ``given_object(...).mean()``."""
+        if self.object_labels is not None:
+            return self.given_object(self.most_probable_object()).mean()
         return weighted_moments(self.poses, self.weights, self.symmetry)[0]
 
     def covariance(self) -> torch.Tensor:
         """Weighted covariance ``(3, 3)`` about ``mean()``, theta residuals wrapped modulo the
-        object's symmetry."""
+        object's symmetry; with an ``object`` site, given the most probable object, as ``mean``."""
+        if self.object_labels is not None:
+            return self.given_object(self.most_probable_object()).covariance()
         return weighted_moments(self.poses, self.weights, self.symmetry)[1]
 
     def entropy(self) -> float:
@@ -351,10 +471,11 @@ class ParticleBelief:
         return find_modes(self.poses, self.weights, **kwargs)
 
     def summary(self) -> dict:
-        """JSON-friendly summary: mean, covariance, ESS, entropies, modes."""
+        """JSON-friendly summary: mean, covariance, ESS, entropies, modes, ``object_probs``
+        (with an ``object`` site, mean and covariance are given the most probable object)."""
         return {"mean": self.mean().tolist(), "covariance": self.covariance().tolist(), "ess": self.ess,
                 "entropy": self.entropy(), "differential_entropy": self.differential_entropy(), "modes": self.modes(),
-                "num_particles": self.num_particles}
+                "num_particles": self.num_particles, "object_probs": self.object_probs()}
 
     # -- inference ---------------------------------------------------------------------------
     def update(self, grasp: Grasp, result) -> UpdateInfo:
@@ -381,7 +502,9 @@ class ParticleBelief:
     def _updated(self, grasp: Grasp, readings: Readings):
         """The state after an update, computed without touching ``self`` (but its generator)."""
         attempts = self.attempts + [(grasp, readings)]
-        log_likelihood = gm.log_likelihood(self.models, grasp, readings, self.poses)
+        labels = self.object_labels  # the one-object call is unchanged without an object site
+        log_likelihood = (gm.log_likelihood(self.models, grasp, readings, self.poses) if labels is None
+                          else gm.log_likelihood(self.models, grasp, readings, self.poses, labels))
         if torch.isnan(log_likelihood).any():
             raise ValueError("the model gave NaN log-likelihoods for these readings; check the models and readings")
         values, transition = self.values, self.transition
@@ -432,7 +555,7 @@ class ParticleBelief:
                 pre["theta"] = wrap_angle(centre[2] + (wrap_angle(values["theta"] - centre[2]) + 2 * math.pi * n) / k)
                 images.append(gm.log_prior(self.prior, pre))
         log_q = torch.logsumexp(torch.stack(images), 0) - 3 * math.log(k)
-        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts, _poses(values)).sum(0)
+        log_weights = log_p - log_q + _attempt_log_likelihoods(self.models, attempts, _poses(values), values.get(OBJECT_SITE)).sum(0)
         log_weights = torch.where(torch.isnan(log_weights), -math.inf, log_weights)
         if not torch.isfinite(torch.logsumexp(log_weights, 0)):
             warnings.warn("nothing in the broadened proposal explains the readings either; keeping its draws equally weighted",
@@ -459,7 +582,7 @@ class ParticleBelief:
         for i, name in enumerate(POSE_SITES):
             values[name] = poses[:, i]
         ancestors = t.ancestors[torch.multinomial(torch.softmax(log_p_pairs, 1), 1, generator=self.generator)[:, 0]]
-        log_weights = log_p - log_q + gm.attempt_log_likelihoods(self.models, attempts[t.since:], poses).sum(0)
+        log_weights = log_p - log_q + _attempt_log_likelihoods(self.models, attempts[t.since:], poses, values.get(OBJECT_SITE)).sum(0)
         if not torch.isfinite(torch.logsumexp(log_weights, 0)):
             log_weights = torch.zeros_like(log_weights)
         return values, log_weights, Transition(ancestors, t.mean, t.std, t.since)
@@ -476,18 +599,26 @@ class ParticleBelief:
             if transition is None:
                 return gm.log_joint(self.prior, self.models, attempts, values)
             poses = _poses(values)
-            return transition.log_density(poses) + gm.attempt_log_likelihoods(self.models, attempts[transition.since:], poses).sum(0)
+            since = attempts[transition.since:]
+            return transition.log_density(poses) + _attempt_log_likelihoods(self.models, since, poses, values.get(OBJECT_SITE)).sum(0)
 
     def _resampled(self, values: dict, log_weights: torch.Tensor, transition: Transition | None):
-        """Systematic resample of a state to equal weights (ancestors travel with their
-        particles); returns ``(values, log_weights, transition)``."""
-        index = systematic_resample(log_weights, self.generator)
+        """Systematic resample of a state to equal weights, or within each object with an
+        ``object`` site (ancestors travel with their particles); returns ``(values, log_weights,
+        transition)``."""
+        labels = values.get(OBJECT_SITE)
+        if labels is None:
+            index = systematic_resample(log_weights, self.generator)
+            log_weights = torch.full_like(log_weights, -math.log(len(index)))
+        else:
+            index, log_weights = resample_by_object(log_weights, labels.long(), len(self.object_names), self.generator)
         if transition is not None:
             transition = Transition(transition.ancestors[index], transition.mean, transition.std, transition.since)
-        return {name: v[index] for name, v in values.items()}, torch.full_like(log_weights, -math.log(len(index))), transition
+        return {name: v[index] for name, v in values.items()}, log_weights, transition
 
     def resample(self) -> None:
-        """Systematic resampling to equal weights."""
+        """Systematic resampling to equal weights; over the object's identity, within each
+        object (``resample_by_object``)."""
         self.values, self.log_weights, self.transition = self._resampled(self.values, self.log_weights, self.transition)
 
     def rejuvenate(self) -> float:

@@ -195,6 +195,14 @@ def learning_rate(params: SensorParams):
     return 1.0 if params.temperature is None else params.temperature
 
 
+def common_learning_rate(params: list[SensorParams]):
+    """The learning rate of one update over several objects' models: the smallest of theirs.
+    Their likelihoods are compared with each other (which object is it?), and a tempered
+    likelihood's scale is its power: each object's own would favour the objects believed most."""
+    rates = [learning_rate(p) for p in params]
+    return min(rates, key=float)
+
+
 # -- the sampler ------------------------------------------------------------------------------
 def standard_noise(shape: torch.Size | tuple, params: SensorParams, generator: torch.Generator | None = None,
                    dtype: torch.dtype = torch.float64) -> dict[str, torch.Tensor]:

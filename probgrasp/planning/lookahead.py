@@ -24,7 +24,7 @@ from __future__ import annotations
 import torch
 
 from probgrasp import sensing
-from probgrasp.planning.expected import GraspPredictions, simulate_readings
+from probgrasp.planning.expected import GraspPredictions, simulate_readings, tempered_log_prob, update_rate
 
 
 def next_grasp_set(stable_prob: torch.Tensor, weights: torch.Tensor, num_next: int) -> torch.Tensor:
@@ -80,7 +80,7 @@ def lookahead_values(pred: GraspPredictions, log_weights: torch.Tensor, num_samp
 
     def value_of(p) -> torch.Tensor:
         p = p.to(dtype)
-        rate = sensing.learning_rate(p.params)  # the belief's update is tempered alike
+        rate = update_rate(p)  # the belief's update is tempered alike
         log_failure = sensing.bernoulli_log_prob(torch.zeros((), dtype=dtype), p.stable_prob)  # (G_t, N) log(1 - p_i)
         log_fail = log_w + log_failure
         fail_mass = torch.logsumexp(log_fail, -1)  # (G_t,) log P(fail | g)
@@ -90,8 +90,8 @@ def lookahead_values(pred: GraspPredictions, log_weights: torch.Tensor, num_samp
         second = torch.empty(len(fail_mass), dtype=dtype)
         for start in range(0, len(second), chunk):
             sl = slice(start, start + chunk)
-            ll = sensing.log_prob(p.map(lambda t: t[sl, None]), readings.map(lambda t: t[sl, :, None]), include_stable=False)  # (g, K, N)
-            posterior = torch.softmax(log_updated[sl, None, :] + rate * ll, -1)
+            ll = tempered_log_prob(p.map(lambda t: t[sl, None]), readings.map(lambda t: t[sl, :, None]), include_stable=False)  # (g, K, N)
+            posterior = torch.softmax(log_updated[sl, None, :] + ll, -1)
             second[sl] = (posterior @ next_stable.T).amax(-1).mean(-1)
         now = p.stable_prob @ weights.to(dtype)  # (G_t,) P(S | g)
         return now + (1 - now) * second

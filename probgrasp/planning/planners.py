@@ -32,7 +32,8 @@ import torch
 from probgrasp.planning.candidates import GraspSet, candidate_grasps, canonical_grasps, place_grasps
 from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
 from probgrasp.belief import discrete_entropy
-from probgrasp.planning.expected import entropy_particles, expected_entropy, expected_stability, predict_grasps, realised_entropy
+from probgrasp.identity import ObjectModels
+from probgrasp.planning.expected import entropy_models, entropy_particles, expected_entropy, expected_stability, predict_grasps, realised_entropy
 from probgrasp.planning.lookahead import lookahead_values
 from probgrasp.pose import Grasp
 
@@ -88,7 +89,7 @@ class Planner:
         discrete entropy after reweighting by the attempt's ``readings`` (no shake outcome) on the
         same particles (``entropy_particles``), before any resampling."""
         poses, log_w = entropy_particles(belief, self.entropy_particles, self.seed + step)
-        return realised_entropy(models or belief.models, grasp, readings, poses, log_w)
+        return realised_entropy(entropy_models(belief, models, self.entropy_particles, self.seed + step), grasp, readings, poses, log_w)
 
     def _decide(self, belief, models, grasps: GraspSet, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
         raise NotImplementedError
@@ -176,7 +177,8 @@ class LookaheadPlanner(Planner):
     def values(self, belief, models, grasps: GraspSet, step: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """Lookahead values ``(G,)`` of ``grasps`` and the next-grasp indices ``(M,)``."""
         poses, log_w = entropy_particles(belief, self.entropy_particles, self.seed + step)
-        pred = predict_grasps(models, grasps, poses, STABILITY_HEADS + SENSOR_HEADS)
+        pred = predict_grasps(entropy_models(belief, models, self.entropy_particles, self.seed + step), grasps, poses,
+                              STABILITY_HEADS + SENSOR_HEADS)
         return lookahead_values(pred, log_w, num_samples=self.num_samples, seed=self.seed + step, num_next=self.next_grasps)
 
     def _decide(self, belief, models, grasps, step):
@@ -188,16 +190,23 @@ class LookaheadPlanner(Planner):
 
 @dataclass
 class MeanPosePlanner(Planner):
-    """The canonical grasps at the belief's mean, scored as if the mean were the true pose."""
+    """The canonical grasps at the belief's mean, scored as if the mean were the true pose (and,
+    over the object's identity, the most probable object the true one)."""
 
     name = "mean_pose"
 
     def candidates(self, belief, models) -> GraspSet:
+        models = _most_probable_models(belief, models)
         return place_grasps(belief.mean()[None], canonical_grasps(models.grasp_types, getattr(models, "object_name", None)))
 
     def _decide(self, belief, models, grasps, step):
-        at_mean = predict_grasps(models, grasps, belief.mean()[None], STABILITY_HEADS)
+        at_mean = predict_grasps(_most_probable_models(belief, models), grasps, belief.mean()[None], STABILITY_HEADS)
         return int(torch.argmax(at_mean.scatter(lambda p: p.stable_prob[:, 0]))), "exploit", None, None
+
+
+def _most_probable_models(belief, models):
+    """The most probable object's models, for ``ObjectModels``; ``models`` otherwise."""
+    return models.of(belief.most_probable_object()) if isinstance(models, ObjectModels) else models
 
 
 @dataclass
