@@ -44,6 +44,19 @@ def derive_seed(*parts) -> int:
     return zlib.crc32("/".join(str(p) for p in parts).encode()) & 0x7FFFFFFF
 
 
+_LOADED: dict = {}
+
+
+def _models(object_name: str):
+    """The object's shipped models, loaded once per process: loading them and the first
+    predictions' set-up cost more than a quick episode (models hold no episode state)."""
+    from probgrasp.gp.checkpoint import load_models
+
+    if object_name not in _LOADED:
+        _LOADED[object_name] = load_models(object_name)
+    return _LOADED[object_name]
+
+
 def run_trial(trial: Trial) -> dict:
     """Run one trial; returns its episode dict with the trial's settings."""
     import torch
@@ -64,7 +77,7 @@ def run_trial(trial: Trial) -> dict:
         spec_options = parse_method(trial.method)[1]
         episode = run_episode(prior, trial.object, trial.method, true_pose=true_pose, attempts=trial.attempts, seed=trial.seed,
                               recording=trial.recording, motion=trial.motion, num_particles=trial.num_particles,
-                              planner_options={k: v for k, v in sizes.items() if k not in spec_options})
+                              planner_options={k: v for k, v in sizes.items() if k not in spec_options}, models=_models(trial.object))
     finally:
         torch.set_num_threads(threads)
     return {"trial": asdict(trial), **episode.to_dict()}
