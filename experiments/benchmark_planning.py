@@ -99,7 +99,6 @@ def next_grasps_effect(models, num_particles: int, num_grasps: int, num_samples:
 
     same = {m: 0 for m in sizes}
     regrets = {m: [] for m in sizes}
-    changed_from_default = 0
     for t in range(trials):
         belief = tilted_belief(models, num_particles, seed + t)
         grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed + t)

@@ -10,7 +10,7 @@ import torch
 from probgrasp import model as gm
 from probgrasp import sensing
 from probgrasp.belief import BeliefConfig, ParticleBelief, discrete_entropy, object_counts
-from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
+from probgrasp.gp.models import SENSOR_HEADS
 from probgrasp.gp.prediction import Readings
 from probgrasp.identity import ObjectModels, ObjectPrediction
 from probgrasp.planning import candidate_grasps, expected_entropy, expected_stability, make_planner, predict_grasps

@@ -60,6 +60,14 @@ class GraspDataset:
     def __len__(self) -> int:
         return len(self.relative)
 
+    def readings(self):
+        """The grasps' readings as float64 ``Readings`` of batch ``(n,)``."""
+        import torch
+
+        from probgrasp.gp.prediction import Readings
+
+        return Readings(*(torch.as_tensor(v, dtype=torch.float64) for v in (self.joint_angles, self.pads, self.approach_shortfall, self.stable)))
+
     @classmethod
     def from_results(cls, relative: np.ndarray, results) -> "GraspDataset":
         after = np.array([r.object_pose_after for r in results])

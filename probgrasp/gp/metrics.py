@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-import torch
 from scipy import stats
 
 from probgrasp import sensing
 from probgrasp.gp.dataset import APPROACH_STOPS
-from probgrasp.gp.prediction import Prediction, Readings
+from probgrasp.gp.prediction import Prediction
 
 
 def roc_auc(labels: np.ndarray, scores: np.ndarray) -> float:
@@ -74,7 +73,7 @@ def per_grasp(pred: Prediction, data) -> dict:
     stopped = np.repeat(1 - _np(pred.closed_prob), 2, axis=-1)
     pad_p = _np(pred.pad_prob).copy()
     pad_p[:, 1:] *= stopped
-    readings = Readings(*(torch.as_tensor(v, dtype=torch.float64) for v in (data.joint_angles, data.pads, data.approach_shortfall, data.stable)))
+    readings = data.readings()
     return {"stable": data.stable, "stable_p": _np(pred.stable_prob), "epsilon": data.epsilon, "epsilon_mean": _np(pred.epsilon_mean),
             "joints": data.joint_angles, "joint_hat": joint_point_prediction(pred), "pit": joint_pit(pred, data.joint_angles),
             "pads": data.pads, "pad_p": pad_p, "approach_pit": approach_pit(pred, data.approach_shortfall),

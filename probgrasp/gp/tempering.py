@@ -30,15 +30,9 @@ import torch
 
 from probgrasp import sensing
 from probgrasp.gp.dataset import GraspDataset
-from probgrasp.gp.prediction import Readings
 
 STEPS = (1e-3, 1e-3, 1e-2)  # m, m, rad: central-difference steps of the relative pose
 MIN_TEMPERATURE, MAX_TEMPERATURE = 0.05, 1.0
-
-
-def readings_of(data: GraspDataset) -> Readings:
-    return Readings(torch.as_tensor(data.joint_angles, dtype=torch.float64), torch.as_tensor(data.pads, dtype=torch.float64),
-                    torch.as_tensor(data.approach_shortfall, dtype=torch.float64), torch.as_tensor(data.stable, dtype=torch.float64))
 
 
 def score_and_curvature(log_lik, r: torch.Tensor, axes: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -92,7 +86,7 @@ def estimate_temperature(models, data: GraspDataset) -> dict:
     through the GPyTorch model call in float64 (finite differences need the precision)."""
     from probgrasp.gp.models import features
 
-    readings = readings_of(data)
+    readings = data.readings()
     r = torch.as_tensor(data.relative, dtype=torch.float64)
     axes = (0, 1) if models.symmetry == 0 else (0, 1, 2)
 
