@@ -54,6 +54,28 @@ def per_grasp_loop(belief, models, grasps, num_samples: int, seed: int) -> tuple
     return int(torch.argmin(entropy)), stability
 
 
+def chunk_timings(models, num_particles: int, num_grasps: int, seed: int, sizes=(16384, 1024)) -> dict:
+    """Seconds to predict the sensor heads of ``num_grasps`` candidates at ``num_particles``
+    particles with each fast-path chunk size (``LearnedGraspModels.chunk_size``; the best of 3),
+    in this run: the one the package uses against the older, larger one."""
+    belief = ParticleBelief.from_prior(large_uncertainty(), num_particles, seed=seed, models=models)
+    grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed)
+    default = models.chunk_size
+    out = {}
+    try:
+        for size in sizes:
+            models.chunk_size = size
+            times = []
+            for _ in range(3):
+                start = time.perf_counter()
+                predict_grasps(models, grasps, belief.poses, SENSOR_HEADS)
+                times.append(time.perf_counter() - start)
+            out[str(size)] = min(times)
+    finally:
+        models.chunk_size = default
+    return out
+
+
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
@@ -202,7 +224,9 @@ def main(argv=None) -> dict:
         for size in row.get("next_grasps_effect", {}).get("by_size", []):
             print(f"  lookahead with {size['next_grasps']} next grasps: same choice as with all {row['grasps']} "
                   f"{size['same_choice_fraction']:.2f}, mean regret {size['mean_regret']:.4f}, max {size['max_regret']:.4f}")
-    report = {"object": args.object, "torch_threads": torch.get_num_threads(), "rows": rows, **rows[0]}
+    chunks = chunk_timings(models, args.particles[0], args.grasps, args.seed)
+    print("sensor-head predictions by chunk size: " + ", ".join(f"{k}: {v * 1000:.0f} ms" for k, v in chunks.items()))
+    report = {"object": args.object, "torch_threads": torch.get_num_threads(), "rows": rows, **rows[0], "prediction_by_chunk_size_s": chunks}
     print(f"wrote {write_json(args.out / 'benchmark_planning.json', report)}")
     return report
 

@@ -104,6 +104,13 @@ def benchmark_lines(logs: Path) -> str:
                            f"{r['particles']} particles: {r['informative_step_subsampled_s']:.2f} s; over {a['trials']} beliefs it "
                            f"chose the full computation's grasp {a['same_choice_fraction']:.0%} of the time, mean regret "
                            f"{a['mean_regret_nats']:.3f} nats of expected entropy (max {a['max_regret_nats']:.3f})")
+            if "lookahead_step_s" in r:
+                out.append(f"* lookahead decision, {r['particles']} particles: {r['lookahead_step_s']:.2f} s "
+                           f"({r['lookahead_over_informative']:.2f} x the informative step)")
+        if "prediction_by_chunk_size_s" in p:
+            c = p["prediction_by_chunk_size_s"]
+            out.append("* sensor-head predictions for the first row's candidates and particles, by fast-path chunk size: "
+                       + ", ".join(f"{k} poses per call {v:.2f} s" for k, v in c.items()))
     return "\n".join(out)
 
 
