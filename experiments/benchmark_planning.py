@@ -33,7 +33,7 @@ from probgrasp.gp.models import SENSOR_HEADS
 from probgrasp.io import write_json
 from probgrasp.planning import candidate_grasps, expected_stability, make_planner, predict_grasps
 from probgrasp.planning.expected import reading_draws, simulate_readings
-from probgrasp.sensing import log_prob
+from probgrasp.sensing import learning_rate, log_prob
 from probgrasp.priors import large_uncertainty
 
 
@@ -49,7 +49,8 @@ def per_grasp_loop(belief, models, grasps, num_samples: int, seed: int) -> tuple
         pred = models.predict_with_model(relative[g], grasps.approach[g])
         stability[g] = pred.stable_prob @ belief.weights
         readings = simulate_readings(pred.map(lambda t: t[None]), index, seed)  # (1, K)
-        values = [discrete_entropy(log_w + log_prob(pred, readings.map(lambda t: t[0, k]), include_stable=False)) for k in range(num_samples)]
+        rate = learning_rate(pred.params)  # updates are tempered (probgrasp.gp.tempering)
+        values = [discrete_entropy(log_w + rate * log_prob(pred, readings.map(lambda t: t[0, k]), include_stable=False)) for k in range(num_samples)]
         entropy[g] = torch.stack(values).mean()
     return int(torch.argmin(entropy)), stability
 

@@ -420,9 +420,11 @@ class LearnedGraspModels:
     torch.Size([200, 1000, 6])
     """
 
-    # Relative poses per fast-path call: the (outputs, chunk, inducing) kernel matrix then stays in
-    # cache (1024: 2.6x faster than 16384 for the 25 sensor outputs, experiments.benchmark_planning).
+    # Relative poses per fast-path call, for all 25 sensor outputs: the (outputs, chunk, inducing)
+    # kernel matrix then stays in cache (1024: 2.6x faster than 16384, benchmark_planning); a call
+    # for fewer outputs takes proportionally more poses (per-call overhead would dominate).
     chunk_size = 1024
+    CHUNK_OUTPUTS = 25
 
     def __init__(self, object_name: str, types: dict[str, GraspTypeModels], metadata: dict | None = None):
         self.object_name = object_name
@@ -453,7 +455,9 @@ class LearnedGraspModels:
             raise ValueError(f"unknown model head(s) {unknown}; known: {', '.join(HEADS)}")
         batch = r.shape[:-1]
         x = features(r.reshape(-1, 3).to(torch.float64), models.symmetry)
-        parts = [models.predict_flat(chunk, heads) for chunk in torch.split(x, self.chunk_size)]
+        outputs = sum(HEAD_OUTPUTS[h] for h in models._with_companions(heads))
+        chunk = max(1, self.chunk_size * self.CHUNK_OUTPUTS // outputs)
+        parts = [models.predict_flat(part, heads) for part in torch.split(x, chunk)]
         return Prediction.cat(parts).map(lambda t: t.reshape(batch + t.shape[1:]))
 
     def predict_with_model(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS) -> Prediction:
