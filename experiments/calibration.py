@@ -67,8 +67,9 @@ class AblatedModels:
     """The belief's view of the models with parts of the sensor model removed (for measuring
     what each part does to calibration; the planner keeps the full models): ``approach`` and
     ``stable`` make that reading's density the same at every pose (it then carries no
-    information), ``tie`` scores fingers 1 and 2 independently, ``rho`` drops the distal joint's
-    dependence on the proximal one."""
+    information), ``tie`` scores fingers 1 and 2 independently, ``rho`` drops the residual
+    coupling of the continuous readings (``SensorParams.chain``: the distal on the proximal,
+    the fingers on the approach and on each other)."""
 
     def __init__(self, models, drop: tuple[str, ...]):
         self.models, self.drop = models, drop
@@ -83,8 +84,9 @@ class AblatedModels:
         params = pred.params
         if "tie" in self.drop:
             params = dataclasses.replace(params, tied=False)
-        if "rho" in self.drop:
-            params = dataclasses.replace(params, joint_rho=torch.zeros_like(params.joint_rho))
+        if "rho" in self.drop:  # no residual coupling at all (the chain, and rho and beta it replaces)
+            params = dataclasses.replace(params, chain=None, chain_corr=None, joint_rho=torch.zeros_like(params.joint_rho),
+                                         approach_beta=torch.zeros_like(params.approach_beta))
         pred.params = params
         if "approach" in self.drop and pred.approach_mean is not None:
             pred.approach_free_prob = torch.full_like(pred.approach_free_prob, 0.5)
