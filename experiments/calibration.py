@@ -21,13 +21,13 @@ PIT values, a 10-bin histogram), ``OUT/calibration.md`` and ``OUT/rank_histogram
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import time
 from pathlib import Path
 
 import numpy as np
 
 from experiments._args import method_spec, uncertainty_levels
+from experiments._jobs import run_jobs
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import derive_seed
 from probgrasp.study import wilson
@@ -215,26 +215,13 @@ def main(argv=None) -> dict:
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} is a file, not a directory")
 
-    from tqdm.auto import tqdm
 
     jobs = [{"object": obj, "uncertainty": unc, "trial": i, "pose_seed": derive_seed(args.seed, "calibration", obj, unc, i),
              "seed": derive_seed(args.seed, "calibration-run", obj, unc, i), "attempts": args.attempts, "particles": args.particles,
              "grasps": args.grasps, "method": args.method, "ablate": ablate}
             for obj in args.objects.split(",") for unc in args.uncertainty.split(",") for i in range(args.poses)]
     started = time.perf_counter()
-    bar = tqdm(total=len(jobs), desc="calibration", unit="pose", disable=args.quiet)
-    runs = []
-    if args.workers <= 1:
-        for job in jobs:
-            runs.append(run_one(job))
-            bar.update()
-    else:
-        with mp.get_context("spawn").Pool(args.workers) as pool:
-            for run in pool.imap_unordered(run_one, jobs):
-                runs.append(run)
-                bar.update()
-    bar.close()
-    runs.sort(key=lambda r: (r["object"], r["uncertainty"], r["trial"]))
+    runs = run_jobs(run_one, jobs, args.workers, "calibration", "pose", args.quiet)  # in job order
     rows = summarise(runs, args.attempts)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     report = {"config": config, "rows": rows, "runs": runs, "elapsed_s": time.perf_counter() - started}

@@ -26,13 +26,13 @@ rows, every episode's summary), ``OUT/identity.md`` and ``OUT/identity.png``.
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import time
 from pathlib import Path
 
 import numpy as np
 
 from experiments._args import nonnegative_int, output_dir, positive_int
+from experiments._jobs import run_jobs
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import derive_seed
 from probgrasp.study import wilson
@@ -232,7 +232,6 @@ def main(argv=None) -> dict:
     if args.uncertainty not in PRIORS:
         parser.error(f"--uncertainty must be one of {', '.join(PRIORS)}, got {args.uncertainty!r}")
 
-    from tqdm.auto import tqdm
 
     jobs = [{"object": obj, "objects": args.objects, "uncertainty": args.uncertainty, "trial": i, "method": method,
              "pose_seed": derive_seed(args.seed, "identity", obj, i), "seed": derive_seed(args.seed, "identity-episode", obj, i),
@@ -240,20 +239,7 @@ def main(argv=None) -> dict:
              "reference_particles": args.reference_particles}
             for obj in args.true_objects for i in range(args.trials) for method in args.methods]
     started = time.perf_counter()
-    bar = tqdm(total=len(jobs), desc="identity", unit="episode", disable=args.quiet)
-    runs = []
-    if args.workers <= 1:
-        for job in jobs:
-            runs.append(run_one(job))
-            bar.update()
-    else:
-        with mp.get_context("spawn").Pool(args.workers) as pool:
-            for run in pool.imap_unordered(run_one, jobs):
-                runs.append(run)
-                bar.update()
-    bar.close()
-    order = {(j["object"], j["trial"], j["method"]): i for i, j in enumerate(jobs)}
-    runs.sort(key=lambda r: order[(r["object"], r["trial"], r["method"])])
+    runs = run_jobs(run_one, jobs, args.workers, "identity", "episode", args.quiet)  # in job order
     rows = summarise(runs, args.attempts)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     report = {"config": config, "rows": rows, "runs": runs, "elapsed_s": time.perf_counter() - started}
