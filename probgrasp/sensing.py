@@ -92,15 +92,16 @@ def _split_chain(params: SensorParams) -> tuple[torch.Tensor, torch.Tensor, torc
     return torch.where(same, chain, 0.0), torch.where(same, 0.0, chain), corr
 
 
-def _chain_spread(params: SensorParams, present: torch.Tensor) -> torch.Tensor:
-    """Each reading's conditional standard deviation ``(..., 7)`` given which readings are in
-    their continuous regime, ``present (..., 7)`` (0./1., chain order): ``sqrt(1 - 2 b.c + b'Cb)``
-    for the coefficients ``b`` left once those on absent readings are dropped (the variance of the
-    regression residual under the fitted correlations ``C``)."""
+def _chain_given(params: SensorParams, present: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The coupling given which readings are in their continuous regime, ``present (..., 7)``
+    (0./1., chain order): the coefficients ``b (..., 7, 7)`` left once those on absent readings
+    are dropped, and each reading's conditional standard deviation ``(..., 7)``,
+    ``sqrt(1 - 2 b.c + b'Cb)`` (the variance of the regression residual under the fitted
+    correlations ``C``)."""
     within, across, corr = _split_chain(params)
-    b = within + across * present[..., None, :]  # (..., 7, 7)
+    b = within + across * present[..., None, :]
     var = 1.0 - 2.0 * (b * corr).sum(-1) + ((b @ corr) * b).sum(-1)
-    return var.clamp_min(MIN_CHAIN_VAR).sqrt()
+    return b, var.clamp_min(MIN_CHAIN_VAR).sqrt()
 
 
 def _chain_shift(params: SensorParams, e: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
@@ -135,7 +136,7 @@ def finger_log_probs(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor,
     stopped_f = observed_stopped(joints, par).to(joints.dtype)
     approach_on = torch.zeros_like(stopped_f[..., :1]) + (0.0 if approach_residual is None else 1.0)
     present = torch.cat([approach_on, stopped_f.repeat_interleave(2, dim=-1)], dim=-1)
-    spread = _chain_spread(par, present)  # (*R, 7)
+    _, spread = _chain_given(par, present)  # (*R, 7)
     e = ((joints - pred.joint_mean) / pred.joint_scale).clamp(-3.0, 3.0)
     a = torch.zeros_like(e[..., :1]) if approach_residual is None else approach_residual[..., None]
     e = torch.cat([a.expand(e.shape[:-1] + (1,)), e], dim=-1)  # (..., 7)
@@ -234,9 +235,7 @@ def sample(pred: Prediction, noise: dict[str, torch.Tensor]) -> Readings:
     closed = noise["closed"] < pred.closed_prob  # (..., 3)
     # The continuous readings in chain order, each given those before it (finger_log_probs).
     present = torch.cat([(~free)[..., None], (~closed).repeat_interleave(2, dim=-1)], dim=-1).to(approach.dtype)
-    spread = _chain_spread(par, present)  # (..., 7)
-    within, across, _ = _split_chain(par)
-    b = within + across * present[..., None, :]
+    b, spread = _chain_given(par, present)  # (..., 7, 7), (..., 7)
     clipped = [((approach - pred.approach_mean) / pred.approach_scale).clamp(-3.0, 3.0)]
     raw = []
     for i in range(1, 1 + NUM_JOINTS):

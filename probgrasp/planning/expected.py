@@ -166,9 +166,11 @@ def tempered_log_prob(pred, readings: Readings, include_stable: bool) -> torch.T
     """``(..., N)``: ``sensing.log_prob`` of ``readings (..., 1)`` under ``pred (..., N)`` times the
     learning rate an update uses (``update_rate``); for an ``ObjectPrediction`` each particle
     under its own object's model."""
-    if not isinstance(pred, ObjectPrediction):
-        return sensing.log_prob(pred, readings, include_stable) * update_rate(pred)
-    return pred.assemble(lambda p: sensing.log_prob(p, readings, include_stable)) * update_rate(pred)
+    if isinstance(pred, ObjectPrediction):
+        density = pred.assemble(lambda p: sensing.log_prob(p, readings, include_stable))
+    else:
+        density = sensing.log_prob(pred, readings, include_stable)
+    return density * update_rate(pred)
 
 
 def entropy_particles(belief, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -176,26 +178,24 @@ def entropy_particles(belief, max_particles: int | None, seed: int) -> tuple[tor
     normalised log-weights ``(N,)``), or above ``max_particles`` a systematic resample of that
     many, equally weighted (an unbiased thinning of the belief: the cost of the ``(G, K, N)``
     likelihoods and of the sensor predictions falls with it)."""
+    poses, log_w, _ = _entropy_subset(belief, max_particles, seed)
+    return poses, log_w
+
+
+def entropy_view(belief, models, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor, object]:
+    """``entropy_particles``' poses and log-weights, and ``models`` (default the belief's) bound to
+    those particles (their objects, for a belief over the object's identity; ``particle_models``)."""
+    poses, log_w, index = _entropy_subset(belief, max_particles, seed)
+    return poses, log_w, particle_models(models or belief.models, _labels(belief, index))
+
+
+def _entropy_subset(belief, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """``entropy_particles`` and the subsample's indices (``None``: every particle)."""
     log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
-    index = _entropy_subsample(belief, max_particles, seed)
-    if index is None:
-        return belief.poses, log_w
-    return belief.poses[index], torch.full((max_particles,), -math.log(max_particles), dtype=log_w.dtype)
-
-
-def entropy_models(belief, models, max_particles: int | None, seed: int):
-    """``models`` bound to the particles ``entropy_particles`` returns (their objects, for a
-    belief over the object's identity; ``particle_models``)."""
-    return particle_models(models or belief.models, _labels(belief, _entropy_subsample(belief, max_particles, seed)))
-
-
-def _entropy_subsample(belief, max_particles: int | None, seed: int) -> torch.Tensor | None:
-    """The indices ``(max_particles,)`` of ``entropy_particles``' systematic subsample, or
-    ``None`` when it keeps every particle."""
     if max_particles is None or belief.num_particles <= max_particles:
-        return None
-    log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
-    return systematic_resample(log_w, torch.Generator().manual_seed(seed + 2), max_particles)
+        return belief.poses, log_w, None
+    index = systematic_resample(log_w, torch.Generator().manual_seed(seed + 2), max_particles)
+    return belief.poses[index], torch.full((max_particles,), -math.log(max_particles), dtype=log_w.dtype), index
 
 
 def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 16, seed: int = 0, pred: GraspPredictions | None = None,
@@ -214,9 +214,9 @@ def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 1
     must then be for those particles.
     """
     heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
-    poses, log_w = entropy_particles(belief, max_particles, seed)
+    poses, log_w, models = entropy_view(belief, models, max_particles, seed)
     if pred is None:
-        pred = predict_grasps(entropy_models(belief, models, max_particles, seed), grasps, poses, heads)
+        pred = predict_grasps(models, grasps, poses, heads)
     index = reading_draws(torch.exp(log_w), num_samples, seed)
     log_w = log_w.to(dtype)
     N = len(log_w)

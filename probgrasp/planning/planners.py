@@ -33,7 +33,7 @@ from probgrasp.planning.candidates import GraspSet, candidate_grasps, canonical_
 from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
 from probgrasp.belief import discrete_entropy
 from probgrasp.identity import ObjectModels
-from probgrasp.planning.expected import entropy_models, entropy_particles, expected_entropy, expected_stability, predict_grasps, realised_entropy
+from probgrasp.planning.expected import entropy_particles, entropy_view, expected_entropy, expected_stability, predict_grasps, realised_entropy
 from probgrasp.planning.lookahead import lookahead_values
 from probgrasp.pose import Grasp
 
@@ -88,8 +88,8 @@ class Planner:
         """What this planner's expected entropy predicted for ``grasp`` at ``step``, realised: the
         discrete entropy after reweighting by the attempt's ``readings`` (no shake outcome) on the
         same particles (``entropy_particles``), before any resampling."""
-        poses, log_w = entropy_particles(belief, self.entropy_particles, self.seed + step)
-        return realised_entropy(entropy_models(belief, models, self.entropy_particles, self.seed + step), grasp, readings, poses, log_w)
+        poses, log_w, models = entropy_view(belief, models, self.entropy_particles, self.seed + step)
+        return realised_entropy(models, grasp, readings, poses, log_w)
 
     def _decide(self, belief, models, grasps: GraspSet, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
         raise NotImplementedError
@@ -176,9 +176,8 @@ class LookaheadPlanner(Planner):
 
     def values(self, belief, models, grasps: GraspSet, step: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """Lookahead values ``(G,)`` of ``grasps`` and the next-grasp indices ``(M,)``."""
-        poses, log_w = entropy_particles(belief, self.entropy_particles, self.seed + step)
-        pred = predict_grasps(entropy_models(belief, models, self.entropy_particles, self.seed + step), grasps, poses,
-                              STABILITY_HEADS + SENSOR_HEADS)
+        poses, log_w, models = entropy_view(belief, models, self.entropy_particles, self.seed + step)
+        pred = predict_grasps(models, grasps, poses, STABILITY_HEADS + SENSOR_HEADS)
         return lookahead_values(pred, log_w, num_samples=self.num_samples, seed=self.seed + step, num_next=self.next_grasps)
 
     def _decide(self, belief, models, grasps, step):
