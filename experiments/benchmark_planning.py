@@ -4,7 +4,11 @@
 
 ``informative_step_s``: one full informative decision (GP predictions for every grasp and
 particle through the fast path, expected stability, expected entropy over ``--samples``
-simulated readings), with ``tau`` above 1 so that it always explores. ``per_grasp_loop_s``: the
+simulated readings on every particle), with ``tau`` above 1 so that it always explores;
+``informative_step_subsampled_s``: the same with the entropy on a systematic subsample of
+``--subsample`` particles, as the planners compute it by default, and ``subsample_accuracy`` its
+choices against the full computation's beside the full computation's own Monte Carlo noise.
+Each batched timing is the best of ``--repeats``. ``per_grasp_loop_s``: the
 same decision the way a careful unbatched implementation would compute it: a Python loop over
 grasps, each grasp's predictions through the GPyTorch model call for all particles, then its
 entropy sample by sample (vectorised over particles only), from the same random numbers. Both
@@ -33,6 +37,7 @@ from probgrasp.gp.models import SENSOR_HEADS
 from probgrasp.io import write_json
 from probgrasp.planning import candidate_grasps, expected_stability, make_planner, predict_grasps
 from probgrasp.planning.expected import reading_draws, simulate_readings
+from probgrasp.planning.planners import DEFAULT_ENTROPY_PARTICLES
 from probgrasp.sensing import learning_rate, log_prob
 from probgrasp.priors import large_uncertainty
 
@@ -84,24 +89,28 @@ def peak_rss_mb() -> float:
 def subsample_accuracy(models, num_particles: int, num_grasps: int, num_samples: int, subsample: int, seed: int, trials: int) -> dict:
     """How often the informative choice on a systematic subsample of ``subsample`` particles is
     the full computation's, and the regret when not: the full expected entropy of the thinned
-    choice minus the full minimum (nats), over ``trials`` beliefs (prior draws reweighted by one
-    simulated-looking random tilt, so that the weights are uneven as after an update)."""
+    choice minus the full minimum (nats), over ``trials`` beliefs (``tilted_belief``: uneven
+    weights as after an update). The noise floor beside it (``reseeded_*``): the same for the
+    full computation with other simulated readings (another seed), i.e. how much of the
+    disagreement the Monte Carlo estimate of the full computation already has."""
     from probgrasp.planning.expected import expected_entropy
 
-    same, regrets = 0, []
+    same = {"thin": 0, "reseeded": 0}
+    regrets = {"thin": [], "reseeded": []}
     for t in range(trials):
-        belief = ParticleBelief.from_prior(large_uncertainty(), num_particles, seed=seed + 100 + t, models=models)
-        g = torch.Generator().manual_seed(seed + 200 + t)
-        belief.log_weights = torch.log_softmax(-((belief.poses[:, :2] - 0.02 * torch.randn(2, generator=g, dtype=torch.float64)) ** 2).sum(1)
-                                               / (2 * 0.02**2), 0)
+        belief = tilted_belief(models, num_particles, seed + t)
         grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed + t)
-        full = expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + t)
-        thin = expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + t, max_particles=subsample)
-        choice = int(torch.argmin(thin))
-        same += int(choice == int(torch.argmin(full)))
-        regrets.append(float(full[choice] - full.min()))
-    return {"trials": trials, "same_choice_fraction": same / trials, "mean_regret_nats": sum(regrets) / trials,
-            "max_regret_nats": max(regrets)}
+        pred = predict_grasps(models, grasps, belief.poses, SENSOR_HEADS)
+        full = expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + t, pred=pred)
+        others = {"thin": expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + t, max_particles=subsample),
+                  "reseeded": expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + 1000 + t, pred=pred)}
+        for name, values in others.items():
+            choice = int(torch.argmin(values))
+            same[name] += int(choice == int(torch.argmin(full)))
+            regrets[name].append(float(full[choice] - full.min()))
+    return {"trials": trials, "same_choice_fraction": same["thin"] / trials, "mean_regret_nats": sum(regrets["thin"]) / trials,
+            "max_regret_nats": max(regrets["thin"]), "reseeded_same_choice_fraction": same["reseeded"] / trials,
+            "reseeded_mean_regret_nats": sum(regrets["reseeded"]) / trials, "reseeded_max_regret_nats": max(regrets["reseeded"])}
 
 
 def tilted_belief(models, num_particles: int, seed: int) -> ParticleBelief:
@@ -139,35 +148,39 @@ def next_grasps_effect(models, num_particles: int, num_grasps: int, num_samples:
                          "max_regret": max(regrets[m])} for m in sizes]}
 
 
+def best_time(fn, repeats: int) -> float:
+    """The shortest of ``repeats`` wall-clock timings of ``fn()`` (seconds): the least disturbed
+    by whatever else this machine runs."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
 def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int, loop: bool, subsample: int = 0,
-        trials: int = 10, next_grasps: int = 40, next_sizes: tuple[int, ...] = (), lookahead_trials: int = 0) -> dict:
+        trials: int = 10, next_grasps: int = 40, next_sizes: tuple[int, ...] = (), lookahead_trials: int = 0, repeats: int = 3) -> dict:
     belief = ParticleBelief.from_prior(large_uncertainty(), num_particles, seed=seed, models=models)
     grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed)
-    planner = make_planner("informative", tau=1.01, num_samples=num_samples, seed=seed)
+    planner = make_planner("informative", tau=1.01, num_samples=num_samples, seed=seed, entropy_particles=None)
     planner.decide(belief, grasps=grasps)  # warm-up
-    start = time.perf_counter()
-    expected_stability(belief, grasps, models)
-    stability_s = time.perf_counter() - start
+    stability_s = best_time(lambda: expected_stability(belief, grasps, models), repeats)
     rss_before = peak_rss_mb()
-    start = time.perf_counter()
     decision = planner.decide(belief, grasps=grasps)
-    informative_s = time.perf_counter() - start
+    informative_s = best_time(lambda: planner.decide(belief, grasps=grasps), repeats)
     row = {"particles": num_particles, "grasps": len(grasps), "samples": num_samples, "expected_stability_s": stability_s,
            "informative_step_s": informative_s, "chosen_grasp": decision.grasp.to_dict(), "chosen_index": decision.index,
            "peak_memory_mb": peak_rss_mb(), "peak_memory_growth_mb": peak_rss_mb() - rss_before}
     # Where the informative step's time goes.
-    start = time.perf_counter()
-    pred = predict_grasps(models, grasps, belief.poses, SENSOR_HEADS)
-    row["profile_predict_s"] = time.perf_counter() - start
     from probgrasp.planning.expected import expected_entropy
 
-    start = time.perf_counter()
-    expected_entropy(belief, grasps, num_samples=num_samples, seed=seed, pred=pred)
-    row["profile_entropy_s"] = time.perf_counter() - start
-    lookahead = make_planner("lookahead", num_samples=num_samples, seed=seed, next_grasps=next_grasps)
-    start = time.perf_counter()
+    pred = predict_grasps(models, grasps, belief.poses, SENSOR_HEADS)
+    row["profile_predict_s"] = best_time(lambda: predict_grasps(models, grasps, belief.poses, SENSOR_HEADS), repeats)
+    row["profile_entropy_s"] = best_time(lambda: expected_entropy(belief, grasps, num_samples=num_samples, seed=seed, pred=pred), repeats)
+    lookahead = make_planner("lookahead", num_samples=num_samples, seed=seed, next_grasps=next_grasps, entropy_particles=None)
     chosen = lookahead.decide(belief, grasps=grasps)
-    row["lookahead_step_s"] = time.perf_counter() - start
+    row["lookahead_step_s"] = best_time(lambda: lookahead.decide(belief, grasps=grasps), repeats)
     row["lookahead_next_grasps"] = next_grasps
     row["lookahead_over_informative"] = row["lookahead_step_s"] / informative_s
     row["lookahead_mode"] = chosen.mode
@@ -175,10 +188,8 @@ def run(models, num_particles: int, num_grasps: int, num_samples: int, seed: int
         row["next_grasps_effect"] = next_grasps_effect(models, num_particles, num_grasps, num_samples, list(next_sizes), seed, lookahead_trials)
     if subsample and num_particles > subsample:
         thin = make_planner("informative", tau=1.01, num_samples=num_samples, seed=seed, entropy_particles=subsample)
-        start = time.perf_counter()
-        thin.decide(belief, grasps=grasps)
         row["subsampled_particles"] = subsample
-        row["informative_step_subsampled_s"] = time.perf_counter() - start
+        row["informative_step_subsampled_s"] = best_time(lambda: thin.decide(belief, grasps=grasps), repeats)
         row["subsample_accuracy"] = subsample_accuracy(models, num_particles, num_grasps, num_samples, subsample, seed, trials)
     if loop:
         start = time.perf_counter()
@@ -198,13 +209,15 @@ def main(argv=None) -> dict:
     parser.add_argument("--object", type=object_name, default="box")
     parser.add_argument("--seed", type=nonnegative_int, default=0)
     parser.add_argument("--loop-max-particles", type=nonnegative_int, default=1000, help="run the slow loop baseline up to this many particles")
-    parser.add_argument("--subsample", type=nonnegative_int, default=250,
-                        help="also time the informative step on a systematic subsample of this many particles and measure its accuracy (0: off)")
+    parser.add_argument("--subsample", type=nonnegative_int, default=DEFAULT_ENTROPY_PARTICLES,
+                        help="also time the informative step on a systematic subsample of this many particles (default: the planners' "
+                             "default) and measure its accuracy (0: off)")
     parser.add_argument("--subsample-trials", type=positive_int, default=10, help="beliefs over which the subsample's accuracy is measured")
     parser.add_argument("--next-grasps-default", type=positive_int, default=40, help="the lookahead's second-step set size for its timing")
     parser.add_argument("--next-grasps", type=positive_int_list, default=[5, 10, 20, 40],
                         help="second-step set sizes whose choices are compared with all candidates as next grasps")
     parser.add_argument("--lookahead-trials", type=nonnegative_int, default=10, help="beliefs for the set-size comparison (0: off)")
+    parser.add_argument("--repeats", type=positive_int, default=3, help="each batched timing is the best of this many runs")
     parser.add_argument("--out", type=output_dir, default=Path("logs/benchmark_planning"))
     args = parser.parse_args(argv)
     models = load_models(args.object)
@@ -212,14 +225,15 @@ def main(argv=None) -> dict:
     for n in args.particles:
         row = run(models, n, args.grasps, args.samples, args.seed, loop=n <= args.loop_max_particles, subsample=args.subsample,
                   trials=args.subsample_trials, next_grasps=args.next_grasps_default, next_sizes=tuple(args.next_grasps),
-                  lookahead_trials=args.lookahead_trials if n == args.particles[0] else 0)
+                  lookahead_trials=args.lookahead_trials if n == args.particles[0] else 0, repeats=args.repeats)
         rows.append(row)
         print(f"N={n} G={row['grasps']} K={args.samples}: stability {row['expected_stability_s'] * 1000:.0f} ms, informative step "
               f"{row['informative_step_s'] * 1000:.0f} ms (predict {row['profile_predict_s'] * 1000:.0f}, entropy "
               f"{row['profile_entropy_s'] * 1000:.0f})" + (f", loop {row['per_grasp_loop_s']:.1f} s, ratio {row['ratio']:.1f}, "
                                                            f"agree {row['decisions_agree']}" if "ratio" in row else "")
               + (f"; on {row['subsampled_particles']} particles {row['informative_step_subsampled_s'] * 1000:.0f} ms, same choice "
-                 f"{row['subsample_accuracy']['same_choice_fraction']:.2f}, mean regret {row['subsample_accuracy']['mean_regret_nats']:.3f} nats"
+                 f"{row['subsample_accuracy']['same_choice_fraction']:.2f}, mean regret {row['subsample_accuracy']['mean_regret_nats']:.3f} nats (reseeded full: same "
+                 f"{row['subsample_accuracy']['reseeded_same_choice_fraction']:.2f}, regret {row['subsample_accuracy']['reseeded_mean_regret_nats']:.3f})"
                  if "subsampled_particles" in row else "")
               + f"; lookahead step {row['lookahead_step_s'] * 1000:.0f} ms ({row['lookahead_over_informative']:.2f} x informative)")
         for size in row.get("next_grasps_effect", {}).get("by_size", []):

@@ -270,32 +270,48 @@ def knn_entropy(poses: torch.Tensor, weights: torch.Tensor, k: int = 5, max_poin
 
 
 def find_modes(poses: torch.Tensor, weights: torch.Tensor, bandwidth: tuple[float, float, float] = (0.01, 0.01, 0.2),
-               max_points: int = 500, iterations: int = 30, min_mass: float = 0.05) -> list[dict]:
+               max_points: int = 500, iterations: int = 30, min_mass: float = 0.05, tolerance: float = 1e-4) -> list[dict]:
     """Modes of a weighted particle set by Gaussian mean shift on up to ``max_points`` of the
     heaviest particles; each mode with its pose and the weight mass of the particles nearest to
-    it. Modes holding less than ``min_mass`` are dropped. Sorted by mass."""
+    it. Modes holding less than ``min_mass`` are dropped. Sorted by mass.
+
+    The mean shift stops after ``iterations`` or once no point moves more than ``tolerance``
+    bandwidths; converged points closer than one bandwidth merge into the first of them (a
+    greedy pass over the centres, not the points: the planners call this every decision)."""
     order = torch.argsort(weights, descending=True)[:max_points]
-    seeds, w = poses[order].clone(), weights[order]
+    seeds, w = poses[order], weights[order]
     h = torch.tensor(bandwidth, dtype=poses.dtype)
-    x = seeds.clone()
+    # In bandwidth units: the position part of the kernel by one matrix product, the angle's
+    # wrapped difference explicitly; (P, P) matrices only.
+    s_xy, s_t = seeds[:, :2] / h[:2], seeds[:, 2] / h[2]
+    period = 2 * math.pi / float(h[2])
+    x_xy, x_t = s_xy.clone(), s_t.clone()
     for _ in range(iterations):
-        diff = seeds[None, :, :] - x[:, None, :]
-        diff[..., 2] = wrap_angle(diff[..., 2])
-        kernel = torch.exp(-0.5 * ((diff / h) ** 2).sum(-1)) * w[None, :]
-        shift = (kernel[..., None] * diff).sum(1) / kernel.sum(1, keepdim=True).clamp_min(1e-300)
-        x = x + shift
-        x[:, 2] = wrap_angle(x[:, 2])
+        d_t = torch.remainder(s_t[None, :] - x_t[:, None] + period / 2, period) - period / 2  # (P, P)
+        sq = (x_xy * x_xy).sum(1, keepdim=True) + (s_xy * s_xy).sum(1)[None, :] - 2 * x_xy @ s_xy.T + d_t * d_t
+        kernel = torch.exp(-0.5 * sq) * w[None, :]
+        total = kernel.sum(1, keepdim=True).clamp_min(1e-300)
+        shift_xy = kernel @ s_xy / total - x_xy
+        shift_t = (kernel * d_t).sum(1, keepdim=True) / total
+        x_xy, x_t = x_xy + shift_xy, x_t + shift_t[:, 0]
+        if max(float(shift_xy.abs().max()), float(shift_t.abs().max())) < tolerance:
+            break
+    x = torch.cat([x_xy * h[:2], wrap_angle(x_t * h[2])[:, None]], dim=1)
     centres: list[torch.Tensor] = []
-    for point in x:  # merge converged points closer than one bandwidth (few candidates)
-        if not any(((torch.cat([(point - c)[:2], wrap_angle((point - c)[2:])]) / h) ** 2).sum() < 1.0 for c in centres):
-            centres.append(point)
+    left = torch.ones(len(x), dtype=torch.bool)
+    while bool(left.any()):
+        centre = x[int(left.nonzero()[0, 0])]
+        centres.append(centre)
+        left &= ((_wrapped(x - centre) / h) ** 2).sum(-1) >= 1.0
     modes = torch.stack(centres)
-    diff = poses[:, None, :] - modes[None, :, :]
-    diff[..., 2] = wrap_angle(diff[..., 2])
-    nearest = ((diff / h) ** 2).sum(-1).argmin(1)
+    nearest = ((_wrapped(poses[:, None, :] - modes[None, :, :]) / h) ** 2).sum(-1).argmin(1)
     mass = torch.zeros(len(modes), dtype=weights.dtype).index_add_(0, nearest, weights)
-    result = [{"pose": modes[i].tolist(), "mass": float(mass[i])} for i in torch.argsort(mass, descending=True) if mass[i] >= min_mass]
-    return result
+    return [{"pose": modes[i].tolist(), "mass": float(mass[i])} for i in torch.argsort(mass, descending=True) if mass[i] >= min_mass]
+
+
+def _wrapped(diff: torch.Tensor) -> torch.Tensor:
+    """Pose differences ``(..., 3)`` with the angle wrapped to ``[-pi, pi)``."""
+    return torch.cat([diff[..., :2], wrap_angle(diff[..., 2:])], dim=-1)
 
 
 @dataclass

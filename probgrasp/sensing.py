@@ -123,34 +123,64 @@ def finger_log_probs(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor,
     readings before it in ``CHAIN_ORDER`` that are in their continuous regime (the approach if the
     object stopped it, the fingers read as stopped), with the regression's residual spread. The
     factorisation is a chain, so the product over fingers is a joint density."""
-    par = pred.params
-    q1, q2 = _fingers(joints)
-    cm1, cm2 = _fingers(par.closed_mean)
-    cs1, cs2 = _fingers(par.closed_scale)
-    finger_pads = pads[..., 1:].unflatten(-1, (NUM_FINGERS, 2))  # (..., 3, 2)
-    pad_p = clamp_prob(pred.pad_prob[..., 1:].unflatten(-1, (NUM_FINGERS, 2)))
-    log_none = math.log1p(-PROB_EPS)
-    closed = (math.log(PROB_EPS) - log_none) * finger_pads.sum(-1) + 2 * log_none  # pads of a closed finger: none
-    closed = closed + _normal_lp(q1, cm1, cs1) + _normal_lp(q2, cm2, cs2)
-    # Readings in their continuous regime, chain order (a function of the readings alone).
-    stopped_f = observed_stopped(joints, par).to(joints.dtype)
-    approach_on = torch.zeros_like(stopped_f[..., :1]) + (0.0 if approach_residual is None else 1.0)
-    present = torch.cat([approach_on, stopped_f.repeat_interleave(2, dim=-1)], dim=-1)
-    _, spread = _chain_given(par, present)  # (*R, 7)
-    e = ((joints - pred.joint_mean) / pred.joint_scale).clamp(-3.0, 3.0)
-    a = torch.zeros_like(e[..., :1]) if approach_residual is None else approach_residual[..., None]
-    e = torch.cat([a.expand(e.shape[:-1] + (1,)), e], dim=-1)  # (..., 7)
-    shift = _chain_shift(par, e, present)[..., 1:]
-    joint_lp = _student_lp(joints, par.joint_df, pred.joint_mean + pred.joint_scale * shift, pred.joint_scale * spread[..., 1:])
-    p1, p2 = _fingers(joint_lp)
-    stopped = p1 + p2 + torch.where(finger_pads == 1, torch.log(pad_p), torch.log1p(-pad_p)).sum(-1)
-    c = clamp_prob(pred.closed_prob)
-    per_finger = torch.logaddexp(torch.log(c) + closed, torch.log1p(-c) + stopped)
-    if par.tied:
-        tie = (_normal_lp(joints[..., 2:4], joints[..., 0:2], par.tie_scale).sum(-1)
-               + torch.where(pads[..., 3:5] == pads[..., 1:3], log_none, math.log(PROB_EPS)).sum(-1))
-        per_finger = torch.cat([per_finger[..., :1], tie.expand(per_finger.shape[:-1])[..., None], per_finger[..., 2:]], dim=-1)
-    return per_finger
+    return _FingerTerms(pred, joints, pads).given_approach(approach_residual)
+
+
+class _FingerTerms:
+    """What the fingers' log-densities under both regimes of the approach share, computed once.
+
+    The planners evaluate this on ``(G, K, N)`` batches, so each term is formed at the smallest
+    shape it depends on: the reading's (``*R``: regimes, chain spreads, a closed finger's
+    density), the prediction's (``*B``: log-probabilities, log-scales) or both (``*R x *B``: the
+    standardised residuals and what follows from them). In standardised units a stopped joint's
+    Student-t term is ``const - log s - log spread - (df + 1)/2 log1p(z^2 / df)`` with
+    ``z = ((x - mu)/s - shift)/spread``, and ``shift`` is the joints' part of the chain plus, where
+    the object stopped the approach, the approach's column times its residual."""
+
+    def __init__(self, pred: Prediction, joints: torch.Tensor, pads: torch.Tensor):
+        par = self.params = pred.params
+        self.pred, self.joints, self.pads = pred, joints, pads
+        q1, q2 = _fingers(joints)
+        cm1, cm2 = _fingers(par.closed_mean)
+        cs1, cs2 = _fingers(par.closed_scale)
+        finger_pads = pads[..., 1:].unflatten(-1, (NUM_FINGERS, 2))  # (*R, 3, 2)
+        log_none = math.log1p(-PROB_EPS)
+        closed = (math.log(PROB_EPS) - log_none) * finger_pads.sum(-1) + 2 * log_none  # pads of a closed finger: none
+        c = clamp_prob(pred.closed_prob)
+        self.closed = torch.log(c) + closed + _normal_lp(q1, cm1, cs1) + _normal_lp(q2, cm2, cs2)  # (*R x *B, 3)
+        # Readings in their continuous regime, chain order (a function of the readings alone).
+        self.present_joints = observed_stopped(joints, par).to(joints.dtype).repeat_interleave(2, dim=-1)  # (*R, 6)
+        raw = (joints - pred.joint_mean) / pred.joint_scale  # (*R x *B, 6)
+        within, across, _ = _split_chain(par)
+        self.approach_column = across[1:, 0]  # how each joint's residual follows the approach's
+        clipped = raw.clamp(-3.0, 3.0)
+        self.raw = raw - (clipped @ within[1:, 1:].T + (clipped * self.present_joints) @ across[1:, 1:].T)
+        df = par.joint_df
+        const = torch.lgamma((df + 1) / 2) - torch.lgamma(df / 2) - 0.5 * torch.log(df * math.pi) - torch.log(pred.joint_scale)  # (*B, 6)
+        pad_p = clamp_prob(pred.pad_prob[..., 1:].unflatten(-1, (NUM_FINGERS, 2)))
+        pad_lp = torch.where(finger_pads == 1, torch.log(pad_p), torch.log1p(-pad_p)).sum(-1)
+        p1, p2 = _fingers(const)
+        self.stopped_base = torch.log1p(-c) + p1 + p2 + pad_lp  # (*R x *B, 3)
+        if par.tied:
+            self.tie = (_normal_lp(joints[..., 2:4], joints[..., 0:2], par.tie_scale).sum(-1)
+                        + torch.where(pads[..., 3:5] == pads[..., 1:3], log_none, math.log(PROB_EPS)).sum(-1))  # (*R,)
+
+    def given_approach(self, approach_residual: torch.Tensor | None) -> torch.Tensor:
+        """``(..., 3)``: ``finger_log_probs`` given the approach's clipped standardised residual,
+        or ``None`` where the object did not stop the approach."""
+        par = self.params
+        approach_on = torch.zeros_like(self.present_joints[..., :1]) + (0.0 if approach_residual is None else 1.0)
+        _, spread = _chain_given(par, torch.cat([approach_on, self.present_joints], dim=-1))
+        spread = spread[..., 1:]  # (*R, 6)
+        z = self.raw if approach_residual is None else self.raw - self.approach_column * approach_residual[..., None]
+        z = z / spread
+        joint_lp = -(par.joint_df + 1) / 2 * torch.log1p(z * z / par.joint_df) - torch.log(spread)
+        p1, p2 = _fingers(joint_lp)
+        per_finger = torch.logaddexp(self.closed, self.stopped_base + p1 + p2)
+        if par.tied:
+            tie = self.tie.expand(per_finger.shape[:-1])[..., None]
+            per_finger = torch.cat([per_finger[..., :1], tie, per_finger[..., 2:]], dim=-1)
+        return per_finger
 
 
 def _approach_branches(pred: Prediction, shortfall: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -164,15 +194,21 @@ def _approach_branches(pred: Prediction, shortfall: torch.Tensor) -> tuple[torch
     return free, stopped, residual
 
 
+def _fingers_and_approach(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor, shortfall: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``log p(d | r)`` and ``log p(d | r) + log p(fingers | d, r)``, both ``(...,)``: the fingers
+    under each regime of the approach, weighted by that regime's joint probability with ``d``."""
+    free, stopped, residual = _approach_branches(pred, shortfall)
+    terms = _FingerTerms(pred, joints, pads)
+    both = torch.logaddexp(free + terms.given_approach(None).sum(-1), stopped + terms.given_approach(residual).sum(-1))
+    return torch.logaddexp(free, stopped), both
+
+
 def reading_log_prob(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor, shortfall: torch.Tensor) -> torch.Tensor:
     """``log p(z | d, r)`` of joint angles ``(*R, 6)`` and pads ``(*R, 7)`` given the approach
     shortfall ``d (*R,)``: fingers (conditioned on the approach where the object stopped it, with
     that branch's posterior probability given ``d``) and palm."""
-    free, stopped, residual = _approach_branches(pred, shortfall)
-    norm = torch.logaddexp(free, stopped)
-    fingers = torch.logaddexp(free - norm + finger_log_probs(pred, joints, pads).sum(-1),
-                              stopped - norm + finger_log_probs(pred, joints, pads, residual).sum(-1))
-    return fingers + bernoulli_log_prob(pads[..., 0], pred.pad_prob[..., 0])
+    approach, both = _fingers_and_approach(pred, joints, pads, shortfall)
+    return both - approach + bernoulli_log_prob(pads[..., 0], pred.pad_prob[..., 0])
 
 
 def approach_log_prob(pred: Prediction, shortfall: torch.Tensor) -> torch.Tensor:
@@ -184,7 +220,8 @@ def approach_log_prob(pred: Prediction, shortfall: torch.Tensor) -> torch.Tensor
 def log_prob(pred: Prediction, readings: Readings, include_stable: bool = True) -> torch.Tensor:
     """``log p(z, d, s | r)`` of ``readings`` (batch ``R``) under ``pred`` (batch ``B``), broadcast;
     ``include_stable=False`` leaves out the shake outcome."""
-    total = reading_log_prob(pred, readings.joint_angles, readings.pads, readings.approach) + approach_log_prob(pred, readings.approach)
+    _, total = _fingers_and_approach(pred, readings.joint_angles, readings.pads, readings.approach)
+    total = total + bernoulli_log_prob(readings.pads[..., 0], pred.pad_prob[..., 0])
     if include_stable:
         total = total + bernoulli_log_prob(readings.stable, pred.stable_prob)
     return total

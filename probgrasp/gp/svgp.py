@@ -127,15 +127,22 @@ def matern52(x: torch.Tensor, z: torch.Tensor, lengthscale: torch.Tensor, output
     """Matern-5/2 cross-covariance ``s^2 (1 + r + r^2/3) exp(-r)``, ``r = sqrt(5) |x - z| / l``.
 
     ``x (n, d)`` or ``(O, n, d)``, ``z (O, m, d)``, ``lengthscale (O, 1, d)``, ``outputscale (O,)``
-    -> ``(O, n, m)``. Squared distances by one batched matmul and the rest in place: this is
-    the planners' hot loop.
+    -> ``(O, n, m)``.
     """
-    xs = x / lengthscale  # (O, n, d)
-    zs = z / lengthscale
-    r = torch.baddbmm((zs * zs).sum(-1)[:, None, :], xs, zs.mT, alpha=-2.0).add_((xs * xs).sum(-1, keepdim=True))
-    r = r.clamp_min_(0.0).sqrt_().mul_(math.sqrt(5.0))
-    k = r.square().div_(3.0).add_(r).add_(1.0)
-    return k.mul_(r.neg_().exp_()).mul_(outputscale[:, None, None])
+    scale = math.sqrt(5.0) / lengthscale
+    zs = z * scale
+    return unit_matern52(x * scale, zs, (zs * zs).sum(-1)).mul_(outputscale[:, None, None])
+
+
+def unit_matern52(xs: torch.Tensor, zs: torch.Tensor, zz: torch.Tensor) -> torch.Tensor:
+    """``(1 + r + r^2/3) exp(-r)`` with ``r = |xs - zs|``, inputs already scaled by
+    ``sqrt(5) / l``: ``xs (O, n, d)``, ``zs (O, m, d)``, ``zz = |zs|^2 (O, m)`` -> ``(O, n, m)``.
+    Squared distances by one batched matmul and the rest in place, in as few passes over the
+    ``(O, n, m)`` block as the formula allows: this is the planners' hot loop."""
+    r = torch.baddbmm(zz[:, None, :], xs, zs.mT, alpha=-2.0).add_((xs * xs).sum(-1, keepdim=True))
+    r = r.clamp_min_(0.0).sqrt_()
+    k = (r + 1.0).addcmul_(r, r, value=1.0 / 3.0)
+    return k.mul_(r.neg_().exp_())
 
 
 class FastSVGP:
@@ -165,16 +172,21 @@ class FastSVGP:
             L_inv = torch.linalg.solve_triangular(L, eye.expand_as(L), upper=False)  # (O, m, m)
             alpha = (L_inv.mT @ m.unsqueeze(-1)).squeeze(-1)
             middle = L_inv.mT @ (S - eye) @ L_inv
+            # The kernel's scales folded into the inputs and the weights, so that a prediction
+            # evaluates the unit kernel only: K = s^2 k(x scale, z scale).
+            scale = math.sqrt(5.0) / lengthscale  # (O, 1, d)
+            zs = z * scale
+            s2 = outputscale[:, None]
         self.dtype = dtype
-        self.z = z.to(dtype)
-        self.lengthscale = lengthscale.to(dtype)
-        self.outputscale = outputscale.to(dtype)
-        self.alpha = alpha.to(dtype)
-        self.middle = middle.to(dtype)
+        self.scale = scale.to(dtype)
+        self.zs = zs.to(dtype)  # (O, m, d)
+        self.zz = (zs * zs).sum(-1).to(dtype)  # (O, m)
+        self.alpha = (s2 * alpha).to(dtype)  # (O, m)
+        self.middle = (s2[..., None] ** 2 * middle).to(dtype)  # (O, m, m)
         self.constant = model.mean_module.constant.detach().to(dtype)  # (O,)
         self.prior_var = (outputscale + jitter).to(dtype)  # k(x, x) + jitter
 
-    _FIELDS = ("z", "lengthscale", "outputscale", "alpha", "middle", "constant", "prior_var")
+    _FIELDS = ("scale", "zs", "zz", "alpha", "middle", "constant", "prior_var")
 
     @classmethod
     def concat(cls, parts: list["FastSVGP"]) -> "FastSVGP":
@@ -197,14 +209,13 @@ class FastSVGP:
 
     @property
     def num_outputs(self) -> int:
-        return self.z.shape[0]
+        return self.zs.shape[0]
 
     def predict(self, x: torch.Tensor, var_outputs: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``x (n, d)`` -> latent ``mean (O, n)``, ``var (V, n)``: the variances of the first
         ``V = var_outputs`` outputs only (all by default; the variance costs ``m`` times the
         mean, so outputs whose variance nobody uses go last and are left out)."""
-        x = x.to(self.dtype).unsqueeze(0).expand(self.num_outputs, -1, -1)
-        K = matern52(x, self.z, self.lengthscale, self.outputscale)  # (O, n, m)
+        K = unit_matern52(x.to(self.dtype) * self.scale, self.zs, self.zz)  # (O, n, m), unit outputscale
         mean = self.constant[:, None] + torch.bmm(K, self.alpha.unsqueeze(-1)).squeeze(-1)
         V = self.num_outputs if var_outputs is None else var_outputs
         var = self.prior_var[:V, None] + (torch.bmm(K[:V], self.middle[:V]) * K[:V]).sum(-1)

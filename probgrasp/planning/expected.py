@@ -199,7 +199,7 @@ def _entropy_subset(belief, max_particles: int | None, seed: int) -> tuple[torch
 
 
 def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 16, seed: int = 0, pred: GraspPredictions | None = None,
-                     max_elements: int = 400_000, include_stable: bool = False, dtype: torch.dtype = torch.float32,
+                     max_elements: int = 100_000, include_stable: bool = False, dtype: torch.dtype = torch.float32,
                      max_particles: int | None = None) -> torch.Tensor:
     """``(G,)``: ``E_Z[H(w'(Z, G))]``, the mean over ``K = num_samples`` simulated readings of the
     discrete entropy of the weights after updating on them.

@@ -48,16 +48,24 @@ class Decision:
     num_candidates: int
 
 
+# Entropies are computed on a systematic subsample of this many particles by default: over the
+# planning benchmark's beliefs its choices are as close to the full computation's as those of
+# the full computation with other simulated readings (its own Monte Carlo noise), at a quarter
+# of the cost at 1000 particles (``experiments.benchmark_planning``, ``subsample_accuracy``).
+DEFAULT_ENTROPY_PARTICLES = 250
+
+
 @dataclass
 class Planner:
     """Shared settings: ``num_grasps`` candidates, ``num_samples`` simulated readings per
     candidate for entropies, ``entropy_particles`` the particles entropies are computed on (a
-    systematic subsample above it; ``None``: all), ``seed`` for candidates and readings."""
+    systematic subsample above it, ``DEFAULT_ENTROPY_PARTICLES`` by default; ``None``: all),
+    ``seed`` for candidates and readings."""
 
     num_grasps: int = 200
     num_samples: int = 16
     seed: int = 0
-    entropy_particles: int | None = None
+    entropy_particles: int | None = DEFAULT_ENTROPY_PARTICLES
     name = "base"
     updates_belief = True
 
