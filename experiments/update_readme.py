@@ -91,21 +91,23 @@ def benchmark_lines(logs: Path) -> str:
     if planning.exists():
         p = json.loads(planning.read_text())
         for r in p["rows"]:
-            text = (f"* informative decision, {r['particles']} particles x {r['grasps']} grasps x {r['samples']} readings: "
+            if "subsampled_particles" in r:
+                a = r["subsample_accuracy"]
+                out.append(f"* informative decision as the planners make it (entropy on a systematic subsample of {r['subsampled_particles']} "
+                           f"particles), {r['particles']} particles x {r['grasps']} grasps x {r['samples']} readings: "
+                           f"{r['informative_step_subsampled_s']:.2f} s; over {a['trials']} beliefs it chose the full computation's grasp "
+                           f"{a['same_choice_fraction']:.0%} of the time, mean regret {a['mean_regret_nats']:.3f} nats of expected entropy "
+                           f"(max {a['max_regret_nats']:.3f}); the full computation with other simulated readings: "
+                           f"{a['reseeded_same_choice_fraction']:.0%}, {a['reseeded_mean_regret_nats']:.3f} (max {a['reseeded_max_regret_nats']:.3f})")
+            text = (f"* informative decision on every particle, {r['particles']} particles: "
                     f"{r['informative_step_s']:.2f} s (GP predictions {r['profile_predict_s']:.2f} s, entropy {r['profile_entropy_s']:.2f} s)")
             if "ratio" in r:
                 text += f"; unbatched loop {r['per_grasp_loop_s']:.1f} s, ratio {r['ratio']:.1f}, same choice: {r['decisions_agree']}"
             out.append(text)
             out.append(f"* stability decision (expected stability of every candidate, stability head only), {r['particles']} particles: "
                        f"{1000 * r['expected_stability_s']:.0f} ms")
-            if "subsampled_particles" in r:
-                a = r["subsample_accuracy"]
-                out.append(f"* informative decision with the entropy on a systematic subsample of {r['subsampled_particles']} of "
-                           f"{r['particles']} particles: {r['informative_step_subsampled_s']:.2f} s; over {a['trials']} beliefs it "
-                           f"chose the full computation's grasp {a['same_choice_fraction']:.0%} of the time, mean regret "
-                           f"{a['mean_regret_nats']:.3f} nats of expected entropy (max {a['max_regret_nats']:.3f})")
             if "lookahead_step_s" in r:
-                out.append(f"* lookahead decision, {r['particles']} particles: {r['lookahead_step_s']:.2f} s "
+                out.append(f"* lookahead decision on every particle, {r['particles']} particles: {r['lookahead_step_s']:.2f} s "
                            f"({r['lookahead_over_informative']:.2f} x the informative step)")
         if "prediction_by_chunk_size_s" in p:
             c = p["prediction_by_chunk_size_s"]
