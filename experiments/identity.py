@@ -10,8 +10,8 @@ the pose prior; every method runs an episode on it (the same pose and episode se
 method: paired). A method is a planner name (``stability``, ``informative``, ``lookahead`` where
 it exists...), or ``known:NAME``: planner ``NAME`` with the known-object prior (the pose prior
 alone, the true object's models), the baseline that knows which object it is. By default the
-methods are ``stability``, ``informative``, ``lookahead`` if ``probgrasp.planning.PLANNERS`` has
-it, and ``known:stability``.
+methods are ``stability``, ``informative``, ``lookahead`` and ``identify`` (those of them that
+``probgrasp.planning.PLANNERS`` has), and ``known:stability``.
 
 Per (true object, method) it reports the success by attempt (cumulative, 95% Wilson
 intervals), the mean P(true object) after each attempt (an episode that ended early keeps its
@@ -48,7 +48,8 @@ _MODELS: dict = {}
 def default_methods() -> str:
     from probgrasp.planning import PLANNERS
 
-    return ",".join(["stability", "informative"] + (["lookahead"] if "lookahead" in PLANNERS else []) + [KNOWN + "stability"])
+    optional = [name for name in ("lookahead", "identify") if name in PLANNERS]
+    return ",".join(["stability", "informative"] + optional + [KNOWN + "stability"])
 
 
 def check_methods(text: str) -> list[str]:

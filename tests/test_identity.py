@@ -15,7 +15,7 @@ from probgrasp.gp.prediction import Readings
 from probgrasp.identity import ObjectModels, ObjectPrediction
 from probgrasp.planning import candidate_grasps, expected_entropy, expected_stability, make_planner, predict_grasps
 from probgrasp.planning.candidates import canonical_grasps
-from probgrasp.planning.expected import particle_models, reading_draws, simulate_readings
+from probgrasp.planning.expected import expected_object_entropy, particle_models, reading_draws, simulate_readings
 from probgrasp.pose import Grasp
 from probgrasp.priors import large_uncertainty, small_uncertainty, unknown_object
 from probgrasp.sensing import learning_rate
@@ -267,28 +267,65 @@ def test_mixed_readings_come_from_each_drawn_particles_object(mixed_belief, mode
             torch.testing.assert_close(getattr(mixed, field)[:, mine], getattr(single, field)[:, mine])
 
 
-def test_expected_entropy_scores_each_particle_under_its_own_object(mixed_belief, models):
-    """Against the expected entropy assembled by hand from single-object likelihoods."""
-    grasps = candidate_grasps(mixed_belief, models.grasp_types, 10, seed=1)
-    seed, num_samples = 4, 6
-    mixed = expected_entropy(mixed_belief, grasps, models, num_samples=num_samples, seed=seed, dtype=torch.float64)
-    labels, poses = mixed_belief.object_labels, mixed_belief.poses
-    log_w = mixed_belief.log_weights - torch.logsumexp(mixed_belief.log_weights, 0)
+def by_hand_updates(belief, models, grasps, num_samples: int, seed: int, include_stable: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """The normalised log-weights ``(N,)`` and the tempered log-likelihoods ``(G, K, N)`` of the
+    planners' simulated updates, assembled from single-object predictions: each draw's reading
+    from the drawn particle's object, each particle scored under its own object."""
+    heads = SENSOR_HEADS + (("stable",) if include_stable else ())
+    labels, poses = belief.object_labels, belief.poses
+    log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
     draws = reading_draws(torch.exp(log_w), num_samples, seed)
-    expected = torch.empty(len(grasps), dtype=torch.float64)
+    out = torch.empty(len(grasps), num_samples, len(poses), dtype=torch.float64)
     for grasp_type, index in grasps.types().items():
         r = grasps.relative(poses)[index]
-        full = [models.of(name).predict(r, grasp_type, heads=SENSOR_HEADS) for name in OBJECTS]  # every object at every particle
-        # the reading of draw j from the drawn particle's object
+        full = [models.of(name).predict(r, grasp_type, heads=heads) for name in OBJECTS]  # every object at every particle
         sims = [simulate_readings(p, draws, seed) for p in full]
         pick = labels[draws]
         reading = Readings(*(torch.stack([getattr(s, f) for s in sims])[pick, :, torch.arange(num_samples)].transpose(0, 1)
                              for f in ("joint_angles", "pads", "approach", "stable")))
-        ll = torch.stack([sensing.log_prob(p.map(lambda t: t[:, None]), reading.map(lambda t: t[:, :, None]), False) for p in full])  # (K_obj, G, S, N)
+        ll = torch.stack([sensing.log_prob(p.map(lambda t: t[:, None]), reading.map(lambda t: t[:, :, None]), include_stable)
+                          for p in full])  # (objects, G_t, K, N)
         ll = ll.gather(0, labels.expand(1, *ll.shape[1:]))[0]  # each particle under its own object
-        ll = ll * min(float(learning_rate(p.params)) for p in full)  # tempered by the objects' common rate, as updates are
-        expected[index] = discrete_entropy(log_w + ll).mean(-1)
-    torch.testing.assert_close(mixed, expected, rtol=1e-9, atol=1e-9)
+        out[index] = ll * min(float(learning_rate(p.params)) for p in full)  # the objects' common rate, as updates use
+    return log_w, out
+
+
+def test_expected_entropy_scores_each_particle_under_its_own_object(mixed_belief, models):
+    """Against the expected entropy assembled by hand from single-object likelihoods."""
+    grasps = candidate_grasps(mixed_belief, models.grasp_types, 10, seed=1)
+    mixed = expected_entropy(mixed_belief, grasps, models, num_samples=6, seed=4, dtype=torch.float64)
+    log_w, ll = by_hand_updates(mixed_belief, models, grasps, 6, 4, include_stable=False)
+    torch.testing.assert_close(mixed, discrete_entropy(log_w + ll).mean(-1), rtol=1e-9, atol=1e-9)
+
+
+def test_expected_object_entropy_sums_the_updated_weights_per_object(mixed_belief, models):
+    """Against the identity's entropy after each simulated update (shake outcome included),
+    assembled by hand; zero for a belief over one object."""
+    grasps = candidate_grasps(mixed_belief, models.grasp_types, 10, seed=1)
+    values = expected_object_entropy(mixed_belief, grasps, models, num_samples=6, seed=4, dtype=torch.float64, max_elements=200)
+    log_w, ll = by_hand_updates(mixed_belief, models, grasps, 6, 4, include_stable=True)
+    w = torch.softmax(log_w + ll, -1)  # (G, K, N)
+    probs = torch.stack([w[..., mixed_belief.object_labels == k].sum(-1) for k in range(len(OBJECTS))], -1)
+    expected = -(probs * torch.log(probs)).sum(-1).mean(-1)
+    torch.testing.assert_close(values, expected, rtol=1e-9, atol=1e-9)
+    prior_entropy = float(discrete_entropy(torch.log(torch.tensor(list(mixed_belief.object_probs().values())))))
+    assert values.min() < prior_entropy - 0.05  # some grasp tells the objects apart
+    known = ParticleBelief.from_prior(large_uncertainty(), 50, seed=0, models=models.of("box"))
+    assert torch.equal(expected_object_entropy(known, grasps), torch.zeros(len(grasps), dtype=torch.float64))
+
+
+def test_identify_planner_explores_the_identity_until_confident(mixed_belief, models):
+    grasps = candidate_grasps(mixed_belief, models.grasp_types, 16, seed=3)
+    planner = make_planner("identify", num_samples=4, entropy_particles=None)
+    decision = planner.decide(mixed_belief, models, grasps=grasps, step=2)
+    identity = expected_object_entropy(mixed_belief, grasps, models, num_samples=4, seed=2)
+    assert decision.mode == "explore" and decision.index == int(torch.argmin(identity))
+    assert decision.expected_entropy == pytest.approx(float(expected_entropy(mixed_belief, grasps, models, num_samples=4, seed=2)[decision.index]), abs=1e-5)
+    sure = make_planner("identify", num_samples=4, entropy_particles=None, confidence=0.3)  # the belief's top object holds more
+    informative = make_planner("informative", num_samples=4, entropy_particles=None)
+    assert sure.decide(mixed_belief, models, grasps=grasps, step=2).index == informative.decide(mixed_belief, models, grasps=grasps, step=2).index
+    with pytest.raises(ValueError, match="confidence"):
+        make_planner("identify", confidence=1.5)
 
 
 def test_one_object_population_plans_as_the_known_object(models):

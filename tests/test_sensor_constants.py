@@ -180,3 +180,32 @@ def test_updates_use_the_learning_rate():
     tempered = log_likelihood(Models(0.4), Grasp(0.0, 0.0, 0.0), readings, poses)
     assert torch.allclose(tempered, 0.4 * plain)
     assert learning_rate(Models(None).params) == 1.0
+
+
+def test_sandwich_by_site_is_one_for_readings_the_model_itself_draws():
+    """Readings drawn from the shipped box side model at its held-out relative poses: every
+    site's ``J / H`` is about 1 on every axis and the approach's score is uncorrelated with the
+    fingers' (the chain factorisation's scores are martingale differences)."""
+    from experiments.sandwich_sites import held_out
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.gp.models import features
+    from probgrasp.gp.tempering import sandwich_by_site
+
+    models = load_models("box")
+    side = models.types["side"]
+    data = held_out(models, "side", 0)
+
+    class Drawn:  # the held-out poses with readings from the model
+        relative = torch.as_tensor(data.relative, dtype=D)
+
+        def __len__(self):
+            return len(self.relative)
+
+        def readings(self):
+            pred = side.predict_with_model(features(self.relative, side.symmetry))
+            return sample(pred, standard_noise((len(self.relative),), pred.params, torch.Generator().manual_seed(0)))
+
+    report = sandwich_by_site(side, Drawn())
+    for site, ratios in report["ratio"].items():
+        assert all(0.7 < v < 1.35 for v in ratios), (site, ratios)
+    assert all(abs(c) < 0.2 for c in report["approach_fingers_score_correlation"])

@@ -80,20 +80,56 @@ def sandwich_temperature(grad: torch.Tensor, hess: torch.Tensor) -> dict:
     return {"temperature": min(max(w, MIN_TEMPERATURE), MAX_TEMPERATURE), "unclamped": w, "H": H.tolist(), "J": J.tolist()}
 
 
-def estimate_temperature(models, data: GraspDataset) -> dict:
-    """The learning rate of one grasp type's ``models`` (``GraspTypeModels``) on held-out
-    ``data``: the full likelihood of each grasp's readings (joints, pads, approach, shake),
-    through the GPyTorch model call in float64 (finite differences need the precision)."""
+SITES = ("approach", "fingers", "stable")  # an attempt's sites: d_t, z_t given d_t, s_t
+
+
+def site_log_liks(models, readings, symmetry: int):
+    """``log_lik(r (S, n, 3)) -> {site: (S, n)}``: each site's log-density of ``readings`` (batch
+    ``(n,)``) at relative poses ``r``, through the GPyTorch model call in float64 (finite
+    differences need the precision), and their sum under ``"all"``."""
     from probgrasp.gp.models import features
 
-    readings = data.readings()
-    r = torch.as_tensor(data.relative, dtype=torch.float64)
-    axes = (0, 1) if models.symmetry == 0 else (0, 1, 2)
-
-    def log_lik(moved: torch.Tensor) -> torch.Tensor:
-        flat = features(moved.reshape(-1, 3), models.symmetry)
+    def log_lik(moved: torch.Tensor) -> dict:
+        flat = features(moved.reshape(-1, 3), symmetry)
         pred = models.predict_with_model(flat).map(lambda t: t.reshape(moved.shape[:2] + t.shape[1:]))
-        return sensing.log_prob(pred, readings.map(lambda t: t[None]), include_stable=True)
+        z = readings.map(lambda t: t[None])
+        parts = {"approach": sensing.approach_log_prob(pred, z.approach),
+                 "fingers": sensing.reading_log_prob(pred, z.joint_angles, z.pads, z.approach),
+                 "stable": sensing.bernoulli_log_prob(z.stable, pred.stable_prob)}
+        return {**parts, "all": sum(parts.values())}
 
-    grad, hess = score_and_curvature(log_lik, r, axes)
+    return log_lik
+
+
+def _axes(models) -> tuple[int, ...]:
+    return (0, 1) if models.symmetry == 0 else (0, 1, 2)
+
+
+def estimate_temperature(models, data: GraspDataset) -> dict:
+    """The learning rate of one grasp type's ``models`` (``GraspTypeModels``) on held-out
+    ``data``: the full likelihood of each grasp's readings (joints, pads, approach, shake)."""
+    axes = _axes(models)
+    log_lik = site_log_liks(models, data.readings(), models.symmetry)
+    grad, hess = score_and_curvature(lambda r: log_lik(r)["all"], torch.as_tensor(data.relative, dtype=torch.float64), axes)
     return {**sandwich_temperature(grad, hess), "grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)]}
+
+
+def sandwich_by_site(models, data: GraspDataset) -> dict:
+    """Where the likelihood overstates what it knows, axis by axis: for each site and for all
+    together, ``J_aa / H_aa`` per axis ``a`` of the relative pose (1 for a correct model; above 1
+    the site claims more than the data back along that axis), and per axis the correlation of
+    the approach site's score with the fingers' (positive: they err together, so a rate per
+    site cannot take the place of one along the axis). ``data``: held-out grasps."""
+    axes = _axes(models)
+    log_lik = site_log_liks(models, data.readings(), models.symmetry)
+    r = torch.as_tensor(data.relative, dtype=torch.float64)
+    scores = {}
+    out = {"grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)], "ratio": {}}
+    for site in SITES + ("all",):
+        grad, hess = score_and_curvature(lambda moved: log_lik(moved)[site], r, axes)
+        H, J = -hess.mean(0).diagonal(), (grad * grad).mean(0)
+        out["ratio"][site] = (J / H).tolist()
+        scores[site] = grad
+    a, f = scores["approach"], scores["fingers"]
+    out["approach_fingers_score_correlation"] = ((a * f).mean(0) / ((a * a).mean(0) * (f * f).mean(0)).sqrt()).tolist()
+    return out

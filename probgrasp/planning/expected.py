@@ -207,29 +207,58 @@ def expected_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 1
     A reading is drawn from the predictive mixture (a particle by its weight, then a reading
     from the sensor model at that particle: joints, pads and where the approach stopped); every
     particle is reweighted by its likelihood, ``(G, K, N)``, processed in chunks of grasps of at
-    most ``max_elements`` likelihoods, in ``dtype`` (float32 by default: entropies to about
-    1e-5, twice as fast). As in the paper, the shake outcome is not simulated unless
-    ``include_stable=True`` (the belief update does use it). ``max_particles``: compute it on a
-    systematic subsample of that many particles (``entropy_particles``); ``pred``, if given,
-    must then be for those particles.
+    most ``max_elements`` likelihoods (small enough to stay in cache), in ``dtype`` (float32 by
+    default: entropies to about 1e-5, twice as fast). As in the paper, the shake outcome is not
+    simulated unless ``include_stable=True`` (the belief update does use it). ``max_particles``:
+    compute it on a systematic subsample of that many particles (``entropy_particles``);
+    ``pred``, if given, must then be for those particles.
     """
+    return _expected_after_update(belief, grasps, models, num_samples, seed, pred, max_elements, include_stable, dtype, max_particles,
+                                  lambda log_w, labels: discrete_entropy(log_w))
+
+
+def expected_object_entropy(belief, grasps: GraspSet, models=None, num_samples: int = 16, seed: int = 0,
+                            max_elements: int = 100_000, dtype: torch.dtype = torch.float32, max_particles: int | None = None) -> torch.Tensor:
+    """``(G,)``: the expected entropy (nats) of the object's identity after an attempt at each
+    grasp, ``E_Z[-sum_k P(k | Z) log P(k | Z)]``, for a belief with an ``object`` site: the same
+    simulated readings and updates as ``expected_entropy``, the shake outcome included (the
+    update uses it, and whether the grasp held tells the objects apart too), the updated weights
+    summed per object. For a belief over one object every value is 0."""
+    labels = _labels(belief)
+    if labels is None:
+        return torch.zeros(len(grasps), dtype=torch.float64)
+    num_objects = len(belief.object_names)
+
+    def object_entropy(log_w: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        members = torch.nn.functional.one_hot(labels, num_objects).to(log_w.dtype)  # (N, O)
+        p = torch.softmax(log_w, -1) @ members  # (..., O)
+        return -(p * torch.log(p.clamp_min(1e-30))).sum(-1)
+
+    return _expected_after_update(belief, grasps, models, num_samples, seed, None, max_elements, True, dtype, max_particles, object_entropy)
+
+
+def _expected_after_update(belief, grasps, models, num_samples, seed, pred, max_elements, include_stable, dtype, max_particles, measure) -> torch.Tensor:
+    """``(G,)``: the mean over simulated readings of ``measure(log_w' (g, K, N), labels (N,) or
+    None)`` of the weights after the update (``expected_entropy`` for the details)."""
     heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
-    poses, log_w, models = entropy_view(belief, models, max_particles, seed)
+    poses, log_w, index = _entropy_subset(belief, max_particles, seed)
+    models = particle_models(models or belief.models, _labels(belief, index))
+    labels = _labels(belief, index)
     if pred is None:
         pred = predict_grasps(models, grasps, poses, heads)
-    index = reading_draws(torch.exp(log_w), num_samples, seed)
+    draws = reading_draws(torch.exp(log_w), num_samples, seed)
     log_w = log_w.to(dtype)
     N = len(log_w)
     chunk = max(1, max_elements // (num_samples * N))
 
-    def entropy_of(p: Prediction) -> torch.Tensor:
+    def mean_measure(p: Prediction) -> torch.Tensor:
         p = p.to(dtype)
-        readings = simulate_readings(p, index, seed, dtype)  # (G_t, K)
+        readings = simulate_readings(p, draws, seed, dtype)  # (G_t, K)
         out = torch.empty(p.batch_shape[0], dtype=dtype)
         for start in range(0, len(out), chunk):
             sl = slice(start, start + chunk)
             ll = tempered_log_prob(p.map(lambda t: t[sl, None]), readings.map(lambda t: t[sl, :, None]), include_stable)  # (g, K, N)
-            out[sl] = discrete_entropy(log_w + ll).mean(-1)
+            out[sl] = measure(log_w + ll, labels).mean(-1)
         return out
 
-    return pred.scatter(entropy_of)
+    return pred.scatter(mean_measure)

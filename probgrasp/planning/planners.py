@@ -12,7 +12,10 @@
   ``lambda`` times the expected information gain;
 * ``lookahead``: maximises the value of this attempt and the best next one after a failure's
   readings, ``P(S | g) + (1 - P(S | g)) E_z[max_g' E[S | b'(z, fail), g']]``
-  (``probgrasp.planning.lookahead``); it exploits when that is the most stable candidate.
+  (``probgrasp.planning.lookahead``); it exploits when that is the most stable candidate;
+* ``identify``: for a belief over the object's identity, while no object holds ``confidence``
+  of it, the candidate with the lowest expected entropy of the identity after the attempt
+  (``expected_object_entropy``); otherwise, and for a known object, as ``informative``.
 
 A method is named by a spec, ``NAME`` or ``NAME@OPTION=VALUE[@OPTION=VALUE...]`` with numeric
 values (``informative@tau=0.3``, ``lookahead@next_grasps=40``): ``parse_method`` splits it,
@@ -33,7 +36,8 @@ from probgrasp.planning.candidates import GraspSet, candidate_grasps, canonical_
 from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
 from probgrasp.belief import discrete_entropy
 from probgrasp.identity import ObjectModels
-from probgrasp.planning.expected import entropy_particles, entropy_view, expected_entropy, expected_stability, predict_grasps, realised_entropy
+from probgrasp.planning.expected import (entropy_particles, entropy_view, expected_entropy, expected_object_entropy, expected_stability, predict_grasps,
+                                        realised_entropy)
 from probgrasp.planning.lookahead import lookahead_values
 from probgrasp.pose import Grasp
 
@@ -145,6 +149,29 @@ class InformativePlanner(Planner):
 
 
 @dataclass
+class IdentifyPlanner(InformativePlanner):
+    """``confidence``: the probability of the most probable object below which the planner
+    explores for the identity (its expected entropy, shake outcome included) rather than for
+    the pose; ``tau`` as ``informative`` once it is that sure (or knows the object)."""
+
+    confidence: float = 0.9
+    name = "identify"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._check_real("confidence", 0.0, 1.0)
+
+    def _decide(self, belief, models, grasps, step):
+        if getattr(belief, "object_labels", None) is None or max(belief.object_probs().values()) >= self.confidence:
+            return super()._decide(belief, models, grasps, step)
+        stability = expected_stability(belief, grasps, models)
+        identity = expected_object_entropy(belief, grasps, models, num_samples=self.num_samples, seed=self.seed + step,
+                                           max_particles=self.entropy_particles)
+        # The decision reports the pose entropy of its choice, as every planner's does.
+        return int(torch.argmin(identity)), "explore", stability, None
+
+
+@dataclass
 class HybridPlanner(Planner):
     """``lam``: weight of the expected information gain (nats) against expected stability."""
 
@@ -232,7 +259,7 @@ class RandomPlanner(Planner):
 
 
 PLANNERS = {p.name: p for p in (InformativePlanner, StabilityPlanner, MeanPosePlanner, NoUpdatePlanner, RandomPlanner, HybridPlanner,
-                                 LookaheadPlanner)}
+                                 LookaheadPlanner, IdentifyPlanner)}
 
 
 def planner_options(name: str) -> tuple[str, ...]:
