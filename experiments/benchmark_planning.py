@@ -91,8 +91,9 @@ def subsample_accuracy(models, num_particles: int, num_grasps: int, num_samples:
     the full computation's, and the regret when not: the full expected entropy of the thinned
     choice minus the full minimum (nats), over ``trials`` beliefs (``tilted_belief``: uneven
     weights as after an update). The noise floor beside it (``reseeded_*``): the same for the
-    full computation with other simulated readings (another seed), i.e. how much of the
-    disagreement the Monte Carlo estimate of the full computation already has."""
+    full computation with other simulated readings, i.e. how much of the disagreement the Monte
+    Carlo estimate of the full computation already has. Both use the same other seed, so neither
+    shares the reference's random numbers."""
     from probgrasp.planning.expected import expected_entropy
 
     same = {"thin": 0, "reseeded": 0}
@@ -102,7 +103,8 @@ def subsample_accuracy(models, num_particles: int, num_grasps: int, num_samples:
         grasps = candidate_grasps(belief, models.grasp_types, num_grasps, seed=seed + t)
         pred = predict_grasps(models, grasps, belief.poses, SENSOR_HEADS)
         full = expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + t, pred=pred)
-        others = {"thin": expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + t, max_particles=subsample),
+        # Both with random numbers of their own (the reference's would favour the one sharing them).
+        others = {"thin": expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + 1000 + t, max_particles=subsample),
                   "reseeded": expected_entropy(belief, grasps, num_samples=num_samples, seed=seed + 1000 + t, pred=pred)}
         for name, values in others.items():
             choice = int(torch.argmin(values))

@@ -97,8 +97,9 @@ def benchmark_lines(logs: Path) -> str:
                            f"particles), {r['particles']} particles x {r['grasps']} grasps x {r['samples']} readings: "
                            f"{r['informative_step_subsampled_s']:.2f} s; over {a['trials']} beliefs it chose the full computation's grasp "
                            f"{a['same_choice_fraction']:.0%} of the time, mean regret {a['mean_regret_nats']:.3f} nats of expected entropy "
-                           f"(max {a['max_regret_nats']:.3f}); the full computation with other simulated readings: "
-                           f"{a['reseeded_same_choice_fraction']:.0%}, {a['reseeded_mean_regret_nats']:.3f} (max {a['reseeded_max_regret_nats']:.3f})")
+                           f"(max {a['max_regret_nats']:.3f})"
+                           + (f"; the full computation with other simulated readings: {a['reseeded_same_choice_fraction']:.0%}, "
+                              f"{a['reseeded_mean_regret_nats']:.3f} (max {a['reseeded_max_regret_nats']:.3f})" if "reseeded_mean_regret_nats" in a else ""))
             text = (f"* informative decision on every particle, {r['particles']} particles: "
                     f"{r['informative_step_s']:.2f} s (GP predictions {r['profile_predict_s']:.2f} s, entropy {r['profile_entropy_s']:.2f} s)")
             if "ratio" in r:
@@ -147,6 +148,21 @@ def identity_table(logs: Path) -> str:
             + path.read_text())
 
 
+def sandwich_table(logs: Path) -> str:
+    path = logs / "sandwich_sites" / "sandwich_sites.json"
+    if not path.exists():
+        return "(run `python -m experiments.sandwich_sites --out logs/sandwich_sites`)"
+    rows = json.loads(path.read_text())["rows"]
+    sites = ("approach", "fingers", "stable", "all")
+    fmt = lambda values: " / ".join(f"{v:.2f}" for v in values)  # noqa: E731
+    lines = ["| object | grasp | held-out grasps | axes | " + " | ".join(f"J/H {s}" for s in sites) + " | approach-fingers score correlation |",
+             "| --- | --- | --- | --- | " + " | ".join("---" for _ in sites) + " | --- |"]
+    for r in rows:
+        lines.append(f"| {r['object']} | {r['approach']} | {r['grasps']} | {' / '.join(r['axes'])} | "
+                     + " | ".join(fmt(r["ratio"][s]) for s in sites) + f" | {fmt(r['approach_fingers_score_correlation'])} |")
+    return "\n".join(lines) + "\n"
+
+
 def replace(text: str, name: str, body: str) -> str:
     pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(<!-- {name}:end -->)", re.S)
     if not pattern.search(text):
@@ -157,7 +173,7 @@ def replace(text: str, name: str, body: str) -> str:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
-              "study": study_table, "identity": identity_table}
+              "study": study_table, "identity": identity_table, "sandwich": sandwich_table}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
                                                      f"default: all, a table whose results are missing says how to make them)")

@@ -290,8 +290,9 @@ def find_modes(poses: torch.Tensor, weights: torch.Tensor, bandwidth: tuple[floa
         d_t = torch.remainder(s_t[None, :] - x_t[:, None] + period / 2, period) - period / 2  # (P, P)
         sq = (x_xy * x_xy).sum(1, keepdim=True) + (s_xy * s_xy).sum(1)[None, :] - 2 * x_xy @ s_xy.T + d_t * d_t
         kernel = torch.exp(-0.5 * sq) * w[None, :]
-        total = kernel.sum(1, keepdim=True).clamp_min(1e-300)
-        shift_xy = kernel @ s_xy / total - x_xy
+        mass = kernel.sum(1, keepdim=True)
+        total = mass.clamp_min(1e-300)  # a point far from every weighted particle stays where it is
+        shift_xy = (kernel @ s_xy - mass * x_xy) / total
         shift_t = (kernel * d_t).sum(1, keepdim=True) / total
         x_xy, x_t = x_xy + shift_xy, x_t + shift_t[:, 0]
         if max(float(shift_xy.abs().max()), float(shift_t.abs().max())) < tolerance:
@@ -310,7 +311,7 @@ def find_modes(poses: torch.Tensor, weights: torch.Tensor, bandwidth: tuple[floa
 
 
 def _wrapped(diff: torch.Tensor) -> torch.Tensor:
-    """Pose differences ``(..., 3)`` with the angle wrapped to ``[-pi, pi)``."""
+    """Pose differences ``(..., 3)`` with the angle wrapped to ``(-pi, pi]`` (``wrap_angle``)."""
     return torch.cat([diff[..., :2], wrap_angle(diff[..., 2:])], dim=-1)
 
 

@@ -104,14 +104,6 @@ def _chain_given(params: SensorParams, present: torch.Tensor) -> tuple[torch.Ten
     return b, var.clamp_min(MIN_CHAIN_VAR).sqrt()
 
 
-def _chain_shift(params: SensorParams, e: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
-    """``(..., 7)``: each reading's conditional mean (standardised units) given the clipped
-    residuals ``e (..., 7)`` of the readings before it; across readings only those ``present``
-    count. Two small matrix products, whatever the batch."""
-    within, across, _ = _split_chain(params)
-    return e @ within.T + (e * present) @ across.T
-
-
 def finger_log_probs(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor, approach_residual: torch.Tensor | None = None) -> torch.Tensor:
     """``(..., 3)``: ``log p(joints_f, pads_f | earlier readings, r)`` of each finger (finger 2's
     tie term where tied). ``joints (*R, 6)`` and ``pads (*R, 7)`` broadcast against the prediction
@@ -139,7 +131,6 @@ class _FingerTerms:
 
     def __init__(self, pred: Prediction, joints: torch.Tensor, pads: torch.Tensor):
         par = self.params = pred.params
-        self.pred, self.joints, self.pads = pred, joints, pads
         q1, q2 = _fingers(joints)
         cm1, cm2 = _fingers(par.closed_mean)
         cs1, cs2 = _fingers(par.closed_scale)

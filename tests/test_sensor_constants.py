@@ -185,7 +185,8 @@ def test_updates_use_the_learning_rate():
 def test_sandwich_by_site_is_one_for_readings_the_model_itself_draws():
     """Readings drawn from the shipped box side model at its held-out relative poses: every
     site's ``J / H`` is about 1 on every axis and the approach's score is uncorrelated with the
-    fingers' (the chain factorisation's scores are martingale differences)."""
+    fingers' (the chain factorisation's scores are martingale differences). On the simulator's
+    readings at the same poses the ratio in y is 2-3 (``experiments.sandwich_sites``)."""
     from experiments.sandwich_sites import held_out
     from probgrasp.gp.checkpoint import load_models
     from probgrasp.gp.models import features
@@ -196,7 +197,7 @@ def test_sandwich_by_site_is_one_for_readings_the_model_itself_draws():
     data = held_out(models, "side", 0)
 
     class Drawn:  # the held-out poses with readings from the model
-        relative = torch.as_tensor(data.relative, dtype=D)
+        relative = torch.as_tensor(data.relative, dtype=D)[:240].repeat(4, 1)  # four draws at each pose
 
         def __len__(self):
             return len(self.relative)
@@ -207,5 +208,6 @@ def test_sandwich_by_site_is_one_for_readings_the_model_itself_draws():
 
     report = sandwich_by_site(side, Drawn())
     for site, ratios in report["ratio"].items():
-        assert all(0.7 < v < 1.35 for v in ratios), (site, ratios)
-    assert all(abs(c) < 0.2 for c in report["approach_fingers_score_correlation"])
+        low, high = (0.6, 1.6) if site == "stable" else (0.75, 1.25)  # the shake outcome says little: a noisy ratio
+        assert all(low < v < high for v in ratios), (site, ratios)
+    assert all(abs(c) < 0.1 for c in report["approach_fingers_score_correlation"])

@@ -36,9 +36,10 @@ MIN_TEMPERATURE, MAX_TEMPERATURE = 0.05, 1.0
 
 
 def score_and_curvature(log_lik, r: torch.Tensor, axes: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Central differences of ``log_lik(r (S, n, 3)) -> (S, n)`` at ``r (n, 3)`` along ``axes``:
-    the gradient ``(n, p)`` and the Hessian ``(n, p, p)``, from one batched call on the
-    ``1 + 2p + 2p(p - 1)`` shifted poses."""
+    """Central differences of ``log_lik(r (S, n, 3)) -> (S, m)`` at ``r (n, 3)`` along ``axes``:
+    the gradient ``(m, p)`` and the Hessian ``(m, p, p)`` of each of the ``m`` columns (``m = n``
+    for one log-likelihood per grasp, a multiple of it for several side by side), from one
+    batched call on the ``1 + 2p + 2p(p - 1)`` shifted poses."""
     p = len(axes)
     h = torch.tensor([STEPS[a] for a in axes], dtype=r.dtype)
     shifts = [torch.zeros(p, dtype=r.dtype)]
@@ -80,7 +81,7 @@ def sandwich_temperature(grad: torch.Tensor, hess: torch.Tensor) -> dict:
     return {"temperature": min(max(w, MIN_TEMPERATURE), MAX_TEMPERATURE), "unclamped": w, "H": H.tolist(), "J": J.tolist()}
 
 
-SITES = ("approach", "fingers", "stable")  # an attempt's sites: d_t, z_t given d_t, s_t
+SITES = ("approach", "fingers", "stable")  # an attempt's sites: d_t, z_t given d_t (the fingers and the palm pad), s_t
 
 
 def site_log_liks(models, readings, symmetry: int):
@@ -123,13 +124,17 @@ def sandwich_by_site(models, data: GraspDataset) -> dict:
     axes = _axes(models)
     log_lik = site_log_liks(models, data.readings(), models.symmetry)
     r = torch.as_tensor(data.relative, dtype=torch.float64)
-    scores = {}
-    out = {"grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)], "ratio": {}}
-    for site in SITES + ("all",):
-        grad, hess = score_and_curvature(lambda moved: log_lik(moved)[site], r, axes)
-        H, J = -hess.mean(0).diagonal(), (grad * grad).mean(0)
-        out["ratio"][site] = (J / H).tolist()
-        scores[site] = grad
-    a, f = scores["approach"], scores["fingers"]
+    names = SITES + ("all",)
+    # One prediction per shifted pose set for every site: the sites side by side as columns.
+    def stacked(moved: torch.Tensor) -> torch.Tensor:
+        parts = log_lik(moved)
+        return torch.cat([parts[site] for site in names], dim=1)  # (S, sites * n)
+
+    grad, hess = score_and_curvature(stacked, r, axes)
+    grad = grad.reshape(len(names), len(r), len(axes))  # (sites, n, p)
+    hess = hess.reshape(len(names), len(r), len(axes), len(axes))
+    H, J = -hess.mean(1).diagonal(dim1=-2, dim2=-1), (grad * grad).mean(1)  # (sites, p)
+    out = {"grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)], "ratio": dict(zip(names, (J / H).tolist()))}
+    a, f = grad[0], grad[1]
     out["approach_fingers_score_correlation"] = ((a * f).mean(0) / ((a * a).mean(0) * (f * f).mean(0)).sqrt()).tolist()
     return out

@@ -242,8 +242,8 @@ def _expected_after_update(belief, grasps, models, num_samples, seed, pred, max_
     None)`` of the weights after the update (``expected_entropy`` for the details)."""
     heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
     poses, log_w, index = _entropy_subset(belief, max_particles, seed)
-    models = particle_models(models or belief.models, _labels(belief, index))
     labels = _labels(belief, index)
+    models = particle_models(models or belief.models, labels)  # as entropy_view binds them
     if pred is None:
         pred = predict_grasps(models, grasps, poses, heads)
     draws = reading_draws(torch.exp(log_w), num_samples, seed)
