@@ -19,8 +19,10 @@ last value) and the fraction of episodes with P(true object) >= 0.9 after attemp
 end of an episode that ended sooner (``identified``). With ``--reference-particles M`` it also
 computes that P(true object) by importance sampling with ``M`` pose-prior draws per object from
 the same readings: the model's own answer, which tells the belief's particle error from the
-learned models' (``reference_p_true``). Writes ``OUT/identity.json`` (config,
-rows, every episode's summary), ``OUT/identity.md`` and ``OUT/identity.png``.
+learned models' (``reference_p_true``). ``reliability``: whether the identity means what it
+says, the most probable object's stated probability against how often it was the object there.
+Writes ``OUT/identity.json`` (config, rows, reliability, every episode's summary),
+``OUT/identity.md`` and ``OUT/identity.png``.
 """
 
 from __future__ import annotations
@@ -152,6 +154,43 @@ def summarise(runs: list[dict], attempts: int) -> list[dict]:
     return rows
 
 
+RELIABILITY_EDGES = (0.0, 0.5, 0.7, 0.9, 0.99, 1.0)
+
+
+def reliability(runs: list[dict]) -> list[dict]:
+    """Does the belief's identity mean what it says? Over every attempt of every episode with the
+    identity unknown, the most probable object's probability, binned by ``RELIABILITY_EDGES``
+    (the last bin closed): per bin the attempts, the mean stated probability and the fraction in
+    which that object was the one really there (95% Wilson interval). A calibrated belief's
+    fractions equal its stated probabilities."""
+    stated, right = [], []
+    for r in runs:
+        if r["method"].startswith(KNOWN):
+            continue
+        for a in r["attempts_log"]:
+            top = max(a["object_probs"], key=a["object_probs"].get)
+            stated.append(a["object_probs"][top])
+            right.append(top == r["object"])
+    stated, right = np.array(stated), np.array(right)
+    out = []
+    for k, (lo, hi) in enumerate(zip(RELIABILITY_EDGES, RELIABILITY_EDGES[1:])):
+        inside = (stated >= lo) & ((stated <= hi) if k == len(RELIABILITY_EDGES) - 2 else (stated < hi))
+        n = int(inside.sum())
+        if n:
+            hits = int(right[inside].sum())
+            out.append({"bin": [lo, hi], "attempts": n, "stated": float(stated[inside].mean()), "actual": hits / n,
+                        "actual_ci": list(wilson(hits, n))})
+    return out
+
+
+def reliability_markdown(bins: list[dict]) -> str:
+    lines = ["| most probable object's P | attempts | mean stated | was the object there | 95% CI |", "| --- | --- | --- | --- | --- |"]
+    for b in bins:
+        lines.append(f"| {b['bin'][0]:g}-{b['bin'][1]:g} | {b['attempts']} | {b['stated']:.3f} | {b['actual']:.3f} | "
+                     f"{b['actual_ci'][0]:.2f}-{b['actual_ci'][1]:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 def markdown(rows: list[dict], attempts: int) -> str:
     head = " | ".join(f"success by {k + 1}" for k in range(attempts))
     ptrue = " | ".join(f"P(true) after {k + 1}" for k in range(attempts))
@@ -242,13 +281,16 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     runs = run_jobs(run_one, jobs, args.workers, "identity", "episode", args.quiet)  # in job order
     rows = summarise(runs, args.attempts)
+    bins = reliability(runs)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    report = {"config": config, "rows": rows, "runs": runs, "elapsed_s": time.perf_counter() - started}
+    report = {"config": config, "rows": rows, "reliability": bins, "runs": runs, "elapsed_s": time.perf_counter() - started}
     write_json(args.out / "identity.json", report, indent=1)
-    atomic_write(args.out / "identity.md", markdown(rows, args.attempts))
+    tables = markdown(rows, args.attempts) + ("\nReliability of the identity (every attempt of every method that does not know the object):\n\n"
+                                              + reliability_markdown(bins) if bins else "")
+    atomic_write(args.out / "identity.md", tables)
     plot(rows, args.out / "identity.png")
     if not args.quiet:
-        print(markdown(rows, args.attempts))
+        print(tables)
         print(f"wrote {args.out / 'identity.json'} in {report['elapsed_s']:.0f} s")
     return report
 

@@ -131,8 +131,18 @@ def study_table(logs: Path) -> str:
     if not path.exists():
         return "(run the study command above)"
     config = json.loads((logs / "study" / "results.json").read_text())["config"]
+    # The comparisons' table keeps its mean-attempts rows here; every metric is in results.md.
+    rows, table = [], None
+    for line in path.read_text().splitlines():
+        if line.startswith("| object | uncertainty | method | baseline"):
+            table = "comparisons"
+        if table == "comparisons" and line.startswith("| ") and not line.startswith(("| object", "| ---")) and "| mean_attempts |" not in line:
+            continue
+        rows.append(line)
+    text = "\n".join(rows).replace("Against stability, paired over trials:", "Against stability, paired over trials (mean attempts, a failure "
+                                                                            "counted as attempts + 1; every metric in `logs/study/results.md`):")
     return (f"{config['trials']} trials per row, {config['attempts']} attempts, {config['particles']} particles, "
-            f"{config['grasps']} candidates, {config['samples']} readings per candidate, seed {config['seed']}:\n\n" + path.read_text())
+            f"{config['grasps']} candidates, {config['samples']} readings per candidate, seed {config['seed']}:\n\n" + text + "\n")
 
 
 def identity_table(logs: Path) -> str:

@@ -112,6 +112,22 @@ def test_identity_tiny(tmp_path):
             assert 0.0 <= r["reference_p_true"] <= 1.0 and "reference P(true)" in (tmp_path / "identity.md").read_text()
     assert report["config"]["methods"] == ["stability", "known:stability"]
     assert (tmp_path / "identity.png").stat().st_size > 0 and "P(true)" in (tmp_path / "identity.md").read_text()
+    unknown_attempts = sum(len(r["attempts_log"]) for r in saved["runs"] if not r["method"].startswith("known:"))
+    assert sum(b["attempts"] for b in saved["reliability"]) == unknown_attempts
+
+
+def test_identity_reliability_bins_the_most_probable_object():
+    from experiments.identity import reliability
+
+    def run(obj, method, *probs):
+        return {"object": obj, "method": method, "attempts_log": [{"object_probs": dict(zip(("box", "mug"), p))} for p in probs]}
+
+    runs = [run("box", "stability", (0.6, 0.4), (0.995, 0.005)), run("mug", "stability", (0.65, 0.35), (1.0, 0.0)),
+            run("box", "known:stability", (1.0, 0.0))]  # knows the object: left out
+    bins = {tuple(b["bin"]): b for b in reliability(runs)}
+    assert set(bins) == {(0.5, 0.7), (0.99, 1.0)}
+    assert bins[(0.5, 0.7)]["attempts"] == 2 and bins[(0.5, 0.7)]["actual"] == 0.5 and abs(bins[(0.5, 0.7)]["stated"] - 0.625) < 1e-12
+    assert bins[(0.99, 1.0)]["attempts"] == 2 and bins[(0.99, 1.0)]["actual"] == 0.5  # 1.0 falls in the last, closed bin
 
 
 def test_identity_refuses_bad_arguments(capsys):

@@ -53,9 +53,9 @@ class Decision:
 
 
 # Entropies are computed on a systematic subsample of this many particles by default: over the
-# planning benchmark's beliefs its choices are as close to the full computation's as those of
-# the full computation with other simulated readings (its own Monte Carlo noise), at a quarter
-# of the cost at 1000 particles (``experiments.benchmark_planning``, ``subsample_accuracy``).
+# planning benchmark's beliefs its choices lose little more against the full computation than
+# the full computation with other simulated readings does (its own Monte Carlo noise), at a
+# quarter of the cost at 1000 particles (``experiments.benchmark_planning``, ``subsample_accuracy``).
 DEFAULT_ENTROPY_PARTICLES = 250
 
 
