@@ -160,7 +160,7 @@ RELIABILITY_EDGES = (0.0, 0.5, 0.7, 0.9, 0.99, 1.0)
 def reliability(runs: list[dict]) -> list[dict]:
     """Does the belief's identity mean what it says? Over every attempt of every episode with the
     identity unknown, the most probable object's probability, binned by ``RELIABILITY_EDGES``
-    (the last bin closed): per bin the attempts, the mean stated probability and the fraction in
+    (the last bin closed, with any rounding above 1): per bin the attempts, the mean stated probability and the fraction in
     which that object was the one really there (95% Wilson interval). A calibrated belief's
     fractions equal its stated probabilities."""
     stated, right = [], []
@@ -174,7 +174,7 @@ def reliability(runs: list[dict]) -> list[dict]:
     stated, right = np.array(stated), np.array(right)
     out = []
     for k, (lo, hi) in enumerate(zip(RELIABILITY_EDGES, RELIABILITY_EDGES[1:])):
-        inside = (stated >= lo) & ((stated <= hi) if k == len(RELIABILITY_EDGES) - 2 else (stated < hi))
+        inside = (stated >= lo) & ((stated < hi) if k < len(RELIABILITY_EDGES) - 2 else True)  # the last bin: up to 1 and rounding above
         n = int(inside.sum())
         if n:
             hits = int(right[inside].sum())

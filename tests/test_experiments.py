@@ -122,12 +122,12 @@ def test_identity_reliability_bins_the_most_probable_object():
     def run(obj, method, *probs):
         return {"object": obj, "method": method, "attempts_log": [{"object_probs": dict(zip(("box", "mug"), p))} for p in probs]}
 
-    runs = [run("box", "stability", (0.6, 0.4), (0.995, 0.005)), run("mug", "stability", (0.65, 0.35), (1.0, 0.0)),
+    runs = [run("box", "stability", (0.6, 0.4), (0.995, 0.005)), run("mug", "stability", (0.65, 0.35), (1.0 + 1e-12, 0.0)),
             run("box", "known:stability", (1.0, 0.0))]  # knows the object: left out
     bins = {tuple(b["bin"]): b for b in reliability(runs)}
     assert set(bins) == {(0.5, 0.7), (0.99, 1.0)}
     assert bins[(0.5, 0.7)]["attempts"] == 2 and bins[(0.5, 0.7)]["actual"] == 0.5 and abs(bins[(0.5, 0.7)]["stated"] - 0.625) < 1e-12
-    assert bins[(0.99, 1.0)]["attempts"] == 2 and bins[(0.99, 1.0)]["actual"] == 0.5  # 1.0 falls in the last, closed bin
+    assert bins[(0.99, 1.0)]["attempts"] == 2 and bins[(0.99, 1.0)]["actual"] == 0.5  # 1 (and rounding above) in the last bin
 
 
 def test_identity_refuses_bad_arguments(capsys):
