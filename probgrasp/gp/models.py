@@ -457,8 +457,12 @@ class LearnedGraspModels:
         x = features(r.reshape(-1, 3).to(torch.float64), models.symmetry)
         outputs = sum(HEAD_OUTPUTS[h] for h in models._with_companions(heads))
         chunk = max(1, self.chunk_size * self.CHUNK_OUTPUTS // outputs)
-        parts = [models.predict_flat(part, heads) for part in torch.split(x, chunk)]
-        return Prediction.cat(parts).map(lambda t: t.reshape(batch + t.shape[1:]))
+        # The number of calls nearest to n / chunk, of equal size: a batch a little above the
+        # chunk (an MH move's 1000 particles) is one call, not a full one and a sliver.
+        calls = max(1, round(len(x) / chunk))
+        parts = [models.predict_flat(part, heads) for part in torch.split(x, -(-len(x) // calls))]
+        pred = parts[0] if len(parts) == 1 else Prediction.cat(parts)
+        return pred.map(lambda t: t.reshape(batch + t.shape[1:]))
 
     def predict_with_model(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS) -> Prediction:
         """``predict`` through the GPyTorch model calls (for checks and baselines)."""
