@@ -185,8 +185,16 @@ def entropy_particles(belief, max_particles: int | None, seed: int) -> tuple[tor
 def entropy_view(belief, models, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor, object]:
     """``entropy_particles``' poses and log-weights, and ``models`` (default the belief's) bound to
     those particles (their objects, for a belief over the object's identity; ``particle_models``)."""
+    poses, log_w, _, models = _bound_subset(belief, models, max_particles, seed)
+    return poses, log_w, models
+
+
+def _bound_subset(belief, models, max_particles: int | None, seed: int):
+    """``entropy_view`` with the subsample's object labels ``(M,)`` (``None`` for one object):
+    ``(poses, log_w, labels, models)``."""
     poses, log_w, index = _entropy_subset(belief, max_particles, seed)
-    return poses, log_w, particle_models(models or belief.models, _labels(belief, index))
+    labels = _labels(belief, index)
+    return poses, log_w, labels, particle_models(models or belief.models, labels)
 
 
 def _entropy_subset(belief, max_particles: int | None, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
@@ -241,9 +249,7 @@ def _expected_after_update(belief, grasps, models, num_samples, seed, pred, max_
     """``(G,)``: the mean over simulated readings of ``measure(log_w' (g, K, N), labels (N,) or
     None)`` of the weights after the update (``expected_entropy`` for the details)."""
     heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
-    poses, log_w, index = _entropy_subset(belief, max_particles, seed)
-    labels = _labels(belief, index)
-    models = particle_models(models or belief.models, labels)  # as entropy_view binds them
+    poses, log_w, labels, models = _bound_subset(belief, models, max_particles, seed)
     if pred is None:
         pred = predict_grasps(models, grasps, poses, heads)
     draws = reading_draws(torch.exp(log_w), num_samples, seed)
