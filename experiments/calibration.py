@@ -15,7 +15,8 @@ opposite the posterior's circular mean; the cylinder's heading is not reported):
 For a calibrated belief ``u`` is uniform: the truth falls inside the central 90% interval
 (``0.05 <= u <= 0.95``) in 90% of runs and inside the 50% one in 50%. Writes ``OUT/calibration.json``
 (per object, level, attempt and axis: coverage of both intervals with 95% Wilson intervals, the
-PIT values, a 10-bin histogram), ``OUT/calibration.md`` and ``OUT/rank_histograms.png``.
+PIT values, a 10-bin histogram; and every run's attempts with their grasps and readings, to
+recompute a posterior from them), ``OUT/calibration.md`` and ``OUT/rank_histograms.png``.
 """
 
 from __future__ import annotations
@@ -104,6 +105,7 @@ def run_one(job: dict) -> dict:
     from probgrasp import model as gm
     from probgrasp.belief import ParticleBelief
     from probgrasp.gp.checkpoint import load_models
+    from probgrasp.gp.prediction import Readings
     from probgrasp.planning import make_planner
     from probgrasp.pose import Pose2D
     from probgrasp.priors import get_prior
@@ -126,8 +128,10 @@ def run_one(job: dict) -> dict:
             decision = planner.decide(belief, models, step=t)
             result = world.execute(decision.grasp, Pose2D(*truth))
             info = belief.update(decision.grasp, result)
+            readings = Readings.from_result(result)
             rows.append({"attempt": t + 1, "pit": pit(belief, truth), "stable": result.stable, "touched": result.touched,
-                         "ess": info.ess_before_resampling, "recovered": info.recovered})
+                         "ess": info.ess_before_resampling, "recovered": info.recovered, "grasp": decision.grasp.to_dict(),
+                         "readings": {name: getattr(readings, name).tolist() for name in ("joint_angles", "pads", "approach", "stable")}})
     return {**job, "truth": truth, "attempts_log": rows}
 
 
