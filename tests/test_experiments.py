@@ -66,6 +66,37 @@ def test_calibration_tiny(tmp_path):
         assert all(0.0 <= u <= 1.0 for u in r["pit"]) and sum(r["histogram"]) == 3
     assert len(report["runs"]) == 3 and (tmp_path / "rank_histograms.png").stat().st_size > 0
     assert "| box | large | 1 | x | 3 |" in (tmp_path / "calibration.md").read_text()
+    # The runs record what a posterior can be recomputed from; calibration_by_is does it.
+    from experiments import calibration_by_is
+
+    by_is = calibration_by_is.main(["--runs", str(tmp_path / "calibration.json"), "--particles", "400", "--out", str(tmp_path / "is")])
+    assert {r["axis"] for r in by_is["rows"]} == {"x", "y", "theta"}
+    for r in by_is["rows"]:
+        assert all(r[v]["n"] == 3 and 0.0 <= r[v]["coverage90"] <= 1.0 for v in ("belief",) + calibration_by_is.VARIANTS)
+    rates = next(iter(by_is["rates"]["box"].values()))
+    assert set(rates["per_site"]) == {"approach", "fingers", "stable"} and 0.0 < rates["shipped"] <= 1.0
+
+
+def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
+    """What calibration_by_is reweights by ("shipped"): the three sites' densities times the
+    type's learning rate, equal to the Pyro model's tempered log-likelihood."""
+    import torch
+
+    from probgrasp import model as gm
+    from probgrasp import sensing
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.gp.prediction import Readings
+    from probgrasp.pose import Grasp, Pose2D
+
+    models = load_models("mug")
+    grasp = Grasp(0.01, -0.005, 1.2)
+    poses = 0.03 * torch.randn(50, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    z = Readings(torch.tensor([0.7, 0.3, 0.8, 0.2, 2.6, 0.9], dtype=torch.float64), torch.tensor([0.0, 1, 0, 1, 0, 0, 0], dtype=torch.float64),
+                 torch.tensor(0.01, dtype=torch.float64), torch.tensor(0.0, dtype=torch.float64))
+    pred = models.predict(grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach)
+    sites = (sensing.approach_log_prob(pred, z.approach) + sensing.reading_log_prob(pred, z.joint_angles, z.pads, z.approach)
+             + sensing.bernoulli_log_prob(z.stable, pred.stable_prob))
+    torch.testing.assert_close(sites * sensing.learning_rate(pred.params), gm.log_likelihood(models, grasp, z, poses), rtol=1e-6, atol=1e-6)
 
 
 def test_posterior_cdf_and_coverage_by_hand():

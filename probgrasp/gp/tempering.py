@@ -115,6 +115,24 @@ def estimate_temperature(models, data: GraspDataset) -> dict:
     return {**sandwich_temperature(grad, hess), "grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)]}
 
 
+def site_temperatures(models, data: GraspDataset) -> dict[str, float]:
+    """The learning rate each site of an attempt would get from its own sandwich on held-out
+    ``data`` (``p / tr(H_s^-1 J_s)``, clamped as ``sandwich_temperature``): what tempering by site
+    rather than by grasp type would use (not what updates use: ``SensorParams.temperature``)."""
+    axes = _axes(models)
+    log_lik = site_log_liks(models, data.readings(), models.symmetry)
+    r = torch.as_tensor(data.relative, dtype=torch.float64)
+
+    def stacked(moved: torch.Tensor) -> torch.Tensor:
+        parts = log_lik(moved)
+        return torch.cat([parts[site] for site in SITES], dim=1)
+
+    grad, hess = score_and_curvature(stacked, r, axes)
+    grad = grad.reshape(len(SITES), len(r), len(axes))
+    hess = hess.reshape(len(SITES), len(r), len(axes), len(axes))
+    return {site: sandwich_temperature(grad[i], hess[i])["temperature"] for i, site in enumerate(SITES)}
+
+
 def sandwich_by_site(models, data: GraspDataset) -> dict:
     """Where the likelihood overstates what it knows, axis by axis: for each site and for all
     together, ``J_aa / H_aa`` per axis ``a`` of the relative pose (1 for a correct model; above 1

@@ -1,0 +1,118 @@
+"""Is it the particles or the likelihood? A calibration run's first attempts, recomputed.
+
+    python -m experiments.calibration_by_is --runs logs/calibration/calibration.json --out logs/calibration_by_is
+
+For every run of a ``experiments.calibration`` JSON (which records each attempt's grasp and
+readings), the posterior after the first attempt is recomputed by importance sampling from the
+prior with ``--particles`` draws, on the run's own grasp and readings, with three likelihoods:
+untempered, with the shipped learning rate (what the belief uses), and with a rate per site
+(each of the approach stop, the fingers with the palm pad, and the shake outcome tempered by its
+own sandwich on the held-out split: ``probgrasp.gp.tempering.site_temperatures``). Per object
+and axis it reports the coverage of the 50% and 90% central intervals (95% Wilson intervals)
+beside the belief's own from the run. Importance sampling agreeing with the belief says the
+particles are not at fault; a rate that leaves the coverage where it was says the likelihood's
+scale is not either. Writes ``OUT/calibration_by_is.json`` and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from experiments._args import output_dir, positive_int
+from probgrasp.io import write_json
+
+VARIANTS = ("untempered", "shipped", "per_site")
+
+
+def site_rates(models, approach: str) -> dict[str, float]:
+    from experiments.sandwich_sites import held_out
+    from probgrasp.gp.tempering import site_temperatures
+
+    k = list(models.types).index(approach)
+    return site_temperatures(models.types[approach], held_out(models, approach, k))
+
+
+def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int) -> dict:
+    """``{variant: [pit dict per run]}`` and the rates used, for ``obj``'s runs."""
+    import torch
+
+    from experiments.calibration import pit
+    from probgrasp import model as gm
+    from probgrasp import sensing
+    from probgrasp.belief import ParticleBelief
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.gp.prediction import Readings
+    from probgrasp.pose import Grasp, Pose2D
+    from probgrasp.priors import get_prior
+
+    models = load_models(obj)
+    out = {v: [] for v in VARIANTS}
+    rates = {}
+    for r in runs:
+        prior = get_prior(r["uncertainty"])
+        drawn = gm.sample_prior(prior, num_particles, seed=seed)
+        poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
+        first = r["attempts_log"][0]
+        grasp = Grasp.from_dict(first["grasp"])
+        z = Readings(*(torch.tensor(first["readings"][name], dtype=torch.float64) for name in ("joint_angles", "pads", "approach", "stable")))
+        pred = models.predict(grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach)
+        terms = {"approach": sensing.approach_log_prob(pred, z.approach),
+                 "fingers": sensing.reading_log_prob(pred, z.joint_angles, z.pads, z.approach),
+                 "stable": sensing.bernoulli_log_prob(z.stable, pred.stable_prob)}
+        if grasp.approach not in rates:
+            rates[grasp.approach] = {"shipped": float(sensing.learning_rate(pred.params)), "per_site": site_rates(models, grasp.approach)}
+        weights = {"untempered": {s: 1.0 for s in terms}, "shipped": {s: rates[grasp.approach]["shipped"] for s in terms},
+                   "per_site": rates[grasp.approach]["per_site"]}
+        for variant in VARIANTS:
+            log_w = sum(weights[variant][s] * terms[s] for s in terms)
+            belief = ParticleBelief(prior, models, drawn, log_w - torch.logsumexp(log_w, 0))
+            out[variant].append(pit(belief, r["truth"]))
+    return {"pits": out, "rates": rates}
+
+
+def coverage(pits: list[dict], axis: str) -> dict:
+    from probgrasp.study import wilson
+
+    u = [p[axis] for p in pits if axis in p]
+    n = len(u)
+    inside90, inside50 = sum(0.05 <= v <= 0.95 for v in u), sum(0.25 <= v <= 0.75 for v in u)
+    return {"n": n, "coverage90": inside90 / n, "coverage90_ci": list(wilson(inside90, n)), "coverage50": inside50 / n,
+            "coverage50_ci": list(wilson(inside50, n))}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=Path, default=Path("logs/calibration/calibration.json"), help="an experiments.calibration JSON")
+    parser.add_argument("--particles", type=positive_int, default=20000, help="prior draws for importance sampling")
+    parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--out", type=output_dir, default=Path("logs/calibration_by_is"))
+    args = parser.parse_args(argv)
+    if not args.runs.is_file():
+        parser.error(f"--runs: {args.runs} is not a file (run experiments.calibration first)")
+    runs = json.loads(args.runs.read_text())["runs"]
+    if not runs or "grasp" not in runs[0]["attempts_log"][0]:
+        parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.calibration)")
+    rows, rates = [], {}
+    for obj in dict.fromkeys(r["object"] for r in runs):
+        mine = [r for r in runs if r["object"] == obj]
+        result = first_attempt_pits(mine, obj, args.particles, args.seed)
+        rates[obj] = result["rates"]
+        belief = [r["attempts_log"][0]["pit"] for r in mine]
+        for axis in ("x", "y", "theta"):
+            if axis not in belief[0]:
+                continue
+            row = {"object": obj, "axis": axis, "belief": coverage(belief, axis)}
+            row.update({v: coverage(result["pits"][v], axis) for v in VARIANTS})
+            rows.append(row)
+            print(f"{obj} {axis}: 90% coverage belief {row['belief']['coverage90']:.3f}, "
+                  + ", ".join(f"{v} {row[v]['coverage90']:.3f}" for v in VARIANTS)
+                  + f"; 50%: belief {row['belief']['coverage50']:.3f}, " + ", ".join(f"{v} {row[v]['coverage50']:.3f}" for v in VARIANTS))
+    report = {"runs": str(args.runs), "particles": args.particles, "rates": rates, "rows": rows}
+    print(f"wrote {write_json(args.out / 'calibration_by_is.json', report)}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
