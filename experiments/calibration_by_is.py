@@ -4,14 +4,16 @@
 
 For every run of a ``experiments.calibration`` JSON (which records each attempt's grasp and
 readings), the posterior after the first attempt is recomputed by importance sampling from the
-prior with ``--particles`` draws, on the run's own grasp and readings, with three likelihoods:
+prior with ``--particles`` draws (a cloud of its own per run), on the run's own grasp and readings, with three likelihoods:
 untempered, with the shipped learning rate (what the belief uses), and with a rate per site
 (each of the approach stop, the fingers with the palm pad, and the shake outcome tempered by its
 own sandwich on the held-out split: ``probgrasp.gp.tempering.site_temperatures``). Per object
 and axis it reports the coverage of the 50% and 90% central intervals (95% Wilson intervals)
 beside the belief's own from the run. Importance sampling agreeing with the belief says the
 particles are not at fault; a rate that leaves the coverage where it was says the likelihood's
-scale is not either. Writes ``OUT/calibration_by_is.json`` and prints a table.
+scale is not either. The smallest effective sample size over the runs is reported beside them.
+Runs made with ``--ablate`` are refused (their beliefs used other models). Writes
+``OUT/calibration_by_is.json`` and prints the coverages.
 """
 
 from __future__ import annotations
@@ -49,10 +51,11 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
 
     models = load_models(obj)
     out = {v: [] for v in VARIANTS}
+    ess = {v: [] for v in VARIANTS}
     rates = {}
-    for r in runs:
+    for i, r in enumerate(runs):
         prior = get_prior(r["uncertainty"])
-        drawn = gm.sample_prior(prior, num_particles, seed=seed)
+        drawn = gm.sample_prior(prior, num_particles, seed=seed + i)  # a cloud of its own per run: errors not shared
         poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
         first = r["attempts_log"][0]
         grasp = Grasp.from_dict(first["grasp"])
@@ -69,7 +72,8 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
             log_w = sum(weights[variant][s] * terms[s] for s in terms)
             belief = ParticleBelief(prior, models, drawn, log_w - torch.logsumexp(log_w, 0))
             out[variant].append(pit(belief, r["truth"]))
-    return {"pits": out, "rates": rates}
+            ess[variant].append(belief.ess)
+    return {"pits": out, "rates": rates, "min_ess": {v: float(min(e)) for v, e in ess.items()}}
 
 
 def coverage(pits: list[dict], axis: str) -> dict:
@@ -94,11 +98,14 @@ def main(argv=None) -> dict:
     runs = json.loads(args.runs.read_text())["runs"]
     if not runs or "grasp" not in runs[0]["attempts_log"][0]:
         parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.calibration)")
-    rows, rates = [], {}
+    if any(r.get("ablate") for r in runs):
+        parser.error(f"--runs: {args.runs} was run with --ablate; its beliefs used other models than these recomputations")
+    rows, rates, min_ess = [], {}, {}
     for obj in dict.fromkeys(r["object"] for r in runs):
         mine = [r for r in runs if r["object"] == obj]
         result = first_attempt_pits(mine, obj, args.particles, args.seed)
         rates[obj] = result["rates"]
+        min_ess[obj] = result["min_ess"]
         belief = [r["attempts_log"][0]["pit"] for r in mine]
         for axis in ("x", "y", "theta"):
             if axis not in belief[0]:
@@ -109,7 +116,9 @@ def main(argv=None) -> dict:
             print(f"{obj} {axis}: 90% coverage belief {row['belief']['coverage90']:.3f}, "
                   + ", ".join(f"{v} {row[v]['coverage90']:.3f}" for v in VARIANTS)
                   + f"; 50%: belief {row['belief']['coverage50']:.3f}, " + ", ".join(f"{v} {row[v]['coverage50']:.3f}" for v in VARIANTS))
-    report = {"runs": str(args.runs), "particles": args.particles, "rates": rates, "rows": rows}
+    report = {"runs": str(args.runs), "particles": args.particles, "rates": rates, "min_ess": min_ess, "rows": rows}
+    for obj, e in min_ess.items():
+        print(f"{obj}: smallest effective sample size over the runs " + ", ".join(f"{v} {x:.0f}" for v, x in e.items()))
     print(f"wrote {write_json(args.out / 'calibration_by_is.json', report)}")
     return report
 

@@ -186,8 +186,8 @@ def test_sandwich_by_site_is_one_for_readings_the_model_itself_draws():
     """Readings drawn from the shipped box side model at its held-out relative poses: every
     site's ``J / H`` is about 1 on every axis and the approach's score is uncorrelated with the
     fingers' (the chain factorisation's scores are martingale differences). On the simulator's
-    readings at the same poses the ratio in y is about 2 in each site and 3 in all together
-    (``experiments.sandwich_sites``)."""
+    readings at the same poses the ratio in y is about 2 in the approach stop and in the
+    fingers, and 3 in all together (``experiments.sandwich_sites``)."""
     from experiments.sandwich_sites import held_out
     from probgrasp.gp.checkpoint import load_models
     from probgrasp.gp.models import features

@@ -420,9 +420,10 @@ class LearnedGraspModels:
     torch.Size([200, 1000, 6])
     """
 
-    # Relative poses per fast-path call, for all 25 sensor outputs: the (outputs, chunk, inducing)
-    # kernel matrix then stays in cache (1024: 2.6x faster than 16384, benchmark_planning); a call
-    # for fewer outputs takes proportionally more poses (per-call overhead would dominate).
+    # Relative poses per fast-path call (a target: calls take between about 0.5 and 1.5 times it),
+    # for all 25 sensor outputs: the (outputs, chunk, inducing) kernel matrix then stays in cache
+    # (faster than 16384: benchmark_planning's prediction_by_chunk_size_s); a call for fewer
+    # outputs takes proportionally more poses (per-call overhead would dominate).
     chunk_size = 1024
     CHUNK_OUTPUTS = 25
 
