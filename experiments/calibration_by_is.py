@@ -61,9 +61,7 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
         grasp = Grasp.from_dict(first["grasp"])
         z = Readings(*(torch.tensor(first["readings"][name], dtype=torch.float64) for name in ("joint_angles", "pads", "approach", "stable")))
         pred = models.predict(grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach)
-        terms = {"approach": sensing.approach_log_prob(pred, z.approach),
-                 "fingers": sensing.reading_log_prob(pred, z.joint_angles, z.pads, z.approach),
-                 "stable": sensing.bernoulli_log_prob(z.stable, pred.stable_prob)}
+        terms = sensing.site_log_probs(pred, z)
         if grasp.approach not in rates:
             rates[grasp.approach] = {"shipped": float(sensing.learning_rate(pred.params)), "per_site": site_rates(models, grasp.approach)}
         weights = {"untempered": {s: 1.0 for s in terms}, "shipped": {s: rates[grasp.approach]["shipped"] for s in terms},

@@ -39,7 +39,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", type=output_dir, default=Path("logs/sandwich_sites"))
     args = parser.parse_args(argv)
     from probgrasp.gp.checkpoint import load_models
-    from probgrasp.gp.tempering import SITES, sandwich_by_site
+    from probgrasp.gp.tempering import sandwich_by_site
+    from probgrasp.sensing import SITES
 
     rows = []
     for name in args.objects:

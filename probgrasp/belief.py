@@ -237,9 +237,7 @@ def discrete_entropy(log_weights: torch.Tensor) -> torch.Tensor:
 def pose_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Euclidean distances ``(A, B)`` between poses ``(A, 3)`` and ``(B, 3)``, angles wrapped
     (metres and radians mixed as they are: the differential entropy's units)."""
-    diff = a[:, None, :] - b[None, :, :]
-    diff = torch.cat([diff[..., :2], wrap_angle(diff[..., 2:])], dim=-1)
-    return diff.norm(dim=-1)
+    return _wrapped(a[:, None, :] - b[None, :, :]).norm(dim=-1)
 
 
 def knn_entropy(poses: torch.Tensor, weights: torch.Tensor, k: int = 5, max_points: int = 2000,
@@ -333,9 +331,7 @@ class Transition:
         differences wrapped: the process noise is a few degrees, so the wrapped normal is a
         normal to within rounding)."""
         ancestors = self.ancestors if ancestors is None else ancestors
-        diff = poses - ancestors
-        diff[..., 2] = wrap_angle(diff[..., 2])
-        e = (diff - self.mean) / self.std
+        e = (_wrapped(poses - ancestors) - self.mean) / self.std
         return (-0.5 * e * e - torch.log(self.std) - 0.5 * math.log(2 * math.pi)).sum(-1)
 
 

@@ -218,6 +218,17 @@ def log_prob(pred: Prediction, readings: Readings, include_stable: bool = True) 
     return total
 
 
+SITES = ("approach", "fingers", "stable")  # an attempt's sites: d_t, z_t given d_t (the fingers and the palm pad), s_t
+
+
+def site_log_probs(pred: Prediction, readings: Readings) -> dict[str, torch.Tensor]:
+    """``log p`` of each site of an attempt under ``pred``, broadcast as ``log_prob``: the approach
+    stop ``d``, the fingers and palm given it, the shake outcome (they sum to ``log_prob``)."""
+    return {"approach": approach_log_prob(pred, readings.approach),
+            "fingers": reading_log_prob(pred, readings.joint_angles, readings.pads, readings.approach),
+            "stable": bernoulli_log_prob(readings.stable, pred.stable_prob)}
+
+
 def learning_rate(params: SensorParams):
     """The power of the likelihood that updates use (``SensorParams.temperature``; 1 if absent):
     a tensor or the float 1.0."""

@@ -94,9 +94,11 @@ def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
     z = Readings(torch.tensor([0.7, 0.3, 0.8, 0.2, 2.6, 0.9], dtype=torch.float64), torch.tensor([0.0, 1, 0, 1, 0, 0, 0], dtype=torch.float64),
                  torch.tensor(0.01, dtype=torch.float64), torch.tensor(0.0, dtype=torch.float64))
     pred = models.predict(grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach)
-    sites = (sensing.approach_log_prob(pred, z.approach) + sensing.reading_log_prob(pred, z.joint_angles, z.pads, z.approach)
-             + sensing.bernoulli_log_prob(z.stable, pred.stable_prob))
-    torch.testing.assert_close(sites * sensing.learning_rate(pred.params), gm.log_likelihood(models, grasp, z, poses), rtol=1e-6, atol=1e-6)
+    sites = sensing.site_log_probs(pred, z)
+    assert tuple(sites) == sensing.SITES
+    torch.testing.assert_close(sum(sites.values()), sensing.log_prob(pred, z), rtol=1e-9, atol=1e-9)
+    torch.testing.assert_close(sum(sites.values()) * sensing.learning_rate(pred.params), gm.log_likelihood(models, grasp, z, poses),
+                               rtol=1e-6, atol=1e-6)
 
 
 def test_posterior_cdf_and_coverage_by_hand():

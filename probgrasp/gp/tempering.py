@@ -81,9 +81,6 @@ def sandwich_temperature(grad: torch.Tensor, hess: torch.Tensor) -> dict:
     return {"temperature": min(max(w, MIN_TEMPERATURE), MAX_TEMPERATURE), "unclamped": w, "H": H.tolist(), "J": J.tolist()}
 
 
-SITES = ("approach", "fingers", "stable")  # an attempt's sites: d_t, z_t given d_t (the fingers and the palm pad), s_t
-
-
 def site_log_liks(models, readings, symmetry: int):
     """``log_lik(r (S, n, 3)) -> {site: (S, n)}``: each site's log-density of ``readings`` (batch
     ``(n,)``) at relative poses ``r``, through the GPyTorch model call in float64 (finite
@@ -93,10 +90,7 @@ def site_log_liks(models, readings, symmetry: int):
     def log_lik(moved: torch.Tensor) -> dict:
         flat = features(moved.reshape(-1, 3), symmetry)
         pred = models.predict_with_model(flat).map(lambda t: t.reshape(moved.shape[:2] + t.shape[1:]))
-        z = readings.map(lambda t: t[None])
-        parts = {"approach": sensing.approach_log_prob(pred, z.approach),
-                 "fingers": sensing.reading_log_prob(pred, z.joint_angles, z.pads, z.approach),
-                 "stable": sensing.bernoulli_log_prob(z.stable, pred.stable_prob)}
+        parts = sensing.site_log_probs(pred, readings.map(lambda t: t[None]))
         return {**parts, "all": sum(parts.values())}
 
     return log_lik
@@ -115,22 +109,29 @@ def estimate_temperature(models, data: GraspDataset) -> dict:
     return {**sandwich_temperature(grad, hess), "grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)]}
 
 
-def site_temperatures(models, data: GraspDataset) -> dict[str, float]:
-    """The learning rate each site of an attempt would get from its own sandwich on held-out
-    ``data`` (``p / tr(H_s^-1 J_s)``, clamped as ``sandwich_temperature``): what tempering by site
-    rather than by grasp type would use (not what updates use: ``SensorParams.temperature``)."""
+def site_scores(models, data: GraspDataset, sites: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-grasp scores ``(len(sites), n, p)`` and Hessians ``(len(sites), n, p, p)`` of each of
+    ``sites`` (names of ``site_log_liks``) on ``data``: one prediction per shifted pose set for
+    all of them (the sites side by side as columns of ``score_and_curvature``)."""
     axes = _axes(models)
     log_lik = site_log_liks(models, data.readings(), models.symmetry)
     r = torch.as_tensor(data.relative, dtype=torch.float64)
 
     def stacked(moved: torch.Tensor) -> torch.Tensor:
         parts = log_lik(moved)
-        return torch.cat([parts[site] for site in SITES], dim=1)
+        return torch.cat([parts[site] for site in sites], dim=1)  # (S, sites * n)
 
     grad, hess = score_and_curvature(stacked, r, axes)
-    grad = grad.reshape(len(SITES), len(r), len(axes))
-    hess = hess.reshape(len(SITES), len(r), len(axes), len(axes))
-    return {site: sandwich_temperature(grad[i], hess[i])["temperature"] for i, site in enumerate(SITES)}
+    p = len(axes)
+    return grad.reshape(len(sites), len(r), p), hess.reshape(len(sites), len(r), p, p)
+
+
+def site_temperatures(models, data: GraspDataset) -> dict[str, float]:
+    """The learning rate each site of an attempt would get from its own sandwich on held-out
+    ``data`` (``p / tr(H_s^-1 J_s)``, clamped as ``sandwich_temperature``): what tempering by site
+    rather than by grasp type would use (not what updates use: ``SensorParams.temperature``)."""
+    grad, hess = site_scores(models, data, sensing.SITES)
+    return {site: sandwich_temperature(grad[i], hess[i])["temperature"] for i, site in enumerate(sensing.SITES)}
 
 
 def sandwich_by_site(models, data: GraspDataset) -> dict:
@@ -139,20 +140,10 @@ def sandwich_by_site(models, data: GraspDataset) -> dict:
     the site claims more than the data back along that axis), and per axis the correlation of
     the approach site's score with the fingers' (positive: they err together, so a rate per
     site cannot take the place of one along the axis). ``data``: held-out grasps."""
-    axes = _axes(models)
-    log_lik = site_log_liks(models, data.readings(), models.symmetry)
-    r = torch.as_tensor(data.relative, dtype=torch.float64)
-    names = SITES + ("all",)
-    # One prediction per shifted pose set for every site: the sites side by side as columns.
-    def stacked(moved: torch.Tensor) -> torch.Tensor:
-        parts = log_lik(moved)
-        return torch.cat([parts[site] for site in names], dim=1)  # (S, sites * n)
-
-    grad, hess = score_and_curvature(stacked, r, axes)
-    grad = grad.reshape(len(names), len(r), len(axes))  # (sites, n, p)
-    hess = hess.reshape(len(names), len(r), len(axes), len(axes))
+    names = sensing.SITES + ("all",)
+    grad, hess = site_scores(models, data, names)
     H, J = -hess.mean(1).diagonal(dim1=-2, dim2=-1), (grad * grad).mean(1)  # (sites, p)
-    out = {"grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)], "ratio": dict(zip(names, (J / H).tolist()))}
+    out = {"grasps": len(data), "axes": ["x", "y", "theta"][:len(_axes(models))], "ratio": dict(zip(names, (J / H).tolist()))}
     a, f = grad[0], grad[1]
     out["approach_fingers_score_correlation"] = ((a * f).mean(0) / ((a * a).mean(0) * (f * f).mean(0)).sqrt()).tolist()
     return out
