@@ -77,11 +77,19 @@ class AblatedModels:
         self.object_name, self.grasp_types, self.symmetry = models.object_name, models.grasp_types, models.symmetry
 
     def predict(self, r, grasp_type, heads=None):
+        return self._ablate(self.models.predict(r, grasp_type) if heads is None else self.models.predict(r, grasp_type, heads=heads))
+
+    def predict_shifted(self, r, grasp_type, heads=None):
+        from probgrasp.gp.prediction import OffsetPrediction
+
+        pred = self.models.predict_shifted(r, grasp_type) if heads is None else self.models.predict_shifted(r, grasp_type, heads=heads)
+        return OffsetPrediction(self._ablate(pred.pred), pred.log_weights) if isinstance(pred, OffsetPrediction) else self._ablate(pred)
+
+    def _ablate(self, pred):
         import dataclasses
 
         import torch
 
-        pred = self.models.predict(r, grasp_type, heads=heads) if heads is not None else self.models.predict(r, grasp_type)
         params = pred.params
         if "tie" in self.drop:
             params = dataclasses.replace(params, tied=False)

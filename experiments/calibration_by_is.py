@@ -60,7 +60,7 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
         first = r["attempts_log"][0]
         grasp = Grasp.from_dict(first["grasp"])
         z = Readings(*(torch.tensor(first["readings"][name], dtype=torch.float64) for name in ("joint_angles", "pads", "approach", "stable")))
-        pred = models.predict(grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach)
+        pred = gm.predict_for_likelihood(models, grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach, gm.LIKELIHOOD_HEADS)
         terms = sensing.site_log_probs(pred, z)
         if grasp.approach not in rates:
             rates[grasp.approach] = {"shipped": float(sensing.learning_rate(pred.params)), "per_site": site_rates(models, grasp.approach)}

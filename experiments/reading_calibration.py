@@ -8,8 +8,10 @@ the posterior of the prior's ``--particles`` draws is computed by importance sam
 the limit: one attempt needs no MCMC) from the full likelihood and from each part of it alone
 (the approach stop, each finger, the palm pad, the shake outcome) and the coverage of the 90%
 central interval at the truth is reported per axis. A part whose posterior alone holds the
-truth less than 90% of the time says more than the simulator backs. Writes
-``OUT/reading_calibration.json``.
+truth less than 90% of the time says more than the simulator backs. The parts are scored at
+the GPs' point predictions, untempered and without the pose offset (``SensorParams.offset_scale``
+couples the parts, so they have no separate density under it): a diagnostic of the GPs, not of
+the belief's likelihood. Writes ``OUT/reading_calibration.json``.
 """
 
 from __future__ import annotations

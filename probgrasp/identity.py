@@ -113,13 +113,20 @@ class ParticleObjectModels:
     def predict(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] | None = None) -> "ObjectPrediction":
         """``r (*B, N, 3)`` relative poses, the last batch dimension the particles: each object's
         models on its own particles' poses."""
+        return self._per_object(r, lambda m, sub: m.predict(sub, grasp_type) if heads is None else m.predict(sub, grasp_type, heads=heads))
+
+    def predict_shifted(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] | None = None) -> "ObjectPrediction":
+        """``predict`` as an attempt's likelihood needs it: each object's ``predict_shifted``
+        (with its own pose offset, if it has one)."""
+        def one(m, sub):
+            kwargs = {} if heads is None else {"heads": heads}
+            return m.predict_shifted(sub, grasp_type, **kwargs) if hasattr(m, "predict_shifted") else m.predict(sub, grasp_type, **kwargs)
+        return self._per_object(r, one)
+
+    def _per_object(self, r: torch.Tensor, predict) -> "ObjectPrediction":
         if r.shape[-2] != len(self.labels):
             raise ValueError(f"r has {r.shape[-2]} particles in its last batch dimension, the labels {len(self.labels)}")
-        parts = []
-        for k, index in self.groups:
-            m = self.objects.models[k]
-            sub = r.index_select(-2, index)
-            parts.append((k, index, m.predict(sub, grasp_type) if heads is None else m.predict(sub, grasp_type, heads=heads)))
+        parts = [(k, index, predict(self.objects.models[k], r.index_select(-2, index))) for k, index in self.groups]
         return ObjectPrediction(parts, self.labels)
 
 

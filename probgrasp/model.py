@@ -13,6 +13,8 @@ trace of it.
             d_t ~ ApproachDistribution(pred)      # (N,): where the guarded approach stopped
             z_t ~ ReadingDistribution(pred, d_t)  # (N, 13): 6 joint angles, 7 pads (per-finger mixture)
             s_t ~ Bernoulli(pred.stable_prob)     # (N,)
+            # with a pose offset (SensorParams.offset_scale) pred is at Q shifted poses and each
+            # site is the mixture over the shifts given the sites before it
 
 The distributions, and the planners' batched density and sampler, are ``probgrasp.sensing``.
 
@@ -35,7 +37,7 @@ from pyro.poutine.util import site_is_subsample
 from torch.distributions import constraints
 
 from probgrasp import sensing
-from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, Prediction, Readings
+from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, READING_SIZE, OffsetPrediction, Prediction, Readings
 from probgrasp.identity import OBJECT_SITE, ObjectModels, object_groups
 from probgrasp.pose import Grasp, Pose2D, wrap_angle
 
@@ -130,8 +132,10 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
                 # An attempt's readings count with the models' learning rate (probgrasp.gp.tempering).
                 with poutine.scale(scale=sensing.learning_rate(pred.params)):
                     d = pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
-                    pyro.sample(f"z_{t}", reading_distribution(pred, d), obs=None if readings is None else readings.vector())
-                    pyro.sample(f"s_{t}", stability_distribution(pred), obs=None if readings is None else readings.stable)
+                    readings_dist = reading_distribution(pred, d)
+                    z = pyro.sample(f"z_{t}", readings_dist, obs=None if readings is None else readings.vector())
+                    pyro.sample(f"s_{t}", stability_distribution(pred, _shift_posterior(readings_dist, z)),
+                                obs=None if readings is None else readings.stable)
         else:  # each particle's sites from its own object's models
             index = [ix for _, ix in groups]
             per_object = [_predict_attempts(models.of(k), grasps, pose[ix]) for k, ix in groups]
@@ -143,9 +147,11 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
                     d = pyro.sample(f"d_{t}", ObjectSwitch(index, [approach_distribution(p) for p in preds], batch),
                                     obs=None if readings is None else readings.approach)
                     d_all = torch.as_tensor(d).expand(batch)
-                    pyro.sample(f"z_{t}", ObjectSwitch(index, [reading_distribution(p, d_all[ix]) for p, ix in zip(preds, index)], batch),
-                                obs=None if readings is None else readings.vector())
-                    pyro.sample(f"s_{t}", ObjectSwitch(index, [stability_distribution(p) for p in preds], batch),
+                    parts = [reading_distribution(p, d_all[ix]) for p, ix in zip(preds, index)]
+                    z = pyro.sample(f"z_{t}", ObjectSwitch(index, parts, batch), obs=None if readings is None else readings.vector())
+                    z_all = torch.as_tensor(z).expand(batch + (READING_SIZE,))
+                    pyro.sample(f"s_{t}", ObjectSwitch(index, [stability_distribution(p, _shift_posterior(part, z_all[ix]))
+                                                             for p, part, ix in zip(preds, parts, index)], batch),
                                 obs=None if readings is None else readings.stable)
     return pose.as_tensor()
 
@@ -206,7 +212,20 @@ def _object_groups(prior, models, sites: dict, num_particles: int) -> list[tuple
     return object_groups(labels, len(models))
 
 
-def _predict_attempts(models: GraspModels, grasps: list[Grasp], pose: Pose2D) -> list[Prediction]:
+def _shift_posterior(readings_dist: sensing.ReadingDistribution, z: torch.Tensor) -> torch.Tensor | None:
+    """The pose offset's shifts given an attempt's ``d`` and ``z`` (``None`` without an offset)."""
+    return readings_dist.shift_log_posterior(z) if isinstance(readings_dist.pred, OffsetPrediction) else None
+
+
+def predict_for_likelihood(models: GraspModels, r: torch.Tensor, kind: str, heads: tuple[str, ...]) -> Prediction | OffsetPrediction:
+    """The ``heads`` at relative poses ``r (*B, 3)`` as an attempt's likelihood needs them: with
+    the type's pose offset where the models have one (their ``predict_shifted``: an
+    ``OffsetPrediction``), else ``models.predict``."""
+    shifted = getattr(models, "predict_shifted", None)
+    return models.predict(r, kind, heads=heads) if shifted is None else shifted(r, kind, heads)
+
+
+def _predict_attempts(models: GraspModels, grasps: list[Grasp], pose: Pose2D) -> list[Prediction | OffsetPrediction]:
     """The likelihood heads at ``r_t = G_t^-1 * O`` for every attempt, ``(N,)`` each: one batched
     ``(T_type, N)`` call per grasp type rather than one per attempt (the MCMC target calls this
     for every move)."""
@@ -216,7 +235,7 @@ def _predict_attempts(models: GraspModels, grasps: list[Grasp], pose: Pose2D) ->
     preds: list = [None] * len(grasps)
     for kind, ts in groups.items():
         r = torch.stack([grasps[t].relative(pose).as_tensor() for t in ts])  # (T_type, N, 3)
-        batch = models.predict(r, kind, heads=LIKELIHOOD_HEADS)
+        batch = predict_for_likelihood(models, r, kind, LIKELIHOOD_HEADS)
         for i, t in enumerate(ts):
             preds[t] = batch.map(lambda v, i=i: v[i])
     return preds

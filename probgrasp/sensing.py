@@ -21,7 +21,14 @@ shapes, ``sample`` with shared random numbers). The structure follows the hand:
   approach_mean, approach_scale)``, and only then does its residual enter the chain;
 * the shake outcome ``s ~ Bernoulli(stable_prob)``.
 
-Beyond the chain, these groups are independent given the relative pose. Probabilities are
+Beyond the chain, these groups are independent given the relative pose, up to one error they
+share: where the type's sensor model has an offset scale (``SensorParams.offset_scale``), the
+readings come from the models at ``r + delta`` with one ``delta`` per attempt, integrated out
+by a quadrature rule (an ``OffsetPrediction``, ``probgrasp.gp.prediction.offset_rule``): every
+density below is then the mixture over the shifts, every site's the conditional one given the
+sites before it (``d``, then ``z`` given ``d``, then ``s`` given both), and the sampler draws a
+shift first. A simulated grasp's readings err together where the GPs smooth over a feature of
+the simulator's response; a shared pose error is the simplest structure that makes them do so. Probabilities are
 clamped to ``[PROB_EPS, 1 - PROB_EPS]``, so an outcome the model deems impossible costs
 ``log(1e-6)`` rather than ``-inf``. ``log_prob`` is the density itself (held-out NLPD scores
 it); updates raise it to the power ``learning_rate(params)`` (``probgrasp.gp.tempering``).
@@ -39,7 +46,8 @@ import pyro.distributions as dist
 import torch
 from torch.distributions import constraints
 
-from probgrasp.gp.prediction import CLOSED_MARGIN, NUM_FINGERS, NUM_JOINTS, NUM_PADS, READING_SIZE, Prediction, Readings, SensorParams
+from probgrasp.gp.prediction import (CLOSED_MARGIN, NUM_FINGERS, NUM_JOINTS, NUM_PADS, READING_SIZE, OffsetPrediction, Prediction, Readings,
+                                     SensorParams)
 
 PROB_EPS = 1e-6
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
@@ -194,25 +202,86 @@ def _fingers_and_approach(pred: Prediction, joints: torch.Tensor, pads: torch.Te
     return torch.logaddexp(free, stopped), both
 
 
-def reading_log_prob(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor, shortfall: torch.Tensor) -> torch.Tensor:
+# -- the pose offset: mixtures over the shifts (the last batch dimension of pred.pred) --------------
+def _shift_axis(t: torch.Tensor, event_dims: int) -> torch.Tensor:
+    """A reading tensor with a shift axis of size 1 before its ``event_dims``."""
+    return t.unsqueeze(-1 - event_dims)
+
+
+def _mix(terms: torch.Tensor, log_weights: torch.Tensor) -> torch.Tensor:
+    """``log sum_q w_q exp(terms[..., q])``."""
+    return torch.logsumexp(terms + log_weights.to(terms.dtype), -1)
+
+
+def _fingers_and_palm(pred: Prediction, joints: torch.Tensor, pads: torch.Tensor, shortfall: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``log p(d | r)`` and ``log p(d | r) + log p(z | d, r)`` (fingers and palm), ``(...,)``."""
+    approach, both = _fingers_and_approach(pred, joints, pads, shortfall)
+    return approach, both + bernoulli_log_prob(pads[..., 0], pred.pad_prob[..., 0])
+
+
+def _offset_terms(pred: OffsetPrediction, joints: torch.Tensor, pads: torch.Tensor, shortfall: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``_fingers_and_palm`` at every shift, each plus its log-weight: ``(..., Q)`` twice."""
+    approach, both = _fingers_and_palm(pred.pred, _shift_axis(joints, 1), _shift_axis(pads, 1), _shift_axis(shortfall, 0))
+    w = pred.log_weights.to(approach.dtype)
+    return approach + w, both + w
+
+
+def at_shifts(pred: OffsetPrediction, shift: torch.Tensor) -> Prediction:
+    """The prediction at shift ``shift`` (ints in ``[0, Q)``, broadcasting against the batch
+    ``B``): a ``Prediction`` of the broadcast batch shape."""
+    lead = pred.batch_shape
+    out = {}
+    for name in Prediction.TENSORS:
+        t = getattr(pred.pred, name)
+        if t is None:
+            out[name] = None
+            continue
+        event = t.ndim - len(lead) - 1
+        index = shift.reshape(shift.shape + (1,) * (1 + event))
+        ndim = max(index.ndim, t.ndim)  # take_along_dim broadcasts tensors of equal rank
+        t, index = t.reshape((1,) * (ndim - t.ndim) + t.shape), index.reshape((1,) * (ndim - index.ndim) + index.shape)
+        out[name] = torch.take_along_dim(t, index, dim=-1 - event).squeeze(-1 - event)
+    return Prediction(pred.params, **out)
+
+
+def _draw_shift(log_weights: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """The shift whose cumulative weight first exceeds the uniform ``u``: ``log_weights (..., Q)``
+    broadcast against ``u (...)``."""
+    cdf = torch.softmax(log_weights, -1).cumsum(-1)
+    return (u[..., None].to(cdf.dtype) > cdf).sum(-1).clamp_max(cdf.shape[-1] - 1)
+
+
+def reading_log_prob(pred: Prediction | OffsetPrediction, joints: torch.Tensor, pads: torch.Tensor, shortfall: torch.Tensor) -> torch.Tensor:
     """``log p(z | d, r)`` of joint angles ``(*R, 6)`` and pads ``(*R, 7)`` given the approach
     shortfall ``d (*R,)``: fingers (conditioned on the approach where the object stopped it, with
-    that branch's posterior probability given ``d``) and palm."""
-    approach, both = _fingers_and_approach(pred, joints, pads, shortfall)
-    return both - approach + bernoulli_log_prob(pads[..., 0], pred.pad_prob[..., 0])
+    that branch's posterior probability given ``d``) and palm; with an offset, the mixture over
+    the shifts weighted by their probability given ``d``."""
+    if isinstance(pred, OffsetPrediction):
+        approach, both = _offset_terms(pred, joints, pads, shortfall)
+        return torch.logsumexp(both, -1) - torch.logsumexp(approach, -1)
+    approach, both = _fingers_and_palm(pred, joints, pads, shortfall)
+    return both - approach
 
 
-def approach_log_prob(pred: Prediction, shortfall: torch.Tensor) -> torch.Tensor:
+def approach_log_prob(pred: Prediction | OffsetPrediction, shortfall: torch.Tensor) -> torch.Tensor:
     """``log p(d | r)`` of the approach shortfall (metres), ``(*R,)``."""
+    if isinstance(pred, OffsetPrediction):
+        return _mix(approach_log_prob(pred.pred, _shift_axis(shortfall, 0)), pred.log_weights)
     free, stopped, _ = _approach_branches(pred, shortfall)
     return torch.logaddexp(free, stopped)
 
 
-def log_prob(pred: Prediction, readings: Readings, include_stable: bool = True) -> torch.Tensor:
+def _per_shift(readings: Readings) -> Readings:
+    return Readings(_shift_axis(readings.joint_angles, 1), _shift_axis(readings.pads, 1), _shift_axis(readings.approach, 0),
+                    _shift_axis(readings.stable, 0))
+
+
+def log_prob(pred: Prediction | OffsetPrediction, readings: Readings, include_stable: bool = True) -> torch.Tensor:
     """``log p(z, d, s | r)`` of ``readings`` (batch ``R``) under ``pred`` (batch ``B``), broadcast;
     ``include_stable=False`` leaves out the shake outcome."""
-    _, total = _fingers_and_approach(pred, readings.joint_angles, readings.pads, readings.approach)
-    total = total + bernoulli_log_prob(readings.pads[..., 0], pred.pad_prob[..., 0])
+    if isinstance(pred, OffsetPrediction):
+        return _mix(log_prob(pred.pred, _per_shift(readings), include_stable), pred.log_weights)
+    _, total = _fingers_and_palm(pred, readings.joint_angles, readings.pads, readings.approach)
     if include_stable:
         total = total + bernoulli_log_prob(readings.stable, pred.stable_prob)
     return total
@@ -221,12 +290,16 @@ def log_prob(pred: Prediction, readings: Readings, include_stable: bool = True) 
 SITES = ("approach", "fingers", "stable")  # an attempt's sites: d_t, z_t given d_t (the fingers and the palm pad), s_t
 
 
-def site_log_probs(pred: Prediction, readings: Readings) -> dict[str, torch.Tensor]:
+def site_log_probs(pred: Prediction | OffsetPrediction, readings: Readings) -> dict[str, torch.Tensor]:
     """``log p`` of each site of an attempt under ``pred``, broadcast as ``log_prob``: the approach
-    stop ``d``, the fingers and palm given it, the shake outcome (they sum to ``log_prob``)."""
-    return {"approach": approach_log_prob(pred, readings.approach),
-            "fingers": reading_log_prob(pred, readings.joint_angles, readings.pads, readings.approach),
-            "stable": bernoulli_log_prob(readings.stable, pred.stable_prob)}
+    stop ``d``, the fingers and palm given it, the shake outcome given both (they sum to ``log_prob``)."""
+    if isinstance(pred, OffsetPrediction):
+        approach, both = _offset_terms(pred, readings.joint_angles, readings.pads, readings.approach)
+        shake = both + bernoulli_log_prob(_shift_axis(readings.stable, 0), pred.pred.stable_prob)
+        d, dz, dzs = (torch.logsumexp(t, -1) for t in (approach, both, shake))
+        return {"approach": d, "fingers": dz - d, "stable": dzs - dz}
+    approach, both = _fingers_and_palm(pred, readings.joint_angles, readings.pads, readings.approach)
+    return {"approach": approach, "fingers": both - approach, "stable": bernoulli_log_prob(readings.stable, pred.stable_prob)}
 
 
 def learning_rate(params: SensorParams):
@@ -249,7 +322,8 @@ def standard_noise(shape: torch.Size | tuple, params: SensorParams, generator: t
     """The random numbers of one batch ``shape`` of readings: uniforms (``closed (*S, 3)``,
     ``pads (*S, 7)``, ``free (*S,)``, ``stable (*S,)``), standard normals (``normal (*S, 6)``,
     ``tie (*S, 2)``, ``free_normal (*S,)``) and standard Student-t draws with the type's degrees
-    of freedom (``student (*S, 6)``, ``approach (*S,)``)."""
+    of freedom (``student (*S, 6)``, ``approach (*S,)``), and a uniform for the shift of an
+    offset (``offset (*S,)``)."""
     shape = torch.Size(shape)
     u = lambda *tail: torch.rand(shape + tail, generator=generator, dtype=dtype)  # noqa: E731
     n = lambda *tail: torch.randn(shape + tail, generator=generator, dtype=dtype)  # noqa: E731
@@ -259,15 +333,20 @@ def standard_noise(shape: torch.Size | tuple, params: SensorParams, generator: t
         chi2 = torch._standard_gamma(df / 2, generator=generator) * 2
         return n(*tail) / torch.sqrt(chi2 / df)
 
-    return {"closed": u(NUM_FINGERS), "pads": u(NUM_PADS), "free": u(), "stable": u(), "normal": n(NUM_JOINTS), "tie": n(2),
-            "free_normal": n(), "student": student(params.joint_df, (NUM_JOINTS,)), "approach": student(params.approach_df, ())}
+    noise = {"closed": u(NUM_FINGERS), "pads": u(NUM_PADS), "free": u(), "stable": u(), "normal": n(NUM_JOINTS), "tie": n(2),
+             "free_normal": n(), "student": student(params.joint_df, (NUM_JOINTS,)), "approach": student(params.approach_df, ())}
+    noise["offset"] = u()  # drawn last: the other draws do not depend on whether a type has an offset
+    return noise
 
 
-def sample(pred: Prediction, noise: dict[str, torch.Tensor]) -> Readings:
+def sample(pred: Prediction | OffsetPrediction, noise: dict[str, torch.Tensor]) -> Readings:
     """Readings drawn from ``pred`` with the given random numbers (``standard_noise``); the
     noise's batch broadcasts against the prediction's, e.g. ``(K,)`` noise shared by every
-    grasp against ``(G, K)`` predictions (common random numbers). Heads the prediction lacks
-    (the shake outcome of a sensor-only prediction) come out as zeros."""
+    grasp against ``(G, K)`` predictions (common random numbers). With an offset, a shift is
+    drawn first (``noise["offset"]``) and the readings come from the prediction there. Heads the
+    prediction lacks (the shake outcome of a sensor-only prediction) come out as zeros."""
+    if isinstance(pred, OffsetPrediction):
+        return sample(at_shifts(pred, _draw_shift(pred.log_weights, noise["offset"])), noise)
     par = pred.params
     free = noise["free"] < pred.approach_free_prob
     approach = torch.where(free, par.free_mean + par.free_scale * noise["free_normal"], pred.approach_mean + pred.approach_scale * noise["approach"])
@@ -313,9 +392,13 @@ class _PredictionDistribution(dist.TorchDistribution):
     arg_constraints: dict = {}
     has_rsample = False
 
-    def __init__(self, pred: Prediction, event_shape: torch.Size, validate_args=None):
+    def __init__(self, pred: Prediction | OffsetPrediction, event_shape: torch.Size, validate_args=None):
         self.pred = pred
         super().__init__(pred.batch_shape, event_shape, validate_args=validate_args)
+
+    @property
+    def _dtype(self) -> torch.dtype:
+        return (self.pred.pred if isinstance(self.pred, OffsetPrediction) else self.pred).joint_mean.dtype
 
     def expand(self, batch_shape, _instance=None):
         batch_shape = torch.Size(batch_shape)
@@ -323,26 +406,45 @@ class _PredictionDistribution(dist.TorchDistribution):
         return type(self)(pred, validate_args=False)
 
     def _noise(self, sample_shape) -> dict:
-        return standard_noise(torch.Size(sample_shape) + self.batch_shape, self.pred.params, dtype=self.pred.joint_mean.dtype)
+        return standard_noise(torch.Size(sample_shape) + self.batch_shape, self.pred.params, dtype=self._dtype)
 
 
 class ReadingDistribution(_PredictionDistribution):
     """The ``z_t`` site: one attempt's readings as a 13-vector ``[joint_angles (6), pads (7)]``
     given where the approach stopped (``approach``: the ``d_t`` site's value, broadcasting
-    against ``B``); batch shape ``B``, event shape ``(13,)``. Needs the sensor heads."""
+    against ``B``); batch shape ``B``, event shape ``(13,)``. Needs the sensor heads. With an
+    offset, ``shift_log_posterior(value)`` gives the shifts' log-probabilities given ``d`` and
+    the readings (what the ``s_t`` site is conditioned on: ``stability_distribution``)."""
 
     support = _ReadingSupport()
 
-    def __init__(self, pred: Prediction, approach: torch.Tensor, validate_args=None):
-        self.approach = torch.as_tensor(approach, dtype=pred.joint_mean.dtype)
+    def __init__(self, pred: Prediction | OffsetPrediction, approach: torch.Tensor, validate_args=None):
         super().__init__(pred, torch.Size([READING_SIZE]), validate_args=validate_args)
+        self.approach = torch.as_tensor(approach, dtype=self._dtype)
+        self._terms = None  # (value, terms) of the last value scored: log_prob and the posterior share them
 
     def expand(self, batch_shape, _instance=None):
         batch_shape = torch.Size(batch_shape)
         pred = self.pred.map(lambda t: t.expand(batch_shape + t.shape[len(self.batch_shape):]))
         return ReadingDistribution(pred, self.approach.expand(batch_shape), validate_args=False)
 
+    def _offset_terms(self, value: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self._terms is None or self._terms[0] is not value:
+            self._terms = (value, _offset_terms(self.pred, value[..., :NUM_JOINTS], value[..., NUM_JOINTS:], self.approach))
+        return self._terms[1]
+
+    def shift_log_posterior(self, value: torch.Tensor) -> torch.Tensor:
+        """``(*B, Q)``: ``log P(shift q | d, z)`` (an ``OffsetPrediction``'s only)."""
+        _, both = self._offset_terms(value)
+        return both - torch.logsumexp(both, -1, keepdim=True)
+
     def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        if isinstance(self.pred, OffsetPrediction):
+            # The shift from its posterior given d, then the readings from the prediction there.
+            with torch.no_grad():
+                log_w = self.pred.log_weights + approach_log_prob(self.pred.pred, _shift_axis(self.approach, 0))
+                u = torch.rand(torch.Size(sample_shape) + self.batch_shape, dtype=log_w.dtype)
+                return ReadingDistribution(at_shifts(self.pred, _draw_shift(log_w, u)), self.approach).sample()
         # Given d: the approach's regime from its posterior P(regime | d), then the fingers given
         # that regime and d's residual (noise set so that ``sample`` reproduces both).
         with torch.no_grad():
@@ -356,6 +458,9 @@ class ReadingDistribution(_PredictionDistribution):
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
         if self._validate_args:
             self._validate_sample(value)
+        if isinstance(self.pred, OffsetPrediction):
+            approach, both = self._offset_terms(value)
+            return torch.logsumexp(both, -1) - torch.logsumexp(approach, -1)
         return reading_log_prob(self.pred, value[..., :NUM_JOINTS], value[..., NUM_JOINTS:], self.approach)
 
 
@@ -365,7 +470,7 @@ class ApproachDistribution(_PredictionDistribution):
 
     support = constraints.real
 
-    def __init__(self, pred: Prediction, validate_args=None):
+    def __init__(self, pred: Prediction | OffsetPrediction, validate_args=None):
         super().__init__(pred, torch.Size([]), validate_args=validate_args)
 
     def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
@@ -378,6 +483,14 @@ class ApproachDistribution(_PredictionDistribution):
         return approach_log_prob(self.pred, value)
 
 
-def stability_distribution(pred: Prediction, validate_args=None) -> dist.Bernoulli:
-    """The ``s_t`` site: ``Bernoulli(stable_prob)``, probability clamped; batch shape ``B``."""
+def stability_distribution(pred: Prediction | OffsetPrediction, shift_log_posterior: torch.Tensor | None = None,
+                           validate_args=None) -> dist.Bernoulli:
+    """The ``s_t`` site: ``Bernoulli(stable_prob)``, probability clamped; batch shape ``B``. With
+    an offset, the mixture over the shifts weighted by ``shift_log_posterior (*B, Q)`` (given the
+    attempt's other readings: ``ReadingDistribution.shift_log_posterior``; by default the shifts'
+    own weights)."""
+    if isinstance(pred, OffsetPrediction):
+        log_w = pred.log_weights if shift_log_posterior is None else shift_log_posterior
+        prob = (torch.softmax(log_w, -1) * pred.pred.stable_prob).sum(-1)
+        return dist.Bernoulli(probs=clamp_prob(prob), validate_args=validate_args)
     return dist.Bernoulli(probs=clamp_prob(pred.stable_prob), validate_args=validate_args)

@@ -93,7 +93,7 @@ def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
     poses = 0.03 * torch.randn(50, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     z = Readings(torch.tensor([0.7, 0.3, 0.8, 0.2, 2.6, 0.9], dtype=torch.float64), torch.tensor([0.0, 1, 0, 1, 0, 0, 0], dtype=torch.float64),
                  torch.tensor(0.01, dtype=torch.float64), torch.tensor(0.0, dtype=torch.float64))
-    pred = models.predict(grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach)
+    pred = gm.predict_for_likelihood(models, grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach, gm.LIKELIHOOD_HEADS)
     sites = sensing.site_log_probs(pred, z)
     assert tuple(sites) == sensing.SITES
     torch.testing.assert_close(sum(sites.values()), sensing.log_prob(pred, z), rtol=1e-9, atol=1e-9)

@@ -260,7 +260,7 @@ def test_mixed_readings_come_from_each_drawn_particles_object(mixed_belief, mode
     r = grasps.relative(mixed_belief.poses)[side]
     labels = mixed_belief.object_labels
     for k, name in enumerate(OBJECTS):
-        single = simulate_readings(models.of(name).predict(r, "side", heads=SENSOR_HEADS), draws, seed=5)
+        single = simulate_readings(models.of(name).predict_shifted(r, "side", heads=SENSOR_HEADS), draws, seed=5)
         mine = labels[draws] == k
         assert mine.any()
         for field in ("joint_angles", "pads", "approach"):
@@ -278,7 +278,7 @@ def by_hand_updates(belief, models, grasps, num_samples: int, seed: int, include
     out = torch.empty(len(grasps), num_samples, len(poses), dtype=torch.float64)
     for grasp_type, index in grasps.types().items():
         r = grasps.relative(poses)[index]
-        full = [models.of(name).predict(r, grasp_type, heads=heads) for name in OBJECTS]  # every object at every particle
+        full = [models.of(name).predict_shifted(r, grasp_type, heads=heads) for name in OBJECTS]  # every object at every particle
         sims = [simulate_readings(p, draws, seed) for p in full]
         pick = labels[draws]
         reading = Readings(*(torch.stack([getattr(s, f) for s in sims])[pick, :, torch.arange(num_samples)].transpose(0, 1)

@@ -7,6 +7,7 @@ This is the contract between the GPs (``probgrasp.gp``) and inference (``probgra
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import torch
@@ -49,6 +50,10 @@ class SensorParams:
     * ``temperature`` (optional, scalar): the learning rate ``w`` of this type's likelihood: an
       update multiplies the log-likelihood of an attempt's readings by it
       (``probgrasp.gp.tempering``); absent, 1.
+    * ``offset_scale`` (optional, ``(2,)`` metres): the spread of a pose error shared by all of
+      an attempt's readings, along the hand frame's x and y: the readings come from the models
+      at ``r + delta``, ``delta ~ Normal(0, diag(offset_scale^2))``, integrated out
+      (``OffsetPrediction``, ``offset_rule``); absent or zero, none.
     """
 
     joint_df: torch.Tensor
@@ -64,6 +69,7 @@ class SensorParams:
     chain: torch.Tensor | None = None
     chain_corr: torch.Tensor | None = None
     temperature: torch.Tensor | None = None
+    offset_scale: torch.Tensor | None = None
 
     def to(self, dtype: torch.dtype) -> "SensorParams":
         return SensorParams(**{f.name: (v.to(dtype) if isinstance(v := getattr(self, f.name), torch.Tensor) else v) for f in fields(self)})
@@ -142,6 +148,65 @@ class Prediction:
         first = parts[0]
         return cls(first.params, **{n: (None if getattr(first, n) is None else torch.cat([getattr(p, n) for p in parts], dim))
                                     for n in cls.TENSORS})
+
+
+# The 3-point Gauss-Hermite rule of a standard normal (exact for polynomials up to degree 5).
+OFFSET_NODES = (-math.sqrt(3.0), 0.0, math.sqrt(3.0))
+OFFSET_WEIGHTS = (1 / 6, 2 / 3, 1 / 6)
+
+
+def offset_rule(params: SensorParams) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The shifts ``(Q, 3)`` of the relative pose and their log-weights ``(Q,)`` that integrate
+    ``params.offset_scale`` out: the product of the 3-point rule over each axis with a nonzero
+    scale (``Q = 3`` for one, 9 for two); ``None`` without an offset."""
+    scale = params.offset_scale
+    if scale is None or not bool((scale > 0).any()):
+        return None
+    nodes = torch.tensor(OFFSET_NODES, dtype=torch.float64)
+    log_w = torch.tensor(OFFSET_WEIGHTS, dtype=torch.float64).log()
+    zero = torch.zeros(1, dtype=torch.float64)
+    axes = [(nodes * float(s), log_w) if float(s) > 0 else (zero, zero) for s in scale]
+    (x, wx), (y, wy) = axes
+    shifts = torch.stack([x[:, None].expand(len(x), len(y)), y[None, :].expand(len(x), len(y)), torch.zeros(len(x), len(y), dtype=torch.float64)], -1)
+    return shifts.reshape(-1, 3), (wx[:, None] + wy[None, :]).reshape(-1)
+
+
+@dataclass
+class OffsetPrediction:
+    """An attempt's prediction under a pose error shared by all its readings
+    (``SensorParams.offset_scale``): ``pred`` at the ``Q`` shifted relative poses
+    ``r + delta_q``, batch ``(*B, Q)``, and the shifts' ``log_weights (Q,)``. The readings'
+    density is the mixture ``sum_q w_q p(z | r + delta_q)`` (``probgrasp.sensing``); the batch
+    shape is ``B``, and ``map(fn)`` may index or expand ``B`` (the leading dimensions).
+    ``stable_prob`` and ``epsilon_mean`` read as their mixtures over the shifts."""
+
+    pred: Prediction
+    log_weights: torch.Tensor
+
+    @property
+    def params(self) -> SensorParams:
+        return self.pred.params
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.pred.batch_shape[:-1]
+
+    def _mixed(self, t: torch.Tensor | None) -> torch.Tensor | None:
+        return None if t is None else t @ self.log_weights.exp().to(t.dtype)
+
+    @property
+    def stable_prob(self) -> torch.Tensor | None:
+        return self._mixed(self.pred.stable_prob)
+
+    @property
+    def epsilon_mean(self) -> torch.Tensor | None:
+        return self._mixed(self.pred.epsilon_mean)
+
+    def map(self, fn) -> "OffsetPrediction":
+        return OffsetPrediction(self.pred.map(fn), self.log_weights)
+
+    def to(self, dtype: torch.dtype) -> "OffsetPrediction":
+        return OffsetPrediction(self.pred.to(dtype), self.log_weights.to(dtype))
 
 
 @dataclass

@@ -30,6 +30,7 @@ import torch
 
 from probgrasp import sensing
 from probgrasp.gp.dataset import GraspDataset
+from probgrasp.gp.prediction import OffsetPrediction, offset_rule
 
 STEPS = (1e-3, 1e-3, 1e-2)  # m, m, rad: central-difference steps of the relative pose
 MIN_TEMPERATURE, MAX_TEMPERATURE = 0.05, 1.0
@@ -81,15 +82,24 @@ def sandwich_temperature(grad: torch.Tensor, hess: torch.Tensor) -> dict:
     return {"temperature": min(max(w, MIN_TEMPERATURE), MAX_TEMPERATURE), "unclamped": w, "H": H.tolist(), "J": J.tolist()}
 
 
-def site_log_liks(models, readings, symmetry: int):
+def site_log_liks(models, readings, symmetry: int, offset_scale: torch.Tensor | None = None):
     """``log_lik(r (S, n, 3)) -> {site: (S, n)}``: each site's log-density of ``readings`` (batch
     ``(n,)``) at relative poses ``r``, through the GPyTorch model call in float64 (finite
-    differences need the precision), and their sum under ``"all"``."""
+    differences need the precision), and their sum under ``"all"``. With the pose offset of
+    ``models.params`` (or ``offset_scale``, to try another), the mixture over its shifts."""
+    import dataclasses
+
     from probgrasp.gp.models import features
 
+    params = models.params if offset_scale is None else dataclasses.replace(models.params, offset_scale=offset_scale)
+    rule = offset_rule(params)
+
     def log_lik(moved: torch.Tensor) -> dict:
-        flat = features(moved.reshape(-1, 3), symmetry)
-        pred = models.predict_with_model(flat).map(lambda t: t.reshape(moved.shape[:2] + t.shape[1:]))
+        at = moved if rule is None else moved[..., None, :] + rule[0]  # (S, n[, Q], 3)
+        flat = features(at.reshape(-1, 3), symmetry)
+        pred = models.predict_with_model(flat).map(lambda t: t.reshape(at.shape[:-1] + t.shape[1:]))
+        if rule is not None:
+            pred = OffsetPrediction(dataclasses.replace(pred, params=params), rule[1])
         parts = sensing.site_log_probs(pred, readings.map(lambda t: t[None]))
         return {**parts, "all": sum(parts.values())}
 
@@ -139,11 +149,13 @@ def sandwich_by_site(models, data: GraspDataset) -> dict:
     together, ``J_aa / H_aa`` per axis ``a`` of the relative pose (1 for a correct model; above 1
     the site claims more than the data back along that axis), and per axis the correlation of
     the approach site's score with the fingers' (positive: they err together, so a rate per
-    site cannot take the place of one along the axis). ``data``: held-out grasps."""
+    site cannot take the place of one along the axis), and each site's share of the curvature
+    (a ratio where a site's share is tiny is mostly noise). ``data``: held-out grasps."""
     names = sensing.SITES + ("all",)
     grad, hess = site_scores(models, data, names)
     H, J = -hess.mean(1).diagonal(dim1=-2, dim2=-1), (grad * grad).mean(1)  # (sites, p)
-    out = {"grasps": len(data), "axes": ["x", "y", "theta"][:len(_axes(models))], "ratio": dict(zip(names, (J / H).tolist()))}
+    out = {"grasps": len(data), "axes": ["x", "y", "theta"][:len(_axes(models))], "ratio": dict(zip(names, (J / H).tolist())),
+           "information_share": dict(zip(names, (H / H[-1]).tolist()))}  # a site's curvature over all sites' together, per axis
     a, f = grad[0], grad[1]
     out["approach_fingers_score_correlation"] = ((a * f).mean(0) / ((a * a).mean(0) * (f * f).mean(0)).sqrt()).tolist()
     return out

@@ -28,6 +28,7 @@ from probgrasp.gp.checkpoint import save_models
 from probgrasp.gp.dataset import CORE_FRACTION, CORE_SIGMA, POSITION_RANGE, GraspDataset, sample_relative_poses
 from probgrasp.gp.metrics import accuracy_report
 from probgrasp.gp.models import POSITION_SCALE, GraspTypeModels, LearnedGraspModels, TrainConfig, features
+from probgrasp.gp.pose_offset import fit_offset_scale
 from probgrasp.gp.tempering import estimate_temperature
 from probgrasp.pose import Grasp, Pose2D
 
@@ -138,9 +139,11 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
 
 
 def fit_temperature(models: GraspTypeModels, held_out: GraspDataset) -> dict:
-    """Estimate the likelihood's learning rate on ``held_out`` grasps (``probgrasp.gp.tempering``),
-    store it in ``models``; returns the estimate's report (for the sidecar)."""
-    report = estimate_temperature(models, held_out)
+    """Choose the pose offset's scale (``probgrasp.gp.pose_offset``), then estimate the
+    likelihood's learning rate with it (``probgrasp.gp.tempering``), both on ``held_out``
+    grasps; store them in ``models``; returns both reports (for the sidecar)."""
+    offset = fit_offset_scale(models, held_out)
+    report = {**estimate_temperature(models, held_out), "offset": offset}
     models.constants["temperature"] = torch.tensor(report["temperature"], dtype=torch.float64)
     models.refresh()
     return report
@@ -166,8 +169,10 @@ def refit_constants(path: Path, progress: bool = True) -> Path:
         meta["tempering"][approach] = fit_temperature(type_models, held_out)
         if progress:
             t = meta["tempering"][approach]
-            print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; learning rate {t['temperature']:.3f} "
-                  f"(unclamped {t['unclamped']:.3f}) on {len(held_out)} held-out grasps")
+            o = t["offset"]
+            print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; pose offset "
+                  f"{o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm (held-out NLPD {o['nlpd_without']:.3f} -> {o['nlpd']:.3f}); "
+                  f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out)} held-out grasps")
     meta["constants_command"] = f"python -m experiments.train_models --object {models.object_name} --refit-constants"
     meta.pop("coupling_command", None)
     header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")

@@ -24,6 +24,7 @@ from probgrasp.belief import discrete_entropy, systematic_resample
 from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
 from probgrasp.gp.prediction import Prediction, Readings
 from probgrasp.identity import ObjectModels, ObjectPrediction
+from probgrasp.model import predict_for_likelihood
 from probgrasp.planning.candidates import GraspSet
 from probgrasp.pose import Grasp
 
@@ -68,9 +69,10 @@ def particle_models(models, labels: torch.Tensor | None):
 
 def predict_grasps(models, grasps: GraspSet, poses: torch.Tensor, heads: tuple[str, ...]) -> GraspPredictions:
     """The ``heads`` for every (grasp, particle) pair: one batched call per grasp type (per
-    object too, with models bound to the particles' objects: ``particle_models``)."""
+    object too, with models bound to the particles' objects: ``particle_models``), with the
+    type's pose offset where it has one (``probgrasp.model.predict_for_likelihood``)."""
     r = grasps.relative(poses)  # (G, N, 3)
-    return GraspPredictions([(index, models.predict(r[index], a, heads=heads)) for a, index in grasps.types().items()], len(grasps))
+    return GraspPredictions([(index, predict_for_likelihood(models, r[index], a, heads)) for a, index in grasps.types().items()], len(grasps))
 
 
 def expected_stability(belief, grasps: GraspSet, models=None, measure: str = "shake", pred: GraspPredictions | None = None) -> torch.Tensor:

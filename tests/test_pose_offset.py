@@ -1,0 +1,143 @@
+"""The pose offset shared by an attempt's readings: one mixture density over the shifts, the
+same in the Pyro model, the planners' batched path and the sampler; its scale chosen by
+held-out NLPD."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from probgrasp import model as gm
+from probgrasp import sensing
+from probgrasp.gp import pose_offset
+from probgrasp.gp.checkpoint import load_models
+from probgrasp.gp.prediction import OFFSET_WEIGHTS, OffsetPrediction, Readings, offset_rule
+from probgrasp.planning import GraspSet, expected_entropy, predict_grasps
+from probgrasp.pose import Grasp, Pose2D
+
+SCALE = (0.0, 0.004)
+
+
+@pytest.fixture(scope="module")
+def box_with_offset():
+    models = load_models("box")
+    for type_models in models.types.values():
+        type_models.constants["offset_scale"] = torch.tensor(SCALE, dtype=torch.float64)
+        type_models.refresh()
+    return models
+
+
+def poses(n: int, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(n, 3, generator=g, dtype=torch.float64) * torch.tensor([0.01, 0.01, 0.3], dtype=torch.float64)
+
+
+def test_offset_rule_weights_and_axes():
+    params = load_models("cylinder").types["side"].params
+    assert offset_rule(dataclasses.replace(params, offset_scale=None)) is None
+    assert offset_rule(dataclasses.replace(params, offset_scale=torch.zeros(2, dtype=torch.float64))) is None
+    shifts, log_w = offset_rule(dataclasses.replace(params, offset_scale=torch.tensor([0.0, 0.004], dtype=torch.float64)))
+    assert shifts.shape == (3, 3) and torch.allclose(log_w.exp(), torch.tensor(OFFSET_WEIGHTS, dtype=torch.float64))
+    assert (shifts[:, [0, 2]] == 0).all() and torch.allclose(shifts[:, 1], torch.tensor([-1, 0, 1], dtype=torch.float64) * 0.004 * 3 ** 0.5)
+    shifts, log_w = offset_rule(dataclasses.replace(params, offset_scale=torch.tensor([0.002, 0.004], dtype=torch.float64)))
+    assert shifts.shape == (9, 3) and abs(float(log_w.exp().sum()) - 1) < 1e-12
+    # the rule's second moment is the scale's: exact for a Gaussian
+    assert torch.allclose((log_w.exp()[:, None] * shifts[:, :2] ** 2).sum(0), torch.tensor([0.002, 0.004], dtype=torch.float64) ** 2)
+
+
+def test_mixture_density_is_the_weighted_sum_over_shifts(box_with_offset):
+    r = poses(30)
+    pred = box_with_offset.predict_shifted(r, "side")
+    assert isinstance(pred, OffsetPrediction) and pred.batch_shape == (30,)
+    readings = sensing.sample(pred, sensing.standard_noise((30,), pred.params, torch.Generator().manual_seed(1)))
+    shifts, log_w = offset_rule(pred.params)
+    by_hand = torch.logsumexp(torch.stack([sensing.log_prob(box_with_offset.predict(r + s, "side"), readings) for s in shifts]) + log_w[:, None], 0)
+    torch.testing.assert_close(sensing.log_prob(pred, readings), by_hand, rtol=1e-10, atol=1e-10)
+    sites = sensing.site_log_probs(pred, readings)
+    torch.testing.assert_close(sum(sites.values()), by_hand, rtol=1e-10, atol=1e-10)
+    # each site is the conditional given the ones before it: the approach's is its own mixture
+    by_hand_d = torch.logsumexp(torch.stack([sensing.approach_log_prob(box_with_offset.predict(r + s, "side"), readings.approach) for s in shifts])
+                                + log_w[:, None], 0)
+    torch.testing.assert_close(sites["approach"], by_hand_d, rtol=1e-10, atol=1e-10)
+
+
+def test_pyro_model_scores_the_mixture(box_with_offset):
+    grasp = Grasp(0.01, -0.005, 0.4)
+    particles = poses(40, seed=2)
+    pred = box_with_offset.predict_shifted(grasp.relative(Pose2D.from_tensor(particles)).as_tensor(), "side", gm.LIKELIHOOD_HEADS)
+    z = sensing.sample(pred, sensing.standard_noise((), pred.params, torch.Generator().manual_seed(3))).map(lambda t: t[0])
+    expected = sensing.log_prob(pred, z) * sensing.learning_rate(pred.params)
+    torch.testing.assert_close(gm.log_likelihood(box_with_offset, grasp, z, particles), expected, rtol=1e-9, atol=1e-9)
+
+
+def test_sampler_draws_the_shifts_by_their_weights(box_with_offset):
+    """Readings drawn with the shift's uniform in each third of (0, 1) are the readings of the
+    prediction at that shift (the same other random numbers)."""
+    r = poses(5, seed=4)
+    pred = box_with_offset.predict_shifted(r, "side")
+    shifts, _ = offset_rule(pred.params)
+    noise = sensing.standard_noise((5,), pred.params, torch.Generator().manual_seed(5))
+    for u, q in ((0.1, 0), (0.5, 1), (0.9, 2)):
+        noise["offset"] = torch.full((5,), u, dtype=torch.float64)
+        drawn = sensing.sample(pred, noise)
+        at = sensing.sample(box_with_offset.predict(r + shifts[q], "side"), noise)
+        # (the fast path predicts in float32: one batch against another agree to about 1e-5)
+        torch.testing.assert_close(drawn.joint_angles, at.joint_angles, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(drawn.approach, at.approach, rtol=1e-4, atol=1e-6)
+        assert torch.equal(drawn.pads, at.pads)
+
+
+def test_planners_batched_path_uses_the_mixture(box_with_offset):
+    """The (G, K, N) likelihoods behind expected entropy are the mixture's, and a belief over
+    a type with an offset plans without error at the shapes of the batched path."""
+    from probgrasp.belief import ParticleBelief
+    from probgrasp.priors import large_uncertainty
+
+    particles = poses(20, seed=6)
+    chosen = [Grasp(0.0, 0.0, 0.0), Grasp(0.005, 0.0, 1.0)]
+    grasps = GraspSet.from_grasps(chosen)
+    pred = predict_grasps(box_with_offset, grasps, particles, ("closed", "joints", "pads", "approach_free", "approach", "stable"))
+    (_, part), = pred.parts
+    assert isinstance(part, OffsetPrediction) and part.batch_shape == (2, 20)
+    readings = sensing.sample(part, sensing.standard_noise((2, 20), part.params, torch.Generator().manual_seed(7)))
+    batched = sensing.log_prob(part.map(lambda t: t[:, None]), readings.map(lambda t: t[:, :, None]))  # (G, K, N)
+    for g in range(2):
+        one = readings.map(lambda t: t[g, 3])
+        torch.testing.assert_close(batched[g, 3], gm.log_likelihood(box_with_offset, chosen[g], one, particles)
+                                   / sensing.learning_rate(part.params), rtol=1e-6, atol=1e-6)
+    prior = large_uncertainty()
+    belief = ParticleBelief(prior, box_with_offset, {"x": particles[:, 0], "y": particles[:, 1], "theta": particles[:, 2]},
+                            torch.full((20,), -torch.log(torch.tensor(20.0, dtype=torch.float64))))
+    values = expected_entropy(belief, grasps, num_samples=4)
+    assert values.shape == (2,) and torch.isfinite(values).all()
+
+
+def test_scale_choice_is_the_simplest_within_one_standard_error():
+    """Fewest axes, then smallest scales, among grid points whose paired NLPD gap to the best
+    is within one standard error."""
+    g = torch.Generator().manual_seed(0)
+    base = -20.0 + torch.randn(400, generator=g, dtype=torch.float64)
+    e = torch.randn(400, generator=g, dtype=torch.float64)
+    e = (e - e.mean()) / e.std()
+    # log-densities whose paired gaps have exactly the mean m_best - m and the spread 0.1 |s_best - s|
+    point = lambda m, s: base + m + 0.1 * s * e  # noqa: E731
+    densities = {(0.0, 0.0): point(0, 0), (0.0, 0.004): point(0.20, 1), (0.0, 0.008): point(0.205, -1), (0.004, 0.004): point(0.30, 1)}
+    assert pose_offset.choose_scale(densities) == (0.004, 0.004)  # a second axis worth 0.1 nats, several standard errors
+    densities[(0.004, 0.004)] = point(0.202, 1)
+    assert pose_offset.choose_scale(densities) == (0.0, 0.004)  # 8 mm and two axes within one standard error (0.01) of 4 mm
+    assert pose_offset.choose_scale({(0.0, 0.0): point(0, 0), (0.0, 0.004): point(0.003, 1)}) == (0.0, 0.0)
+
+
+def test_offset_nlpd_matches_the_density():
+    """``offset_log_densities`` with no offset is the held-out NLPD of the point density."""
+    from experiments.sandwich_sites import held_out
+
+    models = load_models("cylinder")
+    data = held_out(models, "side", 0)
+    data = data.subset(list(range(40)))
+    type_models = models.types["side"]
+    r = torch.as_tensor(data.relative, dtype=torch.float64)
+    pred = models.predict_with_model(r, "side")
+    direct = -float(sensing.log_prob(pred, data.readings()).mean())
+    assert abs(-float(pose_offset.offset_log_densities(type_models, data, (0.0, 0.0)).mean()) - direct) < 1e-8
+    assert -float(pose_offset.offset_log_densities(type_models, data, (0.0, 0.004)).mean()) != pytest.approx(direct)
