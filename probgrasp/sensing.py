@@ -322,8 +322,8 @@ def standard_noise(shape: torch.Size | tuple, params: SensorParams, generator: t
     """The random numbers of one batch ``shape`` of readings: uniforms (``closed (*S, 3)``,
     ``pads (*S, 7)``, ``free (*S,)``, ``stable (*S,)``), standard normals (``normal (*S, 6)``,
     ``tie (*S, 2)``, ``free_normal (*S,)``) and standard Student-t draws with the type's degrees
-    of freedom (``student (*S, 6)``, ``approach (*S,)``), and a uniform for the shift of an
-    offset (``offset (*S,)``)."""
+    of freedom (``student (*S, 6)``, ``approach (*S,)``), and for a type with a pose offset a
+    uniform for its shift (``offset (*S,)``)."""
     shape = torch.Size(shape)
     u = lambda *tail: torch.rand(shape + tail, generator=generator, dtype=dtype)  # noqa: E731
     n = lambda *tail: torch.randn(shape + tail, generator=generator, dtype=dtype)  # noqa: E731
@@ -335,7 +335,8 @@ def standard_noise(shape: torch.Size | tuple, params: SensorParams, generator: t
 
     noise = {"closed": u(NUM_FINGERS), "pads": u(NUM_PADS), "free": u(), "stable": u(), "normal": n(NUM_JOINTS), "tie": n(2),
              "free_normal": n(), "student": student(params.joint_df, (NUM_JOINTS,)), "approach": student(params.approach_df, ())}
-    noise["offset"] = u()  # drawn last: the other draws do not depend on whether a type has an offset
+    if params.offset_scale is not None and bool((params.offset_scale > 0).any()):
+        noise["offset"] = u()  # drawn last: the other draws do not depend on whether a type has an offset
     return noise
 
 

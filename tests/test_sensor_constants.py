@@ -183,15 +183,14 @@ def test_updates_use_the_learning_rate():
 
 
 def test_sandwich_by_site_is_one_for_readings_the_model_itself_draws():
-    """Readings drawn from the shipped box side model (its pose offset included) at its held-out
-    relative poses: every site's ``J / H`` is about 1 on every axis where it carries information and the approach's score is uncorrelated with the
+    """Readings drawn from the shipped box side model at its held-out relative poses: every
+    site's ``J / H`` is about 1 on every axis where it carries information and the approach's score is uncorrelated with the
     fingers' (the chain factorisation's scores are martingale differences). On the simulator's
     readings at the same poses the ratio in y is about 2 in the approach stop and in the
     fingers, and 3 in all together (``experiments.sandwich_sites``)."""
     from experiments.sandwich_sites import held_out
     from probgrasp.gp.checkpoint import load_models
     from probgrasp.gp.models import features
-    from probgrasp.gp.prediction import OffsetPrediction, offset_rule
     from probgrasp.gp.tempering import sandwich_by_site
 
     models = load_models("box")
@@ -204,11 +203,8 @@ def test_sandwich_by_site_is_one_for_readings_the_model_itself_draws():
         def __len__(self):
             return len(self.relative)
 
-        def readings(self):  # with the type's pose offset, as the likelihood has it
-            shifts, log_w = offset_rule(side.params)
-            at = self.relative[:, None, :] + shifts
-            pred = side.predict_with_model(features(at.reshape(-1, 3), side.symmetry)).map(lambda t: t.reshape(at.shape[:2] + t.shape[1:]))
-            pred = OffsetPrediction(pred, log_w)
+        def readings(self):
+            pred = side.predict_with_model(features(self.relative, side.symmetry))
             return sample(pred, standard_noise((len(self.relative),), pred.params, torch.Generator().manual_seed(0)))
 
     report = sandwich_by_site(side, Drawn())

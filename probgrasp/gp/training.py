@@ -72,10 +72,11 @@ def evaluate(models: GraspTypeModels, data: GraspDataset) -> dict:
 
 
 def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed: int = 0, types: tuple[str, ...] = GRASP_TYPES,
-                 config: TrainConfig = TrainConfig(), reuse_data: bool = False, progress: bool = True, command: str | None = None) -> Path:
+                 config: TrainConfig = TrainConfig(), reuse_data: bool = False, progress: bool = True, command: str | None = None,
+                 pose_offset: bool = False) -> Path:
     """Simulate (or, with ``reuse_data``, reload) the data of ``obj`` (a known object's name),
     fit its models and write them to ``out`` (``.../<object>/models.pt``); returns ``out``.
-    ``config.symmetry`` is taken from the object."""
+    ``config.symmetry`` is taken from the object; ``pose_offset``: see ``fit_temperature``."""
     from probgrasp.sim.objects import OBJECTS, get_object
 
     spec = get_object(obj)  # unknown names fail here, listing the known ones
@@ -104,7 +105,7 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
         t1 = time.perf_counter()
         train, held_out = split(data, seed + k)
         models[approach] = GraspTypeModels.fit(train, config, seed=seed + 10 * k, progress=progress)
-        tempering[approach] = fit_temperature(models[approach], held_out)
+        tempering[approach] = fit_temperature(models[approach], held_out, pose_offset)
         t2 = time.perf_counter()
         metrics[approach] = evaluate(models[approach], held_out)
         data_info[approach] = {"file": data_file.name, "size": len(data), "train_size": len(train), "held_out_size": len(held_out),
@@ -138,18 +139,25 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
     return path
 
 
-def fit_temperature(models: GraspTypeModels, held_out: GraspDataset) -> dict:
-    """Choose the pose offset's scale (``probgrasp.gp.pose_offset``), then estimate the
-    likelihood's learning rate with it (``probgrasp.gp.tempering``), both on ``held_out``
-    grasps; store them in ``models``; returns both reports (for the sidecar)."""
-    offset = fit_offset_scale(models, held_out)
-    report = {**estimate_temperature(models, held_out), "offset": offset}
+def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: bool = False) -> dict:
+    """Estimate the likelihood's learning rate on ``held_out`` grasps (``probgrasp.gp.tempering``),
+    with ``pose_offset`` after choosing the scale of a pose offset shared by an attempt's readings
+    on them (``probgrasp.gp.pose_offset``; off by default: it lost on calibration, README), and
+    store them in ``models``; returns the reports (for the sidecar)."""
+    if pose_offset:
+        offset = fit_offset_scale(models, held_out)
+    else:
+        models.constants.pop("offset_scale", None)
+        models.refresh()
+    report = estimate_temperature(models, held_out)
+    if pose_offset:
+        report["offset"] = offset
     models.constants["temperature"] = torch.tensor(report["temperature"], dtype=torch.float64)
     models.refresh()
     return report
 
 
-def refit_constants(path: Path, progress: bool = True) -> Path:
+def refit_constants(path: Path, progress: bool = True, pose_offset: bool = False) -> Path:
     """Re-estimate the readings' noise shape and residual coupling
     (``GraspTypeModels.fit_noise_shape``, ``fit_correlations``, on the stored training split) and the likelihood's learning rate (``fit_temperature``, on the
     held-out split) of the checkpoint at ``path``, leaving the GPs as they are (a minute, where a
@@ -166,14 +174,16 @@ def refit_constants(path: Path, progress: bool = True) -> Path:
         train, held_out = split(data, seed + k)  # the split train_object fitted on
         type_models.fit_noise_shape(train)
         type_models.fit_correlations(train)
-        meta["tempering"][approach] = fit_temperature(type_models, held_out)
+        meta["tempering"][approach] = fit_temperature(type_models, held_out, pose_offset)
         if progress:
             t = meta["tempering"][approach]
-            o = t["offset"]
-            print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; pose offset "
-                  f"{o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm (held-out NLPD {o['nlpd_without']:.3f} -> {o['nlpd']:.3f}); "
+            o = t.get("offset")
+            offset = "" if o is None else (f"pose offset {o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm "
+                                           f"(held-out NLPD {o['nlpd_without']:.3f} -> {o['nlpd']:.3f}); ")
+            print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; {offset}"
                   f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out)} held-out grasps")
-    meta["constants_command"] = f"python -m experiments.train_models --object {models.object_name} --refit-constants"
+    meta["constants_command"] = (f"python -m experiments.train_models --object {models.object_name} --refit-constants"
+                                 + (" --pose-offset" if pose_offset else ""))
     meta.pop("coupling_command", None)
     header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
     return save_models(models, path, {k: v for k, v in meta.items() if k not in header})
