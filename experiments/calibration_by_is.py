@@ -12,8 +12,11 @@ and axis it reports the coverage of the 50% and 90% central intervals (95% Wilso
 beside the belief's own from the run. Importance sampling agreeing with the belief says the
 particles are not at fault; a rate that leaves the coverage where it was says the likelihood's
 scale is not either. The smallest effective sample size over the runs is reported beside them.
-Runs made with ``--ablate`` are refused (their beliefs used other models). Writes
-``OUT/calibration_by_is.json`` and prints the coverages.
+Runs made with ``--ablate`` are refused (their beliefs used other models). With
+``--every-attempt`` the posterior after every attempt is recomputed as well, with the shipped
+likelihood alone (with few effective samples after several attempts: their smallest and median
+are reported). ``--objects`` keeps those objects' runs. Writes ``OUT/calibration_by_is.json``
+and prints the coverages.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import argparse
 import json
 from pathlib import Path
 
-from experiments._args import output_dir, positive_int
+from experiments._args import choice_list, output_dir, positive_int
 from probgrasp.io import write_json
 
 VARIANTS = ("untempered", "shipped", "per_site")
@@ -74,6 +77,36 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
     return {"pits": out, "rates": rates, "min_ess": {v: float(min(e)) for v, e in ess.items()}}
 
 
+def every_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int) -> dict:
+    """``{"pits": {attempt: [pit dict per run]}, "ess": {attempt: [ESS per run]}}``: the posterior
+    after each attempt of every run, by importance sampling from the prior with the shipped
+    likelihood (``model.log_likelihood``, tempered as updates are), one cloud per run."""
+    import torch
+
+    from experiments.calibration import pit
+    from probgrasp import model as gm
+    from probgrasp.belief import ParticleBelief
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.gp.prediction import Readings
+    from probgrasp.pose import Grasp
+    from probgrasp.priors import get_prior
+
+    models = load_models(obj)
+    out, ess = {}, {}
+    for i, r in enumerate(runs):
+        prior = get_prior(r["uncertainty"])
+        drawn = gm.sample_prior(prior, num_particles, seed=seed + i)
+        poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
+        log_w = torch.zeros(num_particles, dtype=torch.float64)
+        for t, attempt in enumerate(r["attempts_log"]):
+            z = Readings(*(torch.tensor(attempt["readings"][name], dtype=torch.float64) for name in ("joint_angles", "pads", "approach", "stable")))
+            log_w = log_w + gm.log_likelihood(models, Grasp.from_dict(attempt["grasp"]), z, poses)
+            belief = ParticleBelief(prior, models, drawn, log_w - torch.logsumexp(log_w, 0))
+            out.setdefault(t + 1, []).append(pit(belief, r["truth"]))
+            ess.setdefault(t + 1, []).append(belief.ess)
+    return {"pits": out, "ess": ess}
+
+
 def coverage(pits: list[dict], axis: str) -> dict:
     from probgrasp.study import wilson
 
@@ -90,6 +123,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--particles", type=positive_int, default=20000, help="prior draws for importance sampling")
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--out", type=output_dir, default=Path("logs/calibration_by_is"))
+    parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
+    parser.add_argument("--every-attempt", action="store_true",
+                        help="also recompute the posterior after every attempt with the shipped likelihood (slower)")
     args = parser.parse_args(argv)
     if not args.runs.is_file():
         parser.error(f"--runs: {args.runs} is not a file (run experiments.calibration first)")
@@ -98,9 +134,25 @@ def main(argv=None) -> dict:
         parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.calibration)")
     if any(r.get("ablate") for r in runs):
         parser.error(f"--runs: {args.runs} was run with --ablate; its beliefs used other models than these recomputations")
-    rows, rates, min_ess = [], {}, {}
+    rows, rates, min_ess, later = [], {}, {}, []
     for obj in dict.fromkeys(r["object"] for r in runs):
+        if args.objects is not None and obj not in args.objects:
+            continue
         mine = [r for r in runs if r["object"] == obj]
+        if args.every_attempt:
+            result = every_attempt_pits(mine, obj, args.particles, args.seed)
+            for t, pits in result["pits"].items():
+                ess = sorted(result["ess"][t])
+                for axis in ("x", "y", "theta"):
+                    belief = [r["attempts_log"][t - 1]["pit"] for r in mine]
+                    if axis not in belief[0]:
+                        continue
+                    row = {"object": obj, "attempt": t, "axis": axis, "belief": coverage(belief, axis), "shipped": coverage(pits, axis),
+                           "min_ess": ess[0], "median_ess": ess[len(ess) // 2]}
+                    later.append(row)
+                    print(f"{obj} after {t} {axis}: 90% coverage belief {row['belief']['coverage90']:.3f}, importance sampling "
+                          f"{row['shipped']['coverage90']:.3f}; 50%: {row['belief']['coverage50']:.3f}, {row['shipped']['coverage50']:.3f} "
+                          f"(ESS smallest {ess[0]:.0f}, median {row['median_ess']:.0f})")
         result = first_attempt_pits(mine, obj, args.particles, args.seed)
         rates[obj] = result["rates"]
         min_ess[obj] = result["min_ess"]
@@ -115,6 +167,8 @@ def main(argv=None) -> dict:
                   + ", ".join(f"{v} {row[v]['coverage90']:.3f}" for v in VARIANTS)
                   + f"; 50%: belief {row['belief']['coverage50']:.3f}, " + ", ".join(f"{v} {row[v]['coverage50']:.3f}" for v in VARIANTS))
     report = {"runs": str(args.runs), "particles": args.particles, "rates": rates, "min_ess": min_ess, "rows": rows}
+    if args.every_attempt:
+        report["every_attempt"] = later
     for obj, e in min_ess.items():
         print(f"{obj}: smallest effective sample size over the runs " + ", ".join(f"{v} {x:.0f}" for v, x in e.items()))
     print(f"wrote {write_json(args.out / 'calibration_by_is.json', report)}")

@@ -126,6 +126,43 @@ def calibration_table(logs: Path) -> str:
             f"{config['grasps']} candidates, seed {config['seed']}; 95% Wilson intervals:\n\n" + path.read_text())
 
 
+OFFSET_VARIANTS = (("shipped", "calibration"), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"))
+
+
+def offset_table(logs: Path) -> str:
+    """Coverage of the 90% / 50% intervals per variant of the sensor model on each object's
+    first ``n`` runs (the same true poses and seeds in every run; ``n`` the smallest run's)."""
+    runs = {}
+    for label, name in OFFSET_VARIANTS:
+        path = logs / name / "calibration.json"
+        if path.exists():
+            runs[label] = json.loads(path.read_text())["runs"]
+    if len(runs) < 2:
+        return "(run `python -m experiments.calibration` with and without `--pose-offset` models into " + ", ".join(f"logs/{n}" for _, n in OFFSET_VARIANTS) + ")"
+    labels = list(runs)
+    lines = ["| object | attempt | axis | n | " + " | ".join(f"{label}: 90% / 50%" for label in labels) + " |",
+             "| --- | --- | --- | --- | " + " | ".join("---" for _ in labels) + " |"]
+    for obj in ("box", "cylinder", "mug"):
+        mine = {label: [r for r in rs if r["object"] == obj] for label, rs in runs.items()}
+        present = [label for label in labels if mine[label]]
+        if len(present) < 2:
+            continue
+        n = min(len(mine[label]) for label in present)
+        for attempt in range(min(r["attempts"] for r in mine[present[0]])):
+            for axis in ("x", "y", "theta"):
+                if axis not in mine[present[0]][0]["attempts_log"][attempt]["pit"]:
+                    continue
+                cells = []
+                for label in labels:
+                    if not mine[label]:
+                        cells.append("")
+                        continue
+                    u = [r["attempts_log"][attempt]["pit"][axis] for r in mine[label][:n]]
+                    cells.append(f"{sum(0.05 <= v <= 0.95 for v in u) / n:.3f} / {sum(0.25 <= v <= 0.75 for v in u) / n:.3f}")
+                lines.append(f"| {obj} | {attempt + 1} | {axis} | {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def study_table(logs: Path) -> str:
     path = logs / "study" / "results.md"
     if not path.exists():
@@ -183,7 +220,7 @@ def replace(text: str, name: str, body: str) -> str:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
-              "study": study_table, "identity": identity_table, "sandwich": sandwich_table}
+              "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
                                                      f"default: all, a table whose results are missing says how to make them)")

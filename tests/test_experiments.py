@@ -75,6 +75,14 @@ def test_calibration_tiny(tmp_path):
         assert all(r[v]["n"] == 3 and 0.0 <= r[v]["coverage90"] <= 1.0 for v in ("belief",) + calibration_by_is.VARIANTS)
     rates = next(iter(by_is["rates"]["box"].values()))
     assert set(rates["per_site"]) == {"approach", "fingers", "stable"} and 0.0 < rates["shipped"] <= 1.0
+    every = calibration_by_is.main(["--runs", str(tmp_path / "calibration.json"), "--particles", "400", "--out", str(tmp_path / "is2"),
+                                    "--every-attempt", "--objects", "box"])["every_attempt"]
+    assert {(r["attempt"], r["axis"]) for r in every} == {(t, a) for t in (1, 2) for a in ("x", "y", "theta")}
+    first = {r["axis"]: r for r in by_is["rows"]}
+    for r in every:  # the same clouds and likelihood as the first attempt's "shipped" variant
+        assert r["shipped"]["n"] == 3 and 0 < r["min_ess"] <= r["median_ess"] <= 400
+        if r["attempt"] == 1:
+            assert r["shipped"]["coverage90"] == first[r["axis"]]["shipped"]["coverage90"]
 
 
 def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
