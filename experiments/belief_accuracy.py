@@ -147,7 +147,7 @@ def compare(belief: ParticleBelief, grid: dict, grid_w: torch.Tensor, bounds: np
     }
 
 
-def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: int, seed: int) -> list[dict]:
+def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: int, seed: int, mcmc_steps: int = BeliefConfig.mcmc_steps) -> list[dict]:
     rng = np.random.default_rng(seed)
     object_name, prior, truth, prior_mean = case_setup(case, rng)
     models = load_models(object_name)
@@ -158,7 +158,7 @@ def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: 
         grid, grid_w, bounds = grid_posterior(prior, models, attempts[:t], extras)
         for n in particle_counts:
             for rejuvenation in (True, False):
-                config = BeliefConfig() if rejuvenation else BeliefConfig(ess_threshold=0.0)
+                config = BeliefConfig(mcmc_steps=mcmc_steps) if rejuvenation else BeliefConfig(ess_threshold=0.0)
                 results = []
                 for r in range(repeats):
                     belief = ParticleBelief.from_prior(prior, n, seed=seed + 1000 * r + n, models=models, config=config)
@@ -168,6 +168,7 @@ def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: 
                     elapsed = time.perf_counter() - start
                     results.append(compare(belief, grid, grid_w, bounds) | {"update_s": elapsed / t})
                 row = {"case": case, "object": object_name, "num_particles": n, "rejuvenation": rejuvenation, "attempts": t,
+                       "mcmc_steps": mcmc_steps if rejuvenation else 0,
                        "repeats": repeats, "true_pose": list(truth)}
                 for key in results[0]:
                     if isinstance(results[0][key], float):
@@ -218,11 +219,13 @@ def main(argv=None) -> dict:
     parser.add_argument("--attempts", type=positive_int, default=3)
     parser.add_argument("--repeats", type=positive_int, default=3)
     parser.add_argument("--seed", type=nonnegative_int, default=0)
+    parser.add_argument("--mcmc-steps", type=positive_int, default=BeliefConfig.mcmc_steps,
+                        help="MH moves per rejuvenation (to measure what fewer would cost against the grid)")
     args = parser.parse_args(argv)
     counts = args.particles
     rows = []
     for case in args.cases:
-        rows += run_case(case, counts, args.attempts, args.repeats, args.seed)
+        rows += run_case(case, counts, args.attempts, args.repeats, args.seed, args.mcmc_steps)
     report = {"config": vars(args) | {"out": str(args.out)}, "rows": rows}
     path = write_json(args.out / "belief_accuracy.json", report)
     plot(rows, args.out / "belief_accuracy.png")
