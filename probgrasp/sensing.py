@@ -21,16 +21,16 @@ shapes, ``sample`` with shared random numbers). The structure follows the hand:
   approach_mean, approach_scale)``, and only then does its residual enter the chain;
 * the shake outcome ``s ~ Bernoulli(stable_prob)``.
 
-Beyond the chain, these groups are independent given the relative pose, up to one error they
-share: where the type's sensor model has an offset scale (``SensorParams.offset_scale``), the
-readings come from the models at ``r + delta`` with one ``delta`` per attempt, integrated out
-by a quadrature rule (an ``OffsetPrediction``, ``probgrasp.gp.prediction.offset_rule``): every
-density below is then the mixture over the shifts, every site's the conditional one given the
-sites before it (``d``, then ``z`` given ``d``, then ``s`` given both), and the sampler draws a
-shift first. A simulated grasp's readings err together where the GPs smooth over a feature of
-the simulator's response; a shared pose error is the simplest structure that makes them do so. Probabilities are
-clamped to ``[PROB_EPS, 1 - PROB_EPS]``, so an outcome the model deems impossible costs
-``log(1e-6)`` rather than ``-inf``. ``log_prob`` is the density itself (held-out NLPD scores
+Beyond the chain, these groups are independent given the relative pose. Optionally
+(``SensorParams.offset_scale``, fitted with ``--pose-offset``; the shipped models have none)
+they share one error: the readings come from the models at ``r + delta``, one ``delta`` per
+attempt, integrated out by a quadrature rule (an ``OffsetPrediction``,
+``probgrasp.gp.prediction.offset_rule``). Every density below is then the mixture over the
+shifts, each site's the conditional one given the sites before it (``d``, then ``z`` given
+``d``, then ``s`` given both), and the sampler draws a shift first.
+
+Probabilities are clamped to ``[PROB_EPS, 1 - PROB_EPS]``, so an outcome the model deems
+impossible costs ``log(1e-6)`` rather than ``-inf``. ``log_prob`` is the density itself (held-out NLPD scores
 it); updates raise it to the power ``learning_rate(params)`` (``probgrasp.gp.tempering``).
 
 Shapes: a ``Prediction`` of batch ``B`` and ``Readings`` of batch ``R`` broadcast together; the
