@@ -52,7 +52,10 @@ LIKELIHOOD_HEADS = ("closed", "joints", "pads", "approach_free", "approach", "st
 
 
 class GraspModels(Protocol):
-    """What the model needs from the learned models (``probgrasp.gp``)."""
+    """What the model needs from the learned models (``probgrasp.gp``). Models with a pose
+    offset (``SensorParams.offset_scale``) also have ``predict_shifted(r, grasp_type, heads)``,
+    which the likelihood uses where it exists (``predict_for_likelihood``); models without it
+    are scored at ``predict`` alone."""
 
     object_name: str
 

@@ -335,7 +335,7 @@ def standard_noise(shape: torch.Size | tuple, params: SensorParams, generator: t
 
     noise = {"closed": u(NUM_FINGERS), "pads": u(NUM_PADS), "free": u(), "stable": u(), "normal": n(NUM_JOINTS), "tie": n(2),
              "free_normal": n(), "student": student(params.joint_df, (NUM_JOINTS,)), "approach": student(params.approach_df, ())}
-    if params.offset_scale is not None and bool((params.offset_scale > 0).any()):
+    if params.has_offset:
         noise["offset"] = u()  # drawn last: the other draws do not depend on whether a type has an offset
     return noise
 
@@ -422,21 +422,16 @@ class ReadingDistribution(_PredictionDistribution):
     def __init__(self, pred: Prediction | OffsetPrediction, approach: torch.Tensor, validate_args=None):
         super().__init__(pred, torch.Size([READING_SIZE]), validate_args=validate_args)
         self.approach = torch.as_tensor(approach, dtype=self._dtype)
-        self._terms = None  # (value, terms) of the last value scored: log_prob and the posterior share them
 
     def expand(self, batch_shape, _instance=None):
         batch_shape = torch.Size(batch_shape)
         pred = self.pred.map(lambda t: t.expand(batch_shape + t.shape[len(self.batch_shape):]))
         return ReadingDistribution(pred, self.approach.expand(batch_shape), validate_args=False)
 
-    def _offset_terms(self, value: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        if self._terms is None or self._terms[0] is not value:
-            self._terms = (value, _offset_terms(self.pred, value[..., :NUM_JOINTS], value[..., NUM_JOINTS:], self.approach))
-        return self._terms[1]
-
     def shift_log_posterior(self, value: torch.Tensor) -> torch.Tensor:
-        """``(*B, Q)``: ``log P(shift q | d, z)`` (an ``OffsetPrediction``'s only)."""
-        _, both = self._offset_terms(value)
+        """``(*B, Q)``: ``log P(shift q | d, z)`` (an ``OffsetPrediction``'s only). Its terms are
+        those of ``log_prob``, computed again (the Pyro site scores a copy of this distribution)."""
+        _, both = _offset_terms(self.pred, value[..., :NUM_JOINTS], value[..., NUM_JOINTS:], self.approach)
         return both - torch.logsumexp(both, -1, keepdim=True)
 
     def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
@@ -459,9 +454,6 @@ class ReadingDistribution(_PredictionDistribution):
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
         if self._validate_args:
             self._validate_sample(value)
-        if isinstance(self.pred, OffsetPrediction):
-            approach, both = self._offset_terms(value)
-            return torch.logsumexp(both, -1) - torch.logsumexp(approach, -1)
         return reading_log_prob(self.pred, value[..., :NUM_JOINTS], value[..., NUM_JOINTS:], self.approach)
 
 

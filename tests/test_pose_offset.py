@@ -141,3 +141,46 @@ def test_offset_nlpd_matches_the_density():
     direct = -float(sensing.log_prob(pred, data.readings()).mean())
     assert abs(-float(pose_offset.offset_log_densities(type_models, data, (0.0, 0.0)).mean()) - direct) < 1e-8
     assert -float(pose_offset.offset_log_densities(type_models, data, (0.0, 0.004)).mean()) != pytest.approx(direct)
+
+
+def test_readings_given_the_approach_come_from_the_shift_it_points_to(box_with_offset):
+    """``ReadingDistribution.sample`` with an offset draws the shift from its posterior given
+    ``d``: with the shifts' approach stops far apart, a ``d`` at the last shift's gives the
+    joints of that shift, not of the others."""
+    r = torch.zeros(1, 3, dtype=torch.float64)
+    pred = box_with_offset.predict_shifted(r, "side")
+    inner = pred.pred
+    inner.approach_free_prob = torch.full_like(inner.approach_free_prob, 1e-6)
+    inner.approach_mean = torch.tensor([[0.00, 0.02, 0.04]], dtype=torch.float64)
+    inner.approach_scale = torch.full_like(inner.approach_scale, 1e-3)
+    inner.closed_prob = torch.full_like(inner.closed_prob, 1e-6)
+    inner.joint_mean = torch.tensor([0.2, 0.5, 0.8], dtype=torch.float64)[None, :, None].expand(1, 3, 6).clone()
+    d = torch.tensor([0.04], dtype=torch.float64)
+    torch.manual_seed(0)
+    z = sensing.ReadingDistribution(pred, d).sample((400,))  # (400, 1, 13)
+    joints = z[..., :6].mean((0, 1))
+    assert torch.allclose(joints, torch.full((6,), 0.8, dtype=torch.float64), atol=0.05), joints
+    # the density agrees: the readings are scored as coming from that shift
+    posterior = sensing.ReadingDistribution(pred, d).shift_log_posterior(z[:5]).exp()
+    assert (posterior[..., 2] > 0.99).all()
+
+
+def test_objects_with_and_without_an_offset_in_one_belief(box_with_offset):
+    """Over the object's identity, each particle is scored by its own object's likelihood: the
+    box's mixture, the cylinder's point density, at the objects' common learning rate."""
+    from probgrasp.identity import ObjectModels
+
+    cylinder = load_models("cylinder")
+    models = ObjectModels([box_with_offset, cylinder])
+    grasp = Grasp(0.0, 0.005, 0.3)
+    particles = poses(30, seed=8)
+    labels = torch.tensor([0, 1] * 15)
+    rel = grasp.relative(Pose2D.from_tensor(particles)).as_tensor()
+    pred = box_with_offset.predict_shifted(rel, "side", gm.LIKELIHOOD_HEADS)
+    z = sensing.sample(pred, sensing.standard_noise((), pred.params, torch.Generator().manual_seed(9))).map(lambda t: t[0])
+    mixed = gm.log_likelihood(models, grasp, z, particles, labels)
+    rates = [float(sensing.learning_rate(m.types["side"].params)) for m in (box_with_offset, cylinder)]
+    for k, m in enumerate((box_with_offset, cylinder)):
+        mine = labels == k
+        own = gm.log_likelihood(m, grasp, z, particles[mine]) / rates[k]
+        torch.testing.assert_close(mixed[mine], own * min(rates), rtol=1e-6, atol=1e-6)

@@ -71,6 +71,11 @@ class SensorParams:
     temperature: torch.Tensor | None = None
     offset_scale: torch.Tensor | None = None
 
+    @property
+    def has_offset(self) -> bool:
+        """Whether the readings share a pose offset (``offset_scale`` present and not zero)."""
+        return self.offset_scale is not None and bool((self.offset_scale > 0).any())
+
     def to(self, dtype: torch.dtype) -> "SensorParams":
         return SensorParams(**{f.name: (v.to(dtype) if isinstance(v := getattr(self, f.name), torch.Tensor) else v) for f in fields(self)})
 
@@ -159,9 +164,9 @@ def offset_rule(params: SensorParams) -> tuple[torch.Tensor, torch.Tensor] | Non
     """The shifts ``(Q, 3)`` of the relative pose and their log-weights ``(Q,)`` that integrate
     ``params.offset_scale`` out: the product of the 3-point rule over each axis with a nonzero
     scale (``Q = 3`` for one, 9 for two); ``None`` without an offset."""
-    scale = params.offset_scale
-    if scale is None or not bool((scale > 0).any()):
+    if not params.has_offset:
         return None
+    scale = params.offset_scale
     nodes = torch.tensor(OFFSET_NODES, dtype=torch.float64)
     log_w = torch.tensor(OFFSET_WEIGHTS, dtype=torch.float64).log()
     zero = torch.zeros(1, dtype=torch.float64)

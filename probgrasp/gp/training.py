@@ -142,8 +142,10 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
 def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: bool = False) -> dict:
     """Estimate the likelihood's learning rate on ``held_out`` grasps (``probgrasp.gp.tempering``),
     with ``pose_offset`` after choosing the scale of a pose offset shared by an attempt's readings
-    on them (``probgrasp.gp.pose_offset``; off by default: it lost on calibration, README), and
-    store them in ``models``; returns the reports (for the sidecar)."""
+    on them (``probgrasp.gp.pose_offset``; off by default: it lost on calibration, README; without
+    it any offset the models had is removed), and store them in ``models``; returns the reports
+    (for the sidecar: the offset's report carries the held-out NLPD with it, which the sidecar's
+    ``held_out_metrics``, at the GPs' point predictions, do not)."""
     if pose_offset:
         offset = fit_offset_scale(models, held_out)
     else:

@@ -22,7 +22,7 @@ import torch
 from probgrasp import sensing
 from probgrasp.belief import discrete_entropy, systematic_resample
 from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
-from probgrasp.gp.prediction import Prediction, Readings
+from probgrasp.gp.prediction import OffsetPrediction, Prediction, Readings
 from probgrasp.identity import ObjectModels, ObjectPrediction
 from probgrasp.model import predict_for_likelihood
 from probgrasp.planning.candidates import GraspSet
@@ -156,6 +156,15 @@ def _simulate_object_readings(pred: ObjectPrediction, particle_index: torch.Tens
     return out
 
 
+def likelihood_chunk(pred, max_elements: int, per_grasp: int) -> int:
+    """Grasps per chunk of a batched likelihood with ``per_grasp`` entries per grasp (``K * N``),
+    so that a chunk holds at most ``max_elements``: a pose offset's ``Q`` shifts count (each
+    entry is ``Q`` terms before the mixture), and for several objects the largest ``Q``."""
+    parts = [p for _, _, p in pred.parts] if isinstance(pred, ObjectPrediction) else [pred]
+    shifts = max(p.pred.batch_shape[-1] if isinstance(p, OffsetPrediction) else 1 for p in parts)
+    return max(1, max_elements // (per_grasp * shifts))
+
+
 def update_rate(pred):
     """The learning rate an update with ``pred``'s readings uses: its models' own
     (``sensing.learning_rate``), or for an ``ObjectPrediction`` the objects' common one."""
@@ -257,10 +266,10 @@ def _expected_after_update(belief, grasps, models, num_samples, seed, pred, max_
     draws = reading_draws(torch.exp(log_w), num_samples, seed)
     log_w = log_w.to(dtype)
     N = len(log_w)
-    chunk = max(1, max_elements // (num_samples * N))
 
     def mean_measure(p: Prediction) -> torch.Tensor:
         p = p.to(dtype)
+        chunk = likelihood_chunk(p, max_elements, num_samples * N)
         readings = simulate_readings(p, draws, seed, dtype)  # (G_t, K)
         out = torch.empty(p.batch_shape[0], dtype=dtype)
         for start in range(0, len(out), chunk):

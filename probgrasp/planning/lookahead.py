@@ -11,7 +11,11 @@ readings ``z`` drawn from it (a particle, then a reading from the sensor model t
 ``z``, tempered by the models' learning rate ``lambda`` (``sensing.learning_rate``) as the
 belief's own update is (readings are drawn from the untempered model).
 The shake outcome enters once, as the failure; the readings are the sensor heads (joints, pads,
-where the approach stopped), as in ``expected_entropy``.
+where the approach stopped), as in ``expected_entropy``. With a pose offset
+(``SensorParams.offset_scale``, opt-in) the failure and the readings are treated as independent
+given ``r``: ``p_i`` is the shifts' mixed stability and the readings come from the mixture
+unconditioned on the failure, an approximation (the belief's update conditions the shake on
+the readings' shift).
 
 Shapes: ``G`` candidates, ``N`` particles, ``K`` simulated readings per candidate, ``M`` next
 grasps. The next grasps are a subset of the candidates (``next_grasp_set``), so their
@@ -24,7 +28,7 @@ from __future__ import annotations
 import torch
 
 from probgrasp import sensing
-from probgrasp.planning.expected import GraspPredictions, simulate_readings, tempered_log_prob, update_rate
+from probgrasp.planning.expected import GraspPredictions, likelihood_chunk, simulate_readings, tempered_log_prob, update_rate
 
 
 def next_grasp_set(stable_prob: torch.Tensor, weights: torch.Tensor, num_next: int) -> torch.Tensor:
@@ -76,10 +80,10 @@ def lookahead_values(pred: GraspPredictions, log_weights: torch.Tensor, num_samp
     uniforms = (torch.arange(num_samples, dtype=torch.float64) + torch.rand(num_samples, generator=g, dtype=torch.float64)) / num_samples
     log_w = log_weights.to(dtype)
     N = len(log_w)
-    chunk = max(1, max_elements // (num_samples * N))
 
     def value_of(p) -> torch.Tensor:
         p = p.to(dtype)
+        chunk = likelihood_chunk(p, max_elements, num_samples * N)
         rate = update_rate(p)  # the belief's update is tempered alike
         log_failure = sensing.bernoulli_log_prob(torch.zeros((), dtype=dtype), p.stable_prob)  # (G_t, N) log(1 - p_i)
         log_fail = log_w + log_failure
