@@ -126,11 +126,13 @@ def calibration_table(logs: Path) -> str:
             f"{config['grasps']} candidates, seed {config['seed']}; 95% Wilson intervals:\n\n" + path.read_text())
 
 
-OFFSET_VARIANTS = (("shipped", "calibration"), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"))
+OFFSET_VARIANTS = (("shipped", "calibration"), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"),
+                   ("w from episode grasps", "calibration_rate_episode"))
 
 
 def offset_table(logs: Path) -> str:
-    """Coverage of the 90% / 50% intervals per variant of the sensor model on each object's
+    """Coverage of the 90% / 50% intervals per variant of the sensor model (pose offset, learning
+    rate) on each object's
     first ``n`` runs (the same true poses and seeds in every run; ``n`` the smallest run's)."""
     runs = {}
     for label, name in OFFSET_VARIANTS:
