@@ -77,6 +77,13 @@ def test_calibration_tiny(tmp_path):
         assert all(r[v]["n"] == 3 and 0.0 <= r[v]["coverage90"] <= 1.0 for v in ("belief",) + calibration_by_is.VARIANTS)
     rates = next(iter(by_is["rates"]["box"].values()))
     assert set(rates["per_site"]) == {"approach", "fingers", "stable"} and 0.0 < rates["shipped"] <= 1.0
+    from experiments import rate_from_episodes
+
+    rated = rate_from_episodes.main(["--runs", str(tmp_path / "calibration.json"), "--min-grasps", "1", "--out", str(tmp_path / "rate")])
+    attempts = [a["grasp"]["approach"] for r in saved["runs"] for a in r["attempts_log"]]
+    for row in rated["rows"]:  # every attempt of its type counted; a rate wherever there was one
+        assert row["grasps"] == attempts.count(row["approach"])
+        assert ("temperature" in row) == (row["grasps"] >= 1) and 0.0 < row.get("temperature", 1.0) <= 1.0
     every = calibration_by_is.main(["--runs", str(tmp_path / "calibration.json"), "--particles", "400", "--out", str(tmp_path / "is2"),
                                     "--every-attempt", "--objects", "box"])["every_attempt"]
     assert {(r["attempt"], r["axis"]) for r in every} == {(t, a) for t in (1, 2) for a in ("x", "y", "theta")}

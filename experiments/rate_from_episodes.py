@@ -1,0 +1,92 @@
+"""The likelihood's learning rate estimated where the planner puts grasps, not on the training split.
+
+    python -m experiments.rate_from_episodes --runs logs/calibration_offset_1se/calibration.json --skip 200 \\
+        --out logs/rate_from_episodes
+
+The shipped rate (``probgrasp.gp.tempering``) is the sandwich ``w = p / tr(H^-1 J)`` over the
+training data's held-out split, 60% of which are far misses. Here the same sandwich is taken
+over the attempts of calibration episodes (``experiments.calibration`` records every attempt's
+grasp and readings and the true pose): each attempt's score and curvature at its true relative
+pose, per object and grasp type. ``--skip N`` leaves out each object's first ``N`` runs, so
+that the rate can be estimated on true poses that a calibration run with the first ``N`` seeds
+never uses. A grasp type with fewer than ``--min-grasps`` attempts gets no estimate. Writes
+``OUT/rate_from_episodes.json`` (rates, per-axis ``J / H``, counts) and prints them; it changes
+no models.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from experiments._args import nonnegative_int, output_dir, positive_int
+from probgrasp.io import write_json
+
+
+def attempts_of(runs: list[dict], approach: str):
+    """The true relative poses ``(n, 3)`` and readings of ``runs``' attempts with ``approach``."""
+    import torch
+
+    from probgrasp.gp.prediction import Readings
+    from probgrasp.pose import Grasp, Pose2D
+
+    relative, readings = [], []
+    for run in runs:
+        truth = Pose2D.from_tensor(torch.tensor(run["truth"], dtype=torch.float64))
+        for attempt in run["attempts_log"]:
+            grasp = Grasp.from_dict(attempt["grasp"])
+            if grasp.approach == approach:
+                relative.append(grasp.relative(truth).as_tensor())
+                readings.append(attempt["readings"])
+    if not relative:
+        return torch.zeros(0, 3, dtype=torch.float64), None
+    names = ("joint_angles", "pads", "approach", "stable")
+    return torch.stack(relative), Readings(*(torch.tensor([r[n] for r in readings], dtype=torch.float64) for n in names))
+
+
+def episode_rate(type_models, relative, readings) -> dict:
+    """The sandwich rate of one grasp type's models over attempts at ``relative (n, 3)``."""
+    from probgrasp.gp.tempering import _axes, sandwich_temperature, score_and_curvature, site_log_liks
+
+    log_lik = site_log_liks(type_models, readings, type_models.symmetry)
+    grad, hess = score_and_curvature(lambda r: log_lik(r)["all"], relative, _axes(type_models))
+    H, J = -hess.mean(0).diagonal(), (grad * grad).mean(0)
+    report = sandwich_temperature(grad, hess)
+    return {"temperature": report["temperature"], "unclamped": report["unclamped"], "j_over_h": (J / H).tolist(), "grasps": len(relative)}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=Path, required=True, help="an experiments.calibration JSON")
+    parser.add_argument("--skip", type=nonnegative_int, default=0, help="leave out each object's first N runs")
+    parser.add_argument("--min-grasps", type=positive_int, default=20)
+    parser.add_argument("--out", type=output_dir, default=Path("logs/rate_from_episodes"))
+    args = parser.parse_args(argv)
+    if not args.runs.is_file():
+        parser.error(f"--runs: {args.runs} is not a file (run experiments.calibration first)")
+    from probgrasp.gp.checkpoint import load_models
+
+    runs = json.loads(args.runs.read_text())["runs"]
+    rows = []
+    for obj in dict.fromkeys(r["object"] for r in runs):
+        mine = [r for r in runs if r["object"] == obj][args.skip:]
+        models = load_models(obj)
+        for approach, type_models in models.types.items():
+            relative, readings = attempts_of(mine, approach)
+            shipped = float(type_models.params.temperature) if type_models.params.temperature is not None else 1.0
+            row = {"object": obj, "approach": approach, "runs": len(mine), "grasps": len(relative), "shipped": shipped}
+            if len(relative) >= args.min_grasps:
+                row.update(episode_rate(type_models, relative, readings))
+                print(f"{obj} {approach}: w {row['unclamped']:.3f} over {len(relative)} attempts (shipped {shipped:.3f}); J/H "
+                      + " ".join(f"{v:.2f}" for v in row["j_over_h"]))
+            else:
+                print(f"{obj} {approach}: {len(relative)} attempts, fewer than {args.min_grasps}: no estimate (shipped {shipped:.3f})")
+            rows.append(row)
+    report = {"runs": str(args.runs), "skip": args.skip, "rows": rows}
+    print(f"wrote {write_json(args.out / 'rate_from_episodes.json', report)}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
