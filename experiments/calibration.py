@@ -35,6 +35,7 @@ from probgrasp.study import wilson
 
 PRESETS = {"tiny": dict(objects="box", uncertainty="large", poses=3, attempts=2, particles=100, grasps=20, workers=1)}
 AXES = ("x", "y", "theta")
+READING_FIELDS = ("joint_angles", "pads", "approach", "stable")  # a recorded attempt's readings, as Readings orders them
 _MODELS: dict = {}
 
 
@@ -139,8 +140,18 @@ def run_one(job: dict) -> dict:
             readings = Readings.from_result(result)
             rows.append({"attempt": t + 1, "pit": pit(belief, truth), "stable": result.stable, "touched": result.touched,
                          "ess": info.ess_before_resampling, "recovered": info.recovered, "grasp": decision.grasp.to_dict(),
-                         "readings": {name: getattr(readings, name).tolist() for name in ("joint_angles", "pads", "approach", "stable")}})
+                         "readings": {name: getattr(readings, name).tolist() for name in READING_FIELDS}})
     return {**job, "truth": truth, "attempts_log": rows}
+
+
+def recorded_attempt(attempt: dict):
+    """``(Grasp, Readings)`` of one entry of a run's ``attempts_log``, as ``run_one`` recorded it."""
+    import torch
+
+    from probgrasp.gp.prediction import Readings
+    from probgrasp.pose import Grasp
+
+    return Grasp.from_dict(attempt["grasp"]), Readings(*(torch.tensor(attempt["readings"][name], dtype=torch.float64) for name in READING_FIELDS))
 
 
 def summarise(runs: list[dict], attempts: int) -> list[dict]:

@@ -43,13 +43,12 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
     """``{variant: [pit dict per run]}`` and the rates used, for ``obj``'s runs."""
     import torch
 
-    from experiments.calibration import pit
+    from experiments.calibration import pit, recorded_attempt
     from probgrasp import model as gm
     from probgrasp import sensing
     from probgrasp.belief import ParticleBelief
     from probgrasp.gp.checkpoint import load_models
-    from probgrasp.gp.prediction import Readings
-    from probgrasp.pose import Grasp, Pose2D
+    from probgrasp.pose import Pose2D
     from probgrasp.priors import get_prior
 
     models = load_models(obj)
@@ -60,9 +59,7 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
         prior = get_prior(r["uncertainty"])
         drawn = gm.sample_prior(prior, num_particles, seed=seed + i)  # a cloud of its own per run: errors not shared
         poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
-        first = r["attempts_log"][0]
-        grasp = Grasp.from_dict(first["grasp"])
-        z = Readings(*(torch.tensor(first["readings"][name], dtype=torch.float64) for name in ("joint_angles", "pads", "approach", "stable")))
+        grasp, z = recorded_attempt(r["attempts_log"][0])
         pred = gm.predict_for_likelihood(models, grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach, gm.LIKELIHOOD_HEADS)
         terms = sensing.site_log_probs(pred, z)
         if grasp.approach not in rates:
@@ -83,12 +80,10 @@ def every_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
     likelihood (``model.log_likelihood``, tempered as updates are), one cloud per run."""
     import torch
 
-    from experiments.calibration import pit
+    from experiments.calibration import pit, recorded_attempt
     from probgrasp import model as gm
     from probgrasp.belief import ParticleBelief
     from probgrasp.gp.checkpoint import load_models
-    from probgrasp.gp.prediction import Readings
-    from probgrasp.pose import Grasp
     from probgrasp.priors import get_prior
 
     models = load_models(obj)
@@ -99,8 +94,8 @@ def every_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
         poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
         log_w = torch.zeros(num_particles, dtype=torch.float64)
         for t, attempt in enumerate(r["attempts_log"]):
-            z = Readings(*(torch.tensor(attempt["readings"][name], dtype=torch.float64) for name in ("joint_angles", "pads", "approach", "stable")))
-            log_w = log_w + gm.log_likelihood(models, Grasp.from_dict(attempt["grasp"]), z, poses)
+            grasp, z = recorded_attempt(attempt)
+            log_w = log_w + gm.log_likelihood(models, grasp, z, poses)
             belief = ParticleBelief(prior, models, drawn, log_w - torch.logsumexp(log_w, 0))
             out.setdefault(t + 1, []).append(pit(belief, r["truth"]))
             ess.setdefault(t + 1, []).append(belief.ess)

@@ -25,24 +25,25 @@ from probgrasp.io import write_json
 
 
 def attempts_of(runs: list[dict], approach: str):
-    """The true relative poses ``(n, 3)`` and readings of ``runs``' attempts with ``approach``."""
+    """The true relative poses ``(n, 3)`` and readings (batch ``(n,)``, ``None`` if there are
+    none) of ``runs``' attempts with ``approach``."""
     import torch
 
+    from experiments.calibration import recorded_attempt
     from probgrasp.gp.prediction import Readings
-    from probgrasp.pose import Grasp, Pose2D
+    from probgrasp.pose import Pose2D
 
     relative, readings = [], []
     for run in runs:
         truth = Pose2D.from_tensor(torch.tensor(run["truth"], dtype=torch.float64))
-        for attempt in run["attempts_log"]:
-            grasp = Grasp.from_dict(attempt["grasp"])
+        for grasp, z in map(recorded_attempt, run["attempts_log"]):
             if grasp.approach == approach:
                 relative.append(grasp.relative(truth).as_tensor())
-                readings.append(attempt["readings"])
+                readings.append(z)
     if not relative:
         return torch.zeros(0, 3, dtype=torch.float64), None
-    names = ("joint_angles", "pads", "approach", "stable")
-    return torch.stack(relative), Readings(*(torch.tensor([r[n] for r in readings], dtype=torch.float64) for n in names))
+    fields = ("joint_angles", "pads", "approach", "stable")
+    return torch.stack(relative), Readings(*(torch.stack([getattr(z, f) for z in readings]) for f in fields))
 
 
 def episode_rate(type_models, relative, readings) -> dict:

@@ -119,8 +119,9 @@ class ParticleObjectModels:
         """``predict`` as an attempt's likelihood needs it: each object's ``predict_shifted``
         (with its own pose offset, if it has one)."""
         def one(m, sub):
-            kwargs = {} if heads is None else {"heads": heads}
-            return m.predict_shifted(sub, grasp_type, **kwargs) if hasattr(m, "predict_shifted") else m.predict(sub, grasp_type, **kwargs)
+            predict = getattr(m, "predict_shifted", m.predict)
+            return predict(sub, grasp_type) if heads is None else predict(sub, grasp_type, heads=heads)
+
         return self._per_object(r, one)
 
     def _per_object(self, r: torch.Tensor, predict) -> "ObjectPrediction":

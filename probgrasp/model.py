@@ -224,8 +224,7 @@ def predict_for_likelihood(models: GraspModels, r: torch.Tensor, kind: str, head
     """The ``heads`` at relative poses ``r (*B, 3)`` as an attempt's likelihood needs them: with
     the type's pose offset where the models have one (their ``predict_shifted``: an
     ``OffsetPrediction``), else ``models.predict``."""
-    shifted = getattr(models, "predict_shifted", None)
-    return models.predict(r, kind, heads=heads) if shifted is None else shifted(r, kind, heads)
+    return getattr(models, "predict_shifted", models.predict)(r, kind, heads=heads)
 
 
 def _predict_attempts(models: GraspModels, grasps: list[Grasp], pose: Pose2D) -> list[Prediction | OffsetPrediction]:

@@ -170,10 +170,9 @@ def offset_rule(params: SensorParams) -> tuple[torch.Tensor, torch.Tensor] | Non
     nodes = torch.tensor(OFFSET_NODES, dtype=torch.float64)
     log_w = torch.tensor(OFFSET_WEIGHTS, dtype=torch.float64).log()
     zero = torch.zeros(1, dtype=torch.float64)
-    axes = [(nodes * float(s), log_w) if float(s) > 0 else (zero, zero) for s in scale]
-    (x, wx), (y, wy) = axes
-    shifts = torch.stack([x[:, None].expand(len(x), len(y)), y[None, :].expand(len(x), len(y)), torch.zeros(len(x), len(y), dtype=torch.float64)], -1)
-    return shifts.reshape(-1, 3), (wx[:, None] + wy[None, :]).reshape(-1)
+    (x, wx), (y, wy) = [(nodes * float(s), log_w) if float(s) > 0 else (zero, zero) for s in scale]
+    gx, gy = torch.meshgrid(x, y, indexing="ij")
+    return torch.stack([gx, gy, torch.zeros_like(gx)], -1).reshape(-1, 3), (wx[:, None] + wy[None, :]).reshape(-1)
 
 
 @dataclass
