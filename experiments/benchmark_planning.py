@@ -34,7 +34,7 @@ from experiments._args import nonnegative_int, object_name, output_dir, positive
 from probgrasp.belief import ParticleBelief, discrete_entropy
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.models import SENSOR_HEADS
-from probgrasp.gp.prediction import OffsetPrediction, offset_rule
+from probgrasp.gp.prediction import OffsetPrediction, shifted_poses
 from probgrasp.io import write_json
 from probgrasp.planning import candidate_grasps, expected_stability, make_planner, predict_grasps
 from probgrasp.planning.expected import reading_draws, simulate_readings
@@ -53,9 +53,9 @@ def per_grasp_loop(belief, models, grasps, num_samples: int, seed: int) -> tuple
     relative = grasps.relative(belief.poses)
     for g in range(len(grasps)):
         pred = models.predict_with_model(relative[g], grasps.approach[g])
-        rule = offset_rule(pred.params)
-        if rule is not None:  # the type's pose offset: the same model at its shifted poses
-            pred = OffsetPrediction(models.predict_with_model(relative[g][:, None, :] + rule[0], grasps.approach[g]), rule[1])
+        shifted = shifted_poses(relative[g], pred.params)
+        if shifted is not None:  # the type's pose offset: the same model at its shifted poses
+            pred = OffsetPrediction(models.predict_with_model(shifted[0], grasps.approach[g]), shifted[1])
         stability[g] = pred.stable_prob @ belief.weights
         readings = simulate_readings(pred.map(lambda t: t[None]), index, seed)  # (1, K)
         rate = learning_rate(pred.params)  # updates are tempered (probgrasp.gp.tempering)

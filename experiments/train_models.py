@@ -6,7 +6,7 @@ Writes ``models/<object>/`` of this checkout (the shipped models; ``--out`` else
 ``data_<type>.npz``, ``models.pt`` and ``models.json``. ``--reuse-data`` refits on the stored data
 without simulating again; ``--refit-constants`` re-estimates only the readings' residual coupling
 and the likelihood's learning rate (a minute); ``--pose-offset`` also fits a pose error shared by an
-attempt's readings (``probgrasp.gp.pose_offset``; the shipped models have none: README). ``probgrasp
+attempt's readings, its scale and knee chosen by the rule ``1se`` (default) or ``best`` (``probgrasp.gp.pose_offset``; the shipped models have none: README). ``probgrasp
 train`` does the same for user models and objects.
 """
 
@@ -17,6 +17,7 @@ from pathlib import Path
 
 from probgrasp.gp.models import TrainConfig
 from probgrasp.gp.training import GRASP_TYPES, HELD_OUT_FRACTION, evaluate, library_versions, refit_constants, simulate_dataset, split, train_object
+from probgrasp.gp.pose_offset import RULES
 from probgrasp.paths import shipped_models_dir
 
 __all__ = ["GRASP_TYPES", "HELD_OUT_FRACTION", "evaluate", "library_versions", "main", "simulate_dataset", "split"]
@@ -34,15 +35,16 @@ def main(argv=None) -> Path:
     parser.add_argument("--out", type=Path, default=None, help="checkpoint path (default models/<object>/models.pt)")
     parser.add_argument("--reuse-data", action="store_true", help="fit on the stored data_<type>.npz instead of simulating")
     parser.add_argument("--refit-constants", action="store_true", help="re-estimate only the readings' residual coupling and the likelihood's learning rate")
-    parser.add_argument("--pose-offset", action="store_true",
-                        help="fit a pose offset shared by an attempt's readings (probgrasp.gp.pose_offset; off in the shipped models)")
+    parser.add_argument("--pose-offset", nargs="?", const="1se", default=None, choices=RULES,
+                        help="fit a pose offset shared by an attempt's readings, its scale chosen by this rule "
+                             "(probgrasp.gp.pose_offset; default 1se; off in the shipped models)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     out = args.out or shipped_models_dir() / args.object / "models.pt"
     if args.refit_constants:
         return refit_constants(out, progress=not args.quiet, pose_offset=args.pose_offset)
     command = (f"python -m experiments.train_models --object {args.object} --grasps {args.grasps} --seed {args.seed}"
-               + ("" if args.types == ",".join(GRASP_TYPES) else f" --types {args.types}") + (" --pose-offset" if args.pose_offset else ""))
+               + ("" if args.types == ",".join(GRASP_TYPES) else f" --types {args.types}") + (f" --pose-offset {args.pose_offset}" if args.pose_offset else ""))
     return train_object(args.object, out, grasps=args.grasps,
                         workers=args.workers, seed=args.seed, types=tuple(args.types.split(",")),
                         config=TrainConfig(num_inducing=args.num_inducing, iterations=args.iterations), reuse_data=args.reuse_data,

@@ -38,7 +38,7 @@ from dataclasses import asdict, dataclass
 import torch
 
 from probgrasp.gp.dataset import APPROACH_STOPS, GraspDataset
-from probgrasp.gp.prediction import CHAIN_SIZE, CLOSED_MARGIN, NUM_FINGERS, NUM_JOINTS, NUM_PADS, OffsetPrediction, Prediction, SensorParams, offset_rule
+from probgrasp.gp.prediction import CHAIN_SIZE, CLOSED_MARGIN, NUM_FINGERS, NUM_JOINTS, NUM_PADS, OffsetPrediction, Prediction, SensorParams, shifted_poses
 from probgrasp.gp.svgp import BatchSVGP, FastSVGP, fit_svgp, make_likelihood, model_predict
 from probgrasp.sim.hand import DISTAL_LIMIT, PROXIMAL_LIMIT
 
@@ -218,7 +218,8 @@ class GraspTypeModels:
             closed_mean=c["closed_mean"], closed_scale=c["closed_scale"], tied=bool(c["tied"]), tie_scale=c["tie_scale"],
             approach_df=c.get("approach_df", approach.deg_free.detach().reshape(()).to(torch.float64)),
             free_mean=c["free_mean"], free_scale=c["free_scale"], chain=c.get("chain"), chain_corr=c.get("chain_corr"),
-            temperature=c.get("temperature"), offset_scale=c.get("offset_scale"))
+            temperature=c.get("temperature"), offset_scale=c.get("offset_scale"),
+            offset_knee=c.get("offset_knee"))
 
     @classmethod
     def fit(cls, data: GraspDataset, config: TrainConfig = TrainConfig(), seed: int = 0, progress: bool = False) -> "GraspTypeModels":
@@ -469,11 +470,11 @@ class LearnedGraspModels:
         """What an attempt's likelihood needs at ``r (*B, 3)``: ``predict`` there, or where the
         type's sensor model has a pose offset (``SensorParams.offset_scale``) an
         ``OffsetPrediction`` at its ``Q`` shifted poses (one call on ``(*B, Q, 3)``)."""
-        rule = offset_rule(self._type(grasp_type).params)
-        if rule is None:
+        shifted = shifted_poses(r, self._type(grasp_type).params)
+        if shifted is None:
             return self.predict(r, grasp_type, heads)
-        shifts, log_w = rule
-        return OffsetPrediction(self.predict(r[..., None, :] + shifts.to(r.dtype), grasp_type, heads), log_w)
+        at, log_w = shifted
+        return OffsetPrediction(self.predict(at, grasp_type, heads), log_w)
 
     def predict_with_model(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS) -> Prediction:
         """``predict`` through the GPyTorch model calls (for checks and baselines)."""

@@ -54,6 +54,11 @@ class SensorParams:
       an attempt's readings, along the hand frame's x and y: the readings come from the models
       at ``r + delta``, ``delta ~ Normal(0, diag(offset_scale^2))``, integrated out
       (``OffsetPrediction``, ``offset_rule``); absent or zero, none.
+    * ``offset_knee`` (optional, scalar metres): with it the offset grows with the distance of
+      the grasp from the object, ``offset_scale * min(1, |r_xy| / offset_knee)`` at ``r``
+      (``shifted_poses``): where the hand meets the object centred the GPs are fitted densely
+      and err little, where a finger catches an edge they err most; absent or zero, the scale
+      is the same at every pose.
     """
 
     joint_df: torch.Tensor
@@ -70,6 +75,7 @@ class SensorParams:
     chain_corr: torch.Tensor | None = None
     temperature: torch.Tensor | None = None
     offset_scale: torch.Tensor | None = None
+    offset_knee: torch.Tensor | None = None
 
     @property
     def has_offset(self) -> bool:
@@ -173,6 +179,22 @@ def offset_rule(params: SensorParams) -> tuple[torch.Tensor, torch.Tensor] | Non
     (x, wx), (y, wy) = [(nodes * float(s), log_w) if float(s) > 0 else (zero, zero) for s in scale]
     gx, gy = torch.meshgrid(x, y, indexing="ij")
     return torch.stack([gx, gy, torch.zeros_like(gx)], -1).reshape(-1, 3), (wx[:, None] + wy[None, :]).reshape(-1)
+
+
+def shifted_poses(r: torch.Tensor, params: SensorParams) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The relative poses ``(*B, Q, 3)`` at which an attempt's readings are scored under the
+    pose offset of ``params``, for poses ``r (*B, 3)``, and the shifts' log-weights ``(Q,)``:
+    ``offset_rule``'s shifts, scaled at each pose by ``min(1, |r_xy| / offset_knee)`` where the
+    offset has a knee; ``None`` without an offset."""
+    rule = offset_rule(params)
+    if rule is None:
+        return None
+    shifts, log_w = rule[0].to(r.dtype), rule[1]
+    knee = params.offset_knee
+    if knee is None or float(knee) <= 0:
+        return r[..., None, :] + shifts, log_w
+    ramp = (r[..., :2].norm(dim=-1) / float(knee)).clamp(max=1.0)  # (*B,)
+    return r[..., None, :] + ramp[..., None, None] * shifts, log_w
 
 
 @dataclass

@@ -30,7 +30,7 @@ import torch
 
 from probgrasp import sensing
 from probgrasp.gp.dataset import GraspDataset
-from probgrasp.gp.prediction import OffsetPrediction, offset_rule
+from probgrasp.gp.prediction import OffsetPrediction, shifted_poses
 
 STEPS = (1e-3, 1e-3, 1e-2)  # m, m, rad: central-difference steps of the relative pose
 MIN_TEMPERATURE, MAX_TEMPERATURE = 0.05, 1.0
@@ -82,24 +82,28 @@ def sandwich_temperature(grad: torch.Tensor, hess: torch.Tensor) -> dict:
     return {"temperature": min(max(w, MIN_TEMPERATURE), MAX_TEMPERATURE), "unclamped": w, "H": H.tolist(), "J": J.tolist()}
 
 
-def site_log_liks(models, readings, symmetry: int, offset_scale: torch.Tensor | None = None):
+def site_log_liks(models, readings, symmetry: int, offset_scale: torch.Tensor | None = None, offset_knee: float | None = None):
     """``log_lik(r (S, n, 3)) -> {site: (S, n)}``: each site's log-density of ``readings`` (batch
     ``(n,)``) at relative poses ``r``, through the GPyTorch model call in float64 (finite
     differences need the precision), and their sum under ``"all"``. With the pose offset of
-    ``models.params`` (or ``offset_scale``, to try another), the mixture over its shifts."""
+    ``models.params`` (or ``offset_scale`` and ``offset_knee``, to try another), the mixture
+    over its shifts."""
     import dataclasses
 
     from probgrasp.gp.models import features
 
-    params = models.params if offset_scale is None else dataclasses.replace(models.params, offset_scale=offset_scale)
-    rule = offset_rule(params)
+    params = models.params
+    if offset_scale is not None:
+        knee = None if offset_knee is None else torch.tensor(float(offset_knee), dtype=torch.float64)
+        params = dataclasses.replace(params, offset_scale=offset_scale, offset_knee=knee)
 
     def log_lik(moved: torch.Tensor) -> dict:
-        at = moved if rule is None else moved[..., None, :] + rule[0]  # (S, n[, Q], 3)
+        shifted = shifted_poses(moved, params)
+        at = moved if shifted is None else shifted[0]  # (S, n[, Q], 3)
         flat = features(at.reshape(-1, 3), symmetry)
         pred = models.predict_with_model(flat).map(lambda t: t.reshape(at.shape[:-1] + t.shape[1:]))
-        if rule is not None:
-            pred = OffsetPrediction(dataclasses.replace(pred, params=params), rule[1])
+        if shifted is not None:
+            pred = OffsetPrediction(dataclasses.replace(pred, params=params), shifted[1])
         parts = sensing.site_log_probs(pred, readings.map(lambda t: t[None]))
         return {**parts, "all": sum(parts.values())}
 

@@ -73,7 +73,7 @@ def evaluate(models: GraspTypeModels, data: GraspDataset) -> dict:
 
 def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed: int = 0, types: tuple[str, ...] = GRASP_TYPES,
                  config: TrainConfig = TrainConfig(), reuse_data: bool = False, progress: bool = True, command: str | None = None,
-                 pose_offset: bool = False) -> Path:
+                 pose_offset: str | None = None) -> Path:
     """Simulate (or, with ``reuse_data``, reload) the data of ``obj`` (a known object's name),
     fit its models and write them to ``out`` (``.../<object>/models.pt``); returns ``out``.
     ``config.symmetry`` is taken from the object; ``pose_offset``: see ``fit_temperature``."""
@@ -139,17 +139,18 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
     return path
 
 
-def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: bool = False) -> dict:
+def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: str | None = None) -> dict:
     """Estimate the likelihood's learning rate on ``held_out`` grasps (``probgrasp.gp.tempering``),
-    with ``pose_offset`` after choosing the scale of a pose offset shared by an attempt's readings
-    on them (``probgrasp.gp.pose_offset``; off by default: it lost on calibration, README; without
-    it any offset the models had is removed), and store them in ``models``; returns the reports
+    with ``pose_offset`` (a rule of ``probgrasp.gp.pose_offset.RULES``) after choosing by it the
+    scale and knee of a pose offset shared by an attempt's readings on them (off by default:
+    README; without it any offset the models had is removed), and store them in ``models``; returns the reports
     (for the sidecar: the offset's report carries the held-out NLPD with it, which the sidecar's
     ``held_out_metrics``, at the GPs' point predictions, do not)."""
     if pose_offset:
-        offset = fit_offset_scale(models, held_out)
+        offset = fit_offset_scale(models, held_out, pose_offset)
     else:
         models.constants.pop("offset_scale", None)
+        models.constants.pop("offset_knee", None)
         models.refresh()
     report = estimate_temperature(models, held_out)
     if pose_offset:
@@ -159,7 +160,7 @@ def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset
     return report
 
 
-def refit_constants(path: Path, progress: bool = True, pose_offset: bool = False) -> Path:
+def refit_constants(path: Path, progress: bool = True, pose_offset: str | None = None) -> Path:
     """Re-estimate the readings' noise shape and residual coupling
     (``GraspTypeModels.fit_noise_shape``, ``fit_correlations``, on the stored training split) and the likelihood's learning rate (``fit_temperature``, on the
     held-out split) of the checkpoint at ``path``, leaving the GPs as they are (a minute, where a
@@ -180,12 +181,13 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: bool = False
         if progress:
             t = meta["tempering"][approach]
             o = t.get("offset")
-            offset = "" if o is None else (f"pose offset {o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm "
+            offset = "" if o is None else (f"pose offset {o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm, "
+                                           f"knee {o['offset_knee_m'] * 1e2:.0f} cm "
                                            f"(held-out NLPD {o['nlpd_without']:.3f} -> {o['nlpd']:.3f}); ")
             print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; {offset}"
                   f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out)} held-out grasps")
     meta["constants_command"] = (f"python -m experiments.train_models --object {models.object_name} --refit-constants"
-                                 + (" --pose-offset" if pose_offset else ""))
+                                 + (f" --pose-offset {pose_offset}" if pose_offset else ""))
     meta.pop("coupling_command", None)
     header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
     return save_models(models, path, {k: v for k, v in meta.items() if k not in header})
