@@ -9,9 +9,16 @@ over the attempts of calibration episodes (``experiments.calibration`` records e
 grasp and readings and the true pose): each attempt's score and curvature at its true relative
 pose, per object and grasp type. ``--skip N`` leaves out each object's first ``N`` runs, so
 that the rate can be estimated on true poses that a calibration run with the first ``N`` seeds
-never uses. A grasp type with fewer than ``--min-grasps`` attempts gets no estimate. Writes
-``OUT/rate_from_episodes.json`` (rates, per-axis ``J / H``, counts) and prints them; it changes
-no models.
+never uses. A grasp type with fewer than ``--min-grasps`` attempts gets no estimate.
+
+Where does the likelihood over- or understate? Each type's attempts are also split by the
+distance ``|r_xy|`` of the grasp from the object (``DISTANCE_EDGES_M``; the last bin's ``to_m`` is
+``null``: open), and per bin ``J / H``
+is reported per axis for each site (the approach stop, the fingers with the palm pad, the shake
+outcome) and for the whole attempt (1 for a correct model; above 1 the likelihood is sharper
+than its errors allow, below 1 flatter). A bin with fewer than ``--min-grasps`` attempts is
+left out. Writes ``OUT/rate_from_episodes.json`` (rates, per-axis ``J / H``, counts, the bins)
+and prints them; it changes no models.
 """
 
 from __future__ import annotations
@@ -22,6 +29,9 @@ from pathlib import Path
 
 from experiments._args import nonnegative_int, output_dir, positive_int
 from probgrasp.io import write_json
+
+DISTANCE_EDGES_M = (0.0, 0.005, 0.01, 0.02, 0.04, float("inf"))  # bins of |r_xy|
+SITES_AND_ALL = ("approach", "fingers", "stable", "all")
 
 
 def attempts_of(runs: list[dict], approach: str):
@@ -57,6 +67,37 @@ def episode_rate(type_models, relative, readings) -> dict:
     return {"temperature": report["temperature"], "unclamped": report["unclamped"], "j_over_h": (J / H).tolist(), "grasps": len(relative)}
 
 
+def j_over_h_by_distance(type_models, relative, readings, min_grasps: int) -> list[dict]:
+    """Per bin of ``|r_xy|`` of the attempts at ``relative (n, 3)``: per-axis ``J / H`` of each
+    site's log-density and of their sum (``SITES_AND_ALL``), and the bin's count."""
+    import torch
+
+    from probgrasp.gp.tempering import _axes, score_and_curvature, site_log_liks
+
+    log_lik = site_log_liks(type_models, readings, type_models.symmetry)
+    sites = SITES_AND_ALL[:-1]
+
+    def stacked(moved: torch.Tensor) -> torch.Tensor:
+        parts = log_lik(moved)
+        return torch.cat([parts[site] for site in sites], dim=1)  # (S, sites * n)
+
+    n = len(relative)
+    grad, hess = score_and_curvature(stacked, relative, _axes(type_models))
+    grad, hess = grad.reshape(len(sites), n, -1), hess.reshape(len(sites), n, grad.shape[-1], grad.shape[-1])
+    grad, hess = torch.cat([grad, grad.sum(0, keepdim=True)]), torch.cat([hess, hess.sum(0, keepdim=True)])  # the whole attempt last
+    distance = relative[:, :2].norm(dim=1)
+    rows = []
+    for lo, hi in zip(DISTANCE_EDGES_M[:-1], DISTANCE_EDGES_M[1:]):
+        inside = (distance >= lo) & (distance < hi)
+        if int(inside.sum()) < min_grasps:
+            continue
+        J = (grad[:, inside] ** 2).mean(1)
+        H = -hess[:, inside].mean(1).diagonal(dim1=-2, dim2=-1)
+        rows.append({"from_m": lo, "to_m": None if hi == float("inf") else hi, "grasps": int(inside.sum()),
+                     "j_over_h": {site: (J[k] / H[k]).tolist() for k, site in enumerate(SITES_AND_ALL)}})
+    return rows
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=Path, required=True, help="an experiments.calibration JSON")
@@ -79,8 +120,13 @@ def main(argv=None) -> dict:
             row = {"object": obj, "approach": approach, "runs": len(mine), "grasps": len(relative), "shipped": shipped}
             if len(relative) >= args.min_grasps:
                 row.update(episode_rate(type_models, relative, readings))
+                row["by_distance"] = j_over_h_by_distance(type_models, relative, readings, args.min_grasps)
                 print(f"{obj} {approach}: w {row['unclamped']:.3f} over {len(relative)} attempts (shipped {shipped:.3f}); J/H "
                       + " ".join(f"{v:.2f}" for v in row["j_over_h"]))
+                for b in row["by_distance"]:
+                    span = f"{b['from_m'] * 100:.1f}-{b['to_m'] * 100:.1f}" if b["to_m"] is not None else f">= {b['from_m'] * 100:.1f}"
+                    print(f"    |r| {span} cm, {b['grasps']} attempts: J/H "
+                          + "; ".join(f"{site} " + "/".join(f"{v:.2f}" for v in values) for site, values in b["j_over_h"].items()))
             else:
                 print(f"{obj} {approach}: {len(relative)} attempts, fewer than {args.min_grasps}: no estimate (shipped {shipped:.3f})")
             rows.append(row)

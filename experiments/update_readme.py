@@ -127,13 +127,14 @@ def calibration_table(logs: Path) -> str:
 
 
 OFFSET_VARIANTS = (("shipped", "calibration"), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"),
-                   ("w from episode grasps", "calibration_rate_episode"))
+                   ("w from episode grasps", "calibration_rate_episode"), ("offset with a knee, best-NLPD", "calibration_knee_best"))
 
 
 def offset_table(logs: Path) -> str:
     """Coverage of the 90% / 50% intervals per variant of the sensor model (pose offset, learning
-    rate) on each object's
-    first ``n`` runs (the same true poses and seeds in every run; ``n`` the smallest run's)."""
+    rate) on each object's first ``n`` runs (the same true poses and seeds in every run; ``n``
+    the smallest run's), and a last row counting each variant's x and y rows inside the target
+    (85-95% and 45-55%) among the objects it was run on."""
     runs = {}
     for label, name in OFFSET_VARIANTS:
         path = logs / name / "calibration.json"
@@ -142,6 +143,7 @@ def offset_table(logs: Path) -> str:
     if len(runs) < 2:
         return "(run `python -m experiments.calibration` with and without `--pose-offset` models into " + ", ".join(f"logs/{n}" for _, n in OFFSET_VARIANTS) + ")"
     labels = list(runs)
+    in_band: dict[str, list[int]] = {}
     lines = ["| object | attempt | axis | n | " + " | ".join(f"{label}: 90% / 50%" for label in labels) + " |",
              "| --- | --- | --- | --- | " + " | ".join("---" for _ in labels) + " |"]
     for obj in ("box", "cylinder", "mug"):
@@ -160,8 +162,15 @@ def offset_table(logs: Path) -> str:
                         cells.append("")
                         continue
                     u = [r["attempts_log"][attempt]["pit"][axis] for r in mine[label][:n]]
-                    cells.append(f"{sum(0.05 <= v <= 0.95 for v in u) / n:.3f} / {sum(0.25 <= v <= 0.75 for v in u) / n:.3f}")
+                    c90, c50 = sum(0.05 <= v <= 0.95 for v in u) / n, sum(0.25 <= v <= 0.75 for v in u) / n
+                    cells.append(f"{c90:.3f} / {c50:.3f}")
+                    if axis != "theta":
+                        hits = in_band.setdefault(label, [0, 0, 0])
+                        hits[0] += 0.85 <= c90 <= 0.95
+                        hits[1] += 0.45 <= c50 <= 0.55
+                        hits[2] += 1
                 lines.append(f"| {obj} | {attempt + 1} | {axis} | {n} | " + " | ".join(cells) + " |")
+    lines.append("| x, y rows in 85-95 / 45-55 | | | | " + " | ".join(f"{h[0]} / {h[1]} of {h[2]}" for h in (in_band.get(label, [0, 0, 0]) for label in labels)) + " |")
     return "\n".join(lines)
 
 
@@ -212,6 +221,28 @@ def sandwich_table(logs: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+DISTANCE_RUN = "rate_by_distance"  # experiments.rate_from_episodes on the large calibration run's later poses
+
+
+def distance_table(logs: Path) -> str:
+    """``J / H`` per site and axis by the grasp's distance from the object, on calibration
+    episodes' attempts (``experiments.rate_from_episodes``)."""
+    path = logs / DISTANCE_RUN / "rate_from_episodes.json"
+    if not path.exists():
+        return (f"(run `python -m experiments.rate_from_episodes --runs logs/calibration_800/calibration.json --skip 200 "
+                f"--out logs/{DISTANCE_RUN}`)")
+    report = json.loads(path.read_text())
+    sites = ("approach", "fingers", "stable", "all")
+    fmt = lambda values: " / ".join(f"{v:.2f}" for v in values)  # noqa: E731
+    lines = ["| object | grasp | distance | attempts | " + " | ".join(f"J/H {s}" for s in sites) + " |",
+             "| --- | --- | --- | --- | " + " | ".join("---" for _ in sites) + " |"]
+    for r in report["rows"]:
+        for b in r.get("by_distance", []):
+            span = f"{b['from_m'] * 100:g}-{b['to_m'] * 100:g} cm" if b["to_m"] is not None else f">= {b['from_m'] * 100:g} cm"
+            lines.append(f"| {r['object']} | {r['approach']} | {span} | {b['grasps']} | " + " | ".join(fmt(b["j_over_h"][s]) for s in sites) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def replace(text: str, name: str, body: str) -> str:
     pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(<!-- {name}:end -->)", re.S)
     if not pattern.search(text):
@@ -222,7 +253,8 @@ def replace(text: str, name: str, body: str) -> str:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
-              "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table}
+              "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table,
+              "distance": distance_table}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
                                                      f"default: all, a table whose results are missing says how to make them)")

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from experiments import belief_accuracy, benchmark_belief, benchmark_planning, model_accuracy, train_models
 
 
@@ -84,6 +86,11 @@ def test_calibration_tiny(tmp_path):
     for row in rated["rows"]:  # every attempt of its type counted; a rate wherever there was one
         assert row["grasps"] == attempts.count(row["approach"])
         assert ("temperature" in row) == (row["grasps"] >= 1) and 0.0 < row.get("temperature", 1.0) <= 1.0
+        if row["grasps"]:  # the bins split the type's attempts; the whole attempt's J/H over all bins is the type's
+            assert sum(b["grasps"] for b in row["by_distance"]) == row["grasps"]
+            assert all(set(b["j_over_h"]) == set(rate_from_episodes.SITES_AND_ALL) for b in row["by_distance"])
+            if len(row["by_distance"]) == 1:
+                assert row["by_distance"][0]["j_over_h"]["all"] == pytest.approx(row["j_over_h"], rel=1e-6)
     every = calibration_by_is.main(["--runs", str(tmp_path / "calibration.json"), "--particles", "400", "--out", str(tmp_path / "is2"),
                                     "--every-attempt", "--objects", "box"])["every_attempt"]
     assert {(r["attempt"], r["axis"]) for r in every} == {(t, a) for t in (1, 2) for a in ("x", "y", "theta")}

@@ -184,3 +184,41 @@ def test_objects_with_and_without_an_offset_in_one_belief(box_with_offset):
         mine = labels == k
         own = gm.log_likelihood(m, grasp, z, particles[mine]) / rates[k]
         torch.testing.assert_close(mixed[mine], own * min(rates), rtol=1e-6, atol=1e-6)
+
+
+def test_knee_scales_the_offset_with_the_distance_from_the_object(box_with_offset):
+    """With ``offset_knee`` the shifts at ``r`` are ``min(1, |r_xy| / knee)`` of the full ones:
+    none at the centred grasp, the full offset from the knee on; the mixture density is the
+    weighted sum over those shifts."""
+    from probgrasp.gp.prediction import shifted_poses
+
+    models = load_models("box")
+    type_models = models.types["side"]
+    type_models.constants.update(offset_scale=torch.tensor(SCALE, dtype=torch.float64), offset_knee=torch.tensor(0.02, dtype=torch.float64))
+    type_models.refresh()
+    r = torch.tensor([[0.0, 0.0, 0.3], [0.006, -0.008, 0.1], [0.03, 0.01, -1.0]], dtype=torch.float64)
+    at, log_w = shifted_poses(r, type_models.params)
+    full, _ = offset_rule(type_models.params)
+    torch.testing.assert_close(at - r[:, None], torch.stack([0 * full, 0.5 * full, full]))
+    pred = models.predict_shifted(r, "side")
+    readings = sensing.sample(pred, sensing.standard_noise((3,), pred.params, torch.Generator().manual_seed(8)))
+    by_hand = torch.logsumexp(torch.stack([sensing.log_prob(models.predict(at[:, q], "side"), readings) for q in range(len(log_w))])
+                              + log_w[:, None], 0)
+    # (the fast path predicts in float32: one batch against another agree to about 1e-5)
+    torch.testing.assert_close(sensing.log_prob(pred, readings), by_hand, rtol=1e-5, atol=1e-4)
+    # at the centred grasp the mixture is the point density
+    torch.testing.assert_close(by_hand[0], sensing.log_prob(models.predict(r[:1], "side"), readings.map(lambda t: t[:1]))[0], rtol=1e-5, atol=1e-4)
+
+
+def test_rules_pick_the_best_or_the_simplest_close_point():
+    """``best`` takes the smallest NLPD; ``1se`` prefers no knee among points within one standard error."""
+    g = torch.Generator().manual_seed(1)
+    base = -20.0 + torch.randn(400, generator=g, dtype=torch.float64)
+    e = torch.randn(400, generator=g, dtype=torch.float64)
+    e = (e - e.mean()) / e.std()
+    densities = {(0.0, 0.0, 0.0): base, (0.0, 0.004, 0.0): base + 0.2 + 0.1 * e, (0.0, 0.004, 0.02): base + 0.203 + 0.2 * e}
+    assert pose_offset.choose_scale(densities, "best") == (0.0, 0.004, 0.02)
+    assert pose_offset.choose_scale(densities, "1se") == (0.0, 0.004, 0.0)
+    with pytest.raises(ValueError, match="unknown offset rule"):
+        pose_offset.choose_scale(densities, "median")
+    assert len(pose_offset.grid_points()) == 1 + (len(pose_offset.GRID_M) ** 2 - 1) * len(pose_offset.KNEES_M)
