@@ -16,7 +16,8 @@ distance ``|r_xy|`` of the grasp from the object (``DISTANCE_EDGES_M``; the last
 ``null``: open), and per bin ``J / H``
 is reported per axis for each site (the approach stop, the fingers with the palm pad, the shake
 outcome) and for the whole attempt (1 for a correct model; above 1 the likelihood is sharper
-than its errors allow, below 1 flatter). A bin with fewer than ``--min-grasps`` attempts is
+than its errors allow, below 1 flatter; ``null`` where the mean curvature is not negative, so
+that the ratio means nothing). A bin with fewer than ``--min-grasps`` attempts is
 left out. Writes ``OUT/rate_from_episodes.json`` (rates, per-axis ``J / H``, counts, the bins)
 and prints them; it changes no models.
 """
@@ -69,7 +70,8 @@ def episode_rate(type_models, relative, readings) -> dict:
 
 def j_over_h_by_distance(type_models, relative, readings, min_grasps: int) -> list[dict]:
     """Per bin of ``|r_xy|`` of the attempts at ``relative (n, 3)``: per-axis ``J / H`` of each
-    site's log-density and of their sum (``SITES_AND_ALL``), and the bin's count."""
+    site's log-density and of their sum (``SITES_AND_ALL``; ``None`` where ``H <= 0``), and the
+    bin's count."""
     import torch
 
     from probgrasp.gp.tempering import _axes, score_and_curvature, site_log_liks
@@ -94,7 +96,8 @@ def j_over_h_by_distance(type_models, relative, readings, min_grasps: int) -> li
         J = (grad[:, inside] ** 2).mean(1)
         H = -hess[:, inside].mean(1).diagonal(dim1=-2, dim2=-1)
         rows.append({"from_m": lo, "to_m": None if hi == float("inf") else hi, "grasps": int(inside.sum()),
-                     "j_over_h": {site: (J[k] / H[k]).tolist() for k, site in enumerate(SITES_AND_ALL)}})
+                     "j_over_h": {site: [j / h if h > 0 else None for j, h in zip(J[k].tolist(), H[k].tolist())]
+                                  for k, site in enumerate(SITES_AND_ALL)}})
     return rows
 
 
@@ -126,7 +129,7 @@ def main(argv=None) -> dict:
                 for b in row["by_distance"]:
                     span = f"{b['from_m'] * 100:.1f}-{b['to_m'] * 100:.1f}" if b["to_m"] is not None else f">= {b['from_m'] * 100:.1f}"
                     print(f"    |r| {span} cm, {b['grasps']} attempts: J/H "
-                          + "; ".join(f"{site} " + "/".join(f"{v:.2f}" for v in values) for site, values in b["j_over_h"].items()))
+                          + "; ".join(f"{site} " + "/".join("-" if v is None else f"{v:.2f}" for v in values) for site, values in b["j_over_h"].items()))
             else:
                 print(f"{obj} {approach}: {len(relative)} attempts, fewer than {args.min_grasps}: no estimate (shipped {shipped:.3f})")
             rows.append(row)

@@ -226,14 +226,14 @@ DISTANCE_RUN = "rate_by_distance"  # experiments.rate_from_episodes on the large
 
 def distance_table(logs: Path) -> str:
     """``J / H`` per site and axis by the grasp's distance from the object, on calibration
-    episodes' attempts (``experiments.rate_from_episodes``)."""
+    episodes' attempts (``experiments.rate_from_episodes``; ``-``: the mean curvature is not negative)."""
     path = logs / DISTANCE_RUN / "rate_from_episodes.json"
     if not path.exists():
         return (f"(run `python -m experiments.rate_from_episodes --runs logs/calibration_800/calibration.json --skip 200 "
                 f"--out logs/{DISTANCE_RUN}`)")
     report = json.loads(path.read_text())
     sites = ("approach", "fingers", "stable", "all")
-    fmt = lambda values: " / ".join(f"{v:.2f}" for v in values)  # noqa: E731
+    fmt = lambda values: " / ".join("-" if v is None else f"{v:.2f}" for v in values)  # noqa: E731
     lines = ["| object | grasp | distance | attempts | " + " | ".join(f"J/H {s}" for s in sites) + " |",
              "| --- | --- | --- | --- | " + " | ".join("---" for _ in sites) + " |"]
     for r in report["rows"]:
