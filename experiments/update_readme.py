@@ -221,7 +221,7 @@ def sandwich_table(logs: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-DISTANCE_RUN = "rate_by_distance"  # experiments.rate_from_episodes on the large calibration run's later poses
+DISTANCE_RUN = "rate_by_distance"  # experiments.rate_from_episodes on the calibration run's poses after the first 200
 
 
 def distance_table(logs: Path) -> str:
@@ -229,7 +229,7 @@ def distance_table(logs: Path) -> str:
     episodes' attempts (``experiments.rate_from_episodes``; ``-``: the mean curvature is not negative)."""
     path = logs / DISTANCE_RUN / "rate_from_episodes.json"
     if not path.exists():
-        return (f"(run `python -m experiments.rate_from_episodes --runs logs/calibration_800/calibration.json --skip 200 "
+        return (f"(run `python -m experiments.rate_from_episodes --runs logs/calibration/calibration.json --skip 200 "
                 f"--out logs/{DISTANCE_RUN}`)")
     report = json.loads(path.read_text())
     sites = ("approach", "fingers", "stable", "all")
