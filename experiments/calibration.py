@@ -15,13 +15,15 @@ opposite the posterior's circular mean; the cylinder's heading is not reported):
 For a calibrated belief ``u`` is uniform: the truth falls inside the central 90% interval
 (``0.05 <= u <= 0.95``) in 90% of runs and inside the 50% one in 50%. Writes ``OUT/calibration.json``
 (per object, level, attempt and axis: coverage of both intervals with 95% Wilson intervals, the
-PIT values, a 10-bin histogram; and every run's attempts with their grasps and readings, to
+PIT values, a 10-bin histogram; how many x and y rows meet the target and what a calibrated
+belief would give at these sizes, ``band_summary``; and every run's attempts with their grasps and readings, to
 recompute a posterior from them), ``OUT/calibration.md`` and ``OUT/rank_histograms.png``.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 
@@ -173,13 +175,42 @@ def summarise(runs: list[dict], attempts: int) -> list[dict]:
     return rows
 
 
+BANDS = {90: (0.85, 0.95), 50: (0.45, 0.55)}  # the target: each x and y row's coverage inside its band
+
+
+def band_summary(rows: list[dict]) -> dict:
+    """Per interval (90%, 50%), over the x and y rows: how many coverages lie in the target band
+    (``BANDS``), how many rows' 95% Wilson intervals exclude the nominal level, and what a
+    calibrated belief would give at the rows' sizes: the expected number in band and the
+    probability that every row is (binomial, rows taken as independent). At 200 runs per row a
+    calibrated belief has all 18 of three objects' 50% rows in band with probability 0.07."""
+    from scipy.stats import binom
+
+    out = {}
+    chosen = [r for r in rows if r["axis"] != "theta"]
+    for level, (lo, hi) in BANDS.items():
+        p = level / 100
+        inside = [binom.cdf(math.floor(hi * r["n"] + 1e-9), r["n"], p) - binom.cdf(math.ceil(lo * r["n"] - 1e-9) - 1, r["n"], p) for r in chosen]
+        key = f"coverage{level}"
+        out[level] = {"rows": len(chosen), "in_band": sum(lo <= r[key] <= hi for r in chosen),
+                      "ci_excludes_nominal": sum(not (r[f"{key}_ci"][0] <= p <= r[f"{key}_ci"][1]) for r in chosen),
+                      "calibrated_expected_in_band": float(sum(inside)), "calibrated_all_in_band": float(np.prod(inside)) if inside else 1.0}
+    return out
+
+
 def markdown(rows: list[dict]) -> str:
     lines = ["| object | uncertainty | attempt | axis | n | 90% interval holds truth | 95% CI | 50% interval holds truth | 95% CI |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
-        lines.append(f"| {r['object']} | {r['uncertainty']} | {r['attempt']} | {r['axis']} | {r['n']} | {r['coverage90']:.2f} | "
-                     f"{r['coverage90_ci'][0]:.2f}-{r['coverage90_ci'][1]:.2f} | {r['coverage50']:.2f} | "
-                     f"{r['coverage50_ci'][0]:.2f}-{r['coverage50_ci'][1]:.2f} |")
+        lines.append(f"| {r['object']} | {r['uncertainty']} | {r['attempt']} | {r['axis']} | {r['n']} | {r['coverage90']:.3f} | "
+                     f"{r['coverage90_ci'][0]:.3f}-{r['coverage90_ci'][1]:.3f} | {r['coverage50']:.3f} | "
+                     f"{r['coverage50_ci'][0]:.3f}-{r['coverage50_ci'][1]:.3f} |")
+    lines.append("")
+    for level, b in band_summary(rows).items():
+        lo, hi = BANDS[level]
+        lines.append(f"{level}% intervals, x and y: {b['in_band']} of {b['rows']} rows in {lo:.0%}-{hi:.0%}, {b['ci_excludes_nominal']} "
+                     f"whose 95% CI excludes {level}%; a calibrated belief at these sizes: {b['calibrated_expected_in_band']:.1f} "
+                     f"in band expected, all in band with probability {b['calibrated_all_in_band']:.2f}.")
     return "\n".join(lines) + "\n"
 
 
@@ -247,7 +278,7 @@ def main(argv=None) -> dict:
     runs = run_jobs(run_one, jobs, args.workers, "calibration", "pose", args.quiet)  # in job order
     rows = summarise(runs, args.attempts)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    report = {"config": config, "rows": rows, "runs": runs, "elapsed_s": time.perf_counter() - started}
+    report = {"config": config, "rows": rows, "bands": band_summary(rows), "runs": runs, "elapsed_s": time.perf_counter() - started}
     write_json(args.out / "calibration.json", report, indent=1)
     atomic_write(args.out / "calibration.md", markdown(rows))
     plot(rows, args.out / "rank_histograms.png")

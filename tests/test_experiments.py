@@ -70,6 +70,10 @@ def test_calibration_tiny(tmp_path):
         assert all(0.0 <= u <= 1.0 for u in r["pit"]) and sum(r["histogram"]) == 3
     assert len(report["runs"]) == 3 and (tmp_path / "rank_histograms.png").stat().st_size > 0
     assert "| box | large | 1 | x | 3 |" in (tmp_path / "calibration.md").read_text()
+    bands = saved["bands"]
+    for level in ("90", "50"):  # two x/y rows per attempt; counts bounded by them
+        assert bands[level]["rows"] == 4 and 0 <= bands[level]["in_band"] <= 4 and 0 <= bands[level]["ci_excludes_nominal"] <= 4
+    assert "a calibrated belief at these sizes" in (tmp_path / "calibration.md").read_text()
     # The runs record what a posterior can be recomputed from; calibration_by_is does it.
     from experiments import calibration_by_is
 
@@ -99,6 +103,23 @@ def test_calibration_tiny(tmp_path):
         assert r["shipped"]["n"] == 3 and 0 < r["min_ess"] <= r["median_ess"] <= 400
         if r["attempt"] == 1:
             assert r["shipped"]["coverage90"] == first[r["axis"]]["shipped"]["coverage90"]
+
+
+def test_band_summary_is_binomial():
+    """What a calibrated belief gives at a row's size: at 200 runs a 50% row lies in 45-55% with
+    probability 0.8626 (binomial) and a 90% row in 85-95% with 0.9870; rows in band and intervals
+    excluding the nominal level are counted, headings left out."""
+    from experiments.calibration import band_summary
+
+    def row(axis, c90, c50, n=200):
+        return {"axis": axis, "n": n, "coverage90": c90, "coverage90_ci": [c90 - 0.04, c90 + 0.04],
+                "coverage50": c50, "coverage50_ci": [c50 - 0.07, c50 + 0.07]}
+
+    bands = band_summary([row("x", 0.90, 0.50), row("y", 0.97, 0.60), row("theta", 0.5, 0.1)])
+    assert bands[90]["rows"] == 2 and bands[90]["in_band"] == 1 and bands[90]["ci_excludes_nominal"] == 1
+    assert bands[50]["in_band"] == 1 and bands[50]["ci_excludes_nominal"] == 1
+    assert bands[50]["calibrated_all_in_band"] == pytest.approx(0.8626 ** 2, abs=1e-3)
+    assert bands[90]["calibrated_expected_in_band"] == pytest.approx(2 * 0.9870, abs=1e-3)
 
 
 def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
