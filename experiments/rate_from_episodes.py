@@ -57,36 +57,30 @@ def attempts_of(runs: list[dict], approach: str):
     return torch.stack(relative), Readings(*(torch.stack([getattr(z, f) for z in readings]) for f in fields))
 
 
-def episode_rate(type_models, relative, readings) -> dict:
-    """The sandwich rate of one grasp type's models over attempts at ``relative (n, 3)``."""
-    from probgrasp.gp.tempering import _axes, sandwich_temperature, score_and_curvature, site_log_liks
-
-    log_lik = site_log_liks(type_models, readings, type_models.symmetry)
-    grad, hess = score_and_curvature(lambda r: log_lik(r)["all"], relative, _axes(type_models))
-    H, J = -hess.mean(0).diagonal(), (grad * grad).mean(0)
-    report = sandwich_temperature(grad, hess)
-    return {"temperature": report["temperature"], "unclamped": report["unclamped"], "j_over_h": (J / H).tolist(), "grasps": len(relative)}
-
-
-def j_over_h_by_distance(type_models, relative, readings, min_grasps: int) -> list[dict]:
-    """Per bin of ``|r_xy|`` of the attempts at ``relative (n, 3)``: per-axis ``J / H`` of each
-    site's log-density and of their sum (``SITES_AND_ALL``; ``None`` where ``H <= 0``), and the
-    bin's count."""
+def attempt_scores(type_models, relative, readings):
+    """Per-attempt scores ``(4, n, p)`` and Hessians ``(4, n, p, p)`` at ``relative (n, 3)`` of
+    each site and of the whole attempt (``SITES_AND_ALL`` order; one pass of predictions)."""
     import torch
 
-    from probgrasp.gp.tempering import _axes, score_and_curvature, site_log_liks
+    from probgrasp.gp.tempering import site_scores_at
 
-    log_lik = site_log_liks(type_models, readings, type_models.symmetry)
-    sites = SITES_AND_ALL[:-1]
+    grad, hess = site_scores_at(type_models, relative, readings, SITES_AND_ALL[:-1])
+    return torch.cat([grad, grad.sum(0, keepdim=True)]), torch.cat([hess, hess.sum(0, keepdim=True)])
 
-    def stacked(moved: torch.Tensor) -> torch.Tensor:
-        parts = log_lik(moved)
-        return torch.cat([parts[site] for site in sites], dim=1)  # (S, sites * n)
 
-    n = len(relative)
-    grad, hess = score_and_curvature(stacked, relative, _axes(type_models))
-    grad, hess = grad.reshape(len(sites), n, -1), hess.reshape(len(sites), n, grad.shape[-1], grad.shape[-1])
-    grad, hess = torch.cat([grad, grad.sum(0, keepdim=True)]), torch.cat([hess, hess.sum(0, keepdim=True)])  # the whole attempt last
+def episode_rate(grad, hess) -> dict:
+    """The sandwich rate from the whole attempts' scores ``(n, p)`` and Hessians ``(n, p, p)``."""
+    from probgrasp.gp.tempering import sandwich_temperature
+
+    H, J = -hess.mean(0).diagonal(), (grad * grad).mean(0)
+    report = sandwich_temperature(grad, hess)
+    return {"temperature": report["temperature"], "unclamped": report["unclamped"], "j_over_h": (J / H).tolist(), "grasps": len(grad)}
+
+
+def j_over_h_by_distance(relative, grad, hess, min_grasps: int) -> list[dict]:
+    """Per bin of ``|r_xy|`` of the attempts at ``relative (n, 3)``: per-axis ``J / H`` of each
+    site and of the whole attempt (``attempt_scores``' ``grad (4, n, p)``, ``hess (4, n, p, p)``;
+    ``None`` where ``H <= 0``), and the bin's count."""
     distance = relative[:, :2].norm(dim=1)
     rows = []
     for lo, hi in zip(DISTANCE_EDGES_M[:-1], DISTANCE_EDGES_M[1:]):
@@ -122,8 +116,9 @@ def main(argv=None) -> dict:
             shipped = float(type_models.params.temperature) if type_models.params.temperature is not None else 1.0
             row = {"object": obj, "approach": approach, "runs": len(mine), "grasps": len(relative), "shipped": shipped}
             if len(relative) >= args.min_grasps:
-                row.update(episode_rate(type_models, relative, readings))
-                row["by_distance"] = j_over_h_by_distance(type_models, relative, readings, args.min_grasps)
+                grad, hess = attempt_scores(type_models, relative, readings)
+                row.update(episode_rate(grad[-1], hess[-1]))
+                row["by_distance"] = j_over_h_by_distance(relative, grad, hess, args.min_grasps)
                 print(f"{obj} {approach}: w {row['unclamped']:.3f} over {len(relative)} attempts (shipped {shipped:.3f}); J/H "
                       + " ".join(f"{v:.2f}" for v in row["j_over_h"]))
                 for b in row["by_distance"]:
@@ -133,7 +128,7 @@ def main(argv=None) -> dict:
             else:
                 print(f"{obj} {approach}: {len(relative)} attempts, fewer than {args.min_grasps}: no estimate (shipped {shipped:.3f})")
             rows.append(row)
-    report = {"runs": str(args.runs), "skip": args.skip, "rows": rows}
+    report = {"runs": str(args.runs), "skip": args.skip, "min_grasps": args.min_grasps, "rows": rows}
     print(f"wrote {write_json(args.out / 'rate_from_episodes.json', report)}")
     return report
 

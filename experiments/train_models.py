@@ -36,7 +36,7 @@ def main(argv=None) -> Path:
     parser.add_argument("--reuse-data", action="store_true", help="fit on the stored data_<type>.npz instead of simulating")
     parser.add_argument("--refit-constants", action="store_true", help="re-estimate only the readings' residual coupling and the likelihood's learning rate")
     parser.add_argument("--pose-offset", nargs="?", const="1se", default=None, choices=RULES,
-                        help="fit a pose offset shared by an attempt's readings, its scale chosen by this rule "
+                        help="fit a pose offset shared by an attempt's readings, its scale and knee chosen by this rule "
                              "(probgrasp.gp.pose_offset; default 1se; off in the shipped models)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)

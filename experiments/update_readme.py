@@ -15,6 +15,9 @@ import json
 import re
 from pathlib import Path
 
+from experiments.calibration import BANDS
+from experiments.rate_from_episodes import SITES_AND_ALL
+
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
@@ -166,8 +169,8 @@ def offset_table(logs: Path) -> str:
                     cells.append(f"{c90:.3f} / {c50:.3f}")
                     if axis != "theta":
                         hits = in_band.setdefault(label, [0, 0, 0])
-                        hits[0] += 0.85 <= c90 <= 0.95
-                        hits[1] += 0.45 <= c50 <= 0.55
+                        hits[0] += BANDS[90][0] <= c90 <= BANDS[90][1]
+                        hits[1] += BANDS[50][0] <= c50 <= BANDS[50][1]
                         hits[2] += 1
                 lines.append(f"| {obj} | {attempt + 1} | {axis} | {n} | " + " | ".join(cells) + " |")
     lines.append("| x, y rows in 85-95 / 45-55 | | | | " + " | ".join(f"{h[0]} / {h[1]} of {h[2]}" for h in (in_band.get(label, [0, 0, 0]) for label in labels)) + " |")
@@ -232,7 +235,7 @@ def distance_table(logs: Path) -> str:
         return (f"(run `python -m experiments.rate_from_episodes --runs logs/calibration/calibration.json --skip 200 "
                 f"--out logs/{DISTANCE_RUN}`)")
     report = json.loads(path.read_text())
-    sites = ("approach", "fingers", "stable", "all")
+    sites = SITES_AND_ALL
     fmt = lambda values: " / ".join("-" if v is None else f"{v:.2f}" for v in values)  # noqa: E731
     lines = ["| object | grasp | distance | attempts | " + " | ".join(f"J/H {s}" for s in sites) + " |",
              "| --- | --- | --- | --- | " + " | ".join("---" for _ in sites) + " |"]

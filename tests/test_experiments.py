@@ -58,7 +58,7 @@ def test_benchmarks_tiny(tmp_path):
     assert every["same_choice_fraction"] == 1.0 and every["max_regret"] == 0.0  # all 12 candidates: the reference itself
 
 
-def test_calibration_tiny(tmp_path):
+def test_calibration_tiny(tmp_path, monkeypatch):
     from experiments import calibration
 
     report = calibration.main(["--preset", "tiny", "--out", str(tmp_path), "--quiet"])
@@ -71,8 +71,9 @@ def test_calibration_tiny(tmp_path):
     assert len(report["runs"]) == 3 and (tmp_path / "rank_histograms.png").stat().st_size > 0
     assert "| box | large | 1 | x | 3 |" in (tmp_path / "calibration.md").read_text()
     bands = saved["bands"]
-    for level in ("90", "50"):  # two x/y rows per attempt; counts bounded by them
-        assert bands[level]["rows"] == 4 and 0 <= bands[level]["in_band"] <= 4 and 0 <= bands[level]["ci_excludes_nominal"] <= 4
+    for level, (lo, hi) in ((90, (0.85, 0.95)), (50, (0.45, 0.55))):  # the x and y rows of both attempts, counted
+        xy = [r for r in rows if r["axis"] != "theta"]
+        assert bands[str(level)]["rows"] == 4 and bands[str(level)]["in_band"] == sum(lo <= r[f"coverage{level}"] <= hi for r in xy)
     assert "a calibrated belief at these sizes" in (tmp_path / "calibration.md").read_text()
     # The runs record what a posterior can be recomputed from; calibration_by_is does it.
     from experiments import calibration_by_is
@@ -90,11 +91,16 @@ def test_calibration_tiny(tmp_path):
     for row in rated["rows"]:  # every attempt of its type counted; a rate wherever there was one
         assert row["grasps"] == attempts.count(row["approach"])
         assert ("temperature" in row) == (row["grasps"] >= 1) and 0.0 < row.get("temperature", 1.0) <= 1.0
-        if row["grasps"]:  # the bins split the type's attempts; the whole attempt's J/H over all bins is the type's
+        if row["grasps"]:  # the bins split the type's attempts
             assert sum(b["grasps"] for b in row["by_distance"]) == row["grasps"]
-            assert all(set(b["j_over_h"]) == set(rate_from_episodes.SITES_AND_ALL) for b in row["by_distance"])
-            if len(row["by_distance"]) == 1:
-                assert row["by_distance"][0]["j_over_h"]["all"] == pytest.approx(row["j_over_h"], rel=1e-6)
+    # one bin over every distance: its whole-attempt J/H is the type's, and the sites sum to it
+    monkeypatch.setattr(rate_from_episodes, "DISTANCE_EDGES_M", (0.0, float("inf")))
+    one_bin = rate_from_episodes.main(["--runs", str(tmp_path / "calibration.json"), "--min-grasps", "1", "--out", str(tmp_path / "rate1")])
+    for row in one_bin["rows"]:
+        if row["grasps"]:
+            (b,) = row["by_distance"]
+            assert b["to_m"] is None and b["grasps"] == row["grasps"]
+            assert b["j_over_h"]["all"] == pytest.approx(row["j_over_h"], rel=1e-9)
     every = calibration_by_is.main(["--runs", str(tmp_path / "calibration.json"), "--particles", "400", "--out", str(tmp_path / "is2"),
                                     "--every-attempt", "--objects", "box"])["every_attempt"]
     assert {(r["attempt"], r["axis"]) for r in every} == {(t, a) for t in (1, 2) for a in ("x", "y", "theta")}

@@ -186,7 +186,7 @@ def test_objects_with_and_without_an_offset_in_one_belief(box_with_offset):
         torch.testing.assert_close(mixed[mine], own * min(rates), rtol=1e-6, atol=1e-6)
 
 
-def test_knee_scales_the_offset_with_the_distance_from_the_object(box_with_offset):
+def test_knee_scales_the_offset_with_the_distance_from_the_object():
     """With ``offset_knee`` the shifts at ``r`` are ``min(1, |r_xy| / knee)`` of the full ones:
     none at the centred grasp, the full offset from the knee on; the mixture density is the
     weighted sum over those shifts."""
@@ -200,6 +200,10 @@ def test_knee_scales_the_offset_with_the_distance_from_the_object(box_with_offse
     at, log_w = shifted_poses(r, type_models.params)
     full, _ = offset_rule(type_models.params)
     torch.testing.assert_close(at - r[:, None], torch.stack([0 * full, 0.5 * full, full]))
+    stacked, _ = shifted_poses(torch.stack([r, r.flip(0)]), type_models.params)  # (S, n, 3) -> (S, n, Q, 3)
+    assert stacked.shape == (2, 3, len(log_w), 3)
+    torch.testing.assert_close(stacked[0], at)
+    torch.testing.assert_close(stacked[1], at.flip(0))
     pred = models.predict_shifted(r, "side")
     readings = sensing.sample(pred, sensing.standard_noise((3,), pred.params, torch.Generator().manual_seed(8)))
     by_hand = torch.logsumexp(torch.stack([sensing.log_prob(models.predict(at[:, q], "side"), readings) for q in range(len(log_w))])
@@ -219,6 +223,31 @@ def test_rules_pick_the_best_or_the_simplest_close_point():
     densities = {(0.0, 0.0, 0.0): base, (0.0, 0.004, 0.0): base + 0.2 + 0.1 * e, (0.0, 0.004, 0.02): base + 0.203 + 0.2 * e}
     assert pose_offset.choose_scale(densities, "best") == (0.0, 0.004, 0.02)
     assert pose_offset.choose_scale(densities, "1se") == (0.0, 0.004, 0.0)
+    # fewer axes before no knee: one axis with a knee is simpler than two without; among knees the largest
+    close = {(0.0, 0.0, 0.0): base, (0.004, 0.004, 0.0): base + 0.2 + 0.1 * e, (0.0, 0.004, 0.01): base + 0.2 + 0.1 * e,
+             (0.0, 0.004, 0.04): base + 0.2 + 0.1 * e}
+    assert pose_offset.choose_scale(close, "1se") == (0.0, 0.004, 0.04)
     with pytest.raises(ValueError, match="unknown offset rule"):
         pose_offset.choose_scale(densities, "median")
     assert len(pose_offset.grid_points()) == 1 + (len(pose_offset.GRID_M) ** 2 - 1) * len(pose_offset.KNEES_M)
+
+
+def test_offset_constants_round_trip_and_bad_ones_are_refused(tmp_path):
+    """A checkpoint with a knee loads back the same; a knee that is not a non-negative scalar, or
+    a scale that is not two non-negative numbers, is refused on load."""
+    from probgrasp.gp.checkpoint import CheckpointError, save_models
+
+    models = load_models("cylinder")
+    side = models.types["side"]
+    side.constants.update(offset_scale=torch.tensor([0.0, 0.004], dtype=torch.float64), offset_knee=torch.tensor(0.02, dtype=torch.float64))
+    side.refresh()
+    path = save_models(models, tmp_path / "models.pt", {})
+    again = load_models(path).types["side"].params
+    assert float(again.offset_knee) == 0.02 and again.offset_scale.tolist() == [0.0, 0.004]
+    for key, bad in (("offset_knee", torch.tensor([0.01, 0.02], dtype=torch.float64)), ("offset_knee", torch.tensor(-0.01, dtype=torch.float64)),
+                     ("offset_scale", torch.tensor([0.004], dtype=torch.float64))):
+        side.constants[key] = bad
+        save_models(models, tmp_path / "bad.pt", {})
+        with pytest.raises(CheckpointError, match=key):
+            load_models(tmp_path / "bad.pt")
+        side.constants.update(offset_scale=torch.tensor([0.0, 0.004], dtype=torch.float64), offset_knee=torch.tensor(0.02, dtype=torch.float64))

@@ -180,7 +180,8 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
     tensor must be finite (constraint bounds may be infinite) and lead with the head's output
     count; the inducing points must be ``(outputs, num_inducing, feature_dim)``; the sensor
     constants finite, ``closed_mean``/``closed_scale`` ``(6,)``, ``joint_rho`` ``(3,)`` in
-    [-1, 1], scales positive. Raises ``CheckpointError`` naming the entry."""
+    [-1, 1], scales positive, a pose offset's ``offset_scale`` ``(2,)`` and ``offset_knee`` (scalar)
+    not negative. Raises ``CheckpointError`` naming the entry."""
     def bad(what: str) -> CheckpointError:
         return CheckpointError(f"checkpoint {path}: {what}; regenerate with `{hint}`")
 
@@ -203,6 +204,10 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
         for key in ("closed_scale", "tie_scale", "free_scale"):
             if key in constants and not (torch.as_tensor(constants[key]) > 0).all():
                 raise bad(f"{name}.constants[{key!r}] must be positive, got {torch.as_tensor(constants[key]).tolist()}")
+        for key, shape in (("offset_scale", (2,)), ("offset_knee", ())):  # the optional pose offset: metres, not negative
+            t = constants.get(key)
+            if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) != shape or (t < 0).any()):
+                raise bad(f"{name}.constants[{key!r}] must be a non-negative {shape or 'scalar'} tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
         for key in ("joint_rho", "approach_beta"):
             if not (constants[key].abs() < 1).all():
                 raise bad(f"{name}.constants[{key!r}] must be correlations in (-1, 1), got {constants[key].tolist()}")

@@ -13,7 +13,7 @@ The scale and knee are a property of the data, not of a study: on held-out grasp
 of per-axis scales (0-12 mm) and knees (none, 1, 2, 4 cm), the NLPD of whole attempts (every
 site) picks them by one of two rules (``RULES``): ``"1se"``, the simplest grid point (fewest
 axes: none, one with a 3-point rule, two with 9 points; then no knee; then the smallest
-scales) within one standard error of the best's NLPD (the paired difference over the grasps),
+scales; then the largest knee) within one standard error of the best's NLPD (the paired difference over the grasps),
 since the NLPD is flat near its minimum and a larger scale widens every posterior; or
 ``"best"``, the grid point of the smallest NLPD. The learning rate
 (``probgrasp.gp.tempering``) is estimated afterwards, on the likelihood with the offset.
@@ -63,7 +63,8 @@ def choose_scale(log_densities: dict[tuple, torch.Tensor], rule: str = "1se") ->
         gap = log_densities[best] - log_densities[point]
         return float(gap.mean()) <= float(gap.std()) / n ** 0.5
 
-    simplest = sorted(log_densities, key=lambda s: (sum(v > 0 for v in s[:2]), sum(v > 0 for v in s[2:]), sum(s[:2]), sum(s[2:])))
+    # fewest axes, then no knee, then the smallest scales, then the largest knee (the least widening)
+    simplest = sorted(log_densities, key=lambda s: (sum(v > 0 for v in s[:2]), sum(v > 0 for v in s[2:]), sum(s[:2]), -sum(s[2:])))
     return next(s for s in simplest if close_enough(s))
 
 

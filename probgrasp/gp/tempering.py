@@ -125,19 +125,25 @@ def estimate_temperature(models, data: GraspDataset) -> dict:
 
 def site_scores(models, data: GraspDataset, sites: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-grasp scores ``(len(sites), n, p)`` and Hessians ``(len(sites), n, p, p)`` of each of
-    ``sites`` (names of ``site_log_liks``) on ``data``: one prediction per shifted pose set for
-    all of them (the sites side by side as columns of ``score_and_curvature``)."""
+    ``sites`` (names of ``site_log_liks``) on ``data`` (``site_scores_at`` its poses and readings)."""
+    return site_scores_at(models, torch.as_tensor(data.relative, dtype=torch.float64), data.readings(), sites)
+
+
+def site_scores_at(models, relative: torch.Tensor, readings, sites: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-attempt scores ``(len(sites), n, p)`` and Hessians ``(len(sites), n, p, p)`` of each of
+    ``sites`` (names of ``site_log_liks``) for ``readings`` (batch ``(n,)``) at ``relative (n, 3)``:
+    one prediction per shifted pose set for all of them (the sites side by side as columns of
+    ``score_and_curvature``)."""
     axes = _axes(models)
-    log_lik = site_log_liks(models, data.readings(), models.symmetry)
-    r = torch.as_tensor(data.relative, dtype=torch.float64)
+    log_lik = site_log_liks(models, readings, models.symmetry)
 
     def stacked(moved: torch.Tensor) -> torch.Tensor:
         parts = log_lik(moved)
         return torch.cat([parts[site] for site in sites], dim=1)  # (S, sites * n)
 
-    grad, hess = score_and_curvature(stacked, r, axes)
+    grad, hess = score_and_curvature(stacked, relative, axes)
     p = len(axes)
-    return grad.reshape(len(sites), len(r), p), hess.reshape(len(sites), len(r), p, p)
+    return grad.reshape(len(sites), len(relative), p), hess.reshape(len(sites), len(relative), p, p)
 
 
 def site_temperatures(models, data: GraspDataset) -> dict[str, float]:

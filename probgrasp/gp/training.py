@@ -181,8 +181,8 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
         if progress:
             t = meta["tempering"][approach]
             o = t.get("offset")
-            offset = "" if o is None else (f"pose offset {o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm, "
-                                           f"knee {o['offset_knee_m'] * 1e2:.0f} cm "
+            knee = f"knee {o['offset_knee_m'] * 1e2:.0f} cm" if o is not None and o["offset_knee_m"] > 0 else "no knee"
+            offset = "" if o is None else (f"pose offset {o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm, {knee} "
                                            f"(held-out NLPD {o['nlpd_without']:.3f} -> {o['nlpd']:.3f}); ")
             print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; {offset}"
                   f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out)} held-out grasps")
