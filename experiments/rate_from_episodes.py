@@ -40,7 +40,7 @@ def attempts_of(runs: list[dict], approach: str):
     none) of ``runs``' attempts with ``approach``."""
     import torch
 
-    from experiments.calibration import recorded_attempt
+    from experiments.calibration import READING_FIELDS, recorded_attempt
     from probgrasp.gp.prediction import Readings
     from probgrasp.pose import Pose2D
 
@@ -53,8 +53,7 @@ def attempts_of(runs: list[dict], approach: str):
                 readings.append(z)
     if not relative:
         return torch.zeros(0, 3, dtype=torch.float64), None
-    fields = ("joint_angles", "pads", "approach", "stable")
-    return torch.stack(relative), Readings(*(torch.stack([getattr(z, f) for z in readings]) for f in fields))
+    return torch.stack(relative), Readings(*(torch.stack([getattr(z, f) for z in readings]) for f in READING_FIELDS))
 
 
 def attempt_scores(type_models, relative, readings):

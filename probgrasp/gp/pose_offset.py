@@ -73,9 +73,8 @@ def fit_offset_scale(models, held_out: GraspDataset, rule: str = "1se") -> dict:
     (module docstring), store them in ``models`` (``constants["offset_scale"]``,
     ``constants["offset_knee"]``); returns the grid's NLPD and the choice."""
     densities = {point: offset_log_densities(models, held_out, point[:2], point[2]) for point in grid_points()}
-    chosen = choose_scale(densities, rule)
+    chosen, best = choose_scale(densities, rule), choose_scale(densities, "best")
     nlpd = {point: -float(v.mean()) for point, v in densities.items()}
-    best = min(nlpd, key=nlpd.get)
     models.constants["offset_scale"] = torch.tensor(chosen[:2], dtype=torch.float64)
     models.constants["offset_knee"] = torch.tensor(chosen[2], dtype=torch.float64)
     models.refresh()
