@@ -101,6 +101,16 @@ def test_calibration_tiny(tmp_path, monkeypatch):
             (b,) = row["by_distance"]
             assert b["to_m"] is None and b["grasps"] == row["grasps"]
             assert b["j_over_h"]["all"] == pytest.approx(row["j_over_h"], rel=1e-9)
+    # Replayed through the models the runs used, every attempt's PIT is the run's own, exactly.
+    from experiments import calibration_replay
+
+    replay = calibration_replay.main(["--runs", str(tmp_path / "calibration.json"), "--skip", "1", "--workers", "1",
+                                      "--out", str(tmp_path / "replay"), "--quiet"])
+    assert [r["trial"] for r in replay["runs"]] == [1, 2]
+    for run, recorded in zip(replay["runs"], saved["runs"][1:]):
+        assert [a["pit"] for a in run["attempts_log"]] == [a["pit"] for a in recorded["attempts_log"]]
+        assert all(a["recorded_pit"] == a["pit"] for a in run["attempts_log"])
+    assert {r["n"] for r in replay["rows"]} == {2} and replay["bands"][90]["rows"] == 4
     every = calibration_by_is.main(["--runs", str(tmp_path / "calibration.json"), "--particles", "400", "--out", str(tmp_path / "is2"),
                                     "--every-attempt", "--objects", "box"])["every_attempt"]
     assert {(r["attempt"], r["axis"]) for r in every} == {(t, a) for t in (1, 2) for a in ("x", "y", "theta")}

@@ -1,0 +1,111 @@
+"""A calibration run's grasps and readings, replayed through the belief of other models.
+
+    python -m experiments.calibration_replay --runs logs/calibration/calibration.json \\
+        --out logs/calibration_replay [--models-dir DIR] [--skip 200] [--poses 600] [--objects box,mug] [--workers 2]
+
+Every run of an ``experiments.calibration`` JSON recorded each attempt's grasp and what the hand
+sensed at the true pose. This rebuilds each run's belief (the same prior, particle count and
+seed) with the learned models found here (``--models-dir`` first, then the shipped ones), updates
+it on the recorded attempts in turn and records its posterior CDF at the truth after each, as
+``experiments.calibration`` does. With the models the run used it reproduces the run's PITs
+exactly (tested); with other models it measures them against the simulator on the same grasps,
+without planning or simulating.
+
+Why that is a calibration test: the run's planner chose each grasp from the earlier readings,
+never from the truth, and a design chosen from past data leaves the likelihood principle intact:
+a correct model's posterior is calibrated given any such sequence of grasps. What a replay does
+not show is which grasps the other models' own planner would have chosen (another mix of grasp
+distances), so a variant that passes here is then run through ``experiments.calibration``.
+
+Writes ``OUT/calibration.json`` (the format of ``experiments.calibration``: rows, bands, runs;
+each replayed attempt keeps the run's own PIT as ``recorded_pit``), ``OUT/calibration.md`` and
+``OUT/rank_histograms.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from experiments._args import choice_list, nonnegative_int, output_dir, positive_int
+from experiments._jobs import run_jobs
+from experiments.calibration import band_summary, markdown, pit, plot, recorded_attempt, summarise
+from probgrasp.io import atomic_write, write_json
+
+_MODELS: dict = {}
+
+
+def replay_one(job: dict) -> dict:
+    """One recorded run (``job["run"]``), its attempts replayed through a fresh belief built
+    with the models of ``job["models_dir"]`` (None: the shipped ones)."""
+    import torch
+
+    from probgrasp.belief import ParticleBelief
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.priors import get_prior
+
+    torch.set_num_threads(1)
+    run = job["run"]
+    key = (run["object"], job["models_dir"])
+    if key not in _MODELS:
+        _MODELS[key] = load_models(run["object"], models_dir=job["models_dir"])
+    belief = ParticleBelief.from_prior(get_prior(run["uncertainty"]), run["particles"], seed=run["seed"], models=_MODELS[key])
+    log = []
+    for attempt in run["attempts_log"]:
+        info = belief.update(*recorded_attempt(attempt))
+        log.append({**attempt, "pit": pit(belief, run["truth"]), "ess": info.ess_before_resampling, "recovered": info.recovered,
+                    "recorded_pit": attempt["pit"]})
+    return {**run, "attempts_log": log}
+
+
+def select_runs(runs: list[dict], objects: list[str] | None, skip: int, poses: int | None) -> list[dict]:
+    """Per object (in the file's order), its runs ``skip`` to ``skip + poses``."""
+    chosen = []
+    for obj in dict.fromkeys(r["object"] for r in runs):
+        if objects is None or obj in objects:
+            mine = [r for r in runs if r["object"] == obj]
+            chosen += mine[skip:None if poses is None else skip + poses]
+    return chosen
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=Path, default=Path("logs/calibration/calibration.json"), help="an experiments.calibration JSON")
+    parser.add_argument("--models-dir", type=Path, default=None, help="read the objects' models here first (default: the shipped ones)")
+    parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
+    parser.add_argument("--skip", type=nonnegative_int, default=0, help="leave out each object's first SKIP runs")
+    parser.add_argument("--poses", type=positive_int, default=None, help="replay at most this many runs per object (default: all)")
+    parser.add_argument("--workers", type=positive_int, default=2)
+    parser.add_argument("--out", type=output_dir, required=True)
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    if not args.runs.is_file():
+        parser.error(f"--runs: {args.runs} is not a file (run experiments.calibration first)")
+    recorded = json.loads(args.runs.read_text())
+    runs = select_runs(recorded["runs"], args.objects, args.skip, args.poses)
+    if not runs:
+        parser.error(f"--runs: no runs of {args.runs} are left after --objects, --skip and --poses")
+    if "grasp" not in runs[0]["attempts_log"][0]:
+        parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.calibration)")
+    if any(r.get("ablate") for r in runs):
+        parser.error(f"--runs: {args.runs} was run with --ablate; replay it with the full models by re-running it without")
+    models_dir = None if args.models_dir is None else str(args.models_dir.resolve())
+    started = time.perf_counter()
+    replayed = run_jobs(replay_one, [{"run": r, "models_dir": models_dir} for r in runs], args.workers, "replay", "run", args.quiet)
+    rows = summarise(replayed, max(len(r["attempts_log"]) for r in replayed))
+    config = {"runs": str(args.runs), "models_dir": models_dir, "objects": args.objects, "skip": args.skip, "poses": args.poses,
+              "workers": args.workers, "recorded_config": recorded.get("config")}
+    report = {"config": config, "rows": rows, "bands": band_summary(rows), "runs": replayed, "elapsed_s": time.perf_counter() - started}
+    write_json(args.out / "calibration.json", report, indent=1)
+    atomic_write(args.out / "calibration.md", markdown(rows))
+    plot(rows, args.out / "rank_histograms.png")
+    if not args.quiet:
+        print(markdown(rows))
+        print(f"wrote {args.out / 'calibration.json'} in {report['elapsed_s']:.0f} s")
+    return report
+
+
+if __name__ == "__main__":
+    main()
