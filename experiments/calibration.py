@@ -175,6 +175,58 @@ def summarise(runs: list[dict], attempts: int) -> list[dict]:
     return rows
 
 
+OUTCOMES = ("held", "touched", "missed")  # what an attempt sensed: the shake test held; it failed after a touch; nothing touched
+
+
+def outcome(attempt: dict) -> str:
+    """The ``OUTCOMES`` entry of one recorded attempt."""
+    return "held" if attempt["stable"] else ("touched" if attempt["touched"] else "missed")
+
+
+def by_outcome(runs: list[dict], attempts: int) -> list[dict]:
+    """Coverage after each attempt given what that attempt sensed (``outcome``), per object,
+    level and axis: a calibrated belief is calibrated given anything the hand observed, so each
+    of these rows should hold the truth at the nominal rate too, and where the overall rows
+    miss, these say after which kind of attempt."""
+    rows = []
+    for obj, unc in sorted({(r["object"], r["uncertainty"]) for r in runs}):
+        chosen = [r for r in runs if r["object"] == obj and r["uncertainty"] == unc]
+        for t in range(attempts):
+            for kind in OUTCOMES:
+                pits = [r["attempts_log"][t]["pit"] for r in chosen if outcome(r["attempts_log"][t]) == kind]
+                for axis in AXES:
+                    u = np.array([p[axis] for p in pits if axis in p])
+                    if len(u) == 0:
+                        continue
+                    n = len(u)
+                    in90, in50 = int(((u >= 0.05) & (u <= 0.95)).sum()), int(((u >= 0.25) & (u <= 0.75)).sum())
+                    rows.append({"object": obj, "uncertainty": unc, "attempt": t + 1, "outcome": kind, "axis": axis, "n": n,
+                                 "coverage90": in90 / n, "coverage90_ci": list(wilson(in90, n)),
+                                 "coverage50": in50 / n, "coverage50_ci": list(wilson(in50, n))})
+    return rows
+
+
+def outcome_markdown(rows: list[dict]) -> str:
+    """``by_outcome``'s rows, one line per object, level, attempt and outcome."""
+    axes = [a for a in AXES if any(r["axis"] == a for r in rows)]
+    lines = ["| object | uncertainty | attempt | outcome | n | " + " | ".join(f"{a}: 90% / 50%" for a in axes) + " |",
+             "| --- | --- | --- | --- | --- | " + " | ".join("---" for _ in axes) + " |"]
+    keys = list(dict.fromkeys((r["object"], r["uncertainty"], r["attempt"], r["outcome"]) for r in rows))
+    for key in keys:
+        cells = {r["axis"]: r for r in rows if (r["object"], r["uncertainty"], r["attempt"], r["outcome"]) == key}
+        n = next(iter(cells.values()))["n"]
+        lines.append(f"| {' | '.join(map(str, key))} | {n} | "
+                     + " | ".join(f"{cells[a]['coverage90']:.2f} / {cells[a]['coverage50']:.2f}" if a in cells else "" for a in axes) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def report_markdown(rows: list[dict], outcome_rows: list[dict]) -> str:
+    """``calibration.md``: the coverage table and its band counts, then the same given what the
+    attempt sensed."""
+    return (markdown(rows) + "\nGiven what the attempt sensed (held: the shake test held; touched: it failed after a touch; "
+            "missed: nothing touched), the 90% / 50% intervals:\n\n" + outcome_markdown(outcome_rows))
+
+
 BANDS = {90: (0.85, 0.95), 50: (0.45, 0.55)}  # the target: each x and y row's coverage inside its band
 
 
@@ -278,12 +330,14 @@ def main(argv=None) -> dict:
     runs = run_jobs(run_one, jobs, args.workers, "calibration", "pose", args.quiet)  # in job order
     rows = summarise(runs, args.attempts)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    report = {"config": config, "rows": rows, "bands": band_summary(rows), "runs": runs, "elapsed_s": time.perf_counter() - started}
+    outcomes = by_outcome(runs, args.attempts)
+    report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_outcome": outcomes, "runs": runs,
+              "elapsed_s": time.perf_counter() - started}
     write_json(args.out / "calibration.json", report, indent=1)
-    atomic_write(args.out / "calibration.md", markdown(rows))
+    atomic_write(args.out / "calibration.md", report_markdown(rows, outcomes))
     plot(rows, args.out / "rank_histograms.png")
     if not args.quiet:
-        print(markdown(rows))
+        print(report_markdown(rows, outcomes))
         print(f"wrote {args.out / 'calibration.json'} in {report['elapsed_s']:.0f} s")
     return report
 

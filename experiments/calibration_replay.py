@@ -31,7 +31,7 @@ from pathlib import Path
 
 from experiments._args import choice_list, nonnegative_int, output_dir, positive_int
 from experiments._jobs import run_jobs
-from experiments.calibration import band_summary, markdown, pit, plot, recorded_attempt, summarise
+from experiments.calibration import band_summary, by_outcome, pit, plot, recorded_attempt, report_markdown, summarise
 from probgrasp.io import atomic_write, write_json
 
 _MODELS: dict = {}
@@ -94,15 +94,16 @@ def main(argv=None) -> dict:
     models_dir = None if args.models_dir is None else str(args.models_dir.resolve())
     started = time.perf_counter()
     replayed = run_jobs(replay_one, [{"run": r, "models_dir": models_dir} for r in runs], args.workers, "replay", "run", args.quiet)
-    rows = summarise(replayed, max(len(r["attempts_log"]) for r in replayed))
+    attempts = max(len(r["attempts_log"]) for r in replayed)
+    rows, outcomes = summarise(replayed, attempts), by_outcome(replayed, attempts)
     config = {"runs": str(args.runs), "models_dir": models_dir, "objects": args.objects, "skip": args.skip, "poses": args.poses,
               "workers": args.workers, "recorded_config": recorded.get("config")}
-    report = {"config": config, "rows": rows, "bands": band_summary(rows), "runs": replayed, "elapsed_s": time.perf_counter() - started}
+    report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_outcome": outcomes, "runs": replayed, "elapsed_s": time.perf_counter() - started}
     write_json(args.out / "calibration.json", report, indent=1)
-    atomic_write(args.out / "calibration.md", markdown(rows))
+    atomic_write(args.out / "calibration.md", report_markdown(rows, outcomes))
     plot(rows, args.out / "rank_histograms.png")
     if not args.quiet:
-        print(markdown(rows))
+        print(report_markdown(rows, outcomes))
         print(f"wrote {args.out / 'calibration.json'} in {report['elapsed_s']:.0f} s")
     return report
 

@@ -75,6 +75,8 @@ def test_calibration_tiny(tmp_path, monkeypatch):
         xy = [r for r in rows if r["axis"] != "theta"]
         assert bands[str(level)]["rows"] == 4 and bands[str(level)]["in_band"] == sum(lo <= r[f"coverage{level}"] <= hi for r in xy)
     assert "a calibrated belief at these sizes" in (tmp_path / "calibration.md").read_text()
+    assert sum(r["n"] for r in saved["by_outcome"] if r["attempt"] == 1 and r["axis"] == "x") == 3  # every run, by what it sensed
+    assert "| box | large | 1 |" in (tmp_path / "calibration.md").read_text().split("Given what the attempt sensed")[1]
     # The runs record what a posterior can be recomputed from; calibration_by_is does it.
     from experiments import calibration_by_is
 
@@ -136,6 +138,24 @@ def test_band_summary_is_binomial():
     assert bands[50]["in_band"] == 1 and bands[50]["ci_excludes_nominal"] == 1
     assert bands[50]["calibrated_all_in_band"] == pytest.approx(0.8626 ** 2, abs=1e-3)
     assert bands[90]["calibrated_expected_in_band"] == pytest.approx(2 * 0.9870, abs=1e-3)
+
+
+def test_coverage_given_the_outcome_counts_each_kind_of_attempt():
+    """by_outcome splits each attempt's runs by what that attempt sensed; its rows count them."""
+    from experiments.calibration import by_outcome, outcome_markdown
+
+    def run(outcomes, pits):
+        log = [{"stable": o == "held", "touched": o != "missed", "pit": {"x": u, "y": 1 - u}} for o, u in zip(outcomes, pits)]
+        return {"object": "cylinder", "uncertainty": "large", "attempts_log": log}
+
+    runs = [run(("held", "held"), (0.5, 0.5)), run(("touched", "held"), (0.02, 0.3)), run(("missed", "held"), (0.9, 0.99))]
+    rows = {(r["attempt"], r["outcome"], r["axis"]): r for r in by_outcome(runs, 2)}
+    assert set(rows) == {(1, k, a) for k in ("held", "touched", "missed") for a in "xy"} | {(2, "held", a) for a in "xy"}
+    assert rows[(1, "touched", "x")]["n"] == 1 and rows[(1, "touched", "x")]["coverage90"] == 0.0  # 0.02 < 0.05
+    assert rows[(1, "missed", "y")]["coverage90"] == 1.0 and rows[(1, "missed", "y")]["coverage50"] == 0.0  # 0.1
+    second = rows[(2, "held", "x")]
+    assert second["n"] == 3 and second["coverage90"] == pytest.approx(2 / 3) and second["coverage50"] == pytest.approx(2 / 3)
+    assert "| cylinder | large | 2 | held | 3 | 0.67 / 0.67 | 0.67 / 0.67 |" in outcome_markdown(list(rows.values()))
 
 
 def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
