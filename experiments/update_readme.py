@@ -177,6 +177,41 @@ def offset_table(logs: Path) -> str:
     return "\n".join(lines)
 
 
+REPLAY_VARIANTS = (("96 inducing points per GP", "replay_inducing_96"),)  # experiments.calibration_replay runs, one directory per object
+
+
+def replay_table(logs: Path) -> str:
+    """Coverage of the 90% / 50% intervals of the shipped belief (``logs/calibration``) and of
+    each variant's replay of the same runs (the same grasps and readings), per object, attempt
+    and axis, and a last row counting the x and y rows inside the target bands."""
+    base = logs / "calibration" / "calibration.json"
+    variants = {label: [p for obj in ("box", "cylinder", "mug") if (p := logs / name / obj / "calibration.json").exists()]
+                for label, name in REPLAY_VARIANTS}
+    if not base.exists() or not any(variants.values()):
+        return ("(run `python -m experiments.calibration_replay --models-dir DIR --objects OBJECT --out logs/NAME/OBJECT` for "
+                + ", ".join(f"logs/{n}" for _, n in REPLAY_VARIANTS) + ")")
+    columns = {"shipped": json.loads(base.read_text())["rows"]}
+    for label, paths in variants.items():
+        columns[label] = [row for p in paths for row in json.loads(p.read_text())["rows"]]
+    keyed = {label: {(r["object"], r["attempt"], r["axis"]): r for r in rows} for label, rows in columns.items()}
+    labels = list(columns)
+    lines = ["| object | attempt | axis | n | " + " | ".join(f"{label}: 90% / 50%" for label in labels) + " |",
+             "| --- | --- | --- | --- | " + " | ".join("---" for _ in labels) + " |"]
+    counts = {label: [0, 0, 0] for label in labels}
+    for key in [k for k in keyed[labels[1]] if k in keyed["shipped"]]:
+        cells = [keyed[label].get(key) for label in labels]
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {cells[0]['n']} | "
+                     + " | ".join("" if c is None else f"{c['coverage90']:.3f} / {c['coverage50']:.3f}" for c in cells) + " |")
+        if key[2] != "theta":
+            for label, c in zip(labels, cells):
+                if c is not None:
+                    counts[label][0] += BANDS[90][0] <= c["coverage90"] <= BANDS[90][1]
+                    counts[label][1] += BANDS[50][0] <= c["coverage50"] <= BANDS[50][1]
+                    counts[label][2] += 1
+    lines.append("| x, y rows in 85-95 / 45-55 | | | | " + " | ".join(f"{h[0]} / {h[1]} of {h[2]}" for h in counts.values()) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def study_table(logs: Path) -> str:
     path = logs / "study" / "results.md"
     if not path.exists():
@@ -257,7 +292,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
               "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table,
-              "distance": distance_table}
+              "distance": distance_table, "replay": replay_table}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
                                                      f"default: all, a table whose results are missing says how to make them)")

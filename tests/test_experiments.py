@@ -253,3 +253,22 @@ def test_identity_refuses_bad_arguments(capsys):
         with pytest.raises(SystemExit):
             identity.main(argv + ["--out", "/tmp/never-written-identity"])
         assert "error" in capsys.readouterr().err
+
+
+def test_replay_table_pairs_each_variant_with_the_shipped_rows(tmp_path):
+    """update_readme's replay table: one line per shipped row that a variant replayed, and the
+    x and y rows in band counted per column."""
+    from experiments import update_readme
+
+    def row(obj, axis, c90, c50):
+        return {"object": obj, "attempt": 1, "axis": axis, "n": 800, "coverage90": c90, "coverage50": c50}
+
+    (tmp_path / "calibration").mkdir()
+    (tmp_path / "calibration" / "calibration.json").write_text(json.dumps(
+        {"rows": [row("box", "x", 0.90, 0.50), row("box", "theta", 0.5, 0.2), row("mug", "y", 0.80, 0.40)]}))
+    label, name = update_readme.REPLAY_VARIANTS[0]
+    (tmp_path / name / "box").mkdir(parents=True)
+    (tmp_path / name / "box" / "calibration.json").write_text(json.dumps({"rows": [row("box", "x", 0.97, 0.52), row("box", "theta", 0.9, 0.5)]}))
+    table = update_readme.replay_table(tmp_path).splitlines()
+    assert table[2] == "| box | 1 | x | 800 | 0.900 / 0.500 | 0.970 / 0.520 |" and table[3].startswith("| box | 1 | theta |")
+    assert len(table) == 5 and table[-1].endswith("| 1 / 1 of 1 | 0 / 1 of 1 |")  # the mug was not replayed; theta not counted
