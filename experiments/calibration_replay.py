@@ -1,15 +1,16 @@
 """A calibration run's grasps and readings, replayed through the belief of other models.
 
     python -m experiments.calibration_replay --runs logs/calibration/calibration.json \\
-        --out logs/calibration_replay [--models-dir DIR] [--skip 200] [--poses 600] [--objects box,mug] [--workers 2]
+        --out logs/calibration_replay [--models-dir DIR] [--bridging] [--skip 200] [--poses 600] [--objects box,mug] [--workers 2]
 
 Every run of an ``experiments.calibration`` JSON recorded each attempt's grasp and what the hand
 sensed at the true pose. This rebuilds each run's belief (the same prior, particle count and
 seed) with the learned models found here (``--models-dir`` first, then the shipped ones), updates
 it on the recorded attempts in turn and records its posterior CDF at the truth after each, as
 ``experiments.calibration`` does. With the models the run used it reproduces the run's PITs
-exactly (tested); with other models it measures them against the simulator on the same grasps,
-without planning or simulating.
+exactly (tested); with other models (or ``--bridging``: the belief takes each update in
+likelihood powers, ``BeliefConfig.bridging``) it measures them against the simulator on the
+same grasps, without planning or simulating.
 
 Why that is a calibration test: the run's planner chose each grasp from the earlier readings,
 never from the truth, and a design chosen from past data leaves the likelihood principle intact:
@@ -39,10 +40,11 @@ _MODELS: dict = {}
 
 def replay_one(job: dict) -> dict:
     """One recorded run (``job["run"]``), its attempts replayed through a fresh belief built
-    with the models of ``job["models_dir"]`` (None: the shipped ones)."""
+    with the models of ``job["models_dir"]`` (None: the shipped ones), bridging its updates if
+    ``job["bridging"]``."""
     import torch
 
-    from probgrasp.belief import ParticleBelief
+    from probgrasp.belief import BeliefConfig, ParticleBelief
     from probgrasp.gp.checkpoint import load_models
     from probgrasp.priors import get_prior
 
@@ -51,12 +53,13 @@ def replay_one(job: dict) -> dict:
     key = (run["object"], job["models_dir"])
     if key not in _MODELS:
         _MODELS[key] = load_models(run["object"], models_dir=job["models_dir"])
-    belief = ParticleBelief.from_prior(get_prior(run["uncertainty"]), run["particles"], seed=run["seed"], models=_MODELS[key])
+    belief = ParticleBelief.from_prior(get_prior(run["uncertainty"]), run["particles"], seed=run["seed"], models=_MODELS[key],
+                                       config=BeliefConfig(bridging=job["bridging"]))
     log = []
     for attempt in run["attempts_log"]:
         info = belief.update(*recorded_attempt(attempt))
         log.append({**attempt, "pit": pit(belief, run["truth"]), "ess": info.ess_before_resampling, "recovered": info.recovered,
-                    "recorded_pit": attempt["pit"]})
+                    "bridges": info.bridges, "recorded_pit": attempt["pit"]})
     return {**run, "attempts_log": log}
 
 
@@ -74,6 +77,7 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=Path, default=Path("logs/calibration/calibration.json"), help="an experiments.calibration JSON")
     parser.add_argument("--models-dir", type=Path, default=None, help="read the objects' models here first (default: the shipped ones)")
+    parser.add_argument("--bridging", action="store_true", help="take each update in likelihood powers (BeliefConfig.bridging)")
     parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
     parser.add_argument("--skip", type=nonnegative_int, default=0, help="leave out each object's first SKIP runs")
     parser.add_argument("--poses", type=positive_int, default=None, help="replay at most this many runs per object (default: all)")
@@ -93,10 +97,11 @@ def main(argv=None) -> dict:
         parser.error(f"--runs: {args.runs} was run with --ablate; replay it with the full models by re-running it without")
     models_dir = None if args.models_dir is None else str(args.models_dir.resolve())
     started = time.perf_counter()
-    replayed = run_jobs(replay_one, [{"run": r, "models_dir": models_dir} for r in runs], args.workers, "replay", "run", args.quiet)
+    jobs = [{"run": r, "models_dir": models_dir, "bridging": args.bridging} for r in runs]
+    replayed = run_jobs(replay_one, jobs, args.workers, "replay", "run", args.quiet)
     attempts = max(len(r["attempts_log"]) for r in replayed)
     rows, outcomes = summarise(replayed, attempts), by_outcome(replayed, attempts)
-    config = {"runs": str(args.runs), "models_dir": models_dir, "objects": args.objects, "skip": args.skip, "poses": args.poses,
+    config = {"runs": str(args.runs), "models_dir": models_dir, "bridging": args.bridging, "objects": args.objects, "skip": args.skip, "poses": args.poses,
               "workers": args.workers, "recorded_config": recorded.get("config")}
     report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_outcome": outcomes, "runs": replayed, "elapsed_s": time.perf_counter() - started}
     write_json(args.out / "calibration.json", report, indent=1)

@@ -56,11 +56,19 @@ class BeliefConfig:
     """SMC and MCMC settings.
 
     ``ess_threshold``: resample when ESS < this fraction of N (0.5, the usual choice).
+    ``bridging``: an update whose ESS would fall below the threshold is taken in steps instead
+    (adaptive likelihood tempering): powers ``0 < phi_1 < ... < 1`` of the attempt's likelihood,
+    each chosen so that the ESS after it is the threshold, with resampling and rejuvenation
+    (target: prior, earlier attempts and the attempt's likelihood to ``phi_k``) between; at most
+    ``max_bridges`` steps (the last takes what is left). A likelihood much sharper than the
+    particles' spread then finds its peak instead of collapsing onto the few particles near it.
     ``mcmc_steps``: MH moves per rejuvenation. ``initial_scale``: proposal std of x, y (m) and
     theta (rad); it adapts by ``exp(adapt_rate * (acceptance - target_accept))`` after each move.
     """
 
     ess_threshold: float = 0.5
+    bridging: bool = False
+    max_bridges: int = 20
     mcmc_steps: int = 10
     kernel: str = "mh"  # or "nuts"
     initial_scale: tuple[float, float, float] = (0.004, 0.004, 0.04)
@@ -76,6 +84,9 @@ class BeliefConfig:
     def __post_init__(self):
         _real(self.ess_threshold, "BeliefConfig.ess_threshold", 0.0, 1.0)
         _integer(self.mcmc_steps, "BeliefConfig.mcmc_steps", 1, hint=" (ess_threshold=0 never resamples)")
+        if not isinstance(self.bridging, bool):
+            raise TypeError(f"BeliefConfig.bridging must be True or False, got {self.bridging!r}")
+        _integer(self.max_bridges, "BeliefConfig.max_bridges", 1)
         if self.kernel not in ("mh", "nuts"):
             raise ValueError(f"unknown MCMC kernel {self.kernel!r}: BeliefConfig.kernel must be mh or nuts")
         scales = {}
@@ -137,6 +148,7 @@ class UpdateInfo:
     acceptance: float | None  # mean MH acceptance over the moves, None when not rejuvenated
     proposal_scale: list[float]
     recovered: bool
+    bridges: int = 1  # likelihood powers the update was taken in (BeliefConfig.bridging)
 
 
 def systematic_resample(log_weights: torch.Tensor, generator: torch.Generator, num: int | None = None) -> torch.Tensor:
@@ -197,6 +209,25 @@ def resample_by_object(log_weights: torch.Tensor, labels: torch.Tensor, num_obje
         new_log_w.append(torch.full((int(counts[k]),), math.log(float(probs[k])) - math.log(int(counts[k])), dtype=log_w.dtype))
     new_log_w = torch.cat(new_log_w)
     return torch.cat(index), new_log_w - torch.logsumexp(new_log_w, 0)
+
+
+def _bridge_increment(log_weights: torch.Tensor, log_likelihood: torch.Tensor, remaining: float, target: float) -> float:
+    """The power ``delta`` in ``(0, remaining]`` of ``log_likelihood (N,)`` after which the ESS of
+    ``log_weights (N,)`` is ``target`` (``remaining`` if even that keeps it above), by bisection.
+    Not below ``remaining / 1000``: readings that rule out most particles at once still move on."""
+    def ess(delta: float) -> float:
+        w = log_weights + delta * log_likelihood
+        return float(torch.exp(2 * torch.logsumexp(w, 0) - torch.logsumexp(2 * w, 0)))
+
+    if ess(remaining) >= target:
+        return remaining
+    low, high = remaining / 1000, remaining
+    if ess(low) <= target:
+        return low
+    for _ in range(40):
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if ess(mid) > target else (low, mid)
+    return low
 
 
 def _attempt_log_likelihoods(models, attempts: list, poses: torch.Tensor, labels: torch.Tensor | None) -> torch.Tensor:
@@ -515,9 +546,7 @@ class ParticleBelief:
     def _updated(self, grasp: Grasp, readings: Readings):
         """The state after an update, computed without touching ``self`` (but its generator)."""
         attempts = self.attempts + [(grasp, readings)]
-        labels = self.object_labels  # the one-object call is unchanged without an object site
-        log_likelihood = (gm.log_likelihood(self.models, grasp, readings, self.poses) if labels is None
-                          else gm.log_likelihood(self.models, grasp, readings, self.poses, labels))
+        log_likelihood = self._attempt_log_likelihood(grasp, readings, self.values)
         if torch.isnan(log_likelihood).any():
             raise ValueError("the model gave NaN log-likelihoods for these readings; check the models and readings")
         values, transition = self.values, self.transition
@@ -530,12 +559,53 @@ class ParticleBelief:
         ess = float(1.0 / torch.exp(2 * log_weights).sum())
         info = UpdateInfo(ess, False, None, self.scale.tolist(), recovered)
         scale = self.scale
-        if ess < self.config.ess_threshold * self.num_particles:
+        if self.config.bridging and not recovered and ess < self.config.ess_threshold * self.num_particles:
+            values, log_weights, transition, scale = self._bridged(values, self.log_weights, log_likelihood, attempts, transition, scale, info)
+        elif ess < self.config.ess_threshold * self.num_particles:
             values, log_weights, transition = self._resampled(values, log_weights, transition)
             values, scale, info.acceptance = self._rejuvenated(values, attempts, transition, scale)
             info.resampled = True
             info.proposal_scale = scale.tolist()
         return (values, log_weights, attempts, scale, transition), info
+
+    def _attempt_log_likelihood(self, grasp: Grasp, readings: Readings, values: dict) -> torch.Tensor:
+        """``(N,)`` log-likelihood of one attempt at the particles ``values`` (each scored by its
+        own object's models where the prior has an ``object`` site)."""
+        labels = values.get(OBJECT_SITE)
+        poses = _poses(values)
+        return (gm.log_likelihood(self.models, grasp, readings, poses) if labels is None
+                else gm.log_likelihood(self.models, grasp, readings, poses, labels.long()))
+
+    def _bridged(self, values: dict, log_weights: torch.Tensor, log_likelihood: torch.Tensor, attempts: list,
+                 transition: Transition | None, scale: torch.Tensor, info: UpdateInfo):
+        """The last of ``attempts`` added in likelihood powers (``BeliefConfig.bridging``), from
+        the weights before it ``log_weights (N,)`` and its log-likelihood at the particles
+        ``log_likelihood (N,)``. Each step multiplies the weights by the likelihood to the power
+        ``delta`` that brings the ESS down to the threshold (bisection), then resamples and moves
+        the particles under the tempered target, where the likelihood is recomputed; the last
+        step (``phi = 1``) resamples only if its ESS is below the threshold, as an update without
+        bridging does. Fills ``info`` in; returns ``(values, log_weights, transition, scale)``."""
+        grasp, readings = attempts[-1]
+        target = self.config.ess_threshold * self.num_particles
+        phi, acceptances = 0.0, []
+        for step in range(self.config.max_bridges):
+            remaining = 1.0 - phi
+            delta = remaining if step == self.config.max_bridges - 1 else _bridge_increment(log_weights, log_likelihood, remaining, target)
+            log_weights = log_weights + delta * log_likelihood
+            log_weights = log_weights - torch.logsumexp(log_weights, 0)
+            phi = 1.0 if delta >= remaining else phi + delta
+            if phi == 1.0 and float(1.0 / torch.exp(2 * log_weights).sum()) >= target:
+                break
+            values, log_weights, transition = self._resampled(values, log_weights, transition)
+            values, scale, acceptance = self._rejuvenated(values, attempts, transition, scale, last_power=phi)
+            acceptances.append(acceptance)
+            if phi == 1.0:
+                break
+            log_likelihood = self._attempt_log_likelihood(grasp, readings, values)
+        info.bridges = step + 1
+        if acceptances:
+            info.resampled, info.acceptance, info.proposal_scale = True, sum(acceptances) / len(acceptances), scale.tolist()
+        return values, log_weights, transition, scale
 
     def _recovered(self, attempts: list):
         """Every particle has zero likelihood: fresh particles from a broadened proposal ``q``,
@@ -600,14 +670,19 @@ class ParticleBelief:
             log_weights = torch.zeros_like(log_weights)
         return values, log_weights, Transition(ancestors, t.mean, t.std, t.since)
 
-    def log_target(self, values: dict[str, torch.Tensor], attempts: list | None = None, transition: Transition | None = None) -> torch.Tensor:
+    def log_target(self, values: dict[str, torch.Tensor], attempts: list | None = None, transition: Transition | None = None,
+                   last_power: float = 1.0) -> torch.Tensor:
         """``(N,)`` unnormalised log target of particle values: prior plus every attempt
         (static), or the transition from each particle's ancestor plus the attempts since
-        (physical mode, after a move).
+        (physical mode, after a move); with ``last_power < 1`` the last attempt's log-likelihood
+        counts that much (a bridging step, ``BeliefConfig.bridging``).
 
         Distribution validation is off here so that a proposal outside a prior's support scores
         ``-inf`` (and is rejected) instead of raising."""
         attempts = self.attempts if attempts is None else attempts
+        if last_power != 1.0:
+            last = _attempt_log_likelihoods(self.models, attempts[-1:], _poses(values), values.get(OBJECT_SITE)).sum(0)
+            return self.log_target(values, attempts[:-1], transition) + last_power * last
         with pyro.validation_enabled(False):
             if transition is None:
                 return gm.log_joint(self.prior, self.models, attempts, values)
@@ -651,7 +726,7 @@ class ParticleBelief:
                 self._discrete[name] = site["fn"].enumerate_support(expand=False).reshape(-1)
         return self._discrete
 
-    def _gibbs(self, values: dict, attempts: list) -> dict:
+    def _gibbs(self, values: dict, attempts: list, last_power: float = 1.0) -> dict:
         """One exact Gibbs sweep over the discrete prior sites: each particle's value drawn from
         its full conditional given the pose (``K`` target evaluations per site)."""
         for name, support in self._discrete_sites().items():
@@ -659,7 +734,7 @@ class ParticleBelief:
             for v in support:
                 trial = dict(values)
                 trial[name] = torch.full_like(values[name], v.item())
-                scores.append(self.log_target(trial, attempts))
+                scores.append(self.log_target(trial, attempts, last_power=last_power))
             scores = torch.stack(scores, 1)  # (N, K)
             gumbel = -torch.log(-torch.log(torch.rand(scores.shape, generator=self.generator, dtype=torch.float64)))
             pick = torch.argmax(torch.where(torch.isfinite(scores), scores + gumbel, -math.inf), 1)
@@ -667,18 +742,19 @@ class ParticleBelief:
             values[name] = support.to(values[name].dtype)[pick]
         return values
 
-    def _rejuvenated(self, values: dict, attempts: list, transition: Transition | None, scale: torch.Tensor):
+    def _rejuvenated(self, values: dict, attempts: list, transition: Transition | None, scale: torch.Tensor, last_power: float = 1.0):
         """``mcmc_steps`` random-walk MH moves on ``(x, y, theta)`` of every particle, with an exact
-        Gibbs sweep over the discrete prior sites before and after (static mode). Returns
+        Gibbs sweep over the discrete prior sites before and after (static mode), under
+        ``log_target`` (the last attempt to ``last_power``). Returns
         ``(values, scale, mean acceptance)``; ``self`` is not changed (its generator advances)."""
         if self.config.kernel == "nuts":
-            moved = self._rejuvenated_nuts(values, attempts, transition)
+            moved = self._rejuvenated_nuts(values, attempts, transition, last_power)
             return moved, scale, float((_poses(moved) != _poses(values)).any(-1).double().mean())
         gibbs = transition is None and bool(self._discrete_sites())
         if gibbs:
-            values = self._gibbs(values, attempts)
+            values = self._gibbs(values, attempts, last_power)
         values = dict(values)
-        current = self.log_target(values, attempts, transition)
+        current = self.log_target(values, attempts, transition, last_power)
         min_scale = torch.tensor(self.config.min_scale, dtype=torch.float64)
         max_scale = torch.tensor(self.config.max_scale, dtype=torch.float64)
         accepted = []
@@ -688,7 +764,7 @@ class ParticleBelief:
             for k, name in enumerate(POSE_SITES):
                 proposal[name] = values[name] + noise[:, k]
             proposal["theta"] = wrap_angle(proposal["theta"])
-            candidate = self.log_target(proposal, attempts, transition)
+            candidate = self.log_target(proposal, attempts, transition, last_power)
             log_u = torch.log(torch.rand(self.num_particles, generator=self.generator, dtype=torch.float64))
             accept = log_u < (candidate - current)  # symmetric proposal; NaN or -inf never accepted
             for name in POSE_SITES:
@@ -699,10 +775,10 @@ class ParticleBelief:
             factor = math.exp(self.config.adapt_rate * (rate - self.config.target_accept))
             scale = torch.minimum(torch.maximum(scale * factor, min_scale), max_scale)
         if gibbs:
-            values = self._gibbs(values, attempts)
+            values = self._gibbs(values, attempts, last_power)
         return values, scale, sum(accepted) / len(accepted) if accepted else None
 
-    def _rejuvenated_nuts(self, values: dict, attempts: list, transition: Transition | None) -> dict:
+    def _rejuvenated_nuts(self, values: dict, attempts: list, transition: Transition | None, last_power: float = 1.0) -> dict:
         """Pyro NUTS on the stacked particles (the target factorises over particles, so one
         chain over the ``(N, 3)`` state moves every particle under the full posterior)."""
         from pyro.infer import MCMC, NUTS
@@ -711,7 +787,7 @@ class ParticleBelief:
 
         def potential(params):
             trial = {name: params["poses"][:, k] for k, name in enumerate(POSE_SITES)} | extras
-            return -self.log_target(trial, attempts, transition).sum()
+            return -self.log_target(trial, attempts, transition, last_power).sum()
 
         kernel = NUTS(potential_fn=potential, adapt_step_size=True, max_tree_depth=5)
         with torch.random.fork_rng():

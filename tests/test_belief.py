@@ -224,11 +224,11 @@ def test_modes_of_a_single_gaussian():
     assert len(modes) == 1 and modes[0]["mass"] > 0.95
 
 
-def kalman(mean, var, observations):
+def kalman(mean, var, observations, noise=NOISE):
     """Exact posterior of the toy's (x, y) after ``(grasp, z)`` readings from grasps at the
     origin with psi = 0 (reads (x, y)); per axis mean and variance."""
     for z in observations:
-        gain = var / (var + NOISE**2)
+        gain = var / (var + noise**2)
         mean, var = mean + gain * (z - mean), (1 - gain) * var
     return mean, var
 
@@ -350,3 +350,80 @@ def test_gibbs_sweep_draws_the_component_from_its_exact_conditional():
     p1 = odds[1] / sum(odds)
     assert float(moved["component"].double().mean()) == pytest.approx(p1, abs=5 * math.sqrt(p1 * (1 - p1) / n))
     assert (moved["x"] == values["x"]).all()  # a Gibbs sweep on the label leaves the pose alone
+
+
+class SharpModels(LinearGaussianModels):
+    """The toy sensor with 0.3 mm noise: one reading's likelihood is 70 times narrower than a
+    2 cm prior, and a few hundred prior particles hold about one particle's worth of it."""
+
+    noise = 3e-4
+
+    def predict(self, r, grasp_type, heads=None):
+        pred = super().predict(r, grasp_type, heads)
+        pred.joint_scale = torch.full_like(pred.joint_scale, self.noise)
+        return pred
+
+
+def test_bridging_finds_a_sharp_likelihood_that_one_step_collapses_on():
+    """Against the Kalman posterior (sd 0.3 mm): with bridging the update's powers bring the
+    particles to the likelihood's peak; in one step they collapse onto the one or two particles
+    the prior happened to put nearest and MH cannot spread them back out (1.8 and 3.4 times too
+    wide for these seeds)."""
+    prior = gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy=0.02, kappa=10.0)
+    z = np.array([0.013, -0.007])
+    mean, var = kalman(np.zeros(2), np.full(2, 0.02**2), [z], noise=SharpModels.noise)
+    one_step_ratio = []
+    for seed in (0, 1):
+        for bridging in (True, False):
+            belief = ParticleBelief.from_prior(prior, 300, seed=seed, models=SharpModels(), config=BeliefConfig(bridging=bridging))
+            info = belief.update(Grasp(0.0, 0.0, 0.0), reading(*z))
+            sd = torch.diagonal(belief.covariance())[:2].sqrt().numpy()
+            if bridging:
+                assert info.bridges > 1 and info.resampled
+                assert np.abs(belief.mean()[:2].numpy() - mean).max() < 0.5 * math.sqrt(var[0])
+                assert np.allclose(sd, np.sqrt(var), rtol=0.2)
+            else:
+                assert info.bridges == 1
+                one_step_ratio.append(float(sd.max() / math.sqrt(var[0])))
+    assert max(one_step_ratio) > 1.5  # the check can tell them apart
+
+
+def test_bridging_leaves_easy_updates_alone_and_keeps_the_grid_posterior():
+    """An update whose ESS stays above the threshold is taken in one step (the same belief as
+    without bridging); the bimodal mixture after three readings still matches the grid."""
+    prior = mixture_prior(means=[(-0.02, 0.0, 0.0), (0.02, 0.0, 0.0)], sigma_xy=0.01, kappa=20.0)
+    models = LinearGaussianModels()
+    easy = {b: ParticleBelief.from_prior(prior, 500, seed=3, models=models, config=BeliefConfig(bridging=b, ess_threshold=0.01)) for b in (True, False)}
+    for belief in easy.values():
+        assert belief.update(Grasp(0.0, 0.0, 0.0), reading(0.008, 0.0)).bridges == 1
+    torch.testing.assert_close(easy[True].log_weights, easy[False].log_weights)
+    readings = [reading(0.008, 0.0), reading(0.006, 0.001), reading(0.007, -0.001)]
+    attempts = [(Grasp(0.0, 0.0, 0.0), z) for z in readings]
+    bridged = ParticleBelief.from_prior(prior, 2000, seed=11, models=models, config=BeliefConfig(bridging=True))
+    for g, z in attempts:
+        bridged.update(g, z)
+    xs = torch.linspace(-0.06, 0.06, 241, dtype=D)
+    X, Y = torch.meshgrid(xs, xs, indexing="ij")
+    grid = {"x": X.reshape(-1), "y": Y.reshape(-1), "theta": torch.zeros(X.numel(), dtype=D)}
+    log_p = torch.logsumexp(torch.stack([gm.log_joint(prior, models, attempts, {**grid, "component": torch.full_like(grid["x"], k)})
+                                         for k in (0.0, 1.0)]), 0)
+    w = torch.exp(log_p - torch.logsumexp(log_p, 0))
+    assert abs(float(bridged.mean()[0]) - float(w @ grid["x"])) < 5e-4 and tv_x(bridged, grid, w) < 0.1
+    assert 0 < float(bridged.values["component"].double().mean()) < 1
+
+
+def test_bridging_in_physical_mode_targets_the_filtering_posterior():
+    """After a move the bridged steps temper the new likelihood against the transition from each
+    particle's ancestor: the Kalman filter with process noise, as without bridging."""
+    sigma0, q = 0.01, 0.02
+    prior = gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy=sigma0, kappa=20.0)
+    belief = ParticleBelief.from_prior(prior, 5000, seed=13, models=SharpModels(), config=BeliefConfig(bridging=True))
+    z1, z2 = np.array([0.01, 0.0]), np.array([-0.01, 0.004])
+    belief.update(Grasp(0.0, 0.0, 0.0), reading(*z1))
+    belief.propagate(torch.zeros(3, dtype=D), torch.tensor([q, q, 0.01], dtype=D))
+    info = belief.update(Grasp(0.0, 0.0, 0.0), reading(*z2))
+    mean, var = kalman(np.zeros(2), np.full(2, sigma0**2), [z1], noise=SharpModels.noise)
+    mean, var = kalman(mean, var + q**2, [z2], noise=SharpModels.noise)
+    assert info.bridges > 1
+    assert np.abs(belief.mean()[:2].numpy() - mean).max() < 0.5 * math.sqrt(var[0])
+    assert np.allclose(torch.diagonal(belief.covariance())[:2].numpy(), var, rtol=0.25)
