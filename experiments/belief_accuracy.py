@@ -147,7 +147,15 @@ def compare(belief: ParticleBelief, grid: dict, grid_w: torch.Tensor, bounds: np
     }
 
 
-def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: int, seed: int, mcmc_steps: int = BeliefConfig.mcmc_steps) -> list[dict]:
+def variants(mcmc_steps: int, bridging: bool) -> list[tuple[str, BeliefConfig]]:
+    """The beliefs compared with the grid: SMC with MH rejuvenation, importance sampling alone,
+    and with ``bridging`` SMC+MH whose updates are taken in likelihood powers."""
+    out = [("SMC+MH", BeliefConfig(mcmc_steps=mcmc_steps)), ("IS only", BeliefConfig(ess_threshold=0.0))]
+    return out + ([("SMC+MH, bridged", BeliefConfig(mcmc_steps=mcmc_steps, bridging=True))] if bridging else [])
+
+
+def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: int, seed: int, mcmc_steps: int = BeliefConfig.mcmc_steps,
+             bridging: bool = False) -> list[dict]:
     rng = np.random.default_rng(seed)
     object_name, prior, truth, prior_mean = case_setup(case, rng)
     models = load_models(object_name)
@@ -157,8 +165,8 @@ def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: 
     for t in range(1, max_attempts + 1):
         grid, grid_w, bounds = grid_posterior(prior, models, attempts[:t], extras)
         for n in particle_counts:
-            for rejuvenation in (True, False):
-                config = BeliefConfig(mcmc_steps=mcmc_steps) if rejuvenation else BeliefConfig(ess_threshold=0.0)
+            for label, config in variants(mcmc_steps, bridging):
+                rejuvenation = config.ess_threshold > 0
                 results = []
                 for r in range(repeats):
                     belief = ParticleBelief.from_prior(prior, n, seed=seed + 1000 * r + n, models=models, config=config)
@@ -167,7 +175,8 @@ def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: 
                         belief.update(grasp, readings)
                     elapsed = time.perf_counter() - start
                     results.append(compare(belief, grid, grid_w, bounds) | {"update_s": elapsed / t})
-                row = {"case": case, "object": object_name, "num_particles": n, "rejuvenation": rejuvenation, "attempts": t,
+                row = {"case": case, "object": object_name, "num_particles": n, "rejuvenation": rejuvenation, "belief": label,
+                       "bridging": config.bridging, "attempts": t,
                        "mcmc_steps": mcmc_steps if rejuvenation else 0,
                        "repeats": repeats, "true_pose": list(truth)}
                 for key in results[0]:
@@ -177,9 +186,14 @@ def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: 
                 if case == "bimodal":
                     row["grid_mass_at_true_mode"] = float(grid_w[grid["x"] > 0].sum())
                 rows.append(row)
-                print(f"{case:8s} T={t} N={n:5d} rejuv={'on ' if rejuvenation else 'off'} mean err {row['mean_error_mm']:5.2f} mm "
+                print(f"{case:8s} T={t} N={n:5d} {label:15s} mean err {row['mean_error_mm']:5.2f} mm "
                       f"{row['mean_error_deg']:5.2f} deg  TV {row['tv_distance']:.3f}  {row['update_s'] * 1000:6.1f} ms/update", flush=True)
     return rows
+
+
+def row_label(row: dict) -> str:
+    """The belief a row measured (rows of earlier runs carry ``rejuvenation`` alone)."""
+    return row.get("belief") or ("SMC+MH" if row["rejuvenation"] else "IS only")
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -191,11 +205,13 @@ def plot(rows: list[dict], path: Path) -> None:
     cases = sorted({r["case"] for r in rows})
     fig, axes = plt.subplots(2, len(cases), figsize=(4.5 * len(cases), 7), squeeze=False)
     for j, case in enumerate(cases):
-        for rejuvenation, style in ((True, "-"), (False, "--")):
+        for belief, style in (("SMC+MH", "-"), ("IS only", "--"), ("SMC+MH, bridged", ":")):
             for t in sorted({r["attempts"] for r in rows}):
-                sel = sorted((r for r in rows if r["case"] == case and r["rejuvenation"] == rejuvenation and r["attempts"] == t),
+                sel = sorted((r for r in rows if r["case"] == case and row_label(r) == belief and r["attempts"] == t),
                              key=lambda r: r["num_particles"])
-                label = f"{t} attempt{'s' * (t > 1)}, {'SMC+MH' if rejuvenation else 'IS'}"
+                if not sel:
+                    continue
+                label = f"{t} attempt{'s' * (t > 1)}, {belief}"
                 axes[0, j].plot([r["num_particles"] for r in sel], [r["tv_distance"] for r in sel], style, marker="o", label=label)
                 axes[1, j].plot([r["num_particles"] for r in sel], [r["mean_error_mm"] for r in sel], style, marker="o", label=label)
         axes[0, j].set_title(f"{case}: TV to grid posterior")
@@ -221,11 +237,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--seed", type=nonnegative_int, default=0)
     parser.add_argument("--mcmc-steps", type=positive_int, default=BeliefConfig.mcmc_steps,
                         help="MH moves per rejuvenation (to measure what fewer would cost against the grid)")
+    parser.add_argument("--bridging", action="store_true", help="also measure SMC+MH with bridged updates (BeliefConfig.bridging)")
     args = parser.parse_args(argv)
     counts = args.particles
     rows = []
     for case in args.cases:
-        rows += run_case(case, counts, args.attempts, args.repeats, args.seed, args.mcmc_steps)
+        rows += run_case(case, counts, args.attempts, args.repeats, args.seed, args.mcmc_steps, args.bridging)
     report = {"config": vars(args) | {"out": str(args.out)}, "rows": rows}
     path = write_json(args.out / "belief_accuracy.json", report)
     plot(rows, args.out / "belief_accuracy.png")

@@ -15,6 +15,7 @@ import json
 import re
 from pathlib import Path
 
+from experiments.belief_accuracy import row_label
 from experiments.calibration import BANDS
 from experiments.rate_from_episodes import SITES_AND_ALL
 
@@ -73,7 +74,7 @@ def belief_table(logs: Path) -> str:
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         if r["num_particles"] in (1000, 10000):
-            lines.append(f"| {r['case']} | {r['attempts']} | {r['num_particles']} | {'SMC+MH' if r['rejuvenation'] else 'IS only'} | "
+            lines.append(f"| {r['case']} | {r['attempts']} | {r['num_particles']} | {row_label(r)} | "
                          f"{r['mean_error_mm']:.2f} | {r['mean_error_deg']:.2f} | {r['tv_distance']:.3f} | {1000 * r['update_s']:.0f} |")
     return "\n".join(lines)
 

@@ -33,10 +33,11 @@ def test_model_accuracy_tiny(tmp_path):
 
 def test_belief_accuracy_tiny(tmp_path):
     belief_accuracy.main(["--out", str(tmp_path), "--cases", "gaussian", "--particles", "200", "--attempts", "1", "--repeats", "1",
-                          "--mcmc-steps", "3"])
+                          "--mcmc-steps", "3", "--bridging"])
     rows = json.loads((tmp_path / "belief_accuracy.json").read_text())["rows"]
-    assert {(r["rejuvenation"], r["num_particles"], r["attempts"]) for r in rows} == {(True, 200, 1), (False, 200, 1)}
-    assert {r["mcmc_steps"] for r in rows} == {3, 0}
+    assert [(r["belief"], r["bridging"], r["num_particles"], r["attempts"]) for r in rows] == [
+        ("SMC+MH", False, 200, 1), ("IS only", False, 200, 1), ("SMC+MH, bridged", True, 200, 1)]
+    assert [r["mcmc_steps"] for r in rows] == [3, 0, 3]
     for r in rows:
         assert r["case"] == "gaussian" and 0.0 <= r["tv_distance"] <= 1.0 and r["mean_error_mm"] >= 0.0
     assert (tmp_path / "belief_accuracy.png").stat().st_size > 0
