@@ -65,10 +65,10 @@ def accuracy_table(logs: Path) -> str:
     return "\n".join(lines)
 
 
-def belief_table(logs: Path) -> str:
-    path = logs / "belief_accuracy" / "belief_accuracy.json"
+def belief_table(logs: Path, name: str = "belief_accuracy") -> str:
+    path = logs / name / "belief_accuracy.json"
     if not path.exists():
-        return "(run `python -m experiments.belief_accuracy --out logs/belief_accuracy`)"
+        return f"(run `python -m experiments.belief_accuracy --out logs/{name}`)"
     rows = json.loads(path.read_text())["rows"]
     lines = ["| case | attempts | particles | rejuvenation | mean error (mm) | mean error (deg) | TV distance | ms per update |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -293,7 +293,8 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
               "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table,
-              "distance": distance_table, "replay": replay_table}
+              "distance": distance_table, "replay": replay_table,
+              "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
                                                      f"default: all, a table whose results are missing says how to make them)")
