@@ -178,7 +178,9 @@ def offset_table(logs: Path) -> str:
     return "\n".join(lines)
 
 
-REPLAY_VARIANTS = (("96 inducing points per GP", "replay_inducing_96"),)  # experiments.calibration_replay runs, one directory per object
+# experiments.calibration_replay runs: logs/NAME/calibration.json, or one directory per object below it
+REPLAY_VARIANTS = (("shipped, bridged updates", "replay_bridging"), ("96 inducing points per GP", "replay_inducing_96"),
+                   ("96 inducing points, bridged", "replay_inducing_96_bridging"))
 
 
 def replay_table(logs: Path) -> str:
@@ -186,20 +188,22 @@ def replay_table(logs: Path) -> str:
     each variant's replay of the same runs (the same grasps and readings), per object, attempt
     and axis, and a last row counting the x and y rows inside the target bands."""
     base = logs / "calibration" / "calibration.json"
-    variants = {label: [p for obj in ("box", "cylinder", "mug") if (p := logs / name / obj / "calibration.json").exists()]
-                for label, name in REPLAY_VARIANTS}
+    variants = {label: [p for p in [logs / name / "calibration.json"] + [logs / name / obj / "calibration.json" for obj in ("box", "cylinder", "mug")]
+                        if p.exists()] for label, name in REPLAY_VARIANTS}
     if not base.exists() or not any(variants.values()):
         return ("(run `python -m experiments.calibration_replay --models-dir DIR --objects OBJECT --out logs/NAME/OBJECT` for "
                 + ", ".join(f"logs/{n}" for _, n in REPLAY_VARIANTS) + ")")
     columns = {"shipped": json.loads(base.read_text())["rows"]}
     for label, paths in variants.items():
-        columns[label] = [row for p in paths for row in json.loads(p.read_text())["rows"]]
+        if paths:
+            columns[label] = [row for p in paths for row in json.loads(p.read_text())["rows"]]
     keyed = {label: {(r["object"], r["attempt"], r["axis"]): r for r in rows} for label, rows in columns.items()}
     labels = list(columns)
     lines = ["| object | attempt | axis | n | " + " | ".join(f"{label}: 90% / 50%" for label in labels) + " |",
              "| --- | --- | --- | --- | " + " | ".join("---" for _ in labels) + " |"]
     counts = {label: [0, 0, 0] for label in labels}
-    for key in [k for k in keyed[labels[1]] if k in keyed["shipped"]]:
+    replayed = dict.fromkeys(k for label in labels[1:] for k in keyed[label])
+    for key in [k for k in keyed["shipped"] if k in replayed]:
         cells = [keyed[label].get(key) for label in labels]
         lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {cells[0]['n']} | "
                      + " | ".join("" if c is None else f"{c['coverage90']:.3f} / {c['coverage50']:.3f}" for c in cells) + " |")
