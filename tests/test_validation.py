@@ -206,6 +206,8 @@ BAD_CONFIG = {
     "min_log_likelihood": st.one_of(st.just(math.nan), not_a_number),
     "nuts_warmup": st.one_of(st.integers(max_value=-1), st.floats(0.5, 2), st.booleans()),
     "nuts_samples": bad_count,
+    "bridging": st.one_of(st.integers(), st.text(max_size=3), st.none()),
+    "max_bridges": bad_count,
 }
 
 
@@ -569,6 +571,8 @@ def test_checkpoint_with_a_matching_hash_but_bad_tensors_is_refused(tmp_path, ti
     ("benchmark_planning", ["--grasps", "0"], "--grasps"), ("benchmark_planning", ["--particles", "10,x"], "--particles"),
     ("benchmark_belief", ["--repeats", "0"], "--repeats"), ("benchmark_sim", ["--workers", "0"], "--workers"),
     ("benchmark_sim", ["--object", "teapot"], "--object"), ("model_accuracy", ["--object", "box", "--grasps", "0"], "--grasps"),
+    ("calibration_replay", ["--poses", "0"], "--poses"), ("calibration_replay", ["--skip", "-1"], "--skip"),
+    ("calibration_replay", ["--objects", "teapot"], "--objects"),
 ])
 def test_experiment_arguments_are_checked_first(tmp_path, capsys, module, argv, option):
     import importlib
