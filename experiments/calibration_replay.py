@@ -5,7 +5,8 @@
 
 Every run of an ``experiments.calibration`` JSON recorded each attempt's grasp and what the hand
 sensed at the true pose. This rebuilds each run's belief (the same prior, particle count and
-seed) with the learned models found here (``--models-dir`` first, then the shipped ones), updates
+seed) with the learned models of ``--models-dir`` (which must hold ``<object>/models.pt`` for
+every object replayed) or, without it, those ``load_models`` finds by name, updates
 it on the recorded attempts in turn and records its posterior CDF at the truth after each, as
 ``experiments.calibration`` does. With the models the run used it reproduces the run's PITs
 exactly (tested); with other models (or ``--bridging``: the belief takes each update in
@@ -26,6 +27,7 @@ each replayed attempt keeps the run's own PIT as ``recorded_pit``), ``OUT/calibr
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -40,8 +42,8 @@ _MODELS: dict = {}
 
 def replay_one(job: dict) -> dict:
     """One recorded run (``job["run"]``), its attempts replayed through a fresh belief built
-    with the models of ``job["models_dir"]`` (None: the shipped ones), bridging its updates if
-    ``job["bridging"]``."""
+    with the checkpoint ``job["checkpoints"][object]`` (a path; None: ``load_models`` by name),
+    bridging its updates if ``job["bridging"]``."""
     import torch
 
     from probgrasp.belief import BeliefConfig, ParticleBelief
@@ -50,9 +52,9 @@ def replay_one(job: dict) -> dict:
 
     torch.set_num_threads(1)
     run = job["run"]
-    key = (run["object"], job["models_dir"])
+    key = job["checkpoints"].get(run["object"]) or run["object"]
     if key not in _MODELS:
-        _MODELS[key] = load_models(run["object"], models_dir=job["models_dir"])
+        _MODELS[key] = load_models(key, expected_object=run["object"])
     belief = ParticleBelief.from_prior(get_prior(run["uncertainty"]), run["particles"], seed=run["seed"], models=_MODELS[key],
                                        config=BeliefConfig(bridging=job["bridging"]))
     log = []
@@ -95,13 +97,20 @@ def main(argv=None) -> dict:
         parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.calibration)")
     if any(r.get("ablate") for r in runs):
         parser.error(f"--runs: {args.runs} was run with --ablate; replay it with the full models by re-running it without")
-    models_dir = None if args.models_dir is None else str(args.models_dir.resolve())
+    objects = list(dict.fromkeys(r["object"] for r in runs))
+    checkpoints = {}
+    if args.models_dir is not None:  # no silent fallback to other models for an object it lacks
+        missing = [obj for obj in objects if not (args.models_dir / obj / "models.pt").is_file()]
+        if missing:
+            parser.error(f"--models-dir {args.models_dir} has no {', '.join(f'{obj}/models.pt' for obj in missing)}")
+        checkpoints = {obj: str((args.models_dir / obj / "models.pt").resolve()) for obj in objects}
     started = time.perf_counter()
-    jobs = [{"run": r, "models_dir": models_dir, "bridging": args.bridging} for r in runs]
+    jobs = [{"run": r, "checkpoints": checkpoints, "bridging": args.bridging} for r in runs]
     replayed = run_jobs(replay_one, jobs, args.workers, "replay", "run", args.quiet)
     attempts = max(len(r["attempts_log"]) for r in replayed)
     rows, outcomes = summarise(replayed, attempts), by_outcome(replayed, attempts)
-    config = {"runs": str(args.runs), "models_dir": models_dir, "bridging": args.bridging, "objects": args.objects, "skip": args.skip, "poses": args.poses,
+    digests = {obj: hashlib.sha256(Path(path).read_bytes()).hexdigest() for obj, path in checkpoints.items()}
+    config = {"runs": str(args.runs), "checkpoints": checkpoints, "checkpoint_sha256": digests, "bridging": args.bridging, "objects": args.objects, "skip": args.skip, "poses": args.poses,
               "workers": args.workers, "recorded_config": recorded.get("config")}
     report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_outcome": outcomes, "runs": replayed, "elapsed_s": time.perf_counter() - started}
     write_json(args.out / "calibration.json", report, indent=1)

@@ -70,7 +70,7 @@ def belief_table(logs: Path, name: str = "belief_accuracy") -> str:
     if not path.exists():
         return f"(run `python -m experiments.belief_accuracy --out logs/{name}`)"
     rows = json.loads(path.read_text())["rows"]
-    lines = ["| case | attempts | particles | rejuvenation | mean error (mm) | mean error (deg) | TV distance | ms per update |",
+    lines = ["| case | attempts | particles | belief | mean error (mm) | mean error (deg) | TV distance | ms per update |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in rows:
         if r["num_particles"] in (1000, 10000):
@@ -205,8 +205,10 @@ def replay_table(logs: Path) -> str:
     replayed = dict.fromkeys(k for label in labels[1:] for k in keyed[label])
     for key in [k for k in keyed["shipped"] if k in replayed]:
         cells = [keyed[label].get(key) for label in labels]
-        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {cells[0]['n']} | "
-                     + " | ".join("" if c is None else f"{c['coverage90']:.3f} / {c['coverage50']:.3f}" for c in cells) + " |")
+        n = cells[0]["n"]  # a column replayed on other runs says how many
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {n} | "
+                     + " | ".join("" if c is None else f"{c['coverage90']:.3f} / {c['coverage50']:.3f}" + ("" if c["n"] == n else f" (n {c['n']})")
+                                  for c in cells) + " |")
         if key[2] != "theta":
             for label, c in zip(labels, cells):
                 if c is not None:

@@ -22,6 +22,9 @@ transition (physical mode), and summaries.
    likelihood so far. Likelihoods that merely underflow in linear space are no problem:
    everything stays in log space.
 
+With ``BeliefConfig(bridging=True)`` steps 1-2 are taken in likelihood powers instead, each
+followed by resampling and rejuvenation under the tempered target (``ParticleBelief._bridged``).
+
 Updates are transactional: the new state is computed aside and committed at the end.
 
 Summaries: weighted mean (circular for theta), covariance (theta residuals wrapped), modes
@@ -58,8 +61,9 @@ class BeliefConfig:
     ``ess_threshold``: resample when ESS < this fraction of N (0.5, the usual choice).
     ``bridging``: an update whose ESS would fall below the threshold is taken in steps instead
     (adaptive likelihood tempering): powers ``0 < phi_1 < ... < 1`` of the attempt's likelihood,
-    each chosen so that the ESS after it is the threshold, with resampling and rejuvenation
-    (target: prior, earlier attempts and the attempt's likelihood to ``phi_k``) between; at most
+    each chosen so that the conditional ESS of its step is the threshold, with resampling and
+    rejuvenation (target: prior, or physical mode's transition, times the earlier attempts and
+    the attempt's likelihood to ``phi_k``) between; at most
     ``max_bridges`` steps (the last takes what is left). A likelihood much sharper than the
     particles' spread then finds its peak instead of collapsing onto the few particles near it.
     ``mcmc_steps``: MH moves per rejuvenation. ``initial_scale``: proposal std of x, y (m) and
@@ -143,7 +147,7 @@ def _integer(value, name: str, low: int, hint: str = "") -> int:
 class UpdateInfo:
     """What one ``update`` did."""
 
-    ess_before_resampling: float
+    ess_before_resampling: float  # of the whole update in one step, bridged or not
     resampled: bool
     acceptance: float | None  # mean MH acceptance over the moves, None when not rejuvenated
     proposal_scale: list[float]
@@ -168,14 +172,15 @@ MIN_OBJECT_PROB = 1e-4  # resampling drops the particles of an object less proba
 
 def object_counts(probs: torch.Tensor, num: int, min_prob: float = MIN_OBJECT_PROB) -> torch.Tensor:
     """How many of ``num`` particles each of ``K`` objects keeps when resampling within objects:
-    in proportion to ``max(P(k), 1/K)`` among the objects with ``P(k) >= min_prob`` (the most
-    probable always), at least one each, by largest remainders; ``(K,)`` ints summing to ``num``.
+    in proportion to ``max(P(k), 1/K)`` among the objects with ``P(k) >= min_prob`` and above 0
+    (the most probable always), at least one each, by largest remainders; ``(K,)`` ints summing
+    to ``num``.
 
     The floor ``1/K`` keeps a less probable object represented by enough particles to estimate
     its marginal likelihood at the next attempt (its pose posterior has its own modes, which
     the Gibbs move over the object cannot carry particles to)."""
     k = len(probs)
-    alive = probs >= min_prob
+    alive = (probs >= min_prob) & (probs > 0)
     alive[torch.argsort(probs, descending=True)[num:]] = False  # no more objects than particles
     alive[torch.argmax(probs)] = True
     share = torch.where(alive, torch.clamp(probs, min=1.0 / k), torch.zeros_like(probs))
@@ -191,15 +196,15 @@ def object_counts(probs: torch.Tensor, num: int, min_prob: float = MIN_OBJECT_PR
 
 
 def resample_by_object(log_weights: torch.Tensor, labels: torch.Tensor, num_objects: int,
-                       generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+                       generator: torch.Generator, min_prob: float = MIN_OBJECT_PROB) -> tuple[torch.Tensor, torch.Tensor]:
     """Systematic resampling within each object: ``object_counts`` particles of object ``k``,
     drawn from its particles by their weights, each weighted ``P(k) / N_k`` (the objects'
-    probabilities are kept; an object below ``MIN_OBJECT_PROB`` is dropped and the rest
+    probabilities are kept; an object below ``min_prob`` is dropped and the rest
     renormalised). ``log_weights``, ``labels``: ``(N,)``; returns indices ``(N,)`` and their
     normalised log-weights ``(N,)``."""
     log_w = log_weights - torch.logsumexp(log_weights, 0)
     probs = torch.zeros(num_objects, dtype=torch.float64).index_add_(0, labels, torch.exp(log_w))
-    counts = object_counts(probs, len(log_weights))
+    counts = object_counts(probs, len(log_weights), min_prob)
     index, new_log_w = [], []
     for k in range(num_objects):
         if counts[k] == 0:
@@ -211,22 +216,34 @@ def resample_by_object(log_weights: torch.Tensor, labels: torch.Tensor, num_obje
     return torch.cat(index), new_log_w - torch.logsumexp(new_log_w, 0)
 
 
-def _bridge_increment(log_weights: torch.Tensor, log_likelihood: torch.Tensor, remaining: float, target: float) -> float:
-    """The power ``delta`` in ``(0, remaining]`` of ``log_likelihood (N,)`` after which the ESS of
-    ``log_weights (N,)`` is ``target`` (``remaining`` if even that keeps it above), by bisection.
-    Not below ``remaining / 1000``: readings that rule out most particles at once still move on."""
-    def ess(delta: float) -> float:
-        w = log_weights + delta * log_likelihood
-        return float(torch.exp(2 * torch.logsumexp(w, 0) - torch.logsumexp(2 * w, 0)))
+def effective_sample_size(log_weights: torch.Tensor) -> float:
+    """``(sum w)^2 / sum w^2`` of ``log_weights (N,)`` (normalised or not)."""
+    return float(torch.exp(2 * torch.logsumexp(log_weights, 0) - torch.logsumexp(2 * log_weights, 0)))
 
-    if ess(remaining) >= target:
+
+def _bridge_increment(log_weights: torch.Tensor, log_likelihood: torch.Tensor, remaining: float, target: float) -> float:
+    """The power ``delta`` in ``(0, remaining]`` of ``log_likelihood (N,)`` whose step has the
+    conditional ESS ``target`` (``remaining`` if even that stays above), by bisection. The
+    conditional ESS of the incremental weights ``v = L^delta`` under the current normalised
+    weights ``W`` (``log_weights (N,)``), ``N (sum W v)^2 / sum W v^2``, is the ESS for equal
+    ``W`` and falls with ``delta`` whatever ``W`` is (Zhou, Johansen and Aston 2016), so a belief
+    whose weights are already uneven still takes steps of a useful size. Not below
+    ``remaining / 1000``: readings that rule out most particles at once still move on."""
+    log_w = log_weights - torch.logsumexp(log_weights, 0)
+    n = len(log_w)
+
+    def cess(delta: float) -> float:
+        step = delta * log_likelihood
+        return float(n * torch.exp(2 * torch.logsumexp(log_w + step, 0) - torch.logsumexp(log_w + 2 * step, 0)))
+
+    if cess(remaining) >= target:
         return remaining
     low, high = remaining / 1000, remaining
-    if ess(low) <= target:
+    if cess(low) <= target:
         return low
     for _ in range(40):
         mid = 0.5 * (low + high)
-        low, high = (mid, high) if ess(mid) > target else (low, mid)
+        low, high = (mid, high) if cess(mid) > target else (low, mid)
     return low
 
 
@@ -546,7 +563,7 @@ class ParticleBelief:
     def _updated(self, grasp: Grasp, readings: Readings):
         """The state after an update, computed without touching ``self`` (but its generator)."""
         attempts = self.attempts + [(grasp, readings)]
-        log_likelihood = self._attempt_log_likelihood(grasp, readings, self.values)
+        log_likelihood = self._log_likelihood_at(grasp, readings, self.values)
         if torch.isnan(log_likelihood).any():
             raise ValueError("the model gave NaN log-likelihoods for these readings; check the models and readings")
         values, transition = self.values, self.transition
@@ -568,7 +585,7 @@ class ParticleBelief:
             info.proposal_scale = scale.tolist()
         return (values, log_weights, attempts, scale, transition), info
 
-    def _attempt_log_likelihood(self, grasp: Grasp, readings: Readings, values: dict) -> torch.Tensor:
+    def _log_likelihood_at(self, grasp: Grasp, readings: Readings, values: dict) -> torch.Tensor:
         """``(N,)`` log-likelihood of one attempt at the particles ``values`` (each scored by its
         own object's models where the prior has an ``object`` site)."""
         labels = values.get(OBJECT_SITE)
@@ -581,7 +598,7 @@ class ParticleBelief:
         """The last of ``attempts`` added in likelihood powers (``BeliefConfig.bridging``), from
         the weights before it ``log_weights (N,)`` and its log-likelihood at the particles
         ``log_likelihood (N,)``. Each step multiplies the weights by the likelihood to the power
-        ``delta`` that brings the ESS down to the threshold (bisection), then resamples and moves
+        ``delta`` whose conditional ESS is the threshold (``_bridge_increment``), then resamples and moves
         the particles under the tempered target, where the likelihood is recomputed; the last
         step (``phi = 1``) resamples only if its ESS is below the threshold, as an update without
         bridging does. Fills ``info`` in; returns ``(values, log_weights, transition, scale)``."""
@@ -594,14 +611,15 @@ class ParticleBelief:
             log_weights = log_weights + delta * log_likelihood
             log_weights = log_weights - torch.logsumexp(log_weights, 0)
             phi = 1.0 if delta >= remaining else phi + delta
-            if phi == 1.0 and float(1.0 / torch.exp(2 * log_weights).sum()) >= target:
+            if phi == 1.0 and effective_sample_size(log_weights) >= target:
                 break
-            values, log_weights, transition = self._resampled(values, log_weights, transition)
+            # An object improbable half way may come back at phi = 1: only the last step drops objects.
+            values, log_weights, transition = self._resampled(values, log_weights, transition, None if phi == 1.0 else 0.0)
             values, scale, acceptance = self._rejuvenated(values, attempts, transition, scale, last_power=phi)
             acceptances.append(acceptance)
             if phi == 1.0:
                 break
-            log_likelihood = self._attempt_log_likelihood(grasp, readings, values)
+            log_likelihood = self._log_likelihood_at(grasp, readings, values)
         info.bridges = step + 1
         if acceptances:
             info.resampled, info.acceptance, info.proposal_scale = True, sum(acceptances) / len(acceptances), scale.tolist()
@@ -674,14 +692,15 @@ class ParticleBelief:
                    last_power: float = 1.0) -> torch.Tensor:
         """``(N,)`` unnormalised log target of particle values: prior plus every attempt
         (static), or the transition from each particle's ancestor plus the attempts since
-        (physical mode, after a move); with ``last_power < 1`` the last attempt's log-likelihood
-        counts that much (a bridging step, ``BeliefConfig.bridging``).
+        (physical mode, after a move); with ``last_power`` other than 1 the last attempt's
+        log-likelihood counts that much (a bridging step, ``BeliefConfig.bridging``).
 
         Distribution validation is off here so that a proposal outside a prior's support scores
         ``-inf`` (and is rejected) instead of raising."""
         attempts = self.attempts if attempts is None else attempts
         if last_power != 1.0:
-            last = _attempt_log_likelihoods(self.models, attempts[-1:], _poses(values), values.get(OBJECT_SITE)).sum(0)
+            with pyro.validation_enabled(False):
+                last = _attempt_log_likelihoods(self.models, attempts[-1:], _poses(values), values.get(OBJECT_SITE)).sum(0)
             return self.log_target(values, attempts[:-1], transition) + last_power * last
         with pyro.validation_enabled(False):
             if transition is None:
@@ -690,16 +709,17 @@ class ParticleBelief:
             since = attempts[transition.since:]
             return transition.log_density(poses) + _attempt_log_likelihoods(self.models, since, poses, values.get(OBJECT_SITE)).sum(0)
 
-    def _resampled(self, values: dict, log_weights: torch.Tensor, transition: Transition | None):
+    def _resampled(self, values: dict, log_weights: torch.Tensor, transition: Transition | None, min_object_prob: float | None = None):
         """Systematic resample of a state to equal weights, or within each object with an
-        ``object`` site (ancestors travel with their particles); returns ``(values, log_weights,
-        transition)``."""
+        ``object`` site, dropping objects below ``min_object_prob`` (default ``MIN_OBJECT_PROB``;
+        ancestors travel with their particles); returns ``(values, log_weights, transition)``."""
         labels = values.get(OBJECT_SITE)
         if labels is None:
             index = systematic_resample(log_weights, self.generator)
             log_weights = torch.full_like(log_weights, -math.log(len(index)))
         else:
-            index, log_weights = resample_by_object(log_weights, labels.long(), len(self.object_names), self.generator)
+            min_prob = MIN_OBJECT_PROB if min_object_prob is None else min_object_prob
+            index, log_weights = resample_by_object(log_weights, labels.long(), len(self.object_names), self.generator, min_prob)
         if transition is not None:
             transition = Transition(transition.ancestors[index], transition.mean, transition.std, transition.since)
         return {name: v[index] for name, v in values.items()}, log_weights, transition

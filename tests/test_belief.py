@@ -388,20 +388,23 @@ def test_bridging_finds_a_sharp_likelihood_that_one_step_collapses_on():
     assert max(one_step_ratio) > 1.5  # the check can tell them apart
 
 
-def test_bridging_leaves_easy_updates_alone_and_keeps_the_grid_posterior():
-    """An update whose ESS stays above the threshold is taken in one step (the same belief as
-    without bridging); the bimodal mixture after three readings still matches the grid."""
+def test_bridging_with_one_step_is_the_update_without_it_and_keeps_the_grid_posterior():
+    """``max_bridges=1`` takes the whole likelihood in the one step through the bridging code:
+    the same belief as without bridging, exactly. The bimodal mixture after three bridged
+    readings matches the grid."""
     prior = mixture_prior(means=[(-0.02, 0.0, 0.0), (0.02, 0.0, 0.0)], sigma_xy=0.01, kappa=20.0)
+    models = SharpModels()
+    one = {b: ParticleBelief.from_prior(prior, 300, seed=3, models=models, config=BeliefConfig(bridging=b, max_bridges=1)) for b in (True, False)}
+    infos = {b: belief.update(Grasp(0.0, 0.0, 0.0), reading(0.008, 0.0)) for b, belief in one.items()}
+    assert infos[True].resampled and infos[True].bridges == 1 and infos[True].acceptance == infos[False].acceptance
+    for name in ("x", "y", "theta", "component"):
+        torch.testing.assert_close(one[True].values[name], one[False].values[name], rtol=0, atol=0)
     models = LinearGaussianModels()
-    easy = {b: ParticleBelief.from_prior(prior, 500, seed=3, models=models, config=BeliefConfig(bridging=b, ess_threshold=0.01)) for b in (True, False)}
-    for belief in easy.values():
-        assert belief.update(Grasp(0.0, 0.0, 0.0), reading(0.008, 0.0)).bridges == 1
-    torch.testing.assert_close(easy[True].log_weights, easy[False].log_weights)
     readings = [reading(0.008, 0.0), reading(0.006, 0.001), reading(0.007, -0.001)]
     attempts = [(Grasp(0.0, 0.0, 0.0), z) for z in readings]
     bridged = ParticleBelief.from_prior(prior, 2000, seed=11, models=models, config=BeliefConfig(bridging=True))
-    for g, z in attempts:
-        bridged.update(g, z)
+    steps = [bridged.update(g, z).bridges for g, z in attempts]
+    assert max(steps) > 1
     xs = torch.linspace(-0.06, 0.06, 241, dtype=D)
     X, Y = torch.meshgrid(xs, xs, indexing="ij")
     grid = {"x": X.reshape(-1), "y": Y.reshape(-1), "theta": torch.zeros(X.numel(), dtype=D)}
@@ -412,18 +415,50 @@ def test_bridging_leaves_easy_updates_alone_and_keeps_the_grid_posterior():
     assert 0 < float(bridged.values["component"].double().mean()) < 1
 
 
+def test_bridge_increment_hits_the_conditional_ess():
+    """The step's power: all that is left when the ESS allows it; otherwise the power whose
+    conditional ESS is the target, also from uneven weights; the floor when any step is too much."""
+    from probgrasp.belief import _bridge_increment, effective_sample_size
+
+    g = torch.Generator().manual_seed(0)
+    log_lik = -0.5 * (torch.randn(1000, generator=g, dtype=D) * 30) ** 2
+    flat = torch.zeros(1000, dtype=D)
+    assert _bridge_increment(flat, log_lik * 1e-6, 1.0, 500.0) == 1.0
+    delta = _bridge_increment(flat, log_lik, 1.0, 500.0)
+    assert 0 < delta < 1 and effective_sample_size(delta * log_lik) == pytest.approx(500.0, rel=1e-3)
+    uneven = -0.5 * torch.linspace(-2, 2, 1000, dtype=D) ** 2
+    delta = _bridge_increment(uneven, log_lik, 0.5, 500.0)
+    w = torch.softmax(uneven, 0)
+    v = torch.exp(delta * log_lik)
+    assert 0 < delta < 0.5 and float(1000 * (w @ v) ** 2 / (w @ v**2)) == pytest.approx(500.0, rel=1e-3)
+    ruled_out = torch.where(torch.arange(1000) < 990, -math.inf, 0.0).to(D)  # 10 particles left whatever the power
+    assert _bridge_increment(flat, ruled_out, 0.8, 500.0) == pytest.approx(0.8 / 1000)
+
+
+class SharpXModels(SharpModels):
+    """The sharp toy sensor in x; its y reading says nothing (a 1 m spread)."""
+
+    def predict(self, r, grasp_type, heads=None):
+        pred = super().predict(r, grasp_type, heads)
+        pred.joint_scale[..., 1] = 1.0
+        return pred
+
+
 def test_bridging_in_physical_mode_targets_the_filtering_posterior():
     """After a move the bridged steps temper the new likelihood against the transition from each
-    particle's ancestor: the Kalman filter with process noise, as without bridging."""
+    particle's ancestor. y is never observed, so its posterior is the transition's alone (the
+    prior's spread plus the process noise): the static posterior, or a target that left the
+    transition out, would keep the prior's."""
     sigma0, q = 0.01, 0.02
     prior = gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy=sigma0, kappa=20.0)
-    belief = ParticleBelief.from_prior(prior, 5000, seed=13, models=SharpModels(), config=BeliefConfig(bridging=True))
-    z1, z2 = np.array([0.01, 0.0]), np.array([-0.01, 0.004])
-    belief.update(Grasp(0.0, 0.0, 0.0), reading(*z1))
+    belief = ParticleBelief.from_prior(prior, 5000, seed=13, models=SharpXModels(), config=BeliefConfig(bridging=True))
+    belief.update(Grasp(0.0, 0.0, 0.0), reading(0.01, 0.0))
     belief.propagate(torch.zeros(3, dtype=D), torch.tensor([q, q, 0.01], dtype=D))
-    info = belief.update(Grasp(0.0, 0.0, 0.0), reading(*z2))
-    mean, var = kalman(np.zeros(2), np.full(2, sigma0**2), [z1], noise=SharpModels.noise)
-    mean, var = kalman(mean, var + q**2, [z2], noise=SharpModels.noise)
+    info = belief.update(Grasp(0.0, 0.0, 0.0), reading(-0.01, 0.004))
+    mean_x, var_x = kalman(np.zeros(1), np.full(1, sigma0**2), [np.array([0.01])], noise=SharpModels.noise)
+    mean_x, var_x = kalman(mean_x, var_x + q**2, [np.array([-0.01])], noise=SharpModels.noise)
     assert info.bridges > 1
-    assert np.abs(belief.mean()[:2].numpy() - mean).max() < 0.5 * math.sqrt(var[0])
-    assert np.allclose(torch.diagonal(belief.covariance())[:2].numpy(), var, rtol=0.25)
+    assert abs(float(belief.mean()[0]) - mean_x[0]) < 0.5 * math.sqrt(var_x[0])
+    assert float(belief.covariance()[0, 0]) == pytest.approx(var_x[0], rel=0.25)
+    assert abs(float(belief.mean()[1])) < 0.1 * math.sqrt(sigma0**2 + q**2)
+    assert float(belief.covariance()[1, 1]) == pytest.approx(sigma0**2 + q**2, rel=0.15)  # static: sigma0^2, 5 times less

@@ -114,6 +114,9 @@ def test_calibration_tiny(tmp_path, monkeypatch):
         assert [a["pit"] for a in run["attempts_log"]] == [a["pit"] for a in recorded["attempts_log"]]
         assert all(a["recorded_pit"] == a["pit"] for a in run["attempts_log"])
     assert {r["n"] for r in replay["rows"]} == {2} and replay["bands"][90]["rows"] == 4
+    (tmp_path / "empty").mkdir()  # a models directory without the object's checkpoint is refused, not passed over
+    with pytest.raises(SystemExit):
+        calibration_replay.main(["--runs", str(tmp_path / "calibration.json"), "--models-dir", str(tmp_path / "empty"), "--out", str(tmp_path / "r2")])
     every = calibration_by_is.main(["--runs", str(tmp_path / "calibration.json"), "--particles", "400", "--out", str(tmp_path / "is2"),
                                     "--every-attempt", "--objects", "box"])["every_attempt"]
     assert {(r["attempt"], r["axis"]) for r in every} == {(t, a) for t in (1, 2) for a in ("x", "y", "theta")}
