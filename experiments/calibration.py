@@ -328,17 +328,23 @@ def main(argv=None) -> dict:
             for obj in args.objects.split(",") for unc in args.uncertainty.split(",") for i in range(args.poses)]
     started = time.perf_counter()
     runs = run_jobs(run_one, jobs, args.workers, "calibration", "pose", args.quiet)  # in job order
-    rows = summarise(runs, args.attempts)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    outcomes = by_outcome(runs, args.attempts)
+    return write_report(args.out, config, runs, args.attempts, started, args.quiet)
+
+
+def write_report(out: Path, config: dict, runs: list[dict], attempts: int, started: float, quiet: bool) -> dict:
+    """Summarise ``runs`` (each with its ``attempts_log`` of PITs) and write ``OUT/calibration.json``,
+    ``calibration.md`` and ``rank_histograms.png``; returns the report (``elapsed_s`` from
+    ``started``, a ``time.perf_counter()``)."""
+    rows, outcomes = summarise(runs, attempts), by_outcome(runs, attempts)
     report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_outcome": outcomes, "runs": runs,
               "elapsed_s": time.perf_counter() - started}
-    write_json(args.out / "calibration.json", report, indent=1)
-    atomic_write(args.out / "calibration.md", report_markdown(rows, outcomes))
-    plot(rows, args.out / "rank_histograms.png")
-    if not args.quiet:
+    write_json(out / "calibration.json", report, indent=1)
+    atomic_write(out / "calibration.md", report_markdown(rows, outcomes))
+    plot(rows, out / "rank_histograms.png")
+    if not quiet:
         print(report_markdown(rows, outcomes))
-        print(f"wrote {args.out / 'calibration.json'} in {report['elapsed_s']:.0f} s")
+        print(f"wrote {out / 'calibration.json'} in {report['elapsed_s']:.0f} s")
     return report
 
 

@@ -34,8 +34,7 @@ from pathlib import Path
 
 from experiments._args import choice_list, nonnegative_int, output_dir, positive_int
 from experiments._jobs import run_jobs
-from experiments.calibration import band_summary, by_outcome, pit, plot, recorded_attempt, report_markdown, summarise
-from probgrasp.io import atomic_write, write_json
+from experiments.calibration import pit, recorded_attempt, write_report
 
 _MODELS: dict = {}
 
@@ -107,20 +106,11 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     jobs = [{"run": r, "checkpoints": checkpoints, "bridging": args.bridging} for r in runs]
     replayed = run_jobs(replay_one, jobs, args.workers, "replay", "run", args.quiet)
-    attempts = max(len(r["attempts_log"]) for r in replayed)
-    rows, outcomes = summarise(replayed, attempts), by_outcome(replayed, attempts)
     digests = {obj: hashlib.sha256(Path(path).read_bytes()).hexdigest() for obj, path in checkpoints.items()}
-    config = {"runs": str(args.runs), "checkpoints": checkpoints, "checkpoint_sha256": digests, "bridging": args.bridging, "objects": args.objects, "skip": args.skip, "poses": args.poses,
-              "workers": args.workers, "recorded_config": recorded.get("config")}
-    report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_outcome": outcomes, "runs": replayed, "elapsed_s": time.perf_counter() - started}
-    write_json(args.out / "calibration.json", report, indent=1)
-    atomic_write(args.out / "calibration.md", report_markdown(rows, outcomes))
-    plot(rows, args.out / "rank_histograms.png")
-    if not args.quiet:
-        print(report_markdown(rows, outcomes))
-        print(f"wrote {args.out / 'calibration.json'} in {report['elapsed_s']:.0f} s")
-    return report
-
+    config = {"runs": str(args.runs), "checkpoints": checkpoints, "checkpoint_sha256": digests, "bridging": args.bridging,
+              "objects": args.objects, "skip": args.skip, "poses": args.poses, "workers": args.workers,
+              "recorded_config": recorded.get("config")}
+    return write_report(args.out, config, replayed, max(len(r["attempts_log"]) for r in replayed), started, args.quiet)
 
 if __name__ == "__main__":
     main()

@@ -238,6 +238,17 @@ def tv_x(belief, values, w, bins=torch.linspace(-0.06, 0.06, 25, dtype=D)):
     return float(0.5 * (hist(belief.poses[:, 0].contiguous(), belief.weights) - hist(values["x"], w)).abs().sum())
 
 
+def bimodal_grid(prior, models, attempts):
+    """The grid posterior over (x, y) at theta = 0 of a two-component mixture prior, the
+    component marginalised (the mixture's density at each pose): ``(grid values, weights)``."""
+    xs = torch.linspace(-0.06, 0.06, 241, dtype=D)
+    X, Y = torch.meshgrid(xs, xs, indexing="ij")
+    grid = {"x": X.reshape(-1), "y": Y.reshape(-1), "theta": torch.zeros(X.numel(), dtype=D)}
+    log_p = torch.logsumexp(torch.stack([gm.log_joint(prior, models, attempts, {**grid, "component": torch.full_like(grid["x"], k)})
+                                         for k in (0.0, 1.0)]), 0)
+    return grid, torch.exp(log_p - torch.logsumexp(log_p, 0))
+
+
 def test_bimodal_prior_after_three_attempts_smc_matches_the_grid_at_least_as_well_as_importance_sampling():
     # Two modes 4 cm apart; three readings between them pull the posterior off both prior modes,
     # where the component label of each particle must be able to follow (the Gibbs sweep).
@@ -250,13 +261,7 @@ def test_bimodal_prior_after_three_attempts_smc_matches_the_grid_at_least_as_wel
     for g, z in attempts:
         smc.update(g, z)
         plain.update(g, z)
-    # the grid marginalises the component: the mixture's density at each pose
-    xs = torch.linspace(-0.06, 0.06, 241, dtype=D)
-    X, Y = torch.meshgrid(xs, xs, indexing="ij")
-    grid = {"x": X.reshape(-1), "y": Y.reshape(-1), "theta": torch.zeros(X.numel(), dtype=D)}
-    log_p = torch.logsumexp(torch.stack([gm.log_joint(prior, models, attempts, {**grid, "component": torch.full_like(grid["x"], k)})
-                                         for k in (0.0, 1.0)]), 0)
-    w = torch.exp(log_p - torch.logsumexp(log_p, 0))
+    grid, w = bimodal_grid(prior, models, attempts)
     grid_mean = float(w @ grid["x"])
     assert abs(float(smc.mean()[0]) - grid_mean) <= max(abs(float(plain.mean()[0]) - grid_mean), 5e-4)
     assert tv_x(smc, grid, w) <= tv_x(plain, grid, w) + 0.02
@@ -405,12 +410,7 @@ def test_bridging_with_one_step_is_the_update_without_it_and_keeps_the_grid_post
     bridged = ParticleBelief.from_prior(prior, 2000, seed=11, models=models, config=BeliefConfig(bridging=True))
     steps = [bridged.update(g, z).bridges for g, z in attempts]
     assert max(steps) > 1
-    xs = torch.linspace(-0.06, 0.06, 241, dtype=D)
-    X, Y = torch.meshgrid(xs, xs, indexing="ij")
-    grid = {"x": X.reshape(-1), "y": Y.reshape(-1), "theta": torch.zeros(X.numel(), dtype=D)}
-    log_p = torch.logsumexp(torch.stack([gm.log_joint(prior, models, attempts, {**grid, "component": torch.full_like(grid["x"], k)})
-                                         for k in (0.0, 1.0)]), 0)
-    w = torch.exp(log_p - torch.logsumexp(log_p, 0))
+    grid, w = bimodal_grid(prior, models, attempts)
     assert abs(float(bridged.mean()[0]) - float(w @ grid["x"])) < 5e-4 and tv_x(bridged, grid, w) < 0.1
     assert 0 < float(bridged.values["component"].double().mean()) < 1
 
