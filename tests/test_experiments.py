@@ -125,6 +125,25 @@ def test_calibration_tiny(tmp_path, monkeypatch):
         assert r["shipped"]["n"] == 3 and 0 < r["min_ess"] <= r["median_ess"] <= 400
         if r["attempt"] == 1:
             assert r["shipped"]["coverage90"] == first[r["axis"]]["shipped"]["coverage90"]
+    # The rate chosen by coverage: its shipped row reweights the same clouds by the same tempered
+    # likelihood as calibration_by_is, so its coverages are those; the choice is the grid's best.
+    from experiments import rate_by_coverage
+
+    fitted = rate_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--particles", "400", "--fit-runs", "3",
+                                    "--out", str(tmp_path / "rbc"), "--write-models", str(tmp_path / "rated"), "--quiet"])["objects"]["box"]
+    assert fitted["runs"] == 3
+    for row in fitted["coverage_shipped"]:
+        (ref,) = [r for r in every if (r["attempt"], r["axis"]) == (row["attempt"], row["axis"])]
+        assert (row["coverage90"], row["coverage50"]) == (ref["shipped"]["coverage90"], ref["shipped"]["coverage50"])
+        assert row["median_ess"] == pytest.approx(ref["median_ess"], rel=1e-6)
+    assert fitted["loss_chosen"] == min(g["loss"] for g in fitted["grid"])
+    from probgrasp import sensing
+    from probgrasp.gp.checkpoint import load_models
+
+    rated = load_models(tmp_path / "rated" / "box" / "models.pt", expected_object="box")
+    for approach, rate in fitted["chosen"].items():
+        assert float(sensing.learning_rate(rated.types[approach].params)) == pytest.approx(rate)
+        assert rated.metadata["tempering"][approach]["coverage_fit"]["fit_runs"] == 3
 
 
 def test_band_summary_is_binomial():

@@ -1,0 +1,216 @@
+"""The likelihood's learning rate chosen by coverage against the simulator, on runs kept apart.
+
+    python -m experiments.rate_by_coverage --runs logs/calibration/calibration.json --fit-runs 200 \\
+        --out logs/rate_by_coverage [--write-models DIR]
+
+The shipped rate (``probgrasp.gp.tempering``) is a sandwich on the training split's held-out
+grasps; both that and the sandwich on calibration episodes (``experiments.rate_from_episodes``)
+target the curvature of the likelihood, which is only a proxy for what the belief is asked: that
+its credible intervals hold the truth as often as they say. This chooses the rate by that
+directly, the generalised-posterior calibration of Syring and Martin (2019, "Calibrating general
+posterior credible regions", Biometrika 106) with the simulator in place of their bootstrap: for
+each object, a rate per grasp type is chosen on a grid (``RATES``) to minimise
+
+    sum over attempts 1-3 and identifiable axes (x, y, theta modulo symmetry) of
+    (coverage of the 90% central interval - 0.9)^2 + (coverage of the 50% one - 0.5)^2
+
+over the first ``--fit-runs`` runs of each object in a calibration JSON (their recorded grasps
+and readings at their true poses). Each run's posterior after every attempt is recomputed by
+importance sampling from ``--particles`` prior draws (a cloud of its own per run, as
+``experiments.calibration_by_is``, whose posteriors agree with the belief's within 0.04 in
+coverage), so that every grid point costs one reweighting and not a new belief: the untempered
+log-likelihood of each attempt is computed once per draw and the posterior of rates ``w`` is
+``prior x prod_t p(z_t | r_t)^(w_type(t))``. A grasp type no fitting run attempted keeps its
+shipped rate. The runs after the first ``--fit-runs`` are not used, so that they can judge the
+chosen rates (``experiments.calibration_replay --models-dir DIR --skip N``: the same grasps, the
+belief itself).
+
+Writes ``OUT/rate_by_coverage.json`` (per object: the chosen and the shipped rates, the loss of
+each, the coverage of every fitting attempt and axis under both, the effective sample sizes, and
+the loss over the grid) and prints the choice; with ``--write-models DIR``, a copy of each
+object's models with the chosen rates at ``DIR/<object>/`` (the source and the choice recorded in
+the sidecar's ``tempering``), for the replay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import shutil
+from pathlib import Path
+
+from experiments._args import choice_list, output_dir, positive_int
+from probgrasp.io import write_json
+
+RATES = tuple(round(0.2 + 0.05 * i, 2) for i in range(17))  # 0.2 ... 1.0
+LEVELS = {"coverage90": (0.05, 0.95, 0.9), "coverage50": (0.25, 0.75, 0.5)}  # PIT band, nominal coverage
+
+
+def weighted_pits(poses, truth, log_w, symmetry: int):
+    """Posterior CDFs at ``truth (3,)`` of each axis for ``C`` weightings ``log_w (C, N)`` of the
+    draws ``poses (N, 3)``: ``{axis: (C,)}``, ties counted half, theta about each weighting's
+    circular mean modulo the symmetry (``experiments.calibration.pit``, batched)."""
+    import torch
+
+    from probgrasp.belief import circular_mean
+    from probgrasp.pose import wrap_symmetric
+
+    w = torch.softmax(log_w, -1)
+
+    def cdf(values, t):  # values (C, N) or (N,), t (C,) or scalar
+        return (w * ((values < t).to(w.dtype) + 0.5 * (values == t).to(w.dtype))).sum(-1)
+
+    out = {"x": cdf(poses[:, 0], float(truth[0])), "y": cdf(poses[:, 1], float(truth[1]))}
+    if symmetry >= 1:
+        centre = circular_mean(poses[:, 2], w, symmetry)  # (C,)
+        theta = wrap_symmetric(poses[None, :, 2] - centre[:, None], symmetry)
+        out["theta"] = cdf(theta, wrap_symmetric(float(truth[2]) - centre, symmetry)[:, None])
+    return out
+
+
+def run_log_likelihoods(models, run: dict, num_draws: int, seed: int):
+    """The prior draws ``(N, 3)`` of one run's cloud and the untempered log-likelihood ``(T, N)``
+    of each recorded attempt at them, with the attempts' grasp types."""
+    import torch
+
+    from experiments.calibration import recorded_attempt
+    from probgrasp import model as gm
+    from probgrasp import sensing
+    from probgrasp.pose import Pose2D
+    from probgrasp.priors import get_prior
+
+    drawn = gm.sample_prior(get_prior(run["uncertainty"]), num_draws, seed=seed)
+    poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
+    rows, types = [], []
+    for attempt in run["attempts_log"]:
+        grasp, z = recorded_attempt(attempt)
+        pred = gm.predict_for_likelihood(models, grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach, gm.LIKELIHOOD_HEADS)
+        rows.append(sensing.log_prob(pred, z))
+        types.append(grasp.approach)
+    return poses, torch.stack(rows), types
+
+
+def fit_object(models, runs: list[dict], num_draws: int, seed: int, progress: bool = True) -> dict:
+    """The grid search for one object's ``runs`` (see the module docstring): the chosen rates per
+    grasp type, the shipped ones, their losses and coverages, and the loss over the grid."""
+    import torch
+    from tqdm import tqdm
+
+    from probgrasp import sensing
+
+    type_names = list(models.grasp_types)
+    shipped = {t: float(sensing.learning_rate(models.types[t].params)) for t in type_names}
+    combos = torch.tensor(list(itertools.product(RATES, repeat=len(type_names))), dtype=torch.float64)  # (C, types)
+    shipped_row = torch.tensor([[shipped[t] for t in type_names]], dtype=torch.float64)
+    grid = torch.cat([combos, shipped_row])  # the last row: the shipped rates
+    axes = ["x", "y", "theta"] if models.symmetry >= 1 else ["x", "y"]
+    attempts = len(runs[0]["attempts_log"])
+    inside = {level: torch.zeros(len(grid), attempts, len(axes), dtype=torch.float64) for level in LEVELS}
+    ess = torch.zeros(len(grid), attempts, len(runs), dtype=torch.float64)
+    used = set()
+    for i, run in enumerate(tqdm(runs, desc=f"{models.object_name} runs", disable=not progress)):
+        poses, loglik, types = run_log_likelihoods(models, run, num_draws, seed + i)
+        used.update(types)
+        column = torch.tensor([type_names.index(t) for t in types])
+        log_w = torch.zeros(len(grid), poses.shape[0], dtype=torch.float64)
+        for t in range(len(types)):
+            log_w = log_w + grid[:, column[t], None] * loglik[t]
+            w = torch.softmax(log_w, -1)
+            ess[:, t, i] = 1.0 / (w * w).sum(-1)
+            pits = weighted_pits(poses, run["truth"], log_w, models.symmetry)
+            for a, axis in enumerate(axes):
+                for level, (lo, hi, _) in LEVELS.items():
+                    inside[level][:, t, a] += ((pits[axis] >= lo) & (pits[axis] <= hi)).to(torch.float64)
+    coverage = {level: v / len(runs) for level, v in inside.items()}
+    loss = sum((coverage[level] - nominal) ** 2 for level, (_, _, nominal) in LEVELS.items()).sum((1, 2))  # (C + 1,)
+    # A type no run attempted has no say in the loss: it keeps the shipped rate.
+    free = [k for k, t in enumerate(type_names) if t in used]
+    on_grid = torch.ones(len(combos), dtype=torch.bool)
+    for k, t in enumerate(type_names):
+        if k not in free:
+            on_grid &= combos[:, k] == RATES[min(range(len(RATES)), key=lambda j: abs(RATES[j] - shipped[t]))]
+    candidates = torch.nonzero(on_grid).flatten()
+    best = int(candidates[torch.argmin(loss[candidates])])
+    chosen = {t: (float(grid[best, k]) if k in free else shipped[t]) for k, t in enumerate(type_names)}
+
+    def table(row: int) -> list[dict]:
+        return [{"attempt": t + 1, "axis": axis, **{level: float(coverage[level][row, t, a]) for level in LEVELS},
+                 "median_ess": float(ess[row, t].median()), "min_ess": float(ess[row, t].min())}
+                for t in range(attempts) for a, axis in enumerate(axes)]
+
+    return {"object": models.object_name, "runs": len(runs), "draws": num_draws, "grasp_types": type_names,
+            "attempted_types": sorted(used), "chosen": chosen, "shipped": shipped,
+            "loss_chosen": float(loss[best]), "loss_shipped": float(loss[-1]),
+            "coverage_chosen": table(best), "coverage_shipped": table(len(grid) - 1),
+            "grid": [{"rates": dict(zip(type_names, map(float, grid[c]))), "loss": float(loss[c])} for c in candidates.tolist()]}
+
+
+def write_models(source_dir: Path, out_dir: Path, result: dict, runs_path: Path) -> Path:
+    """A copy of ``source_dir`` (an object's models directory) at ``out_dir`` with the chosen
+    rates in its checkpoint; the sidecar's ``tempering`` records where they came from."""
+    import torch
+
+    from probgrasp.gp.checkpoint import load_models, save_models
+
+    if out_dir.resolve() != source_dir.resolve():
+        shutil.copytree(source_dir, out_dir, dirs_exist_ok=True)
+    path = out_dir / "models.pt"
+    models = load_models(path, expected_object=result["object"])
+    meta = dict(models.metadata)
+    tempering = dict(meta.get("tempering", {}))
+    for approach, rate in result["chosen"].items():
+        models.types[approach].constants["temperature"] = torch.tensor(rate, dtype=torch.float64)
+        models.types[approach].refresh()
+        tempering[approach] = {**tempering.get(approach, {}), "temperature": rate,
+                               "coverage_fit": {"runs": str(runs_path), "fit_runs": result["runs"], "draws": result["draws"],
+                                                "sandwich": result["shipped"][approach], "loss": result["loss_chosen"],
+                                                "loss_sandwich": result["loss_shipped"]}}
+    meta["tempering"] = tempering
+    header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
+    return save_models(models, path, {k: v for k, v in meta.items() if k not in header})
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=Path, default=Path("logs/calibration/calibration.json"), help="an experiments.calibration JSON")
+    parser.add_argument("--fit-runs", type=positive_int, default=200, help="fit on each object's first N runs (the rest stay out)")
+    parser.add_argument("--particles", type=positive_int, default=20000, help="prior draws per run for importance sampling")
+    parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
+    parser.add_argument("--out", type=output_dir, default=Path("logs/rate_by_coverage"))
+    parser.add_argument("--write-models", type=Path, default=None, metavar="DIR",
+                        help="write each object's models with the chosen rates to DIR/<object>/")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    if not args.runs.is_file():
+        parser.error(f"--runs: {args.runs} is not a file (run experiments.calibration first)")
+    runs = json.loads(args.runs.read_text())["runs"]
+    if not runs or "grasp" not in runs[0]["attempts_log"][0]:
+        parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.calibration)")
+    if any(r.get("ablate") for r in runs):
+        parser.error(f"--runs: {args.runs} was run with --ablate; its beliefs used other models")
+    import torch
+
+    from probgrasp.gp.checkpoint import checkpoint_path, load_models
+
+    torch.set_num_threads(1)
+    results = {}
+    for obj in dict.fromkeys(r["object"] for r in runs):
+        if args.objects is not None and obj not in args.objects:
+            continue
+        mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
+        result = results[obj] = fit_object(load_models(obj), mine, args.particles, args.seed, progress=not args.quiet)
+        print(f"{obj}: rates " + ", ".join(f"{t} {result['shipped'][t]:.2f} -> {result['chosen'][t]:.2f}" for t in result["grasp_types"])
+              + f"; coverage loss on {len(mine)} runs {result['loss_shipped']:.4f} -> {result['loss_chosen']:.4f}")
+        if args.write_models is not None:
+            written = write_models(checkpoint_path(obj).parent, args.write_models / obj, result, args.runs)
+            print(f"wrote {written}")
+    report = {"runs": str(args.runs), "fit_runs": args.fit_runs, "particles": args.particles, "seed": args.seed, "rates": list(RATES),
+              "objects": results}
+    print(f"wrote {write_json(args.out / 'rate_by_coverage.json', report)}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
