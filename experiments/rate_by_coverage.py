@@ -1,7 +1,7 @@
 """The likelihood's learning rate chosen by coverage against the simulator, on runs kept apart.
 
     python -m experiments.rate_by_coverage --runs logs/calibration/calibration.json --fit-runs 200 \\
-        --out logs/rate_by_coverage [--write-models DIR]
+        --out logs/rate_by_coverage [--models-dir DIR] [--write-models DIR]
 
 The shipped rate (``probgrasp.gp.tempering``) is a sandwich on the training split's held-out
 grasps; both that and the sandwich on calibration episodes (``experiments.rate_from_episodes``)
@@ -29,7 +29,8 @@ Writes ``OUT/rate_by_coverage.json`` (per object: the chosen and the shipped rat
 each, the coverage of every fitting attempt and axis under both, the effective sample sizes, and
 the loss over the grid) and prints the choice; with ``--write-models DIR``, a copy of each
 object's models with the chosen rates at ``DIR/<object>/`` (the source and the choice recorded in
-the sidecar's ``tempering``), for the replay.
+the sidecar's ``tempering``), for the replay. ``--models-dir DIR`` scores with the models at
+``DIR/<object>/models.pt`` instead of the shipped ones.
 """
 
 from __future__ import annotations
@@ -146,9 +147,10 @@ def fit_object(models, runs: list[dict], num_draws: int, seed: int, progress: bo
             "grid": [{"rates": dict(zip(type_names, map(float, grid[c]))), "loss": float(loss[c])} for c in candidates.tolist()]}
 
 
-def write_models(source_dir: Path, out_dir: Path, result: dict, runs_path: Path) -> Path:
+def write_models(source_dir: Path, out_dir: Path, result: dict, runs_path: Path, command: str) -> Path:
     """A copy of ``source_dir`` (an object's models directory) at ``out_dir`` with the chosen
-    rates in its checkpoint; the sidecar's ``tempering`` records where they came from."""
+    rates in its checkpoint; the sidecar's ``tempering`` records where they came from and
+    ``rate_command`` the ``command`` that chose them."""
     import torch
 
     from probgrasp.gp.checkpoint import load_models, save_models
@@ -167,6 +169,7 @@ def write_models(source_dir: Path, out_dir: Path, result: dict, runs_path: Path)
                                                 "sandwich": result["shipped"][approach], "loss": result["loss_chosen"],
                                                 "loss_sandwich": result["loss_shipped"]}}
     meta["tempering"] = tempering
+    meta["rate_command"] = command
     header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
     return save_models(models, path, {k: v for k, v in meta.items() if k not in header})
 
@@ -179,6 +182,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
     parser.add_argument("--out", type=output_dir, default=Path("logs/rate_by_coverage"))
+    parser.add_argument("--models-dir", type=Path, default=None, metavar="DIR",
+                        help="score with the models at DIR/<object>/models.pt (default: the shipped ones)")
     parser.add_argument("--write-models", type=Path, default=None, metavar="DIR",
                         help="write each object's models with the chosen rates to DIR/<object>/")
     parser.add_argument("--quiet", action="store_true")
@@ -200,13 +205,18 @@ def main(argv=None) -> dict:
         if args.objects is not None and obj not in args.objects:
             continue
         mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
-        result = results[obj] = fit_object(load_models(obj), mine, args.particles, args.seed, progress=not args.quiet)
+        path = checkpoint_path(obj) if args.models_dir is None else args.models_dir / obj / "models.pt"
+        if not path.is_file():
+            parser.error(f"--models-dir: no checkpoint at {path}")
+        result = results[obj] = fit_object(load_models(path, expected_object=obj), mine, args.particles, args.seed, progress=not args.quiet)
         print(f"{obj}: rates " + ", ".join(f"{t} {result['shipped'][t]:.2f} -> {result['chosen'][t]:.2f}" for t in result["grasp_types"])
               + f"; coverage loss on {len(mine)} runs {result['loss_shipped']:.4f} -> {result['loss_chosen']:.4f}")
         if args.write_models is not None:
-            written = write_models(checkpoint_path(obj).parent, args.write_models / obj, result, args.runs)
+            command = (f"python -m experiments.rate_by_coverage --runs {args.runs} --fit-runs {args.fit_runs} --particles {args.particles} "
+                       f"--seed {args.seed} --objects {obj} --write-models {args.write_models}")
+            written = write_models(path.parent, args.write_models / obj, result, args.runs, command)
             print(f"wrote {written}")
-    report = {"runs": str(args.runs), "fit_runs": args.fit_runs, "particles": args.particles, "seed": args.seed, "rates": list(RATES),
+    report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs, "particles": args.particles, "seed": args.seed, "rates": list(RATES),
               "objects": results}
     print(f"wrote {write_json(args.out / 'rate_by_coverage.json', report)}")
     return report
