@@ -130,7 +130,10 @@ def calibration_table(logs: Path) -> str:
             f"{config['grasps']} candidates, seed {config['seed']}; 95% Wilson intervals:\n\n" + path.read_text())
 
 
-OFFSET_VARIANTS = (("shipped", "calibration"), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"),
+# The calibration of the models with sandwich rates (the release before the rates by coverage): the
+# baseline of the tables of variants measured on those models, and the runs the rates were fitted on.
+SANDWICH_RUN = "calibration_sandwich"
+OFFSET_VARIANTS = (("sandwich rates", SANDWICH_RUN), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"),
                    ("w from episode grasps", "calibration_rate_episode"), ("offset with a knee, best-NLPD", "calibration_knee_best"))
 
 
@@ -179,21 +182,21 @@ def offset_table(logs: Path) -> str:
 
 
 # experiments.calibration_replay runs: logs/NAME/calibration.json, or one directory per object below it
-REPLAY_VARIANTS = (("shipped, bridged updates", "replay_bridging"), ("96 inducing points per GP", "replay_inducing_96"),
+REPLAY_VARIANTS = (("sandwich rates, bridged updates", "replay_bridging"), ("96 inducing points per GP", "replay_inducing_96"),
                    ("96 inducing points, bridged", "replay_inducing_96_bridging"))
 
 
 def replay_table(logs: Path) -> str:
-    """Coverage of the 90% / 50% intervals of the shipped belief (``logs/calibration``) and of
-    each variant's replay of the same runs (the same grasps and readings), per object, attempt
-    and axis, and a last row counting the x and y rows inside the target bands."""
-    base = logs / "calibration" / "calibration.json"
+    """Coverage of the 90% / 50% intervals of the belief with sandwich rates (``logs/SANDWICH_RUN``)
+    and of each variant's replay of the same runs (the same grasps and readings), per object,
+    attempt and axis, and a last row counting the x and y rows inside the target bands."""
+    base = logs / SANDWICH_RUN / "calibration.json"
     variants = {label: [p for p in [logs / name / "calibration.json"] + [logs / name / obj / "calibration.json" for obj in ("box", "cylinder", "mug")]
                         if p.exists()] for label, name in REPLAY_VARIANTS}
     if not base.exists() or not any(variants.values()):
         return ("(run `python -m experiments.calibration_replay --models-dir DIR --objects OBJECT --out logs/NAME/OBJECT` for "
                 + ", ".join(f"logs/{n}" for _, n in REPLAY_VARIANTS) + ")")
-    columns = {"shipped": json.loads(base.read_text())["rows"]}
+    columns = {"sandwich rates": json.loads(base.read_text())["rows"]}
     for label, paths in variants.items():
         if paths:
             columns[label] = [row for p in paths for row in json.loads(p.read_text())["rows"]]
@@ -203,7 +206,7 @@ def replay_table(logs: Path) -> str:
              "| --- | --- | --- | --- | " + " | ".join("---" for _ in labels) + " |"]
     counts = {label: [0, 0, 0] for label in labels}
     replayed = dict.fromkeys(k for label in labels[1:] for k in keyed[label])
-    for key in [k for k in keyed["shipped"] if k in replayed]:
+    for key in [k for k in keyed["sandwich rates"] if k in replayed]:
         cells = [keyed[label].get(key) for label in labels]
         n = cells[0]["n"]  # a column replayed on other runs says how many
         lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {n} | "
@@ -216,6 +219,53 @@ def replay_table(logs: Path) -> str:
                     counts[label][1] += BANDS[50][0] <= c["coverage50"] <= BANDS[50][1]
                     counts[label][2] += 1
     lines.append("| x, y rows in 85-95 / 45-55 | | | | " + " | ".join(f"{h[0]} / {h[1]} of {h[2]}" for h in counts.values()) + " |")
+    return "\n".join(lines) + "\n"
+
+
+RATE_FIT, RATE_REPLAY = "rate_by_coverage", "replay_rate_by_coverage"  # experiments.rate_by_coverage, its replay (one directory per job)
+
+
+def rate_table(logs: Path) -> str:
+    """The learning rates chosen by coverage (``logs/RATE_FIT/*/rate_by_coverage.json``) and, on
+    the runs they were not fitted on (``logs/RATE_REPLAY/*/calibration.json``: a replay of the
+    sandwich-rate calibration's later runs), the coverage of the 90% / 50% intervals with the
+    sandwich rates (each run's recorded PIT) and with the chosen ones, paired on the same grasps
+    and readings; a last row counts the x and y rows inside the target bands."""
+    fits = sorted((logs / RATE_FIT).glob("*/rate_by_coverage.json"))
+    replays = sorted((logs / RATE_REPLAY).glob("*/calibration.json"))
+    if not fits or not replays:
+        return (f"(run `python -m experiments.rate_by_coverage --runs logs/{SANDWICH_RUN}/calibration.json --out logs/{RATE_FIT}/OBJECT` "
+                f"and `python -m experiments.calibration_replay --skip 200 --out logs/{RATE_REPLAY}/OBJECT`)")
+    fitted = {obj: r for p in fits for obj, r in json.loads(p.read_text())["objects"].items()}
+    lines = ["| object | grasp | sandwich rate | rate by coverage | coverage loss, fitting runs: sandwich -> by coverage |",
+             "| --- | --- | --- | --- | --- |"]
+    for obj, r in fitted.items():
+        for t in r["grasp_types"]:
+            note = "" if t in r["attempted_types"] else " (never attempted: kept)"
+            lines.append(f"| {obj} | {t} | {r['shipped'][t]:.2f} | {r['chosen'][t]:.2f}{note} | "
+                         f"{r['loss_shipped']:.4f} -> {r['loss_chosen']:.4f} ({r['runs']} runs) |")
+    pits: dict = {}
+    for p in replays:
+        for run in json.loads(p.read_text())["runs"]:
+            for a in run["attempts_log"]:
+                for axis in a["pit"]:
+                    cell = pits.setdefault((run["object"], a["attempt"], axis), ([], []))
+                    cell[0].append(a["recorded_pit"][axis])
+                    cell[1].append(a["pit"][axis])
+    lines += ["", "| object | attempt | axis | n | sandwich rates: 90% / 50% | rates by coverage: 90% / 50% |", "| --- | --- | --- | --- | --- | --- |"]
+    counts = [[0, 0, 0], [0, 0, 0]]
+    for (obj, attempt, axis), columns in sorted(pits.items(), key=lambda kv: (kv[0][0], kv[0][1], ("x", "y", "theta").index(kv[0][2]))):
+        n = len(columns[0])
+        cells = []
+        for k, u in enumerate(columns):
+            c90, c50 = sum(0.05 <= v <= 0.95 for v in u) / n, sum(0.25 <= v <= 0.75 for v in u) / n
+            cells.append(f"{c90:.3f} / {c50:.3f}")
+            if axis != "theta":
+                counts[k][0] += BANDS[90][0] <= c90 <= BANDS[90][1]
+                counts[k][1] += BANDS[50][0] <= c50 <= BANDS[50][1]
+                counts[k][2] += 1
+        lines.append(f"| {obj} | {attempt} | {axis} | {n} | " + " | ".join(cells) + " |")
+    lines.append("| x, y rows in 85-95 / 45-55 | | | | " + " | ".join(f"{h[0]} / {h[1]} of {h[2]}" for h in counts) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -274,7 +324,7 @@ def distance_table(logs: Path) -> str:
     episodes' attempts (``experiments.rate_from_episodes``; ``-``: the mean curvature is not negative)."""
     path = logs / DISTANCE_RUN / "rate_from_episodes.json"
     if not path.exists():
-        return (f"(run `python -m experiments.rate_from_episodes --runs logs/calibration/calibration.json --skip 200 "
+        return (f"(run `python -m experiments.rate_from_episodes --runs logs/{SANDWICH_RUN}/calibration.json --skip 200 "
                 f"--out logs/{DISTANCE_RUN}`)")
     report = json.loads(path.read_text())
     sites = SITES_AND_ALL
@@ -299,7 +349,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
               "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table,
-              "distance": distance_table, "replay": replay_table,
+              "distance": distance_table, "replay": replay_table, "rate": rate_table,
               "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "

@@ -278,16 +278,16 @@ def test_identity_refuses_bad_arguments(capsys):
         assert "error" in capsys.readouterr().err
 
 
-def test_replay_table_pairs_each_variant_with_the_shipped_rows(tmp_path):
-    """update_readme's replay table: one line per shipped row that a variant replayed, and the
-    x and y rows in band counted per column."""
+def test_replay_table_pairs_each_variant_with_the_baseline_rows(tmp_path):
+    """update_readme's replay table: one line per baseline (sandwich-rate) row that a variant
+    replayed, and the x and y rows in band counted per column."""
     from experiments import update_readme
 
     def row(obj, axis, c90, c50):
         return {"object": obj, "attempt": 1, "axis": axis, "n": 800, "coverage90": c90, "coverage50": c50}
 
-    (tmp_path / "calibration").mkdir()
-    (tmp_path / "calibration" / "calibration.json").write_text(json.dumps(
+    (tmp_path / update_readme.SANDWICH_RUN).mkdir()
+    (tmp_path / update_readme.SANDWICH_RUN / "calibration.json").write_text(json.dumps(
         {"rows": [row("box", "x", 0.90, 0.50), row("box", "theta", 0.5, 0.2), row("mug", "y", 0.80, 0.40)]}))
     label, name = update_readme.REPLAY_VARIANTS[0]
     (tmp_path / name / "box").mkdir(parents=True)
@@ -295,3 +295,23 @@ def test_replay_table_pairs_each_variant_with_the_shipped_rows(tmp_path):
     table = update_readme.replay_table(tmp_path).splitlines()
     assert table[2] == "| box | 1 | x | 800 | 0.900 / 0.500 | 0.970 / 0.520 |" and table[3].startswith("| box | 1 | theta |")
     assert len(table) == 5 and table[-1].endswith("| 1 / 1 of 1 | 0 / 1 of 1 |")  # the mug was not replayed; theta not counted
+
+
+def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
+    """update_readme's rate table: the rates fitted, then per row the coverage of the recorded
+    (sandwich-rate) PITs beside the replayed ones of the same runs, x and y rows in band counted."""
+    from experiments import update_readme
+
+    fit = {"grasp_types": ["side", "top"], "attempted_types": ["side"], "shipped": {"side": 0.5, "top": 0.7},
+           "chosen": {"side": 0.4, "top": 0.7}, "loss_shipped": 0.1, "loss_chosen": 0.05, "runs": 2}
+    (tmp_path / update_readme.RATE_FIT / "box").mkdir(parents=True)
+    (tmp_path / update_readme.RATE_FIT / "box" / "rate_by_coverage.json").write_text(json.dumps({"objects": {"box": fit}}))
+    runs = [{"object": "box", "attempts_log": [{"attempt": 1, "recorded_pit": {"x": rec, "theta": 0.5}, "pit": {"x": new, "theta": 0.99}}]}
+            for rec, new in ((0.5, 0.5), (0.99, 0.6))]
+    (tmp_path / update_readme.RATE_REPLAY / "box").mkdir(parents=True)
+    (tmp_path / update_readme.RATE_REPLAY / "box" / "calibration.json").write_text(json.dumps({"runs": runs}))
+    table = update_readme.rate_table(tmp_path).splitlines()
+    assert table[2] == "| box | side | 0.50 | 0.40 | 0.1000 -> 0.0500 (2 runs) |" and "never attempted: kept" in table[3]
+    assert "| box | 1 | x | 2 | 0.500 / 0.500 | 1.000 / 1.000 |" in table
+    assert "| box | 1 | theta | 2 | 1.000 / 1.000 | 0.000 / 0.000 |" in table
+    assert table[-1].endswith("| 0 / 1 of 1 | 0 / 0 of 1 |")  # x only: sandwich 0.5 / 0.5 (its 50% in band), by coverage 1.0 / 1.0
