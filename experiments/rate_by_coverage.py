@@ -22,8 +22,9 @@ coverage), so that every grid point costs one reweighting and not a new belief: 
 log-likelihood of each attempt is computed once per draw and the posterior of rates ``w`` is
 ``prior x prod_t p(z_t | r_t)^(w_type(t))``. A grasp type no fitting run attempted keeps its
 shipped rate. The runs after the first ``--fit-runs`` are not used, so that they can judge the
-chosen rates (``experiments.calibration_replay --models-dir DIR --skip N``: the same grasps, the
-belief itself).
+chosen rates (``experiments.calibration_replay --runs RUNS --models-dir DIR --skip N``, the same
+runs file: the same grasps, the belief itself). The current rates compete with the grid: where
+none of its points does better, they stay.
 
 Writes ``OUT/rate_by_coverage.json`` (per object: the chosen and the shipped rates, the loss of
 each, the coverage of every fitting attempt and axis under both, the effective sample sizes, and
@@ -59,7 +60,7 @@ def weighted_pits(poses, truth, log_w, symmetry: int):
 
     w = torch.softmax(log_w, -1)
 
-    def cdf(values, t):  # values (C, N) or (N,), t (C,) or scalar
+    def cdf(values, t):  # values (C, N) or (N,), t (C, 1) or scalar
         return (w * ((values < t).to(w.dtype) + 0.5 * (values == t).to(w.dtype))).sum(-1)
 
     out = {"x": cdf(poses[:, 0], float(truth[0])), "y": cdf(poses[:, 1], float(truth[1]))}
@@ -107,6 +108,8 @@ def fit_object(models, runs: list[dict], num_draws: int, seed: int, progress: bo
     grid = torch.cat([combos, shipped_row])  # the last row: the shipped rates
     axes = ["x", "y", "theta"] if models.symmetry >= 1 else ["x", "y"]
     attempts = len(runs[0]["attempts_log"])
+    if any(len(r["attempts_log"]) != attempts for r in runs):
+        raise ValueError(f"{models.object_name}: the runs have different numbers of attempts; coverage per attempt needs them equal")
     inside = {level: torch.zeros(len(grid), attempts, len(axes), dtype=torch.float64) for level in LEVELS}
     ess = torch.zeros(len(grid), attempts, len(runs), dtype=torch.float64)
     used = set()
@@ -131,9 +134,11 @@ def fit_object(models, runs: list[dict], num_draws: int, seed: int, progress: bo
     for k, t in enumerate(type_names):
         if k not in free:
             on_grid &= combos[:, k] == RATES[min(range(len(RATES)), key=lambda j: abs(RATES[j] - shipped[t]))]
-    candidates = torch.nonzero(on_grid).flatten()
+    # The current rates compete with the grid: a grid no better than them leaves them in place.
+    candidates = torch.cat([torch.nonzero(on_grid).flatten(), torch.tensor([len(grid) - 1])])
     best = int(candidates[torch.argmin(loss[candidates])])
     chosen = {t: (float(grid[best, k]) if k in free else shipped[t]) for k, t in enumerate(type_names)}
+    ties = int((loss[candidates] == loss[best]).sum())  # coverage is a count: equal losses are common
 
     def table(row: int) -> list[dict]:
         return [{"attempt": t + 1, "axis": axis, **{level: float(coverage[level][row, t, a]) for level in LEVELS},
@@ -142,9 +147,10 @@ def fit_object(models, runs: list[dict], num_draws: int, seed: int, progress: bo
 
     return {"object": models.object_name, "runs": len(runs), "draws": num_draws, "grasp_types": type_names,
             "attempted_types": sorted(used), "chosen": chosen, "shipped": shipped,
-            "loss_chosen": float(loss[best]), "loss_shipped": float(loss[-1]),
+            "loss_chosen": float(loss[best]), "loss_shipped": float(loss[-1]), "tied_at_minimum": ties,
             "coverage_chosen": table(best), "coverage_shipped": table(len(grid) - 1),
-            "grid": [{"rates": dict(zip(type_names, map(float, grid[c]))), "loss": float(loss[c])} for c in candidates.tolist()]}
+            "grid": [{"rates": {t: (float(grid[c, k]) if k in free else shipped[t]) for k, t in enumerate(type_names)}, "loss": float(loss[c])}
+                     for c in candidates.tolist()]}
 
 
 def write_models(source_dir: Path, out_dir: Path, result: dict, runs_path: Path, command: str) -> Path:
@@ -164,10 +170,13 @@ def write_models(source_dir: Path, out_dir: Path, result: dict, runs_path: Path,
     for approach, rate in result["chosen"].items():
         models.types[approach].constants["temperature"] = torch.tensor(rate, dtype=torch.float64)
         models.types[approach].refresh()
-        tempering[approach] = {**tempering.get(approach, {}), "temperature": rate,
+        earlier = tempering.get(approach, {})
+        # The sandwich rate the training set; a second fit starts from the first fit's rate.
+        sandwich = earlier.get("coverage_fit", {}).get("sandwich", result["shipped"][approach])
+        tempering[approach] = {**earlier, "temperature": rate,
                                "coverage_fit": {"runs": str(runs_path), "fit_runs": result["runs"], "draws": result["draws"],
-                                                "sandwich": result["shipped"][approach], "loss": result["loss_chosen"],
-                                                "loss_sandwich": result["loss_shipped"]}}
+                                                "attempted": approach in result["attempted_types"], "sandwich": sandwich,
+                                                "object_loss": result["loss_chosen"], "object_loss_before": result["loss_shipped"]}}
     meta["tempering"] = tempering
     meta["rate_command"] = command
     header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
@@ -213,7 +222,8 @@ def main(argv=None) -> dict:
               + f"; coverage loss on {len(mine)} runs {result['loss_shipped']:.4f} -> {result['loss_chosen']:.4f}")
         if args.write_models is not None:
             command = (f"python -m experiments.rate_by_coverage --runs {args.runs} --fit-runs {args.fit_runs} --particles {args.particles} "
-                       f"--seed {args.seed} --objects {obj} --write-models {args.write_models}")
+                       f"--seed {args.seed} --objects {obj}" + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
+                       + f" --out {args.out} --write-models {args.write_models}")
             written = write_models(path.parent, args.write_models / obj, result, args.runs, command)
             print(f"wrote {written}")
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs, "particles": args.particles, "seed": args.seed, "rates": list(RATES),

@@ -47,7 +47,7 @@ def accuracy_table(logs: Path) -> str:
                   "trained; with the residual coupling only within a finger and to the approach (no coupling across fingers); "
                   "with fingers 1 and 2 scored independently although tied; with the distal joint independent of the proximal "
                   "too (rho = 0); and with none of these. The last column is the likelihood's learning rate w that updates use "
-                  "(`probgrasp.gp.tempering`, from the held-out split):", "",
+                  "(by coverage against the simulator, `experiments.rate_by_coverage`; the sidecar's `tempering`):", "",
                   "| object | grasp type | fingers 1, 2 tied | distal-proximal correlation per finger | as trained | within finger | "
                   "no tie | no joint correlation | independent | w |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"] + ablations
@@ -234,9 +234,12 @@ def rate_table(logs: Path) -> str:
     fits = sorted((logs / RATE_FIT).glob("*/rate_by_coverage.json"))
     replays = sorted((logs / RATE_REPLAY).glob("*/calibration.json"))
     if not fits or not replays:
-        return (f"(run `python -m experiments.rate_by_coverage --runs logs/{SANDWICH_RUN}/calibration.json --out logs/{RATE_FIT}/OBJECT` "
-                f"and `python -m experiments.calibration_replay --skip 200 --out logs/{RATE_REPLAY}/OBJECT`)")
-    fitted = {obj: r for p in fits for obj, r in json.loads(p.read_text())["objects"].items()}
+        return (f"(run `python -m experiments.rate_by_coverage --runs logs/{SANDWICH_RUN}/calibration.json --models-dir SANDWICH_MODELS "
+                f"--objects OBJECT --out logs/{RATE_FIT}/OBJECT --write-models DIR` and `python -m experiments.calibration_replay "
+                f"--runs logs/{SANDWICH_RUN}/calibration.json --models-dir DIR --skip 200 --objects OBJECT --out logs/{RATE_REPLAY}/OBJECT`)")
+    fit_reports = [json.loads(p.read_text()) for p in fits]
+    fitted = {obj: r for report in fit_reports for obj, r in report["objects"].items()}
+    fit_runs = max(report["fit_runs"] for report in fit_reports)
     lines = ["| object | grasp | sandwich rate | rate by coverage | coverage loss, fitting runs: sandwich -> by coverage |",
              "| --- | --- | --- | --- | --- |"]
     for obj, r in fitted.items():
@@ -245,8 +248,15 @@ def rate_table(logs: Path) -> str:
             lines.append(f"| {obj} | {t} | {r['shipped'][t]:.2f} | {r['chosen'][t]:.2f}{note} | "
                          f"{r['loss_shipped']:.4f} -> {r['loss_chosen']:.4f} ({r['runs']} runs) |")
     pits: dict = {}
+    seen = set()
     for p in replays:
-        for run in json.loads(p.read_text())["runs"]:
+        replay = json.loads(p.read_text())
+        if replay["config"]["skip"] < fit_runs:
+            raise ValueError(f"{p}: replays runs from {replay['config']['skip'] + 1} on, but the rates were fitted on the first {fit_runs}")
+        for run in replay["runs"]:
+            if (run["object"], run["trial"]) in seen:
+                raise ValueError(f"{p}: {run['object']} run {run['trial']} is in another replay too")
+            seen.add((run["object"], run["trial"]))
             for a in run["attempts_log"]:
                 for axis in a["pit"]:
                     cell = pits.setdefault((run["object"], a["attempt"], axis), ([], []))

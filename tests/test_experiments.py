@@ -305,13 +305,22 @@ def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
     fit = {"grasp_types": ["side", "top"], "attempted_types": ["side"], "shipped": {"side": 0.5, "top": 0.7},
            "chosen": {"side": 0.4, "top": 0.7}, "loss_shipped": 0.1, "loss_chosen": 0.05, "runs": 2}
     (tmp_path / update_readme.RATE_FIT / "box").mkdir(parents=True)
-    (tmp_path / update_readme.RATE_FIT / "box" / "rate_by_coverage.json").write_text(json.dumps({"objects": {"box": fit}}))
-    runs = [{"object": "box", "attempts_log": [{"attempt": 1, "recorded_pit": {"x": rec, "theta": 0.5}, "pit": {"x": new, "theta": 0.99}}]}
-            for rec, new in ((0.5, 0.5), (0.99, 0.6))]
-    (tmp_path / update_readme.RATE_REPLAY / "box").mkdir(parents=True)
-    (tmp_path / update_readme.RATE_REPLAY / "box" / "calibration.json").write_text(json.dumps({"runs": runs}))
+    (tmp_path / update_readme.RATE_FIT / "box" / "rate_by_coverage.json").write_text(json.dumps({"fit_runs": 2, "objects": {"box": fit}}))
+    runs = [{"object": "box", "trial": 2 + i, "attempts_log": [{"attempt": 1, "recorded_pit": {"x": rec, "theta": 0.5}, "pit": {"x": new, "theta": 0.99}}]}
+            for i, (rec, new) in enumerate(((0.5, 0.5), (0.99, 0.6)))]
+    replay = tmp_path / update_readme.RATE_REPLAY / "box" / "calibration.json"
+    replay.parent.mkdir(parents=True)
+    replay.write_text(json.dumps({"config": {"skip": 2}, "runs": runs}))
     table = update_readme.rate_table(tmp_path).splitlines()
     assert table[2] == "| box | side | 0.50 | 0.40 | 0.1000 -> 0.0500 (2 runs) |" and "never attempted: kept" in table[3]
     assert "| box | 1 | x | 2 | 0.500 / 0.500 | 1.000 / 1.000 |" in table
     assert "| box | 1 | theta | 2 | 1.000 / 1.000 | 0.000 / 0.000 |" in table
     assert table[-1].endswith("| 0 / 1 of 1 | 0 / 0 of 1 |")  # x only: sandwich 0.5 / 0.5 (its 50% in band), by coverage 1.0 / 1.0
+    replay.write_text(json.dumps({"config": {"skip": 1}, "runs": runs}))  # a replay of a run the rates were fitted on is refused
+    with pytest.raises(ValueError, match="fitted on the first 2"):
+        update_readme.rate_table(tmp_path)
+    (tmp_path / update_readme.RATE_REPLAY / "again").mkdir()  # and so is a run counted twice
+    replay.write_text(json.dumps({"config": {"skip": 2}, "runs": runs}))
+    (tmp_path / update_readme.RATE_REPLAY / "again" / "calibration.json").write_text(json.dumps({"config": {"skip": 2}, "runs": runs[:1]}))
+    with pytest.raises(ValueError, match="in another replay"):
+        update_readme.rate_table(tmp_path)

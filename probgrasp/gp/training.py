@@ -189,6 +189,7 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
     meta["constants_command"] = (f"python -m experiments.train_models --object {models.object_name} --refit-constants"
                                  + (f" --pose-offset {pose_offset}" if pose_offset else ""))
     meta.pop("coupling_command", None)
+    meta.pop("rate_command", None)  # the rates are the sandwich's again (experiments.rate_by_coverage sets others)
     header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
     return save_models(models, path, {k: v for k, v in meta.items() if k not in header})
 
