@@ -208,15 +208,17 @@ def main(argv=None) -> dict:
 
     from probgrasp.gp.checkpoint import checkpoint_path, load_models
 
-    torch.set_num_threads(1)
-    results = {}
-    for obj in dict.fromkeys(r["object"] for r in runs):
-        if args.objects is not None and obj not in args.objects:
-            continue
-        mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
-        path = checkpoint_path(obj) if args.models_dir is None else args.models_dir / obj / "models.pt"
+    objects = [obj for obj in dict.fromkeys(r["object"] for r in runs) if args.objects is None or obj in args.objects]
+    if not objects:
+        parser.error(f"--objects: {args.runs} has no runs of {', '.join(args.objects)}")
+    paths = {obj: checkpoint_path(obj) if args.models_dir is None else args.models_dir / obj / "models.pt" for obj in objects}
+    for path in paths.values():
         if not path.is_file():
             parser.error(f"--models-dir: no checkpoint at {path}")
+    torch.set_num_threads(1)
+    results = {}
+    for obj, path in paths.items():
+        mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
         result = results[obj] = fit_object(load_models(path, expected_object=obj), mine, args.particles, args.seed, progress=not args.quiet)
         print(f"{obj}: rates " + ", ".join(f"{t} {result['shipped'][t]:.2f} -> {result['chosen'][t]:.2f}" for t in result["grasp_types"])
               + f"; coverage loss on {len(mine)} runs {result['loss_shipped']:.4f} -> {result['loss_chosen']:.4f}")
@@ -226,8 +228,8 @@ def main(argv=None) -> dict:
                        + f" --out {args.out} --write-models {args.write_models}")
             written = write_models(path.parent, args.write_models / obj, result, args.runs, command)
             print(f"wrote {written}")
-    report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs, "particles": args.particles, "seed": args.seed, "rates": list(RATES),
-              "objects": results}
+    report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs,
+              "particles": args.particles, "seed": args.seed, "rates": list(RATES), "objects": results}
     print(f"wrote {write_json(args.out / 'rate_by_coverage.json', report)}")
     return report
 

@@ -144,6 +144,9 @@ def test_calibration_tiny(tmp_path, monkeypatch):
     for approach, rate in fitted["chosen"].items():
         assert float(sensing.learning_rate(rated.types[approach].params)) == pytest.approx(rate)
         assert rated.metadata["tempering"][approach]["coverage_fit"]["fit_runs"] == 3
+    with pytest.raises(SystemExit):  # a models directory without the object's checkpoint is refused before any fit
+        rate_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--models-dir", str(tmp_path / "empty"), "--out", str(tmp_path / "rbc2")])
+    assert not (tmp_path / "rbc2" / "rate_by_coverage.json").exists()
 
 
 def test_band_summary_is_binomial():

@@ -573,6 +573,8 @@ def test_checkpoint_with_a_matching_hash_but_bad_tensors_is_refused(tmp_path, ti
     ("benchmark_sim", ["--object", "teapot"], "--object"), ("model_accuracy", ["--object", "box", "--grasps", "0"], "--grasps"),
     ("calibration_replay", ["--poses", "0"], "--poses"), ("calibration_replay", ["--skip", "-1"], "--skip"),
     ("calibration_replay", ["--objects", "teapot"], "--objects"),
+    ("rate_by_coverage", ["--fit-runs", "0"], "--fit-runs"), ("rate_by_coverage", ["--particles", "0"], "--particles"),
+    ("rate_by_coverage", ["--objects", "teapot"], "--objects"), ("rate_by_coverage", ["--runs", "/nonexistent/calibration.json"], "--runs"),
 ])
 def test_experiment_arguments_are_checked_first(tmp_path, capsys, module, argv, option):
     import importlib
