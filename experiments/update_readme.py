@@ -47,7 +47,7 @@ def accuracy_table(logs: Path) -> str:
                   "trained; with the residual coupling only within a finger and to the approach (no coupling across fingers); "
                   "with fingers 1 and 2 scored independently although tied; with the distal joint independent of the proximal "
                   "too (rho = 0); and with none of these. The last column is the likelihood's learning rate w that updates use "
-                  "(by coverage against the simulator, `experiments.rate_by_coverage`; the sidecar's `tempering`):", "",
+                  "(`probgrasp.gp.tempering`, from the held-out split):", "",
                   "| object | grasp type | fingers 1, 2 tied | distal-proximal correlation per finger | as trained | within finger | "
                   "no tie | no joint correlation | independent | w |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"] + ablations
@@ -130,10 +130,10 @@ def calibration_table(logs: Path) -> str:
             f"{config['grasps']} candidates, seed {config['seed']}; 95% Wilson intervals:\n\n" + path.read_text())
 
 
-# The calibration of the models with sandwich rates (the release before the rates by coverage): the
-# baseline of the tables of variants measured on those models, and the runs the rates were fitted on.
-SANDWICH_RUN = "calibration_sandwich"
-OFFSET_VARIANTS = (("sandwich rates", SANDWICH_RUN), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"),
+# The shipped models' calibration: the baseline of the tables of variants, and the runs the rates
+# by coverage were fitted on.
+SHIPPED_RUN = "calibration"
+OFFSET_VARIANTS = (("shipped", SHIPPED_RUN), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"),
                    ("w from episode grasps", "calibration_rate_episode"), ("offset with a knee, best-NLPD", "calibration_knee_best"))
 
 
@@ -182,21 +182,21 @@ def offset_table(logs: Path) -> str:
 
 
 # experiments.calibration_replay runs: logs/NAME/calibration.json, or one directory per object below it
-REPLAY_VARIANTS = (("sandwich rates, bridged updates", "replay_bridging"), ("96 inducing points per GP", "replay_inducing_96"),
+REPLAY_VARIANTS = (("shipped, bridged updates", "replay_bridging"), ("96 inducing points per GP", "replay_inducing_96"),
                    ("96 inducing points, bridged", "replay_inducing_96_bridging"))
 
 
 def replay_table(logs: Path) -> str:
-    """Coverage of the 90% / 50% intervals of the belief with sandwich rates (``logs/SANDWICH_RUN``)
-    and of each variant's replay of the same runs (the same grasps and readings), per object,
+    """Coverage of the 90% / 50% intervals of the shipped belief (``logs/SHIPPED_RUN``) and of
+    each variant's replay of the same runs (the same grasps and readings), per object,
     attempt and axis, and a last row counting the x and y rows inside the target bands."""
-    base = logs / SANDWICH_RUN / "calibration.json"
+    base = logs / SHIPPED_RUN / "calibration.json"
     variants = {label: [p for p in [logs / name / "calibration.json"] + [logs / name / obj / "calibration.json" for obj in ("box", "cylinder", "mug")]
                         if p.exists()] for label, name in REPLAY_VARIANTS}
     if not base.exists() or not any(variants.values()):
         return ("(run `python -m experiments.calibration_replay --models-dir DIR --objects OBJECT --out logs/NAME/OBJECT` for "
                 + ", ".join(f"logs/{n}" for _, n in REPLAY_VARIANTS) + ")")
-    columns = {"sandwich rates": json.loads(base.read_text())["rows"]}
+    columns = {"shipped": json.loads(base.read_text())["rows"]}
     for label, paths in variants.items():
         if paths:
             columns[label] = [row for p in paths for row in json.loads(p.read_text())["rows"]]
@@ -206,7 +206,7 @@ def replay_table(logs: Path) -> str:
              "| --- | --- | --- | --- | " + " | ".join("---" for _ in labels) + " |"]
     counts = {label: [0, 0, 0] for label in labels}
     replayed = dict.fromkeys(k for label in labels[1:] for k in keyed[label])
-    for key in [k for k in keyed["sandwich rates"] if k in replayed]:
+    for key in [k for k in keyed["shipped"] if k in replayed]:
         cells = [keyed[label].get(key) for label in labels]
         n = cells[0]["n"]  # a column replayed on other runs says how many
         lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {n} | "
@@ -228,19 +228,19 @@ RATE_FIT, RATE_REPLAY = "rate_by_coverage", "replay_rate_by_coverage"  # experim
 def rate_table(logs: Path) -> str:
     """The learning rates chosen by coverage (``logs/RATE_FIT/*/rate_by_coverage.json``) and, on
     the runs they were not fitted on (``logs/RATE_REPLAY/*/calibration.json``: a replay of the
-    sandwich-rate calibration's later runs), the coverage of the 90% / 50% intervals with the
+    shipped calibration's later runs), the coverage of the 90% / 50% intervals with the shipped
     sandwich rates (each run's recorded PIT) and with the chosen ones, paired on the same grasps
     and readings; a last row counts the x and y rows inside the target bands."""
     fits = sorted((logs / RATE_FIT).glob("*/rate_by_coverage.json"))
     replays = sorted((logs / RATE_REPLAY).glob("*/calibration.json"))
     if not fits or not replays:
-        return (f"(run `python -m experiments.rate_by_coverage --runs logs/{SANDWICH_RUN}/calibration.json --models-dir SANDWICH_MODELS "
+        return (f"(run `python -m experiments.rate_by_coverage --runs logs/{SHIPPED_RUN}/calibration.json "
                 f"--objects OBJECT --out logs/{RATE_FIT}/OBJECT --write-models DIR` and `python -m experiments.calibration_replay "
-                f"--runs logs/{SANDWICH_RUN}/calibration.json --models-dir DIR --skip 200 --objects OBJECT --out logs/{RATE_REPLAY}/OBJECT`)")
+                f"--runs logs/{SHIPPED_RUN}/calibration.json --models-dir DIR --skip 200 --objects OBJECT --out logs/{RATE_REPLAY}/OBJECT`)")
     fit_reports = [json.loads(p.read_text()) for p in fits]
     fitted = {obj: r for report in fit_reports for obj, r in report["objects"].items()}
     fit_runs = max(report["fit_runs"] for report in fit_reports)
-    lines = ["| object | grasp | sandwich rate | rate by coverage | coverage loss, fitting runs: sandwich -> by coverage |",
+    lines = ["| object | grasp | shipped (sandwich) rate | rate by coverage | coverage loss, fitting runs: shipped -> by coverage |",
              "| --- | --- | --- | --- | --- |"]
     for obj, r in fitted.items():
         for t in r["grasp_types"]:
@@ -262,7 +262,7 @@ def rate_table(logs: Path) -> str:
                     cell = pits.setdefault((run["object"], a["attempt"], axis), ([], []))
                     cell[0].append(a["recorded_pit"][axis])
                     cell[1].append(a["pit"][axis])
-    lines += ["", "| object | attempt | axis | n | sandwich rates: 90% / 50% | rates by coverage: 90% / 50% |", "| --- | --- | --- | --- | --- | --- |"]
+    lines += ["", "| object | attempt | axis | n | shipped (sandwich rates): 90% / 50% | rates by coverage: 90% / 50% |", "| --- | --- | --- | --- | --- | --- |"]
     counts = [[0, 0, 0], [0, 0, 0]]
     for (obj, attempt, axis), columns in sorted(pits.items(), key=lambda kv: (kv[0][0], kv[0][1], ("x", "y", "theta").index(kv[0][2]))):
         n = len(columns[0])
@@ -334,7 +334,7 @@ def distance_table(logs: Path) -> str:
     episodes' attempts (``experiments.rate_from_episodes``; ``-``: the mean curvature is not negative)."""
     path = logs / DISTANCE_RUN / "rate_from_episodes.json"
     if not path.exists():
-        return (f"(run `python -m experiments.rate_from_episodes --runs logs/{SANDWICH_RUN}/calibration.json --skip 200 "
+        return (f"(run `python -m experiments.rate_from_episodes --runs logs/{SHIPPED_RUN}/calibration.json --skip 200 "
                 f"--out logs/{DISTANCE_RUN}`)")
     report = json.loads(path.read_text())
     sites = SITES_AND_ALL

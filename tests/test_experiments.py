@@ -281,16 +281,16 @@ def test_identity_refuses_bad_arguments(capsys):
         assert "error" in capsys.readouterr().err
 
 
-def test_replay_table_pairs_each_variant_with_the_baseline_rows(tmp_path):
-    """update_readme's replay table: one line per baseline (sandwich-rate) row that a variant
-    replayed, and the x and y rows in band counted per column."""
+def test_replay_table_pairs_each_variant_with_the_shipped_rows(tmp_path):
+    """update_readme's replay table: one line per shipped row that a variant replayed, and the
+    x and y rows in band counted per column."""
     from experiments import update_readme
 
     def row(obj, axis, c90, c50):
         return {"object": obj, "attempt": 1, "axis": axis, "n": 800, "coverage90": c90, "coverage50": c50}
 
-    (tmp_path / update_readme.SANDWICH_RUN).mkdir()
-    (tmp_path / update_readme.SANDWICH_RUN / "calibration.json").write_text(json.dumps(
+    (tmp_path / update_readme.SHIPPED_RUN).mkdir()
+    (tmp_path / update_readme.SHIPPED_RUN / "calibration.json").write_text(json.dumps(
         {"rows": [row("box", "x", 0.90, 0.50), row("box", "theta", 0.5, 0.2), row("mug", "y", 0.80, 0.40)]}))
     label, name = update_readme.REPLAY_VARIANTS[0]
     (tmp_path / name / "box").mkdir(parents=True)
@@ -302,7 +302,7 @@ def test_replay_table_pairs_each_variant_with_the_baseline_rows(tmp_path):
 
 def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
     """update_readme's rate table: the rates fitted, then per row the coverage of the recorded
-    (sandwich-rate) PITs beside the replayed ones of the same runs, x and y rows in band counted."""
+    (shipped) PITs beside the replayed ones of the same runs, x and y rows in band counted."""
     from experiments import update_readme
 
     fit = {"grasp_types": ["side", "top"], "attempted_types": ["side"], "shipped": {"side": 0.5, "top": 0.7},
@@ -318,7 +318,7 @@ def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
     assert table[2] == "| box | side | 0.50 | 0.40 | 0.1000 -> 0.0500 (2 runs) |" and "never attempted: kept" in table[3]
     assert "| box | 1 | x | 2 | 0.500 / 0.500 | 1.000 / 1.000 |" in table
     assert "| box | 1 | theta | 2 | 1.000 / 1.000 | 0.000 / 0.000 |" in table
-    assert table[-1].endswith("| 0 / 1 of 1 | 0 / 0 of 1 |")  # x only: sandwich 0.5 / 0.5 (its 50% in band), by coverage 1.0 / 1.0
+    assert table[-1].endswith("| 0 / 1 of 1 | 0 / 0 of 1 |")  # x only: shipped 0.5 / 0.5 (its 50% in band), by coverage 1.0 / 1.0
     replay.write_text(json.dumps({"config": {"skip": 1}, "runs": runs}))  # a replay of a run the rates were fitted on is refused
     with pytest.raises(ValueError, match="fitted on the first 2"):
         update_readme.rate_table(tmp_path)

@@ -16,10 +16,8 @@ the expectations over simulated grasps the models were not fitted on (the held-o
 derivatives with respect to the ``p`` identifiable axes of the relative pose (``x, y, theta``;
 ``x, y`` for an object of full rotational symmetry), by central differences. For a correct
 model ``J = H`` (the information identity) and ``w = 1``; readings that err together make
-``J > H`` and ``w < 1``. Training estimates it once per grasp type from data, never from a
-study, and stores it with the models (``SensorParams.temperature``). The shipped models then
-replace it by the rate whose posteriors' intervals hold the truth as often as they say on
-calibration episodes against the simulator (``experiments.rate_by_coverage``; README). The
+``J > H`` and ``w < 1``. It is estimated once per grasp type from data, never from a study or
+the calibration experiment, and stored with the models (``SensorParams.temperature``). The
 density stays the density (held-out NLPD, simulated readings); the belief's update and the
 planners' simulated updates use its power (``probgrasp.sensing.learning_rate``).
 """
