@@ -327,3 +327,24 @@ def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
     (tmp_path / update_readme.RATE_REPLAY / "again" / "calibration.json").write_text(json.dumps({"config": {"skip": 2}, "runs": runs[:1]}))
     with pytest.raises(ValueError, match="in another replay"):
         update_readme.rate_table(tmp_path)
+
+
+def test_densify_data_appends_grasps_near_the_centre(tmp_path):
+    """densify_data copies an object's models directory and appends simulated grasps within a
+    few sigma of the centred grasp to each type's data, the original grasps unchanged."""
+    import numpy as np
+
+    from experiments import densify_data
+    from probgrasp.gp.checkpoint import checkpoint_path
+    from probgrasp.gp.dataset import GraspDataset
+
+    target = densify_data.main(["--object", "box", "--extra", "2", "--sigma", "0.005", "--workers", "1", "--out", str(tmp_path), "--quiet"])
+    assert (target / "models.pt").is_file()
+    for approach in ("side", "top"):
+        old = GraspDataset.load(checkpoint_path("box").parent / f"data_{approach}.npz")
+        new = GraspDataset.load(target / f"data_{approach}.npz")
+        assert len(new) == len(old) + 2
+        np.testing.assert_array_equal(new.relative[:len(old)], old.relative)
+        assert np.all(np.abs(new.relative[len(old):, :2]) < 0.005 * 6) and set(np.unique(new.pads)) <= {0.0, 1.0}
+    with pytest.raises(SystemExit):
+        densify_data.main(["--object", "box", "--sigma", "0", "--out", str(tmp_path / "never")])
