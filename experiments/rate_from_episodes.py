@@ -18,8 +18,11 @@ is reported per axis for each site (the approach stop, the fingers with the palm
 outcome) and for the whole attempt (1 for a correct model; above 1 the likelihood is sharper
 than its errors allow, below 1 flatter; ``null`` where the mean curvature is not negative, so
 that the ratio means nothing). A bin with fewer than ``--min-grasps`` attempts is
-left out. Writes ``OUT/rate_from_episodes.json`` (rates, per-axis ``J / H``, counts, the bins)
-and prints them; it changes no models.
+left out. Each type and bin also gets the NLPD of its attempts at their true relative poses
+(``nlpd``: the held-out density where the planner grasps, which the training's held-out split,
+60% far misses, says little about). ``--models-dir DIR`` scores the models at
+``DIR/<object>/models.pt`` instead of the shipped ones. Writes ``OUT/rate_from_episodes.json``
+(rates, NLPD, per-axis ``J / H``, counts, the bins) and prints them; it changes no models.
 """
 
 from __future__ import annotations
@@ -76,10 +79,19 @@ def episode_rate(grad, hess) -> dict:
     return {"temperature": report["temperature"], "unclamped": report["unclamped"], "j_over_h": (J / H).tolist(), "grasps": len(grad)}
 
 
-def j_over_h_by_distance(relative, grad, hess, min_grasps: int) -> list[dict]:
+def attempt_log_probs(models, approach: str, relative, readings):
+    """``(n,)``: the untempered ``log p(z, d, s | r)`` of each attempt at its true relative pose
+    ``relative (n, 3)`` (the held-out density where the planner grasps)."""
+    from probgrasp import model as gm
+    from probgrasp import sensing
+
+    return sensing.log_prob(gm.predict_for_likelihood(models, relative, approach, gm.LIKELIHOOD_HEADS), readings)
+
+
+def j_over_h_by_distance(relative, grad, hess, min_grasps: int, log_probs=None) -> list[dict]:
     """Per bin of ``|r_xy|`` of the attempts at ``relative (n, 3)``: per-axis ``J / H`` of each
     site and of the whole attempt (``attempt_scores``' ``grad (4, n, p)``, ``hess (4, n, p, p)``;
-    ``None`` where ``H <= 0``), and the bin's count."""
+    ``None`` where ``H <= 0``), the bin's count and, given ``log_probs (n,)``, its NLPD."""
     distance = relative[:, :2].norm(dim=1)
     rows = []
     for lo, hi in zip(DISTANCE_EDGES_M[:-1], DISTANCE_EDGES_M[1:]):
@@ -91,6 +103,8 @@ def j_over_h_by_distance(relative, grad, hess, min_grasps: int) -> list[dict]:
         rows.append({"from_m": lo, "to_m": None if hi == float("inf") else hi, "grasps": int(inside.sum()),
                      "j_over_h": {site: [j / h if h > 0 else None for j, h in zip(J[k].tolist(), H[k].tolist())]
                                   for k, site in enumerate(SITES_AND_ALL)}})
+        if log_probs is not None:
+            rows[-1]["nlpd"] = float(-log_probs[inside].mean())
     return rows
 
 
@@ -99,27 +113,36 @@ def main(argv=None) -> dict:
     parser.add_argument("--runs", type=Path, required=True, help="an experiments.calibration JSON")
     parser.add_argument("--skip", type=nonnegative_int, default=0, help="leave out each object's first N runs")
     parser.add_argument("--min-grasps", type=positive_int, default=20)
+    parser.add_argument("--models-dir", type=Path, default=None, metavar="DIR",
+                        help="score with the models at DIR/<object>/models.pt (default: the shipped ones)")
     parser.add_argument("--out", type=output_dir, default=Path("logs/rate_from_episodes"))
     args = parser.parse_args(argv)
     if not args.runs.is_file():
         parser.error(f"--runs: {args.runs} is not a file (run experiments.calibration first)")
-    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.gp.checkpoint import checkpoint_path, load_models
 
     runs = json.loads(args.runs.read_text())["runs"]
+    paths = {obj: checkpoint_path(obj) if args.models_dir is None else args.models_dir / obj / "models.pt"
+             for obj in dict.fromkeys(r["object"] for r in runs)}
+    for path in paths.values():
+        if not path.is_file():
+            parser.error(f"--models-dir: no checkpoint at {path}")
     rows = []
-    for obj in dict.fromkeys(r["object"] for r in runs):
+    for obj, path in paths.items():
         mine = [r for r in runs if r["object"] == obj][args.skip:]
-        models = load_models(obj)
+        models = load_models(path, expected_object=obj)
         for approach, type_models in models.types.items():
             relative, readings = attempts_of(mine, approach)
             shipped = float(type_models.params.temperature) if type_models.params.temperature is not None else 1.0
             row = {"object": obj, "approach": approach, "runs": len(mine), "grasps": len(relative), "shipped": shipped}
             if len(relative) >= args.min_grasps:
                 grad, hess = attempt_scores(type_models, relative, readings)
+                log_probs = attempt_log_probs(models, approach, relative, readings)
                 row.update(episode_rate(grad[-1], hess[-1]))
-                row["by_distance"] = j_over_h_by_distance(relative, grad, hess, args.min_grasps)
-                print(f"{obj} {approach}: w {row['unclamped']:.3f} over {len(relative)} attempts (shipped {shipped:.3f}); J/H "
-                      + " ".join(f"{v:.2f}" for v in row["j_over_h"]))
+                row["nlpd"] = float(-log_probs.mean())
+                row["by_distance"] = j_over_h_by_distance(relative, grad, hess, args.min_grasps, log_probs)
+                print(f"{obj} {approach}: w {row['unclamped']:.3f} over {len(relative)} attempts (shipped {shipped:.3f}); NLPD "
+                      f"{row['nlpd']:.2f}; J/H " + " ".join(f"{v:.2f}" for v in row["j_over_h"]))
                 for b in row["by_distance"]:
                     span = f"{b['from_m'] * 100:.1f}-{b['to_m'] * 100:.1f}" if b["to_m"] is not None else f">= {b['from_m'] * 100:.1f}"
                     print(f"    |r| {span} cm, {b['grasps']} attempts: J/H "
@@ -127,7 +150,8 @@ def main(argv=None) -> dict:
             else:
                 print(f"{obj} {approach}: {len(relative)} attempts, fewer than {args.min_grasps}: no estimate (shipped {shipped:.3f})")
             rows.append(row)
-    report = {"runs": str(args.runs), "skip": args.skip, "min_grasps": args.min_grasps, "rows": rows}
+    report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "skip": args.skip,
+              "min_grasps": args.min_grasps, "rows": rows}
     print(f"wrote {write_json(args.out / 'rate_from_episodes.json', report)}")
     return report
 

@@ -104,6 +104,28 @@ def test_calibration_tiny(tmp_path, monkeypatch):
             (b,) = row["by_distance"]
             assert b["to_m"] is None and b["grasps"] == row["grasps"]
             assert b["j_over_h"]["all"] == pytest.approx(row["j_over_h"], rel=1e-9)
+            assert b["nlpd"] == pytest.approx(row["nlpd"], rel=1e-12)  # one bin holds every attempt
+    box_runs = [r for r in saved["runs"] if r["object"] == "box"]
+    side = [row for row in one_bin["rows"] if row["approach"] == "side" and row["grasps"]]
+    assert side  # the tiny run grasps the box from the side; the NLPD is the untempered density of each attempt at its true relative pose
+    import torch
+
+    from experiments.calibration import recorded_attempt
+    from probgrasp import model as gm
+    from probgrasp import sensing
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.pose import Pose2D
+
+    models, lps = load_models("box"), []
+    for r in box_runs:
+        truth = Pose2D.from_tensor(torch.tensor(r["truth"], dtype=torch.float64))
+        for grasp, z in map(recorded_attempt, r["attempts_log"]):
+            if grasp.approach == "side":
+                rel = grasp.relative(truth).as_tensor()[None]
+                lps.append(float(sensing.log_prob(gm.predict_for_likelihood(models, rel, "side", gm.LIKELIHOOD_HEADS), z)[0]))
+    assert side[0]["nlpd"] == pytest.approx(-sum(lps) / len(lps), rel=1e-6)  # batched float32 fast path against one pose at a time
+    with pytest.raises(SystemExit):  # a models directory without the object's checkpoint is refused
+        rate_from_episodes.main(["--runs", str(tmp_path / "calibration.json"), "--models-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r3")])
     # Replayed through the models the runs used, every attempt's PIT is the run's own, exactly.
     from experiments import calibration_replay
 
