@@ -146,6 +146,22 @@ def run_one(job: dict) -> dict:
     return {**job, "truth": truth, "attempts_log": rows}
 
 
+def recorded_runs(parser, path) -> list[dict]:
+    """The runs of the ``experiments.calibration`` JSON at ``path`` (``--runs``), refused through
+    ``parser.error`` if it is missing, has no recorded grasps and readings, or was run with
+    ``--ablate`` (its beliefs used other models than a recomputation would)."""
+    import json
+
+    if not path.is_file():
+        parser.error(f"--runs: {path} is not a file (run experiments.calibration first)")
+    runs = json.loads(path.read_text())["runs"]
+    if not runs or "grasp" not in runs[0]["attempts_log"][0]:
+        parser.error(f"--runs: {path} has no recorded grasps and readings (re-run experiments.calibration)")
+    if any(r.get("ablate") for r in runs):
+        parser.error(f"--runs: {path} was run with --ablate; its beliefs used other models than these recomputations")
+    return runs
+
+
 def recorded_attempt(attempt: dict):
     """``(Grasp, Readings)`` of one entry of a run's ``attempts_log``, as ``run_one`` recorded it."""
     import torch

@@ -22,10 +22,10 @@ and prints the coverages.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from experiments._args import choice_list, output_dir, positive_int
+from experiments.calibration import recorded_runs
 from probgrasp.io import write_json
 
 VARIANTS = ("untempered", "shipped", "per_site")
@@ -122,13 +122,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--every-attempt", action="store_true",
                         help="also recompute the posterior after every attempt with the shipped likelihood (slower)")
     args = parser.parse_args(argv)
-    if not args.runs.is_file():
-        parser.error(f"--runs: {args.runs} is not a file (run experiments.calibration first)")
-    runs = json.loads(args.runs.read_text())["runs"]
-    if not runs or "grasp" not in runs[0]["attempts_log"][0]:
-        parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.calibration)")
-    if any(r.get("ablate") for r in runs):
-        parser.error(f"--runs: {args.runs} was run with --ablate; its beliefs used other models than these recomputations")
+    runs = recorded_runs(parser, args.runs)
     rows, rates, min_ess, later = [], {}, {}, []
     for obj in dict.fromkeys(r["object"] for r in runs):
         if args.objects is not None and obj not in args.objects:

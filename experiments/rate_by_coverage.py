@@ -38,11 +38,11 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import shutil
 from pathlib import Path
 
 from experiments._args import choice_list, output_dir, positive_int
+from experiments.calibration import recorded_runs
 from probgrasp.io import write_json
 
 RATES = tuple(round(0.2 + 0.05 * i, 2) for i in range(17))  # 0.2 ... 1.0
@@ -197,13 +197,7 @@ def main(argv=None) -> dict:
                         help="write each object's models with the chosen rates to DIR/<object>/")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    if not args.runs.is_file():
-        parser.error(f"--runs: {args.runs} is not a file (run experiments.calibration first)")
-    runs = json.loads(args.runs.read_text())["runs"]
-    if not runs or "grasp" not in runs[0]["attempts_log"][0]:
-        parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.calibration)")
-    if any(r.get("ablate") for r in runs):
-        parser.error(f"--runs: {args.runs} was run with --ablate; its beliefs used other models")
+    runs = recorded_runs(parser, args.runs)
     import torch
 
     from probgrasp.gp.checkpoint import checkpoint_path, load_models
