@@ -45,17 +45,24 @@ def replay_one(job: dict) -> dict:
     bridging its updates if ``job["bridging"]``."""
     import torch
 
-    from probgrasp.belief import BeliefConfig, ParticleBelief
     from probgrasp.gp.checkpoint import load_models
-    from probgrasp.priors import get_prior
 
     torch.set_num_threads(1)
     run = job["run"]
     key = job["checkpoints"].get(run["object"]) or run["object"]
     if key not in _MODELS:
         _MODELS[key] = load_models(key, expected_object=run["object"])
-    belief = ParticleBelief.from_prior(get_prior(run["uncertainty"]), run["particles"], seed=run["seed"], models=_MODELS[key],
-                                       config=BeliefConfig(bridging=job["bridging"]))
+    return replay_run(run, _MODELS[key], job["bridging"])
+
+
+def replay_run(run: dict, models, bridging: bool = False) -> dict:
+    """``run`` with its attempts replayed through a fresh belief with ``models`` (the run's prior,
+    particle count and seed): each attempt's ``pit`` is the new belief's, ``recorded_pit`` the run's."""
+    from probgrasp.belief import BeliefConfig, ParticleBelief
+    from probgrasp.priors import get_prior
+
+    belief = ParticleBelief.from_prior(get_prior(run["uncertainty"]), run["particles"], seed=run["seed"], models=models,
+                                       config=BeliefConfig(bridging=bridging))
     log = []
     for attempt in run["attempts_log"]:
         info = belief.update(*recorded_attempt(attempt))

@@ -159,7 +159,7 @@ def write_models(source_dir: Path, out_dir: Path, result: dict, runs_path: Path,
     ``rate_command`` the ``command`` that chose them."""
     import torch
 
-    from probgrasp.gp.checkpoint import load_models, save_models
+    from probgrasp.gp.checkpoint import load_models, resave_models
 
     if out_dir.resolve() != source_dir.resolve():
         shutil.copytree(source_dir, out_dir, dirs_exist_ok=True)
@@ -179,8 +179,7 @@ def write_models(source_dir: Path, out_dir: Path, result: dict, runs_path: Path,
                                                 "object_loss": result["loss_chosen"], "object_loss_before": result["loss_shipped"]}}
     meta["tempering"] = tempering
     meta["rate_command"] = command
-    header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
-    return save_models(models, path, {k: v for k, v in meta.items() if k not in header})
+    return resave_models(models, path, meta)
 
 
 def main(argv=None) -> dict:

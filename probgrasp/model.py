@@ -27,6 +27,7 @@ tracing it once (vectorised over the particle plate) and summing the ``log_prob`
 from __future__ import annotations
 
 import re
+import weakref
 from typing import Callable, Protocol, Sequence
 
 import pyro
@@ -36,7 +37,7 @@ from pyro import poutine
 from pyro.poutine.util import site_is_subsample
 from torch.distributions import constraints
 
-from probgrasp import sensing
+from probgrasp import sensing, stretch
 from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, READING_SIZE, OffsetPrediction, Prediction, Readings
 from probgrasp.identity import OBJECT_SITE, ObjectModels, object_groups
 from probgrasp.pose import Grasp, Pose2D, wrap_angle
@@ -55,7 +56,8 @@ class GraspModels(Protocol):
     """What the model needs from the learned models (``probgrasp.gp``). Models with a pose
     offset (``SensorParams.offset_scale``) also have ``predict_shifted(r, grasp_type, heads)``,
     which the likelihood uses where it exists (``predict_for_likelihood``); models without it
-    are scored at ``predict`` alone."""
+    are scored at ``predict`` alone. Models whose likelihood is stretched about its peak
+    (``SensorParams.stretch``) also have ``stretch(grasp_type) -> (3,) | None``."""
 
     object_name: str
 
@@ -128,9 +130,8 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
         if not attempts:
             return pose.as_tensor()
         groups = _object_groups(prior, models, sites, num_particles)
-        grasps = [grasp for grasp, _ in attempts]
         if groups is None:
-            preds = _predict_attempts(models, grasps, pose)
+            preds = _predict_attempts(models, attempts, pose)
             for t, ((grasp, readings), pred) in enumerate(zip(attempts, preds)):
                 # An attempt's readings count with the models' learning rate (probgrasp.gp.tempering).
                 with poutine.scale(scale=sensing.learning_rate(pred.params)):
@@ -141,7 +142,7 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
                                 obs=None if readings is None else readings.stable)
         else:  # each particle's sites from its own object's models
             index = [ix for _, ix in groups]
-            per_object = [_predict_attempts(models.of(k), grasps, pose[ix]) for k, ix in groups]
+            per_object = [_predict_attempts(models.of(k), attempts, pose[ix]) for k, ix in groups]
             batch = torch.Size([num_particles])
             for t, (grasp, readings) in enumerate(attempts):
                 preds = [p[t] for p in per_object]
@@ -227,20 +228,41 @@ def predict_for_likelihood(models: GraspModels, r: torch.Tensor, kind: str, head
     return getattr(models, "predict_shifted", models.predict)(r, kind, heads=heads)
 
 
-def _predict_attempts(models: GraspModels, grasps: list[Grasp], pose: Pose2D) -> list[Prediction | OffsetPrediction]:
+def _predict_attempts(models: GraspModels, attempts: list[Attempt], pose: Pose2D) -> list[Prediction | OffsetPrediction]:
     """The likelihood heads at ``r_t = G_t^-1 * O`` for every attempt, ``(N,)`` each: one batched
     ``(T_type, N)`` call per grasp type rather than one per attempt (the MCMC target calls this
-    for every move)."""
+    for every move). A type with a ``stretch`` reads an attempt that touched at the stretched
+    poses (``probgrasp.stretch``)."""
     groups: dict[str, list[int]] = {}
-    for t, grasp in enumerate(grasps):
+    for t, (grasp, _) in enumerate(attempts):
         groups.setdefault(grasp_type(grasp), []).append(t)
-    preds: list = [None] * len(grasps)
+    preds: list = [None] * len(attempts)
     for kind, ts in groups.items():
-        r = torch.stack([grasps[t].relative(pose).as_tensor() for t in ts])  # (T_type, N, 3)
+        r = torch.stack([_likelihood_poses(models, kind, attempts[t], pose) for t in ts])  # (T_type, N, 3)
         batch = predict_for_likelihood(models, r, kind, LIKELIHOOD_HEADS)
         for i, t in enumerate(ts):
             preds[t] = batch.map(lambda v, i=i: v[i])
     return preds
+
+
+_PEAKS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # models -> {(kind, readings bytes): peak (3,)}
+
+
+def _likelihood_poses(models: GraspModels, kind: str, attempt: Attempt, pose: Pose2D) -> torch.Tensor:
+    """``(N, 3)``: the relative poses at which ``attempt``'s likelihood is read, ``G^-1 * O``, or
+    with the type's ``stretch`` and readings that touched, those stretched about the peak of the
+    readings' likelihood (found once per models and readings: ``stretch.find_peak``)."""
+    grasp, readings = attempt
+    r = grasp.relative(pose).as_tensor()
+    factor = getattr(models, "stretch", lambda kind: None)(kind)
+    if factor is None or readings is None or not bool(readings.pads.any()):
+        return r
+    cache = _PEAKS.setdefault(models, {})
+    key = (kind, torch.cat([readings.joint_angles, readings.pads, readings.approach[None], readings.stable[None]]).numpy().tobytes())
+    if key not in cache:
+        cache[key] = stretch.find_peak(lambda q: sensing.log_prob(predict_for_likelihood(models, q, kind, LIKELIHOOD_HEADS), readings),
+                                       models.symmetry)
+    return stretch.stretch_about(r, cache[key], factor, models.symmetry)
 
 
 # -- traces ----------------------------------------------------------------------------------

@@ -169,6 +169,36 @@ def test_calibration_tiny(tmp_path, monkeypatch):
     with pytest.raises(SystemExit):  # a models directory without the object's checkpoint is refused before any fit
         rate_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--models-dir", str(tmp_path / "empty"), "--out", str(tmp_path / "rbc2")])
     assert not (tmp_path / "rbc2" / "rate_by_coverage.json").exists()
+    # The stretch chosen by coverage: its iterate 0 is the unstretched belief, whose replay is
+    # the recorded runs themselves; the choice is the iterate of least loss, and loads back.
+    from experiments import stretch_by_coverage
+    from experiments.calibration import summarise
+
+    stretched = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1",
+                                          "--out", str(tmp_path / "sbc"), "--write-models", str(tmp_path / "stretched"), "--quiet"])["objects"]["box"]
+    recorded_rows = {(r["attempt"], r["axis"]): r for r in summarise(box_runs[:3], 2)}
+    first = stretched["iterates"][0]
+    assert first["stretch"] == [1.0, 1.0, 1.0]
+    for t in range(2):
+        for a, axis in enumerate(("x", "y", "theta")):
+            assert first["coverage"]["coverage90"][t][a] == recorded_rows[(t + 1, axis)]["coverage90"]
+    assert stretched["loss_chosen"] == min(h["loss"] for h in stretched["iterates"])
+    loaded = load_models(tmp_path / "stretched" / "box" / "models.pt", expected_object="box")
+    for type_models in loaded.types.values():
+        got = type_models.params.stretch
+        assert (got is None and stretched["chosen"] == [1.0, 1.0, 1.0]) or got.tolist() == pytest.approx(stretched["chosen"])
+    assert "stretch_by_coverage" in loaded.metadata["stretch_command"]
+
+
+def test_stretch_step_is_the_gaussian_interval_ratio():
+    from experiments.stretch_by_coverage import step_factors
+
+    nominal = {"coverage90": [[0.9, 0.9]], "coverage50": [[0.5, 0.5]]}
+    assert step_factors(nominal) == pytest.approx([1.0, 1.0])
+    # too narrow on the first axis (the truth inside the 90% interval 68% of the time: half-widths
+    # of one standard deviation where 1.645 were needed), too wide on the second
+    factors = step_factors({"coverage90": [[0.6827, 0.99]], "coverage50": [[0.3829, 0.8]]})
+    assert factors[0] == pytest.approx(((1.645 / 1.0) * (0.6745 / 0.5)) ** 0.5, rel=1e-3) and factors[1] < 1
 
 
 def test_band_summary_is_binomial():

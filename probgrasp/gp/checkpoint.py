@@ -89,6 +89,16 @@ def _file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+SIDECAR_HEADER = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint",
+                  "hand_fingerprint")  # written by save_models itself
+
+
+def resave_models(models: LearnedGraspModels, path: Path | str, metadata: dict) -> Path:
+    """``save_models`` of models changed after loading, with the sidecar's ``metadata`` (the
+    loaded one, amended) less the header ``save_models`` writes afresh (``SIDECAR_HEADER``)."""
+    return save_models(models, path, {k: v for k, v in metadata.items() if k not in SIDECAR_HEADER})
+
+
 def save_models(models: LearnedGraspModels, path: Path | str | None = None, metadata: dict | None = None, models_dir=None) -> Path:
     """Write ``models`` (and the sidecar) to ``path`` (default ``<user models dir>/<object>/models.pt``)."""
     import io
@@ -181,7 +191,7 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
     count; the inducing points must be ``(outputs, num_inducing, feature_dim)``; the sensor
     constants finite, ``closed_mean``/``closed_scale`` ``(6,)``, ``joint_rho`` ``(3,)`` in
     [-1, 1], scales positive, a pose offset's ``offset_scale`` ``(2,)`` and ``offset_knee`` (scalar)
-    not negative. Raises ``CheckpointError`` naming the entry."""
+    not negative, a ``stretch`` ``(3,)`` positive. Raises ``CheckpointError`` naming the entry."""
     def bad(what: str) -> CheckpointError:
         return CheckpointError(f"checkpoint {path}: {what}; regenerate with `{hint}`")
 
@@ -208,6 +218,9 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
             t = constants.get(key)
             if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) != shape or (t < 0).any()):
                 raise bad(f"{name}.constants[{key!r}] must be a non-negative {shape or 'scalar'} tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
+        t = constants.get("stretch")
+        if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) != (3,) or not (t > 0).all()):
+            raise bad(f"{name}.constants['stretch'] must be a positive (3,) tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
         for key in ("joint_rho", "approach_beta"):
             if not (constants[key].abs() < 1).all():
                 raise bad(f"{name}.constants[{key!r}] must be correlations in (-1, 1), got {constants[key].tolist()}")

@@ -219,7 +219,7 @@ class GraspTypeModels:
             approach_df=c.get("approach_df", approach.deg_free.detach().reshape(()).to(torch.float64)),
             free_mean=c["free_mean"], free_scale=c["free_scale"], chain=c.get("chain"), chain_corr=c.get("chain_corr"),
             temperature=c.get("temperature"), offset_scale=c.get("offset_scale"),
-            offset_knee=c.get("offset_knee"))
+            offset_knee=c.get("offset_knee"), stretch=c.get("stretch"))
 
     @classmethod
     def fit(cls, data: GraspDataset, config: TrainConfig = TrainConfig(), seed: int = 0, progress: bool = False) -> "GraspTypeModels":
@@ -465,6 +465,12 @@ class LearnedGraspModels:
         parts = [models.predict_flat(part, heads) for part in torch.split(x, -(-len(x) // calls))]
         pred = parts[0] if len(parts) == 1 else Prediction.cat(parts)
         return pred.map(lambda t: t.reshape(batch + t.shape[1:]))
+
+    def stretch(self, grasp_type: str) -> torch.Tensor | None:
+        """The ``(3,)`` stretch of ``grasp_type``'s likelihood (``SensorParams.stretch``), or
+        ``None`` (also for a type without models: the likelihood reports that)."""
+        models = self.types.get(grasp_type)
+        return None if models is None else models.params.stretch
 
     def predict_shifted(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS) -> Prediction | OffsetPrediction:
         """What an attempt's likelihood needs at ``r (*B, 3)``: ``predict`` there, or where the

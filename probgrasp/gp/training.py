@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from probgrasp.gp.checkpoint import save_models
+from probgrasp.gp.checkpoint import resave_models, save_models
 from probgrasp.gp.dataset import CORE_FRACTION, CORE_SIGMA, POSITION_RANGE, GraspDataset, sample_relative_poses
 from probgrasp.gp.metrics import accuracy_report
 from probgrasp.gp.models import POSITION_SCALE, GraspTypeModels, LearnedGraspModels, TrainConfig, features
@@ -151,7 +151,8 @@ def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset
     else:
         models.constants.pop("offset_scale", None)
         models.constants.pop("offset_knee", None)
-        models.refresh()
+    models.constants.pop("stretch", None)  # a coverage fit on top of these constants (experiments.stretch_by_coverage)
+    models.refresh()
     report = estimate_temperature(models, held_out)
     if pose_offset:
         report["offset"] = offset
@@ -190,8 +191,8 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
                                  + (f" --pose-offset {pose_offset}" if pose_offset else ""))
     meta.pop("coupling_command", None)
     meta.pop("rate_command", None)  # the rates are the sandwich's again (experiments.rate_by_coverage sets others)
-    header = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint", "hand_fingerprint")
-    return save_models(models, path, {k: v for k, v in meta.items() if k not in header})
+    meta.pop("stretch_command", None)  # and nothing is stretched (experiments.stretch_by_coverage)
+    return resave_models(models, path, meta)
 
 
 def _refine_canonical(spec, datasets: dict[str, GraspDataset], directory: Path) -> None:

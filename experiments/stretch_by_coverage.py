@@ -1,0 +1,161 @@
+"""The likelihood's stretch along the hand frame's axes chosen by coverage against the simulator.
+
+    python -m experiments.stretch_by_coverage --runs logs/calibration/calibration.json --fit-runs 200 \\
+        --objects box --out logs/stretch_by_coverage/box --write-models logs/stretch_by_coverage/models
+
+One learning rate per grasp type widens every axis of the pose alike, and the calibration says
+the belief is too narrow along some axes and too wide along others at once (the box: y too
+narrow after every attempt, x too wide). ``SensorParams.stretch`` widens (or sharpens) the
+likelihood of an attempt that touched along each hand-frame axis about its peak
+(``probgrasp.stretch``: the curvature adjustment of Chandler and Bate 2007, the power ``w`` kept
+for the likelihood's size). This chooses one stretch per object and axis (x, y, theta; both grasp
+types alike) by coverage, as ``experiments.rate_by_coverage`` chooses the rate: the generalised-
+posterior calibration of Syring and Martin (2019, Biometrika 106), whose stochastic-approximation
+step is taken here on the scale of a Gaussian interval. Starting from no stretch, each iteration
+replays the first ``--fit-runs`` runs of the object through the belief (``calibration_replay``:
+the same grasps, readings, prior, particles and seed) and multiplies each axis's stretch by
+
+    exp(mean over attempts 1-3 and the 90% and 50% intervals of log(z_nominal / z_achieved)),
+    z = Phi^-1((1 + coverage) / 2),
+
+the factor by which a Gaussian interval's half-width would have to grow to hold the truth as
+often as it says (clipped to ``[1 / MAX_STEP, MAX_STEP]``). The iterate with the smallest loss of
+``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
+attempts and axes) is chosen; no stretch (the iterate 0) competes. The runs after the first
+``--fit-runs`` are not used, so that they judge the choice (``calibration_replay --models-dir DIR
+--skip N``), and so does a full calibration run, whose planner chooses its own grasps.
+
+The peak of each attempt's likelihood depends on the readings only, so it is found once and
+reused by every iteration. Writes ``OUT/stretch_by_coverage.json`` (every iterate's stretch,
+coverage and loss; the choice) and, with ``--write-models DIR``, a copy of the object's models
+with the chosen stretch at ``DIR/<object>/`` (the command in the sidecar's ``stretch_command``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shutil
+from pathlib import Path
+
+from experiments._args import choice_list, output_dir, positive_int
+from experiments.calibration import recorded_runs
+from experiments.rate_by_coverage import LEVELS
+from probgrasp.io import write_json
+
+AXES = ("x", "y", "theta")
+MAX_STEP = 2.0
+
+
+def coverage_table(replayed: list[dict], axes: tuple[str, ...]) -> dict:
+    """``{level: [[coverage per axis] per attempt]}`` of replayed runs (one object)."""
+    from experiments.calibration import summarise
+
+    attempts = len(replayed[0]["attempts_log"])
+    rows = {(r["attempt"], r["axis"]): r for r in summarise(replayed, attempts)}
+    return {level: [[rows[(t + 1, a)][level] for a in axes] for t in range(attempts)] for level in LEVELS}
+
+
+def coverage_loss(table: dict) -> float:
+    return float(sum((c - nominal) ** 2 for level, (_, _, nominal) in LEVELS.items() for row in table[level] for c in row))
+
+
+def step_factors(table: dict) -> list[float]:
+    """Per axis, the multiplicative step of the module docstring."""
+    from scipy.stats import norm
+
+    factors = []
+    for a in range(len(table["coverage90"][0])):
+        logs = []
+        for level, (_, _, nominal) in LEVELS.items():
+            for row in table[level]:
+                achieved = min(max(row[a], 0.02), 0.995)
+                logs.append(math.log(norm.ppf((1 + nominal) / 2) / norm.ppf((1 + achieved) / 2)))
+        factors.append(min(max(math.exp(sum(logs) / len(logs)), 1 / MAX_STEP), MAX_STEP))
+    return factors
+
+
+def set_stretch(models, stretch: list[float]) -> None:
+    """Every grasp type of ``models`` stretched by ``stretch (x, y, theta)`` (all ones: removed)."""
+    import torch
+
+    for type_models in models.types.values():
+        if all(s == 1.0 for s in stretch):
+            type_models.constants.pop("stretch", None)
+        else:
+            type_models.constants["stretch"] = torch.tensor(stretch, dtype=torch.float64)
+        type_models.refresh()
+
+
+def fit_object(models, runs: list[dict], iterations: int, progress: bool = True) -> dict:
+    """The iterations of the module docstring on one object's ``runs``; returns every iterate
+    and the chosen stretch."""
+    from tqdm import tqdm
+
+    from experiments.calibration_replay import replay_run
+
+    axes = AXES if models.symmetry >= 1 else AXES[:2]
+    stretch, history = [1.0, 1.0, 1.0], []
+    for k in range(iterations + 1):
+        set_stretch(models, stretch)
+        replayed = [replay_run(run, models) for run in tqdm(runs, desc=f"{models.object_name} iterate {k}", disable=not progress)]
+        table = coverage_table(replayed, axes)
+        history.append({"iterate": k, "stretch": list(stretch), "coverage": table, "loss": coverage_loss(table)})
+        factors = step_factors(table)
+        stretch = [s * f for s, f in zip(stretch, factors)] + stretch[len(factors):]
+    best = min(history, key=lambda h: h["loss"])
+    set_stretch(models, best["stretch"])
+    return {"object": models.object_name, "runs": len(runs), "axes": list(axes), "iterates": history,
+            "chosen": best["stretch"], "chosen_iterate": best["iterate"], "loss_chosen": best["loss"], "loss_unstretched": history[0]["loss"]}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=Path, default=Path("logs/calibration/calibration.json"), help="an experiments.calibration JSON")
+    parser.add_argument("--fit-runs", type=positive_int, default=200, help="fit on each object's first N runs (the rest stay out)")
+    parser.add_argument("--iterations", type=positive_int, default=3, help="steps after the unstretched replay")
+    parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
+    parser.add_argument("--out", type=output_dir, default=Path("logs/stretch_by_coverage"))
+    parser.add_argument("--models-dir", type=Path, default=None, metavar="DIR",
+                        help="start from the models at DIR/<object>/models.pt (default: the shipped ones)")
+    parser.add_argument("--write-models", type=Path, default=None, metavar="DIR",
+                        help="write each object's models with the chosen stretch to DIR/<object>/")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    runs = recorded_runs(parser, args.runs)
+    import torch
+
+    from probgrasp.gp.checkpoint import checkpoint_path, load_models, resave_models
+
+    objects = [obj for obj in dict.fromkeys(r["object"] for r in runs) if args.objects is None or obj in args.objects]
+    if not objects:
+        parser.error(f"--objects: {args.runs} has no runs of {', '.join(args.objects)}")
+    paths = {obj: checkpoint_path(obj) if args.models_dir is None else args.models_dir / obj / "models.pt" for obj in objects}
+    for path in paths.values():
+        if not path.is_file():
+            parser.error(f"--models-dir: no checkpoint at {path}")
+    torch.set_num_threads(1)
+    results = {}
+    for obj, path in paths.items():
+        mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
+        models = load_models(path, expected_object=obj)
+        result = results[obj] = fit_object(models, mine, args.iterations, progress=not args.quiet)
+        print(f"{obj}: stretch {', '.join(f'{a} {s:.3f}' for a, s in zip(AXES, result['chosen']))} (iterate {result['chosen_iterate']}); "
+              f"coverage loss on {len(mine)} runs {result['loss_unstretched']:.4f} -> {result['loss_chosen']:.4f}")
+        if args.write_models is not None:
+            out_dir = args.write_models / obj
+            shutil.copytree(path.parent, out_dir, dirs_exist_ok=True)
+            meta = dict(models.metadata)
+            meta["stretch_command"] = (f"python -m experiments.stretch_by_coverage --runs {args.runs} --fit-runs {args.fit_runs} "
+                                       f"--iterations {args.iterations} --objects {obj}"
+                                       + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
+                                       + f" --out {args.out} --write-models {args.write_models}")
+            print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")
+    report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs,
+              "iterations": args.iterations, "objects": results}
+    print(f"wrote {write_json(args.out / 'stretch_by_coverage.json', report)}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
