@@ -279,6 +279,50 @@ def rate_table(logs: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+STRETCH_FIT, STRETCH_RUNS = "stretch_by_coverage", (("stretched, full run", "calibration_stretched"),)  # and replays of later runs
+
+
+def stretch_table(logs: Path) -> str:
+    """The stretches chosen by coverage (``logs/STRETCH_FIT/*/stretch_by_coverage.json``: per
+    object the chosen stretch and each iterate's loss on the fitting runs) and the coverage of
+    the 90% / 50% intervals of the shipped calibration (``logs/SHIPPED_RUN``) beside runs with
+    the stretched models (``STRETCH_RUNS``: full calibration runs on other true poses, not
+    paired), with a last row counting the x and y rows inside the target bands."""
+    fits = sorted((logs / STRETCH_FIT).glob("*/stretch_by_coverage.json"))
+    runs = [(label, logs / name / "calibration.json") for label, name in STRETCH_RUNS if (logs / name / "calibration.json").exists()]
+    base = logs / SHIPPED_RUN / "calibration.json"
+    if not fits or not runs or not base.exists():
+        return (f"(run `python -m experiments.stretch_by_coverage --runs logs/{SHIPPED_RUN}/calibration.json --objects OBJECT "
+                f"--out logs/{STRETCH_FIT}/OBJECT --write-models DIR`, then `experiments.calibration` with those models into "
+                + ", ".join(f"logs/{name}" for _, name in STRETCH_RUNS) + ")")
+    lines = ["| object | stretch x / y / theta | iterate chosen | coverage loss per iterate, fitting runs | fitting runs |",
+             "| --- | --- | --- | --- | --- |"]
+    for p in fits:
+        for obj, r in json.loads(p.read_text())["objects"].items():
+            stretch = " / ".join(f"{v:.2f}" for v in (r["chosen"] if "theta" in r["axes"] else r["chosen"][:2]))
+            lines.append(f"| {obj} | {stretch} | {r['chosen_iterate']} | " + " -> ".join(f"{h['loss']:.4f}" for h in r["iterates"])
+                         + f" | {r['runs']} |")
+    columns = [("shipped", json.loads(base.read_text()))] + [(label, json.loads(path.read_text())) for label, path in runs]
+    keyed = [{(r["object"], r["attempt"], r["axis"]): r for r in report["rows"]} for _, report in columns]
+    seeds = ", ".join(f"{label} seed {report['config']['seed']}" for label, report in columns)
+    lines += ["", f"Full calibration runs ({seeds}; 95% Wilson intervals in the JSON):", "",
+              "| object | attempt | axis | n | " + " | ".join(f"{label}: 90% / 50%" for label, _ in columns) + " |",
+              "| --- | --- | --- | --- | " + " | ".join("---" for _ in columns) + " |"]
+    counts = [[0, 0, 0] for _ in columns]
+    for key in keyed[0]:
+        cells = [k.get(key) for k in keyed]
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {cells[0]['n']} | "
+                     + " | ".join("" if c is None else f"{c['coverage90']:.3f} / {c['coverage50']:.3f}" for c in cells) + " |")
+        if key[2] != "theta":
+            for count, c in zip(counts, cells):
+                if c is not None:
+                    count[0] += BANDS[90][0] <= c["coverage90"] <= BANDS[90][1]
+                    count[1] += BANDS[50][0] <= c["coverage50"] <= BANDS[50][1]
+                    count[2] += 1
+    lines.append("| x, y rows in 85-95 / 45-55 | | | | " + " | ".join(f"{h[0]} / {h[1]} of {h[2]}" for h in counts) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def study_table(logs: Path) -> str:
     path = logs / "study" / "results.md"
     if not path.exists():
@@ -359,7 +403,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
               "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table,
-              "distance": distance_table, "replay": replay_table, "rate": rate_table,
+              "distance": distance_table, "replay": replay_table, "rate": rate_table, "stretch": stretch_table,
               "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "

@@ -381,6 +381,33 @@ def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
         update_readme.rate_table(tmp_path)
 
 
+def test_stretch_table_lists_the_fit_and_the_runs_beside_the_shipped_one(tmp_path):
+    """update_readme's stretch table: the chosen stretch per object (the cylinder without a
+    heading), then the shipped calibration's rows beside the stretched run's, x and y counted."""
+    from experiments import update_readme
+
+    def row(obj, axis, c90, c50):
+        return {"object": obj, "attempt": 1, "axis": axis, "n": 800, "coverage90": c90, "coverage50": c50}
+
+    for obj, axes in (("box", ["x", "y", "theta"]), ("cylinder", ["x", "y"])):
+        fit = {"chosen": [0.9, 1.3, 1.1] if obj == "box" else [1.0, 0.8, 1.0], "axes": axes, "chosen_iterate": 2, "runs": 200,
+               "iterates": [{"loss": 0.1}, {"loss": 0.05}, {"loss": 0.04}]}
+        (tmp_path / update_readme.STRETCH_FIT / obj).mkdir(parents=True)
+        (tmp_path / update_readme.STRETCH_FIT / obj / "stretch_by_coverage.json").write_text(json.dumps({"objects": {obj: fit}}))
+    (tmp_path / update_readme.SHIPPED_RUN).mkdir()
+    (tmp_path / update_readme.SHIPPED_RUN / "calibration.json").write_text(json.dumps(
+        {"config": {"seed": 0}, "rows": [row("box", "x", 0.96, 0.60), row("box", "theta", 0.8, 0.4)]}))
+    name = update_readme.STRETCH_RUNS[0][1]
+    (tmp_path / name).mkdir()
+    (tmp_path / name / "calibration.json").write_text(json.dumps({"config": {"seed": 1}, "rows": [row("box", "x", 0.90, 0.50), row("box", "theta", 0.9, 0.5)]}))
+    table = update_readme.stretch_table(tmp_path).splitlines()
+    assert table[2] == "| box | 0.90 / 1.30 / 1.10 | 2 | 0.1000 -> 0.0500 -> 0.0400 | 200 |"
+    assert table[3].startswith("| cylinder | 1.00 / 0.80 | 2 |")
+    assert "shipped seed 0, stretched, full run seed 1" in table[5]
+    assert "| box | 1 | x | 800 | 0.960 / 0.600 | 0.900 / 0.500 |" in table
+    assert table[-1].endswith("| 0 / 0 of 1 | 1 / 1 of 1 |")  # theta not counted
+
+
 def test_densify_data_appends_grasps_near_the_centre(tmp_path):
     """densify_data copies an object's models directory and appends simulated grasps within a
     few sigma of the centred grasp to each type's data, the original grasps unchanged."""

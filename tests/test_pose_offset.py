@@ -11,7 +11,7 @@ from probgrasp import model as gm
 from probgrasp import sensing
 from probgrasp.gp import pose_offset
 from probgrasp.gp.checkpoint import load_models
-from probgrasp.gp.prediction import OFFSET_WEIGHTS, OffsetPrediction, Readings, offset_rule
+from probgrasp.gp.prediction import OFFSET_WEIGHTS, OffsetPrediction, offset_rule
 from probgrasp.planning import GraspSet, expected_entropy, predict_grasps
 from probgrasp.pose import Grasp, Pose2D
 
