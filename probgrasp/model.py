@@ -245,7 +245,9 @@ def _predict_attempts(models: GraspModels, attempts: list[Attempt], pose: Pose2D
     return preds
 
 
-_PEAKS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # models -> {(kind, readings bytes): peak (3,)}
+# models -> {(kind, readings bytes): peak (3,)}. The peak is the loaded models' (GPs and offset);
+# changing either in place after a stretched likelihood was read needs _PEAKS.pop(models).
+_PEAKS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def _likelihood_poses(models: GraspModels, kind: str, attempt: Attempt, pose: Pose2D) -> torch.Tensor:

@@ -17,6 +17,10 @@ so every evaluation of an attempt's likelihood (the update, every MCMC move, a r
 the same function of the pose. It is applied only to attempts that touched the object: after a
 miss the likelihood is a plateau whose edge, not a peak, carries the information, and stretching
 about a point of the plateau would move the edge.
+
+Only the belief's likelihood (the Pyro model's sites, hence the update, rejuvenation and the
+recovery) is stretched. The planners' simulated updates (``probgrasp.planning.expected``) read
+the unstretched one: a peak per simulated reading would cost a search per candidate and reading.
 """
 
 from __future__ import annotations
