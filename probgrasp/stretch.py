@@ -1,9 +1,8 @@
 """A likelihood widened or sharpened along the hand frame's axes about its peak.
 
 A power ``p(z | r)^w`` (``probgrasp.gp.tempering``) widens every axis of the relative pose by
-the same factor; the calibration against the simulator says the errors differ by axis (on the
-box's side grasps the likelihood is too sharp across the approach, ``y``, and about right along
-it, ``x``). The curvature adjustment of a misspecified likelihood (Chandler and Bate 2007,
+the same factor; the calibration against the simulator says the errors differ by axis (the
+box's belief is too narrow across the approach, ``y``, and too wide along it, ``x``). The curvature adjustment of a misspecified likelihood (Chandler and Bate 2007,
 "Inference for clustered data using the independence loglikelihood", Biometrika 94; Ribatet,
 Cooley and Davison 2012 for its use in Bayesian updates) moves the poses instead:
 
