@@ -162,6 +162,22 @@ def recorded_runs(parser, path) -> list[dict]:
     return runs
 
 
+def checkpoints_for(parser, runs: list[dict], models_dir, objects=None, runs_path=None) -> dict:
+    """``{object: checkpoint path}`` for the objects of ``runs`` (in file order; only those in
+    ``objects`` if given): the shipped checkpoint, or ``models_dir/<object>/models.pt`` with
+    ``--models-dir``; refused through ``parser.error`` where one is missing or no object is left."""
+    from probgrasp.gp.checkpoint import checkpoint_path
+
+    chosen = [obj for obj in dict.fromkeys(r["object"] for r in runs) if objects is None or obj in objects]
+    if objects is not None and not chosen:
+        parser.error(f"--objects: {runs_path} has no runs of {', '.join(objects)}")
+    paths = {obj: checkpoint_path(obj) if models_dir is None else models_dir / obj / "models.pt" for obj in chosen}
+    for path in paths.values():
+        if not path.is_file():
+            parser.error(f"--models-dir: no checkpoint at {path}")
+    return paths
+
+
 def recorded_attempt(attempt: dict):
     """``(Grasp, Readings)`` of one entry of a run's ``attempts_log``, as ``run_one`` recorded it."""
     import torch

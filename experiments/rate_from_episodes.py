@@ -119,14 +119,11 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     if not args.runs.is_file():
         parser.error(f"--runs: {args.runs} is not a file (run experiments.calibration first)")
-    from probgrasp.gp.checkpoint import checkpoint_path, load_models
+    from experiments.calibration import checkpoints_for
+    from probgrasp.gp.checkpoint import load_models
 
     runs = json.loads(args.runs.read_text())["runs"]
-    paths = {obj: checkpoint_path(obj) if args.models_dir is None else args.models_dir / obj / "models.pt"
-             for obj in dict.fromkeys(r["object"] for r in runs)}
-    for path in paths.values():
-        if not path.is_file():
-            parser.error(f"--models-dir: no checkpoint at {path}")
+    paths = checkpoints_for(parser, runs, args.models_dir)
     rows = []
     for obj, path in paths.items():
         mine = [r for r in runs if r["object"] == obj][args.skip:]

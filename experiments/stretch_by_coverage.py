@@ -39,7 +39,7 @@ import shutil
 from pathlib import Path
 
 from experiments._args import choice_list, output_dir, positive_int
-from experiments.calibration import recorded_runs
+from experiments.calibration import checkpoints_for, recorded_runs
 from experiments.rate_by_coverage import LEVELS
 from probgrasp.io import write_json
 
@@ -125,15 +125,9 @@ def main(argv=None) -> dict:
     runs = recorded_runs(parser, args.runs)
     import torch
 
-    from probgrasp.gp.checkpoint import checkpoint_path, load_models, resave_models
+    from probgrasp.gp.checkpoint import load_models, resave_models
 
-    objects = [obj for obj in dict.fromkeys(r["object"] for r in runs) if args.objects is None or obj in args.objects]
-    if not objects:
-        parser.error(f"--objects: {args.runs} has no runs of {', '.join(args.objects)}")
-    paths = {obj: checkpoint_path(obj) if args.models_dir is None else args.models_dir / obj / "models.pt" for obj in objects}
-    for path in paths.values():
-        if not path.is_file():
-            parser.error(f"--models-dir: no checkpoint at {path}")
+    paths = checkpoints_for(parser, runs, args.models_dir, args.objects, args.runs)
     torch.set_num_threads(1)
     results = {}
     for obj, path in paths.items():
