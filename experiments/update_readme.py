@@ -121,19 +121,23 @@ def benchmark_lines(logs: Path) -> str:
     return "\n".join(out)
 
 
+# The shipped models' calibration (seed 1: the stretch was fitted on runs of seed 0).
+SHIPPED_RUN = "calibration_stretched"
+
+
 def calibration_table(logs: Path) -> str:
-    path = logs / "calibration" / "calibration.md"
+    path = logs / SHIPPED_RUN / "calibration.md"
     if not path.exists():
-        return "(run `python -m experiments.calibration --out logs/calibration`)"
-    config = json.loads((logs / "calibration" / "calibration.json").read_text())["config"]
+        return f"(run `python -m experiments.calibration --seed 1 --out logs/{SHIPPED_RUN}`)"
+    config = json.loads((logs / SHIPPED_RUN / "calibration.json").read_text())["config"]
     return (f"{config['poses']} true poses per object, planner `{config['method']}`, {config['particles']} particles, "
             f"{config['grasps']} candidates, seed {config['seed']}; 95% Wilson intervals:\n\n" + path.read_text())
 
 
-# The shipped models' calibration: the baseline of the tables of variants, and the runs the rates
-# by coverage were fitted on.
-SHIPPED_RUN = "calibration"
-OFFSET_VARIANTS = (("shipped", SHIPPED_RUN), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"),
+# The calibration of the models before the stretch shipped (seed 0): the baseline of the tables of
+# variants (README calibration steps 1-11), and the runs the rates and the stretches were fitted on.
+UNSTRETCHED_RUN = "calibration"
+OFFSET_VARIANTS = (("unstretched", UNSTRETCHED_RUN), ("offset, 1-SE scale", "calibration_offset_1se"), ("offset, best-NLPD scale", "calibration_offset_ml"),
                    ("w from episode grasps", "calibration_rate_episode"), ("offset with a knee, best-NLPD", "calibration_knee_best"))
 
 
@@ -182,21 +186,21 @@ def offset_table(logs: Path) -> str:
 
 
 # experiments.calibration_replay runs: logs/NAME/calibration.json, or one directory per object below it
-REPLAY_VARIANTS = (("shipped, bridged updates", "replay_bridging"), ("96 inducing points per GP", "replay_inducing_96"),
+REPLAY_VARIANTS = (("unstretched, bridged updates", "replay_bridging"), ("96 inducing points per GP", "replay_inducing_96"),
                    ("96 inducing points, bridged", "replay_inducing_96_bridging"))
 
 
 def replay_table(logs: Path) -> str:
-    """Coverage of the 90% / 50% intervals of the shipped belief (``logs/SHIPPED_RUN``) and of
+    """Coverage of the 90% / 50% intervals of the unstretched belief (``logs/UNSTRETCHED_RUN``) and of
     each variant's replay of the same runs (the same grasps and readings), per object,
     attempt and axis, and a last row counting the x and y rows inside the target bands."""
-    base = logs / SHIPPED_RUN / "calibration.json"
+    base = logs / UNSTRETCHED_RUN / "calibration.json"
     variants = {label: [p for p in [logs / name / "calibration.json"] + [logs / name / obj / "calibration.json" for obj in ("box", "cylinder", "mug")]
                         if p.exists()] for label, name in REPLAY_VARIANTS}
     if not base.exists() or not any(variants.values()):
         return ("(run `python -m experiments.calibration_replay --models-dir DIR --objects OBJECT --out logs/NAME/OBJECT` for "
                 + ", ".join(f"logs/{n}" for _, n in REPLAY_VARIANTS) + ")")
-    columns = {"shipped": json.loads(base.read_text())["rows"]}
+    columns = {"unstretched": json.loads(base.read_text())["rows"]}
     for label, paths in variants.items():
         if paths:
             columns[label] = [row for p in paths for row in json.loads(p.read_text())["rows"]]
@@ -206,7 +210,7 @@ def replay_table(logs: Path) -> str:
              "| --- | --- | --- | --- | " + " | ".join("---" for _ in labels) + " |"]
     counts = {label: [0, 0, 0] for label in labels}
     replayed = dict.fromkeys(k for label in labels[1:] for k in keyed[label])
-    for key in [k for k in keyed["shipped"] if k in replayed]:
+    for key in [k for k in keyed["unstretched"] if k in replayed]:
         cells = [keyed[label].get(key) for label in labels]
         n = cells[0]["n"]  # a column replayed on other runs says how many
         lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {n} | "
@@ -228,15 +232,15 @@ RATE_FIT, RATE_REPLAY = "rate_by_coverage", "replay_rate_by_coverage"  # experim
 def rate_table(logs: Path) -> str:
     """The learning rates chosen by coverage (``logs/RATE_FIT/*/rate_by_coverage.json``) and, on
     the runs they were not fitted on (``logs/RATE_REPLAY/*/calibration.json``: a replay of the
-    shipped calibration's later runs), the coverage of the 90% / 50% intervals with the shipped
+    unstretched calibration's later runs), the coverage of the 90% / 50% intervals with the shipped
     sandwich rates (each run's recorded PIT) and with the chosen ones, paired on the same grasps
     and readings; a last row counts the x and y rows inside the target bands."""
     fits = sorted((logs / RATE_FIT).glob("*/rate_by_coverage.json"))
     replays = sorted((logs / RATE_REPLAY).glob("*/calibration.json"))
     if not fits or not replays:
-        return (f"(run `python -m experiments.rate_by_coverage --runs logs/{SHIPPED_RUN}/calibration.json "
+        return (f"(run `python -m experiments.rate_by_coverage --runs logs/{UNSTRETCHED_RUN}/calibration.json "
                 f"--objects OBJECT --out logs/{RATE_FIT}/OBJECT --write-models DIR` and `python -m experiments.calibration_replay "
-                f"--runs logs/{SHIPPED_RUN}/calibration.json --models-dir DIR --skip 200 --objects OBJECT --out logs/{RATE_REPLAY}/OBJECT`)")
+                f"--runs logs/{UNSTRETCHED_RUN}/calibration.json --models-dir DIR --skip 200 --objects OBJECT --out logs/{RATE_REPLAY}/OBJECT`)")
     fit_reports = [json.loads(p.read_text()) for p in fits]
     fitted = {obj: r for report in fit_reports for obj, r in report["objects"].items()}
     fit_runs = max(report["fit_runs"] for report in fit_reports)
@@ -279,20 +283,20 @@ def rate_table(logs: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-STRETCH_FIT, STRETCH_RUNS = "stretch_by_coverage", (("stretched, full run", "calibration_stretched"),)  # and replays of later runs
+STRETCH_FIT, STRETCH_RUNS = "stretch_by_coverage", (("stretched, full run", SHIPPED_RUN),)  # and replays of later runs
 
 
 def stretch_table(logs: Path) -> str:
     """The stretches chosen by coverage (``logs/STRETCH_FIT/*/stretch_by_coverage.json``: per
     object the chosen stretch and each iterate's loss on the fitting runs) and the coverage of
-    the 90% / 50% intervals of the shipped calibration (``logs/SHIPPED_RUN``) beside runs with
+    the 90% / 50% intervals of the unstretched calibration (``logs/UNSTRETCHED_RUN``) beside runs with
     the stretched models (``STRETCH_RUNS``: full calibration runs on other true poses, not
     paired), with a last row counting the x and y rows inside the target bands."""
     fits = sorted((logs / STRETCH_FIT).glob("*/stretch_by_coverage.json"))
     runs = [(label, logs / name / "calibration.json") for label, name in STRETCH_RUNS if (logs / name / "calibration.json").exists()]
-    base = logs / SHIPPED_RUN / "calibration.json"
+    base = logs / UNSTRETCHED_RUN / "calibration.json"
     if not fits or not runs or not base.exists():
-        return (f"(run `python -m experiments.stretch_by_coverage --runs logs/{SHIPPED_RUN}/calibration.json --objects OBJECT "
+        return (f"(run `python -m experiments.stretch_by_coverage --runs logs/{UNSTRETCHED_RUN}/calibration.json --objects OBJECT "
                 f"--out logs/{STRETCH_FIT}/OBJECT --write-models DIR`, then `experiments.calibration` with those models into "
                 + ", ".join(f"logs/{name}" for _, name in STRETCH_RUNS) + ")")
     lines = ["| object | stretch x / y / theta | iterate chosen | coverage loss per iterate, fitting runs | fitting runs |",
@@ -302,7 +306,7 @@ def stretch_table(logs: Path) -> str:
             stretch = " / ".join(f"{v:.2f}" for v in (r["chosen"] if "theta" in r["axes"] else r["chosen"][:2]))
             lines.append(f"| {obj} | {stretch} | {r['chosen_iterate']} | " + " -> ".join(f"{h['loss']:.4f}" for h in r["iterates"])
                          + f" | {r['runs']} |")
-    columns = [("shipped", json.loads(base.read_text()))] + [(label, json.loads(path.read_text())) for label, path in runs]
+    columns = [("unstretched", json.loads(base.read_text()))] + [(label, json.loads(path.read_text())) for label, path in runs]
     keyed = [{(r["object"], r["attempt"], r["axis"]): r for r in report["rows"]} for _, report in columns]
     seeds = ", ".join(f"{label} seed {report['config']['seed']}" for label, report in columns)
     lines += ["", f"Full calibration runs ({seeds}; 95% Wilson intervals in the JSON):", "",
@@ -378,7 +382,7 @@ def distance_table(logs: Path) -> str:
     episodes' attempts (``experiments.rate_from_episodes``; ``-``: the mean curvature is not negative)."""
     path = logs / DISTANCE_RUN / "rate_from_episodes.json"
     if not path.exists():
-        return (f"(run `python -m experiments.rate_from_episodes --runs logs/{SHIPPED_RUN}/calibration.json --skip 200 "
+        return (f"(run `python -m experiments.rate_from_episodes --runs logs/{UNSTRETCHED_RUN}/calibration.json --skip 200 "
                 f"--out logs/{DISTANCE_RUN}`)")
     report = json.loads(path.read_text())
     sites = SITES_AND_ALL

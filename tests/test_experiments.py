@@ -333,16 +333,16 @@ def test_identity_refuses_bad_arguments(capsys):
         assert "error" in capsys.readouterr().err
 
 
-def test_replay_table_pairs_each_variant_with_the_shipped_rows(tmp_path):
-    """update_readme's replay table: one line per shipped row that a variant replayed, and the
+def test_replay_table_pairs_each_variant_with_the_unstretched_rows(tmp_path):
+    """update_readme's replay table: one line per unstretched row that a variant replayed, and the
     x and y rows in band counted per column."""
     from experiments import update_readme
 
     def row(obj, axis, c90, c50):
         return {"object": obj, "attempt": 1, "axis": axis, "n": 800, "coverage90": c90, "coverage50": c50}
 
-    (tmp_path / update_readme.SHIPPED_RUN).mkdir()
-    (tmp_path / update_readme.SHIPPED_RUN / "calibration.json").write_text(json.dumps(
+    (tmp_path / update_readme.UNSTRETCHED_RUN).mkdir()
+    (tmp_path / update_readme.UNSTRETCHED_RUN / "calibration.json").write_text(json.dumps(
         {"rows": [row("box", "x", 0.90, 0.50), row("box", "theta", 0.5, 0.2), row("mug", "y", 0.80, 0.40)]}))
     label, name = update_readme.REPLAY_VARIANTS[0]
     (tmp_path / name / "box").mkdir(parents=True)
@@ -381,9 +381,9 @@ def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
         update_readme.rate_table(tmp_path)
 
 
-def test_stretch_table_lists_the_fit_and_the_runs_beside_the_shipped_one(tmp_path):
+def test_stretch_table_lists_the_fit_and_the_runs_beside_the_unstretched_one(tmp_path):
     """update_readme's stretch table: the chosen stretch per object (the cylinder without a
-    heading), then the shipped calibration's rows beside the stretched run's, x and y counted."""
+    heading), then the unstretched calibration's rows beside the stretched run's, x and y counted."""
     from experiments import update_readme
 
     def row(obj, axis, c90, c50):
@@ -394,8 +394,8 @@ def test_stretch_table_lists_the_fit_and_the_runs_beside_the_shipped_one(tmp_pat
                "iterates": [{"loss": 0.1}, {"loss": 0.05}, {"loss": 0.04}]}
         (tmp_path / update_readme.STRETCH_FIT / obj).mkdir(parents=True)
         (tmp_path / update_readme.STRETCH_FIT / obj / "stretch_by_coverage.json").write_text(json.dumps({"objects": {obj: fit}}))
-    (tmp_path / update_readme.SHIPPED_RUN).mkdir()
-    (tmp_path / update_readme.SHIPPED_RUN / "calibration.json").write_text(json.dumps(
+    (tmp_path / update_readme.UNSTRETCHED_RUN).mkdir()
+    (tmp_path / update_readme.UNSTRETCHED_RUN / "calibration.json").write_text(json.dumps(
         {"config": {"seed": 0}, "rows": [row("box", "x", 0.96, 0.60), row("box", "theta", 0.8, 0.4)]}))
     name = update_readme.STRETCH_RUNS[0][1]
     (tmp_path / name).mkdir()
@@ -403,7 +403,7 @@ def test_stretch_table_lists_the_fit_and_the_runs_beside_the_shipped_one(tmp_pat
     table = update_readme.stretch_table(tmp_path).splitlines()
     assert table[2] == "| box | 0.90 / 1.30 / 1.10 | 2 | 0.1000 -> 0.0500 -> 0.0400 | 200 |"
     assert table[3].startswith("| cylinder | 1.00 / 0.80 | 2 |")
-    assert "shipped seed 0, stretched, full run seed 1" in table[5]
+    assert "unstretched seed 0, stretched, full run seed 1" in table[5]
     assert "| box | 1 | x | 800 | 0.960 / 0.600 | 0.900 / 0.500 |" in table
     assert table[-1].endswith("| 0 / 0 of 1 | 1 / 1 of 1 |")  # theta not counted
 
