@@ -7,7 +7,8 @@ readings), the posterior after the first attempt is recomputed by importance sam
 prior with ``--particles`` draws (a cloud of its own per run), on the run's own grasp and readings, with three likelihoods:
 untempered, with the shipped learning rate (what the belief uses), and with a rate per site
 (each of the approach stop, the fingers with the palm pad, and the shake outcome tempered by its
-own sandwich on the held-out split: ``probgrasp.gp.tempering.site_temperatures``). Per object
+own sandwich on the held-out split: ``probgrasp.gp.tempering.site_temperatures``), each read at
+the poses the belief reads it at (stretched where the models have a stretch). Per object
 and axis it reports the coverage of the 50% and 90% central intervals (95% Wilson intervals)
 beside the belief's own from the run. Importance sampling agreeing with the belief says the
 particles are not at fault; a rate that leaves the coverage where it was says the likelihood's
@@ -60,7 +61,8 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
         drawn = gm.sample_prior(prior, num_particles, seed=seed + i)  # a cloud of its own per run: errors not shared
         poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
         grasp, z = recorded_attempt(r["attempts_log"][0])
-        pred = gm.predict_for_likelihood(models, grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach, gm.LIKELIHOOD_HEADS)
+        relative = gm.likelihood_poses(models, grasp.approach, (grasp, z), Pose2D.from_tensor(poses))  # stretched as the belief's
+        pred = gm.predict_for_likelihood(models, relative, grasp.approach, gm.LIKELIHOOD_HEADS)
         terms = sensing.site_log_probs(pred, z)
         if grasp.approach not in rates:
             rates[grasp.approach] = {"shipped": float(sensing.learning_rate(pred.params)), "per_site": site_rates(models, grasp.approach)}

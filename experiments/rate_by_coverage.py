@@ -73,7 +73,8 @@ def weighted_pits(poses, truth, log_w, symmetry: int):
 
 def run_log_likelihoods(models, run: dict, num_draws: int, seed: int):
     """The prior draws ``(N, 3)`` of one run's cloud and the untempered log-likelihood ``(T, N)``
-    of each recorded attempt at them, with the attempts' grasp types."""
+    of each recorded attempt at them (stretched where the models have a stretch, as the belief
+    reads it), with the attempts' grasp types."""
     import torch
 
     from experiments.calibration import recorded_attempt
@@ -87,7 +88,8 @@ def run_log_likelihoods(models, run: dict, num_draws: int, seed: int):
     rows, types = [], []
     for attempt in run["attempts_log"]:
         grasp, z = recorded_attempt(attempt)
-        pred = gm.predict_for_likelihood(models, grasp.relative(Pose2D.from_tensor(poses)).as_tensor(), grasp.approach, gm.LIKELIHOOD_HEADS)
+        relative = gm.likelihood_poses(models, grasp.approach, (grasp, z), Pose2D.from_tensor(poses))  # stretched as the belief's
+        pred = gm.predict_for_likelihood(models, relative, grasp.approach, gm.LIKELIHOOD_HEADS)
         rows.append(sensing.log_prob(pred, z))
         types.append(grasp.approach)
     return poses, torch.stack(rows), types

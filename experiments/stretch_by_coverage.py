@@ -9,7 +9,8 @@ narrow after every attempt, x too wide). ``SensorParams.stretch`` widens (or sha
 likelihood of an attempt that touched along each hand-frame axis about its peak
 (``probgrasp.stretch``: the curvature adjustment of Chandler and Bate 2007, the power ``w`` kept
 for the likelihood's size). This chooses one stretch per object and axis (x, y, theta; both grasp
-types alike) by coverage, as ``experiments.rate_by_coverage`` chooses the rate: the generalised-
+types alike, or with ``--per-type`` one per grasp type) by coverage, as
+``experiments.rate_by_coverage`` chooses the rate: the generalised-
 posterior calibration of Syring and Martin (2019, Biometrika 106), whose stochastic-approximation
 step is taken here on the scale of a Gaussian interval. Starting from no stretch, each iteration
 replays the first ``--fit-runs`` runs of the object through the belief (``calibration_replay``:
@@ -19,7 +20,10 @@ the same grasps, readings, prior, particles and seed) and multiplies each axis's
     z = Phi^-1((1 + coverage) / 2),
 
 the factor by which a Gaussian interval's half-width would have to grow to hold the truth as
-often as it says (clipped to ``[1 / MAX_STEP, MAX_STEP]``). The iterate with the smallest loss of
+often as it says (clipped to ``[1 / MAX_STEP, MAX_STEP]``). With ``--per-type`` each grasp type's
+step reads the coverage after the attempts of that type only (the runs whose attempt ``t`` was of
+that type, per attempt and level, weighted by their number; groups under ``MIN_GROUP`` runs are
+left out, and a type no group reaches keeps its stretch). The iterate with the smallest loss of
 ``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
 attempts and axes) is chosen; no stretch (the iterate 0) competes. The runs after the first
 ``--fit-runs`` are not used, so that they judge the choice (``calibration_replay --models-dir DIR
@@ -45,6 +49,7 @@ from probgrasp.io import write_json
 
 AXES = ("x", "y", "theta")
 MAX_STEP = 2.0
+MIN_GROUP = 20  # runs: a (type, attempt) group smaller than this does not steer its type's stretch
 
 
 def coverage_table(replayed: list[dict], axes: tuple[str, ...]) -> dict:
@@ -60,53 +65,84 @@ def coverage_loss(table: dict) -> float:
     return float(sum((c - nominal) ** 2 for level, (_, _, nominal) in LEVELS.items() for row in table[level] for c in row))
 
 
-def step_factors(table: dict) -> list[float]:
-    """Per axis, the multiplicative step of the module docstring."""
+def step_factors(table: dict, weights: list[int] | None = None) -> list[float]:
+    """Per axis, the multiplicative step of the module docstring; ``weights`` (one per attempt,
+    default equal) weight the attempts' rows."""
     from scipy.stats import norm
 
+    weights = weights or [1] * len(table["coverage90"])
     factors = []
     for a in range(len(table["coverage90"][0])):
-        logs = []
+        total = norm_sum = 0.0
         for level, (_, _, nominal) in LEVELS.items():
-            for row in table[level]:
+            for row, weight in zip(table[level], weights):
                 achieved = min(max(row[a], 0.02), 0.995)
-                logs.append(math.log(norm.ppf((1 + nominal) / 2) / norm.ppf((1 + achieved) / 2)))
-        factors.append(min(max(math.exp(sum(logs) / len(logs)), 1 / MAX_STEP), MAX_STEP))
+                total += weight * math.log(norm.ppf((1 + nominal) / 2) / norm.ppf((1 + achieved) / 2))
+                norm_sum += weight
+        factors.append(min(max(math.exp(total / norm_sum), 1 / MAX_STEP), MAX_STEP))
     return factors
 
 
-def set_stretch(models, stretch: list[float]) -> None:
-    """Every grasp type of ``models`` stretched by ``stretch (x, y, theta)`` (all ones: removed)."""
+def type_coverage(replayed: list[dict], axes: tuple[str, ...], grasp_type: str) -> tuple[dict, list[int]]:
+    """The ``coverage_table`` of the attempts of ``grasp_type`` only (per attempt, the runs whose
+    attempt was of that type) and each attempt's number of such runs; a group under ``MIN_GROUP``
+    runs counts 0, so that it does not steer the step (an empty group's row is the nominal)."""
+    table = {level: [] for level in LEVELS}
+    counts = []
+    for t in range(len(replayed[0]["attempts_log"])):
+        pits = [r["attempts_log"][t]["pit"] for r in replayed if r["attempts_log"][t]["grasp"]["approach"] == grasp_type]
+        counts.append(len(pits) if len(pits) >= MIN_GROUP else 0)
+        for level, (lo, hi, nominal) in LEVELS.items():
+            table[level].append([sum(lo <= p[a] <= hi for p in pits) / len(pits) if pits else nominal for a in axes])
+    return table, counts
+
+
+def set_stretch(models, stretch: dict[str, list[float]]) -> None:
+    """Each grasp type of ``models`` stretched by ``stretch[type] (x, y, theta)`` (all ones: removed)."""
     import torch
 
-    for type_models in models.types.values():
-        if all(s == 1.0 for s in stretch):
+    for grasp_type, type_models in models.types.items():
+        stretch_of_type = stretch[grasp_type]
+        if all(s == 1.0 for s in stretch_of_type):
             type_models.constants.pop("stretch", None)
         else:
-            type_models.constants["stretch"] = torch.tensor(stretch, dtype=torch.float64)
+            type_models.constants["stretch"] = torch.tensor(stretch_of_type, dtype=torch.float64)
         type_models.refresh()
 
 
-def fit_object(models, runs: list[dict], iterations: int, progress: bool = True) -> dict:
+def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False, progress: bool = True) -> dict:
     """The iterations of the module docstring on one object's ``runs``; returns every iterate
-    and the chosen stretch."""
+    and the chosen stretch (``chosen``: x, y, theta; with ``per_type``, ``chosen_by_type``: per
+    grasp type, and ``chosen`` is absent)."""
     from tqdm import tqdm
 
     from experiments.calibration_replay import replay_run
 
     axes = AXES if models.symmetry >= 1 else AXES[:2]
-    stretch, history = [1.0, 1.0, 1.0], []
+    stretch = {t: [1.0, 1.0, 1.0] for t in models.types}
+    history = []
     for k in range(iterations + 1):
         set_stretch(models, stretch)
         replayed = [replay_run(run, models) for run in tqdm(runs, desc=f"{models.object_name} iterate {k}", disable=not progress)]
         table = coverage_table(replayed, axes)
-        history.append({"iterate": k, "stretch": list(stretch), "coverage": table, "loss": coverage_loss(table)})
-        factors = step_factors(table)
-        stretch = [s * f for s, f in zip(stretch, factors)] + stretch[len(factors):]
+        entry = {"iterate": k, "coverage": table, "loss": coverage_loss(table)}
+        if per_type:
+            entry["stretch_by_type"] = {t: list(s) for t, s in stretch.items()}
+            for t in stretch:
+                type_table, counts = type_coverage(replayed, axes, t)
+                entry.setdefault("coverage_by_type", {})[t] = {**type_table, "runs": counts}
+                if any(counts):
+                    stretch[t] = [s * f for s, f in zip(stretch[t], step_factors(type_table, counts))] + stretch[t][len(axes):]
+        else:
+            entry["stretch"] = list(stretch[next(iter(stretch))])
+            factors = step_factors(table)
+            stretch = {t: [s * f for s, f in zip(entry["stretch"], factors)] + entry["stretch"][len(factors):] for t in stretch}
+        history.append(entry)
     best = min(history, key=lambda h: h["loss"])
-    set_stretch(models, best["stretch"])
-    return {"object": models.object_name, "runs": len(runs), "axes": list(axes), "iterates": history,
-            "chosen": best["stretch"], "chosen_iterate": best["iterate"], "loss_chosen": best["loss"], "loss_unstretched": history[0]["loss"]}
+    set_stretch(models, best["stretch_by_type"] if per_type else {t: best["stretch"] for t in models.types})
+    chosen = {"chosen_by_type": best["stretch_by_type"]} if per_type else {"chosen": best["stretch"]}
+    return {"object": models.object_name, "runs": len(runs), "axes": list(axes), "iterates": history, **chosen,
+            "chosen_iterate": best["iterate"], "loss_chosen": best["loss"], "loss_unstretched": history[0]["loss"]}
 
 
 def main(argv=None) -> dict:
@@ -114,6 +150,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--runs", type=Path, default=Path("logs/calibration/calibration.json"), help="an experiments.calibration JSON")
     parser.add_argument("--fit-runs", type=positive_int, default=200, help="fit on each object's first N runs (the rest stay out)")
     parser.add_argument("--iterations", type=positive_int, default=3, help="steps after the unstretched replay")
+    parser.add_argument("--per-type", action="store_true", help="one stretch per grasp type, each stepped by its own attempts' coverage")
     parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
     parser.add_argument("--out", type=output_dir, default=Path("logs/stretch_by_coverage"))
     parser.add_argument("--models-dir", type=Path, default=None, metavar="DIR",
@@ -133,20 +170,21 @@ def main(argv=None) -> dict:
     for obj, path in paths.items():
         mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
         models = load_models(path, expected_object=obj)
-        result = results[obj] = fit_object(models, mine, args.iterations, progress=not args.quiet)
-        print(f"{obj}: stretch {', '.join(f'{a} {s:.3f}' for a, s in zip(AXES, result['chosen']))} (iterate {result['chosen_iterate']}); "
-              f"coverage loss on {len(mine)} runs {result['loss_unstretched']:.4f} -> {result['loss_chosen']:.4f}")
+        result = results[obj] = fit_object(models, mine, args.iterations, per_type=args.per_type, progress=not args.quiet)
+        chosen = result.get("chosen_by_type", {"all types": result.get("chosen")})
+        print(f"{obj}: stretch " + "; ".join(f"{t} " + ", ".join(f"{a} {s:.3f}" for a, s in zip(AXES, v)) for t, v in chosen.items())
+              + f" (iterate {result['chosen_iterate']}); coverage loss on {len(mine)} runs {result['loss_unstretched']:.4f} -> {result['loss_chosen']:.4f}")
         if args.write_models is not None:
             out_dir = args.write_models / obj
             shutil.copytree(path.parent, out_dir, dirs_exist_ok=True)
             meta = dict(models.metadata)
             meta["stretch_command"] = (f"python -m experiments.stretch_by_coverage --runs {args.runs} --fit-runs {args.fit_runs} "
-                                       f"--iterations {args.iterations} --objects {obj}"
+                                       f"--iterations {args.iterations}{' --per-type' if args.per_type else ''} --objects {obj}"
                                        + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
                                        + f" --out {args.out} --write-models {args.write_models}")
             print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs,
-              "iterations": args.iterations, "objects": results}
+              "iterations": args.iterations, "per_type": args.per_type, "objects": results}
     print(f"wrote {write_json(args.out / 'stretch_by_coverage.json', report)}")
     return report
 

@@ -238,7 +238,7 @@ def _predict_attempts(models: GraspModels, attempts: list[Attempt], pose: Pose2D
         groups.setdefault(grasp_type(grasp), []).append(t)
     preds: list = [None] * len(attempts)
     for kind, ts in groups.items():
-        r = torch.stack([_likelihood_poses(models, kind, attempts[t], pose) for t in ts])  # (T_type, N, 3)
+        r = torch.stack([likelihood_poses(models, kind, attempts[t], pose) for t in ts])  # (T_type, N, 3)
         batch = predict_for_likelihood(models, r, kind, LIKELIHOOD_HEADS)
         for i, t in enumerate(ts):
             preds[t] = batch.map(lambda v, i=i: v[i])
@@ -250,7 +250,7 @@ def _predict_attempts(models: GraspModels, attempts: list[Attempt], pose: Pose2D
 _PEAKS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def _likelihood_poses(models: GraspModels, kind: str, attempt: Attempt, pose: Pose2D) -> torch.Tensor:
+def likelihood_poses(models: GraspModels, kind: str, attempt: Attempt, pose: Pose2D) -> torch.Tensor:
     """``(N, 3)``: the relative poses at which ``attempt``'s likelihood is read, ``G^-1 * O``, or
     with the type's ``stretch`` and readings that touched, those stretched about the peak of the
     readings' likelihood (found once per models and readings: ``stretch.find_peak``)."""

@@ -123,7 +123,9 @@ def test_calibration_tiny(tmp_path, monkeypatch):
             if grasp.approach == "side":
                 rel = grasp.relative(truth).as_tensor()[None]
                 lps.append(float(sensing.log_prob(gm.predict_for_likelihood(models, rel, "side", gm.LIKELIHOOD_HEADS), z)[0]))
-    assert side[0]["nlpd"] == pytest.approx(-sum(lps) / len(lps), rel=1e-6)  # batched float32 fast path against one pose at a time
+    # batched float32 fast path against one pose at a time: float32 sums of terms of tens of nats
+    # that cancel to -15 differ by up to about 1e-5 relative (6e-6 measured), a missing term by far more
+    assert side[0]["nlpd"] == pytest.approx(-sum(lps) / len(lps), rel=2e-5)
     with pytest.raises(SystemExit):  # a models directory without the object's checkpoint is refused
         rate_from_episodes.main(["--runs", str(tmp_path / "calibration.json"), "--models-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r3")])
     # Replayed through the models the runs used, every attempt's PIT is the run's own, exactly.
@@ -169,25 +171,32 @@ def test_calibration_tiny(tmp_path, monkeypatch):
     with pytest.raises(SystemExit):  # a models directory without the object's checkpoint is refused before any fit
         rate_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--models-dir", str(tmp_path / "empty"), "--out", str(tmp_path / "rbc2")])
     assert not (tmp_path / "rbc2" / "rate_by_coverage.json").exists()
-    # The stretch chosen by coverage: its iterate 0 is the unstretched belief, whose replay is
-    # the recorded runs themselves; the choice is the iterate of least loss, and loads back.
+    # The stretch chosen by coverage: its iterate 0 is the belief with the shipped models' stretch
+    # removed, replayed on the recorded runs; the choice is the iterate of least loss, and loads back.
     from experiments import stretch_by_coverage
     from experiments.calibration import summarise
 
     stretched = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1",
                                           "--out", str(tmp_path / "sbc"), "--write-models", str(tmp_path / "stretched"), "--quiet"])["objects"]["box"]
-    recorded_rows = {(r["attempt"], r["axis"]): r for r in summarise(box_runs[:3], 2)}
+    unstretched = load_models("box")
+    stretch_by_coverage.set_stretch(unstretched, {t: [1.0, 1.0, 1.0] for t in unstretched.types})
+    unstretched_rows = {(r["attempt"], r["axis"]): r for r in summarise([calibration_replay.replay_run(r, unstretched) for r in box_runs[:3]], 2)}
     first = stretched["iterates"][0]
     assert first["stretch"] == [1.0, 1.0, 1.0]
     for t in range(2):
         for a, axis in enumerate(("x", "y", "theta")):
-            assert first["coverage"]["coverage90"][t][a] == recorded_rows[(t + 1, axis)]["coverage90"]
+            assert first["coverage"]["coverage90"][t][a] == unstretched_rows[(t + 1, axis)]["coverage90"]
     assert stretched["loss_chosen"] == min(h["loss"] for h in stretched["iterates"])
     loaded = load_models(tmp_path / "stretched" / "box" / "models.pt", expected_object="box")
     for type_models in loaded.types.values():
         got = type_models.params.stretch
         assert (got is None and stretched["chosen"] == [1.0, 1.0, 1.0]) or got.tolist() == pytest.approx(stretched["chosen"])
     assert "stretch_by_coverage" in loaded.metadata["stretch_command"]
+    # Per type: three runs are fewer than MIN_GROUP, so no type is stepped and every iterate is the first.
+    per_type = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1", "--per-type",
+                                         "--out", str(tmp_path / "sbt"), "--quiet"])["objects"]["box"]
+    assert per_type["chosen_by_type"] == {t: [1.0, 1.0, 1.0] for t in unstretched.types}
+    assert per_type["iterates"][1]["coverage"] == per_type["iterates"][0]["coverage"] == first["coverage"]
 
 
 def test_stretch_step_is_the_gaussian_interval_ratio():
@@ -200,6 +209,24 @@ def test_stretch_step_is_the_gaussian_interval_ratio():
     factors = step_factors({"coverage90": [[0.6827, 0.99]], "coverage50": [[0.3829, 0.8]]})
     assert factors[0] == pytest.approx(((1.645 / 1.0) * (0.6745 / 0.5)) ** 0.5, rel=1e-3) and factors[1] < 1
 
+
+def test_per_type_stretch_step_reads_only_that_types_attempts():
+    """--per-type: a type's coverage is that of the runs whose attempt was of that type; a group
+    under MIN_GROUP runs weighs nothing, and a zero-weight attempt leaves the step to the others."""
+    from experiments.stretch_by_coverage import MIN_GROUP, step_factors, type_coverage
+
+    def attempt(approach, u):
+        return {"grasp": {"approach": approach}, "pit": {"x": u, "y": 0.5}}
+
+    n_top = MIN_GROUP + 1
+    runs = [{"attempts_log": [attempt("side", 0.5), attempt("top" if i < n_top else "side", 0.99 if i % 2 else 0.5)]} for i in range(n_top + 4)]
+    top, top_counts = type_coverage(runs, ("x", "y"), "top")
+    side, side_counts = type_coverage(runs, ("x", "y"), "side")
+    assert top_counts == [0, n_top] and side_counts == [n_top + 4, 0]  # 4 side grasps at attempt 2: too few
+    assert top["coverage90"][1] == [pytest.approx(11 / 21), 1.0] and top["coverage90"][0] == [0.9, 0.9]  # empty: the nominal
+    assert side["coverage90"][0] == [1.0, 1.0]
+    assert step_factors(top, top_counts) == step_factors({level: rows[1:] for level, rows in top.items()})
+    assert step_factors(top, top_counts)[0] > 1  # the top grasps' x too narrow: widened
 
 def test_band_summary_is_binomial():
     """What a calibrated belief gives at a row's size: at 200 runs a 50% row lies in 45-55% with
