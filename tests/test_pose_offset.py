@@ -20,9 +20,12 @@ SCALE = (0.0, 0.004)
 
 @pytest.fixture(scope="module")
 def box_with_offset():
+    """The box's models with a pose offset and without their stretch (``test_stretch`` covers
+    it), so that the belief's likelihood is the mixture density itself."""
     models = load_models("box")
     for type_models in models.types.values():
         type_models.constants["offset_scale"] = torch.tensor(SCALE, dtype=torch.float64)
+        type_models.constants.pop("stretch", None)
         type_models.refresh()
     return models
 
