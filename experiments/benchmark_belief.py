@@ -3,8 +3,10 @@
     python -m experiments.benchmark_belief --out logs/benchmark_belief [--particles 1000,10000]
 
 The update reweights by one real simulated attempt and then, forced (ESS threshold 1), resamples
-and runs the MH moves, so every figure includes rejuvenation. Baseline in the same run: the
-reweighting alone. Writes ``OUT/benchmark_belief.json``.
+and runs the MH moves, so every figure includes rejuvenation. Each update meets its readings for
+the first time, so it includes the search for the peak of their likelihood (``probgrasp.stretch``,
+the box's models are stretched), which is also timed alone. Baseline in the same run: the
+reweighting alone, the peak already known. Writes ``OUT/benchmark_belief.json``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from pathlib import Path
 import torch
 
 from experiments._args import output_dir, positive_int, positive_int_list
+from probgrasp import model as gm
+from probgrasp import sensing, stretch
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.prediction import Readings
@@ -37,10 +41,18 @@ def main(argv=None) -> dict:
     with GraspWorld("box") as world:
         readings = Readings.from_result(world.execute(grasp, Pose2D(0.01, 0.008, 0.2)))
     report = {"object": "box", "torch_threads": torch.get_num_threads(), "mcmc_steps": BeliefConfig().mcmc_steps, "runs": []}
+    peak_search = []
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        stretch.find_peak(lambda q: sensing.log_prob(gm.predict_for_likelihood(models, q, "side", gm.LIKELIHOOD_HEADS), readings), models.symmetry)
+        peak_search.append(time.perf_counter() - start)
+    report["peak_search_s"] = sorted(peak_search)[len(peak_search) // 2]
+    report["stretched"] = models.stretch("side") is not None
     for n in args.particles:
         full, reweight, acceptance = [], [], []
         for r in range(args.repeats):
             belief = ParticleBelief.from_prior(large_uncertainty(), n, seed=r, models=models, config=BeliefConfig(ess_threshold=1.0))
+            gm.forget_peaks(models)  # as an episode's update on new readings
             start = time.perf_counter()
             info = belief.update(grasp, readings)
             full.append(time.perf_counter() - start)
@@ -55,6 +67,7 @@ def main(argv=None) -> dict:
         report["runs"].append(row)
         print(f"N={n}: update with rejuvenation {row['update_with_rejuvenation_s'] * 1000:.1f} ms (median of {args.repeats}), "
               f"reweight only {row['reweight_only_s'] * 1000:.1f} ms, acceptance {row['acceptance']:.2f}")
+    print(f"peak search for one attempt's readings: {report['peak_search_s'] * 1000:.1f} ms (median of {args.repeats})")
     print(f"wrote {write_json(args.out / 'benchmark_belief.json', report)}")
     return report
 

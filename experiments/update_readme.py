@@ -88,9 +88,11 @@ def benchmark_lines(logs: Path) -> str:
                                                for r in runs) + f" (speed-up {runs[-1]['speedup']:.2f})")
     belief = logs / "benchmark_belief" / "benchmark_belief.json"
     if belief.exists():
-        runs = json.loads(belief.read_text())["runs"]
+        report = json.loads(belief.read_text())
         out.append("* belief update with rejuvenation: " + ", ".join(f"{1000 * r['update_with_rejuvenation_s']:.0f} ms for {r['num_particles']} particles"
-                                                                  for r in runs))
+                                                                  for r in report["runs"])
+                   + (f" (each on new readings, so with the search for their likelihood's peak: {1000 * report['peak_search_s']:.0f} ms alone)"
+                      if report.get("stretched") else ""))
     planning = logs / "benchmark_planning" / "benchmark_planning.json"
     if planning.exists():
         p = json.loads(planning.read_text())

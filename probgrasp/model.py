@@ -246,8 +246,13 @@ def _predict_attempts(models: GraspModels, attempts: list[Attempt], pose: Pose2D
 
 
 # models -> {(kind, readings bytes): peak (3,)}. The peak is the loaded models' (GPs and offset);
-# changing either in place after a stretched likelihood was read needs _PEAKS.pop(models).
+# changing either in place after a stretched likelihood was read needs forget_peaks(models).
 _PEAKS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def forget_peaks(models: GraspModels) -> None:
+    """Drop the likelihood peaks found for ``models`` (the next stretched read searches again)."""
+    _PEAKS.pop(models, None)
 
 
 def likelihood_poses(models: GraspModels, kind: str, attempt: Attempt, pose: Pose2D) -> torch.Tensor:

@@ -87,6 +87,21 @@ def test_model_reads_the_likelihood_at_the_stretched_poses(box):
         set_stretch(box, None)
 
 
+def test_a_peak_is_searched_once_per_readings_until_forgotten(box):
+    z, other = readings_at(box, TRUTH, seed=3), readings_at(box, TRUTH, seed=4)
+    particles = world_poses(torch.zeros(5, 3, dtype=torch.float64))
+    try:
+        set_stretch(box, [1.0, 2.0, 1.0])
+        gm.forget_peaks(box)
+        for readings in (z, z, other):
+            gm.log_likelihood(box, GRASP, readings, particles)
+        assert len(gm._PEAKS[box]) == 2  # the same readings again reuse their peak
+        gm.forget_peaks(box)
+        assert box not in gm._PEAKS
+    finally:
+        set_stretch(box, None)
+
+
 def test_a_miss_is_not_stretched(box):
     far = torch.tensor([0.11, 0.11, 0.0], dtype=torch.float64)
     z = readings_at(box, far, seed=0)
