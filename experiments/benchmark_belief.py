@@ -5,8 +5,9 @@
 The update reweights by one real simulated attempt and then, forced (ESS threshold 1), resamples
 and runs the MH moves, so every figure includes rejuvenation. Each update meets its readings for
 the first time, so it includes the search for the peak of their likelihood (``probgrasp.stretch``,
-the box's models are stretched), which is also timed alone. Baseline in the same run: the
-reweighting alone, the peak already known. Writes ``OUT/benchmark_belief.json``.
+the box's models are stretched), which is also timed alone. Baselines in the same run: the
+reweighting alone, the peak already known, and the same update with the stretch removed.
+Writes ``OUT/benchmark_belief.json``.
 """
 
 from __future__ import annotations
@@ -36,7 +37,10 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     from probgrasp.sim import GraspWorld
 
-    models = load_models("box")
+    models, unstretched = load_models("box"), load_models("box")
+    for type_models in unstretched.types.values():
+        type_models.constants.pop("stretch", None)
+        type_models.refresh()
     grasp = Grasp(0.0, 0.0, 0.0)
     with GraspWorld("box") as world:
         readings = Readings.from_result(world.execute(grasp, Pose2D(0.01, 0.008, 0.2)))
@@ -49,7 +53,7 @@ def main(argv=None) -> dict:
     report["peak_search_s"] = sorted(peak_search)[len(peak_search) // 2]
     report["stretched"] = models.stretch("side") is not None
     for n in args.particles:
-        full, reweight, acceptance = [], [], []
+        full, reweight, plain_full, acceptance = [], [], [], []
         for r in range(args.repeats):
             belief = ParticleBelief.from_prior(large_uncertainty(), n, seed=r, models=models, config=BeliefConfig(ess_threshold=1.0))
             gm.forget_peaks(models)  # as an episode's update on new readings
@@ -61,12 +65,18 @@ def main(argv=None) -> dict:
             start = time.perf_counter()
             plain.update(grasp, readings)
             reweight.append(time.perf_counter() - start)
+            belief = ParticleBelief.from_prior(large_uncertainty(), n, seed=r, models=unstretched, config=BeliefConfig(ess_threshold=1.0))
+            start = time.perf_counter()
+            belief.update(grasp, readings)
+            plain_full.append(time.perf_counter() - start)
         row = {"num_particles": n, "update_with_rejuvenation_s": sorted(full)[len(full) // 2], "reweight_only_s": sorted(reweight)[len(reweight) // 2],
-               "acceptance": sum(acceptance) / len(acceptance)}
+               "unstretched_update_s": sorted(plain_full)[len(plain_full) // 2], "acceptance": sum(acceptance) / len(acceptance)}
         row["rejuvenation_overhead_ratio"] = row["update_with_rejuvenation_s"] / row["reweight_only_s"]
+        row["stretch_ratio"] = row["update_with_rejuvenation_s"] / row["unstretched_update_s"]
         report["runs"].append(row)
         print(f"N={n}: update with rejuvenation {row['update_with_rejuvenation_s'] * 1000:.1f} ms (median of {args.repeats}), "
-              f"reweight only {row['reweight_only_s'] * 1000:.1f} ms, acceptance {row['acceptance']:.2f}")
+              f"reweight only {row['reweight_only_s'] * 1000:.1f} ms, unstretched {row['unstretched_update_s'] * 1000:.1f} ms "
+              f"({row['stretch_ratio']:.2f} x), acceptance {row['acceptance']:.2f}")
     print(f"peak search for one attempt's readings: {report['peak_search_s'] * 1000:.1f} ms (median of {args.repeats})")
     print(f"wrote {write_json(args.out / 'benchmark_belief.json', report)}")
     return report

@@ -91,7 +91,9 @@ def benchmark_lines(logs: Path) -> str:
         report = json.loads(belief.read_text())
         out.append("* belief update with rejuvenation: " + ", ".join(f"{1000 * r['update_with_rejuvenation_s']:.0f} ms for {r['num_particles']} particles"
                                                                   for r in report["runs"])
-                   + (f" (each on new readings, so with the search for their likelihood's peak: {1000 * report['peak_search_s']:.0f} ms alone)"
+                   + (f" (each on new readings, so with the search for their likelihood's peak, {1000 * report['peak_search_s']:.0f} ms alone; "
+                      "without the stretch, same run: " + ", ".join(f"{1000 * r['unstretched_update_s']:.0f} ms ({r['stretch_ratio']:.2f} x)"
+                                                                     for r in report["runs"]) + ")"
                       if report.get("stretched") else ""))
     planning = logs / "benchmark_planning" / "benchmark_planning.json"
     if planning.exists():

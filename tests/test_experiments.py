@@ -46,6 +46,7 @@ def test_belief_accuracy_tiny(tmp_path):
 def test_benchmarks_tiny(tmp_path):
     b = benchmark_belief.main(["--out", str(tmp_path), "--particles", "100", "--repeats", "1"])
     assert b["runs"][0]["update_with_rejuvenation_s"] > 0 and b["stretched"] and b["peak_search_s"] > 0
+    assert b["runs"][0]["stretch_ratio"] == b["runs"][0]["update_with_rejuvenation_s"] / b["runs"][0]["unstretched_update_s"]
     p = benchmark_planning.main(["--particles", "100", "--grasps", "12", "--samples", "2", "--out", str(tmp_path), "--subsample", "40",
                                  "--subsample-trials", "2", "--lookahead-trials", "2", "--next-grasps", "2,12"])
     for key in ("expected_stability_s", "informative_step_s", "per_grasp_loop_s", "ratio", "chosen_grasp", "peak_memory_mb"):
