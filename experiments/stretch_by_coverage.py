@@ -23,7 +23,9 @@ the factor by which a Gaussian interval's half-width would have to grow to hold 
 often as it says (clipped to ``[1 / MAX_STEP, MAX_STEP]``). With ``--per-type`` each grasp type's
 step reads the coverage after the attempts of that type only (the runs whose attempt ``t`` was of
 that type, per attempt and level, weighted by their number; groups under ``MIN_GROUP`` runs are
-left out, and a type no group reaches keeps its stretch). The iterate with the smallest loss of
+left out, and a type no group reaches keeps its stretch). ``--step-types top`` (implies
+``--per-type``) starts every type from the stretch the models already have and steps only the
+types named, the others held. The iterate with the smallest loss of
 ``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
 attempts and axes) is chosen; no stretch (the iterate 0) competes. The runs after the first
 ``--fit-runs`` are not used, so that they judge the choice (``calibration_replay --models-dir DIR
@@ -110,16 +112,19 @@ def set_stretch(models, stretch: dict[str, list[float]]) -> None:
         type_models.refresh()
 
 
-def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False, progress: bool = True) -> dict:
+def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False, step_types: list[str] | None = None,
+               progress: bool = True) -> dict:
     """The iterations of the module docstring on one object's ``runs``; returns every iterate
     and the chosen stretch (``chosen``: x, y, theta; with ``per_type``, ``chosen_by_type``: per
-    grasp type, and ``chosen`` is absent)."""
+    grasp type, and ``chosen`` is absent). ``step_types`` (per type only): start from the
+    models' own stretch and step these types alone."""
     from tqdm import tqdm
 
     from experiments.calibration_replay import replay_run
 
     axes = AXES if models.symmetry >= 1 else AXES[:2]
-    stretch = {t: [1.0, 1.0, 1.0] for t in models.types}
+    own = {t: [1.0, 1.0, 1.0] if models.stretch(t) is None else models.stretch(t).tolist() for t in models.types}
+    stretch = own if step_types is not None else {t: [1.0, 1.0, 1.0] for t in models.types}
     history = []
     for k in range(iterations + 1):
         set_stretch(models, stretch)
@@ -131,7 +136,7 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
             for t in stretch:
                 type_table, counts = type_coverage(replayed, axes, t)
                 entry.setdefault("coverage_by_type", {})[t] = {**type_table, "runs": counts}
-                if any(counts):
+                if any(counts) and (step_types is None or t in step_types):
                     stretch[t] = [s * f for s, f in zip(stretch[t], step_factors(type_table, counts))] + stretch[t][len(axes):]
         else:
             entry["stretch"] = list(stretch[next(iter(stretch))])
@@ -142,7 +147,7 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
     set_stretch(models, best["stretch_by_type"] if per_type else {t: best["stretch"] for t in models.types})
     chosen = {"chosen_by_type": best["stretch_by_type"]} if per_type else {"chosen": best["stretch"]}
     return {"object": models.object_name, "runs": len(runs), "axes": list(axes), "iterates": history, **chosen,
-            "chosen_iterate": best["iterate"], "loss_chosen": best["loss"], "loss_unstretched": history[0]["loss"]}
+            "chosen_iterate": best["iterate"], "loss_chosen": best["loss"], "loss_first": history[0]["loss"]}
 
 
 def main(argv=None) -> dict:
@@ -151,6 +156,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--fit-runs", type=positive_int, default=200, help="fit on each object's first N runs (the rest stay out)")
     parser.add_argument("--iterations", type=positive_int, default=3, help="steps after the unstretched replay")
     parser.add_argument("--per-type", action="store_true", help="one stretch per grasp type, each stepped by its own attempts' coverage")
+    parser.add_argument("--step-types", type=choice_list(("side", "top")), default=None,
+                        help="per type, from the models' own stretch, stepping only these types")
     parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
     parser.add_argument("--out", type=output_dir, default=Path("logs/stretch_by_coverage"))
     parser.add_argument("--models-dir", type=Path, default=None, metavar="DIR",
@@ -170,21 +177,23 @@ def main(argv=None) -> dict:
     for obj, path in paths.items():
         mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
         models = load_models(path, expected_object=obj)
-        result = results[obj] = fit_object(models, mine, args.iterations, per_type=args.per_type, progress=not args.quiet)
+        result = results[obj] = fit_object(models, mine, args.iterations, per_type=args.per_type or args.step_types is not None,
+                                           step_types=args.step_types, progress=not args.quiet)
         chosen = result.get("chosen_by_type", {"all types": result.get("chosen")})
         print(f"{obj}: stretch " + "; ".join(f"{t} " + ", ".join(f"{a} {s:.3f}" for a, s in zip(AXES, v)) for t, v in chosen.items())
-              + f" (iterate {result['chosen_iterate']}); coverage loss on {len(mine)} runs {result['loss_unstretched']:.4f} -> {result['loss_chosen']:.4f}")
+              + f" (iterate {result['chosen_iterate']}); coverage loss on {len(mine)} runs {result['loss_first']:.4f} -> {result['loss_chosen']:.4f}")
         if args.write_models is not None:
             out_dir = args.write_models / obj
             shutil.copytree(path.parent, out_dir, dirs_exist_ok=True)
             meta = dict(models.metadata)
             meta["stretch_command"] = (f"python -m experiments.stretch_by_coverage --runs {args.runs} --fit-runs {args.fit_runs} "
-                                       f"--iterations {args.iterations}{' --per-type' if args.per_type else ''} --objects {obj}"
+                                       f"--iterations {args.iterations}{' --per-type' if args.per_type else ''}"
+                                       + ("" if args.step_types is None else f" --step-types {','.join(args.step_types)}") + f" --objects {obj}"
                                        + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
                                        + f" --out {args.out} --write-models {args.write_models}")
             print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs,
-              "iterations": args.iterations, "per_type": args.per_type, "objects": results}
+              "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "objects": results}
     print(f"wrote {write_json(args.out / 'stretch_by_coverage.json', report)}")
     return report
 

@@ -198,6 +198,14 @@ def test_calibration_tiny(tmp_path, monkeypatch):
                                          "--out", str(tmp_path / "sbt"), "--quiet"])["objects"]["box"]
     assert per_type["chosen_by_type"] == {t: [1.0, 1.0, 1.0] for t in unstretched.types}
     assert per_type["iterates"][1]["coverage"] == per_type["iterates"][0]["coverage"] == first["coverage"]
+    # Stepping the top grasps only: every type starts from the shipped stretch (so iterate 0 is the
+    # recorded runs' own belief), and the side grasps' is held.
+    top_only = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1",
+                                         "--step-types", "top", "--out", str(tmp_path / "sbt2"), "--quiet"])["objects"]["box"]
+    shipped = load_models("box")
+    assert top_only["chosen_by_type"] == {t: shipped.stretch(t).tolist() for t in shipped.types}
+    recorded_rows = {(r["attempt"], r["axis"]): r for r in summarise(box_runs[:3], 2)}
+    assert [[recorded_rows[(t + 1, axis)]["coverage90"] for axis in ("x", "y", "theta")] for t in range(2)] == top_only["iterates"][0]["coverage"]["coverage90"]
 
 
 def test_stretch_step_is_the_gaussian_interval_ratio():
