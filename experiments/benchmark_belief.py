@@ -37,10 +37,10 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     from probgrasp.sim import GraspWorld
 
+    from experiments.stretch_by_coverage import set_stretch
+
     models, unstretched = load_models("box"), load_models("box")
-    for type_models in unstretched.types.values():
-        type_models.constants.pop("stretch", None)
-        type_models.refresh()
+    set_stretch(unstretched, {t: [1.0, 1.0, 1.0] for t in unstretched.types})  # all ones: removed
     grasp = Grasp(0.0, 0.0, 0.0)
     with GraspWorld("box") as world:
         readings = Readings.from_result(world.execute(grasp, Pose2D(0.01, 0.008, 0.2)))

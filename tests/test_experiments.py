@@ -206,6 +206,15 @@ def test_calibration_tiny(tmp_path, monkeypatch):
     assert top_only["chosen_by_type"] == {t: shipped.stretch(t).tolist() for t in shipped.types}
     recorded_rows = {(r["attempt"], r["axis"]): r for r in summarise(box_runs[:3], 2)}
     assert [[recorded_rows[(t + 1, axis)]["coverage90"] for axis in ("x", "y", "theta")] for t in range(2)] == top_only["iterates"][0]["coverage"]["coverage90"]
+    # With every group large enough to steer, the side grasps (the tiny runs' only ones) are stepped
+    # when named, and held when only the top grasps are.
+    monkeypatch.setattr(stretch_by_coverage, "MIN_GROUP", 1)
+    for named, side_held in (("side", False), ("top", True)):
+        fit = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1",
+                                        "--step-types", named, "--out", str(tmp_path / f"sbt_{named}"), "--quiet"])["objects"]["box"]
+        stepped = fit["iterates"][1]["stretch_by_type"]
+        assert stepped["top"] == shipped.stretch("top").tolist()
+        assert (stepped["side"] == shipped.stretch("side").tolist()) == side_held
 
 
 def test_stretch_step_is_the_gaussian_interval_ratio():
@@ -236,6 +245,7 @@ def test_per_type_stretch_step_reads_only_that_types_attempts():
     assert side["coverage90"][0] == [1.0, 1.0]
     assert step_factors(top, top_counts) == step_factors({level: rows[1:] for level, rows in top.items()})
     assert step_factors(top, top_counts)[0] > 1  # the top grasps' x too narrow: widened
+
 
 def test_band_summary_is_binomial():
     """What a calibrated belief gives at a row's size: at 200 runs a 50% row lies in 45-55% with
