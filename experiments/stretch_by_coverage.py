@@ -191,6 +191,8 @@ def main(argv=None) -> dict:
                                        + ("" if args.step_types is None else f" --step-types {','.join(args.step_types)}") + f" --objects {obj}"
                                        + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
                                        + f" --out {args.out} --write-models {args.write_models}")
+            if args.step_types is not None and models.metadata.get("stretch_command"):  # stepped from that stretch: both commands rebuild it
+                meta["stretch_command"] = f"{models.metadata['stretch_command']} && {meta['stretch_command']}"
             print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs,
               "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "objects": results}
