@@ -18,6 +18,10 @@ For a calibrated belief ``u`` is uniform: the truth falls inside the central 90%
 PIT values, a 10-bin histogram; how many x and y rows meet the target and what a calibrated
 belief would give at these sizes, ``band_summary``; and every run's attempts with their grasps and readings, to
 recompute a posterior from them), ``OUT/calibration.md`` and ``OUT/rank_histograms.png``.
+
+``--merge A/calibration.json B/calibration.json --out OUT`` writes the same outputs from earlier
+runs, each object from the last file that has it (after models of one object change, rerun that
+object alone and merge it into the others' run).
 """
 
 from __future__ import annotations
@@ -339,8 +343,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
+    parser.add_argument("--merge", type=Path, nargs="+", default=None, metavar="JSON",
+                        help="write OUT from these runs' calibration.json instead of running (each object from the last file that has it)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
+    if args.merge is not None:
+        return merge_reports(parser, args.merge, args.out, args.quiet)
     if args.preset:
         for key, value in PRESETS[args.preset].items():
             setattr(args, key, value)
@@ -364,19 +372,49 @@ def main(argv=None) -> dict:
     return write_report(args.out, config, runs, args.attempts, started, args.quiet)
 
 
-def write_report(out: Path, config: dict, runs: list[dict], attempts: int, started: float, quiet: bool) -> dict:
+MERGE_KEYS = ("uncertainty", "poses", "attempts", "particles", "grasps", "method", "seed", "ablate")  # equal in runs that merge
+
+
+def merge_reports(parser: argparse.ArgumentParser, paths: list[Path], out: Path, quiet: bool) -> dict:
+    """One report from several runs' ``calibration.json``: each object's runs from the last file
+    that has that object. The runs' seeds derive from the object, not from the object list, so an
+    object's runs are the same whichever objects were run beside it; a merge is refused unless the
+    files agree on ``MERGE_KEYS``."""
+    import json
+
+    reports = []
+    for path in paths:
+        if not path.is_file():
+            parser.error(f"--merge: no such file {path}")
+        reports.append((path, json.loads(path.read_text())))
+    first = reports[0][1]["config"]
+    for path, report in reports[1:]:
+        differ = [k for k in MERGE_KEYS if report["config"].get(k) != first.get(k)]
+        if differ:
+            parser.error(f"--merge: {path} differs from {reports[0][0]} in {', '.join(differ)}")
+    taken = {}
+    for path, report in reports:
+        for obj in dict.fromkeys(r["object"] for r in report["runs"]):
+            taken[obj] = (path, [r for r in report["runs"] if r["object"] == obj])
+    runs = [r for _, mine in taken.values() for r in mine]
+    config = {**{k: first.get(k) for k in MERGE_KEYS}, "objects": ",".join(taken), "out": str(out),
+              "merged_from": {obj: str(path) for obj, (path, _) in taken.items()}}
+    return write_report(out, config, runs, first["attempts"], None, quiet)
+
+
+def write_report(out: Path, config: dict, runs: list[dict], attempts: int, started: float | None, quiet: bool) -> dict:
     """Summarise ``runs`` (each with its ``attempts_log`` of PITs) and write ``OUT/calibration.json``,
     ``calibration.md`` and ``rank_histograms.png``; returns the report (``elapsed_s`` from
-    ``started``, a ``time.perf_counter()``)."""
+    ``started``, a ``time.perf_counter()``; None for runs merged from earlier reports)."""
     rows, outcomes = summarise(runs, attempts), by_outcome(runs, attempts)
     report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_outcome": outcomes, "runs": runs,
-              "elapsed_s": time.perf_counter() - started}
+              "elapsed_s": None if started is None else time.perf_counter() - started}
     write_json(out / "calibration.json", report, indent=1)
     atomic_write(out / "calibration.md", report_markdown(rows, outcomes))
     plot(rows, out / "rank_histograms.png")
     if not quiet:
         print(report_markdown(rows, outcomes))
-        print(f"wrote {out / 'calibration.json'} in {report['elapsed_s']:.0f} s")
+        print(f"wrote {out / 'calibration.json'}" + ("" if started is None else f" in {report['elapsed_s']:.0f} s"))
     return report
 
 

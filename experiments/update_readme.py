@@ -125,8 +125,10 @@ def benchmark_lines(logs: Path) -> str:
     return "\n".join(out)
 
 
-# The shipped models' calibration (seed 1: the stretch was fitted on runs of seed 0).
-SHIPPED_RUN = "calibration_stretched"
+# The shipped models' calibration (seed 1: the stretch was fitted on runs of seed 0): the box's
+# run with its top grasps stretched apart, merged into the run of one stretch per object
+# (experiments.calibration --merge; the cylinder's and the mug's models are those of both runs).
+SHIPPED_RUN, ONE_STRETCH_RUN = "calibration_shipped", "calibration_stretched"
 
 
 def calibration_table(logs: Path) -> str:
@@ -134,8 +136,10 @@ def calibration_table(logs: Path) -> str:
     if not path.exists():
         return f"(run `python -m experiments.calibration --seed 1 --out logs/{SHIPPED_RUN}`)"
     config = json.loads((logs / SHIPPED_RUN / "calibration.json").read_text())["config"]
+    merged = config.get("merged_from")
+    source = "" if not merged else " (" + "; ".join(f"{obj} from `{Path(p).parent.name}`" for obj, p in merged.items()) + ")"
     return (f"{config['poses']} true poses per object, planner `{config['method']}`, {config['particles']} particles, "
-            f"{config['grasps']} candidates, seed {config['seed']}; 95% Wilson intervals:\n\n" + path.read_text())
+            f"{config['grasps']} candidates, seed {config['seed']}{source}; 95% Wilson intervals:\n\n" + path.read_text())
 
 
 # The calibration of the models before the stretch shipped (seed 0): the baseline of the tables of
@@ -287,7 +291,8 @@ def rate_table(logs: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-STRETCH_FIT, STRETCH_RUNS = "stretch_by_coverage", (("stretched, full run", SHIPPED_RUN),)  # and replays of later runs
+STRETCH_FIT = "stretch_by_coverage"
+STRETCH_RUNS = (("one stretch, full run", ONE_STRETCH_RUN), ("shipped: box top grasps apart", SHIPPED_RUN))  # and replays of later runs
 
 
 def stretch_table(logs: Path) -> str:

@@ -427,6 +427,35 @@ def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
         update_readme.rate_table(tmp_path)
 
 
+def test_calibration_merge_takes_each_object_from_the_last_file_that_has_it(tmp_path):
+    """calibration --merge: the box from the later run, the cylinder from the earlier one, the rows
+    recomputed from the runs so taken; runs that differ in a setting are refused."""
+    from experiments import calibration
+
+    config = {"uncertainty": "large", "poses": 2, "attempts": 1, "particles": 100, "grasps": 20, "method": "stability", "seed": 1, "ablate": ""}
+
+    def run(obj, trial, u):
+        return {"object": obj, "uncertainty": "large", "trial": trial,
+                "attempts_log": [{"pit": {"x": u, "y": u}, "stable": True, "touched": True}]}
+
+    for name, runs in (("all", [run("box", 0, 0.01), run("box", 1, 0.02), run("cylinder", 0, 0.5), run("cylinder", 1, 0.6)]),
+                       ("box", [run("box", 0, 0.5), run("box", 1, 0.3)])):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "calibration.json").write_text(json.dumps({"config": {**config, "objects": name}, "runs": runs}))
+    merged = calibration.main(["--merge", str(tmp_path / "all" / "calibration.json"), str(tmp_path / "box" / "calibration.json"),
+                               "--out", str(tmp_path / "merged"), "--quiet"])
+    assert [(r["object"], r["trial"]) for r in merged["runs"]] == [("box", 0), ("box", 1), ("cylinder", 0), ("cylinder", 1)]
+    rows = {(r["object"], r["axis"]): r for r in json.loads((tmp_path / "merged" / "calibration.json").read_text())["rows"]}
+    assert rows["box", "x"]["pit"] == [0.5, 0.3] and rows["box", "x"]["coverage90"] == 1.0  # the earlier run's box held 0 of 2
+    assert rows["cylinder", "y"]["pit"] == [0.5, 0.6]
+    assert merged["config"]["merged_from"] == {"box": str(tmp_path / "box" / "calibration.json"), "cylinder": str(tmp_path / "all" / "calibration.json")}
+    assert merged["config"]["seed"] == 1 and merged["elapsed_s"] is None
+    (tmp_path / "box" / "calibration.json").write_text(json.dumps({"config": {**config, "seed": 0}, "runs": []}))
+    with pytest.raises(SystemExit):
+        calibration.main(["--merge", str(tmp_path / "all" / "calibration.json"), str(tmp_path / "box" / "calibration.json"),
+                          "--out", str(tmp_path / "refused"), "--quiet"])
+
+
 def test_stretch_table_lists_the_fit_and_the_runs_beside_the_unstretched_one(tmp_path):
     """update_readme's stretch table: the chosen stretch per object (the cylinder without a
     heading), then the unstretched calibration's rows beside the stretched run's, x and y counted."""
@@ -449,7 +478,7 @@ def test_stretch_table_lists_the_fit_and_the_runs_beside_the_unstretched_one(tmp
     table = update_readme.stretch_table(tmp_path).splitlines()
     assert table[2] == "| box | 0.90 / 1.30 / 1.10 | 2 | 0.1000 -> 0.0500 -> 0.0400 | 200 |"
     assert table[3].startswith("| cylinder | 1.00 / 0.80 | 2 |")
-    assert "unstretched seed 0, stretched, full run seed 1" in table[5]
+    assert "unstretched seed 0, one stretch, full run seed 1" in table[5]
     assert "| box | 1 | x | 800 | 0.960 / 0.600 | 0.900 / 0.500 |" in table
     assert table[-1].endswith("| 0 / 0 of 1 | 1 / 1 of 1 |")  # theta not counted
 
