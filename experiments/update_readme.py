@@ -368,6 +368,13 @@ def identity_table(logs: Path) -> str:
             + path.read_text())
 
 
+def at_truth_table(logs: Path) -> str:
+    path = logs / "readings_at_truth" / "readings_at_truth.md"
+    if not path.exists():
+        return f"(run `python -m experiments.readings_at_truth --runs logs/{SHIPPED_RUN}/calibration.json --out logs/readings_at_truth`)"
+    return path.read_text()
+
+
 def sandwich_table(logs: Path) -> str:
     path = logs / "sandwich_sites" / "sandwich_sites.json"
     if not path.exists():
@@ -417,7 +424,7 @@ def main(argv=None) -> None:
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
               "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table,
               "distance": distance_table, "replay": replay_table, "rate": rate_table, "stretch": stretch_table,
-              "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
+              "at_truth": at_truth_table, "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
                                                      f"default: all, a table whose results are missing says how to make them)")

@@ -129,6 +129,13 @@ def test_calibration_tiny(tmp_path, monkeypatch):
     assert side[0]["nlpd"] == pytest.approx(-sum(lps) / len(lps), rel=2e-5)
     with pytest.raises(SystemExit):  # a models directory without the object's checkpoint is refused
         rate_from_episodes.main(["--runs", str(tmp_path / "calibration.json"), "--models-dir", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r3")])
+    # Every recorded attempt's readings at its true relative pose, counted once per type.
+    from experiments import readings_at_truth
+
+    at_truth = readings_at_truth.main(["--runs", str(tmp_path / "calibration.json"), "--out", str(tmp_path / "at_truth"), "--quiet"])
+    approach_rows = {row["type"]: row for row in at_truth["objects"]["box"] if row["reading"] == "approach"}
+    assert {t: row["n"] for t, row in approach_rows.items()} == {t: attempts.count(t) for t in set(attempts)}
+    assert all(sum(b["n"] for b in row["by_heading"]) == row["n"] == sum(b["n"] for b in row["by_distance"]) for row in approach_rows.values())
     # Replayed through the models the runs used, every attempt's PIT is the run's own, exactly.
     from experiments import calibration_replay
 
@@ -425,6 +432,32 @@ def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
     (tmp_path / update_readme.RATE_REPLAY / "again" / "calibration.json").write_text(json.dumps({"config": {"skip": 2}, "runs": runs[:1]}))
     with pytest.raises(ValueError, match="in another replay"):
         update_readme.rate_table(tmp_path)
+
+
+def test_readings_at_truth_pits_are_uniform_for_readings_the_models_drew():
+    """readings_at_truth's PITs: readings drawn from the models' own predictive at poses near the
+    centre give a uniform approach PIT (the free / stopped mixture: either part left out or
+    mis-scaled moves the tails) and stopped joints' PITs centred at 0.5."""
+    import torch
+
+    from experiments.readings_at_truth import approach_pit, joint_pits
+    from probgrasp import model as gm
+    from probgrasp import sensing
+    from probgrasp.gp.checkpoint import load_models
+
+    models, n = load_models("box"), 4000
+    generator = torch.Generator().manual_seed(0)
+    r = torch.cat([0.03 * torch.randn(n, 2, generator=generator, dtype=torch.float64),
+                   torch.rand(n, 1, generator=generator, dtype=torch.float64) * 2 * torch.pi - torch.pi], -1)
+    with torch.no_grad():
+        pred = models.predict(r, "side", heads=gm.LIKELIHOOD_HEADS)
+        z = sensing.sample(pred, sensing.standard_noise((n,), pred.params, generator))
+    u = approach_pit(pred, z.approach)
+    assert abs(float(u.mean()) - 0.5) < 0.02 and abs(float((u < 0.05).float().mean()) - 0.05) < 0.015
+    assert abs(float((u > 0.95).float().mean()) - 0.05) < 0.015
+    joints, stopped = joint_pits(pred, z.joint_angles)
+    assert stopped.sum() > n  # most fingers are stopped near the centre
+    assert abs(float(joints[stopped].mean()) - 0.5) < 0.03
 
 
 def test_calibration_merge_takes_each_object_from_the_last_file_that_has_it(tmp_path):
