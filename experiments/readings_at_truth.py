@@ -59,7 +59,7 @@ def approach_pit(pred, shortfall: torch.Tensor) -> torch.Tensor:
 
 def joint_pits(pred, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(B, 6)`` PITs of the joints ``(B, 6)`` under the stopped regime's Student-t, and the
-    ``(B, 6)`` mask of the joints whose finger was stopped (the others are NaN-free but unused)."""
+    ``(B, 6)`` mask of the joints whose finger was stopped (only those PITs are meaningful)."""
     from probgrasp import sensing
 
     stopped = sensing.observed_stopped(joints, pred.params).repeat_interleave(2, dim=-1)
