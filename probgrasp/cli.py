@@ -169,9 +169,12 @@ def _view(args) -> int:
 
 
 def _study(args) -> int:
-    from probgrasp.study import run
+    from probgrasp.study import merge, run
 
-    run(args)
+    if args.merge is not None:
+        merge(args.merge, args.out, args.quiet)
+    else:
+        run(args)
     return 0
 
 
@@ -287,9 +290,15 @@ def _check(parser: argparse.ArgumentParser, args) -> None:
     if args.command in ("demo", "grasp"):
         _check_object(sub, args.object, args.models_dir)
     if args.command == "study":
-        from probgrasp.study import check_arguments
+        from probgrasp.study import check_arguments, merge_inputs
 
-        check_arguments(sub, args)
+        if args.merge is None:
+            check_arguments(sub, args)
+        else:
+            try:
+                merge_inputs(args.merge)
+            except ValueError as e:
+                sub.error(f"argument --merge: {e}")
     if getattr(args, "models_dir", None) is not None:
         from probgrasp.paths import user_models_dir
 

@@ -36,6 +36,10 @@ Also ``OUT/episodes.json`` (every episode), ``OUT/results.md`` (the rows' and th
 tables), ``OUT/success.png``, ``OUT/entropy.png``, ``OUT/comparisons.png`` (the differences
 with their intervals) and recordings of the first ``--record-trials`` trials under
 ``OUT/recordings/``.
+
+``--merge A/results.json B/results.json --out OUT`` writes the same outputs (no recordings) from
+earlier runs, each object from the last run that has it: after one object's models change, rerun
+that object alone and merge it into the others' run.
 """
 
 from __future__ import annotations
@@ -287,6 +291,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None, help="override the sizes with a named preset")
     parser.add_argument("--models-dir", type=Path, default=None,
                         help=f"user models directory (default ${ENV_VAR}, then the shipped models)")
+    parser.add_argument("--merge", type=Path, nargs="+", default=None, metavar="RESULTS_JSON",
+                        help="write OUT from these runs' results.json instead of running (each object from the last run that has it)")
     parser.add_argument("--quiet", action="store_true")
     return parser
 
@@ -308,32 +314,80 @@ def run(args: argparse.Namespace) -> dict:
 
     started = time.perf_counter()
     episodes = run_trials(make_trials(args), workers=args.workers, backend=args.backend, address=args.address, progress=not args.quiet)
-    objects, levels, methods = names(args.objects), names(args.uncertainty), names(args.methods)
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"}
+    return write_results(args.out, config, episodes, time.perf_counter() - started, args.quiet)
+
+
+def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: float | None, quiet: bool) -> dict:
+    """Summarise ``episodes`` of the study ``config`` (its objects, levels, methods, attempts,
+    bootstrap and seed) and write ``OUT/results.json``, ``episodes.json``, ``results.md`` and the
+    plots; returns the report (``elapsed_s`` None for a merge of earlier runs)."""
+    objects, levels, methods = names(config["objects"]), names(config["uncertainty"]), names(config["methods"])
+    attempts = config["attempts"]
     rows, info = [], []
     for obj in objects:
         for unc in levels:
             for method in methods:
                 chosen = [e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == method]
-                rows.append({"object": obj, "uncertainty": unc, "method": method, **summarise(chosen, args.attempts)})
+                rows.append({"object": obj, "uncertainty": unc, "method": method, **summarise(chosen, attempts)})
                 info.append({"object": obj, "uncertainty": unc, "method": method, **information(chosen)})
-    compared = comparisons(episodes, objects, levels, methods, args.attempts, args.bootstrap, args.seed)
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"}
-    report = {"config": config, "rows": rows, "comparisons": compared, "information": info, "elapsed_s": time.perf_counter() - started,
+    compared = comparisons(episodes, objects, levels, methods, attempts, config["bootstrap"], config["seed"])
+    report = {"config": config, "rows": rows, "comparisons": compared, "information": info, "elapsed_s": elapsed_s,
               "stage_totals_s": stage_totals(episodes)}
-    write_json(args.out / "results.json", report, indent=1)
-    write_json(args.out / "episodes.json", episodes, indent=1)
-    tables = markdown(rows, args.attempts) + (f"\nAgainst {BASELINE}, paired over trials:\n\n" + comparisons_markdown(compared) if compared else "")
-    (args.out / "results.md").write_text(tables)
-    plot(rows, "success_by_attempt", "success by attempt", args.out / "success.png")
-    plot(rows, "entropy_by_attempt", "differential entropy (nats)", args.out / "entropy.png")
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "results.json", report, indent=1)
+    write_json(out / "episodes.json", episodes, indent=1)
+    tables = markdown(rows, attempts) + (f"\nAgainst {BASELINE}, paired over trials:\n\n" + comparisons_markdown(compared) if compared else "")
+    (out / "results.md").write_text(tables)
+    plot(rows, "success_by_attempt", "success by attempt", out / "success.png")
+    plot(rows, "entropy_by_attempt", "differential entropy (nats)", out / "entropy.png")
     if compared:
-        plot_comparisons(compared, args.out / "comparisons.png")
-    if not args.quiet:
+        plot_comparisons(compared, out / "comparisons.png")
+    if not quiet:
         print(tables)
         totals = report["stage_totals_s"]
-        print(f"wrote {args.out / 'results.json'} in {report['elapsed_s']:.0f} s (summed over workers: planning {totals['plan_s']:.0f} s, "
+        took = "" if elapsed_s is None else f" in {elapsed_s:.0f} s"
+        print(f"wrote {out / 'results.json'}{took} (summed over workers: planning {totals['plan_s']:.0f} s, "
               f"simulation {totals['execute_s']:.0f} s, belief updates {totals['update_s']:.0f} s)")
     return report
+
+
+# Settings that runs must share to merge (an object's episodes depend on these and its name only).
+MERGE_KEYS = ("uncertainty", "methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "bootstrap")
+
+
+def merge_inputs(paths: list[Path]) -> tuple[dict, dict]:
+    """The first run's config and, per object, ``(path, episodes)`` from the last run that has it;
+    ``ValueError`` for a path that is not a study's ``results.json`` beside its ``episodes.json``,
+    or runs that differ in ``MERGE_KEYS``."""
+    import json
+
+    runs = []
+    for path in paths:
+        if not path.is_file() or not (path.parent / "episodes.json").is_file():
+            raise ValueError(f"{path} is not a study's results.json beside its episodes.json")
+        runs.append((path, json.loads(path.read_text())["config"]))
+    first = runs[0][1]
+    for path, config in runs[1:]:
+        differ = [k for k in MERGE_KEYS if config.get(k) != first.get(k)]
+        if differ:
+            raise ValueError(f"{path} differs from {runs[0][0]} in {', '.join(differ)}")
+    taken = {}
+    for path, config in runs:
+        episodes = json.loads((path.parent / "episodes.json").read_text())
+        for obj in names(config["objects"]):
+            taken[obj] = (path, [e for e in episodes if e["object"] == obj])
+    return first, taken
+
+
+def merge(paths: list[Path], out: Path, quiet: bool) -> dict:
+    """One study from earlier runs' ``results.json`` (``merge_inputs``: each object's episodes
+    from the last run that has it). A trial's pose and seed derive from the seed, the object,
+    the level and the trial index (``make_trials``), not from the other objects, so the merge is
+    the study of all of them. Recordings are not copied."""
+    first, taken = merge_inputs(paths)
+    config = {**first, "objects": ",".join(taken), "out": str(out), "merged_from": {obj: str(path) for obj, (path, _) in taken.items()}}
+    return write_results(out, config, [e for _, mine in taken.values() for e in mine], None, quiet)
 
 
 def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -372,6 +426,11 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
 def main(argv=None) -> dict:
     parser = add_arguments(argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter))
     args = parser.parse_args(argv)
+    if args.merge is not None:
+        try:
+            return merge(args.merge, args.out, args.quiet)
+        except ValueError as e:
+            parser.error(f"argument --merge: {e}")
     check_arguments(parser, args)
     return run(args)
 

@@ -118,6 +118,16 @@ def test_study_tiny_preset(tmp_path):
     plan = sum(a["timings"]["plan_s"] for ep in episodes for a in ep["attempts"])
     assert saved["stage_totals_s"]["plan_s"] == pytest.approx(plan) and set(saved["stage_totals_s"]) == {"plan_s", "execute_s", "update_s"}
     assert 0 < saved["stage_totals_s"]["execute_s"] < 2 * saved["elapsed_s"]
+    # --merge rebuilds the same study from the run's own files; a run with other settings is refused.
+    merged = study_main(["--merge", str(tmp_path / "results.json"), "--out", str(tmp_path / "merged"), "--quiet"])
+    assert merged["rows"] == saved["rows"] and merged["comparisons"] == saved["comparisons"] and merged["elapsed_s"] is None
+    assert merged["config"]["merged_from"] == {"box": str(tmp_path / "results.json")}
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "results.json").write_text(json.dumps({"config": {**saved["config"], "seed": saved["config"]["seed"] + 1}}))
+    (other / "episodes.json").write_text("[]")
+    with pytest.raises(SystemExit):
+        study_main(["--merge", str(tmp_path / "results.json"), str(other / "results.json"), "--out", str(tmp_path / "refused")])
 
 
 def tiny_trials():
