@@ -382,23 +382,22 @@ def merge_reports(parser: argparse.ArgumentParser, paths: list[Path], out: Path,
     files agree on ``MERGE_KEYS``."""
     import json
 
+    from probgrasp.io import check_mergeable, last_per_object
+
     reports = []
     for path in paths:
         if not path.is_file():
             parser.error(f"--merge: no such file {path}")
         reports.append((path, json.loads(path.read_text())))
+    try:
+        check_mergeable([(str(path), report["config"]) for path, report in reports], MERGE_KEYS)
+    except ValueError as e:
+        parser.error(f"--merge: {e}")
     first = reports[0][1]["config"]
-    for path, report in reports[1:]:
-        differ = [k for k in MERGE_KEYS if report["config"].get(k) != first.get(k)]
-        if differ:
-            parser.error(f"--merge: {path} differs from {reports[0][0]} in {', '.join(differ)}")
-    taken = {}
-    for path, report in reports:
-        for obj in dict.fromkeys(r["object"] for r in report["runs"]):
-            taken[obj] = (path, [r for r in report["runs"] if r["object"] == obj])
+    taken = last_per_object([(str(path), report["runs"]) for path, report in reports])
     runs = [r for _, mine in taken.values() for r in mine]
     config = {**{k: first.get(k) for k in MERGE_KEYS}, "objects": ",".join(taken), "out": str(out),
-              "merged_from": {obj: str(path) for obj, (path, _) in taken.items()}}
+              "merged_from": {obj: path for obj, (path, _) in taken.items()}}
     return write_report(out, config, runs, first["attempts"], None, quiet)
 
 

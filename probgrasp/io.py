@@ -21,3 +21,23 @@ def atomic_write(path, data: bytes | str) -> Path:
 
 def write_json(path, payload, indent: int | None = 2) -> Path:
     return atomic_write(path, json.dumps(payload, indent=indent))
+
+
+def check_mergeable(configs: list[tuple[str, dict]], keys: tuple[str, ...]) -> None:
+    """``ValueError`` unless every ``(name, config)`` agrees with the first on ``keys`` (runs
+    merged object by object must share the settings an object's results depend on)."""
+    (first_name, first), *rest = configs
+    for name, config in rest:
+        differ = [k for k in keys if config.get(k) != first.get(k)]
+        if differ:
+            raise ValueError(f"{name} differs from {first_name} in {', '.join(differ)}")
+
+
+def last_per_object(sources: list[tuple[str, list[dict]]]) -> dict[str, tuple[str, list[dict]]]:
+    """Per object, ``(name, records)`` of the last ``(name, records)`` source that holds records
+    of it (each record has an ``"object"``), objects in the order they first appear."""
+    taken = {}
+    for name, records in sources:
+        for obj in dict.fromkeys(r["object"] for r in records):
+            taken[obj] = (name, [r for r in records if r["object"] == obj])
+    return taken

@@ -356,37 +356,34 @@ def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: floa
 MERGE_KEYS = ("uncertainty", "methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "bootstrap")
 
 
-def merge_inputs(paths: list[Path]) -> tuple[dict, dict]:
-    """The first run's config and, per object, ``(path, episodes)`` from the last run that has it;
-    ``ValueError`` for a path that is not a study's ``results.json`` beside its ``episodes.json``,
-    or runs that differ in ``MERGE_KEYS``."""
+def merge_inputs(paths: list[Path]) -> list[tuple[str, dict]]:
+    """``(path, config)`` of each run to merge; ``ValueError`` for a path that is not a study's
+    ``results.json`` beside its ``episodes.json``, or runs that differ in ``MERGE_KEYS``."""
     import json
 
-    runs = []
+    from probgrasp.io import check_mergeable
+
+    configs = []
     for path in paths:
         if not path.is_file() or not (path.parent / "episodes.json").is_file():
             raise ValueError(f"{path} is not a study's results.json beside its episodes.json")
-        runs.append((path, json.loads(path.read_text())["config"]))
-    first = runs[0][1]
-    for path, config in runs[1:]:
-        differ = [k for k in MERGE_KEYS if config.get(k) != first.get(k)]
-        if differ:
-            raise ValueError(f"{path} differs from {runs[0][0]} in {', '.join(differ)}")
-    taken = {}
-    for path, config in runs:
-        episodes = json.loads((path.parent / "episodes.json").read_text())
-        for obj in names(config["objects"]):
-            taken[obj] = (path, [e for e in episodes if e["object"] == obj])
-    return first, taken
+        configs.append((str(path), json.loads(path.read_text())["config"]))
+    check_mergeable(configs, MERGE_KEYS)
+    return configs
 
 
 def merge(paths: list[Path], out: Path, quiet: bool) -> dict:
-    """One study from earlier runs' ``results.json`` (``merge_inputs``: each object's episodes
-    from the last run that has it). A trial's pose and seed derive from the seed, the object,
-    the level and the trial index (``make_trials``), not from the other objects, so the merge is
-    the study of all of them. Recordings are not copied."""
-    first, taken = merge_inputs(paths)
-    config = {**first, "objects": ",".join(taken), "out": str(out), "merged_from": {obj: str(path) for obj, (path, _) in taken.items()}}
+    """One study from earlier runs' ``results.json`` (checked by ``merge_inputs``): each object's
+    episodes from the last run that has it. A trial's pose and seed derive from the seed, the
+    object, the level and the trial index (``make_trials``), not from the other objects, so the
+    merge is the study of all of them. Recordings are not copied."""
+    import json
+
+    from probgrasp.io import last_per_object
+
+    configs = merge_inputs(paths)
+    taken = last_per_object([(path, json.loads((Path(path).parent / "episodes.json").read_text())) for path, _ in configs])
+    config = {**configs[0][1], "objects": ",".join(taken), "out": str(out), "merged_from": {obj: path for obj, (path, _) in taken.items()}}
     return write_results(out, config, [e for _, mine in taken.values() for e in mine], None, quiet)
 
 

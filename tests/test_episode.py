@@ -118,10 +118,17 @@ def test_study_tiny_preset(tmp_path):
     plan = sum(a["timings"]["plan_s"] for ep in episodes for a in ep["attempts"])
     assert saved["stage_totals_s"]["plan_s"] == pytest.approx(plan) and set(saved["stage_totals_s"]) == {"plan_s", "execute_s", "update_s"}
     assert 0 < saved["stage_totals_s"]["execute_s"] < 2 * saved["elapsed_s"]
-    # --merge rebuilds the same study from the run's own files; a run with other settings is refused.
-    merged = study_main(["--merge", str(tmp_path / "results.json"), "--out", str(tmp_path / "merged"), "--quiet"])
+    # --merge takes each object from the last run that has it: after a run holding one trial, this
+    # run's own files rebuild the same study; the other order keeps the one trial's episodes.
+    one = tmp_path / "one_trial"
+    one.mkdir()
+    (one / "results.json").write_text((tmp_path / "results.json").read_text())
+    (one / "episodes.json").write_text(json.dumps([e for e in episodes if e["trial"]["trial"] == 0]))
+    merged = study_main(["--merge", str(one / "results.json"), str(tmp_path / "results.json"), "--out", str(tmp_path / "merged"), "--quiet"])
     assert merged["rows"] == saved["rows"] and merged["comparisons"] == saved["comparisons"] and merged["elapsed_s"] is None
     assert merged["config"]["merged_from"] == {"box": str(tmp_path / "results.json")}
+    reversed_order = study_main(["--merge", str(tmp_path / "results.json"), str(one / "results.json"), "--out", str(tmp_path / "rev"), "--quiet"])
+    assert [r["trials"] for r in reversed_order["rows"]] == [1, 1]
     other = tmp_path / "other"
     other.mkdir()
     (other / "results.json").write_text(json.dumps({"config": {**saved["config"], "seed": saved["config"]["seed"] + 1}}))
