@@ -58,7 +58,19 @@ def densify(obj: str, out: Path, extra: int, sigma: float, seed: int = 0, worker
         both.save(target / f"data_{approach}.npz")
         if progress:
             print(f"{obj} {approach}: {len(old)} + {len(new)} grasps ({both.stable.mean():.0%} stable) in {target}")
+    _record_data_command(target / "models.json", f"python -m experiments.densify_data --object {obj} --extra {extra} "
+                                                 f"--sigma {sigma} --seed {seed} --out {out}")
     return target
+
+
+def _record_data_command(sidecar: Path, command: str) -> None:
+    """Chain ``command`` onto the sidecar's ``data_command`` (the commands that made its data), which
+    ``train_models --reuse-data`` keeps in the refitted models' sidecar."""
+    import json
+
+    meta = json.loads(sidecar.read_text())
+    meta["data_command"] = f"{meta.get('data_command', meta['command'])} && {command}"
+    sidecar.write_text(json.dumps(meta, indent=2, sort_keys=True))
 
 
 def main(argv=None) -> Path:

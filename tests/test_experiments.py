@@ -533,5 +533,11 @@ def test_densify_data_appends_grasps_near_the_centre(tmp_path):
         assert len(new) == len(old) + 2
         np.testing.assert_array_equal(new.relative[:len(old)], old.relative)
         assert np.all(np.abs(new.relative[len(old):, :2]) < 0.005 * 6) and set(np.unique(new.pads)) <= {0.0, 1.0}
+    # the data's provenance, which a refit on them (train_models --reuse-data) keeps
+    from probgrasp.gp.training import _data_command
+
+    shipped = json.loads(checkpoint_path("box").with_suffix(".json").read_text())
+    assert _data_command(target / "models.json") == (f"{shipped['command']} && python -m experiments.densify_data --object box "
+                                                     f"--extra 2 --sigma 0.005 --seed 0 --out {tmp_path}")
     with pytest.raises(SystemExit):
         densify_data.main(["--object", "box", "--sigma", "0", "--out", str(tmp_path / "never")])

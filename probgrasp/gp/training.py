@@ -131,12 +131,23 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
         "held_out_metrics": metrics,
         "tempering": tempering,
     }
+    if reuse_data and (data_command := _data_command(out.with_suffix(".json"))):
+        meta["data_command"] = data_command
     if spec.name not in OBJECTS and spec.canonical_grasps is not None:
         _refine_canonical(spec, datasets, out.parent)
     path = save_models(LearnedGraspModels(spec.name, models), out, meta)
     if progress:
         print(f"wrote {path} and {path.with_suffix('.json').name} in {meta['training_time_s']:.0f} s")
     return path
+
+
+def _data_command(sidecar: Path) -> str | None:
+    """The commands that made the data a refit reuses: the old sidecar's ``data_command``
+    (``experiments.densify_data`` writes one), else the command that trained it."""
+    if not sidecar.is_file():
+        return None
+    old = json.loads(sidecar.read_text())
+    return old.get("data_command", old.get("command"))
 
 
 def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: str | None = None) -> dict:
