@@ -23,7 +23,9 @@ the factor by which a Gaussian interval's half-width would have to grow to hold 
 often as it says (clipped to ``[1 / MAX_STEP, MAX_STEP]``). With ``--per-type`` each grasp type's
 step reads the coverage after the attempts of that type only (the runs whose attempt ``t`` was of
 that type, per attempt and level, weighted by their number; groups under ``MIN_GROUP`` runs are
-left out, and a type no group reaches keeps its stretch). ``--step-types top`` (implies
+left out, and a type no group reaches keeps its stretch). ``--step-axes x,y`` steps those axes
+only, the others held (the mug's heading, coupled to x by the handle, moved its x: README
+calibration step 13). ``--step-types top`` (implies
 ``--per-type``) starts every type from the stretch the models already have and steps only the
 types named, the others held. The iterate with the smallest loss of
 ``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
@@ -113,11 +115,12 @@ def set_stretch(models, stretch: dict[str, list[float]]) -> None:
 
 
 def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False, step_types: list[str] | None = None,
-               progress: bool = True) -> dict:
+               step_axes: list[str] | None = None, progress: bool = True) -> dict:
     """The iterations of the module docstring on one object's ``runs``; returns every iterate
     and the chosen stretch (``chosen``: x, y, theta; with ``per_type``, ``chosen_by_type``: per
     grasp type, and ``chosen`` is absent). ``step_types`` (per type only): start from the
-    models' own stretch and step these types alone."""
+    models' own stretch and step these types alone. ``step_axes``: step these axes alone, the
+    others held at 1 (or, with ``step_types``, at the models' own stretch)."""
     from tqdm import tqdm
 
     from experiments.calibration_replay import replay_run
@@ -125,6 +128,11 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
     axes = AXES if models.symmetry >= 1 else AXES[:2]
     own = {t: [1.0, 1.0, 1.0] if models.stretch(t) is None else models.stretch(t).tolist() for t in models.types}
     stretch = own if step_types is not None else {t: [1.0, 1.0, 1.0] for t in models.types}
+    held = [step_axes is not None and a not in step_axes for a in axes]
+
+    def stepped(factors: list[float]) -> list[float]:
+        return [1.0 if h else f for f, h in zip(factors, held)]
+
     history = []
     for k in range(iterations + 1):
         set_stretch(models, stretch)
@@ -137,10 +145,10 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
                 type_table, counts = type_coverage(replayed, axes, t)
                 entry.setdefault("coverage_by_type", {})[t] = {**type_table, "runs": counts}
                 if any(counts) and (step_types is None or t in step_types):
-                    stretch[t] = [s * f for s, f in zip(stretch[t], step_factors(type_table, counts))] + stretch[t][len(axes):]
+                    stretch[t] = [s * f for s, f in zip(stretch[t], stepped(step_factors(type_table, counts)))] + stretch[t][len(axes):]
         else:
             entry["stretch"] = list(stretch[next(iter(stretch))])
-            factors = step_factors(table)
+            factors = stepped(step_factors(table))
             stretch = {t: [s * f for s, f in zip(entry["stretch"], factors)] + entry["stretch"][len(factors):] for t in stretch}
         history.append(entry)
     best = min(history, key=lambda h: h["loss"])
@@ -158,6 +166,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--per-type", action="store_true", help="one stretch per grasp type, each stepped by its own attempts' coverage")
     parser.add_argument("--step-types", type=choice_list(("side", "top")), default=None,
                         help="per type, from the models' own stretch, stepping only these types")
+    parser.add_argument("--step-axes", type=choice_list(AXES), default=None, help="step only these axes, the others held")
     parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
     parser.add_argument("--out", type=output_dir, default=Path("logs/stretch_by_coverage"))
     parser.add_argument("--models-dir", type=Path, default=None, metavar="DIR",
@@ -178,7 +187,7 @@ def main(argv=None) -> dict:
         mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
         models = load_models(path, expected_object=obj)
         result = results[obj] = fit_object(models, mine, args.iterations, per_type=args.per_type or args.step_types is not None,
-                                           step_types=args.step_types, progress=not args.quiet)
+                                           step_types=args.step_types, step_axes=args.step_axes, progress=not args.quiet)
         chosen = result.get("chosen_by_type", {"all types": result.get("chosen")})
         print(f"{obj}: stretch " + "; ".join(f"{t} " + ", ".join(f"{a} {s:.3f}" for a, s in zip(AXES, v)) for t, v in chosen.items())
               + f" (iterate {result['chosen_iterate']}); coverage loss on {len(mine)} runs {result['loss_first']:.4f} -> {result['loss_chosen']:.4f}")
@@ -188,14 +197,15 @@ def main(argv=None) -> dict:
             meta = dict(models.metadata)
             meta["stretch_command"] = (f"python -m experiments.stretch_by_coverage --runs {args.runs} --fit-runs {args.fit_runs} "
                                        f"--iterations {args.iterations}{' --per-type' if args.per_type else ''}"
-                                       + ("" if args.step_types is None else f" --step-types {','.join(args.step_types)}") + f" --objects {obj}"
+                                       + ("" if args.step_types is None else f" --step-types {','.join(args.step_types)}")
+                                       + ("" if args.step_axes is None else f" --step-axes {','.join(args.step_axes)}") + f" --objects {obj}"
                                        + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
                                        + f" --out {args.out} --write-models {args.write_models}")
             if args.step_types is not None and models.metadata.get("stretch_command"):  # stepped from that stretch: both commands rebuild it
                 meta["stretch_command"] = f"{models.metadata['stretch_command']} && {meta['stretch_command']}"
             print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs,
-              "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "objects": results}
+              "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "step_axes": args.step_axes, "objects": results}
     print(f"wrote {write_json(args.out / 'stretch_by_coverage.json', report)}")
     return report
 

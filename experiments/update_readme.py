@@ -125,10 +125,13 @@ def benchmark_lines(logs: Path) -> str:
     return "\n".join(out)
 
 
-# The shipped models' calibration (seed 1: the stretch was fitted on runs of seed 0): the box's
-# run with its top grasps stretched apart, merged into the run of one stretch per object
-# (experiments.calibration --merge; the cylinder's and the mug's models are those of both runs).
-SHIPPED_RUN, ONE_STRETCH_RUN = "calibration_shipped", "calibration_stretched"
+# The shipped models' calibration (seed 1: the stretches were fitted on runs of seed 0), merged
+# (experiments.calibration --merge) from the run of one stretch per object (the cylinder), the
+# box's run with its top grasps stretched apart, and the densely refitted, x-y-stretched mug's run; the release
+# before the dense mug is BOX_TOP_RUN (the mug from ONE_STRETCH_RUN), and DENSE_MUG_RUN is the
+# densely refitted mug before its x, y stretch.
+SHIPPED_RUN, ONE_STRETCH_RUN, BOX_TOP_RUN = "calibration_shipped", "calibration_stretched", "calibration_box_top_apart"
+DENSE_MUG_RUN = "calibration_mug_dense"
 
 
 def calibration_table(logs: Path) -> str:
@@ -292,16 +295,20 @@ def rate_table(logs: Path) -> str:
 
 
 STRETCH_FIT = "stretch_by_coverage"
-STRETCH_RUNS = (("one stretch, full run", ONE_STRETCH_RUN), ("shipped: box top grasps apart", SHIPPED_RUN))  # and replays of later runs
+# Fits on the densely refitted mug (README calibration step 13): every axis, then x and y alone (shipped).
+LATER_FITS = (("refitted densely", "stretch_dense_mug"), ("refitted densely, x and y stepped", "stretch_xy_mug"))
+STRETCH_RUNS = (("one stretch, full run", ONE_STRETCH_RUN), ("box top grasps apart", BOX_TOP_RUN),
+                ("mug refitted densely", DENSE_MUG_RUN), ("shipped: its x, y stretched", SHIPPED_RUN))  # and replays of later runs
 
 
 def stretch_table(logs: Path) -> str:
-    """The stretches chosen by coverage (``logs/STRETCH_FIT/*/stretch_by_coverage.json``: per
+    """The stretches chosen by coverage (``logs/STRETCH_FIT/*/stretch_by_coverage.json`` and ``LATER_FITS``: per
     object the chosen stretch and each iterate's loss on the fitting runs) and the coverage of
     the 90% / 50% intervals of the unstretched calibration (``logs/UNSTRETCHED_RUN``) beside runs with
     the stretched models (``STRETCH_RUNS``: full calibration runs on other true poses, not
     paired), with a last row counting the x and y rows inside the target bands."""
-    fits = sorted((logs / STRETCH_FIT).glob("*/stretch_by_coverage.json"))
+    fits = [("", p) for p in sorted((logs / STRETCH_FIT).glob("*/stretch_by_coverage.json"))]
+    fits += [(f", {label}", logs / name / "stretch_by_coverage.json") for label, name in LATER_FITS if (logs / name / "stretch_by_coverage.json").exists()]
     runs = [(label, logs / name / "calibration.json") for label, name in STRETCH_RUNS if (logs / name / "calibration.json").exists()]
     base = logs / UNSTRETCHED_RUN / "calibration.json"
     if not fits or not runs or not base.exists():
@@ -310,10 +317,10 @@ def stretch_table(logs: Path) -> str:
                 + ", ".join(f"logs/{name}" for _, name in STRETCH_RUNS) + ")")
     lines = ["| object | stretch x / y / theta | iterate chosen | coverage loss per iterate, fitting runs | fitting runs |",
              "| --- | --- | --- | --- | --- |"]
-    for p in fits:
+    for label, p in fits:
         for obj, r in json.loads(p.read_text())["objects"].items():
             stretch = " / ".join(f"{v:.2f}" for v in (r["chosen"] if "theta" in r["axes"] else r["chosen"][:2]))
-            lines.append(f"| {obj} | {stretch} | {r['chosen_iterate']} | " + " -> ".join(f"{h['loss']:.4f}" for h in r["iterates"])
+            lines.append(f"| {obj}{label} | {stretch} | {r['chosen_iterate']} | " + " -> ".join(f"{h['loss']:.4f}" for h in r["iterates"])
                          + f" | {r['runs']} |")
     columns = [("unstretched", json.loads(base.read_text()))] + [(label, json.loads(path.read_text())) for label, path in runs]
     keyed = [{(r["object"], r["attempt"], r["axis"]): r for r in report["rows"]} for _, report in columns]

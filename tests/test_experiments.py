@@ -200,6 +200,11 @@ def test_calibration_tiny(tmp_path, monkeypatch):
         got = type_models.params.stretch
         assert (got is None and stretched["chosen"] == [1.0, 1.0, 1.0]) or got.tolist() == pytest.approx(stretched["chosen"])
     assert "stretch_by_coverage" in loaded.metadata["stretch_command"]
+    # Stepping x and y only: the same first step on those axes, the heading held.
+    xy = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1",
+                                   "--step-axes", "x,y", "--out", str(tmp_path / "sbxy"), "--quiet"])["objects"]["box"]
+    assert stretched["iterates"][1]["stretch"][2] != 1.0  # so that holding it is seen
+    assert xy["iterates"][1]["stretch"] == stretched["iterates"][1]["stretch"][:2] + [1.0]
     # Per type: three runs are fewer than MIN_GROUP, so no type is stepped and every iterate is the first.
     per_type = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1", "--per-type",
                                          "--out", str(tmp_path / "sbt"), "--quiet"])["objects"]["box"]
