@@ -24,8 +24,9 @@ often as it says (clipped to ``[1 / MAX_STEP, MAX_STEP]``). With ``--per-type`` 
 step reads the coverage after the attempts of that type only (the runs whose attempt ``t`` was of
 that type, per attempt and level, weighted by their number; groups under ``MIN_GROUP`` runs are
 left out, and a type no group reaches keeps its stretch). ``--step-axes x,y`` steps those axes
-only, the others held (the mug's heading, coupled to x by the handle, moved its x: README
-calibration step 13). ``--step-types top`` (implies
+only, the others held. Each axis's step reads that axis's coverage in the world frame while the
+stretch acts along the hand frame's axes: where the grasps run at psi near 90 degrees, as most
+of the mug's do, a step on the hand's x moves the world's y (README calibration step 13). ``--step-types top`` (implies
 ``--per-type``) starts every type from the stretch the models already have and steps only the
 types named, the others held. The iterate with the smallest loss of
 ``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
