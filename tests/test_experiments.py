@@ -296,9 +296,11 @@ def test_coverage_given_the_outcome_counts_each_kind_of_attempt():
 
 def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
     """What calibration_by_is reweights by ("shipped"): the three sites' densities times the
-    type's learning rate, equal to the Pyro model's tempered log-likelihood."""
+    type's learning rate, equal to the Pyro model's tempered log-likelihood without a stretch
+    (which the shipped mug has: it is the belief's, about each attempt's peak)."""
     import torch
 
+    from experiments.stretch_by_coverage import set_stretch
     from probgrasp import model as gm
     from probgrasp import sensing
     from probgrasp.gp.checkpoint import load_models
@@ -306,6 +308,7 @@ def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
     from probgrasp.pose import Grasp, Pose2D
 
     models = load_models("mug")
+    set_stretch(models, {t: [1.0, 1.0, 1.0] for t in models.types})
     grasp = Grasp(0.01, -0.005, 1.2)
     poses = 0.03 * torch.randn(50, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     z = Readings(torch.tensor([0.7, 0.3, 0.8, 0.2, 2.6, 0.9], dtype=torch.float64), torch.tensor([0.0, 1, 0, 1, 0, 0, 0], dtype=torch.float64),
