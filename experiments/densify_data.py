@@ -68,8 +68,10 @@ def _record_data_command(sidecar: Path, command: str) -> None:
     ``train_models --reuse-data`` keeps in the refitted models' sidecar."""
     import json
 
+    from probgrasp.gp.training import data_command
+
     meta = json.loads(sidecar.read_text())
-    meta["data_command"] = f"{meta.get('data_command', meta['command'])} && {command}"
+    meta["data_command"] = f"{data_command(sidecar)} && {command}"
     sidecar.write_text(json.dumps(meta, indent=2, sort_keys=True))
 
 

@@ -43,8 +43,9 @@ def main(argv=None) -> Path:
     out = args.out or shipped_models_dir() / args.object / "models.pt"
     if args.refit_constants:
         return refit_constants(out, progress=not args.quiet, pose_offset=args.pose_offset)
-    data = f"--reuse-data --out {args.out}" if args.reuse_data and args.out else "--reuse-data" if args.reuse_data else f"--grasps {args.grasps}"
+    data = "--reuse-data" if args.reuse_data else f"--grasps {args.grasps}"
     command = (f"python -m experiments.train_models --object {args.object} {data} --seed {args.seed}"
+               + (f" --out {args.out}" if args.out else "")
                + ("" if args.types == ",".join(GRASP_TYPES) else f" --types {args.types}") + (f" --pose-offset {args.pose_offset}" if args.pose_offset else ""))
     return train_object(args.object, out, grasps=args.grasps,
                         workers=args.workers, seed=args.seed, types=tuple(args.types.split(",")),

@@ -524,6 +524,27 @@ def test_stretch_table_lists_the_fit_and_the_runs_beside_the_unstretched_one(tmp
     assert table[-1].endswith("| 0 / 0 of 1 | 1 / 1 of 1 |")  # theta not counted
 
 
+def test_a_refit_on_stored_data_keeps_their_provenance(tmp_path):
+    """train_object(reuse_data=True) on a directory whose sidecar says how its data were made
+    (densify_data's data_command, else the command that trained it) writes it into the new sidecar."""
+    import dataclasses
+
+    from probgrasp.gp.checkpoint import checkpoint_path
+    from probgrasp.gp.dataset import GraspDataset
+    from probgrasp.gp.models import TrainConfig
+    from probgrasp.gp.training import train_object
+
+    for old, expected in (({"command": "train", "data_command": "train && densify"}, "train && densify"), ({"command": "train"}, "train")):
+        target = tmp_path / str(len(old)) / "box"
+        target.mkdir(parents=True)
+        for approach in ("side", "top"):  # a small slice of the shipped data, so that the fit takes seconds
+            data = GraspDataset.load(checkpoint_path("box").parent / f"data_{approach}.npz")
+            GraspDataset(**{f.name: getattr(data, f.name)[:120] for f in dataclasses.fields(GraspDataset)}).save(target / f"data_{approach}.npz")
+        (target / "models.json").write_text(json.dumps(old))
+        train_object("box", target / "models.pt", reuse_data=True, progress=False, config=TrainConfig(num_inducing=8, iterations=5))
+        assert json.loads((target / "models.json").read_text())["data_command"] == expected
+
+
 def test_densify_data_appends_grasps_near_the_centre(tmp_path):
     """densify_data copies an object's models directory and appends simulated grasps within a
     few sigma of the centred grasp to each type's data, the original grasps unchanged."""
@@ -542,10 +563,10 @@ def test_densify_data_appends_grasps_near_the_centre(tmp_path):
         np.testing.assert_array_equal(new.relative[:len(old)], old.relative)
         assert np.all(np.abs(new.relative[len(old):, :2]) < 0.005 * 6) and set(np.unique(new.pads)) <= {0.0, 1.0}
     # the data's provenance, which a refit on them (train_models --reuse-data) keeps
-    from probgrasp.gp.training import _data_command
+    from probgrasp.gp.training import data_command
 
     shipped = json.loads(checkpoint_path("box").with_suffix(".json").read_text())
-    assert _data_command(target / "models.json") == (f"{shipped['command']} && python -m experiments.densify_data --object box "
+    assert data_command(target / "models.json") == (f"{shipped['command']} && python -m experiments.densify_data --object box "
                                                      f"--extra 2 --sigma 0.005 --seed 0 --out {tmp_path}")
     with pytest.raises(SystemExit):
         densify_data.main(["--object", "box", "--sigma", "0", "--out", str(tmp_path / "never")])

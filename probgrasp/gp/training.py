@@ -131,8 +131,8 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
         "held_out_metrics": metrics,
         "tempering": tempering,
     }
-    if reuse_data and (data_command := _data_command(out.with_suffix(".json"))):
-        meta["data_command"] = data_command
+    if reuse_data and (made_by := data_command(out.with_suffix(".json"))):
+        meta["data_command"] = made_by
     if spec.name not in OBJECTS and spec.canonical_grasps is not None:
         _refine_canonical(spec, datasets, out.parent)
     path = save_models(LearnedGraspModels(spec.name, models), out, meta)
@@ -141,7 +141,7 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
     return path
 
 
-def _data_command(sidecar: Path) -> str | None:
+def data_command(sidecar: Path) -> str | None:
     """The commands that made the data a refit reuses: the old sidecar's ``data_command``
     (``experiments.densify_data`` writes one), else the command that trained it."""
     if not sidecar.is_file():
