@@ -68,6 +68,19 @@ def pit(belief, truth) -> dict:
     return out
 
 
+def hand_pit(belief, truth, psi: float) -> dict:
+    """Posterior CDF at the truth of x and y read along the axes of a grasp approaching along
+    ``psi`` (the hand frame's x along the approach, y across it; the translation does not change
+    a CDF): the axes along which ``SensorParams.stretch`` acts."""
+    import math
+
+    c, s = math.cos(psi), math.sin(psi)
+    poses, weights = belief.poses, belief.weights
+    along, across = c * poses[:, 0] + s * poses[:, 1], -s * poses[:, 0] + c * poses[:, 1]
+    tx, ty = float(truth[0]), float(truth[1])
+    return {"x": posterior_cdf(along, weights, c * tx + s * ty), "y": posterior_cdf(across, weights, -s * tx + c * ty)}
+
+
 ABLATIONS = ("approach", "stable", "tie", "rho")
 
 

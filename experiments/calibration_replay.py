@@ -34,7 +34,7 @@ from pathlib import Path
 
 from experiments._args import choice_list, nonnegative_int, output_dir, positive_int
 from experiments._jobs import run_jobs
-from experiments.calibration import pit, recorded_attempt, write_report
+from experiments.calibration import hand_pit, pit, recorded_attempt, write_report
 
 _MODELS: dict = {}
 
@@ -57,7 +57,8 @@ def replay_one(job: dict) -> dict:
 
 def replay_run(run: dict, models, bridging: bool = False) -> dict:
     """``run`` with its attempts replayed through a fresh belief with ``models`` (the run's prior,
-    particle count and seed): each attempt's ``pit`` is the new belief's, ``recorded_pit`` the run's."""
+    particle count and seed): each attempt's ``pit`` is the new belief's, ``recorded_pit`` the run's, ``hand_pit`` the new
+    belief's x and y along that attempt's grasp's axes (``calibration.hand_pit``)."""
     from probgrasp.belief import BeliefConfig, ParticleBelief
     from probgrasp.priors import get_prior
 
@@ -66,7 +67,7 @@ def replay_run(run: dict, models, bridging: bool = False) -> dict:
     log = []
     for attempt in run["attempts_log"]:
         info = belief.update(*recorded_attempt(attempt))
-        log.append({**attempt, "pit": pit(belief, run["truth"]), "ess": info.ess_before_resampling, "recovered": info.recovered,
+        log.append({**attempt, "pit": pit(belief, run["truth"]), "hand_pit": hand_pit(belief, run["truth"], attempt["grasp"]["psi"]), "ess": info.ess_before_resampling, "recovered": info.recovered,
                     "bridges": info.bridges, "recorded_pit": attempt["pit"]})
     return {**run, "attempts_log": log}
 

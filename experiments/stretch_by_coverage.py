@@ -24,9 +24,13 @@ often as it says (clipped to ``[1 / MAX_STEP, MAX_STEP]``). With ``--per-type`` 
 step reads the coverage after the attempts of that type only (the runs whose attempt ``t`` was of
 that type, per attempt and level, weighted by their number; groups under ``MIN_GROUP`` runs are
 left out, and a type no group reaches keeps its stretch). ``--step-axes x,y`` steps those axes
-only, the others held. Each axis's step reads that axis's coverage in the world frame while the
-stretch acts along the hand frame's axes: where the grasps run at psi near 90 degrees, as most
-of the mug's do, a step on the hand's x moves the world's y (README calibration step 13). ``--step-types top`` (implies
+only, the others held. By default each axis's step reads that axis's coverage in the world
+frame while the stretch acts along the hand frame's axes: where the grasps run at psi near 90
+degrees, as most of the mug's do, a step on the hand's x moves the world's y (README calibration
+step 13). ``--frame hand`` reads each attempt's x and y coverage along its own grasp's axes
+instead (the posterior CDF at the truth of the projections on the approach and across it;
+``calibration.hand_pit``); the per-type tables are then the hand frame's too, and the loss that
+chooses the iterate stays the world frame's, the calibration's criterion. ``--step-types top`` (implies
 ``--per-type``) starts every type from the stretch the models already have and steps only the
 types named, the others held. The iterate with the smallest loss of
 ``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
@@ -102,6 +106,12 @@ def type_coverage(replayed: list[dict], axes: tuple[str, ...], grasp_type: str) 
     return table, counts
 
 
+def in_hand_frame(replayed: list[dict]) -> list[dict]:
+    """``replayed`` with each attempt's x and y PIT read along that attempt's grasp's axes
+    (``hand_pit``), the heading's kept."""
+    return [{**r, "attempts_log": [{**a, "pit": {**a["pit"], **a["hand_pit"]}} for a in r["attempts_log"]]} for r in replayed]
+
+
 def set_stretch(models, stretch: dict[str, list[float]]) -> None:
     """Each grasp type of ``models`` stretched by ``stretch[type] (x, y, theta)`` (all ones: removed)."""
     import torch
@@ -116,12 +126,14 @@ def set_stretch(models, stretch: dict[str, list[float]]) -> None:
 
 
 def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False, step_types: list[str] | None = None,
-               step_axes: list[str] | None = None, progress: bool = True) -> dict:
+               step_axes: list[str] | None = None, frame: str = "world", progress: bool = True) -> dict:
     """The iterations of the module docstring on one object's ``runs``; returns every iterate
     and the chosen stretch (``chosen``: x, y, theta; with ``per_type``, ``chosen_by_type``: per
     grasp type, and ``chosen`` is absent). ``step_types`` (per type only): start from the
     models' own stretch and step these types alone. ``step_axes``: step these axes alone, the
-    others held at 1 (or, with ``step_types``, at the models' own stretch)."""
+    others held at 1 (or, with ``step_types``, at the models' own stretch). ``frame="hand"``: each
+    step reads x and y along each attempt's own grasp's axes (``in_hand_frame``; its table is the
+    iterate's ``coverage_hand``), the loss still the world frame's."""
     from tqdm import tqdm
 
     from experiments.calibration_replay import replay_run
@@ -140,6 +152,11 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
         replayed = [replay_run(run, models) for run in tqdm(runs, desc=f"{models.object_name} iterate {k}", disable=not progress)]
         table = coverage_table(replayed, axes)
         entry = {"iterate": k, "coverage": table, "loss": coverage_loss(table)}
+        if frame == "hand":
+            replayed = in_hand_frame(replayed)
+            entry["coverage_hand"] = step_table = coverage_table(replayed, axes)
+        else:
+            step_table = table
         if per_type:
             entry["stretch_by_type"] = {t: list(s) for t, s in stretch.items()}
             for t in stretch:
@@ -149,7 +166,7 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
                     stretch[t] = [s * f for s, f in zip(stretch[t], stepped(step_factors(type_table, counts)))] + stretch[t][len(axes):]
         else:
             entry["stretch"] = list(stretch[next(iter(stretch))])
-            factors = stepped(step_factors(table))
+            factors = stepped(step_factors(step_table))
             stretch = {t: [s * f for s, f in zip(entry["stretch"], factors)] + entry["stretch"][len(factors):] for t in stretch}
         history.append(entry)
     best = min(history, key=lambda h: h["loss"])
@@ -168,6 +185,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--step-types", type=choice_list(("side", "top")), default=None,
                         help="per type, from the models' own stretch, stepping only these types")
     parser.add_argument("--step-axes", type=choice_list(AXES), default=None, help="step only these axes, the others held")
+    parser.add_argument("--frame", choices=("world", "hand"), default="world",
+                        help="read the step's x and y coverage in the world frame or along each attempt's grasp")
     parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
     parser.add_argument("--out", type=output_dir, default=Path("logs/stretch_by_coverage"))
     parser.add_argument("--models-dir", type=Path, default=None, metavar="DIR",
@@ -188,7 +207,7 @@ def main(argv=None) -> dict:
         mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
         models = load_models(path, expected_object=obj)
         result = results[obj] = fit_object(models, mine, args.iterations, per_type=args.per_type or args.step_types is not None,
-                                           step_types=args.step_types, step_axes=args.step_axes, progress=not args.quiet)
+                                           step_types=args.step_types, step_axes=args.step_axes, frame=args.frame, progress=not args.quiet)
         chosen = result.get("chosen_by_type", {"all types": result.get("chosen")})
         print(f"{obj}: stretch " + "; ".join(f"{t} " + ", ".join(f"{a} {s:.3f}" for a, s in zip(AXES, v)) for t, v in chosen.items())
               + f" (iterate {result['chosen_iterate']}); coverage loss on {len(mine)} runs {result['loss_first']:.4f} -> {result['loss_chosen']:.4f}")
@@ -199,14 +218,15 @@ def main(argv=None) -> dict:
             meta["stretch_command"] = (f"python -m experiments.stretch_by_coverage --runs {args.runs} --fit-runs {args.fit_runs} "
                                        f"--iterations {args.iterations}{' --per-type' if args.per_type else ''}"
                                        + ("" if args.step_types is None else f" --step-types {','.join(args.step_types)}")
-                                       + ("" if args.step_axes is None else f" --step-axes {','.join(args.step_axes)}") + f" --objects {obj}"
+                                       + ("" if args.step_axes is None else f" --step-axes {','.join(args.step_axes)}")
+                                       + ("" if args.frame == "world" else f" --frame {args.frame}") + f" --objects {obj}"
                                        + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
                                        + f" --out {args.out} --write-models {args.write_models}")
             if args.step_types is not None and models.metadata.get("stretch_command"):  # stepped from that stretch: both commands rebuild it
                 meta["stretch_command"] = f"{models.metadata['stretch_command']} && {meta['stretch_command']}"
             print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs,
-              "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "step_axes": args.step_axes, "objects": results}
+              "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "step_axes": args.step_axes, "frame": args.frame, "objects": results}
     print(f"wrote {write_json(args.out / 'stretch_by_coverage.json', report)}")
     return report
 
