@@ -205,6 +205,15 @@ def test_calibration_tiny(tmp_path, monkeypatch):
                                    "--step-axes", "x,y", "--out", str(tmp_path / "sbxy"), "--quiet"])["objects"]["box"]
     assert stretched["iterates"][1]["stretch"][2] != 1.0  # so that holding it is seen
     assert xy["iterates"][1]["stretch"] == stretched["iterates"][1]["stretch"][:2] + [1.0]
+    # In the hand frame: the same world-frame coverage and loss at iterate 0, a step read from the
+    # hand-frame table (each attempt's x and y along its own grasp), and so another first step.
+    hand = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1",
+                                     "--frame", "hand", "--out", str(tmp_path / "sbh"), "--quiet"])["objects"]["box"]
+    assert hand["iterates"][0]["coverage"] == first["coverage"] and hand["iterates"][0]["loss"] == first["loss"]
+    replayed = stretch_by_coverage.in_hand_frame([calibration_replay.replay_run(r, unstretched) for r in box_runs[:3]])
+    assert hand["iterates"][0]["coverage_hand"] == stretch_by_coverage.coverage_table(replayed, ("x", "y", "theta"))
+    assert hand["iterates"][1]["stretch"] == pytest.approx(stretch_by_coverage.step_factors(hand["iterates"][0]["coverage_hand"]))
+    assert hand["iterates"][0]["coverage_hand"] != first["coverage"]  # so that reading the other table is seen
     # Per type: three runs are fewer than MIN_GROUP, so no type is stepped and every iterate is the first.
     per_type = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1", "--per-type",
                                          "--out", str(tmp_path / "sbt"), "--quiet"])["objects"]["box"]
@@ -227,6 +236,26 @@ def test_calibration_tiny(tmp_path, monkeypatch):
         stepped = fit["iterates"][1]["stretch_by_type"]
         assert stepped["top"] == shipped.stretch("top").tolist()
         assert (stepped["side"] == shipped.stretch("side").tolist()) == side_held
+
+
+def test_hand_pit_reads_the_posterior_along_the_grasps_axes():
+    """Approaching along psi = 0 the hand's axes are the world's; along psi = 90 degrees the
+    approach is the world's y and across it the world's -x, so the CDFs are y's and 1 - x's."""
+    import math
+    from types import SimpleNamespace
+
+    import torch
+
+    from experiments.calibration import hand_pit, pit
+
+    g = torch.Generator().manual_seed(0)
+    poses = torch.randn(500, 3, dtype=torch.float64, generator=g) * torch.tensor([0.02, 0.01, 0.3], dtype=torch.float64)
+    belief = SimpleNamespace(poses=poses, weights=torch.full((500,), 1 / 500, dtype=torch.float64), symmetry=0)
+    truth = [0.01, -0.004, 0.0]
+    world = pit(belief, truth)
+    assert hand_pit(belief, truth, 0.0) == pytest.approx(world)
+    turned = hand_pit(belief, truth, math.pi / 2)
+    assert turned["x"] == pytest.approx(world["y"]) and turned["y"] == pytest.approx(1 - world["x"])
 
 
 def test_stretch_step_is_the_gaussian_interval_ratio():
