@@ -21,7 +21,8 @@ computes that P(true object) by importance sampling with ``M`` pose-prior draws 
 the same readings: the model's own answer, which tells the belief's particle error from the
 learned models' (``reference_p_true``). ``reliability``: whether the identity means what it
 says, the most probable object's stated probability against how often it was the object there.
-Writes ``OUT/identity.json`` (config, rows, reliability, every episode's summary),
+Writes ``OUT/identity.json`` (config, rows, reliability, every episode's summary, each attempt's
+grasp and readings as ``experiments.calibration`` records them, read back by its ``recorded_attempt``),
 ``OUT/identity.md`` and ``OUT/identity.png``.
 """
 
@@ -35,6 +36,7 @@ import numpy as np
 
 from experiments._args import nonnegative_int, output_dir, positive_int
 from experiments._jobs import run_jobs
+from experiments.calibration import READING_FIELDS
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import derive_seed
 from probgrasp.study import wilson
@@ -82,7 +84,9 @@ def run_one(job: dict) -> dict:
 
     from probgrasp import model as gm
     from probgrasp.episode import run_episode
+    from probgrasp.gp.prediction import Readings
     from probgrasp.identity import ObjectModels
+    from probgrasp.pose import Grasp
     from probgrasp.priors import get_prior, unknown_object
 
     torch.set_num_threads(1)
@@ -99,34 +103,36 @@ def run_one(job: dict) -> dict:
                           attempts=job["attempts"], seed=job["seed"], num_particles=job["particles"],
                           models=models.of(job["object"]) if known else models,
                           planner_options={"num_grasps": job["grasps"], "num_samples": job["samples"]})
+    sensed = [(Grasp.from_dict(a.grasp), Readings.from_result(a)) for a in episode.attempts]
     attempts = [{"stable": a.stable, "mode": a.mode, "p_true": a.belief["object_probs"][job["object"]],
-                 "object_probs": a.belief["object_probs"], "plan_s": a.timings["plan_s"]} for a in episode.attempts]
+                 "object_probs": a.belief["object_probs"], "plan_s": a.timings["plan_s"], "grasp": grasp.to_dict(),
+                 "readings": {name: getattr(z, name).tolist() for name in READING_FIELDS}}
+                for a, (grasp, z) in zip(episode.attempts, sensed)]
     out = {**job, "truth": truth, "attempts_log": attempts}
     if job["reference_particles"] and not known:
-        t = min(IDENTIFIED_BY, len(episode.attempts))
-        out["reference_p_true"] = reference_object_probs(prior, models, episode.attempts[:t], job["reference_particles"], job["seed"])[job["object"]]
+        t = min(IDENTIFIED_BY, len(sensed))
+        out["reference_p_true"] = reference_object_probs(prior, models, sensed[:t], job["reference_particles"], job["seed"])[job["object"]]
     return out
 
 
-def reference_object_probs(prior, models, records: list, num_particles: int, seed: int) -> dict[str, float]:
-    """``P(object | the attempts' readings)`` by importance sampling from the pose prior,
-    ``num_particles`` draws shared by every object: ``P(k) * mean_i prod_t L_k(z_t | O_i)``,
-    normalised. With many draws this is the model's own answer, free of the belief's particle
-    approximation (what the belief's ``object_probs`` estimate)."""
+def reference_object_probs(prior, models, attempts: list, num_particles: int, seed: int) -> dict[str, float]:
+    """``P(object | the attempts' readings)`` (``attempts``: ``(Grasp, Readings)`` pairs) by
+    importance sampling from the pose prior, ``num_particles`` draws shared by every object:
+    ``P(k) * mean_i prod_t L_k(z_t | O_i)``, normalised, each ``L_k`` tempered by the objects'
+    common learning rate as the belief's is (``sensing.common_learning_rate``; an object's own
+    rate would weigh the objects unequally). With many draws this is the model's own answer,
+    free of the belief's particle approximation (what the belief's ``object_probs`` estimate)."""
     import math
 
     import torch
 
     from probgrasp import model as gm
-    from probgrasp.gp.prediction import Readings
-    from probgrasp.pose import Grasp
 
-    attempts = [(Grasp.from_dict(a.grasp), Readings(a.joint_angles, [float(b) for b in a.pad_contacts], a.approach_shortfall, float(a.stable)))
-                for a in records]
     drawn = gm.sample_prior(prior.pose, num_particles, seed=seed + 11)
     poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
-    log_ml = torch.stack([torch.logsumexp(gm.attempt_log_likelihoods(models.of(k), attempts, poses).sum(0), 0) - math.log(num_particles)
-                          for k in range(len(models))])
+    labels = torch.arange(len(models)).repeat_interleave(num_particles)
+    log_lik = gm.attempt_log_likelihoods(models, attempts, poses.repeat(len(models), 1), objects=labels).sum(0)
+    log_ml = torch.logsumexp(log_lik.view(len(models), num_particles), 1) - math.log(num_particles)
     return dict(zip(models.names, torch.softmax(log_ml + torch.log(prior.probs), 0).tolist()))
 
 

@@ -392,6 +392,17 @@ def test_identity_tiny(tmp_path):
     for r in rows:
         if not r["method"].startswith("known:"):
             assert 0.0 <= r["reference_p_true"] <= 1.0 and "reference P(true)" in (tmp_path / "identity.md").read_text()
+    # The recorded grasps and readings are what the episode sensed: the reference from them again
+    # is the run's own.
+    from experiments.calibration import recorded_attempt
+    from probgrasp.identity import ObjectModels
+    from probgrasp.priors import get_prior, unknown_object
+
+    run = next(r for r in saved["runs"] if "reference_p_true" in r)
+    prior = unknown_object(run["objects"], pose=get_prior(run["uncertainty"]))
+    again = identity.reference_object_probs(prior, ObjectModels.load(run["objects"]), [recorded_attempt(a) for a in run["attempts_log"][:2]],
+                                            run["reference_particles"], run["seed"])
+    assert again[run["object"]] == pytest.approx(run["reference_p_true"], rel=1e-9)
     assert report["config"]["methods"] == ["stability", "known:stability"]
     assert (tmp_path / "identity.png").stat().st_size > 0 and "P(true)" in (tmp_path / "identity.md").read_text()
     unknown_attempts = sum(len(r["attempts_log"]) for r in saved["runs"] if not r["method"].startswith("known:"))

@@ -200,6 +200,25 @@ def test_update_with_objects_reweights_each_particle_by_its_own_object(models):
     assert belief.most_probable_object() == "mug"  # one centred grasp on the mug tells it apart
 
 
+def test_reference_object_probs_weigh_every_object_at_the_common_rate(models):
+    """experiments.identity's reference: the importance-sampled P(object | readings) of the
+    belief's own model, each object's likelihood at the objects' common learning rate (the
+    objects' own rates differ: at their own the reference would answer another question)."""
+    from experiments.identity import reference_object_probs
+
+    prior = unknown_object(OBJECTS)
+    grasp = Grasp(0.0, 0.0, 0.4)
+    attempts = [(grasp, model_reading(models.of("mug"), grasp, (0.0, 0.0, 0.3), seed=2))]
+    side = [float(learning_rate(models.of(name).types["side"].params)) for name in OBJECTS]
+    assert max(side) - min(side) > 0.1  # so that the rate is seen
+    drawn = gm.sample_prior(prior.pose, 500, seed=7 + 11)  # the reference's draws (seed + 11)
+    poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
+    log_ml = torch.stack([torch.logsumexp(gm.log_likelihood(models.of(name), grasp, attempts[0][1], poses) * min(side) / side[k], 0)
+                          for k, name in enumerate(OBJECTS)])
+    expected = torch.softmax(log_ml, 0).tolist()
+    assert list(reference_object_probs(prior, models, attempts, 500, seed=7).values()) == pytest.approx(expected, rel=1e-6, abs=1e-12)
+
+
 def test_resampling_within_objects_keeps_the_object_probabilities(models):
     prior = unknown_object(OBJECTS)
     belief = ParticleBelief.from_prior(prior, 300, seed=5, models=models)
