@@ -24,6 +24,7 @@ from typing import Sequence
 import torch
 
 from probgrasp.gp.prediction import Prediction
+from probgrasp.sensing import common_learning_rate
 
 OBJECT_SITE = "object"
 
@@ -87,6 +88,14 @@ class ObjectModels:
         """One object's models, by name or label."""
         return self.models[self.index(name_or_index) if isinstance(name_or_index, str) else int(name_or_index)]
 
+    def learning_rate(self, grasp_type: str):
+        """The learning rate of an update over these objects with a grasp of ``grasp_type``: the
+        smallest of theirs (``sensing.common_learning_rate``), whichever objects the particles
+        hold. Which objects still have particles must not change the likelihood: the Gibbs move
+        scores a particle under each object in turn, and the weights of one update and the next
+        are compared."""
+        return common_learning_rate([m.types[grasp_type].params for m in self.models])
+
     def for_particles(self, labels: torch.Tensor) -> "ParticleObjectModels":
         """These models bound to particles whose objects are ``labels (N,)`` (ints in ``[0, K)``)."""
         return ParticleObjectModels(self, labels)
@@ -113,7 +122,7 @@ class ParticleObjectModels:
     def predict(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] | None = None) -> "ObjectPrediction":
         """``r (*B, N, 3)`` relative poses, the last batch dimension the particles: each object's
         models on its own particles' poses."""
-        return self._per_object(r, lambda m, sub: m.predict(sub, grasp_type) if heads is None else m.predict(sub, grasp_type, heads=heads))
+        return self._per_object(r, grasp_type, lambda m, sub: m.predict(sub, grasp_type) if heads is None else m.predict(sub, grasp_type, heads=heads))
 
     def predict_shifted(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] | None = None) -> "ObjectPrediction":
         """``predict`` as an attempt's likelihood needs it: each object's ``predict_shifted``
@@ -122,13 +131,13 @@ class ParticleObjectModels:
             predict = getattr(m, "predict_shifted", m.predict)
             return predict(sub, grasp_type) if heads is None else predict(sub, grasp_type, heads=heads)
 
-        return self._per_object(r, one)
+        return self._per_object(r, grasp_type, one)
 
-    def _per_object(self, r: torch.Tensor, predict) -> "ObjectPrediction":
+    def _per_object(self, r: torch.Tensor, grasp_type: str, predict) -> "ObjectPrediction":
         if r.shape[-2] != len(self.labels):
             raise ValueError(f"r has {r.shape[-2]} particles in its last batch dimension, the labels {len(self.labels)}")
         parts = [(k, index, predict(self.objects.models[k], r.index_select(-2, index))) for k, index in self.groups]
-        return ObjectPrediction(parts, self.labels)
+        return ObjectPrediction(parts, self.labels, self.objects.learning_rate(grasp_type))
 
 
 @dataclass
@@ -137,10 +146,12 @@ class ObjectPrediction:
     ``parts`` lists ``(k, index (N_k,), Prediction of batch (*B, N_k))`` per object present,
     ``labels (N,)`` each particle's object. Reading a ``Prediction`` field (``stable_prob``...)
     gives it assembled, ``(*B, N, ...)``. ``map(fn)`` applies ``fn`` to every part, so ``fn``
-    may index the leading dimensions ``B`` but not the particles (use ``select_particles``)."""
+    may index the leading dimensions ``B`` but not the particles (use ``select_particles``).
+    ``learning_rate``: an update's with these readings (``ObjectModels.learning_rate``)."""
 
     parts: list[tuple[int, torch.Tensor, Prediction]]
     labels: torch.Tensor
+    learning_rate: object
 
     @property
     def num_particles(self) -> int:
@@ -171,7 +182,7 @@ class ObjectPrediction:
         return out
 
     def map(self, fn) -> "ObjectPrediction":
-        return ObjectPrediction([(k, index, p.map(fn)) for k, index, p in self.parts], self.labels)
+        return ObjectPrediction([(k, index, p.map(fn)) for k, index, p in self.parts], self.labels, self.learning_rate)
 
     def to(self, dtype: torch.dtype) -> "ObjectPrediction":
-        return ObjectPrediction([(k, index, p.to(dtype)) for k, index, p in self.parts], self.labels)
+        return ObjectPrediction([(k, index, p.to(dtype)) for k, index, p in self.parts], self.labels, self.learning_rate)

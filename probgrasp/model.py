@@ -147,7 +147,7 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
             for t, (grasp, readings) in enumerate(attempts):
                 preds = [p[t] for p in per_object]
                 # One learning rate for all objects: their likelihoods are compared.
-                with poutine.scale(scale=sensing.common_learning_rate([p.params for p in preds])):
+                with poutine.scale(scale=models.learning_rate(grasp_type(grasp))):
                     d = pyro.sample(f"d_{t}", ObjectSwitch(index, [approach_distribution(p) for p in preds], batch),
                                     obs=None if readings is None else readings.approach)
                     d_all = torch.as_tensor(d).expand(batch)
@@ -422,11 +422,21 @@ def _conditioned_pose_and_object():
     _conditioned_pose()
 
 
+SITE_PARTS = {"readings": "z", "approach": "d", "stable": "s"}  # an attempt's observed sites: joints and pads, the approach stop, the shake
+
+
 def attempt_log_likelihoods(models: GraspModels, attempts: Sequence[Attempt], poses: torch.Tensor,
                             objects: torch.Tensor | None = None) -> torch.Tensor:
     """``(T, N)``: row ``t`` is ``log p(z_t, d_t, s_t | O_i)`` for the ``(N, 3)`` poses (0 for an
     attempt without readings). One trace for all attempts. ``objects (N,)``: each particle's
     object label (``models`` an ``ObjectModels``), or ``None`` for one object's models."""
+    return sum(site_log_likelihoods(models, attempts, poses, objects).values())
+
+
+def site_log_likelihoods(models: GraspModels, attempts: Sequence[Attempt], poses: torch.Tensor,
+                         objects: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """``attempt_log_likelihoods`` by site: ``{part: (T, N)}`` for the parts of ``SITE_PARTS``
+    (each tempered as in the model; they sum to the attempt's log-likelihood)."""
     poses = _check_poses(poses)
     values = {name: poses[:, i] for i, name in enumerate(POSE_SITES)}
     attempts = list(attempts)
@@ -438,11 +448,11 @@ def attempt_log_likelihoods(models: GraspModels, attempts: Sequence[Attempt], po
         values[OBJECT_SITE], placeholder = objects, _conditioned_pose_and_object
     trace, n = _observed_log_prob(placeholder, models, attempts, values)
     zero = torch.zeros(n, dtype=torch.float64)
-    rows = []
-    for t in range(len(attempts)):
-        z, d, s = (trace.nodes[f"{site}_{t}"] for site in "zds")
-        rows.append(z["log_prob"] + d["log_prob"] + s["log_prob"] if z["is_observed"] else zero)
-    return torch.stack(rows) if rows else torch.zeros(0, n, dtype=torch.float64)
+    out = {}
+    for part, site in SITE_PARTS.items():
+        rows = [trace.nodes[f"{site}_{t}"]["log_prob"] if trace.nodes[f"z_{t}"]["is_observed"] else zero for t in range(len(attempts))]
+        out[part] = torch.stack(rows) if rows else torch.zeros(0, n, dtype=torch.float64)
+    return out
 
 
 def log_likelihood(models: GraspModels, grasp: Grasp, readings: Readings, poses: torch.Tensor,

@@ -135,13 +135,17 @@ def model_reading(models_k, grasp: Grasp, pose, seed: int) -> Readings:
 def test_gibbs_move_draws_the_exact_conditional_of_the_object(models):
     """Copies of the three poses (of 400 prior draws) whose object is most uncertain after a
     reading from the cylinder's model, one sweep: each copy's object frequency matches
-    ``P(k | pose, data) ∝ P(k) prod_t L_k(pose)`` computed from the single-object models."""
+    ``P(k | pose, data) ∝ P(k) prod_t L_k(pose)`` computed from the single-object models, each at
+    the objects' common learning rate (as the weights are: at its own, the move would carry the
+    particles to the objects of the largest rates)."""
     prior = unknown_object(OBJECTS, probs=[0.2, 0.3, 0.5])
     grasp = Grasp(0.05, 0.0, 0.4)
     attempts = [(grasp, model_reading(models.of("cylinder"), grasp, (0.0, 0.0, 0.3), seed=0))]
     drawn = gm.sample_prior(large_uncertainty(), 400, seed=1)
     candidates = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
-    log_l = torch.stack([gm.attempt_log_likelihoods(models.of(k), attempts, candidates)[0] for k in range(3)], 1)  # (400, K)
+    side = torch.tensor([float(learning_rate(models.of(k).types["side"].params)) for k in range(3)], dtype=torch.float64)
+    own = torch.stack([gm.attempt_log_likelihoods(models.of(k), attempts, candidates)[0] for k in range(3)], 1)  # (400, K), own rates
+    log_l = own * side.min() / side
     exact = torch.softmax(log_l + torch.log(prior.probs), 1)
     ambiguous = torch.argsort((exact * exact).sum(1))[:3]  # least concentrated
     poses, exact = candidates[ambiguous], exact[ambiguous]
@@ -348,12 +352,20 @@ def test_identify_planner_explores_the_identity_until_confident(mixed_belief, mo
 
 
 def test_one_object_population_plans_as_the_known_object(models):
-    """An identity belief whose particles are all boxes scores grasps as the box-only belief."""
+    """An identity belief whose particles are all boxes scores side grasps as the box-only
+    belief (the box's side learning rate is the objects' common one); a top grasp's update keeps
+    the common rate, below the box's own, though no other object has particles left."""
     prior = unknown_object(OBJECTS)
     known = ParticleBelief.from_prior(large_uncertainty(), 150, seed=3, models=models.of("box"))
     values = dict(known.values, object=torch.zeros(150, dtype=torch.long))
     belief = ParticleBelief(prior, models, values, known.log_weights.clone(), seed=3)
-    grasps = candidate_grasps(known, ("side", "top"), 20, seed=0)
+    box_rate = {t: float(learning_rate(models.of("box").types[t].params)) for t in ("side", "top")}
+    assert box_rate["side"] == float(models.learning_rate("side")) and float(models.learning_rate("top")) < box_rate["top"]
+    from probgrasp.planning.expected import update_rate
+
+    all_boxes = models.for_particles(values["object"]).predict(torch.zeros(150, 3, dtype=torch.float64), "top")
+    assert float(update_rate(all_boxes)) == float(models.learning_rate("top"))
+    grasps = candidate_grasps(known, ("side",), 20, seed=0)
     torch.testing.assert_close(expected_stability(belief, grasps), expected_stability(known, grasps))
     torch.testing.assert_close(expected_entropy(belief, grasps, num_samples=4, seed=1), expected_entropy(known, grasps, num_samples=4, seed=1))
     torch.testing.assert_close(expected_entropy(belief, grasps, num_samples=4, seed=1, max_particles=60),

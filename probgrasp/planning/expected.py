@@ -169,7 +169,7 @@ def update_rate(pred):
     """The learning rate an update with ``pred``'s readings uses: its models' own
     (``sensing.learning_rate``), or for an ``ObjectPrediction`` the objects' common one."""
     if isinstance(pred, ObjectPrediction):
-        return sensing.common_learning_rate([p.params for _, _, p in pred.parts])
+        return pred.learning_rate
     return sensing.learning_rate(pred.params)
 
 
