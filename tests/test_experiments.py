@@ -403,6 +403,18 @@ def test_identity_tiny(tmp_path):
     again = identity.reference_object_probs(prior, ObjectModels.load(run["objects"]), [recorded_attempt(a) for a in run["attempts_log"][:2]],
                                             run["reference_particles"], run["seed"])
     assert again[run["object"]] == pytest.approx(run["reference_p_true"], rel=1e-9)
+    # The evidence by site of the same draws: its object probabilities are the reference's; each
+    # object's KL from the prior is that of importance weights, never negative.
+    from experiments import identity_evidence
+
+    evidence = identity_evidence.main(["--runs", str(tmp_path / "identity.json"), "--draws", str(run["reference_particles"]),
+                                       "--workers", "1", "--out", str(tmp_path / "evidence"), "--quiet"])
+    (episode,) = [e for e in evidence["episodes"] if (e["object"], e["method"], e["trial"]) == (run["object"], run["method"], run["trial"])]
+    last = episode["by_attempt"][min(2, len(run["attempts_log"])) - 1]
+    assert last[run["object"]]["p"] == pytest.approx(run["reference_p_true"], rel=1e-6)
+    assert all(v["kl"] >= -1e-9 and v["best"] >= v["log_z"] for ev in episode["by_attempt"] for v in ev.values())
+    assert set(last[run["object"]]["at_truth"]) == {"readings", "approach", "stable"}
+    assert {r["object"] for r in evidence["rows"]} == {"box", "cylinder"} and (tmp_path / "evidence" / "identity_evidence.md").is_file()
     assert report["config"]["methods"] == ["stability", "known:stability"]
     assert (tmp_path / "identity.png").stat().st_size > 0 and "P(true)" in (tmp_path / "identity.md").read_text()
     unknown_attempts = sum(len(r["attempts_log"]) for r in saved["runs"] if not r["method"].startswith("known:"))
