@@ -370,7 +370,7 @@ def identity_table(logs: Path) -> str:
     c = report["config"]
     return (f"Uniform prior over {', '.join(c['objects'])}, {c['uncertainty']} pose uncertainty; {c['trials']} trials per true object, "
             f"{c['attempts']} attempts, {c['particles']} particles, {c['grasps']} candidates, {c['samples']} readings per candidate, "
-            f"seed {c['seed']}; {report['elapsed_s'] / 60:.1f} min with {c['workers']} workers. Last column: the fraction of episodes "
+            f"seed {c['seed']}; {report['elapsed_s'] / 60:.1f} min with {c['workers']} worker{'s' * (c['workers'] > 1)}. Last column: the fraction of episodes "
             f"with P(true object) >= 0.9 after attempt 2 (or at the end of an episode that ended sooner), 95% Wilson interval:\n\n"
             + path.read_text())
 
