@@ -1,7 +1,7 @@
 """Why an object is misread: each object's evidence for an identity run's readings, by site.
 
     python -m experiments.identity_evidence --runs logs/identity/identity.json --out logs/identity_evidence \\
-        [--methods stability,identify] [--draws 4000] [--attempts 2] [--workers 2]
+        [--methods stability,identify] [--draws 4000] [--attempts 2] [--rate-factors 0.5,1,2] [--workers 2]
 
 For every recorded episode of an ``experiments.identity`` run whose method did not know the
 object, and for its first ``t`` attempts (``t = 1 .. --attempts``), this computes each object's
@@ -20,7 +20,9 @@ draws.
 
 Per (true object, method, attempts) the report averages, over the episodes in which another
 object has the largest evidence (``misread``), the differences true object minus that winner;
-and counts the winners. Writes ``OUT/identity_evidence.json`` (config, rows, per-episode
+and counts the winners. ``--rate-factors``: the same episodes' P(true object) with the common
+rate scaled by each factor, their mean log score and identified fraction (is the identity's
+rate too small or too large for the simulator? the log score of held-out episodes says). Writes ``OUT/identity_evidence.json`` (config, rows, per-episode
 values) and ``OUT/identity_evidence.md``.
 """
 
@@ -41,11 +43,13 @@ from probgrasp.io import atomic_write, write_json
 _MODELS: dict = {}
 
 
-def evidence(models, prior, attempts: list, poses, truth=None, true_object: int | None = None) -> dict:
+def evidence(models, prior, attempts: list, poses, truth=None, true_object: int | None = None, factors: tuple = ()) -> dict:
     """Per object, the evidence of ``attempts`` (``(Grasp, Readings)``) and its split (module
     docstring) over the pose draws ``poses (N, 3)``: ``{name: {"log_z", "fit": {site: E_k},
     "kl", "best"}}``; with ``truth`` (3 numbers) and ``true_object`` (an index), that object's
-    entry also has ``at_truth``: its log-likelihood at the truth by site."""
+    entry also has ``at_truth``: its log-likelihood at the truth by site. ``factors``: each
+    object's probability with every log-likelihood times each factor (the common learning rate
+    scaled), under ``"p_by_factor"``."""
     import torch
 
     from probgrasp import model as gm
@@ -68,6 +72,10 @@ def evidence(models, prior, attempts: list, poses, truth=None, true_object: int 
     probs = torch.softmax(log_z + log_prior, 0).tolist()
     for name, p in zip(models.names, probs):
         out[name]["p"] = p
+    for c in factors:
+        scaled = torch.softmax(torch.logsumexp(c * total, 1) + log_prior, 0).tolist()
+        for name, p in zip(models.names, scaled):
+            out[name].setdefault("p_by_factor", []).append(p)
     return out
 
 
@@ -89,7 +97,7 @@ def run_one(job: dict) -> dict:
     drawn = gm.sample_prior(prior.pose, job["draws"], seed=run["seed"] + 11)  # the reference's draws
     poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
     attempts = [recorded_attempt(a) for a in run["attempts_log"]]
-    by_attempt = [evidence(models, prior, attempts[:t], poses, run["truth"], objects.index(run["object"]))
+    by_attempt = [evidence(models, prior, attempts[:t], poses, run["truth"], objects.index(run["object"]), tuple(job["factors"]))
                   for t in range(1, min(job["attempts"], len(attempts)) + 1)]
     return {key: run[key] for key in ("object", "method", "trial", "truth")} | {"by_attempt": by_attempt}
 
@@ -116,6 +124,30 @@ def summarise(episodes: list[dict], attempts: int) -> list[dict]:
     return rows
 
 
+def rate_scan(episodes: list[dict], factors: list[float], attempts: int) -> list[dict]:
+    """Per true object (and ``"all"``) and attempts ``t``, per factor of the common learning
+    rate: the mean log score ``log P(true object)`` (floored at 1e-12) and the fraction of
+    episodes with P(true) >= 0.9 (an episode that ended sooner keeps its last attempt)."""
+    rows = []
+    for obj in [*dict.fromkeys(e["object"] for e in episodes), "all"]:
+        mine = [e for e in episodes if obj in ("all", e["object"])]
+        for t in range(attempts):
+            p = np.array([e["by_attempt"][min(t, len(e["by_attempt"]) - 1)][e["object"]]["p_by_factor"] for e in mine])  # (E, F)
+            rows.append({"object": obj, "attempts": t + 1, "episodes": len(mine), "factors": list(factors),
+                         "log_score": np.log(np.maximum(p, 1e-12)).mean(0).tolist(), "identified": (p >= 0.9).mean(0).tolist()})
+    return rows
+
+
+def rate_markdown(rows: list[dict]) -> str:
+    factors = rows[0]["factors"]
+    lines = ["| true object | attempts | episodes | " + " | ".join(f"x{c:g}: log P(true) / P >= 0.9" for c in factors) + " |",
+             "| --- | --- | --- | " + "--- | " * len(factors)]
+    for r in rows:
+        cells = " | ".join(f"{ls:.3f} / {f:.2f}" for ls, f in zip(r["log_score"], r["identified"]))
+        lines.append(f"| {r['object']} | {r['attempts']} | {r['episodes']} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
 def markdown(rows: list[dict]) -> str:
     lines = ["| true object | method | attempts | episodes | misread (winners) | log Z | KL | E log L: readings / approach / stable | best pose | "
              "true object at the truth minus its E log L: readings / approach / stable |",
@@ -138,6 +170,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--methods", default=None, help="only these methods' episodes (comma-separated; default: every unknown-object one)")
     parser.add_argument("--draws", type=positive_int, default=4000, help="pose-prior draws per episode (shared by the objects)")
     parser.add_argument("--attempts", type=positive_int, default=2, help="evidence after the first 1 .. ATTEMPTS attempts")
+    parser.add_argument("--rate-factors", default=None, metavar="C1,C2,...",
+                        help="also score P(true object) with the common learning rate times each factor")
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--out", type=output_dir, default=Path("logs/identity_evidence"))
     parser.add_argument("--quiet", action="store_true")
@@ -152,15 +186,26 @@ def main(argv=None) -> dict:
         parser.error(f"--runs: {args.runs} has no unknown-object episodes{'' if args.methods is None else ' of ' + args.methods}")
     if "grasp" not in runs[0]["attempts_log"][0]:
         parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.identity)")
+    try:
+        factors = [] if args.rate_factors is None else [float(c) for c in args.rate_factors.split(",")]
+    except ValueError:
+        parser.error(f"--rate-factors must be comma-separated numbers, got {args.rate_factors!r}")
+    if any(not math.isfinite(c) or c <= 0 for c in factors):
+        parser.error(f"--rate-factors must be positive, got {args.rate_factors!r}")
     started = time.perf_counter()
-    episodes = run_jobs(run_one, [{"run": r, "draws": args.draws, "attempts": args.attempts} for r in runs], args.workers, "evidence", "episode", args.quiet)
+    jobs = [{"run": r, "draws": args.draws, "attempts": args.attempts, "factors": factors} for r in runs]
+    episodes = run_jobs(run_one, jobs, args.workers, "evidence", "episode", args.quiet)
     rows = summarise(episodes, args.attempts)
     report = {"config": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, "rows": rows, "episodes": episodes,
               "elapsed_s": time.perf_counter() - started}
+    text = markdown(rows)
+    if factors:
+        report["rate_scan"] = rate_scan(episodes, factors, args.attempts)
+        text += "\nThe common learning rate scaled (the reference's P(true object) from the same draws):\n\n" + rate_markdown(report["rate_scan"])
     write_json(args.out / "identity_evidence.json", report)
-    atomic_write(args.out / "identity_evidence.md", markdown(rows))
+    atomic_write(args.out / "identity_evidence.md", text)
     if not args.quiet:
-        print(markdown(rows))
+        print(text)
     return report
 
 

@@ -408,12 +408,15 @@ def test_identity_tiny(tmp_path):
     from experiments import identity_evidence
 
     evidence = identity_evidence.main(["--runs", str(tmp_path / "identity.json"), "--draws", str(run["reference_particles"]),
-                                       "--workers", "1", "--out", str(tmp_path / "evidence"), "--quiet"])
+                                       "--rate-factors", "1,2", "--workers", "1", "--out", str(tmp_path / "evidence"), "--quiet"])
     (episode,) = [e for e in evidence["episodes"] if (e["object"], e["method"], e["trial"]) == (run["object"], run["method"], run["trial"])]
     last = episode["by_attempt"][min(2, len(run["attempts_log"])) - 1]
     assert last[run["object"]]["p"] == pytest.approx(run["reference_p_true"], rel=1e-6)
     assert all(v["kl"] >= -1e-9 and v["best"] >= v["log_z"] for ev in episode["by_attempt"] for v in ev.values())
     assert set(last[run["object"]]["at_truth"]) == {"readings", "approach", "stable"}
+    assert last[run["object"]]["p_by_factor"][0] == pytest.approx(last[run["object"]]["p"], rel=1e-9)  # factor 1: the rate itself
+    scan = {(r["object"], r["attempts"]): r for r in evidence["rate_scan"]}
+    assert scan[("all", 1)]["episodes"] == len(evidence["episodes"]) and len(scan[("all", 2)]["log_score"]) == 2
     assert {r["object"] for r in evidence["rows"]} == {"box", "cylinder"} and (tmp_path / "evidence" / "identity_evidence.md").is_file()
     assert report["config"]["methods"] == ["stability", "known:stability"]
     assert (tmp_path / "identity.png").stat().st_size > 0 and "P(true)" in (tmp_path / "identity.md").read_text()
