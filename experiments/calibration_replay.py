@@ -57,8 +57,9 @@ def replay_one(job: dict) -> dict:
 
 def replay_run(run: dict, models, bridging: bool = False) -> dict:
     """``run`` with its attempts replayed through a fresh belief with ``models`` (the run's prior,
-    particle count and seed): each attempt's ``pit`` is the new belief's, ``recorded_pit`` the run's, ``hand_pit`` the new
-    belief's x and y along that attempt's grasp's axes (``calibration.hand_pit``)."""
+    particle count and seed): each attempt's ``pit`` is the new belief's, ``recorded_pit`` the
+    run's, ``hand_pit`` the new belief's x and y along that attempt's grasp's axes
+    (``calibration.hand_pit``)."""
     from probgrasp.belief import BeliefConfig, ParticleBelief
     from probgrasp.priors import get_prior
 
@@ -67,8 +68,8 @@ def replay_run(run: dict, models, bridging: bool = False) -> dict:
     log = []
     for attempt in run["attempts_log"]:
         info = belief.update(*recorded_attempt(attempt))
-        log.append({**attempt, "pit": pit(belief, run["truth"]), "hand_pit": hand_pit(belief, run["truth"], attempt["grasp"]["psi"]), "ess": info.ess_before_resampling, "recovered": info.recovered,
-                    "bridges": info.bridges, "recorded_pit": attempt["pit"]})
+        log.append({**attempt, "pit": pit(belief, run["truth"]), "hand_pit": hand_pit(belief, run["truth"], attempt["grasp"]["psi"]),
+                    "ess": info.ess_before_resampling, "recovered": info.recovered, "bridges": info.bridges, "recorded_pit": attempt["pit"]})
     return {**run, "attempts_log": log}
 
 

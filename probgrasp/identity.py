@@ -90,10 +90,10 @@ class ObjectModels:
 
     def learning_rate(self, grasp_type: str):
         """The learning rate of an update over these objects with a grasp of ``grasp_type``: the
-        smallest of theirs (``sensing.common_learning_rate``), whichever objects the particles
+        smallest of theirs (``sensing.common_learning_rate``), whatever objects the particles
         hold. Which objects still have particles must not change the likelihood: the Gibbs move
-        scores a particle under each object in turn, and the weights of one update and the next
-        are compared."""
+        scores a particle under each object in turn (all particles set to it), and the weights
+        of one update and the next are compared."""
         return common_learning_rate([m.types[grasp_type].params for m in self.models])
 
     def for_particles(self, labels: torch.Tensor) -> "ParticleObjectModels":
@@ -151,7 +151,7 @@ class ObjectPrediction:
 
     parts: list[tuple[int, torch.Tensor, Prediction]]
     labels: torch.Tensor
-    learning_rate: object
+    learning_rate: torch.Tensor | float
 
     @property
     def num_particles(self) -> int:
