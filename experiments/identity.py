@@ -115,6 +115,16 @@ def run_one(job: dict) -> dict:
     return out
 
 
+def reference_poses(prior, num_particles: int, seed: int):
+    """The reference's ``(num_particles, 3)`` pose-prior draws for an episode of ``seed``."""
+    import torch
+
+    from probgrasp import model as gm
+
+    drawn = gm.sample_prior(prior.pose, num_particles, seed=seed + 11)
+    return torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
+
+
 def reference_object_probs(prior, models, attempts: list, num_particles: int, seed: int) -> dict[str, float]:
     """``P(object | the attempts' readings)`` (``attempts``: ``(Grasp, Readings)`` pairs) by
     importance sampling from the pose prior, ``num_particles`` draws shared by every object:
@@ -128,8 +138,7 @@ def reference_object_probs(prior, models, attempts: list, num_particles: int, se
 
     from probgrasp import model as gm
 
-    drawn = gm.sample_prior(prior.pose, num_particles, seed=seed + 11)
-    poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
+    poses = reference_poses(prior, num_particles, seed)
     labels = torch.arange(len(models)).repeat_interleave(num_particles)
     log_lik = gm.attempt_log_likelihoods(models, attempts, poses.repeat(len(models), 1), objects=labels).sum(0)
     log_ml = torch.logsumexp(log_lik.view(len(models), num_particles), 1) - math.log(num_particles)

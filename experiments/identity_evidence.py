@@ -83,7 +83,7 @@ def run_one(job: dict) -> dict:
     import torch
 
     from experiments.calibration import recorded_attempt
-    from probgrasp import model as gm
+    from experiments.identity import reference_poses
     from probgrasp.identity import ObjectModels
     from probgrasp.priors import get_prior, unknown_object
 
@@ -94,8 +94,7 @@ def run_one(job: dict) -> dict:
         _MODELS[objects] = ObjectModels.load(objects)
     models = _MODELS[objects]
     prior = unknown_object(list(objects), pose=get_prior(run["uncertainty"]))
-    drawn = gm.sample_prior(prior.pose, job["draws"], seed=run["seed"] + 11)  # the reference's draws
-    poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
+    poses = reference_poses(prior, job["draws"], run["seed"])
     attempts = [recorded_attempt(a) for a in run["attempts_log"]]
     by_attempt = [evidence(models, prior, attempts[:t], poses, run["truth"], objects.index(run["object"]), tuple(job["factors"]))
                   for t in range(1, min(job["attempts"], len(attempts)) + 1)]
