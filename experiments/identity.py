@@ -125,23 +125,32 @@ def reference_poses(prior, num_particles: int, seed: int):
     return torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
 
 
-def reference_object_probs(prior, models, attempts: list, num_particles: int, seed: int) -> dict[str, float]:
-    """``P(object | the attempts' readings)`` (``attempts``: ``(Grasp, Readings)`` pairs) by
-    importance sampling from the pose prior, ``num_particles`` draws shared by every object:
-    ``P(k) * mean_i prod_t L_k(z_t | O_i)``, normalised, each ``L_k`` tempered by the objects'
-    common learning rate as the belief's is (``sensing.common_learning_rate``; an object's own
-    rate would weigh the objects unequally). With many draws this is the model's own answer,
-    free of the belief's particle approximation (what the belief's ``object_probs`` estimate)."""
-    import math
-
+def draw_log_likelihoods(models, attempts: list, poses) -> dict:
+    """Every object's log-likelihood of ``attempts`` at the pose draws ``poses (N, 3)``, by site
+    (``model.SITE_PARTS``): ``{part: (K, N)}``, summed over the attempts, each object at the
+    objects' common learning rate (``ObjectModels.learning_rate``), as the belief weighs them."""
     import torch
 
     from probgrasp import model as gm
 
-    poses = reference_poses(prior, num_particles, seed)
-    labels = torch.arange(len(models)).repeat_interleave(num_particles)
-    log_lik = gm.attempt_log_likelihoods(models, attempts, poses.repeat(len(models), 1), objects=labels).sum(0)
-    log_ml = torch.logsumexp(log_lik.view(len(models), num_particles), 1) - math.log(num_particles)
+    n, k = len(poses), len(models)
+    labels = torch.arange(k).repeat_interleave(n)
+    return {part: v.sum(0).view(k, n) for part, v in gm.site_log_likelihoods(models, attempts, poses.repeat(k, 1), objects=labels).items()}
+
+
+def reference_object_probs(prior, models, attempts: list, num_particles: int, seed: int) -> dict[str, float]:
+    """``P(object | the attempts' readings)`` (``attempts``: ``(Grasp, Readings)`` pairs) by
+    importance sampling from the pose prior, ``num_particles`` draws shared by every object:
+    ``P(k) * mean_i prod_t L_k(z_t | O_i)``, normalised, each ``L_k`` tempered by the objects'
+    common learning rate as the belief's is (``draw_log_likelihoods``; an object's own rate
+    would weigh the objects unequally). With many draws this is the model's own answer, free of
+    the belief's particle approximation (what the belief's ``object_probs`` estimate)."""
+    import math
+
+    import torch
+
+    log_lik = sum(draw_log_likelihoods(models, attempts, reference_poses(prior, num_particles, seed)).values())  # (K, N)
+    log_ml = torch.logsumexp(log_lik, 1) - math.log(num_particles)
     return dict(zip(models.names, torch.softmax(log_ml + torch.log(prior.probs), 0).tolist()))
 
 

@@ -52,13 +52,12 @@ def evidence(models, prior, attempts: list, poses, truth=None, true_object: int 
     scaled), under ``"p_by_factor"``."""
     import torch
 
+    from experiments.identity import draw_log_likelihoods
     from probgrasp import model as gm
 
-    n, k = len(poses), len(models)
-    labels = torch.arange(k).repeat_interleave(n)
-    sites = {part: v.sum(0).view(k, n) for part, v in gm.site_log_likelihoods(models, attempts, poses.repeat(k, 1), objects=labels).items()}
-    total = sum(sites.values())  # (K, N)
-    log_z = torch.logsumexp(total, 1) - math.log(n)
+    sites = draw_log_likelihoods(models, attempts, poses)  # {part: (K, N)}
+    total = sum(sites.values())
+    log_z = torch.logsumexp(total, 1) - math.log(len(poses))
     weights = torch.softmax(total, 1)
     out = {}
     for j, name in enumerate(models.names):
