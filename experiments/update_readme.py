@@ -296,9 +296,15 @@ def rate_table(logs: Path) -> str:
 
 STRETCH_FIT = "stretch_by_coverage"
 # Fits on the densely refitted mug (README calibration step 13): every axis, then x and y alone (shipped).
-LATER_FITS = (("refitted densely", "stretch_dense_mug"), ("refitted densely, x and y stepped", "stretch_xy_mug"))
+LATER_FITS = (("refitted densely", "stretch_dense_mug"), ("refitted densely, x and y stepped", "stretch_xy_mug"),
+              ("per type, hand frame, 800 runs", "stretch_hand800_box"))
 STRETCH_RUNS = (("one stretch, full run", ONE_STRETCH_RUN), ("box top grasps apart", BOX_TOP_RUN),
-                ("mug refitted densely", DENSE_MUG_RUN), ("shipped: its x, y stretched", SHIPPED_RUN))  # and replays of later runs
+                ("mug refitted densely", DENSE_MUG_RUN), ("shipped (steps 13-14)", SHIPPED_RUN))  # and replays of later runs
+
+
+def _stretch_text(fit: dict, stretch: list) -> str:
+    """A chosen stretch as ``x / y / theta`` (``x / y`` for an object without a heading)."""
+    return " / ".join(f"{v:.2f}" for v in (stretch if "theta" in fit["axes"] else stretch[:2]))
 
 
 def stretch_table(logs: Path) -> str:
@@ -319,7 +325,8 @@ def stretch_table(logs: Path) -> str:
              "| --- | --- | --- | --- | --- |"]
     for label, p in fits:
         for obj, r in json.loads(p.read_text())["objects"].items():
-            stretch = " / ".join(f"{v:.2f}" for v in (r["chosen"] if "theta" in r["axes"] else r["chosen"][:2]))
+            stretch = (", ".join(f"{t} {_stretch_text(r, c)}" for t, c in r["chosen_by_type"].items()) if "chosen_by_type" in r
+                       else _stretch_text(r, r["chosen"]))
             lines.append(f"| {obj}{label} | {stretch} | {r['chosen_iterate']} | " + " -> ".join(f"{h['loss']:.4f}" for h in r["iterates"])
                          + f" | {r['runs']} |")
     columns = [("unstretched", json.loads(base.read_text()))] + [(label, json.loads(path.read_text())) for label, path in runs]
