@@ -295,7 +295,8 @@ def rate_table(logs: Path) -> str:
 
 
 STRETCH_FIT = "stretch_by_coverage"
-# Fits on the densely refitted mug (README calibration step 13): every axis, then x and y alone (shipped).
+# Later fits: the densely refitted mug (README calibration step 13; every axis, then x and y alone, shipped), then
+# the box per type in the hand frame on all 800 runs (step 14, shipped).
 LATER_FITS = (("refitted densely", "stretch_dense_mug"), ("refitted densely, x and y stepped", "stretch_xy_mug"),
               ("per type, hand frame, 800 runs", "stretch_hand800_box"))
 STRETCH_RUNS = (("one stretch, full run", ONE_STRETCH_RUN), ("box top grasps apart", BOX_TOP_RUN),

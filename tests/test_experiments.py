@@ -468,6 +468,32 @@ def test_replay_table_pairs_each_variant_with_the_unstretched_rows(tmp_path):
     assert len(table) == 5 and table[-1].endswith("| 1 / 1 of 1 | 0 / 1 of 1 |")  # the mug was not replayed; theta not counted
 
 
+def test_stretch_table_shows_one_stretch_or_one_per_type(tmp_path):
+    """update_readme's stretch table: a fit's chosen stretch (x / y without a heading axis) or,
+    for a per-type fit, each type's, then the calibration runs' coverage beside the unstretched."""
+    from experiments import update_readme
+
+    def fit(**chosen):
+        return {"axes": ["x", "y", "theta"], "chosen_iterate": 1, "runs": 800,
+                "iterates": [{"loss": 0.06}, {"loss": 0.01}], **chosen}
+
+    (tmp_path / update_readme.STRETCH_FIT / "cylinder").mkdir(parents=True)
+    (tmp_path / update_readme.STRETCH_FIT / "cylinder" / "stretch_by_coverage.json").write_text(json.dumps(
+        {"objects": {"cylinder": {**fit(chosen=[1.0, 0.93, 1.0]), "axes": ["x", "y"]}}}))
+    label, name = update_readme.LATER_FITS[-1]
+    (tmp_path / name).mkdir()
+    (tmp_path / name / "stretch_by_coverage.json").write_text(json.dumps(
+        {"objects": {"box": fit(chosen_by_type={"side": [0.62, 1.17, 1.27], "top": [1.71, 1.4, 1.04]})}}))
+    row = {"object": "box", "attempt": 1, "axis": "x", "n": 800, "coverage90": 0.9, "coverage50": 0.6}
+    for run in (update_readme.UNSTRETCHED_RUN, update_readme.SHIPPED_RUN):
+        (tmp_path / run).mkdir()
+        (tmp_path / run / "calibration.json").write_text(json.dumps({"config": {"seed": 1}, "rows": [row]}))
+    table = update_readme.stretch_table(tmp_path).splitlines()
+    assert table[2] == "| cylinder | 1.00 / 0.93 | 1 | 0.0600 -> 0.0100 | 800 |"
+    assert table[3] == f"| box, {label} | side 0.62 / 1.17 / 1.27, top 1.71 / 1.40 / 1.04 | 1 | 0.0600 -> 0.0100 | 800 |"
+    assert table[-1].endswith("| 1 / 0 of 1 | 1 / 0 of 1 |")  # 90% in band, 50% not, in both columns
+
+
 def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
     """update_readme's rate table: the rates fitted, then per row the coverage of the recorded
     (shipped) PITs beside the replayed ones of the same runs, x and y rows in band counted."""
