@@ -1,7 +1,7 @@
 """Why an object is misread: each object's evidence for an identity run's readings, by site.
 
     python -m experiments.identity_evidence --runs logs/identity/identity.json --out logs/identity_evidence \\
-        [--methods stability,identify] [--draws 4000] [--attempts 2] [--rate-factors 0.5,1,2] [--workers 2]
+        [--methods stability,identify] [--draws 4000] [--attempts 2] [--rate-factors 0.5,1,2] [--models-dir DIR] [--workers 2]
 
 For every recorded episode of an ``experiments.identity`` run whose method did not know the
 object, and for its first ``t`` attempts (``t = 1 .. --attempts``), this computes each object's
@@ -22,8 +22,10 @@ Per (true object, method, attempts) the report averages, over the episodes in wh
 object has the largest evidence (``misread``), the differences true object minus that winner;
 and counts the winners. ``--rate-factors``: the same episodes' P(true object) with the common
 rate scaled by each factor, their mean log score and identified fraction (is the identity's
-rate too small or too large for the simulator? the log score of held-out episodes says). Writes ``OUT/identity_evidence.json`` (config, rows, per-episode
-values) and ``OUT/identity_evidence.md``.
+rate too small or too large for the simulator? the log score of held-out episodes says).
+``--models-dir DIR`` scores the same readings with the objects' models read there first (the
+shipped ones for an object it lacks): what other models would have made of them. Writes
+``OUT/identity_evidence.json`` (config, rows, per-episode values) and ``OUT/identity_evidence.md``.
 """
 
 from __future__ import annotations
@@ -89,9 +91,10 @@ def run_one(job: dict) -> dict:
     torch.set_num_threads(1)
     run = job["run"]
     objects = tuple(run["objects"])
-    if objects not in _MODELS:
-        _MODELS[objects] = ObjectModels.load(objects)
-    models = _MODELS[objects]
+    key = (objects, job["models_dir"])
+    if key not in _MODELS:
+        _MODELS[key] = ObjectModels.load(objects, models_dir=job["models_dir"])
+    models = _MODELS[key]
     prior = unknown_object(list(objects), pose=get_prior(run["uncertainty"]))
     poses = reference_poses(prior, job["draws"], run["seed"])
     attempts = [recorded_attempt(a) for a in run["attempts_log"]]
@@ -170,6 +173,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--attempts", type=positive_int, default=2, help="evidence after the first 1 .. ATTEMPTS attempts")
     parser.add_argument("--rate-factors", default=None, metavar="C1,C2,...",
                         help="also score P(true object) with the common learning rate times each factor")
+    parser.add_argument("--models-dir", type=Path, default=None, metavar="DIR",
+                        help="read the objects' models here first (default: the shipped ones)")
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--out", type=output_dir, default=Path("logs/identity_evidence"))
     parser.add_argument("--quiet", action="store_true")
@@ -190,8 +195,11 @@ def main(argv=None) -> dict:
         parser.error(f"--rate-factors must be comma-separated numbers, got {args.rate_factors!r}")
     if any(not math.isfinite(c) or c <= 0 for c in factors):
         parser.error(f"--rate-factors must be positive, got {args.rate_factors!r}")
+    if args.models_dir is not None and not args.models_dir.is_dir():
+        parser.error(f"--models-dir: {args.models_dir} is not a directory")
+    models_dir = None if args.models_dir is None else str(args.models_dir.resolve())
     started = time.perf_counter()
-    jobs = [{"run": r, "draws": args.draws, "attempts": args.attempts, "factors": factors} for r in runs]
+    jobs = [{"run": r, "draws": args.draws, "attempts": args.attempts, "factors": factors, "models_dir": models_dir} for r in runs]
     episodes = run_jobs(run_one, jobs, args.workers, "evidence", "episode", args.quiet)
     rows = summarise(episodes, args.attempts)
     report = {"config": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, "rows": rows, "episodes": episodes,

@@ -418,6 +418,19 @@ def test_identity_tiny(tmp_path):
     scan = {(r["object"], r["attempts"]): r for r in evidence["rate_scan"]}
     assert scan[("all", 1)]["episodes"] == len(evidence["episodes"]) and len(scan[("all", 2)]["log_score"]) == 2
     assert {r["object"] for r in evidence["rows"]} == {"box", "cylinder"} and (tmp_path / "evidence" / "identity_evidence.md").is_file()
+    # The same readings scored with other models: the box unstretched in a models directory (the
+    # cylinder from the shipped ones) changes the box's evidence after a touch, and only the box's.
+    from experiments.stretch_by_coverage import set_stretch
+    from probgrasp.gp.checkpoint import load_models, resave_models
+
+    box = load_models("box")
+    set_stretch(box, {t: [1.0, 1.0, 1.0] for t in box.types})
+    resave_models(box, tmp_path / "unstretched" / "box" / "models.pt", dict(box.metadata))
+    other = identity_evidence.main(["--runs", str(tmp_path / "identity.json"), "--draws", str(run["reference_particles"]), "--models-dir",
+                                    str(tmp_path / "unstretched"), "--workers", "1", "--out", str(tmp_path / "evidence_other"), "--quiet"])
+    pairs = [(a, b) for e, f in zip(evidence["episodes"], other["episodes"]) for a, b in zip(e["by_attempt"], f["by_attempt"])]
+    assert all(a["cylinder"]["fit"] == pytest.approx(b["cylinder"]["fit"], rel=1e-9) for a, b in pairs)
+    assert any(a["box"]["log_z"] != pytest.approx(b["box"]["log_z"], abs=1e-6) for a, b in pairs)
     assert report["config"]["methods"] == ["stability", "known:stability"]
     assert (tmp_path / "identity.png").stat().st_size > 0 and "P(true)" in (tmp_path / "identity.md").read_text()
     unknown_attempts = sum(len(r["attempts_log"]) for r in saved["runs"] if not r["method"].startswith("known:"))
