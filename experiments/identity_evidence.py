@@ -91,10 +91,10 @@ def run_one(job: dict) -> dict:
     torch.set_num_threads(1)
     run = job["run"]
     objects = tuple(run["objects"])
-    key = (objects, job["models_dir"])
-    if key not in _MODELS:
-        _MODELS[key] = ObjectModels.load(objects, models_dir=job["models_dir"])
-    models = _MODELS[key]
+    cached = (objects, job["models_dir"])
+    if cached not in _MODELS:
+        _MODELS[cached] = ObjectModels.load(objects, models_dir=job["models_dir"])
+    models = _MODELS[cached]
     prior = unknown_object(list(objects), pose=get_prior(run["uncertainty"]))
     poses = reference_poses(prior, job["draws"], run["seed"])
     attempts = [recorded_attempt(a) for a in run["attempts_log"]]
