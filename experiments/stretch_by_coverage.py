@@ -55,6 +55,7 @@ from experiments._args import choice_list, output_dir, positive_int
 from experiments.calibration import checkpoints_for, recorded_runs
 from experiments.rate_by_coverage import LEVELS
 from probgrasp.io import write_json
+from probgrasp.stretch import STRETCH_OUTCOMES
 
 AXES = ("x", "y", "theta")
 MAX_STEP = 2.0
@@ -92,14 +93,18 @@ def step_factors(table: dict, weights: list[int] | None = None) -> list[float]:
     return factors
 
 
-def type_coverage(replayed: list[dict], axes: tuple[str, ...], grasp_type: str) -> tuple[dict, list[int]]:
+def type_coverage(replayed: list[dict], axes: tuple[str, ...], grasp_type: str, outcome: str | None = None) -> tuple[dict, list[int]]:
     """The ``coverage_table`` of the attempts of ``grasp_type`` only (per attempt, the runs whose
-    attempt was of that type) and each attempt's number of such runs; a group under ``MIN_GROUP``
+    attempt was of that type, and with ``outcome``, one of ``STRETCH_OUTCOMES``, whose attempt
+    touched and ended so) and each attempt's number of such runs; a group under ``MIN_GROUP``
     runs counts 0, so that it does not steer the step (an empty group's row is the nominal)."""
+    def chosen(attempt: dict) -> bool:
+        return attempt["grasp"]["approach"] == grasp_type and (outcome is None or (attempt["touched"] and STRETCH_OUTCOMES[int(attempt["stable"])] == outcome))
+
     table = {level: [] for level in LEVELS}
     counts = []
     for t in range(len(replayed[0]["attempts_log"])):
-        pits = [r["attempts_log"][t]["pit"] for r in replayed if r["attempts_log"][t]["grasp"]["approach"] == grasp_type]
+        pits = [r["attempts_log"][t]["pit"] for r in replayed if chosen(r["attempts_log"][t])]
         counts.append(len(pits) if len(pits) >= MIN_GROUP else 0)
         for level, (lo, hi, nominal) in LEVELS.items():
             table[level].append([sum(lo <= p[a] <= hi for p in pits) / len(pits) if pits else nominal for a in axes])
@@ -112,28 +117,38 @@ def in_hand_frame(replayed: list[dict]) -> list[dict]:
     return [{**r, "attempts_log": [{**a, "pit": {**a["pit"], **a["hand_pit"]}} for a in r["attempts_log"]]} for r in replayed]
 
 
-def set_stretch(models, stretch: dict[str, list[float]]) -> None:
-    """Each grasp type of ``models`` stretched by ``stretch[type] (x, y, theta)`` (all ones: removed)."""
+def set_stretch(models, stretch: dict) -> None:
+    """Each grasp type of ``models`` stretched by ``stretch[type]``: ``(x, y, theta)``, or per
+    outcome ``{"failed": (x, y, theta), "held": ...}`` (a ``(2, 3)`` stretch); all ones: removed."""
     import torch
 
     for grasp_type, type_models in models.types.items():
         stretch_of_type = stretch[grasp_type]
-        if all(s == 1.0 for s in stretch_of_type):
+        rows = [stretch_of_type[o] for o in STRETCH_OUTCOMES] if isinstance(stretch_of_type, dict) else stretch_of_type
+        if all(s == 1.0 for s in torch.tensor(rows).flatten().tolist()):
             type_models.constants.pop("stretch", None)
         else:
-            type_models.constants["stretch"] = torch.tensor(stretch_of_type, dtype=torch.float64)
+            type_models.constants["stretch"] = torch.tensor(rows, dtype=torch.float64)
         type_models.refresh()
 
 
+def by_outcome(stretch: list) -> dict[str, list[float]]:
+    """A type's stretch per outcome: a ``(2, 3)`` one's rows, a ``(3,)`` one's for both."""
+    return {o: list(stretch[i]) if isinstance(stretch[0], list) else list(stretch) for i, o in enumerate(STRETCH_OUTCOMES)}
+
+
 def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False, step_types: list[str] | None = None,
-               step_axes: list[str] | None = None, frame: str = "world", progress: bool = True) -> dict:
+               step_axes: list[str] | None = None, frame: str = "world", outcomes: bool = False, progress: bool = True) -> dict:
     """The iterations of the module docstring on one object's ``runs``; returns every iterate
     and the chosen stretch (``chosen``: x, y, theta; with ``per_type``, ``chosen_by_type``: per
     grasp type, and ``chosen`` is absent). ``step_types`` (per type only): start from the
     models' own stretch and step these types alone. ``step_axes``: step these axes alone, the
     others held at 1 (or, with ``step_types``, at the models' own stretch). ``frame="hand"``: each
     step reads x and y along each attempt's own grasp's axes (``in_hand_frame``; its table is the
-    iterate's ``coverage_hand``), the loss still the world frame's."""
+    iterate's ``coverage_hand``), the loss still the world frame's. ``outcomes`` (per type only):
+    one stretch per type and outcome of a touch (``STRETCH_OUTCOMES``), each stepped by the
+    coverage after the attempts of that type and outcome (``chosen_by_type``'s entries are then
+    ``{outcome: (x, y, theta)}``)."""
     from tqdm import tqdm
 
     from experiments.calibration_replay import replay_run
@@ -141,10 +156,15 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
     axes = AXES if models.symmetry >= 1 else AXES[:2]
     own = {t: [1.0, 1.0, 1.0] if models.stretch(t) is None else models.stretch(t).tolist() for t in models.types}
     stretch = own if step_types is not None else {t: [1.0, 1.0, 1.0] for t in models.types}
+    if outcomes:
+        stretch = {t: by_outcome(s) for t, s in stretch.items()}
     held = [step_axes is not None and a not in step_axes for a in axes]
 
     def stepped(factors: list[float]) -> list[float]:
         return [1.0 if h else f for f, h in zip(factors, held)]
+
+    def step(current: list[float], type_table: dict, counts: list[int]) -> list[float]:
+        return [s * f for s, f in zip(current, stepped(step_factors(type_table, counts)))] + current[len(axes):]
 
     history = []
     for k in range(iterations + 1):
@@ -157,13 +177,21 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
             entry["coverage_hand"] = step_table = coverage_table(replayed, axes)
         else:
             step_table = table
-        if per_type:
+        if per_type and outcomes:
+            entry["stretch_by_type"] = {t: {o: list(v) for o, v in s.items()} for t, s in stretch.items()}
+            for t in stretch:
+                for o in STRETCH_OUTCOMES:
+                    type_table, counts = type_coverage(replayed, axes, t, o)
+                    entry.setdefault("coverage_by_type", {}).setdefault(t, {})[o] = {**type_table, "runs": counts}
+                    if any(counts) and (step_types is None or t in step_types):
+                        stretch[t][o] = step(stretch[t][o], type_table, counts)
+        elif per_type:
             entry["stretch_by_type"] = {t: list(s) for t, s in stretch.items()}
             for t in stretch:
                 type_table, counts = type_coverage(replayed, axes, t)
                 entry.setdefault("coverage_by_type", {})[t] = {**type_table, "runs": counts}
                 if any(counts) and (step_types is None or t in step_types):
-                    stretch[t] = [s * f for s, f in zip(stretch[t], stepped(step_factors(type_table, counts)))] + stretch[t][len(axes):]
+                    stretch[t] = step(stretch[t], type_table, counts)
         else:
             entry["stretch"] = list(stretch[next(iter(stretch))])
             factors = stepped(step_factors(step_table))
@@ -185,6 +213,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--step-types", type=choice_list(("side", "top")), default=None,
                         help="per type, from the models' own stretch, stepping only these types")
     parser.add_argument("--step-axes", type=choice_list(AXES), default=None, help="step only these axes, the others held")
+    parser.add_argument("--by-outcome", action="store_true",
+                        help="per type (implied), one stretch for touches whose shake test failed and one for those that held")
     parser.add_argument("--frame", choices=("world", "hand"), default="world",
                         help="read the step's x and y coverage in the world frame or along each attempt's grasp")
     parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
@@ -206,17 +236,19 @@ def main(argv=None) -> dict:
     for obj, path in paths.items():
         mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
         models = load_models(path, expected_object=obj)
-        result = results[obj] = fit_object(models, mine, args.iterations, per_type=args.per_type or args.step_types is not None,
-                                           step_types=args.step_types, step_axes=args.step_axes, frame=args.frame, progress=not args.quiet)
+        result = results[obj] = fit_object(models, mine, args.iterations, per_type=args.per_type or args.step_types is not None or args.by_outcome,
+                                           step_types=args.step_types, step_axes=args.step_axes, frame=args.frame, outcomes=args.by_outcome,
+                                           progress=not args.quiet)
         chosen = result.get("chosen_by_type", {"all types": result.get("chosen")})
-        print(f"{obj}: stretch " + "; ".join(f"{t} " + ", ".join(f"{a} {s:.3f}" for a, s in zip(AXES, v)) for t, v in chosen.items())
+        flat = {f"{t} {o}".strip(): v for t, per in chosen.items() for o, v in (per.items() if isinstance(per, dict) else [("", per)])}
+        print(f"{obj}: stretch " + "; ".join(f"{t} " + ", ".join(f"{a} {s:.3f}" for a, s in zip(AXES, v)) for t, v in flat.items())
               + f" (iterate {result['chosen_iterate']}); coverage loss on {len(mine)} runs {result['loss_first']:.4f} -> {result['loss_chosen']:.4f}")
         if args.write_models is not None:
             out_dir = args.write_models / obj
             shutil.copytree(path.parent, out_dir, dirs_exist_ok=True)
             meta = dict(models.metadata)
             meta["stretch_command"] = (f"python -m experiments.stretch_by_coverage --runs {args.runs} --fit-runs {args.fit_runs} "
-                                       f"--iterations {args.iterations}{' --per-type' if args.per_type else ''}"
+                                       f"--iterations {args.iterations}{' --per-type' if args.per_type else ''}{' --by-outcome' if args.by_outcome else ''}"
                                        + ("" if args.step_types is None else f" --step-types {','.join(args.step_types)}")
                                        + ("" if args.step_axes is None else f" --step-axes {','.join(args.step_axes)}")
                                        + ("" if args.frame == "world" else f" --frame {args.frame}") + f" --objects {obj}"
@@ -226,7 +258,7 @@ def main(argv=None) -> dict:
                 meta["stretch_command"] = f"{models.metadata['stretch_command']} && {meta['stretch_command']}"
             print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs,
-              "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "step_axes": args.step_axes, "frame": args.frame, "objects": results}
+              "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "step_axes": args.step_axes, "frame": args.frame, "by_outcome": args.by_outcome, "objects": results}
     print(f"wrote {write_json(args.out / 'stretch_by_coverage.json', report)}")
     return report
 

@@ -303,8 +303,11 @@ STRETCH_RUNS = (("one stretch, full run", ONE_STRETCH_RUN), ("box top grasps apa
                 ("mug refitted densely", DENSE_MUG_RUN), ("shipped (steps 13-14)", SHIPPED_RUN))  # and replays of later runs
 
 
-def _stretch_text(fit: dict, stretch: list) -> str:
-    """A chosen stretch as ``x / y / theta`` (``x / y`` for an object without a heading)."""
+def _stretch_text(fit: dict, stretch: list | dict) -> str:
+    """A chosen stretch as ``x / y / theta`` (``x / y`` for an object without a heading); one
+    per outcome (``stretch_by_coverage --by-outcome``) as ``failed ..., held ...``."""
+    if isinstance(stretch, dict):
+        return ", ".join(f"{outcome} {_stretch_text(fit, row)}" for outcome, row in stretch.items())
     return " / ".join(f"{v:.2f}" for v in (stretch if "theta" in fit["axes"] else stretch[:2]))
 
 

@@ -57,7 +57,7 @@ class GraspModels(Protocol):
     offset (``SensorParams.offset_scale``) also have ``predict_shifted(r, grasp_type, heads)``,
     which the likelihood uses where it exists (``predict_for_likelihood``); models without it
     are scored at ``predict`` alone. Models whose likelihood is stretched about its peak
-    (``SensorParams.stretch``) also have ``stretch(grasp_type) -> (3,) | None``."""
+    (``SensorParams.stretch``) also have ``stretch(grasp_type) -> (3,) | (2, 3) | None``."""
 
     object_name: str
 
@@ -257,8 +257,9 @@ def forget_peaks(models: GraspModels) -> None:
 
 def likelihood_poses(models: GraspModels, kind: str, attempt: Attempt, pose: Pose2D) -> torch.Tensor:
     """``(N, 3)``: the relative poses at which ``attempt``'s likelihood is read, ``G^-1 * O``, or
-    with the type's ``stretch`` and readings that touched, those stretched about the peak of the
-    readings' likelihood (found once per models and readings: ``stretch.find_peak``)."""
+    with the type's ``stretch`` (of the attempt's outcome: ``stretch.for_outcome``) and readings
+    that touched, those stretched about the peak of the readings' likelihood (found once per
+    models and readings: ``stretch.find_peak``)."""
     grasp, readings = attempt
     r = grasp.relative(pose).as_tensor()
     factor = getattr(models, "stretch", lambda kind: None)(kind)
@@ -269,7 +270,7 @@ def likelihood_poses(models: GraspModels, kind: str, attempt: Attempt, pose: Pos
     if key not in cache:
         cache[key] = stretch.find_peak(lambda q: sensing.log_prob(predict_for_likelihood(models, q, kind, LIKELIHOOD_HEADS), readings),
                                        models.symmetry)
-    return stretch.stretch_about(r, cache[key], factor, models.symmetry)
+    return stretch.stretch_about(r, cache[key], stretch.for_outcome(factor, bool(readings.stable)), models.symmetry)
 
 
 # -- traces ----------------------------------------------------------------------------------

@@ -15,7 +15,10 @@ compared, across objects), and the likelihood is ``stretch_a`` times as wide alo
 so every evaluation of an attempt's likelihood (the update, every MCMC move, a replay) scores
 the same function of the pose. It is applied only to attempts that touched the object: after a
 miss the likelihood is a plateau whose edge, not a peak, carries the information, and stretching
-about a point of the plateau would move the edge.
+about a point of the plateau would move the edge. A stretch may differ by what the touch gave
+(``STRETCH_OUTCOMES``: the shake test failed or held): the calibration against the simulator is
+too narrow after one outcome and too wide after the other on the same axis (README, calibration
+step 15).
 
 Only the belief's likelihood (the Pyro model's sites, hence the update, rejuvenation and the
 recovery) is stretched. The planners' simulated updates (``probgrasp.planning.expected``) read
@@ -55,6 +58,15 @@ def find_peak(log_lik: Callable[[torch.Tensor], torch.Tensor], symmetry: int) ->
             best, best_value = candidates[torch.argmax(values)], values.max()
         scale = scale / 2
     return torch.stack([best[0], best[1], wrap_symmetric(best[2], symmetry)])
+
+
+STRETCH_OUTCOMES = ("failed", "held")  # the rows of a (2, 3) stretch: the attempt touched and the shake test failed; it held
+
+
+def for_outcome(stretch: torch.Tensor, held: bool) -> torch.Tensor:
+    """The ``(3,)`` stretch of an attempt that touched: ``stretch`` itself, or of a ``(2, 3)``
+    stretch the row of its outcome (``STRETCH_OUTCOMES``)."""
+    return stretch[int(held)] if stretch.dim() == 2 else stretch
 
 
 def stretch_about(r: torch.Tensor, peak: torch.Tensor, stretch: torch.Tensor, symmetry: int) -> torch.Tensor:

@@ -236,6 +236,23 @@ def test_calibration_tiny(tmp_path, monkeypatch):
         stepped = fit["iterates"][1]["stretch_by_type"]
         assert stepped["top"] == shipped.stretch("top").tolist()
         assert (stepped["side"] == shipped.stretch("side").tolist()) == side_held
+    # By outcome: each type's touches that held and those whose shake test failed step their own
+    # row, from the unstretched replay's coverage of that group; a group with no runs is not stepped.
+    fit = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1", "--by-outcome",
+                                    "--out", str(tmp_path / "sbo"), "--write-models", str(tmp_path / "by_outcome"), "--quiet"])["objects"]["box"]
+    first, stepped = fit["iterates"][0], fit["iterates"][1]["stretch_by_type"]
+    assert first["stretch_by_type"] == {t: {"failed": [1.0, 1.0, 1.0], "held": [1.0, 1.0, 1.0]} for t in shipped.types}
+    moved = 0
+    for o in ("failed", "held"):
+        group = first["coverage_by_type"]["side"][o]
+        counts = group.pop("runs")
+        expected = stretch_by_coverage.step_factors(group, counts) if any(counts) else [1.0, 1.0, 1.0]
+        assert stepped["side"][o] == pytest.approx(expected)
+        moved += any(counts)
+    assert moved  # at least one group steered, so that the rows are seen to step apart
+    written = load_models(tmp_path / "by_outcome" / "box" / "models.pt", expected_object="box").stretch("side")
+    assert written is None or tuple(written.shape) == (2, 3)
+    assert "--by-outcome" in load_models(tmp_path / "by_outcome" / "box" / "models.pt", expected_object="box").metadata["stretch_command"]
 
 
 def test_hand_pit_reads_the_posterior_along_the_grasps_axes():
@@ -286,6 +303,13 @@ def test_per_type_stretch_step_reads_only_that_types_attempts():
     assert side["coverage90"][0] == [1.0, 1.0]
     assert step_factors(top, top_counts) == step_factors({level: rows[1:] for level, rows in top.items()})
     assert step_factors(top, top_counts)[0] > 1  # the top grasps' x too narrow: widened
+    # By outcome: only the touches that ended so (a miss is neither); the held ones' x too narrow
+    runs = [{"attempts_log": [{**attempt("side", 0.99 if i % 3 == 1 else 0.5), "touched": i % 3 != 0, "stable": i % 3 == 1}]}
+            for i in range(3 * MIN_GROUP)]
+    held, held_counts = type_coverage(runs, ("x", "y"), "side", "held")
+    failed, failed_counts = type_coverage(runs, ("x", "y"), "side", "failed")
+    assert held_counts == failed_counts == [MIN_GROUP]
+    assert held["coverage90"][0] == [0.0, 1.0] and failed["coverage90"][0] == [1.0, 1.0]
 
 
 def test_band_summary_is_binomial():

@@ -151,3 +151,41 @@ def test_checkpoint_refuses_a_bad_stretch(tmp_path, box):
                                             "object_fingerprint", "hand_fingerprint")})
     with pytest.raises(CheckpointError, match="stretch"):
         load_models(path, expected_object="box")
+
+
+def test_a_stretch_per_outcome_reads_each_touch_with_its_row(tmp_path, box):
+    """A ``(2, 3)`` stretch: a touch whose shake test failed is read with the first row, one that
+    held with the second, each as the ``(3,)`` stretch of that row would read it; it survives a
+    checkpoint round trip."""
+    z = readings_at(box, TRUTH, seed=3)
+    assert bool(z.pads.any())
+    outcomes = {held: Readings(z.joint_angles, z.pads, z.approach, torch.full_like(z.stable, float(held))) for held in (False, True)}
+    particles = world_poses(TRUTH + torch.randn(30, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 0.01)
+    rows = {False: [1.0, 1.0, 1.0], True: [1.0, 2.5, 1.0]}
+    try:
+        expected = {}
+        for held, row in rows.items():
+            set_stretch(box, row)
+            expected[held] = gm.log_likelihood(box, GRASP, outcomes[held], particles)
+        set_stretch(box, [rows[False], rows[True]])
+        for held in rows:
+            torch.testing.assert_close(gm.log_likelihood(box, GRASP, outcomes[held], particles), expected[held])
+        set_stretch(box, None)
+        assert not torch.allclose(gm.log_likelihood(box, GRASP, outcomes[True], particles), expected[True])  # the held row does stretch
+
+        from experiments.stretch_by_coverage import set_stretch as set_fitted
+        from probgrasp.gp.checkpoint import resave_models
+
+        import shutil
+
+        from probgrasp.gp.checkpoint import checkpoint_path
+
+        (tmp_path / "box").mkdir()
+        for f in checkpoint_path("box").parent.glob("data_*.npz"):
+            shutil.copy(f, tmp_path / "box" / f.name)
+        models = load_models("box")
+        set_fitted(models, {t: {"failed": rows[False], "held": rows[True]} for t in models.types})
+        loaded = load_models(resave_models(models, tmp_path / "box" / "models.pt", dict(models.metadata)), expected_object="box")
+        assert loaded.stretch("side").tolist() == [rows[False], rows[True]]
+    finally:
+        set_stretch(box, None)

@@ -467,7 +467,7 @@ class LearnedGraspModels:
         return pred.map(lambda t: t.reshape(batch + t.shape[1:]))
 
     def stretch(self, grasp_type: str) -> torch.Tensor | None:
-        """The ``(3,)`` stretch of ``grasp_type``'s likelihood (``SensorParams.stretch``), or
+        """The ``(3,)`` or ``(2, 3)`` stretch of ``grasp_type``'s likelihood (``SensorParams.stretch``), or
         ``None`` (also for a type without models: the likelihood reports that)."""
         models = self.types.get(grasp_type)
         return None if models is None else models.params.stretch

@@ -59,9 +59,11 @@ class SensorParams:
       (``shifted_poses``): where the hand meets the object centred the GPs are fitted densely
       and err little, where a finger catches an edge they err most; absent or zero, the scale
       is the same at every pose.
-    * ``stretch`` (optional, ``(3,)``): the likelihood of an attempt that touched is read at
-      ``r_hat + (r - r_hat) / stretch`` (``probgrasp.stretch``: as wide as ``stretch`` times its
-      own along the hand frame's x, y and theta about its peak ``r_hat``); absent, not stretched.
+    * ``stretch`` (optional, ``(3,)`` or ``(2, 3)``): the likelihood of an attempt that touched is
+      read at ``r_hat + (r - r_hat) / stretch`` (``probgrasp.stretch``: as wide as ``stretch``
+      times its own along the hand frame's x, y and theta about its peak ``r_hat``); ``(2, 3)``:
+      one row per outcome, ``STRETCH_OUTCOMES`` (the shake test failed, it held); absent, not
+      stretched.
     """
 
     joint_df: torch.Tensor
