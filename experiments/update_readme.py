@@ -298,7 +298,8 @@ STRETCH_FIT = "stretch_by_coverage"
 # Later fits: the densely refitted mug (README calibration step 13; every axis, then x and y alone, shipped), then
 # the box per type in the hand frame on all 800 runs (step 14, shipped).
 LATER_FITS = (("refitted densely", "stretch_dense_mug"), ("refitted densely, x and y stepped", "stretch_xy_mug"),
-              ("per type, hand frame, 800 runs", "stretch_hand800_box"))
+              ("per type, hand frame, 800 runs", "stretch_hand800_box"), ("by outcome, hand frame, 800 runs", "stretch_outcome800_mug"),
+              ("refitted densely, by outcome, hand frame, 800 runs", "stretch_outcome800_dense_cylinder"))
 STRETCH_RUNS = (("one stretch, full run", ONE_STRETCH_RUN), ("box top grasps apart", BOX_TOP_RUN),
                 ("mug refitted densely", DENSE_MUG_RUN), ("shipped (steps 13-14)", SHIPPED_RUN))  # and replays of later runs
 

@@ -507,7 +507,8 @@ def test_replay_table_pairs_each_variant_with_the_unstretched_rows(tmp_path):
 
 def test_stretch_table_shows_one_stretch_or_one_per_type(tmp_path):
     """update_readme's stretch table: a fit's chosen stretch (x / y without a heading axis) or,
-    for a per-type fit, each type's, then the calibration runs' coverage beside the unstretched."""
+    for a per-type fit, each type's (and per outcome, each outcome's), then the calibration runs'
+    coverage beside the unstretched."""
     from experiments import update_readme
 
     def fit(**chosen):
@@ -517,10 +518,14 @@ def test_stretch_table_shows_one_stretch_or_one_per_type(tmp_path):
     (tmp_path / update_readme.STRETCH_FIT / "cylinder").mkdir(parents=True)
     (tmp_path / update_readme.STRETCH_FIT / "cylinder" / "stretch_by_coverage.json").write_text(json.dumps(
         {"objects": {"cylinder": {**fit(chosen=[1.0, 0.93, 1.0]), "axes": ["x", "y"]}}}))
-    label, name = update_readme.LATER_FITS[-1]
+    (label, name), (outcome_label, outcome_name) = update_readme.LATER_FITS[2], update_readme.LATER_FITS[3]
     (tmp_path / name).mkdir()
     (tmp_path / name / "stretch_by_coverage.json").write_text(json.dumps(
         {"objects": {"box": fit(chosen_by_type={"side": [0.62, 1.17, 1.27], "top": [1.71, 1.4, 1.04]})}}))
+    (tmp_path / outcome_name).mkdir()
+    (tmp_path / outcome_name / "stretch_by_coverage.json").write_text(json.dumps(
+        {"objects": {"mug": fit(chosen_by_type={"side": {"failed": [0.8, 1.0, 1.0], "held": [1.1, 0.9, 1.0]},
+                                                "top": {"failed": [1.0, 1.0, 1.0], "held": [1.0, 1.0, 1.0]}})}}))
     row = {"object": "box", "attempt": 1, "axis": "x", "n": 800, "coverage90": 0.9, "coverage50": 0.6}
     for run in (update_readme.UNSTRETCHED_RUN, update_readme.SHIPPED_RUN):
         (tmp_path / run).mkdir()
@@ -528,6 +533,8 @@ def test_stretch_table_shows_one_stretch_or_one_per_type(tmp_path):
     table = update_readme.stretch_table(tmp_path).splitlines()
     assert table[2] == "| cylinder | 1.00 / 0.93 | 1 | 0.0600 -> 0.0100 | 800 |"
     assert table[3] == f"| box, {label} | side 0.62 / 1.17 / 1.27, top 1.71 / 1.40 / 1.04 | 1 | 0.0600 -> 0.0100 | 800 |"
+    assert table[4] == (f"| mug, {outcome_label} | side failed 0.80 / 1.00 / 1.00, held 1.10 / 0.90 / 1.00, "
+                        "top failed 1.00 / 1.00 / 1.00, held 1.00 / 1.00 / 1.00 | 1 | 0.0600 -> 0.0100 | 800 |")
     assert table[-1].endswith("| 1 / 0 of 1 | 1 / 0 of 1 |")  # 90% in band, 50% not, in both columns
 
 
