@@ -19,8 +19,18 @@ For right models every PIT is uniform: mean 0.5, 5% of them below 0.05 and 5% ab
 mean PIT well below 0.5 says the simulator's reading sits below the models' prediction at the
 truth, so the belief moves to poses where the models predict lower: a bias of the pose, not
 only of its spread. Rows per object, grasp type and reading, overall and by the relative
-heading and distance of the grasp from the object's centre. Writes ``OUT/readings_at_truth.json``
-and ``OUT/readings_at_truth.md``.
+heading and distance of the grasp from the object's centre.
+
+Are two attempts at the same object independent evidence? The belief multiplies their
+likelihoods as if their readings' errors were independent given the pose. The simulator is
+deterministic, so what the models get wrong is a function of the relative pose, and two attempts
+of one run whose relative poses nearly coincide could err alike. Per object and grasp type, every
+pair of attempts of the same run is binned by the distance between their relative poses
+(``PAIR_EDGES_M``, the headings within ``PAIR_MAX_HEADING`` of each other modulo the symmetry),
+and the correlation of the two attempts' normal scores ``Phi^-1(PIT)`` is reported for the
+approach shortfall and, averaged over the six joints, for the stopped joints (pairs where both
+stopped). For right models it is 0 at every distance. Writes ``OUT/readings_at_truth.json``
+(with ``pairs`` per object), ``OUT/readings_at_truth.md`` and ``OUT/attempt_pairs.md``.
 """
 
 from __future__ import annotations
@@ -40,6 +50,9 @@ DISTANCE_EDGES_M = (0.0, 0.01, 0.02, 0.04, math.inf)  # |r_xy|: how far the gras
 TAIL = 0.05
 HEADS = ("closed", "joints", "approach_free", "approach")
 JOINT_NAMES = tuple(f"f{f + 1} {part}" for f in range(3) for part in ("proximal", "distal"))  # the joints' order
+PAIR_EDGES_M = (0.0, 0.003, 0.006, 0.012, 0.03, math.inf)  # distance between two attempts' relative poses (x, y)
+PAIR_MAX_HEADING = 0.3  # rad: pairs whose relative headings differ more are left out
+PAIR_MIN = 10  # pairs: fewer give no correlation
 
 
 def student_cdf(x: torch.Tensor, df: torch.Tensor) -> torch.Tensor:
@@ -72,47 +85,90 @@ def summary(u: np.ndarray) -> dict:
             "below": float((u < TAIL).mean()) if u.size else None, "above": float((u > 1 - TAIL).mean()) if u.size else None}
 
 
-def attempts_of(runs: list[dict], kind: str):
-    """``(r (A, 3), readings)`` of every recorded attempt of grasp type ``kind`` at its true relative pose."""
+def attempts_of(runs: list[dict], kind: str, with_runs: bool = False):
+    """``(r (A, 3), readings)`` of every recorded attempt of grasp type ``kind`` at its true
+    relative pose; with ``with_runs``, also each attempt's run index ``(A,)``."""
     from experiments.calibration import READING_FIELDS, recorded_attempt
     from probgrasp.gp.prediction import Readings
     from probgrasp.pose import Pose2D
 
-    rel, readings = [], []
-    for run in runs:
+    rel, readings, run_of = [], [], []
+    for i, run in enumerate(runs):
         truth = Pose2D.from_tensor(torch.tensor(run["truth"], dtype=torch.float64))
         for attempt in run["attempts_log"]:
             grasp, z = recorded_attempt(attempt)
             if grasp.approach == kind:
                 rel.append(grasp.relative(truth).as_tensor())
                 readings.append(z)
+                run_of.append(i)
     if not rel:
-        return None, None
+        return (None, None, None) if with_runs else (None, None)
     stacked = Readings(*(torch.stack([getattr(z, f) for z in readings]) for f in READING_FIELDS))
-    return torch.stack(rel), stacked
+    return (torch.stack(rel), stacked, np.array(run_of)) if with_runs else (torch.stack(rel), stacked)
 
 
-def object_rows(models, runs: list[dict]) -> list[dict]:
-    """Per grasp type and reading: the PIT summary overall, by relative heading and by distance."""
+def reading_pits(models, kind: str, r: torch.Tensor, z) -> dict:
+    """``{reading: (PIT (A,), counted (A,) bool)}`` at the relative poses ``r (A, 3)``: the
+    approach shortfall (always counted) and each joint (counted where its finger stopped)."""
+    with torch.no_grad():
+        pred = models.predict(r, kind, heads=HEADS)
+    pits = {"approach": (approach_pit(pred, z.approach).numpy(), np.ones(len(r), dtype=bool))}
+    joints, stopped = joint_pits(pred, z.joint_angles)
+    for j, name in enumerate(JOINT_NAMES):
+        pits[name] = (joints[:, j].numpy(), stopped[:, j].numpy())
+    return pits
+
+
+def pair_rows(pits: dict, r: np.ndarray, run_of: np.ndarray, symmetry: int) -> list[dict]:
+    """Per ``PAIR_EDGES_M`` bin, the pairs of attempts of the same run (``run_of (A,)``) whose
+    relative poses ``r (A, 3)`` lie that far apart in x and y (and within ``PAIR_MAX_HEADING`` in
+    heading modulo ``symmetry``; 0: no heading), and the correlation of their normal scores:
+    ``approach``, and ``joints`` the mean over the joints of each joint's (pairs where both
+    counted; ``None`` under ``PAIR_MIN`` pairs)."""
+    from scipy.stats import norm
+
+    from probgrasp.pose import wrap_symmetric
+
+    i, j = np.triu_indices(len(run_of), k=1)
+    same = run_of[i] == run_of[j]
+    i, j = i[same], j[same]
+    d = r[i] - r[j]
+    near_heading = np.ones(len(i), dtype=bool) if symmetry == 0 else np.abs(wrap_symmetric(torch.from_numpy(d[:, 2]), symmetry).numpy()) < PAIR_MAX_HEADING
+    distance = np.hypot(d[:, 0], d[:, 1])
+    scores = {name: (norm.ppf(np.clip(u, 1e-6, 1 - 1e-6)), counted) for name, (u, counted) in pits.items()}
+
+    def corr(name: str, chosen: np.ndarray) -> float | None:
+        score, counted = scores[name]
+        both = chosen & counted[i] & counted[j]
+        return float(np.corrcoef(score[i[both]], score[j[both]])[0, 1]) if both.sum() >= PAIR_MIN else None
+
     rows = []
+    for b in range(len(PAIR_EDGES_M) - 1):
+        chosen = near_heading & (distance >= PAIR_EDGES_M[b]) & (distance < PAIR_EDGES_M[b + 1])
+        joints = [c for c in (corr(name, chosen) for name in JOINT_NAMES) if c is not None]
+        rows.append({"from_m": PAIR_EDGES_M[b], "to_m": PAIR_EDGES_M[b + 1] if math.isfinite(PAIR_EDGES_M[b + 1]) else None,
+                     "pairs": int(chosen.sum()), "approach": corr("approach", chosen), "joints": float(np.mean(joints)) if joints else None})
+    return rows
+
+
+def object_rows(models, runs: list[dict]) -> tuple[list[dict], list[dict]]:
+    """Per grasp type and reading: the PIT summary overall, by relative heading and by distance;
+    and per grasp type the attempt pairs' correlations (``pair_rows``)."""
+    rows, pairs = [], []
     for kind in models.types:
-        r, z = attempts_of(runs, kind)
+        r, z, run_of = attempts_of(runs, kind, with_runs=True)
         if r is None:
             continue
-        with torch.no_grad():
-            pred = models.predict(r, kind, heads=HEADS)
+        pits = reading_pits(models, kind, r, z)
         heading = np.digitize(r[:, 2].numpy(), np.linspace(-math.pi, math.pi, HEADING_BINS + 1)[1:-1])
         distance = np.digitize(r[:, :2].norm(dim=-1).numpy(), DISTANCE_EDGES_M[1:-1])
-        pits = {"approach": (approach_pit(pred, z.approach).numpy(), np.ones(len(r), dtype=bool))}
-        joints, stopped = joint_pits(pred, z.joint_angles)
-        for j, name in enumerate(JOINT_NAMES):
-            pits[name] = (joints[:, j].numpy(), stopped[:, j].numpy())
         for reading, (u, mask) in pits.items():
             row = {"type": kind, "reading": reading, **summary(u[mask]),
                    "by_heading": [summary(u[mask & (heading == b)]) for b in range(HEADING_BINS)],
                    "by_distance": [summary(u[mask & (distance == b)]) for b in range(len(DISTANCE_EDGES_M) - 1)]}
             rows.append(row)
-    return rows
+        pairs.append({"type": kind, "bins": pair_rows(pits, r.numpy(), run_of, models.symmetry)})
+    return rows, pairs
 
 
 def markdown(report: dict) -> str:
@@ -128,6 +184,21 @@ def markdown(report: dict) -> str:
             by = " / ".join("-" if b["mean_pit"] is None else f"{b['mean_pit']:.2f}" for b in row["by_distance"])
             lines.append(f"| {obj} | {row['type']} | {row['reading']} | {row['n']} | {row['mean_pit']:.3f} | {row['below']:.3f} | "
                          f"{row['above']:.3f} | {by} |")
+    return "\n".join(lines) + "\n"
+
+
+def pairs_markdown(report: dict) -> str:
+    """The attempt pairs' correlations, one line per object and grasp type with pairs."""
+    edges = PAIR_EDGES_M
+    bins = [f"{edges[b] * 1000:.0f}-{edges[b + 1] * 1000:.0f} mm" if math.isfinite(edges[b + 1]) else f">{edges[b] * 1000:.0f} mm"
+            for b in range(len(edges) - 1)]
+    fmt = lambda v: "-" if v is None else f"{v:+.2f}"  # noqa: E731
+    lines = ["| object | type | " + " | ".join(f"{b}: pairs, approach / joints" for b in bins) + " |",
+             "| --- | --- | " + " | ".join("---" for _ in bins) + " |"]
+    for obj, per_type in report["pairs"].items():
+        for row in per_type:
+            if sum(b["pairs"] for b in row["bins"]):
+                lines.append(f"| {obj} | {row['type']} | " + " | ".join(f"{b['pairs']}, {fmt(b['approach'])} / {fmt(b['joints'])}" for b in row["bins"]) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -148,7 +219,8 @@ def main(argv=None) -> dict:
     runs = json.loads(args.runs.read_text())["runs"]
     objects = args.objects or list(dict.fromkeys(r["object"] for r in runs))
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir),
-              "heading_bins": HEADING_BINS, "distance_edges_m": [e if math.isfinite(e) else None for e in DISTANCE_EDGES_M], "objects": {}}
+              "heading_bins": HEADING_BINS, "distance_edges_m": [e if math.isfinite(e) else None for e in DISTANCE_EDGES_M],
+              "pair_max_heading": PAIR_MAX_HEADING, "objects": {}, "pairs": {}}
     for obj in objects:
         mine = [r for r in runs if r["object"] == obj]
         if not mine:
@@ -159,11 +231,12 @@ def main(argv=None) -> dict:
             models = load_models(args.models_dir / obj / "models.pt", expected_object=obj)
         else:
             parser.error(f"--models-dir {args.models_dir} has no {obj}/models.pt")
-        report["objects"][obj] = object_rows(models, mine)
+        report["objects"][obj], report["pairs"][obj] = object_rows(models, mine)
     write_json(args.out / "readings_at_truth.json", report)
     atomic_write(args.out / "readings_at_truth.md", markdown(report))
+    atomic_write(args.out / "attempt_pairs.md", pairs_markdown(report))
     if not args.quiet:
-        print(markdown(report))
+        print(markdown(report) + "\n" + pairs_markdown(report))
     return report
 
 

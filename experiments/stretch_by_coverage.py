@@ -32,7 +32,9 @@ instead (the posterior CDF at the truth of the projections on the approach and a
 ``calibration.hand_pit``); the per-type tables are then the hand frame's too, and the loss that
 chooses the iterate stays the world frame's, the calibration's criterion. ``--step-types top`` (implies
 ``--per-type``) starts every type from the stretch the models already have and steps only the
-types named, the others held. The iterate with the smallest loss of
+types named, the others held. ``--by-outcome`` (implies ``--per-type``) fits one stretch per type
+and outcome of a touch (``probgrasp.stretch.STRETCH_OUTCOMES``: the shake test failed, it held),
+each stepped by the coverage after the attempts of that type and outcome (a miss steers none). The iterate with the smallest loss of
 ``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
 attempts and axes) is chosen; no stretch (the iterate 0) competes. The runs after the first
 ``--fit-runs`` are not used, so that they judge the choice (``calibration_replay --models-dir DIR

@@ -394,6 +394,13 @@ def at_truth_table(logs: Path) -> str:
     return path.read_text()
 
 
+def attempt_pairs_table(logs: Path) -> str:
+    path = logs / "readings_at_truth" / "attempt_pairs.md"
+    if not path.exists():
+        return f"(run `python -m experiments.readings_at_truth --runs logs/{SHIPPED_RUN}/calibration.json --out logs/readings_at_truth`)"
+    return path.read_text()
+
+
 def sandwich_table(logs: Path) -> str:
     path = logs / "sandwich_sites" / "sandwich_sites.json"
     if not path.exists():
@@ -443,7 +450,7 @@ def main(argv=None) -> None:
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
               "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table,
               "distance": distance_table, "replay": replay_table, "rate": rate_table, "stretch": stretch_table,
-              "at_truth": at_truth_table, "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
+              "at_truth": at_truth_table, "attempt_pairs": attempt_pairs_table, "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
                                                      f"default: all, a table whose results are missing says how to make them)")

@@ -695,3 +695,34 @@ def test_densify_data_appends_grasps_near_the_centre(tmp_path):
                                                      f"--extra 2 --sigma 0.005 --seed 0 --out {tmp_path}")
     with pytest.raises(SystemExit):
         densify_data.main(["--object", "box", "--sigma", "0", "--out", str(tmp_path / "never")])
+
+
+def test_attempt_pairs_correlate_only_where_their_errors_are_shared():
+    """readings_at_truth's pairs: two attempts of one run with the same PITs at nearly the same
+    relative pose correlate 1; independent PITs far apart near 0; attempts of different runs are
+    never paired; a heading apart by more than PAIR_MAX_HEADING leaves the pair out."""
+    import numpy as np
+
+    from experiments.readings_at_truth import JOINT_NAMES, PAIR_EDGES_M, PAIR_MAX_HEADING, pair_rows
+
+    rng = np.random.default_rng(0)
+    runs = 400
+    first = np.column_stack([rng.uniform(-0.02, 0.02, (runs, 2)), rng.uniform(-1, 1, runs)])
+    near = np.arange(runs) < runs // 2
+    second = first + np.where(near[:, None], [0.001, 0.0, 0.05], [0.05, 0.0, 0.05])
+    second[-1, 2] += 2 * PAIR_MAX_HEADING  # one pair too far apart in heading
+    r = np.stack([first, second], 1).reshape(-1, 3)
+    run_of = np.repeat(np.arange(runs), 2)
+    u_first = rng.uniform(size=runs)
+    u_second = np.where(near, u_first, rng.uniform(size=runs))
+    u = np.stack([u_first, u_second], 1).reshape(-1)
+    pits = {name: (u, np.ones(2 * runs, dtype=bool)) for name in ("approach",) + JOINT_NAMES}
+    bins = pair_rows(pits, r, run_of, symmetry=1)
+    assert sum(b["pairs"] for b in bins) == runs - 1  # one pair per run, the one apart in heading left out
+    assert bins[0]["pairs"] == runs // 2 and bins[0]["approach"] == pytest.approx(1.0) and bins[0]["joints"] == pytest.approx(1.0)
+    far = next(b for b in bins if b["from_m"] <= 0.05 < (b["to_m"] or np.inf))
+    assert far["pairs"] == runs // 2 - 1 and abs(far["approach"]) < 0.2
+    assert all(b["approach"] is None for b in bins if 0 < b["pairs"] < 10 or b["pairs"] == 0)
+    assert len(bins) == len(PAIR_EDGES_M) - 1
+    # without a heading (the cylinder) the heading apart does not matter
+    assert sum(b["pairs"] for b in pair_rows(pits, r, run_of, symmetry=0)) == runs
