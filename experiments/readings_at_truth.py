@@ -29,8 +29,12 @@ pair of attempts of the same run is binned by the distance between their relativ
 (``PAIR_EDGES_M``, the headings within ``PAIR_MAX_HEADING`` of each other modulo the symmetry),
 and the correlation of the two attempts' normal scores ``Phi^-1(PIT)`` is reported for the
 approach shortfall and, averaged over the six joints, for the stopped joints (pairs where both
-stopped). For right models it is 0 at every distance. Writes ``OUT/readings_at_truth.json``
-(with ``pairs`` per object), ``OUT/readings_at_truth.md`` and ``OUT/attempt_pairs.md``.
+stopped). For right models it is 0 at every distance. Whether such pairs are what the belief
+gets wrong: the runs' own coverage after each later attempt (their recorded PITs), split by
+whether that attempt was a near repeat (its relative pose within ``REPEAT_M`` and
+``PAIR_MAX_HEADING`` of an earlier attempt's of the same type) or not. Writes
+``OUT/readings_at_truth.json`` (with ``pairs`` and ``repeats`` per object), ``OUT/readings_at_truth.md``
+and ``OUT/attempt_pairs.md``.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ JOINT_NAMES = tuple(f"f{f + 1} {part}" for f in range(3) for part in ("proximal"
 PAIR_EDGES_M = (0.0, 0.003, 0.006, 0.012, 0.03, math.inf)  # distance between two attempts' relative poses (x, y)
 PAIR_MAX_HEADING = 0.3  # rad: pairs whose relative headings differ more are left out
 PAIR_MIN = 10  # pairs: fewer give no correlation
+REPEAT_M = 0.006  # a later attempt this near an earlier one's relative pose is a near repeat
 
 
 def student_cdf(x: torch.Tensor, df: torch.Tensor) -> torch.Tensor:
@@ -87,7 +92,7 @@ def summary(u: np.ndarray) -> dict:
 
 def attempts_of(runs: list[dict], kind: str, with_runs: bool = False):
     """``(r (A, 3), readings)`` of every recorded attempt of grasp type ``kind`` at its true
-    relative pose; with ``with_runs``, also each attempt's run index ``(A,)``."""
+    relative pose; with ``with_runs``, also each attempt's run index and attempt index ``(A, 2)``."""
     from experiments.calibration import READING_FIELDS, recorded_attempt
     from probgrasp.gp.prediction import Readings
     from probgrasp.pose import Pose2D
@@ -95,12 +100,12 @@ def attempts_of(runs: list[dict], kind: str, with_runs: bool = False):
     rel, readings, run_of = [], [], []
     for i, run in enumerate(runs):
         truth = Pose2D.from_tensor(torch.tensor(run["truth"], dtype=torch.float64))
-        for attempt in run["attempts_log"]:
+        for t, attempt in enumerate(run["attempts_log"]):
             grasp, z = recorded_attempt(attempt)
             if grasp.approach == kind:
                 rel.append(grasp.relative(truth).as_tensor())
                 readings.append(z)
-                run_of.append(i)
+                run_of.append((i, t))
     if not rel:
         return (None, None, None) if with_runs else (None, None)
     stacked = Readings(*(torch.stack([getattr(z, f) for z in readings]) for f in READING_FIELDS))
@@ -119,6 +124,41 @@ def reading_pits(models, kind: str, r: torch.Tensor, z) -> dict:
     return pits
 
 
+def pair_indices(r: np.ndarray, run_of: np.ndarray, symmetry: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(i, j, distance, near_heading)`` of every pair ``i < j`` of attempts of the same run
+    (``run_of (A,)``): the x-y distance between their relative poses ``r (A, 3)`` and whether their
+    headings lie within ``PAIR_MAX_HEADING`` modulo ``symmetry`` (0: no heading, always)."""
+    from probgrasp.pose import wrap_symmetric
+
+    i, j = np.triu_indices(len(run_of), k=1)
+    same = run_of[i] == run_of[j]
+    i, j = i[same], j[same]
+    d = r[i] - r[j]
+    near_heading = np.ones(len(i), dtype=bool) if symmetry == 0 else np.abs(wrap_symmetric(torch.from_numpy(d[:, 2]), symmetry).numpy()) < PAIR_MAX_HEADING
+    return i, j, np.hypot(d[:, 0], d[:, 1]), near_heading
+
+
+def repeat_rows(runs: list[dict], r: np.ndarray, index: np.ndarray, symmetry: int) -> list[dict]:
+    """Per later attempt ``t`` (2, 3, ...): the coverage of the runs' recorded 90% / 50% intervals
+    (x and y) after it, for the runs whose attempt ``t`` was a near repeat (``REPEAT_M``) of an
+    earlier attempt of the same type and for the others; ``index (A, 2)``: each attempt's run
+    and attempt index, ``r (A, 3)`` its relative pose at the truth."""
+    i, j, distance, near_heading = pair_indices(r, index[:, 0], symmetry)
+    repeated = {tuple(index[j[k]]) for k in np.flatnonzero(near_heading & (distance < REPEAT_M))}  # j is the later attempt
+    rows = []
+    for t in sorted({int(a) for a in index[:, 1] if a > 0}):
+        groups = {"repeat": [], "other": []}
+        for run_index, attempt_index in index[index[:, 1] == t]:
+            pit = runs[run_index]["attempts_log"][attempt_index]["pit"]
+            groups["repeat" if (run_index, attempt_index) in repeated else "other"].append(pit)
+        row = {"attempt": t + 1}
+        for name, pits in groups.items():
+            row[name] = {"n": len(pits), **{f"{axis}{level}": float(np.mean([lo <= p[axis] <= hi for p in pits])) if pits else None
+                                            for axis in ("x", "y") for level, (lo, hi) in ((90, (0.05, 0.95)), (50, (0.25, 0.75)))}}
+        rows.append(row)
+    return rows
+
+
 def pair_rows(pits: dict, r: np.ndarray, run_of: np.ndarray, symmetry: int) -> list[dict]:
     """Per ``PAIR_EDGES_M`` bin, the pairs of attempts of the same run (``run_of (A,)``) whose
     relative poses ``r (A, 3)`` lie that far apart in x and y (and within ``PAIR_MAX_HEADING`` in
@@ -127,14 +167,7 @@ def pair_rows(pits: dict, r: np.ndarray, run_of: np.ndarray, symmetry: int) -> l
     counted; ``None`` under ``PAIR_MIN`` pairs)."""
     from scipy.stats import norm
 
-    from probgrasp.pose import wrap_symmetric
-
-    i, j = np.triu_indices(len(run_of), k=1)
-    same = run_of[i] == run_of[j]
-    i, j = i[same], j[same]
-    d = r[i] - r[j]
-    near_heading = np.ones(len(i), dtype=bool) if symmetry == 0 else np.abs(wrap_symmetric(torch.from_numpy(d[:, 2]), symmetry).numpy()) < PAIR_MAX_HEADING
-    distance = np.hypot(d[:, 0], d[:, 1])
+    i, j, distance, near_heading = pair_indices(r, run_of, symmetry)
     scores = {name: (norm.ppf(np.clip(u, 1e-6, 1 - 1e-6)), counted) for name, (u, counted) in pits.items()}
 
     def corr(name: str, chosen: np.ndarray) -> float | None:
@@ -151,12 +184,13 @@ def pair_rows(pits: dict, r: np.ndarray, run_of: np.ndarray, symmetry: int) -> l
     return rows
 
 
-def object_rows(models, runs: list[dict]) -> tuple[list[dict], list[dict]]:
+def object_rows(models, runs: list[dict]) -> tuple[list[dict], list[dict], list[dict]]:
     """Per grasp type and reading: the PIT summary overall, by relative heading and by distance;
-    and per grasp type the attempt pairs' correlations (``pair_rows``)."""
-    rows, pairs = [], []
+    per grasp type the attempt pairs' correlations (``pair_rows``) and the coverage after near
+    repeats and other attempts (``repeat_rows``)."""
+    rows, pairs, repeats = [], [], []
     for kind in models.types:
-        r, z, run_of = attempts_of(runs, kind, with_runs=True)
+        r, z, index = attempts_of(runs, kind, with_runs=True)
         if r is None:
             continue
         pits = reading_pits(models, kind, r, z)
@@ -167,8 +201,9 @@ def object_rows(models, runs: list[dict]) -> tuple[list[dict], list[dict]]:
                    "by_heading": [summary(u[mask & (heading == b)]) for b in range(HEADING_BINS)],
                    "by_distance": [summary(u[mask & (distance == b)]) for b in range(len(DISTANCE_EDGES_M) - 1)]}
             rows.append(row)
-        pairs.append({"type": kind, "bins": pair_rows(pits, r.numpy(), run_of, models.symmetry)})
-    return rows, pairs
+        pairs.append({"type": kind, "bins": pair_rows(pits, r.numpy(), index[:, 0], models.symmetry)})
+        repeats.append({"type": kind, "attempts": repeat_rows(runs, r.numpy(), index, models.symmetry)})
+    return rows, pairs, repeats
 
 
 def markdown(report: dict) -> str:
@@ -199,6 +234,15 @@ def pairs_markdown(report: dict) -> str:
         for row in per_type:
             if sum(b["pairs"] for b in row["bins"]):
                 lines.append(f"| {obj} | {row['type']} | " + " | ".join(f"{b['pairs']}, {fmt(b['approach'])} / {fmt(b['joints'])}" for b in row["bins"]) + " |")
+    cov = lambda g: f"{g['n']}: " + ("-" if not g["n"] else f"{g['x90']:.2f} / {g['x50']:.2f}, {g['y90']:.2f} / {g['y50']:.2f}")  # noqa: E731
+    lines += ["", f"Coverage after a later attempt (the runs' own PITs; n: x 90% / 50%, y 90% / 50%), split by whether it was within "
+              f"{REPEAT_M * 1000:.0f} mm and {PAIR_MAX_HEADING} rad of an earlier attempt of its type at the truth:", "",
+              "| object | type | attempt | near repeat | other |", "| --- | --- | --- | --- | --- |"]
+    for obj, per_type in report["repeats"].items():
+        for row in per_type:
+            for a in row["attempts"]:
+                if a["repeat"]["n"] + a["other"]["n"] >= PAIR_MIN:
+                    lines.append(f"| {obj} | {row['type']} | {a['attempt']} | {cov(a['repeat'])} | {cov(a['other'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -220,7 +264,8 @@ def main(argv=None) -> dict:
     objects = args.objects or list(dict.fromkeys(r["object"] for r in runs))
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir),
               "heading_bins": HEADING_BINS, "distance_edges_m": [e if math.isfinite(e) else None for e in DISTANCE_EDGES_M],
-              "pair_max_heading": PAIR_MAX_HEADING, "objects": {}, "pairs": {}}
+              "pair_max_heading": PAIR_MAX_HEADING, "repeat_m": REPEAT_M,
+              "objects": {}, "pairs": {}, "repeats": {}}
     for obj in objects:
         mine = [r for r in runs if r["object"] == obj]
         if not mine:
@@ -231,7 +276,7 @@ def main(argv=None) -> dict:
             models = load_models(args.models_dir / obj / "models.pt", expected_object=obj)
         else:
             parser.error(f"--models-dir {args.models_dir} has no {obj}/models.pt")
-        report["objects"][obj], report["pairs"][obj] = object_rows(models, mine)
+        report["objects"][obj], report["pairs"][obj], report["repeats"][obj] = object_rows(models, mine)
     write_json(args.out / "readings_at_truth.json", report)
     atomic_write(args.out / "readings_at_truth.md", markdown(report))
     atomic_write(args.out / "attempt_pairs.md", pairs_markdown(report))

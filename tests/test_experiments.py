@@ -726,3 +726,22 @@ def test_attempt_pairs_correlate_only_where_their_errors_are_shared():
     assert len(bins) == len(PAIR_EDGES_M) - 1
     # without a heading (the cylinder) the heading apart does not matter
     assert sum(b["pairs"] for b in pair_rows(pits, r, run_of, symmetry=0)) == runs
+
+
+def test_repeat_rows_split_later_attempts_by_whether_they_repeat_an_earlier_one():
+    """readings_at_truth's repeats: a later attempt within REPEAT_M of an earlier one of its run is
+    a near repeat; its run's recorded PIT counts there, the others' under "other"."""
+    import numpy as np
+
+    from experiments.readings_at_truth import REPEAT_M, repeat_rows
+
+    runs = [{"attempts_log": [{"pit": {"x": 0.5, "y": 0.5}}, {"pit": {"x": pit, "y": 0.5}}]} for pit in (0.5, 0.99, 0.6)]
+    r = np.array([[0.0, 0.0, 0.0], [REPEAT_M / 2, 0.0, 0.0],  # run 0: a near repeat
+                  [0.0, 0.0, 0.0], [3 * REPEAT_M, 0.0, 0.0],  # run 1: far
+                  [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # run 2: the same point, another heading
+    index = np.array([[0, 0], [0, 1], [1, 0], [1, 1], [2, 0], [2, 1]])
+    (row,) = repeat_rows(runs, r, index, symmetry=1)
+    assert row["attempt"] == 2 and row["repeat"]["n"] == 1 and row["other"]["n"] == 2
+    assert row["repeat"]["x50"] == 1.0 and row["other"]["x90"] == 0.5 and row["other"]["x50"] == 0.5
+    (row,) = repeat_rows(runs, r, index, symmetry=0)  # without a heading run 2 repeats too
+    assert row["repeat"]["n"] == 2
