@@ -34,7 +34,8 @@ chooses the iterate stays the world frame's, the calibration's criterion. ``--st
 ``--per-type``) starts every type from the stretch the models already have and steps only the
 types named, the others held. ``--by-outcome`` (implies ``--per-type``) fits one stretch per type
 and outcome of a touch (``probgrasp.stretch.STRETCH_OUTCOMES``: the shake test failed, it held),
-each stepped by the coverage after the attempts of that type and outcome (a miss steers none). The iterate with the smallest loss of
+each stepped by the coverage after the attempts of that type and outcome (a miss steers none).
+The iterate with the smallest loss of
 ``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
 attempts and axes) is chosen; no stretch (the iterate 0) competes. The runs after the first
 ``--fit-runs`` are not used, so that they judge the choice (``calibration_replay --models-dir DIR
@@ -134,7 +135,7 @@ def set_stretch(models, stretch: dict) -> None:
         type_models.refresh()
 
 
-def by_outcome(stretch: list) -> dict[str, list[float]]:
+def per_outcome(stretch: list) -> dict[str, list[float]]:
     """A type's stretch per outcome: a ``(2, 3)`` one's rows, a ``(3,)`` one's for both."""
     return {o: list(stretch[i]) if isinstance(stretch[0], list) else list(stretch) for i, o in enumerate(STRETCH_OUTCOMES)}
 
@@ -159,7 +160,9 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
     own = {t: [1.0, 1.0, 1.0] if models.stretch(t) is None else models.stretch(t).tolist() for t in models.types}
     stretch = own if step_types is not None else {t: [1.0, 1.0, 1.0] for t in models.types}
     if outcomes:
-        stretch = {t: by_outcome(s) for t, s in stretch.items()}
+        stretch = {t: per_outcome(s) for t, s in stretch.items()}
+    elif step_types is not None and any(isinstance(s[0], list) for s in stretch.values()):
+        raise ValueError(f"{models.object_name}'s models have a stretch per outcome: step them with --by-outcome")
     held = [step_axes is not None and a not in step_axes for a in axes]
 
     def stepped(factors: list[float]) -> list[float]:

@@ -16,9 +16,10 @@ so every evaluation of an attempt's likelihood (the update, every MCMC move, a r
 the same function of the pose. It is applied only to attempts that touched the object: after a
 miss the likelihood is a plateau whose edge, not a peak, carries the information, and stretching
 about a point of the plateau would move the edge. A stretch may differ by what the touch gave
-(``STRETCH_OUTCOMES``: the shake test failed or held): the calibration against the simulator is
-too narrow after one outcome and too wide after the other on the same axis (README, calibration
-step 15).
+(``STRETCH_OUTCOMES``: the shake test failed or held), since the calibration against the
+simulator can be too narrow after one outcome and too wide after the other on the same axis;
+measured, none ships (README, calibration step 15): after a touch that failed the peak need not
+be near the truth, and a stretch moves every pose towards it.
 
 Only the belief's likelihood (the Pyro model's sites, hence the update, rejuvenation and the
 recovery) is stretched. The planners' simulated updates (``probgrasp.planning.expected``) read
@@ -37,6 +38,7 @@ SEARCH_HALF_WIDTH_M = 0.12  # the relative poses searched (the training data's r
 GLOBAL_POINTS = 2048  # Sobol points over the whole range
 LOCAL_ROUNDS, LOCAL_POINTS = 6, 128  # then Gaussian refinement about the best so far, halving its scale each round
 LOCAL_SCALE = (0.005, 0.005, 0.1)  # m, m, rad: the first round's
+STRETCH_OUTCOMES = ("failed", "held")  # the rows of a (2, 3) stretch: the attempt touched and the shake test failed; it held
 
 
 def find_peak(log_lik: Callable[[torch.Tensor], torch.Tensor], symmetry: int) -> torch.Tensor:
@@ -58,9 +60,6 @@ def find_peak(log_lik: Callable[[torch.Tensor], torch.Tensor], symmetry: int) ->
             best, best_value = candidates[torch.argmax(values)], values.max()
         scale = scale / 2
     return torch.stack([best[0], best[1], wrap_symmetric(best[2], symmetry)])
-
-
-STRETCH_OUTCOMES = ("failed", "held")  # the rows of a (2, 3) stretch: the attempt touched and the shake test failed; it held
 
 
 def for_outcome(stretch: torch.Tensor, held: bool) -> torch.Tensor:
