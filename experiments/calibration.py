@@ -21,7 +21,9 @@ recompute a posterior from them), ``OUT/calibration.md`` and ``OUT/rank_histogra
 
 ``--merge A/calibration.json B/calibration.json --out OUT`` writes the same outputs from earlier
 runs, each object from the last file that has it (after models of one object change, rerun that
-object alone and merge it into the others' run).
+object alone and merge it into the others' run). ``--pool A/calibration.json B/calibration.json
+--out OUT`` writes them from all the runs of files that differ only in their seed (a replication
+on other true poses, counted together: twice the runs, intervals about 0.7 times as wide).
 """
 
 from __future__ import annotations
@@ -358,10 +360,16 @@ def main(argv=None) -> dict:
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
     parser.add_argument("--merge", type=Path, nargs="+", default=None, metavar="JSON",
                         help="write OUT from these runs' calibration.json instead of running (each object from the last file that has it)")
+    parser.add_argument("--pool", type=Path, nargs="+", default=None, metavar="JSON",
+                        help="write OUT from all the runs of these calibration.json, which must differ in their seed alone")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
+    if args.merge is not None and args.pool is not None:
+        parser.error("--merge and --pool exclude each other")
     if args.merge is not None:
         return merge_reports(parser, args.merge, args.out, args.quiet)
+    if args.pool is not None:
+        return pool_reports(parser, args.pool, args.out, args.quiet)
     if args.preset:
         for key, value in PRESETS[args.preset].items():
             setattr(args, key, value)
@@ -388,29 +396,60 @@ def main(argv=None) -> dict:
 MERGE_KEYS = ("uncertainty", "poses", "attempts", "particles", "grasps", "method", "seed", "ablate")  # equal in runs that merge
 
 
+def read_reports(parser: argparse.ArgumentParser, option: str, paths: list[Path], keys: tuple[str, ...]) -> list[tuple[Path, dict]]:
+    """``(path, report)`` of each ``calibration.json``, refused through ``parser.error`` where one
+    is missing or the files differ in one of ``keys``."""
+    import json
+
+    from probgrasp.io import check_mergeable
+
+    reports = []
+    for path in paths:
+        if not path.is_file():
+            parser.error(f"{option}: no such file {path}")
+        reports.append((path, json.loads(path.read_text())))
+    try:
+        check_mergeable([(str(path), report["config"]) for path, report in reports], keys)
+    except ValueError as e:
+        parser.error(f"{option}: {e}")
+    return reports
+
+
 def merge_reports(parser: argparse.ArgumentParser, paths: list[Path], out: Path, quiet: bool) -> dict:
     """One report from several runs' ``calibration.json``: each object's runs from the last file
     that has that object. The runs' seeds derive from the object, not from the object list, so an
     object's runs are the same whichever objects were run beside it; a merge is refused unless the
     files agree on ``MERGE_KEYS``."""
-    import json
+    from probgrasp.io import last_per_object
 
-    from probgrasp.io import check_mergeable, last_per_object
-
-    reports = []
-    for path in paths:
-        if not path.is_file():
-            parser.error(f"--merge: no such file {path}")
-        reports.append((path, json.loads(path.read_text())))
-    try:
-        check_mergeable([(str(path), report["config"]) for path, report in reports], MERGE_KEYS)
-    except ValueError as e:
-        parser.error(f"--merge: {e}")
+    reports = read_reports(parser, "--merge", paths, MERGE_KEYS)
     first = reports[0][1]["config"]
     taken = last_per_object([(str(path), report["runs"]) for path, report in reports])
     runs = [r for _, mine in taken.values() for r in mine]
     config = {**{k: first.get(k) for k in MERGE_KEYS}, "objects": ",".join(taken), "out": str(out),
               "merged_from": {obj: path for obj, (path, _) in taken.items()}}
+    return write_report(out, config, runs, first["attempts"], None, quiet)
+
+
+POOL_KEYS = tuple(k for k in MERGE_KEYS if k not in ("seed", "poses"))  # equal in runs that pool
+
+
+def pool_reports(parser: argparse.ArgumentParser, paths: list[Path], out: Path, quiet: bool) -> dict:
+    """One report from all the runs of several ``calibration.json`` of the same objects that
+    differ in their seed (their true poses and the runs' seeds derive from it, so no run is in two
+    files), refused unless they agree on ``POOL_KEYS`` and their seeds differ. Its config lists the
+    seeds and the files, and ``poses`` counts the runs per object."""
+    reports = read_reports(parser, "--pool", paths, POOL_KEYS)
+    seeds = [report["config"]["seed"] for _, report in reports]
+    if len(set(seeds)) < len(seeds):
+        parser.error(f"--pool: files share a seed ({seeds}); their runs would be counted twice")
+    objects = [list(dict.fromkeys(r["object"] for r in report["runs"])) for _, report in reports]
+    if any(sorted(o) != sorted(objects[0]) for o in objects):
+        parser.error(f"--pool: the files hold different objects ({objects})")
+    runs = [r for obj in objects[0] for _, report in reports for r in report["runs"] if r["object"] == obj]
+    first = reports[0][1]["config"]
+    config = {**{k: first.get(k) for k in POOL_KEYS}, "objects": ",".join(objects[0]), "out": str(out), "seed": seeds,
+              "poses": sum(report["config"]["poses"] for _, report in reports), "pooled_from": [str(path) for path, _ in reports]}
     return write_report(out, config, runs, first["attempts"], None, quiet)
 
 

@@ -145,6 +145,48 @@ def calibration_table(logs: Path) -> str:
             f"{config['grasps']} candidates, seed {config['seed']}{source}; 95% Wilson intervals:\n\n" + path.read_text())
 
 
+SEED_RUNS = (("seed 1", SHIPPED_RUN), ("seed 2", "calibration_seed2"))  # the shipped models on other true poses
+POOLED_RUN = "calibration_pooled"  # experiments.calibration --pool of SEED_RUNS
+
+
+def seeds_table(logs: Path) -> str:
+    """The shipped models' coverage of the 90% / 50% intervals on each seed's runs
+    (``SEED_RUNS``) and on all of them together (``POOLED_RUN``, with its 95% Wilson intervals),
+    per object, attempt and axis; a last row counts each column's x and y rows in the target
+    bands, then the pooled run's band summary."""
+    from experiments.calibration import band_summary
+
+    paths = [logs / name / "calibration.json" for _, name in SEED_RUNS] + [logs / POOLED_RUN / "calibration.json"]
+    if not all(p.exists() for p in paths):
+        return ("(run `python -m experiments.calibration --seed 2 --poses 800 --out logs/calibration_seed2`, then `--pool "
+                + " ".join(f"logs/{name}/calibration.json" for _, name in SEED_RUNS) + f" --out logs/{POOLED_RUN}`)")
+    columns = [{(r["object"], r["attempt"], r["axis"]): r for r in json.loads(p.read_text())["rows"]} for p in paths]
+    labels = [label for label, _ in SEED_RUNS]
+    lines = ["| object | attempt | axis | " + " | ".join(f"{label}: 90% / 50%" for label in labels)
+             + " | pooled n | pooled 90% | 95% CI | pooled 50% | 95% CI |",
+             "| --- | --- | --- | " + " | ".join("---" for _ in labels) + " | --- | --- | --- | --- | --- |"]
+    counts = [[0, 0, 0] for _ in columns]
+    for key, pooled in columns[-1].items():
+        cells = [c.get(key) for c in columns[:-1]]
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | "
+                     + " | ".join("" if c is None else f"{c['coverage90']:.3f} / {c['coverage50']:.3f}" for c in cells)
+                     + f" | {pooled['n']} | {pooled['coverage90']:.3f} | {pooled['coverage90_ci'][0]:.3f}-{pooled['coverage90_ci'][1]:.3f}"
+                     + f" | {pooled['coverage50']:.3f} | {pooled['coverage50_ci'][0]:.3f}-{pooled['coverage50_ci'][1]:.3f} |")
+        if key[2] != "theta":
+            for hits, c in zip(counts, cells + [pooled]):
+                if c is not None:
+                    hits[0] += BANDS[90][0] <= c["coverage90"] <= BANDS[90][1]
+                    hits[1] += BANDS[50][0] <= c["coverage50"] <= BANDS[50][1]
+                    hits[2] += 1
+    lines.append("| x, y rows in 85-95 / 45-55 | | | " + " | ".join(f"{h[0]} / {h[1]} of {h[2]}" for h in counts[:-1])
+                 + f" | | {counts[-1][0]} of {counts[-1][2]} | | {counts[-1][1]} of {counts[-1][2]} | |")
+    lines.append("")
+    for level, b in band_summary(list(columns[-1].values())).items():
+        lines.append(f"Pooled, {level}% intervals: {b['ci_excludes_nominal']} of {b['rows']} x/y rows whose 95% CI excludes {level}%; "
+                     f"a calibrated belief at these sizes has all in band with probability {b['calibrated_all_in_band']:.2f}.")
+    return "\n".join(lines) + "\n"
+
+
 # The calibration of the models before the stretch shipped (seed 0): the baseline of the tables of
 # variants (README calibration steps 1-11), and the runs the rates and the stretches were fitted on.
 UNSTRETCHED_RUN = "calibration"
@@ -450,7 +492,7 @@ def main(argv=None) -> None:
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
               "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table,
               "distance": distance_table, "replay": replay_table, "rate": rate_table, "stretch": stretch_table,
-              "at_truth": at_truth_table, "attempt_pairs": attempt_pairs_table, "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
+              "at_truth": at_truth_table, "attempt_pairs": attempt_pairs_table, "seeds": seeds_table, "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
                                                      f"default: all, a table whose results are missing says how to make them)")

@@ -622,6 +622,56 @@ def test_calibration_merge_takes_each_object_from_the_last_file_that_has_it(tmp_
                           "--out", str(tmp_path / "refused"), "--quiet"])
 
 
+def test_calibration_pool_counts_the_runs_of_every_seed_together(tmp_path):
+    """calibration --pool: the rows from all runs of files that differ in their seed alone;
+    files sharing a seed, differing in another setting or holding other objects are refused."""
+    from experiments import calibration
+
+    config = {"uncertainty": "large", "poses": 2, "attempts": 1, "particles": 100, "grasps": 20, "method": "stability", "ablate": ""}
+
+    def run(obj, trial, u):
+        return {"object": obj, "uncertainty": "large", "trial": trial,
+                "attempts_log": [{"pit": {"x": u, "y": u}, "stable": True, "touched": True}]}
+
+    def write(name, seed, runs, **changes):
+        (tmp_path / name).mkdir(exist_ok=True)
+        (tmp_path / name / "calibration.json").write_text(json.dumps({"config": {**config, "seed": seed, **changes}, "runs": runs}))
+        return str(tmp_path / name / "calibration.json")
+
+    one = write("one", 1, [run("box", 0, 0.01), run("box", 1, 0.5), run("mug", 0, 0.5), run("mug", 1, 0.6)])
+    two = write("two", 2, [run("box", 0, 0.3), run("box", 1, 0.99), run("mug", 0, 0.4), run("mug", 1, 0.7)])
+    pooled = calibration.main(["--pool", one, two, "--out", str(tmp_path / "pooled"), "--quiet"])
+    rows = {(r["object"], r["axis"]): r for r in pooled["rows"]}
+    assert rows["box", "x"]["pit"] == [0.01, 0.5, 0.3, 0.99] and rows["box", "x"]["coverage90"] == 0.5 and rows["box", "x"]["n"] == 4
+    assert rows["mug", "y"]["coverage50"] == 1.0
+    assert pooled["config"]["seed"] == [1, 2] and pooled["config"]["poses"] == 4 and pooled["config"]["pooled_from"] == [one, two]
+    for bad in (write("same", 1, []), write("other", 3, [], particles=200), write("box_only", 3, [run("box", 0, 0.5)])):
+        with pytest.raises(SystemExit):
+            calibration.main(["--pool", one, bad, "--out", str(tmp_path / "refused"), "--quiet"])
+
+
+def test_seeds_table_puts_each_seed_beside_the_pooled_runs(tmp_path):
+    """update_readme's seeds table: each seed's coverage, then the pooled run's with its interval;
+    the last rows count the x and y rows in band per column and summarise the pooled bands."""
+    from experiments import calibration, update_readme
+
+    config = {"uncertainty": "large", "poses": 4, "attempts": 1, "particles": 100, "grasps": 20, "method": "stability", "ablate": ""}
+    pits = {1: [0.5, 0.5, 0.6, 0.01], 2: [0.3, 0.5, 0.7, 0.6]}  # x and y alike: 0.75 and 1.0 in both intervals; pooled 0.875
+    for (_, name), seed in zip(update_readme.SEED_RUNS, (1, 2)):
+        runs = [{"object": "box", "uncertainty": "large", "trial": i, "attempts_log": [{"pit": {"x": u, "y": u}, "stable": True, "touched": True}]}
+                for i, u in enumerate(pits[seed])]
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "calibration.json").write_text(json.dumps({"config": {**config, "seed": seed}, "runs": runs, "rows": calibration.summarise(runs, 1)}))
+    assert update_readme.seeds_table(tmp_path).startswith("(run ")
+    calibration.main(["--pool"] + [str(tmp_path / name / "calibration.json") for _, name in update_readme.SEED_RUNS]
+                     + ["--out", str(tmp_path / update_readme.POOLED_RUN), "--quiet"])
+    lines = update_readme.seeds_table(tmp_path).splitlines()
+    assert lines[2] == "| box | 1 | x | 0.750 / 0.750 | 1.000 / 1.000 | 8 | 0.875 | 0.529-0.978 | 0.875 | 0.529-0.978 |"
+    assert lines[4] == "| x, y rows in 85-95 / 45-55 | | | 0 / 0 of 2 | 0 / 0 of 2 | | 2 of 2 | | 0 of 2 | |"
+    assert lines[6].startswith("Pooled, 90% intervals: 0 of 2 x/y rows whose 95% CI excludes 90%")
+    assert lines[7].startswith("Pooled, 50% intervals: 2 of 2 x/y rows whose 95% CI excludes 50%")
+
+
 def test_stretch_table_lists_the_fit_and_the_runs_beside_the_unstretched_one(tmp_path):
     """update_readme's stretch table: the chosen stretch per object (the cylinder without a
     heading), then the unstretched calibration's rows beside the stretched run's, x and y counted."""
