@@ -16,8 +16,10 @@ For a calibrated belief ``u`` is uniform: the truth falls inside the central 90%
 (``0.05 <= u <= 0.95``) in 90% of runs and inside the 50% one in 50%. Writes ``OUT/calibration.json``
 (per object, level, attempt and axis: coverage of both intervals with 95% Wilson intervals, the
 PIT values, a 10-bin histogram; how many x and y rows meet the target and what a calibrated
-belief would give at these sizes, ``band_summary``; and every run's attempts with their grasps and readings, to
-recompute a posterior from them), ``OUT/calibration.md`` and ``OUT/rank_histograms.png``.
+belief would give at these sizes, ``band_summary``; the same given what each attempt sensed,
+``by_outcome``, and read along each attempt's grasp axes, ``hand_frame``; and every run's attempts
+with their grasps and readings, to recompute a posterior from them), ``OUT/calibration.md`` and
+``OUT/rank_histograms.png``.
 
 ``--merge A/calibration.json B/calibration.json --out OUT`` writes the same outputs from earlier
 runs, each object from the last file that has it (after models of one object change, rerun that
@@ -159,7 +161,8 @@ def run_one(job: dict) -> dict:
             result = world.execute(decision.grasp, Pose2D(*truth))
             info = belief.update(decision.grasp, result)
             readings = Readings.from_result(result)
-            rows.append({"attempt": t + 1, "pit": pit(belief, truth), "stable": result.stable, "touched": result.touched,
+            rows.append({"attempt": t + 1, "pit": pit(belief, truth), "hand_pit": hand_pit(belief, truth, decision.grasp.psi),
+                         "stable": result.stable, "touched": result.touched,
                          "ess": info.ess_before_resampling, "recovered": info.recovered, "grasp": decision.grasp.to_dict(),
                          "readings": {name: getattr(readings, name).tolist() for name in READING_FIELDS}})
     return {**job, "truth": truth, "attempts_log": rows}
@@ -257,6 +260,43 @@ def by_outcome(runs: list[dict], attempts: int) -> list[dict]:
     return rows
 
 
+def hand_frame(runs: list[dict], attempts: int) -> list[dict]:
+    """Per object, level, attempt and outcome (``OUTCOMES``), the belief after the attempt read
+    along that attempt's grasp's axes (``hand_pit``: x along the approach, y across it), for runs
+    that record it: the coverage of both intervals and the share of runs whose truth lies below
+    the belief's median (``below_median``, with its 95% Wilson interval; 0.5 for a calibrated
+    belief). A likelihood whose peak sits off the truth along a hand axis, the same way on every
+    grasp, shows there as a share far from 0.5, which the world axes (every grasp at its own
+    heading) spread into a belief that only looks too narrow."""
+    rows = []
+    for obj, unc in sorted({(r["object"], r["uncertainty"]) for r in runs}):
+        chosen = [r for r in runs if r["object"] == obj and r["uncertainty"] == unc and "hand_pit" in r["attempts_log"][0]]
+        for t in range(attempts):
+            for kind in OUTCOMES:
+                pits = [r["attempts_log"][t]["hand_pit"] for r in chosen if outcome(r["attempts_log"][t]) == kind]
+                for axis in ("x", "y"):
+                    u = np.array([p[axis] for p in pits])
+                    if len(u) == 0:
+                        continue
+                    n, below = len(u), int((u < 0.5).sum())
+                    rows.append({"object": obj, "uncertainty": unc, "attempt": t + 1, "outcome": kind, "axis": axis, "n": n,
+                                 "coverage90": float(((u >= 0.05) & (u <= 0.95)).mean()), "coverage50": float(((u >= 0.25) & (u <= 0.75)).mean()),
+                                 "below_median": below / n, "below_median_ci": list(wilson(below, n))})
+    return rows
+
+
+def hand_frame_markdown(rows: list[dict]) -> str:
+    """``hand_frame``'s rows, one line per object, level, attempt and outcome."""
+    lines = ["| object | uncertainty | attempt | outcome | n | hand x: 90% / 50% | hand x: below median (95% CI) | hand y: 90% / 50% | hand y: below median (95% CI) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for key in dict.fromkeys((r["object"], r["uncertainty"], r["attempt"], r["outcome"]) for r in rows):
+        cells = {r["axis"]: r for r in rows if (r["object"], r["uncertainty"], r["attempt"], r["outcome"]) == key}
+        lines.append(f"| {' | '.join(map(str, key))} | {cells['x']['n']} | "
+                     + " | ".join(f"{c['coverage90']:.2f} / {c['coverage50']:.2f} | {c['below_median']:.2f} ({c['below_median_ci'][0]:.2f}-{c['below_median_ci'][1]:.2f})"
+                                  for c in (cells["x"], cells["y"])) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def outcome_markdown(rows: list[dict]) -> str:
     """``by_outcome``'s rows, one line per object, level, attempt and outcome."""
     axes = [a for a in AXES if any(r["axis"] == a for r in rows)]
@@ -271,11 +311,15 @@ def outcome_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def report_markdown(rows: list[dict], outcome_rows: list[dict]) -> str:
+def report_markdown(rows: list[dict], outcome_rows: list[dict], hand_rows: list[dict] = ()) -> str:
     """``calibration.md``: the coverage table and its band counts, then the same given what the
-    attempt sensed."""
-    return (markdown(rows) + "\nGiven what the attempt sensed (held: the shake test held; touched: it failed after a touch; "
+    attempt sensed, then (where the runs record it) the belief along each attempt's grasp axes."""
+    text = (markdown(rows) + "\nGiven what the attempt sensed (held: the shake test held; touched: it failed after a touch; "
             "missed: nothing touched), the 90% / 50% intervals:\n\n" + outcome_markdown(outcome_rows))
+    if hand_rows:
+        text += ("\nAlong the attempt's grasp axes (x along the approach, y across it), given what it sensed; "
+                 "below median: the share of runs whose truth lies below the belief's median (0.5 when calibrated):\n\n" + hand_frame_markdown(hand_rows))
+    return text
 
 
 BANDS = {90: (0.85, 0.95), 50: (0.45, 0.55)}  # the target: each x and y row's coverage inside its band
@@ -457,14 +501,15 @@ def write_report(out: Path, config: dict, runs: list[dict], attempts: int, start
     """Summarise ``runs`` (each with its ``attempts_log`` of PITs) and write ``OUT/calibration.json``,
     ``calibration.md`` and ``rank_histograms.png``; returns the report (``elapsed_s`` from
     ``started``, a ``time.perf_counter()``; None for runs merged from earlier reports)."""
-    rows, outcomes = summarise(runs, attempts), by_outcome(runs, attempts)
-    report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_outcome": outcomes, "runs": runs,
+    rows, outcomes, hand_rows = summarise(runs, attempts), by_outcome(runs, attempts), hand_frame(runs, attempts)
+    report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_outcome": outcomes, "hand_frame": hand_rows, "runs": runs,
               "elapsed_s": None if started is None else time.perf_counter() - started}
     write_json(out / "calibration.json", report, indent=1)
-    atomic_write(out / "calibration.md", report_markdown(rows, outcomes))
+    text = report_markdown(rows, outcomes, hand_rows)
+    atomic_write(out / "calibration.md", text)
     plot(rows, out / "rank_histograms.png")
     if not quiet:
-        print(report_markdown(rows, outcomes))
+        print(text)
         print(f"wrote {out / 'calibration.json'}" + ("" if started is None else f" in {report['elapsed_s']:.0f} s"))
     return report
 

@@ -79,6 +79,8 @@ def test_calibration_tiny(tmp_path, monkeypatch):
     assert "a calibrated belief at these sizes" in (tmp_path / "calibration.md").read_text()
     assert sum(r["n"] for r in saved["by_outcome"] if r["attempt"] == 1 and r["axis"] == "x") == 3  # every run, by what it sensed
     assert "| box | large | 1 |" in (tmp_path / "calibration.md").read_text().split("Given what the attempt sensed")[1]
+    assert sum(r["n"] for r in saved["hand_frame"] if r["attempt"] == 2 and r["axis"] == "y") == 3  # every run along its own grasp
+    assert "| box | large | 2 |" in (tmp_path / "calibration.md").read_text().split("Along the attempt's grasp axes")[1]
     # The runs record what a posterior can be recomputed from; calibration_by_is does it.
     from experiments import calibration_by_is
 
@@ -345,6 +347,26 @@ def test_coverage_given_the_outcome_counts_each_kind_of_attempt():
     second = rows[(2, "held", "x")]
     assert second["n"] == 3 and second["coverage90"] == pytest.approx(2 / 3) and second["coverage50"] == pytest.approx(2 / 3)
     assert "| cylinder | large | 2 | held | 3 | 0.67 / 0.67 | 0.67 / 0.67 |" in outcome_markdown(list(rows.values()))
+
+
+def test_hand_frame_counts_the_truths_below_the_median_along_each_grasp():
+    """hand_frame: per attempt and outcome, the hand-frame coverage and the share of truths below
+    the belief's median with its interval; runs without hand_pit are left out."""
+    from experiments.calibration import hand_frame, hand_frame_markdown
+
+    def run(outcome, hand):
+        log = [{"stable": outcome == "held", "touched": outcome != "missed", "pit": {"x": 0.5, "y": 0.5}, "hand_pit": {"x": 0.5, "y": hand}}]
+        return {"object": "cylinder", "uncertainty": "large", "attempts_log": log}
+
+    runs = [run("held", 0.1), run("held", 0.3), run("held", 0.6), run("held", 0.01), run("touched", 0.9)]
+    runs.append({"object": "cylinder", "uncertainty": "large", "attempts_log": [{"stable": True, "touched": True, "pit": {"x": 0.1, "y": 0.1}}]})
+    rows = {(r["outcome"], r["axis"]): r for r in hand_frame(runs, 1)}
+    assert set(rows) == {(k, a) for k in ("held", "touched") for a in "xy"}
+    held = rows["held", "y"]
+    assert held["n"] == 4 and held["below_median"] == 0.75 and held["coverage90"] == 0.75 and held["coverage50"] == 0.5
+    assert held["below_median_ci"][0] < 0.75 < held["below_median_ci"][1]
+    assert rows["held", "x"]["below_median"] == 0.0 and rows["touched", "y"]["below_median"] == 0.0  # 0.5 is not below
+    assert "| cylinder | large | 1 | held | 4 | 1.00 / 1.00 | 0.00 (" in hand_frame_markdown(list(rows.values()))
 
 
 def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
