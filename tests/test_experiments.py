@@ -81,6 +81,15 @@ def test_calibration_tiny(tmp_path, monkeypatch):
     assert "| box | large | 1 |" in (tmp_path / "calibration.md").read_text().split("Given what the attempt sensed")[1]
     assert sum(r["n"] for r in saved["hand_frame"] if r["attempt"] == 2 and r["axis"] == "y") == 3  # every run along its own grasp
     assert "| box | large | 2 |" in (tmp_path / "calibration.md").read_text().split("Along the attempt's grasp axes")[1]
+    # Each touched attempt's likelihood peak against its true relative pose.
+    from experiments import peak_at_truth
+
+    peaks = peak_at_truth.main(["--runs", str(tmp_path / "calibration.json"), "--poses", "1", "--workers", "1", "--out", str(tmp_path / "peaks"), "--quiet"])
+    touched = [a for a in saved["runs"][0]["attempts_log"] if a["touched"]]
+    assert len(peaks["peaks"]) == len(touched) and sum(r["n"] for r in peaks["rows"]) == len(touched)
+    for found in peaks["peaks"]:
+        assert found["error"][:2] == pytest.approx([found["peak"][i] - found["r_true"][i] for i in range(2)])
+        assert max(abs(v) for v in found["peak"][:2]) <= 0.12  # inside the searched range
     # The runs record what a posterior can be recomputed from; calibration_by_is does it.
     from experiments import calibration_by_is
 
@@ -367,6 +376,23 @@ def test_hand_frame_counts_the_truths_below_the_median_along_each_grasp():
     assert held["below_median_ci"][0] < 0.75 < held["below_median_ci"][1]
     assert rows["held", "x"]["below_median"] == 0.0 and rows["touched", "y"]["below_median"] == 0.0  # 0.5 is not below
     assert "| cylinder | large | 1 | held | 4 | 1.00 / 1.00 | 0.00 (" in hand_frame_markdown(list(rows.values()))
+
+
+def test_peak_summary_per_axis_and_without_a_heading_where_there_is_none():
+    """peak_at_truth's rows: median, mean, spread and share above the truth per hand axis (mm),
+    the heading only for an object that has one."""
+    from experiments.peak_at_truth import markdown, summary_rows
+
+    def peak(obj, symmetry, ex, ey):
+        return {"object": obj, "type": "side", "outcome": "held", "attempt": 3, "symmetry": symmetry, "error": [ex, ey, 0.01]}
+
+    rows = summary_rows([peak("cylinder", 0, 0.001, 0.002), peak("cylinder", 0, -0.001, 0.001), peak("cylinder", 0, 0.0, 0.0006),
+                         peak("box", 2, 0.0, 0.0)])
+    box, cylinder = rows
+    assert cylinder["n"] == 3 and "theta" not in cylinder and "theta" in box
+    assert cylinder["y"]["median"] == pytest.approx(1.0) and cylinder["y"]["mean"] == pytest.approx(1.2) and cylinder["y"]["above"] == 1.0
+    assert cylinder["x"]["above"] == pytest.approx(1 / 3) and cylinder["x"]["sd"] == pytest.approx((2 / 3) ** 0.5)
+    assert "| cylinder | side | held | 3 | 3 | +0.00 / +0.00 / 0.82, 0.33 | +1.00 / +1.20 / 0.59, 1.00 |  |" in markdown(rows)
 
 
 def test_site_terms_tempered_by_the_shipped_rate_are_the_models_likelihood():
