@@ -433,7 +433,9 @@ def main(argv=None) -> dict:
             for obj in args.objects.split(",") for unc in args.uncertainty.split(",") for i in range(args.poses)]
     started = time.perf_counter()
     runs = run_jobs(run_one, jobs, args.workers, "calibration", "pose", args.quiet)  # in job order
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    from probgrasp.gp.training import library_versions
+
+    config = {**{k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, "versions": library_versions()}
     return write_report(args.out, config, runs, args.attempts, started, args.quiet)
 
 

@@ -71,6 +71,7 @@ def test_calibration_tiny(tmp_path, monkeypatch):
         assert r["n"] == 3 and 0.0 <= r["coverage90"] <= 1.0 and r["coverage90_ci"][0] <= r["coverage90"] <= r["coverage90_ci"][1]
         assert all(0.0 <= u <= 1.0 for u in r["pit"]) and sum(r["histogram"]) == 3
     assert len(report["runs"]) == 3 and (tmp_path / "rank_histograms.png").stat().st_size > 0
+    assert {"torch", "gpytorch", "linear_operator", "pybullet", "numpy", "scipy"} <= set(saved["config"]["versions"])  # what its numerics rest on
     assert "| box | large | 1 | x | 3 |" in (tmp_path / "calibration.md").read_text()
     bands = saved["bands"]
     for level, (lo, hi) in ((90, (0.85, 0.95)), (50, (0.45, 0.55))):  # the x and y rows of both attempts, counted

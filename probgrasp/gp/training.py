@@ -37,7 +37,9 @@ HELD_OUT_FRACTION = 0.2
 
 
 def library_versions() -> dict:
-    names = ["probgrasp", "torch", "gpytorch", "pyro-ppl", "pybullet", "numpy"]
+    """The versions of the libraries a simulated grasp, a fit or a belief depends on (recorded
+    beside results: the last bits of their numerics can flip a planner's choice)."""
+    names = ["probgrasp", "torch", "gpytorch", "linear_operator", "pyro-ppl", "pybullet", "numpy", "scipy"]
     versions = {name: metadata.version(name) for name in names}
     versions["python"] = platform.python_version()
     return versions
