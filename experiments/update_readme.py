@@ -187,6 +187,33 @@ def seeds_table(logs: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+PEAK_RUN, HAND_REPLAYS = "peak_at_truth", "replay_hand"  # experiments.peak_at_truth; calibration_replay runs, one directory per object group
+MIN_ATTEMPTS = 10  # rows of fewer attempts are left out of the README's tables
+
+
+def peaks_table(logs: Path) -> str:
+    """``experiments.peak_at_truth``'s rows of at least ``MIN_ATTEMPTS`` attempts."""
+    from experiments.peak_at_truth import markdown as peak_markdown
+
+    path = logs / PEAK_RUN / "peak_at_truth.json"
+    if not path.exists():
+        return f"(run `python -m experiments.peak_at_truth --out logs/{PEAK_RUN}`)"
+    return peak_markdown([r for r in json.loads(path.read_text())["rows"] if r["n"] >= MIN_ATTEMPTS])
+
+
+def hand_frame_table(logs: Path) -> str:
+    """The ``hand_frame`` rows (of at least ``MIN_ATTEMPTS`` runs) of the replays under
+    ``logs/HAND_REPLAYS/*/calibration.json``, objects in order."""
+    from experiments.calibration import hand_frame_markdown
+
+    rows = [r for path in sorted((logs / HAND_REPLAYS).glob("*/calibration.json")) for r in json.loads(path.read_text()).get("hand_frame", [])]
+    if not rows:
+        return f"(run `python -m experiments.calibration_replay --runs logs/{SHIPPED_RUN}/calibration.json --out logs/{HAND_REPLAYS}/NAME`)"
+    order = {"box": 0, "cylinder": 1, "mug": 2}
+    rows.sort(key=lambda r: (order.get(r["object"], 3), r["object"], r["attempt"]))
+    return hand_frame_markdown([r for r in rows if r["n"] >= MIN_ATTEMPTS])
+
+
 # The calibration of the models before the stretch shipped (seed 0): the baseline of the tables of
 # variants (README calibration steps 1-11), and the runs the rates and the stretches were fitted on.
 UNSTRETCHED_RUN = "calibration"
@@ -492,7 +519,7 @@ def main(argv=None) -> None:
     tables = {"accuracy": accuracy_table, "belief": belief_table, "calibration": calibration_table, "benchmarks": benchmark_lines,
               "study": study_table, "identity": identity_table, "sandwich": sandwich_table, "offset": offset_table,
               "distance": distance_table, "replay": replay_table, "rate": rate_table, "stretch": stretch_table,
-              "at_truth": at_truth_table, "attempt_pairs": attempt_pairs_table, "seeds": seeds_table, "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
+              "at_truth": at_truth_table, "attempt_pairs": attempt_pairs_table, "seeds": seeds_table, "peaks": peaks_table, "hand_frame": hand_frame_table, "bridging": lambda logs: belief_table(logs, "belief_accuracy_bridging")}
     parser.add_argument("--logs", type=Path, default=Path("logs"))
     parser.add_argument("--only", default=None, help=f"comma-separated tables to refresh, the rest left as they are ({', '.join(tables)}; "
                                                      f"default: all, a table whose results are missing says how to make them)")

@@ -721,6 +721,31 @@ def test_seeds_table_puts_each_seed_beside_the_pooled_runs(tmp_path):
     assert lines[7].startswith("Pooled, 50% intervals: 2 of 2 x/y rows whose 95% CI excludes 50%")
 
 
+def test_peak_and_hand_frame_tables_leave_out_small_groups(tmp_path):
+    """update_readme's peaks and hand_frame tables: the experiments' rows of at least
+    MIN_ATTEMPTS attempts, objects in order; a missing run says how to make it."""
+    from experiments import update_readme
+    from experiments.calibration import hand_frame
+
+    assert update_readme.peaks_table(tmp_path).startswith("(run ") and update_readme.hand_frame_table(tmp_path).startswith("(run ")
+    axis = {"median": 1.0, "mean": 1.0, "sd": 0.5, "above": 0.9}
+    rows = [{"object": "cylinder", "type": "side", "outcome": "held", "attempt": a, "n": n, "x": axis, "y": axis} for a, n in ((2, 9), (3, 10))]
+    (tmp_path / update_readme.PEAK_RUN).mkdir()
+    (tmp_path / update_readme.PEAK_RUN / "peak_at_truth.json").write_text(json.dumps({"rows": rows}))
+    assert update_readme.peaks_table(tmp_path).splitlines()[2:] == ["| cylinder | side | held | 3 | 10 | +1.00 / +1.00 / 0.50, 0.90 | +1.00 / +1.00 / 0.50, 0.90 |  |"]
+
+    def runs(obj, n):
+        return [{"object": obj, "uncertainty": "large", "attempts_log": [{"stable": True, "touched": True, "pit": {}, "hand_pit": {"x": 0.4, "y": 0.6}}]}
+                for _ in range(n)]
+
+    for name, obj, n in (("b", "mug", 10), ("a", "cylinder", 12), ("c", "box", 3)):
+        (tmp_path / update_readme.HAND_REPLAYS / name).mkdir(parents=True)
+        (tmp_path / update_readme.HAND_REPLAYS / name / "calibration.json").write_text(json.dumps({"hand_frame": hand_frame(runs(obj, n), 1)}))
+    lines = update_readme.hand_frame_table(tmp_path).splitlines()[2:]
+    assert [line.split(" | ")[0] for line in lines] == ["| cylinder", "| mug"]  # the box's 3 runs are too few
+    assert lines[0].startswith("| cylinder | large | 1 | held | 12 | 1.00 / 1.00 | 1.00 (")
+
+
 def test_stretch_table_lists_the_fit_and_the_runs_beside_the_unstretched_one(tmp_path):
     """update_readme's stretch table: the chosen stretch per object (the cylinder without a
     heading), then the unstretched calibration's rows beside the stretched run's, x and y counted."""
