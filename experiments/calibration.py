@@ -237,52 +237,39 @@ def outcome(attempt: dict) -> str:
     return "held" if attempt["stable"] else ("touched" if attempt["touched"] else "missed")
 
 
-def by_outcome(runs: list[dict], attempts: int) -> list[dict]:
+def by_outcome(runs: list[dict], attempts: int, field: str = "pit") -> list[dict]:
     """Coverage after each attempt given what that attempt sensed (``outcome``), per object,
     level and axis: a calibrated belief is calibrated given anything the hand observed, so each
     of these rows should hold the truth at the nominal rate too, and where the overall rows
-    miss, these say after which kind of attempt."""
+    miss, these say after which kind of attempt. Each row also has the share of runs whose truth
+    lies below the belief's median (``below_median``, with its 95% Wilson interval; 0.5 when
+    calibrated). ``field``: the attempts' PITs to read (``"hand_pit"``: ``hand_frame``)."""
     rows = []
     for obj, unc in sorted({(r["object"], r["uncertainty"]) for r in runs}):
-        chosen = [r for r in runs if r["object"] == obj and r["uncertainty"] == unc]
+        chosen = [r for r in runs if r["object"] == obj and r["uncertainty"] == unc and field in r["attempts_log"][0]]
         for t in range(attempts):
             for kind in OUTCOMES:
-                pits = [r["attempts_log"][t]["pit"] for r in chosen if outcome(r["attempts_log"][t]) == kind]
+                pits = [r["attempts_log"][t][field] for r in chosen if outcome(r["attempts_log"][t]) == kind]
                 for axis in AXES:
                     u = np.array([p[axis] for p in pits if axis in p])
                     if len(u) == 0:
                         continue
                     n = len(u)
-                    in90, in50 = int(((u >= 0.05) & (u <= 0.95)).sum()), int(((u >= 0.25) & (u <= 0.75)).sum())
+                    in90, in50, below = int(((u >= 0.05) & (u <= 0.95)).sum()), int(((u >= 0.25) & (u <= 0.75)).sum()), int((u < 0.5).sum())
                     rows.append({"object": obj, "uncertainty": unc, "attempt": t + 1, "outcome": kind, "axis": axis, "n": n,
                                  "coverage90": in90 / n, "coverage90_ci": list(wilson(in90, n)),
-                                 "coverage50": in50 / n, "coverage50_ci": list(wilson(in50, n))})
+                                 "coverage50": in50 / n, "coverage50_ci": list(wilson(in50, n)),
+                                 "below_median": below / n, "below_median_ci": list(wilson(below, n))})
     return rows
 
 
 def hand_frame(runs: list[dict], attempts: int) -> list[dict]:
-    """Per object, level, attempt and outcome (``OUTCOMES``), the belief after the attempt read
-    along that attempt's grasp's axes (``hand_pit``: x along the approach, y across it), for runs
-    that record it: the coverage of both intervals and the share of runs whose truth lies below
-    the belief's median (``below_median``, with its 95% Wilson interval; 0.5 for a calibrated
-    belief). A likelihood whose peak sits off the truth along a hand axis, the same way on every
-    grasp, shows there as a share far from 0.5, which the world axes (every grasp at its own
-    heading) spread into a belief that only looks too narrow."""
-    rows = []
-    for obj, unc in sorted({(r["object"], r["uncertainty"]) for r in runs}):
-        chosen = [r for r in runs if r["object"] == obj and r["uncertainty"] == unc and "hand_pit" in r["attempts_log"][0]]
-        for t in range(attempts):
-            for kind in OUTCOMES:
-                pits = [r["attempts_log"][t]["hand_pit"] for r in chosen if outcome(r["attempts_log"][t]) == kind]
-                for axis in ("x", "y"):
-                    u = np.array([p[axis] for p in pits])
-                    if len(u) == 0:
-                        continue
-                    n, below = len(u), int((u < 0.5).sum())
-                    rows.append({"object": obj, "uncertainty": unc, "attempt": t + 1, "outcome": kind, "axis": axis, "n": n,
-                                 "coverage90": float(((u >= 0.05) & (u <= 0.95)).mean()), "coverage50": float(((u >= 0.25) & (u <= 0.75)).mean()),
-                                 "below_median": below / n, "below_median_ci": list(wilson(below, n))})
-    return rows
+    """``by_outcome`` of the belief after each attempt read along that attempt's grasp's axes
+    (``hand_pit``: x along the approach, y across it), for the runs that record it. A likelihood
+    whose peak sits off the truth along a hand axis, the same way on every grasp, shows there as
+    a ``below_median`` far from 0.5, which the world axes (every grasp at its own heading) spread
+    into a belief that only looks too narrow."""
+    return by_outcome(runs, attempts, "hand_pit")
 
 
 def hand_frame_markdown(rows: list[dict]) -> str:

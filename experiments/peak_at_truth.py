@@ -21,13 +21,13 @@ Writes ``OUT/peak_at_truth.json`` (every attempt's peak and true relative pose) 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
 from experiments._args import choice_list, output_dir, positive_int
 from experiments._jobs import run_jobs
+from experiments.calibration import checkpoints_for, recorded_runs
 from probgrasp.io import atomic_write, write_json
 
 _MODELS: dict = {}
@@ -36,7 +36,7 @@ AXES_MM = (("x", 0, 1000.0), ("y", 1, 1000.0), ("theta", 2, 1.0))  # hand-frame 
 
 def peaks_of_run(job: dict) -> list[dict]:
     """The peak and the true relative pose ``(3,)`` of each attempt of ``job["run"]`` that
-    touched, with the models ``job["checkpoint"]`` (a path; None: the shipped ones by name)."""
+    touched, with the models of the checkpoint ``job["checkpoint"]`` (a path)."""
     import torch
 
     from experiments.calibration import recorded_attempt
@@ -47,10 +47,9 @@ def peaks_of_run(job: dict) -> list[dict]:
 
     torch.set_num_threads(1)
     run = job["run"]
-    key = job["checkpoint"] or run["object"]
-    if key not in _MODELS:
-        _MODELS[key] = load_models(key, expected_object=run["object"])
-    models = _MODELS[key]
+    if job["checkpoint"] not in _MODELS:
+        _MODELS[job["checkpoint"]] = load_models(job["checkpoint"], expected_object=run["object"])
+    models = _MODELS[job["checkpoint"]]
     truth = Pose2D.from_tensor(torch.tensor(run["truth"], dtype=torch.float64))
     out = []
     for t, attempt in enumerate(run["attempts_log"]):
@@ -106,24 +105,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", type=output_dir, required=True)
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    if not args.runs.is_file():
-        parser.error(f"--runs: no such file {args.runs}")
-    runs = json.loads(args.runs.read_text())["runs"]
-    objects = args.objects or list(dict.fromkeys(r["object"] for r in runs))
-    jobs = []
-    for obj in objects:
-        mine = [r for r in runs if r["object"] == obj][:args.poses]
-        if not mine:
-            parser.error(f"--objects: {args.runs} has no runs of {obj}")
-        if "grasp" not in mine[0]["attempts_log"][0]:
-            parser.error(f"--runs: {args.runs} has no recorded grasps and readings (re-run experiments.calibration)")
-        checkpoint = None
-        if args.models_dir is not None:  # no silent fallback to the shipped models
-            path = args.models_dir / obj / "models.pt"
-            if not path.is_file():
-                parser.error(f"--models-dir {args.models_dir} has no {obj}/models.pt")
-            checkpoint = str(path.resolve())
-        jobs += [{"run": r, "checkpoint": checkpoint} for r in mine]
+    runs = recorded_runs(parser, args.runs)
+    paths = checkpoints_for(parser, runs, args.models_dir, args.objects, args.runs)
+    jobs = [{"run": r, "checkpoint": str(path.resolve())} for obj, path in paths.items() for r in [r for r in runs if r["object"] == obj][:args.poses]]
     peaks = [p for found in run_jobs(peaks_of_run, jobs, args.workers, "peaks", "run", args.quiet) for p in found]
     rows = summary_rows(peaks)
     report = {"runs": str(args.runs), "poses": args.poses, "models_dir": None if args.models_dir is None else str(args.models_dir),

@@ -87,10 +87,22 @@ def test_calibration_tiny(tmp_path, monkeypatch):
 
     peaks = peak_at_truth.main(["--runs", str(tmp_path / "calibration.json"), "--poses", "1", "--workers", "1", "--out", str(tmp_path / "peaks"), "--quiet"])
     touched = [a for a in saved["runs"][0]["attempts_log"] if a["touched"]]
+    assert touched  # the tiny run touches the box, so the peaks below are checked
     assert len(peaks["peaks"]) == len(touched) and sum(r["n"] for r in peaks["rows"]) == len(touched)
-    for found in peaks["peaks"]:
+    import torch
+
+    from probgrasp import sensing
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.model import LIKELIHOOD_HEADS, predict_for_likelihood
+
+    box = load_models("box")
+    for found, attempt in zip(peaks["peaks"], touched):
         assert found["error"][:2] == pytest.approx([found["peak"][i] - found["r_true"][i] for i in range(2)])
         assert max(abs(v) for v in found["peak"][:2]) <= 0.12  # inside the searched range
+        grasp, readings = calibration.recorded_attempt(attempt)
+        at = torch.tensor([found["peak"], found["r_true"]], dtype=torch.float64)
+        at_peak, at_truth = sensing.log_prob(predict_for_likelihood(box, at, found["type"], LIKELIHOOD_HEADS), readings).tolist()
+        assert at_peak >= at_truth  # the search found a maximum at least as high as the truth's
     # The runs record what a posterior can be recomputed from; calibration_by_is does it.
     from experiments import calibration_by_is
 
