@@ -6,7 +6,9 @@ Writes ``models/<object>/`` of this checkout (the shipped models; ``--out`` else
 ``data_<type>.npz``, ``models.pt`` and ``models.json``. ``--reuse-data`` refits on the stored data
 without simulating again; ``--refit-constants`` re-estimates only the readings' residual coupling
 and the likelihood's learning rate (a minute); ``--pose-offset`` also fits a pose error shared by an
-attempt's readings, its scale and knee chosen by the rule ``1se`` (default) or ``best`` (``probgrasp.gp.pose_offset``; the shipped models have none: README). ``probgrasp
+attempt's readings, its scale and knee chosen by the rule ``1se`` (default) or ``best`` (``probgrasp.gp.pose_offset``; the shipped models have none: README);
+``--far-knee METRES`` estimates a second learning rate for the touches whose likelihood peaks that
+far from the hand's centre or farther (``SensorParams.temperature_far``; the shipped cylinder's). ``probgrasp
 train`` does the same for user models and objects.
 """
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from probgrasp.cli import positive_float
 from probgrasp.gp.models import TrainConfig
 from probgrasp.gp.training import GRASP_TYPES, HELD_OUT_FRACTION, evaluate, library_versions, refit_constants, simulate_dataset, split, train_object
 from probgrasp.gp.pose_offset import RULES
@@ -38,19 +41,23 @@ def main(argv=None) -> Path:
     parser.add_argument("--pose-offset", nargs="?", const="1se", default=None, choices=RULES,
                         help="fit a pose offset shared by an attempt's readings, its scale and knee chosen by this rule "
                              "(probgrasp.gp.pose_offset; default 1se; off in the shipped models)")
+    parser.add_argument("--far-knee", type=positive_float, default=None, metavar="METRES",
+                        help="a second learning rate for the touches whose likelihood peaks this far from the centre or farther "
+                             "(SensorParams.temperature_far; the cylinder's: 0.02)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     out = args.out or shipped_models_dir() / args.object / "models.pt"
     if args.refit_constants:
-        return refit_constants(out, progress=not args.quiet, pose_offset=args.pose_offset)
+        return refit_constants(out, progress=not args.quiet, pose_offset=args.pose_offset, far_knee=args.far_knee)
     data = "--reuse-data" if args.reuse_data else f"--grasps {args.grasps}"
     command = (f"python -m experiments.train_models --object {args.object} {data} --seed {args.seed}"
                + (f" --out {args.out}" if args.out else "")
-               + ("" if args.types == ",".join(GRASP_TYPES) else f" --types {args.types}") + (f" --pose-offset {args.pose_offset}" if args.pose_offset else ""))
+               + ("" if args.types == ",".join(GRASP_TYPES) else f" --types {args.types}") + (f" --pose-offset {args.pose_offset}" if args.pose_offset else "")
+               + (f" --far-knee {args.far_knee:g}" if args.far_knee is not None else ""))
     return train_object(args.object, out, grasps=args.grasps,
                         workers=args.workers, seed=args.seed, types=tuple(args.types.split(",")),
                         config=TrainConfig(num_inducing=args.num_inducing, iterations=args.iterations), reuse_data=args.reuse_data,
-                        progress=not args.quiet, command=command, pose_offset=args.pose_offset)
+                        progress=not args.quiet, command=command, pose_offset=args.pose_offset, far_knee=args.far_knee)
 
 
 if __name__ == "__main__":

@@ -38,7 +38,7 @@ from pyro.poutine.util import site_is_subsample
 from torch.distributions import constraints
 
 from probgrasp import sensing, stretch
-from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, READING_SIZE, OffsetPrediction, Prediction, Readings
+from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, READING_SIZE, OffsetPrediction, Prediction, Readings, SensorParams
 from probgrasp.identity import OBJECT_SITE, ObjectModels, object_groups
 from probgrasp.pose import Grasp, Pose2D, wrap_angle
 
@@ -134,7 +134,7 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
             preds = _predict_attempts(models, attempts, pose)
             for t, ((grasp, readings), pred) in enumerate(zip(attempts, preds)):
                 # An attempt's readings count with the models' learning rate (probgrasp.gp.tempering).
-                with poutine.scale(scale=sensing.learning_rate(pred.params)):
+                with poutine.scale(scale=attempt_rate(models, grasp_type(grasp), readings, pred.params)):
                     d = pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
                     readings_dist = reading_distribution(pred, d)
                     z = pyro.sample(f"z_{t}", readings_dist, obs=None if readings is None else readings.vector())
@@ -265,12 +265,30 @@ def likelihood_poses(models: GraspModels, kind: str, attempt: Attempt, pose: Pos
     factor = getattr(models, "stretch", lambda kind: None)(kind)
     if factor is None or readings is None or not bool(readings.pads.any()):
         return r
+    return stretch.stretch_about(r, readings_peak(models, kind, readings), stretch.for_outcome(factor, bool(readings.stable)), models.symmetry)
+
+
+def readings_peak(models: GraspModels, kind: str, readings: Readings) -> torch.Tensor:
+    """``(3,)``: the relative pose at which ``readings``' untempered, unstretched likelihood under
+    ``kind``'s models peaks (``stretch.find_peak``), found once per models and readings."""
     cache = _PEAKS.setdefault(models, {})
     key = (kind, torch.cat([readings.joint_angles, readings.pads, readings.approach[None], readings.stable[None]]).numpy().tobytes())
     if key not in cache:
         cache[key] = stretch.find_peak(lambda q: sensing.log_prob(predict_for_likelihood(models, q, kind, LIKELIHOOD_HEADS), readings),
                                        models.symmetry)
-    return stretch.stretch_about(r, cache[key], stretch.for_outcome(factor, bool(readings.stable)), models.symmetry)
+    return cache[key]
+
+
+def attempt_rate(models: GraspModels, kind: str, readings: Readings | None, params: SensorParams):
+    """The learning rate an observed attempt's readings count with: the type's
+    (``sensing.learning_rate``), or ``params.temperature_far`` for readings that touched and
+    whose likelihood peaks at least ``params.temperature_knee`` from the hand's centre
+    (``readings_peak``; a function of the readings alone, so every move scores the same target).
+    Unobserved attempts (``readings`` None) and misses keep the type's rate."""
+    if params.temperature_far is None or readings is None or not bool(readings.pads.any()):
+        return sensing.learning_rate(params)
+    far = float(readings_peak(models, kind, readings)[:2].norm()) >= float(params.temperature_knee)
+    return params.temperature_far if far else sensing.learning_rate(params)
 
 
 # -- traces ----------------------------------------------------------------------------------

@@ -191,7 +191,8 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
     count; the inducing points must be ``(outputs, num_inducing, feature_dim)``; the sensor
     constants finite, ``closed_mean``/``closed_scale`` ``(6,)``, ``joint_rho`` ``(3,)`` in
     [-1, 1], scales positive, a pose offset's ``offset_scale`` ``(2,)`` and ``offset_knee`` (scalar)
-    not negative, a ``stretch`` ``(3,)`` or ``(2, 3)`` positive. Raises ``CheckpointError`` naming the entry."""
+    not negative, a ``stretch`` ``(3,)`` or ``(2, 3)`` positive, a far rate and its knee positive
+    scalars, both or neither. Raises ``CheckpointError`` naming the entry."""
     def bad(what: str) -> CheckpointError:
         return CheckpointError(f"checkpoint {path}: {what}; regenerate with `{hint}`")
 
@@ -218,6 +219,12 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
             t = constants.get(key)
             if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) != shape or (t < 0).any()):
                 raise bad(f"{name}.constants[{key!r}] must be a non-negative {shape or 'scalar'} tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
+        for key in ("temperature_far", "temperature_knee"):  # the optional far rate (SensorParams.temperature_far)
+            t = constants.get(key)
+            if t is not None and (not isinstance(t, torch.Tensor) or t.dim() != 0 or not t > 0):
+                raise bad(f"{name}.constants[{key!r}] must be a positive scalar tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
+        if ("temperature_far" in constants) != ("temperature_knee" in constants):
+            raise bad(f"{name}.constants has one of 'temperature_far' and 'temperature_knee' without the other")
         t = constants.get("stretch")
         if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) not in ((3,), (2, 3)) or not (t > 0).all()):
             raise bad(f"{name}.constants['stretch'] must be a positive (3,) or (2, 3) tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")

@@ -219,7 +219,8 @@ class GraspTypeModels:
             approach_df=c.get("approach_df", approach.deg_free.detach().reshape(()).to(torch.float64)),
             free_mean=c["free_mean"], free_scale=c["free_scale"], chain=c.get("chain"), chain_corr=c.get("chain_corr"),
             temperature=c.get("temperature"), offset_scale=c.get("offset_scale"),
-            offset_knee=c.get("offset_knee"), stretch=c.get("stretch"))
+            offset_knee=c.get("offset_knee"), stretch=c.get("stretch"), temperature_far=c.get("temperature_far"),
+            temperature_knee=c.get("temperature_knee"))
 
     @classmethod
     def fit(cls, data: GraspDataset, config: TrainConfig = TrainConfig(), seed: int = 0, progress: bool = False) -> "GraspTypeModels":

@@ -20,6 +20,11 @@ model ``J = H`` (the information identity) and ``w = 1``; readings that err toge
 the calibration experiment, and stored with the models (``SensorParams.temperature``). The
 density stays the density (held-out NLPD, simulated readings); the belief's update and the
 planners' simulated updates use its power (``probgrasp.sensing.learning_rate``).
+
+With a knee (``estimate_far_temperature``) the rate is estimated twice, on the held-out touches
+whose likelihood peaks beyond the knee and on the rest: the belief's update reads an attempt with
+the rate of its readings' peak (``probgrasp.model.attempt_rate``); the planners' simulated
+updates keep the rest's (a peak per simulated reading would cost a search each).
 """
 
 from __future__ import annotations
@@ -121,6 +126,30 @@ def estimate_temperature(models, data: GraspDataset) -> dict:
     log_lik = site_log_liks(models, data.readings(), models.symmetry)
     grad, hess = score_and_curvature(lambda r: log_lik(r)["all"], torch.as_tensor(data.relative, dtype=torch.float64), axes)
     return {**sandwich_temperature(grad, hess), "grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)]}
+
+
+MIN_FAR_GRASPS = 30  # held-out touches beyond the knee that a far rate is estimated on, at least
+
+
+def estimate_far_temperature(models, data: GraspDataset, peaks: torch.Tensor, knee: float) -> dict:
+    """The two learning rates of one grasp type's ``models`` with a knee
+    (``SensorParams.temperature_far``): on held-out ``data``, the sandwich of the touches whose
+    likelihood peaks at least ``knee`` metres from the hand's centre (``peaks (n, 3)``, each
+    grasp's ``r_hat``; rows of misses are ignored), ``temperature_far``, and of the other grasps
+    (the nearer touches and the misses), ``temperature``. Where the models are fitted densely (the
+    centre) their readings' errors are nearly independent and the rate near 1; off it they err
+    together. Raises ``ValueError`` with fewer than ``MIN_FAR_GRASPS`` touches beyond the knee."""
+    axes = _axes(models)
+    log_lik = site_log_liks(models, data.readings(), models.symmetry)
+    grad, hess = score_and_curvature(lambda r: log_lik(r)["all"], torch.as_tensor(data.relative, dtype=torch.float64), axes)
+    touched = torch.as_tensor(data.pads).bool().any(1)
+    far = touched & (peaks[:, :2].norm(dim=1) >= knee)
+    if int(far.sum()) < MIN_FAR_GRASPS:
+        raise ValueError(f"{int(far.sum())} held-out touches peak {knee} m or more from the centre; a far rate needs {MIN_FAR_GRASPS}")
+    near_rate, far_rate = sandwich_temperature(grad[~far], hess[~far]), sandwich_temperature(grad[far], hess[far])
+    return {"temperature": near_rate["temperature"], "unclamped": near_rate["unclamped"], "temperature_far": far_rate["temperature"],
+            "unclamped_far": far_rate["unclamped"], "knee_m": float(knee), "grasps": len(data), "far_grasps": int(far.sum()),
+            "axes": ["x", "y", "theta"][:len(axes)]}
 
 
 def site_scores(models, data: GraspDataset, sites: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:

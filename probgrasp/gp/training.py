@@ -29,7 +29,7 @@ from probgrasp.gp.dataset import CORE_FRACTION, CORE_SIGMA, POSITION_RANGE, Gras
 from probgrasp.gp.metrics import accuracy_report
 from probgrasp.gp.models import POSITION_SCALE, GraspTypeModels, LearnedGraspModels, TrainConfig, features
 from probgrasp.gp.pose_offset import fit_offset_scale
-from probgrasp.gp.tempering import estimate_temperature
+from probgrasp.gp.tempering import estimate_far_temperature, estimate_temperature
 from probgrasp.pose import Grasp, Pose2D
 
 GRASP_TYPES = ("side", "top")
@@ -75,10 +75,10 @@ def evaluate(models: GraspTypeModels, data: GraspDataset) -> dict:
 
 def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed: int = 0, types: tuple[str, ...] = GRASP_TYPES,
                  config: TrainConfig = TrainConfig(), reuse_data: bool = False, progress: bool = True, command: str | None = None,
-                 pose_offset: str | None = None) -> Path:
+                 pose_offset: str | None = None, far_knee: float | None = None) -> Path:
     """Simulate (or, with ``reuse_data``, reload) the data of ``obj`` (a known object's name),
     fit its models and write them to ``out`` (``.../<object>/models.pt``); returns ``out``.
-    ``config.symmetry`` is taken from the object; ``pose_offset``: see ``fit_temperature``."""
+    ``config.symmetry`` is taken from the object; ``pose_offset``, ``far_knee``: see ``fit_temperature``."""
     from probgrasp.sim.objects import OBJECTS, get_object
 
     spec = get_object(obj)  # unknown names fail here, listing the known ones
@@ -107,7 +107,7 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
         t1 = time.perf_counter()
         train, held_out = split(data, seed + k)
         models[approach] = GraspTypeModels.fit(train, config, seed=seed + 10 * k, progress=progress)
-        tempering[approach] = fit_temperature(models[approach], held_out, pose_offset)
+        tempering[approach] = fit_temperature(models[approach], held_out, pose_offset, far_knee)
         t2 = time.perf_counter()
         metrics[approach] = evaluate(models[approach], held_out)
         data_info[approach] = {"file": data_file.name, "size": len(data), "train_size": len(train), "held_out_size": len(held_out),
@@ -152,21 +152,31 @@ def data_command(sidecar: Path) -> str | None:
     return old.get("data_command", old.get("command"))
 
 
-def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: str | None = None) -> dict:
+def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: str | None = None, far_knee: float | None = None) -> dict:
     """Estimate the likelihood's learning rate on ``held_out`` grasps (``probgrasp.gp.tempering``),
     with ``pose_offset`` (a rule of ``probgrasp.gp.pose_offset.RULES``) after choosing by it the
     scale and knee of a pose offset shared by an attempt's readings on them (off by default:
     README; without it any offset the models had is removed), and store them in ``models``; returns the reports
     (for the sidecar: the offset's report carries the held-out NLPD with it, which the sidecar's
-    ``held_out_metrics``, at the GPs' point predictions, do not)."""
+    ``held_out_metrics``, at the GPs' point predictions, do not). With ``far_knee`` (metres), a
+    second rate for the touches whose likelihood peaks that far from the centre or farther
+    (``estimate_far_temperature``; the peaks are the belief's own search, ``held_out_peaks``);
+    without it any far rate the models had is removed."""
     if pose_offset:
         offset = fit_offset_scale(models, held_out, pose_offset)
     else:
         models.constants.pop("offset_scale", None)
         models.constants.pop("offset_knee", None)
     models.constants.pop("stretch", None)  # a coverage fit on top of these constants (experiments.stretch_by_coverage)
+    for key in ("temperature_far", "temperature_knee"):
+        models.constants.pop(key, None)
     models.refresh()
-    report = estimate_temperature(models, held_out)
+    if far_knee is None:
+        report = estimate_temperature(models, held_out)
+    else:
+        report = estimate_far_temperature(models, held_out, held_out_peaks(models, held_out), far_knee)
+        models.constants["temperature_far"] = torch.tensor(report["temperature_far"], dtype=torch.float64)
+        models.constants["temperature_knee"] = torch.tensor(float(far_knee), dtype=torch.float64)
     if pose_offset:
         report["offset"] = offset
     models.constants["temperature"] = torch.tensor(report["temperature"], dtype=torch.float64)
@@ -174,7 +184,22 @@ def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset
     return report
 
 
-def refit_constants(path: Path, progress: bool = True, pose_offset: str | None = None) -> Path:
+def held_out_peaks(models: GraspTypeModels, data: GraspDataset) -> torch.Tensor:
+    """``(n, 3)``: where each grasp's likelihood under one type's ``models`` peaks
+    (``probgrasp.model.readings_peak``, the search the belief makes), NaN for the grasps that
+    touched nothing."""
+    from probgrasp import model as gm
+
+    approach = "held_out"  # the type's name inside a one-type wrapper; the search does not read it
+    wrapped = LearnedGraspModels("held_out", {approach: models})
+    readings = data.readings()
+    peaks = torch.full((len(data), 3), float("nan"), dtype=torch.float64)
+    for i in np.flatnonzero(data.pads.any(1)):
+        peaks[i] = gm.readings_peak(wrapped, approach, readings.map(lambda t: t[i]))
+    return peaks
+
+
+def refit_constants(path: Path, progress: bool = True, pose_offset: str | None = None, far_knee: float | None = None) -> Path:
     """Re-estimate the readings' noise shape and residual coupling
     (``GraspTypeModels.fit_noise_shape``, ``fit_correlations``, on the stored training split) and the likelihood's learning rate (``fit_temperature``, on the
     held-out split) of the checkpoint at ``path``, leaving the GPs as they are (a minute, where a
@@ -191,7 +216,7 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
         train, held_out = split(data, seed + k)  # the split train_object fitted on
         type_models.fit_noise_shape(train)
         type_models.fit_correlations(train)
-        meta["tempering"][approach] = fit_temperature(type_models, held_out, pose_offset)
+        meta["tempering"][approach] = fit_temperature(type_models, held_out, pose_offset, far_knee)
         if progress:
             t = meta["tempering"][approach]
             o = t.get("offset")
@@ -199,9 +224,11 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
             offset = "" if o is None else (f"pose offset {o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm, {knee} "
                                            f"(held-out NLPD {o['nlpd_without']:.3f} -> {o['nlpd']:.3f}); ")
             print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; {offset}"
-                  f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out)} held-out grasps")
+                  f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out)} held-out grasps"
+                  + ("" if far_knee is None else f", {t['temperature_far']:.3f} (unclamped {t['unclamped_far']:.3f}) on the "
+                                                 f"{t['far_grasps']} touches peaking {far_knee * 1e2:g} cm or more from the centre"))
     meta["constants_command"] = (f"python -m experiments.train_models --object {models.object_name} --refit-constants"
-                                 + (f" --pose-offset {pose_offset}" if pose_offset else ""))
+                                 + (f" --pose-offset {pose_offset}" if pose_offset else "") + (f" --far-knee {far_knee:g}" if far_knee is not None else ""))
     meta.pop("coupling_command", None)
     meta.pop("rate_command", None)  # the rates are the sandwich's again (experiments.rate_by_coverage sets others)
     meta.pop("stretch_command", None)  # and nothing is stretched (experiments.stretch_by_coverage)
