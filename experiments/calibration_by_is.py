@@ -66,7 +66,8 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
         terms = sensing.site_log_probs(pred, z)
         if grasp.approach not in rates:
             rates[grasp.approach] = {"shipped": float(sensing.learning_rate(pred.params)), "per_site": site_rates(models, grasp.approach)}
-        weights = {"untempered": {s: 1.0 for s in terms}, "shipped": {s: rates[grasp.approach]["shipped"] for s in terms},
+        shipped = float(gm.attempt_rate(models, grasp.approach, z, pred.params))  # the type's, or its far rate (SensorParams.temperature_far)
+        weights = {"untempered": {s: 1.0 for s in terms}, "shipped": {s: shipped for s in terms},
                    "per_site": rates[grasp.approach]["per_site"]}
         for variant in VARIANTS:
             log_w = sum(weights[variant][s] * terms[s] for s in terms)

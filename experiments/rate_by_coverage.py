@@ -208,7 +208,10 @@ def main(argv=None) -> dict:
     results = {}
     for obj, path in paths.items():
         mine = [r for r in runs if r["object"] == obj][:args.fit_runs]  # file order, as calibration_replay --skip
-        result = results[obj] = fit_object(load_models(path, expected_object=obj), mine, args.particles, args.seed, progress=not args.quiet)
+        models = load_models(path, expected_object=obj)
+        if any(t.params.temperature_far is not None for t in models.types.values()):
+            parser.error(f"{path} has a far rate (SensorParams.temperature_far): one rate per grasp type would replace both of it")
+        result = results[obj] = fit_object(models, mine, args.particles, args.seed, progress=not args.quiet)
         print(f"{obj}: rates " + ", ".join(f"{t} {result['shipped'][t]:.2f} -> {result['chosen'][t]:.2f}" for t in result["grasp_types"])
               + f"; coverage loss on {len(mine)} runs {result['loss_shipped']:.4f} -> {result['loss_chosen']:.4f}")
         if args.write_models is not None:

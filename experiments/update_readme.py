@@ -22,6 +22,15 @@ from experiments.rate_from_episodes import SITES_AND_ALL
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
+def rate_cell(tempering: dict) -> str:
+    """A grasp type's learning rate from its sidecar's ``tempering`` entry: ``w``, or with a far
+    rate (``SensorParams.temperature_far``) both and the knee."""
+    w = f"{tempering.get('temperature', 1.0):.2f}"
+    if "temperature_far" not in tempering:
+        return w
+    return f"{w}; {tempering['temperature_far']:.2f} beyond {tempering['knee_m'] * 1e2:g} cm"
+
+
 def accuracy_table(logs: Path) -> str:
     lines = ["| object | held-out grasps | shake AUC | shake accuracy | Brier | joint 95% coverage | joint RMSE (rad) | pad accuracy | "
              "approach 95% coverage | NLPD (nats) | epsilon R2 | training time (s) |",
@@ -41,13 +50,14 @@ def accuracy_table(logs: Path) -> str:
                 v = t["structure"]
                 ablations.append(f"| {obj} | {grasp_type} | {'yes' if v['tied'] else 'no'} | {', '.join(f'{r:.2f}' for r in v['joint_rho'])} | "
                                  f"{v['as_trained']:.2f} | {v['within_finger']:.2f} | {v['no_tie']:.2f} | {v['no_joint_correlation']:.2f} | "
-                                 f"{v['independent']:.2f} | {sidecar.get('tempering', {}).get(grasp_type, {}).get('temperature', 1.0):.2f} |")
+                                 f"{v['independent']:.2f} | {rate_cell(sidecar.get('tempering', {}).get(grasp_type, {}))} |")
     if ablations:
         lines += ["", "Held-out NLPD (nats per grasp, lower is better) of the sensor model's structure on the same fresh grasps: as "
                   "trained; with the residual coupling only within a finger and to the approach (no coupling across fingers); "
                   "with fingers 1 and 2 scored independently although tied; with the distal joint independent of the proximal "
                   "too (rho = 0); and with none of these. The last column is the likelihood's learning rate w that updates use "
-                  "(`probgrasp.gp.tempering`, from the held-out split):", "",
+                  "(`probgrasp.gp.tempering`, from the held-out split; where a second one is given, it is the rate of the touches "
+                  "whose likelihood peaks beyond the knee, `SensorParams.temperature_far`):", "",
                   "| object | grasp type | fingers 1, 2 tied | distal-proximal correlation per finger | as trained | within finger | "
                   "no tie | no joint correlation | independent | w |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"] + ablations

@@ -146,7 +146,8 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
             batch = torch.Size([num_particles])
             for t, (grasp, readings) in enumerate(attempts):
                 preds = [p[t] for p in per_object]
-                # One learning rate for all objects: their likelihoods are compared.
+                # One learning rate for all objects: their likelihoods are compared (so no far
+                # rate, SensorParams.temperature_far, which one object's models may have alone).
                 with poutine.scale(scale=models.learning_rate(grasp_type(grasp))):
                     d = pyro.sample(f"d_{t}", ObjectSwitch(index, [approach_distribution(p) for p in preds], batch),
                                     obs=None if readings is None else readings.approach)
