@@ -16,7 +16,7 @@ scale is not either. The smallest effective sample size over the runs is reporte
 Runs made with ``--ablate`` are refused (their beliefs used other models). With
 ``--every-attempt`` the posterior after every attempt is recomputed as well, with the shipped
 likelihood alone (with few effective samples after several attempts: their smallest and median
-are reported). ``--objects`` keeps those objects' runs. Writes ``OUT/calibration_by_is.json``
+are reported). ``--objects`` keeps those objects' runs; ``--models-dir DIR`` reads ``DIR/<object>/models.pt``. Writes ``OUT/calibration_by_is.json``
 and prints the coverages.
 """
 
@@ -26,22 +26,23 @@ import argparse
 from pathlib import Path
 
 from experiments._args import choice_list, output_dir, positive_int
-from experiments.calibration import recorded_runs
+from experiments.calibration import checkpoints_for, recorded_runs
 from probgrasp.io import write_json
 
 VARIANTS = ("untempered", "shipped", "per_site")
 
 
-def site_rates(models, approach: str) -> dict[str, float]:
+def site_rates(models, approach: str, directory: Path) -> dict[str, float]:
     from experiments.sandwich_sites import held_out
     from probgrasp.gp.tempering import site_temperatures
 
     k = list(models.types).index(approach)
-    return site_temperatures(models.types[approach], held_out(models, approach, k))
+    return site_temperatures(models.types[approach], held_out(models, approach, k, directory))
 
 
-def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int) -> dict:
-    """``{variant: [pit dict per run]}`` and the rates used, for ``obj``'s runs."""
+def first_attempt_pits(runs: list[dict], obj: str, path: Path, num_particles: int, seed: int) -> dict:
+    """``{variant: [pit dict per run]}`` and the rates used, for ``obj``'s runs under the
+    checkpoint at ``path``."""
     import torch
 
     from experiments.calibration import pit, recorded_attempt
@@ -52,7 +53,7 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
     from probgrasp.pose import Pose2D
     from probgrasp.priors import get_prior
 
-    models = load_models(obj)
+    models = load_models(path, expected_object=obj)
     out = {v: [] for v in VARIANTS}
     ess = {v: [] for v in VARIANTS}
     rates = {}
@@ -65,7 +66,7 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
         pred = gm.predict_for_likelihood(models, relative, grasp.approach, gm.LIKELIHOOD_HEADS)
         terms = sensing.site_log_probs(pred, z)
         if grasp.approach not in rates:
-            rates[grasp.approach] = {"shipped": float(sensing.learning_rate(pred.params)), "per_site": site_rates(models, grasp.approach)}
+            rates[grasp.approach] = {"shipped": float(sensing.learning_rate(pred.params)), "per_site": site_rates(models, grasp.approach, path.parent)}
         shipped = float(gm.attempt_rate(models, grasp.approach, z, pred.params))  # the type's, or its far rate (SensorParams.temperature_far)
         weights = {"untempered": {s: 1.0 for s in terms}, "shipped": {s: shipped for s in terms},
                    "per_site": rates[grasp.approach]["per_site"]}
@@ -77,7 +78,7 @@ def first_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
     return {"pits": out, "rates": rates, "min_ess": {v: float(min(e)) for v, e in ess.items()}}
 
 
-def every_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int) -> dict:
+def every_attempt_pits(runs: list[dict], obj: str, path: Path, num_particles: int, seed: int) -> dict:
     """``{"pits": {attempt: [pit dict per run]}, "ess": {attempt: [ESS per run]}}``: the posterior
     after each attempt of every run, by importance sampling from the prior with the shipped
     likelihood (``model.log_likelihood``, tempered as updates are), one cloud per run."""
@@ -89,7 +90,7 @@ def every_attempt_pits(runs: list[dict], obj: str, num_particles: int, seed: int
     from probgrasp.gp.checkpoint import load_models
     from probgrasp.priors import get_prior
 
-    models = load_models(obj)
+    models = load_models(path, expected_object=obj)
     out, ess = {}, {}
     for i, r in enumerate(runs):
         prior = get_prior(r["uncertainty"])
@@ -124,15 +125,15 @@ def main(argv=None) -> dict:
     parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
     parser.add_argument("--every-attempt", action="store_true",
                         help="also recompute the posterior after every attempt with the shipped likelihood (slower)")
+    parser.add_argument("--models-dir", type=Path, default=None, help="read the objects' models here first (default: the shipped ones)")
     args = parser.parse_args(argv)
     runs = recorded_runs(parser, args.runs)
+    paths = checkpoints_for(parser, runs, args.models_dir, args.objects, args.runs)
     rows, rates, min_ess, later = [], {}, {}, []
-    for obj in dict.fromkeys(r["object"] for r in runs):
-        if args.objects is not None and obj not in args.objects:
-            continue
+    for obj in paths:
         mine = [r for r in runs if r["object"] == obj]
         if args.every_attempt:
-            result = every_attempt_pits(mine, obj, args.particles, args.seed)
+            result = every_attempt_pits(mine, obj, paths[obj], args.particles, args.seed)
             for t, pits in result["pits"].items():
                 ess = sorted(result["ess"][t])
                 for axis in ("x", "y", "theta"):
@@ -145,7 +146,7 @@ def main(argv=None) -> dict:
                     print(f"{obj} after {t} {axis}: 90% coverage belief {row['belief']['coverage90']:.3f}, importance sampling "
                           f"{row['shipped']['coverage90']:.3f}; 50%: {row['belief']['coverage50']:.3f}, {row['shipped']['coverage50']:.3f} "
                           f"(ESS smallest {ess[0]:.0f}, median {row['median_ess']:.0f})")
-        result = first_attempt_pits(mine, obj, args.particles, args.seed)
+        result = first_attempt_pits(mine, obj, paths[obj], args.particles, args.seed)
         rates[obj] = result["rates"]
         min_ess[obj] = result["min_ess"]
         belief = [r["attempts_log"][0]["pit"] for r in mine]
@@ -158,7 +159,7 @@ def main(argv=None) -> dict:
             print(f"{obj} {axis}: 90% coverage belief {row['belief']['coverage90']:.3f}, "
                   + ", ".join(f"{v} {row[v]['coverage90']:.3f}" for v in VARIANTS)
                   + f"; 50%: belief {row['belief']['coverage50']:.3f}, " + ", ".join(f"{v} {row[v]['coverage50']:.3f}" for v in VARIANTS))
-    report = {"runs": str(args.runs), "particles": args.particles, "rates": rates, "min_ess": min_ess, "rows": rows}
+    report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "particles": args.particles, "rates": rates, "min_ess": min_ess, "rows": rows}
     if args.every_attempt:
         report["every_attempt"] = later
     for obj, e in min_ess.items():

@@ -22,14 +22,16 @@ from probgrasp.io import write_json
 OBJECTS = ("box", "cylinder", "mug")
 
 
-def held_out(models, approach: str, k: int):
-    """The held-out split of ``approach``'s training grasps, as ``refit_constants`` draws it."""
+def held_out(models, approach: str, k: int, directory: Path | None = None):
+    """The held-out split of ``approach``'s training grasps, as ``refit_constants`` draws it, from
+    the data beside the checkpoint in ``directory`` (default: the object's shipped or user one)."""
     from probgrasp.gp.checkpoint import checkpoint_path
     from probgrasp.gp.dataset import GraspDataset
     from probgrasp.gp.training import split
 
     meta = models.metadata
-    data = GraspDataset.load(checkpoint_path(models.object_name).parent / meta["data"][approach]["file"])
+    directory = checkpoint_path(models.object_name).parent if directory is None else directory
+    data = GraspDataset.load(directory / meta["data"][approach]["file"])
     return split(data, int(meta.get("seed", 0)) + k)[1]
 
 
