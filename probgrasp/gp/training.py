@@ -224,9 +224,9 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
             offset = "" if o is None else (f"pose offset {o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm, {knee} "
                                            f"(held-out NLPD {o['nlpd_without']:.3f} -> {o['nlpd']:.3f}); ")
             print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; {offset}"
-                  f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out)} held-out grasps"
-                  + ("" if far_knee is None else f", {t['temperature_far']:.3f} (unclamped {t['unclamped_far']:.3f}) on the "
-                                                 f"{t['far_grasps']} touches peaking {far_knee * 1e2:g} cm or more from the centre"))
+                  f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out) - t.get('far_grasps', 0)} held-out grasps"
+                  + ("" if far_knee is None else f", {t['temperature_far']:.3f} (unclamped {t['unclamped_far']:.3f}) on the other "
+                                                 f"{t['far_grasps']}, touches peaking {far_knee * 1e2:g} cm or more from the centre"))
     meta["constants_command"] = (f"python -m experiments.train_models --object {models.object_name} --refit-constants"
                                  + (f" --pose-offset {pose_offset}" if pose_offset else "") + (f" --far-knee {far_knee:g}" if far_knee is not None else ""))
     meta.pop("coupling_command", None)
