@@ -83,8 +83,17 @@ def test_object_models_refuse_wrong_use(models):
 
 # -- the model ---------------------------------------------------------------------------------
 def rates(models, name: str) -> torch.Tensor:
-    """``(T,)``: the learning rate of ``name``'s models for each of ``ATTEMPTS``."""
+    """``(T,)``: the learning rate of ``name``'s models' grasp type for each of ``ATTEMPTS`` (what
+    the objects' common rate is the smallest of)."""
     return torch.tensor([float(learning_rate(models.of(name).types[grasp.approach].params)) for grasp, _ in ATTEMPTS], dtype=torch.float64)
+
+
+def own_rates(models, name: str, attempts) -> torch.Tensor:
+    """``(T,)``: the rate each of ``attempts`` counts with under ``name``'s models alone (the type's,
+    or its far rate for a touch that peaks beyond the knee: ``model.attempt_rate``)."""
+    one = models.of(name)
+    return torch.tensor([float(gm.attempt_rate(one, grasp.approach, z, one.types[grasp.approach].params)) for grasp, z in attempts],
+                        dtype=torch.float64)
 
 
 def test_per_particle_objects_match_single_object_models(models):
@@ -102,7 +111,7 @@ def test_per_particle_objects_match_single_object_models(models):
     for k, name in enumerate(OBJECTS):
         own = gm.attempt_log_likelihoods(models.of(name), ATTEMPTS, poses)  # (T, N), tempered by its own rates
         prior_part = gm.log_joint(prior.pose, models.of(name), ATTEMPTS, pose) - own.sum(0)
-        retempered = own * (common / rates(models, name))[:, None]
+        retempered = own * (common / own_rates(models, name, ATTEMPTS))[:, None]
         mine = values["object"] == k
         torch.testing.assert_close(mixed[mine], (prior_part + retempered.sum(0) + math.log(float(prior.probs[k])))[mine], rtol=1e-10, atol=1e-9)
         torch.testing.assert_close(rows[:, mine], retempered[:, mine], rtol=1e-10, atol=1e-9)
@@ -144,8 +153,9 @@ def test_gibbs_move_draws_the_exact_conditional_of_the_object(models):
     drawn = gm.sample_prior(large_uncertainty(), 400, seed=1)
     candidates = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
     side = torch.tensor([float(learning_rate(models.of(k).types["side"].params)) for k in range(3)], dtype=torch.float64)
+    own_rate = torch.cat([own_rates(models, name, attempts) for name in OBJECTS])  # (K,): each object's rate for this attempt alone
     own = torch.stack([gm.attempt_log_likelihoods(models.of(k), attempts, candidates)[0] for k in range(3)], 1)  # (400, K), own rates
-    log_l = own * side.min() / side
+    log_l = own * side.min() / own_rate
     exact = torch.softmax(log_l + torch.log(prior.probs), 1)
     ambiguous = torch.argsort((exact * exact).sum(1))[:3]  # least concentrated
     poses, exact = candidates[ambiguous], exact[ambiguous]
