@@ -68,7 +68,7 @@ def first_attempt_pits(runs: list[dict], obj: str, path: Path, num_particles: in
         if grasp.approach not in rates:
             rates[grasp.approach] = {"shipped": float(sensing.learning_rate(pred.params)), "per_site": site_rates(models, grasp.approach, path.parent)}
             if pred.params.temperature_far is not None:  # the touches peaking beyond the knee count with it instead (model.attempt_rate)
-                rates[grasp.approach]["far"] = {"rate": float(pred.params.temperature_far), "knee_m": float(pred.params.temperature_knee)}
+                rates[grasp.approach]["far"] = {"rate": pred.params.temperature_far.tolist(), "knee_m": float(pred.params.temperature_knee)}
         shipped = float(gm.attempt_rate(models, grasp.approach, z, pred.params))  # the type's, or its far rate (SensorParams.temperature_far)
         weights = {"untempered": {s: 1.0 for s in terms}, "shipped": {s: shipped for s in terms},
                    "per_site": rates[grasp.approach]["per_site"]}

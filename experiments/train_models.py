@@ -8,7 +8,8 @@ without simulating again; ``--refit-constants`` re-estimates only the readings' 
 and the likelihood's learning rate (a minute); ``--pose-offset`` also fits a pose error shared by an
 attempt's readings, its scale and knee chosen by the rule ``1se`` (default) or ``best`` (``probgrasp.gp.pose_offset``; the shipped models have none: README);
 ``--far-knee METRES`` estimates a second learning rate for the touches whose likelihood peaks that
-far from the hand's centre or farther (``SensorParams.temperature_far``; the shipped cylinder's). ``probgrasp
+far from the hand's centre or farther (``SensorParams.temperature_far``; the shipped cylinder's), with
+``--far-by-outcome`` one per outcome of the shake test. ``probgrasp
 train`` does the same for user models and objects.
 """
 
@@ -44,20 +45,25 @@ def main(argv=None) -> Path:
     parser.add_argument("--far-knee", type=positive_float, default=None, metavar="METRES",
                         help="a second learning rate for the touches whose likelihood peaks this far from the centre or farther "
                              "(SensorParams.temperature_far; the cylinder's: 0.02)")
+    parser.add_argument("--far-by-outcome", action="store_true",
+                        help="with --far-knee, one far rate per outcome of the shake test (failed, held; not shipped: README step 19)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
+    if args.far_by_outcome and args.far_knee is None:
+        parser.error("--far-by-outcome needs --far-knee")
     out = args.out or shipped_models_dir() / args.object / "models.pt"
     if args.refit_constants:
-        return refit_constants(out, progress=not args.quiet, pose_offset=args.pose_offset, far_knee=args.far_knee)
+        return refit_constants(out, progress=not args.quiet, pose_offset=args.pose_offset, far_knee=args.far_knee, far_by_outcome=args.far_by_outcome)
     data = "--reuse-data" if args.reuse_data else f"--grasps {args.grasps}"
     command = (f"python -m experiments.train_models --object {args.object} {data} --seed {args.seed}"
                + (f" --out {args.out}" if args.out else "")
                + ("" if args.types == ",".join(GRASP_TYPES) else f" --types {args.types}") + (f" --pose-offset {args.pose_offset}" if args.pose_offset else "")
-               + (f" --far-knee {args.far_knee:g}" if args.far_knee is not None else ""))
+               + (f" --far-knee {args.far_knee:g}" if args.far_knee is not None else "") + (" --far-by-outcome" if args.far_by_outcome else ""))
     return train_object(args.object, out, grasps=args.grasps,
                         workers=args.workers, seed=args.seed, types=tuple(args.types.split(",")),
                         config=TrainConfig(num_inducing=args.num_inducing, iterations=args.iterations), reuse_data=args.reuse_data,
-                        progress=not args.quiet, command=command, pose_offset=args.pose_offset, far_knee=args.far_knee)
+                        progress=not args.quiet, command=command, pose_offset=args.pose_offset, far_knee=args.far_knee,
+                        far_by_outcome=args.far_by_outcome)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,9 @@ def rate_cell(tempering: dict) -> str:
     w = f"{tempering.get('temperature', 1.0):.2f}"
     if "temperature_far" not in tempering:
         return w
-    return f"{w}; {tempering['temperature_far']:.2f} beyond {tempering['knee_m'] * 1e2:g} cm"
+    far = tempering["temperature_far"]
+    far = f"{far:.2f}" if isinstance(far, float) else " / ".join(f"{r:.2f}" for r in far) + " (failed / held)"
+    return f"{w}; {far} beyond {tempering['knee_m'] * 1e2:g} cm"
 
 
 def accuracy_table(logs: Path) -> str:

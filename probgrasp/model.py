@@ -284,12 +284,15 @@ def attempt_rate(models: GraspModels, kind: str, readings: Readings | None, para
     """The learning rate an observed attempt's readings count with: the type's
     (``sensing.learning_rate``), or ``params.temperature_far`` for readings that touched and
     whose likelihood peaks at least ``params.temperature_knee`` from the hand's centre
-    (``readings_peak``; a function of the readings alone, so every move scores the same target).
-    Unobserved attempts (``readings`` None) and misses keep the type's rate."""
+    (``readings_peak``; a function of the readings alone, so every move scores the same target);
+    a ``(2,)`` far rate is read at the attempt's outcome (``STRETCH_OUTCOMES``: the shake test
+    failed, it held). Unobserved attempts (``readings`` None) and misses keep the type's rate."""
     if params.temperature_far is None or readings is None or not bool(readings.pads.any()):
         return sensing.learning_rate(params)
-    far = float(readings_peak(models, kind, readings)[:2].norm()) >= float(params.temperature_knee)
-    return params.temperature_far if far else sensing.learning_rate(params)
+    if float(readings_peak(models, kind, readings)[:2].norm()) < float(params.temperature_knee):
+        return sensing.learning_rate(params)
+    far = params.temperature_far
+    return far[int(bool(readings.stable > 0.5))] if far.dim() == 1 else far
 
 
 # -- traces ----------------------------------------------------------------------------------

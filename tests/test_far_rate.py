@@ -10,6 +10,7 @@ from probgrasp import model as gm
 from probgrasp import sensing
 from probgrasp.gp.checkpoint import CheckpointError, checkpoint_path, load_models, resave_models
 from probgrasp.gp.prediction import Readings
+from probgrasp.gp import tempering
 from probgrasp.gp.tempering import estimate_far_temperature, sandwich_temperature, score_and_curvature, site_log_liks
 from probgrasp.gp.training import fit_temperature, held_out_peaks, split
 from probgrasp.gp.dataset import GraspDataset
@@ -67,9 +68,29 @@ def test_each_touch_counts_with_the_rate_of_its_peak(box):
         set_far(box, None, None)
 
 
-def test_the_far_rate_is_the_sandwich_of_the_far_touches(box):
+def test_a_far_touch_counts_with_the_rate_of_its_outcome(box):
+    """With one far rate per outcome (``(2,)``, ``STRETCH_OUTCOMES``) a far touch whose shake
+    test failed counts with the first, one that held with the second."""
+    particles = GRASP.pose.compose(Pose2D.from_tensor(torch.randn(25, 3, dtype=torch.float64,
+                                                                  generator=torch.Generator().manual_seed(3)) * 0.02)).as_tensor()
+    z = touching_readings(box, FAR)
+    failed, held = (Readings(z.joint_angles, z.pads, z.approach, torch.tensor(v, dtype=z.stable.dtype)) for v in (0.0, 1.0))
+    base = float(sensing.learning_rate(box.types["side"].params))
+    untempered = {name: gm.log_likelihood(box, GRASP, r, particles) / base for name, r in (("failed", failed), ("held", held))}
+    try:
+        set_far(box, [0.3, 0.7], 1e-9)  # every touch is far
+        assert float(gm.attempt_rate(box, "side", failed, box.types["side"].params)) == pytest.approx(0.3)
+        assert float(gm.attempt_rate(box, "side", held, box.types["side"].params)) == pytest.approx(0.7)
+        torch.testing.assert_close(gm.log_likelihood(box, GRASP, failed, particles), 0.3 * untempered["failed"])
+        torch.testing.assert_close(gm.log_likelihood(box, GRASP, held, particles), 0.7 * untempered["held"])
+    finally:
+        set_far(box, None, None)
+
+
+def test_the_far_rate_is_the_sandwich_of_the_far_touches(box, monkeypatch):
     """``estimate_far_temperature`` splits held-out grasps at the knee by their peaks and takes
-    each side's sandwich; ``fit_temperature`` stores both rates and the knee, and refitting
+    each side's sandwich (by outcome: each outcome's far touches', or with too few of them the
+    far touches' pooled); ``fit_temperature`` stores both rates and the knee, and refitting
     without a knee removes them."""
     meta = box.metadata
     data = GraspDataset.load(checkpoint_path("box").parent / meta["data"]["side"]["file"])
@@ -85,8 +106,21 @@ def test_the_far_rate_is_the_sandwich_of_the_far_touches(box):
     grad, hess = score_and_curvature(lambda r: log_lik(r)["all"], torch.as_tensor(held.relative, dtype=torch.float64), (0, 1, 2))
     far = touched & (peaks[:, :2].norm(dim=1) >= knee)
     assert report["far_grasps"] == int(far.sum()) > 0
-    assert report["unclamped_far"] == pytest.approx(sandwich_temperature(grad[far], hess[far])["unclamped"])
+    pooled = sandwich_temperature(grad[far], hess[far])["unclamped"]
+    assert report["unclamped_far"] == pytest.approx(pooled)
     assert report["unclamped"] == pytest.approx(sandwich_temperature(grad[~far], hess[~far])["unclamped"])
+    stable = torch.as_tensor(held.stable) > 0.5
+    cells = [far & ~stable, far & stable]  # STRETCH_OUTCOMES: failed, held
+    counts = [int(c.sum()) for c in cells]
+    assert min(counts) >= 3
+    monkeypatch.setattr(tempering, "MIN_FAR_GRASPS", min(counts))  # each outcome its own sandwich
+    report = estimate_far_temperature(type_models, held, peaks, knee, by_outcome=True)
+    assert report["unclamped_far_pooled"] == pytest.approx(pooled)
+    assert report["unclamped_far"] == pytest.approx([sandwich_temperature(grad[c], hess[c])["unclamped"] for c in cells])
+    monkeypatch.setattr(tempering, "MIN_FAR_GRASPS", max(counts) + 1)  # too few of each: the pooled rate for both
+    report = estimate_far_temperature(type_models, held, peaks, knee, by_outcome=True)
+    assert report["unclamped_far"] == pytest.approx([pooled, pooled])
+    monkeypatch.undo()
     with pytest.raises(ValueError, match="far rate needs"):
         estimate_far_temperature(type_models, held, peaks, 1.0)
 
@@ -95,6 +129,9 @@ def test_the_far_rate_is_the_sandwich_of_the_far_touches(box):
     params = models.types["side"].params
     assert float(params.temperature_far) == pytest.approx(fitted["temperature_far"])
     assert float(params.temperature_knee) == pytest.approx(knee)
+    fitted = fit_temperature(models.types["side"], held, far_knee=knee, far_by_outcome=True)
+    assert len(fitted["temperature_far"]) == 2
+    assert models.types["side"].params.temperature_far.tolist() == pytest.approx(fitted["temperature_far"])
     fit_temperature(models.types["side"], held)
     assert models.types["side"].params.temperature_far is None and models.types["side"].params.temperature_knee is None
 
@@ -108,6 +145,14 @@ def test_a_checkpoint_keeps_the_far_rate_and_refuses_half_of_it(tmp_path):
     loaded = load_models(resave_models(models, tmp_path / "box" / "models.pt", dict(models.metadata)), expected_object="box")
     assert float(loaded.types["side"].params.temperature_far) == pytest.approx(0.6)
     assert float(loaded.types["top"].params.temperature_knee) == pytest.approx(0.02)
+    set_far(models, [0.4, 0.8], 0.02)
+    loaded = load_models(resave_models(models, tmp_path / "box" / "models.pt", dict(models.metadata)), expected_object="box")
+    assert loaded.types["side"].params.temperature_far.tolist() == pytest.approx([0.4, 0.8])
+    set_far(models, [0.4, 0.8, 0.9], 0.02)
+    resave_models(models, tmp_path / "box" / "models.pt", dict(models.metadata))
+    with pytest.raises(CheckpointError, match="scalar or"):
+        load_models(tmp_path / "box" / "models.pt", expected_object="box")
+    set_far(models, 0.6, 0.02)
     models.types["side"].constants.pop("temperature_knee")
     resave_models(models, tmp_path / "box" / "models.pt", dict(models.metadata))
     with pytest.raises(CheckpointError, match="without the other"):

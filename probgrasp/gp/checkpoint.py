@@ -219,10 +219,11 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
             t = constants.get(key)
             if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) != shape or (t < 0).any()):
                 raise bad(f"{name}.constants[{key!r}] must be a non-negative {shape or 'scalar'} tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
-        for key in ("temperature_far", "temperature_knee"):  # the optional far rate (SensorParams.temperature_far)
+        for key, shapes in (("temperature_far", ((), (2,))), ("temperature_knee", ((),))):  # the optional far rate (SensorParams.temperature_far)
             t = constants.get(key)
-            if t is not None and (not isinstance(t, torch.Tensor) or t.dim() != 0 or not t > 0):
-                raise bad(f"{name}.constants[{key!r}] must be a positive scalar tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
+            if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) not in shapes or not (t > 0).all()):
+                what = "scalar or (2,)" if len(shapes) == 2 else "scalar"
+                raise bad(f"{name}.constants[{key!r}] must be a positive {what} tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
         if ("temperature_far" in constants) != ("temperature_knee" in constants):
             raise bad(f"{name}.constants has one of 'temperature_far' and 'temperature_knee' without the other")
         t = constants.get("stretch")

@@ -50,12 +50,14 @@ class SensorParams:
     * ``temperature`` (optional, scalar): the learning rate ``w`` of this type's likelihood: an
       update multiplies the log-likelihood of an attempt's readings by it
       (``probgrasp.gp.tempering``); absent, 1.
-    * ``temperature_far``, ``temperature_knee`` (optional, scalars; the knee in metres): an
+    * ``temperature_far``, ``temperature_knee`` (optional; the knee a scalar in metres): an
       attempt that touched and whose likelihood peaks at least ``temperature_knee`` from the
       hand's centre (``|r_hat_xy|``, the peak of ``probgrasp.stretch.find_peak``: a function of
       the readings alone) counts with the rate ``temperature_far`` instead: the models are
       fitted densely about the centre and err more together where the object sat off it
       (``probgrasp.gp.tempering.estimate_far_temperature``); absent, one rate for every attempt.
+      ``temperature_far`` may be ``(2,)``: one far rate per outcome, ``STRETCH_OUTCOMES`` (the
+      shake test failed, it held).
     * ``offset_scale`` (optional, ``(2,)`` metres): the spread of a pose error shared by all of
       an attempt's readings, along the hand frame's x and y: the readings come from the models
       at ``r + delta``, ``delta ~ Normal(0, diag(offset_scale^2))``, integrated out

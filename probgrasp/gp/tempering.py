@@ -22,7 +22,8 @@ density stays the density (held-out NLPD, simulated readings); the belief's upda
 planners' simulated updates use its power (``probgrasp.sensing.learning_rate``).
 
 With a knee (``estimate_far_temperature``) the rate is estimated twice, on the held-out touches
-whose likelihood peaks beyond the knee and on the rest: the belief's update reads an attempt with
+whose likelihood peaks beyond the knee (optionally once per outcome of the shake test) and on the
+rest: the belief's update reads an attempt with
 the rate of its readings' peak (``probgrasp.model.attempt_rate``); the planners' simulated
 updates keep the rest's (a peak per simulated reading would cost a search each).
 """
@@ -131,14 +132,18 @@ def estimate_temperature(models, data: GraspDataset) -> dict:
 MIN_FAR_GRASPS = 30  # held-out touches beyond the knee that a far rate is estimated on, at least
 
 
-def estimate_far_temperature(models, data: GraspDataset, peaks: torch.Tensor, knee: float) -> dict:
+def estimate_far_temperature(models, data: GraspDataset, peaks: torch.Tensor, knee: float, by_outcome: bool = False) -> dict:
     """The two learning rates of one grasp type's ``models`` with a knee
     (``SensorParams.temperature_far``): on held-out ``data``, the sandwich of the touches whose
     likelihood peaks at least ``knee`` metres from the hand's centre (``peaks (n, 3)``, each
     grasp's ``r_hat``; rows of misses are ignored), ``temperature_far``, and of the other grasps
     (the nearer touches and the misses), ``temperature``. Where the models are fitted densely (the
     centre) their readings' errors are nearly independent and the rate near 1; off it they err
-    together. Raises ``ValueError`` with fewer than ``MIN_FAR_GRASPS`` touches beyond the knee."""
+    together. With ``by_outcome`` the far touches' rate is estimated per outcome instead
+    (``temperature_far``: ``[failed, held]``, ``STRETCH_OUTCOMES``; the shake outcome is a
+    reading, so the rate stays a function of the readings), an outcome with fewer than
+    ``MIN_FAR_GRASPS`` such touches taking their pooled rate (``temperature_far_pooled``).
+    Raises ``ValueError`` with fewer than ``MIN_FAR_GRASPS`` touches beyond the knee."""
     axes = _axes(models)
     log_lik = site_log_liks(models, data.readings(), models.symmetry)
     grad, hess = score_and_curvature(lambda r: log_lik(r)["all"], torch.as_tensor(data.relative, dtype=torch.float64), axes)
@@ -147,9 +152,17 @@ def estimate_far_temperature(models, data: GraspDataset, peaks: torch.Tensor, kn
     if int(far.sum()) < MIN_FAR_GRASPS:
         raise ValueError(f"{int(far.sum())} held-out touches peak {knee} m or more from the centre; a far rate needs {MIN_FAR_GRASPS}")
     near_rate, far_rate = sandwich_temperature(grad[~far], hess[~far]), sandwich_temperature(grad[far], hess[far])
-    return {"temperature": near_rate["temperature"], "unclamped": near_rate["unclamped"], "temperature_far": far_rate["temperature"],
-            "unclamped_far": far_rate["unclamped"], "knee_m": float(knee), "grasps": len(data), "far_grasps": int(far.sum()),
-            "axes": ["x", "y", "theta"][:len(axes)]}
+    report = {"temperature": near_rate["temperature"], "unclamped": near_rate["unclamped"], "temperature_far": far_rate["temperature"],
+              "unclamped_far": far_rate["unclamped"], "knee_m": float(knee), "grasps": len(data), "far_grasps": int(far.sum()),
+              "axes": ["x", "y", "theta"][:len(axes)]}
+    if by_outcome:
+        held = torch.as_tensor(data.stable) > 0.5
+        cells = [far & (held == outcome) for outcome in (False, True)]  # STRETCH_OUTCOMES: failed, held
+        rates = [sandwich_temperature(grad[c], hess[c]) if int(c.sum()) >= MIN_FAR_GRASPS else far_rate for c in cells]
+        report.update(temperature_far=[r["temperature"] for r in rates], unclamped_far=[r["unclamped"] for r in rates],
+                      temperature_far_pooled=far_rate["temperature"], unclamped_far_pooled=far_rate["unclamped"],
+                      far_grasps_by_outcome=[int(c.sum()) for c in cells])
+    return report
 
 
 def site_scores(models, data: GraspDataset, sites: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:

@@ -31,6 +31,7 @@ from probgrasp.gp.models import POSITION_SCALE, GraspTypeModels, LearnedGraspMod
 from probgrasp.gp.pose_offset import fit_offset_scale
 from probgrasp.gp.tempering import estimate_far_temperature, estimate_temperature
 from probgrasp.pose import Grasp, Pose2D
+from probgrasp.stretch import STRETCH_OUTCOMES
 
 GRASP_TYPES = ("side", "top")
 HELD_OUT_FRACTION = 0.2
@@ -75,10 +76,10 @@ def evaluate(models: GraspTypeModels, data: GraspDataset) -> dict:
 
 def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed: int = 0, types: tuple[str, ...] = GRASP_TYPES,
                  config: TrainConfig = TrainConfig(), reuse_data: bool = False, progress: bool = True, command: str | None = None,
-                 pose_offset: str | None = None, far_knee: float | None = None) -> Path:
+                 pose_offset: str | None = None, far_knee: float | None = None, far_by_outcome: bool = False) -> Path:
     """Simulate (or, with ``reuse_data``, reload) the data of ``obj`` (a known object's name),
     fit its models and write them to ``out`` (``.../<object>/models.pt``); returns ``out``.
-    ``config.symmetry`` is taken from the object; ``pose_offset``, ``far_knee``: see ``fit_temperature``."""
+    ``config.symmetry`` is taken from the object; ``pose_offset``, ``far_knee``, ``far_by_outcome``: see ``fit_temperature``."""
     from probgrasp.sim.objects import OBJECTS, get_object
 
     spec = get_object(obj)  # unknown names fail here, listing the known ones
@@ -107,7 +108,7 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
         t1 = time.perf_counter()
         train, held_out = split(data, seed + k)
         models[approach] = GraspTypeModels.fit(train, config, seed=seed + 10 * k, progress=progress)
-        tempering[approach] = fit_temperature(models[approach], held_out, pose_offset, far_knee)
+        tempering[approach] = fit_temperature(models[approach], held_out, pose_offset, far_knee, far_by_outcome)
         t2 = time.perf_counter()
         metrics[approach] = evaluate(models[approach], held_out)
         data_info[approach] = {"file": data_file.name, "size": len(data), "train_size": len(train), "held_out_size": len(held_out),
@@ -152,7 +153,8 @@ def data_command(sidecar: Path) -> str | None:
     return old.get("data_command", old.get("command"))
 
 
-def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: str | None = None, far_knee: float | None = None) -> dict:
+def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: str | None = None, far_knee: float | None = None,
+                    far_by_outcome: bool = False) -> dict:
     """Estimate the likelihood's learning rate on ``held_out`` grasps (``probgrasp.gp.tempering``),
     with ``pose_offset`` (a rule of ``probgrasp.gp.pose_offset.RULES``) after choosing by it the
     scale and knee of a pose offset shared by an attempt's readings on them (off by default:
@@ -160,8 +162,9 @@ def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset
     (for the sidecar: the offset's report carries the held-out NLPD with it, which the sidecar's
     ``held_out_metrics``, at the GPs' point predictions, do not). With ``far_knee`` (metres), a
     second rate for the touches whose likelihood peaks that far from the centre or farther
-    (``estimate_far_temperature``; the peaks are the belief's own search, ``held_out_peaks``);
-    without it any far rate the models had is removed."""
+    (``estimate_far_temperature``; the peaks are the belief's own search, ``held_out_peaks``),
+    with ``far_by_outcome`` one per outcome of the shake test; without it any far rate the models
+    had is removed."""
     if pose_offset:
         offset = fit_offset_scale(models, held_out, pose_offset)
     else:
@@ -174,7 +177,7 @@ def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset
     if far_knee is None:
         report = estimate_temperature(models, held_out)
     else:
-        report = estimate_far_temperature(models, held_out, held_out_peaks(models, held_out), far_knee)
+        report = estimate_far_temperature(models, held_out, held_out_peaks(models, held_out), far_knee, far_by_outcome)
         models.constants["temperature_far"] = torch.tensor(report["temperature_far"], dtype=torch.float64)
         models.constants["temperature_knee"] = torch.tensor(float(far_knee), dtype=torch.float64)
     if pose_offset:
@@ -199,7 +202,16 @@ def held_out_peaks(models: GraspTypeModels, data: GraspDataset) -> torch.Tensor:
     return peaks
 
 
-def refit_constants(path: Path, progress: bool = True, pose_offset: str | None = None, far_knee: float | None = None) -> Path:
+def far_rates(report: dict) -> str:
+    """The far rate of a ``tempering`` report (``estimate_far_temperature``), or its rates per outcome, in words."""
+    if "far_grasps_by_outcome" not in report:
+        return f"{report['temperature_far']:.3f} (unclamped {report['unclamped_far']:.3f})"
+    return ", ".join(f"{outcome} {rate:.3f} (unclamped {raw:.3f}, {n} grasps)" for outcome, rate, raw, n in
+                     zip(STRETCH_OUTCOMES, report["temperature_far"], report["unclamped_far"], report["far_grasps_by_outcome"]))
+
+
+def refit_constants(path: Path, progress: bool = True, pose_offset: str | None = None, far_knee: float | None = None,
+                    far_by_outcome: bool = False) -> Path:
     """Re-estimate the readings' noise shape and residual coupling
     (``GraspTypeModels.fit_noise_shape``, ``fit_correlations``, on the stored training split) and the likelihood's learning rate (``fit_temperature``, on the
     held-out split) of the checkpoint at ``path``, leaving the GPs as they are (a minute, where a
@@ -216,7 +228,7 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
         train, held_out = split(data, seed + k)  # the split train_object fitted on
         type_models.fit_noise_shape(train)
         type_models.fit_correlations(train)
-        meta["tempering"][approach] = fit_temperature(type_models, held_out, pose_offset, far_knee)
+        meta["tempering"][approach] = fit_temperature(type_models, held_out, pose_offset, far_knee, far_by_outcome)
         if progress:
             t = meta["tempering"][approach]
             o = t.get("offset")
@@ -225,10 +237,11 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
                                            f"(held-out NLPD {o['nlpd_without']:.3f} -> {o['nlpd']:.3f}); ")
             print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; {offset}"
                   f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out) - t.get('far_grasps', 0)} held-out grasps"
-                  + ("" if far_knee is None else f", {t['temperature_far']:.3f} (unclamped {t['unclamped_far']:.3f}) on the other "
-                                                 f"{t['far_grasps']}, touches peaking {far_knee * 1e2:g} cm or more from the centre"))
+                  + ("" if far_knee is None else f", {far_rates(t)} on the other {t['far_grasps']}, "
+                                                 f"touches peaking {far_knee * 1e2:g} cm or more from the centre"))
     meta["constants_command"] = (f"python -m experiments.train_models --object {models.object_name} --refit-constants"
-                                 + (f" --pose-offset {pose_offset}" if pose_offset else "") + (f" --far-knee {far_knee:g}" if far_knee is not None else ""))
+                                 + (f" --pose-offset {pose_offset}" if pose_offset else "") + (f" --far-knee {far_knee:g}" if far_knee is not None else "")
+                                 + (" --far-by-outcome" if far_by_outcome else ""))
     meta.pop("coupling_command", None)
     meta.pop("rate_command", None)  # the rates are the sandwich's again (experiments.rate_by_coverage sets others)
     meta.pop("stretch_command", None)  # and nothing is stretched (experiments.stretch_by_coverage)
