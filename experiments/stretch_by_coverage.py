@@ -35,7 +35,8 @@ chooses the iterate stays the world frame's, the calibration's criterion. ``--st
 types named, the others held. ``--by-outcome`` (implies ``--per-type``) fits one stretch per type
 and outcome of a touch (``probgrasp.stretch.STRETCH_OUTCOMES``: the shake test failed, it held),
 each stepped by the coverage after the attempts of that type and outcome (a miss steers none).
-The iterate with the smallest loss of
+``--bridging`` replays bridged beliefs (``BeliefConfig.bridging``), for models meant to be read
+by them. The iterate with the smallest loss of
 ``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
 attempts and axes) is chosen; no stretch (the iterate 0) competes. The runs after the first
 ``--fit-runs`` are not used, so that they judge the choice (``calibration_replay --models-dir DIR
@@ -141,7 +142,8 @@ def per_outcome(stretch: list) -> dict[str, list[float]]:
 
 
 def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False, step_types: list[str] | None = None,
-               step_axes: list[str] | None = None, frame: str = "world", outcomes: bool = False, progress: bool = True) -> dict:
+               step_axes: list[str] | None = None, frame: str = "world", outcomes: bool = False, bridging: bool = False,
+               progress: bool = True) -> dict:
     """The iterations of the module docstring on one object's ``runs``; returns every iterate
     and the chosen stretch (``chosen``: x, y, theta; with ``per_type``, ``chosen_by_type``: per
     grasp type, and ``chosen`` is absent). ``step_types`` (per type only): start from the
@@ -151,7 +153,8 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
     iterate's ``coverage_hand``), the loss still the world frame's. ``outcomes`` (per type only):
     one stretch per type and outcome of a touch (``STRETCH_OUTCOMES``), each stepped by the
     coverage after the attempts of that type and outcome (``chosen_by_type``'s entries are then
-    ``{outcome: (x, y, theta)}``)."""
+    ``{outcome: (x, y, theta)}``). ``bridging``: the replayed beliefs take each update in
+    likelihood powers (``BeliefConfig.bridging``)."""
     from tqdm import tqdm
 
     from experiments.calibration_replay import replay_run
@@ -174,7 +177,7 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
     history = []
     for k in range(iterations + 1):
         set_stretch(models, stretch)
-        replayed = [replay_run(run, models) for run in tqdm(runs, desc=f"{models.object_name} iterate {k}", disable=not progress)]
+        replayed = [replay_run(run, models, bridging) for run in tqdm(runs, desc=f"{models.object_name} iterate {k}", disable=not progress)]
         table = coverage_table(replayed, axes)
         entry = {"iterate": k, "coverage": table, "loss": coverage_loss(table)}
         if frame == "hand":
@@ -228,6 +231,7 @@ def main(argv=None) -> dict:
                         help="start from the models at DIR/<object>/models.pt (default: the shipped ones)")
     parser.add_argument("--write-models", type=Path, default=None, metavar="DIR",
                         help="write each object's models with the chosen stretch to DIR/<object>/")
+    parser.add_argument("--bridging", action="store_true", help="replay bridged beliefs (BeliefConfig.bridging)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     runs = recorded_runs(parser, args.runs)
@@ -243,7 +247,7 @@ def main(argv=None) -> dict:
         models = load_models(path, expected_object=obj)
         result = results[obj] = fit_object(models, mine, args.iterations, per_type=args.per_type or args.step_types is not None or args.by_outcome,
                                            step_types=args.step_types, step_axes=args.step_axes, frame=args.frame, outcomes=args.by_outcome,
-                                           progress=not args.quiet)
+                                           bridging=args.bridging, progress=not args.quiet)
         chosen = result.get("chosen_by_type", {"all types": result.get("chosen")})
         flat = {f"{t} {o}".strip(): v for t, per in chosen.items() for o, v in (per.items() if isinstance(per, dict) else [("", per)])}
         print(f"{obj}: stretch " + "; ".join(f"{t} " + ", ".join(f"{a} {s:.3f}" for a, s in zip(AXES, v)) for t, v in flat.items())
@@ -256,14 +260,14 @@ def main(argv=None) -> dict:
                                        f"--iterations {args.iterations}{' --per-type' if args.per_type else ''}{' --by-outcome' if args.by_outcome else ''}"
                                        + ("" if args.step_types is None else f" --step-types {','.join(args.step_types)}")
                                        + ("" if args.step_axes is None else f" --step-axes {','.join(args.step_axes)}")
-                                       + ("" if args.frame == "world" else f" --frame {args.frame}") + f" --objects {obj}"
+                                       + ("" if args.frame == "world" else f" --frame {args.frame}") + (" --bridging" if args.bridging else "") + f" --objects {obj}"
                                        + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
                                        + f" --out {args.out} --write-models {args.write_models}")
             if args.step_types is not None and models.metadata.get("stretch_command"):  # stepped from that stretch: both commands rebuild it
                 meta["stretch_command"] = f"{models.metadata['stretch_command']} && {meta['stretch_command']}"
             print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")
     report = {"runs": str(args.runs), "models_dir": None if args.models_dir is None else str(args.models_dir), "fit_runs": args.fit_runs,
-              "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "step_axes": args.step_axes, "frame": args.frame, "by_outcome": args.by_outcome, "objects": results}
+              "iterations": args.iterations, "per_type": args.per_type, "step_types": args.step_types, "step_axes": args.step_axes, "frame": args.frame, "by_outcome": args.by_outcome, "bridging": args.bridging, "objects": results}
     print(f"wrote {write_json(args.out / 'stretch_by_coverage.json', report)}")
     return report
 

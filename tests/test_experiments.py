@@ -277,6 +277,16 @@ def test_calibration_tiny(tmp_path, monkeypatch):
     written = load_models(tmp_path / "by_outcome" / "box" / "models.pt", expected_object="box").stretch("side")
     assert written is None or tuple(written.shape) == (2, 3)
     assert "--by-outcome" in load_models(tmp_path / "by_outcome" / "box" / "models.pt", expected_object="box").metadata["stretch_command"]
+    # Bridged: every replay of the fit is a bridged belief's, iterate 0 that of the unstretched
+    # models, and the command says so.
+    calls, replay = [], calibration_replay.replay_run
+    monkeypatch.setattr(calibration_replay, "replay_run", lambda run, models, bridging=False: calls.append(bridging) or replay(run, models, bridging))
+    bridged = stretch_by_coverage.main(["--runs", str(tmp_path / "calibration.json"), "--fit-runs", "3", "--iterations", "1", "--bridging",
+                                        "--out", str(tmp_path / "sbb"), "--write-models", str(tmp_path / "bridged"), "--quiet"])["objects"]["box"]
+    assert len(calls) == 6 and all(calls)
+    rows = {(r["attempt"], r["axis"]): r for r in summarise([replay(r, unstretched, True) for r in box_runs[:3]], 2)}
+    assert bridged["iterates"][0]["coverage"]["coverage50"] == [[rows[(t + 1, axis)]["coverage50"] for axis in ("x", "y", "theta")] for t in range(2)]
+    assert "--bridging" in load_models(tmp_path / "bridged" / "box" / "models.pt", expected_object="box").metadata["stretch_command"]
 
 
 def test_hand_pit_reads_the_posterior_along_the_grasps_axes():
