@@ -291,8 +291,7 @@ def attempt_rate(models: GraspModels, kind: str, readings: Readings | None, para
         return sensing.learning_rate(params)
     if float(readings_peak(models, kind, readings)[:2].norm()) < float(params.temperature_knee):
         return sensing.learning_rate(params)
-    far = params.temperature_far
-    return far[int(bool(readings.stable > 0.5))] if far.dim() == 1 else far
+    return stretch.for_outcome(params.temperature_far, bool(readings.stable), attempt_dims=0)
 
 
 # -- traces ----------------------------------------------------------------------------------

@@ -62,10 +62,11 @@ def find_peak(log_lik: Callable[[torch.Tensor], torch.Tensor], symmetry: int) ->
     return torch.stack([best[0], best[1], wrap_symmetric(best[2], symmetry)])
 
 
-def for_outcome(stretch: torch.Tensor, held: bool) -> torch.Tensor:
-    """The ``(3,)`` stretch of an attempt that touched: ``stretch`` itself, or of a ``(2, 3)``
-    stretch the row of its outcome (``STRETCH_OUTCOMES``)."""
-    return stretch[int(held)] if stretch.dim() == 2 else stretch
+def for_outcome(table: torch.Tensor, held: bool, attempt_dims: int = 1) -> torch.Tensor:
+    """The value of an attempt that touched from ``table``, one value (of ``attempt_dims``
+    dimensions: a ``(3,)`` stretch, a scalar far rate) or one per outcome (a leading dimension of
+    2, ``STRETCH_OUTCOMES``): ``table`` itself, or the row of the attempt's outcome."""
+    return table[int(held)] if table.dim() == attempt_dims + 1 else table
 
 
 def stretch_about(r: torch.Tensor, peak: torch.Tensor, stretch: torch.Tensor, symmetry: int) -> torch.Tensor:
