@@ -150,7 +150,7 @@ def compare(belief: ParticleBelief, grid: dict, grid_w: torch.Tensor, bounds: np
 def variants(mcmc_steps: int, bridging: bool) -> list[tuple[str, BeliefConfig]]:
     """The beliefs compared with the grid: SMC with MH rejuvenation, importance sampling alone,
     and with ``bridging`` SMC+MH whose updates are taken in likelihood powers."""
-    out = [("SMC+MH", BeliefConfig(mcmc_steps=mcmc_steps)), ("IS only", BeliefConfig(ess_threshold=0.0))]
+    out = [("SMC+MH", BeliefConfig(mcmc_steps=mcmc_steps, bridging=False)), ("IS only", BeliefConfig(ess_threshold=0.0, bridging=False))]
     return out + ([("SMC+MH, bridged", BeliefConfig(mcmc_steps=mcmc_steps, bridging=True))] if bridging else [])
 
 

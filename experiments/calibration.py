@@ -99,6 +99,7 @@ class AblatedModels:
     def __init__(self, models, drop: tuple[str, ...]):
         self.models, self.drop = models, drop
         self.object_name, self.grasp_types, self.symmetry = models.object_name, models.grasp_types, models.symmetry
+        self.bridged = getattr(models, "bridged", False)
 
     def predict(self, r, grasp_type, heads=None):
         return self._ablate(self.models.predict(r, grasp_type) if heads is None else self.models.predict(r, grasp_type, heads=heads))
@@ -163,7 +164,7 @@ def run_one(job: dict) -> dict:
             readings = Readings.from_result(result)
             rows.append({"attempt": t + 1, "pit": pit(belief, truth), "hand_pit": hand_pit(belief, truth, decision.grasp.psi),
                          "stable": result.stable, "touched": result.touched,
-                         "ess": info.ess_before_resampling, "recovered": info.recovered, "grasp": decision.grasp.to_dict(),
+                         "ess": info.ess_before_resampling, "bridges": info.bridges, "recovered": info.recovered, "grasp": decision.grasp.to_dict(),
                          "readings": {name: getattr(readings, name).tolist() for name in READING_FIELDS}})
     return {**job, "truth": truth, "attempts_log": rows}
 

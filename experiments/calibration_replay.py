@@ -1,7 +1,7 @@
 """A calibration run's grasps and readings, replayed through the belief of other models.
 
     python -m experiments.calibration_replay --runs logs/calibration/calibration.json \\
-        --out logs/calibration_replay [--models-dir DIR] [--bridging] [--skip 200] [--poses 600] [--objects box,mug] [--workers 2]
+        --out logs/calibration_replay [--models-dir DIR] [--bridging | --no-bridging] [--skip 200] [--poses 600] [--objects box,mug] [--workers 2]
 
 Every run of an ``experiments.calibration`` JSON recorded each attempt's grasp and what the hand
 sensed at the true pose. This rebuilds each run's belief (the same prior, particle count and
@@ -10,7 +10,8 @@ every object replayed) or, without it, those ``load_models`` finds by name, upda
 it on the recorded attempts in turn and records its posterior CDF at the truth after each, as
 ``experiments.calibration`` does. With the models the run used it reproduces the run's PITs
 exactly (tested); with other models (or ``--bridging``: the belief takes each update in
-likelihood powers, ``BeliefConfig.bridging``) it measures them against the simulator on the
+likelihood powers, ``BeliefConfig.bridging``; ``--no-bridging``: it does not; neither: as the models
+were calibrated, ``LearnedGraspModels.bridged``) it measures them against the simulator on the
 same grasps, without planning or simulating.
 
 Why that is a calibration test: the run's planner chose each grasp from the earlier readings,
@@ -42,7 +43,7 @@ _MODELS: dict = {}
 def replay_one(job: dict) -> dict:
     """One recorded run (``job["run"]``), its attempts replayed through a fresh belief built
     with the checkpoint ``job["checkpoints"][object]`` (a path; None: ``load_models`` by name),
-    bridging its updates if ``job["bridging"]``."""
+    bridging its updates as ``job["bridging"]`` says (``BeliefConfig.bridging``)."""
     import torch
 
     from probgrasp.gp.checkpoint import load_models
@@ -55,11 +56,11 @@ def replay_one(job: dict) -> dict:
     return replay_run(run, _MODELS[key], job["bridging"])
 
 
-def replay_run(run: dict, models, bridging: bool = False) -> dict:
+def replay_run(run: dict, models, bridging: bool | None = None) -> dict:
     """``run`` with its attempts replayed through a fresh belief with ``models`` (the run's prior,
     particle count and seed): each attempt's ``pit`` is the new belief's, ``recorded_pit`` the
     run's, ``hand_pit`` the new belief's x and y along that attempt's grasp's axes
-    (``calibration.hand_pit``)."""
+    (``calibration.hand_pit``); ``bridging``: ``BeliefConfig.bridging`` (None: as ``models`` ask)."""
     from probgrasp.belief import BeliefConfig, ParticleBelief
     from probgrasp.priors import get_prior
 
@@ -87,7 +88,8 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=Path, default=Path("logs/calibration/calibration.json"), help="an experiments.calibration JSON")
     parser.add_argument("--models-dir", type=Path, default=None, help="read the objects' models here first (default: the shipped ones)")
-    parser.add_argument("--bridging", action="store_true", help="take each update in likelihood powers (BeliefConfig.bridging)")
+    parser.add_argument("--bridging", action=argparse.BooleanOptionalAction, default=None,
+                        help="take each update in likelihood powers, or not (BeliefConfig.bridging; default: as the models were calibrated)")
     parser.add_argument("--objects", type=choice_list(("box", "cylinder", "mug")), default=None, help="only these objects' runs")
     parser.add_argument("--skip", type=nonnegative_int, default=0, help="leave out each object's first SKIP runs")
     parser.add_argument("--poses", type=positive_int, default=None, help="replay at most this many runs per object (default: all)")

@@ -36,7 +36,8 @@ types named, the others held. ``--by-outcome`` (implies ``--per-type``) fits one
 and outcome of a touch (``probgrasp.stretch.STRETCH_OUTCOMES``: the shake test failed, it held),
 each stepped by the coverage after the attempts of that type and outcome (a miss steers none).
 ``--bridging`` replays bridged beliefs (``BeliefConfig.bridging``), for models meant to be read
-by them. The iterate with the smallest loss of
+by them, ``--no-bridging`` unbridged ones, neither as the models were calibrated
+(``LearnedGraspModels.bridged``); the written models record which (``--write-models``). The iterate with the smallest loss of
 ``rate_by_coverage`` (squared distance of both intervals' coverage from nominal, summed over
 attempts and axes) is chosen; no stretch (the iterate 0) competes. The runs after the first
 ``--fit-runs`` are not used, so that they judge the choice (``calibration_replay --models-dir DIR
@@ -142,7 +143,7 @@ def per_outcome(stretch: list) -> dict[str, list[float]]:
 
 
 def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False, step_types: list[str] | None = None,
-               step_axes: list[str] | None = None, frame: str = "world", outcomes: bool = False, bridging: bool = False,
+               step_axes: list[str] | None = None, frame: str = "world", outcomes: bool = False, bridging: bool | None = None,
                progress: bool = True) -> dict:
     """The iterations of the module docstring on one object's ``runs``; returns every iterate
     and the chosen stretch (``chosen``: x, y, theta; with ``per_type``, ``chosen_by_type``: per
@@ -154,7 +155,7 @@ def fit_object(models, runs: list[dict], iterations: int, per_type: bool = False
     one stretch per type and outcome of a touch (``STRETCH_OUTCOMES``), each stepped by the
     coverage after the attempts of that type and outcome (``chosen_by_type``'s entries are then
     ``{outcome: (x, y, theta)}``). ``bridging``: the replayed beliefs take each update in
-    likelihood powers (``BeliefConfig.bridging``)."""
+    likelihood powers (``BeliefConfig.bridging``; None: as ``models`` ask)."""
     from tqdm import tqdm
 
     from experiments.calibration_replay import replay_run
@@ -231,13 +232,15 @@ def main(argv=None) -> dict:
                         help="start from the models at DIR/<object>/models.pt (default: the shipped ones)")
     parser.add_argument("--write-models", type=Path, default=None, metavar="DIR",
                         help="write each object's models with the chosen stretch to DIR/<object>/")
-    parser.add_argument("--bridging", action="store_true", help="replay bridged beliefs (BeliefConfig.bridging)")
+    parser.add_argument("--bridging", action=argparse.BooleanOptionalAction, default=None,
+                        help="replay bridged beliefs, or unbridged ones (BeliefConfig.bridging; default: as the models were calibrated)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     runs = recorded_runs(parser, args.runs)
     import torch
 
     from probgrasp.gp.checkpoint import load_models, resave_models
+    from probgrasp.gp.training import belief_settings
 
     paths = checkpoints_for(parser, runs, args.models_dir, args.objects, args.runs)
     torch.set_num_threads(1)
@@ -260,9 +263,11 @@ def main(argv=None) -> dict:
                                        f"--iterations {args.iterations}{' --per-type' if args.per_type else ''}{' --by-outcome' if args.by_outcome else ''}"
                                        + ("" if args.step_types is None else f" --step-types {','.join(args.step_types)}")
                                        + ("" if args.step_axes is None else f" --step-axes {','.join(args.step_axes)}")
-                                       + ("" if args.frame == "world" else f" --frame {args.frame}") + (" --bridging" if args.bridging else "") + f" --objects {obj}"
+                                       + ("" if args.frame == "world" else f" --frame {args.frame}") + {True: " --bridging", False: " --no-bridging", None: ""}[args.bridging] + f" --objects {obj}"
                                        + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
                                        + f" --out {args.out} --write-models {args.write_models}")
+            meta.pop("belief", None)  # the stretch is calibrated for the beliefs it was fitted on
+            meta.update(belief_settings(models.bridged if args.bridging is None else args.bridging))
             if args.step_types is not None and models.metadata.get("stretch_command"):  # stepped from that stretch: both commands rebuild it
                 meta["stretch_command"] = f"{models.metadata['stretch_command']} && {meta['stretch_command']}"
             print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")

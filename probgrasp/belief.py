@@ -22,8 +22,9 @@ transition (physical mode), and summaries.
    likelihood so far. Likelihoods that merely underflow in linear space are no problem:
    everything stays in log space.
 
-With ``BeliefConfig(bridging=True)`` steps 1-2 are taken in likelihood powers instead, each
-followed by resampling and rejuvenation under the tempered target (``ParticleBelief._bridged``).
+With ``BeliefConfig(bridging=True)``, or by default with models calibrated for it (the shipped
+cylinder's: ``LearnedGraspModels.bridged``), steps 1-2 are taken in likelihood powers instead,
+each followed by resampling and rejuvenation under the tempered target (``ParticleBelief._bridged``).
 
 Updates are transactional: the new state is computed aside and committed at the end.
 
@@ -66,12 +67,16 @@ class BeliefConfig:
     the attempt's likelihood to ``phi_k``) between; at most
     ``max_bridges`` steps (the last takes what is left). A likelihood much sharper than the
     particles' spread then finds its peak instead of collapsing onto the few particles near it.
+    ``None`` (the default): as the models were calibrated (``models.bridged``; the sidecar's
+    ``belief``, ``experiments.train_models --bridged``; models without it are not bridged): a
+    model's learning rates and stretch are fitted for one inference, and read with another they
+    are not calibrated.
     ``mcmc_steps``: MH moves per rejuvenation. ``initial_scale``: proposal std of x, y (m) and
     theta (rad); it adapts by ``exp(adapt_rate * (acceptance - target_accept))`` after each move.
     """
 
     ess_threshold: float = 0.5
-    bridging: bool = False
+    bridging: bool | None = None
     max_bridges: int = 20
     mcmc_steps: int = 10
     kernel: str = "mh"  # or "nuts"
@@ -88,8 +93,8 @@ class BeliefConfig:
     def __post_init__(self):
         _real(self.ess_threshold, "BeliefConfig.ess_threshold", 0.0, 1.0)
         _integer(self.mcmc_steps, "BeliefConfig.mcmc_steps", 1, hint=" (ess_threshold=0 never resamples)")
-        if not isinstance(self.bridging, bool):
-            raise TypeError(f"BeliefConfig.bridging must be True or False, got {self.bridging!r}")
+        if self.bridging is not None and not isinstance(self.bridging, bool):
+            raise TypeError(f"BeliefConfig.bridging must be True, False or None (as the models were calibrated), got {self.bridging!r}")
         _integer(self.max_bridges, "BeliefConfig.max_bridges", 1)
         if self.kernel not in ("mh", "nuts"):
             raise ValueError(f"unknown MCMC kernel {self.kernel!r}: BeliefConfig.kernel must be mh or nuts")
@@ -436,6 +441,14 @@ class ParticleBelief:
         return self.log_weights.shape[0]
 
     @property
+    def bridging(self) -> bool:
+        """Whether updates are taken in likelihood powers: ``config.bridging``, or where that is
+        ``None`` the models' ``bridged`` (False without models)."""
+        if self.config.bridging is not None:
+            return self.config.bridging
+        return bool(getattr(self.models, "bridged", False))
+
+    @property
     def symmetry(self) -> int:
         """The object's rotational symmetry order (from the models; 1 without models). With an
         ``object`` site: the most probable object's."""
@@ -576,7 +589,7 @@ class ParticleBelief:
         ess = float(1.0 / torch.exp(2 * log_weights).sum())
         info = UpdateInfo(ess, False, None, self.scale.tolist(), recovered)
         scale = self.scale
-        if self.config.bridging and not recovered and ess < self.config.ess_threshold * self.num_particles:
+        if self.bridging and not recovered and ess < self.config.ess_threshold * self.num_particles:
             values, log_weights, transition, scale = self._bridged(values, self.log_weights, log_likelihood, attempts, transition, scale, info)
         elif ess < self.config.ess_threshold * self.num_particles:
             values, log_weights, transition = self._resampled(values, log_weights, transition)

@@ -74,6 +74,15 @@ class ObjectModels:
     def __len__(self) -> int:
         return len(self.names)
 
+    @property
+    def bridged(self) -> bool:
+        """Whether every object's models were calibrated for bridged beliefs (``LearnedGraspModels.bridged``).
+        One belief holds every object; an object's stretch fitted on unbridged beliefs would read
+        wider than calibrated in a bridged one, while a bridged object's calibration does not carry
+        over anyway: over several objects every likelihood counts with the smallest rate
+        (``learning_rate``), not its own."""
+        return all(getattr(m, "bridged", False) for m in self.models)
+
     def __repr__(self) -> str:
         return f"ObjectModels({list(self.names)})"
 

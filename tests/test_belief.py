@@ -393,6 +393,22 @@ def test_bridging_finds_a_sharp_likelihood_that_one_step_collapses_on():
     assert max(one_step_ratio) > 1.5  # the check can tell them apart
 
 
+class BridgedSharpModels(SharpModels):
+    bridged = True
+
+
+@pytest.mark.parametrize("models, config, bridged", [(BridgedSharpModels(), None, True), (BridgedSharpModels(), BeliefConfig(bridging=False), False),
+                                                     (SharpModels(), None, False), (SharpModels(), BeliefConfig(bridging=True), True)])
+def test_a_default_belief_bridges_as_its_models_were_calibrated(models, config, bridged):
+    """A likelihood 70 times narrower than the prior: bridged, the update takes several powers;
+    a config's own True or False overrides the models'."""
+    prior = gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy=0.02, kappa=10.0)
+    belief = ParticleBelief.from_prior(prior, 300, seed=0, models=models, config=config)
+    assert belief.bridging is bridged
+    info = belief.update(Grasp(0.0, 0.0, 0.0), reading(*np.array([0.013, -0.007])))
+    assert (info.bridges > 1) is bridged
+
+
 def test_bridging_with_one_step_is_the_update_without_it_and_keeps_the_grid_posterior():
     """``max_bridges=1`` takes the whole likelihood in the one step through the bridging code:
     the same belief as without bridging, exactly. The bimodal mixture after three bridged

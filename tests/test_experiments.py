@@ -286,7 +286,9 @@ def test_calibration_tiny(tmp_path, monkeypatch):
     assert len(calls) == 6 and all(calls)
     rows = {(r["attempt"], r["axis"]): r for r in summarise([replay(r, unstretched, True) for r in box_runs[:3]], 2)}
     assert bridged["iterates"][0]["coverage"]["coverage50"] == [[rows[(t + 1, axis)]["coverage50"] for axis in ("x", "y", "theta")] for t in range(2)]
-    assert "--bridging" in load_models(tmp_path / "bridged" / "box" / "models.pt", expected_object="box").metadata["stretch_command"]
+    written = load_models(tmp_path / "bridged" / "box" / "models.pt", expected_object="box")
+    assert "--bridging" in written.metadata["stretch_command"] and written.bridged  # a belief with the default config bridges with them
+    assert not load_models(tmp_path / "by_outcome" / "box" / "models.pt", expected_object="box").bridged
 
 
 def test_hand_pit_reads_the_posterior_along_the_grasps_axes():

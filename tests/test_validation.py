@@ -206,7 +206,7 @@ BAD_CONFIG = {
     "min_log_likelihood": st.one_of(st.just(math.nan), not_a_number),
     "nuts_warmup": st.one_of(st.integers(max_value=-1), st.floats(0.5, 2), st.booleans()),
     "nuts_samples": bad_count,
-    "bridging": st.one_of(st.integers(), st.text(max_size=3), st.none()),
+    "bridging": st.one_of(st.integers(), st.text(max_size=3), st.floats()),  # None is valid: as the models were calibrated
     "max_bridges": bad_count,
 }
 

@@ -180,6 +180,10 @@ def load_models(object_name_or_path, expected_object: str | None = None, models_
         raise CheckpointError(f"checkpoint {path} was trained for a different {name!r} (size, mass or friction changed since); "
                               f"regenerate with `{regenerate_command(name)}`")
     check_payload_tensors(payload, path, hint)
+    belief = sidecar.get("belief", {})  # the belief settings the rates were calibrated under (LearnedGraspModels.bridged)
+    if not isinstance(belief, dict) or set(belief) - {"bridging"} or not isinstance(belief.get("bridging", False), bool):
+        raise CheckpointError(f"{sidecar_path(path)}: 'belief' must be {{}} or {{\"bridging\": true|false}}, got {belief!r}; "
+                              f"regenerate with `{hint}`")
     types = {t: GraspTypeModels.from_state(state) for t, state in payload["types"].items()}
     return LearnedGraspModels(name, types, sidecar)
 

@@ -439,6 +439,13 @@ class LearnedGraspModels:
         return tuple(self.types)
 
     @property
+    def bridged(self) -> bool:
+        """Whether these models' learning rates (and any stretch) were calibrated for bridged
+        beliefs (the sidecar's ``belief``; ``experiments.train_models --bridged``): a belief whose
+        ``BeliefConfig.bridging`` is left at ``None`` then takes its updates in likelihood powers."""
+        return bool(self.metadata.get("belief", {}).get("bridging", False))
+
+    @property
     def symmetry(self) -> int:
         """The object's rotational symmetry order the models were trained with (``features``)."""
         return next(iter(self.types.values())).symmetry

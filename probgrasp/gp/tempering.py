@@ -17,7 +17,9 @@ derivatives with respect to the ``p`` identifiable axes of the relative pose (``
 ``x, y`` for an object of full rotational symmetry), by central differences. For a correct
 model ``J = H`` (the information identity) and ``w = 1``; readings that err together make
 ``J > H`` and ``w < 1``. It is estimated once per grasp type from data, never from a study or
-the calibration experiment, and stored with the models (``SensorParams.temperature``). The
+the calibration experiment, and stored with the models (``SensorParams.temperature``), clamped
+at 1 unless asked (``max_rate``: the shipped cylinder's side touches within the knee, whose
+sandwich says the model is under-confident there). The
 density stays the density (held-out NLPD, simulated readings); the belief's update and the
 planners' simulated updates use its power (``probgrasp.sensing.learning_rate``).
 
@@ -31,6 +33,7 @@ updates keep the rest's (a peak per simulated reading would cost a search each).
 from __future__ import annotations
 
 import itertools
+import math
 
 import torch
 
@@ -76,16 +79,31 @@ def score_and_curvature(log_lik, r: torch.Tensor, axes: tuple[int, ...]) -> tupl
     return grad, hess
 
 
-def sandwich_temperature(grad: torch.Tensor, hess: torch.Tensor) -> dict:
+def sandwich_temperature(grad: torch.Tensor, hess: torch.Tensor, max_rate: float = MAX_TEMPERATURE) -> dict:
     """``w = p / tr(H^-1 J)`` from per-grasp scores ``grad (n, p)`` and Hessians ``hess (n, p, p)``
-    of the log-likelihood, clamped to ``[MIN_TEMPERATURE, MAX_TEMPERATURE]`` (the model is not
-    sharpened beyond its own likelihood). Returns the rate and both matrices."""
+    of the log-likelihood, clamped to ``[MIN_TEMPERATURE, max_rate]`` (by default the model is not
+    sharpened beyond its own likelihood; ``max_rate=math.inf`` lets a likelihood flatter than its
+    scores' spread be sharpened). Returns the rate and both matrices."""
     H = -hess.mean(0)
     J = (grad[:, :, None] * grad[:, None, :]).mean(0)
     p = grad.shape[1]
     ratio = float(torch.trace(torch.linalg.solve(H, J)))
     w = p / ratio if ratio > 0 else MIN_TEMPERATURE
-    return {"temperature": min(max(w, MIN_TEMPERATURE), MAX_TEMPERATURE), "unclamped": w, "H": H.tolist(), "J": J.tolist()}
+    return {"temperature": min(max(w, MIN_TEMPERATURE), max_rate), "unclamped": w, "H": H.tolist(), "J": J.tolist()}
+
+
+def sandwich_interval(grad: torch.Tensor, hess: torch.Tensor, draws: int = 2000, seed: int = 0) -> list[float]:
+    """A 95% bootstrap interval of the unclamped ``w = p / tr(H^-1 J)`` of ``grad (n, p)`` and
+    ``hess (n, p, p)``: the grasps resampled with replacement ``draws`` times (seeded), each
+    resample's ``H`` and ``J`` by ``torch`` in one batch. Whether a rate above 1 is the data's
+    or the draw's."""
+    n, p = grad.shape
+    idx = torch.randint(n, (draws, n), generator=torch.Generator().manual_seed(seed))
+    H = -hess[idx].mean(1)  # (draws, p, p)
+    J = (grad[idx][..., :, None] * grad[idx][..., None, :]).mean(1)
+    ratio = torch.linalg.solve(H, J).diagonal(dim1=-2, dim2=-1).sum(-1)
+    w = torch.where(ratio > 0, p / ratio, torch.full_like(ratio, MIN_TEMPERATURE))
+    return torch.quantile(w, torch.tensor([0.025, 0.975], dtype=w.dtype)).tolist()
 
 
 def site_log_liks(models, readings, symmetry: int, offset_scale: torch.Tensor | None = None, offset_knee: float | None = None):
@@ -120,19 +138,22 @@ def _axes(models) -> tuple[int, ...]:
     return (0, 1) if models.symmetry == 0 else (0, 1, 2)
 
 
-def estimate_temperature(models, data: GraspDataset) -> dict:
+def estimate_temperature(models, data: GraspDataset, unclamped: bool = False) -> dict:
     """The learning rate of one grasp type's ``models`` (``GraspTypeModels``) on held-out
-    ``data``: the full likelihood of each grasp's readings (joints, pads, approach, shake)."""
+    ``data``: the full likelihood of each grasp's readings (joints, pads, approach, shake);
+    ``unclamped``: above 1 where the sandwich says so (``sandwich_temperature``)."""
     axes = _axes(models)
     log_lik = site_log_liks(models, data.readings(), models.symmetry)
     grad, hess = score_and_curvature(lambda r: log_lik(r)["all"], torch.as_tensor(data.relative, dtype=torch.float64), axes)
-    return {**sandwich_temperature(grad, hess), "grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)]}
+    return {**sandwich_temperature(grad, hess, math.inf if unclamped else MAX_TEMPERATURE), "unclamped_ci95": sandwich_interval(grad, hess),
+            "grasps": len(data), "axes": ["x", "y", "theta"][:len(axes)]}
 
 
 MIN_FAR_GRASPS = 30  # held-out touches beyond the knee that a far rate is estimated on, at least
 
 
-def estimate_far_temperature(models, data: GraspDataset, peaks: torch.Tensor, knee: float, by_outcome: bool = False) -> dict:
+def estimate_far_temperature(models, data: GraspDataset, peaks: torch.Tensor, knee: float, by_outcome: bool = False,
+                             unclamped_near: bool = False) -> dict:
     """The two learning rates of one grasp type's ``models`` with a knee
     (``SensorParams.temperature_far``): on held-out ``data``, the sandwich of the touches whose
     likelihood peaks at least ``knee`` metres from the hand's centre (``peaks (n, 3)``, each
@@ -143,7 +164,8 @@ def estimate_far_temperature(models, data: GraspDataset, peaks: torch.Tensor, kn
     (``temperature_far``: ``[failed, held]``, ``STRETCH_OUTCOMES``; the shake outcome is a
     reading, so the rate stays a function of the readings), an outcome with fewer than
     ``MIN_FAR_GRASPS`` such touches taking their pooled rate (``temperature_far_pooled``).
-    Raises ``ValueError`` with fewer than ``MIN_FAR_GRASPS`` touches beyond the knee."""
+    ``unclamped_near``: the other grasps' rate may exceed 1 (``sandwich_temperature``). Raises
+    ``ValueError`` with fewer than ``MIN_FAR_GRASPS`` touches beyond the knee."""
     axes = _axes(models)
     log_lik = site_log_liks(models, data.readings(), models.symmetry)
     grad, hess = score_and_curvature(lambda r: log_lik(r)["all"], torch.as_tensor(data.relative, dtype=torch.float64), axes)
@@ -151,9 +173,11 @@ def estimate_far_temperature(models, data: GraspDataset, peaks: torch.Tensor, kn
     far = touched & (peaks[:, :2].norm(dim=1) >= knee)
     if int(far.sum()) < MIN_FAR_GRASPS:
         raise ValueError(f"{int(far.sum())} held-out touches peak {knee} m or more from the centre; a far rate needs {MIN_FAR_GRASPS}")
-    near_rate, far_rate = sandwich_temperature(grad[~far], hess[~far]), sandwich_temperature(grad[far], hess[far])
+    near_rate = sandwich_temperature(grad[~far], hess[~far], math.inf if unclamped_near else MAX_TEMPERATURE)
+    far_rate = sandwich_temperature(grad[far], hess[far])
     report = {"temperature": near_rate["temperature"], "unclamped": near_rate["unclamped"], "temperature_far": far_rate["temperature"],
-              "unclamped_far": far_rate["unclamped"], "knee_m": float(knee), "grasps": len(data), "far_grasps": int(far.sum()),
+              "unclamped_far": far_rate["unclamped"], "unclamped_ci95": sandwich_interval(grad[~far], hess[~far]),
+              "unclamped_far_ci95": sandwich_interval(grad[far], hess[far]), "knee_m": float(knee), "grasps": len(data), "far_grasps": int(far.sum()),
               "axes": ["x", "y", "theta"][:len(axes)]}
     if by_outcome:
         held = torch.as_tensor(data.stable) > 0.5

@@ -76,10 +76,13 @@ def evaluate(models: GraspTypeModels, data: GraspDataset) -> dict:
 
 def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed: int = 0, types: tuple[str, ...] = GRASP_TYPES,
                  config: TrainConfig = TrainConfig(), reuse_data: bool = False, progress: bool = True, command: str | None = None,
-                 pose_offset: str | None = None, far_knee: float | None = None, far_by_outcome: bool = False) -> Path:
+                 pose_offset: str | None = None, far_knee: float | None = None, far_by_outcome: bool = False,
+                 unclamp_near: tuple[str, ...] = (), bridged: bool = False) -> Path:
     """Simulate (or, with ``reuse_data``, reload) the data of ``obj`` (a known object's name),
     fit its models and write them to ``out`` (``.../<object>/models.pt``); returns ``out``.
-    ``config.symmetry`` is taken from the object; ``pose_offset``, ``far_knee``, ``far_by_outcome``: see ``fit_temperature``."""
+    ``config.symmetry`` is taken from the object; ``pose_offset``, ``far_knee``, ``far_by_outcome``
+    and, for the types in ``unclamp_near``, ``unclamped_near``: see ``fit_temperature``;
+    ``bridged``: see ``belief_settings``."""
     from probgrasp.sim.objects import OBJECTS, get_object
 
     spec = get_object(obj)  # unknown names fail here, listing the known ones
@@ -108,7 +111,7 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
         t1 = time.perf_counter()
         train, held_out = split(data, seed + k)
         models[approach] = GraspTypeModels.fit(train, config, seed=seed + 10 * k, progress=progress)
-        tempering[approach] = fit_temperature(models[approach], held_out, pose_offset, far_knee, far_by_outcome)
+        tempering[approach] = fit_temperature(models[approach], held_out, pose_offset, far_knee, far_by_outcome, approach in unclamp_near)
         t2 = time.perf_counter()
         metrics[approach] = evaluate(models[approach], held_out)
         data_info[approach] = {"file": data_file.name, "size": len(data), "train_size": len(train), "held_out_size": len(held_out),
@@ -133,6 +136,7 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
         "timings_s": timings,
         "held_out_metrics": metrics,
         "tempering": tempering,
+        **belief_settings(bridged),
     }
     if reuse_data and (made_by := data_command(out.with_suffix(".json"))):
         meta["data_command"] = made_by
@@ -142,6 +146,18 @@ def train_object(obj: str, out: Path, grasps: int = 2400, workers: int = 2, seed
     if progress:
         print(f"wrote {path} and {path.with_suffix('.json').name} in {meta['training_time_s']:.0f} s")
     return path
+
+
+def belief_settings(bridged: bool) -> dict:
+    """The sidecar's ``belief`` entry: the ``BeliefConfig`` settings the models' rates (and any
+    stretch) were calibrated under, which a belief with the default config takes
+    (``LearnedGraspModels.bridged``); empty for the default, unbridged belief."""
+    return {"belief": {"bridging": True}} if bridged else {}
+
+
+def unclamp_flags(unclamp_near: tuple[str, ...], bridged: bool) -> str:
+    """The ``experiments.train_models`` flags of ``unclamp_near`` and ``bridged``."""
+    return (f" --unclamp-near {','.join(unclamp_near)}" if unclamp_near else "") + (" --bridged" if bridged else "")
 
 
 def data_command(sidecar: Path) -> str | None:
@@ -154,7 +170,7 @@ def data_command(sidecar: Path) -> str | None:
 
 
 def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset: str | None = None, far_knee: float | None = None,
-                    far_by_outcome: bool = False) -> dict:
+                    far_by_outcome: bool = False, unclamped_near: bool = False) -> dict:
     """Estimate the likelihood's learning rate on ``held_out`` grasps (``probgrasp.gp.tempering``),
     with ``pose_offset`` (a rule of ``probgrasp.gp.pose_offset.RULES``) after choosing by it the
     scale and knee of a pose offset shared by an attempt's readings on them (off by default:
@@ -164,7 +180,9 @@ def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset
     second rate for the touches whose likelihood peaks that far from the centre or farther
     (``estimate_far_temperature``; the peaks are the belief's own search, ``held_out_peaks``),
     with ``far_by_outcome`` one per outcome of the shake test; without it any far rate the models
-    had is removed."""
+    had is removed. ``unclamped_near``: the rate of the touches within the knee (all grasps without
+    one) is the sandwich's even above 1 (``tempering.sandwich_temperature``), where by default it is
+    clamped at 1."""
     if pose_offset:
         offset = fit_offset_scale(models, held_out, pose_offset)
     else:
@@ -175,9 +193,9 @@ def fit_temperature(models: GraspTypeModels, held_out: GraspDataset, pose_offset
         models.constants.pop(key, None)
     models.refresh()
     if far_knee is None:
-        report = estimate_temperature(models, held_out)
+        report = estimate_temperature(models, held_out, unclamped_near)
     else:
-        report = estimate_far_temperature(models, held_out, held_out_peaks(models, held_out), far_knee, far_by_outcome)
+        report = estimate_far_temperature(models, held_out, held_out_peaks(models, held_out), far_knee, far_by_outcome, unclamped_near)
         models.constants["temperature_far"] = torch.tensor(report["temperature_far"], dtype=torch.float64)
         models.constants["temperature_knee"] = torch.tensor(float(far_knee), dtype=torch.float64)
     if pose_offset:
@@ -211,11 +229,12 @@ def far_rates(report: dict) -> str:
 
 
 def refit_constants(path: Path, progress: bool = True, pose_offset: str | None = None, far_knee: float | None = None,
-                    far_by_outcome: bool = False) -> Path:
+                    far_by_outcome: bool = False, unclamp_near: tuple[str, ...] = (), bridged: bool = False) -> Path:
     """Re-estimate the readings' noise shape and residual coupling
     (``GraspTypeModels.fit_noise_shape``, ``fit_correlations``, on the stored training split) and the likelihood's learning rate (``fit_temperature``, on the
     held-out split) of the checkpoint at ``path``, leaving the GPs as they are (a minute, where a
-    refit of the GPs takes many); rewrites the checkpoint and its sidecar."""
+    refit of the GPs takes many); rewrites the checkpoint and its sidecar. ``unclamp_near``,
+    ``bridged``: as ``train_object``'s."""
     from probgrasp.gp.checkpoint import load_models
 
     path = Path(path)
@@ -228,7 +247,7 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
         train, held_out = split(data, seed + k)  # the split train_object fitted on
         type_models.fit_noise_shape(train)
         type_models.fit_correlations(train)
-        meta["tempering"][approach] = fit_temperature(type_models, held_out, pose_offset, far_knee, far_by_outcome)
+        meta["tempering"][approach] = fit_temperature(type_models, held_out, pose_offset, far_knee, far_by_outcome, approach in unclamp_near)
         if progress:
             t = meta["tempering"][approach]
             o = t.get("offset")
@@ -236,12 +255,14 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
             offset = "" if o is None else (f"pose offset {o['offset_scale_m'][0] * 1e3:.0f}, {o['offset_scale_m'][1] * 1e3:.0f} mm, {knee} "
                                            f"(held-out NLPD {o['nlpd_without']:.3f} -> {o['nlpd']:.3f}); ")
             print(f"{models.object_name} {approach}: noise shape and coupling refit on {len(train)} grasps; {offset}"
-                  f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}) on {len(held_out) - t.get('far_grasps', 0)} held-out grasps"
+                  f"learning rate {t['temperature']:.3f} (unclamped {t['unclamped']:.3f}, 95% {t['unclamped_ci95'][0]:.2f}-{t['unclamped_ci95'][1]:.2f}) on {len(held_out) - t.get('far_grasps', 0)} held-out grasps"
                   + ("" if far_knee is None else f", {far_rates(t)} on the other {t['far_grasps']}, "
                                                  f"touches peaking {far_knee * 1e2:g} cm or more from the centre"))
     meta["constants_command"] = (f"python -m experiments.train_models --object {models.object_name} --refit-constants"
                                  + (f" --pose-offset {pose_offset}" if pose_offset else "") + (f" --far-knee {far_knee:g}" if far_knee is not None else "")
-                                 + (" --far-by-outcome" if far_by_outcome else ""))
+                                 + (" --far-by-outcome" if far_by_outcome else "") + unclamp_flags(unclamp_near, bridged))
+    meta.pop("belief", None)
+    meta.update(belief_settings(bridged))
     meta.pop("coupling_command", None)
     meta.pop("rate_command", None)  # the rates are the sandwich's again (experiments.rate_by_coverage sets others)
     meta.pop("stretch_command", None)  # and nothing is stretched (experiments.stretch_by_coverage)
