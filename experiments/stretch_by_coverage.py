@@ -240,7 +240,7 @@ def main(argv=None) -> dict:
     import torch
 
     from probgrasp.gp.checkpoint import load_models, resave_models
-    from probgrasp.gp.training import belief_settings
+    from probgrasp.gp.training import set_belief_settings
 
     paths = checkpoints_for(parser, runs, args.models_dir, args.objects, args.runs)
     torch.set_num_threads(1)
@@ -266,8 +266,7 @@ def main(argv=None) -> dict:
                                        + ("" if args.frame == "world" else f" --frame {args.frame}") + {True: " --bridging", False: " --no-bridging", None: ""}[args.bridging] + f" --objects {obj}"
                                        + ("" if args.models_dir is None else f" --models-dir {args.models_dir}")
                                        + f" --out {args.out} --write-models {args.write_models}")
-            meta.pop("belief", None)  # the stretch is calibrated for the beliefs it was fitted on
-            meta.update(belief_settings(models.bridged if args.bridging is None else args.bridging))
+            set_belief_settings(meta, models.bridged if args.bridging is None else args.bridging)
             if args.step_types is not None and models.metadata.get("stretch_command"):  # stepped from that stretch: both commands rebuild it
                 meta["stretch_command"] = f"{models.metadata['stretch_command']} && {meta['stretch_command']}"
             print(f"wrote {resave_models(models, out_dir / 'models.pt', meta)}")

@@ -84,11 +84,8 @@ def sandwich_temperature(grad: torch.Tensor, hess: torch.Tensor, max_rate: float
     of the log-likelihood, clamped to ``[MIN_TEMPERATURE, max_rate]`` (by default the model is not
     sharpened beyond its own likelihood; ``max_rate=math.inf`` lets a likelihood flatter than its
     scores' spread be sharpened). Returns the rate and both matrices."""
-    H = -hess.mean(0)
-    J = (grad[:, :, None] * grad[:, None, :]).mean(0)
-    p = grad.shape[1]
-    ratio = float(torch.trace(torch.linalg.solve(H, J)))
-    w = p / ratio if ratio > 0 else MIN_TEMPERATURE
+    H, J, w = _sandwich(grad, hess)
+    w = float(w)
     return {"temperature": min(max(w, MIN_TEMPERATURE), max_rate), "unclamped": w, "H": H.tolist(), "J": J.tolist()}
 
 
@@ -97,13 +94,21 @@ def sandwich_interval(grad: torch.Tensor, hess: torch.Tensor, draws: int = 2000,
     ``hess (n, p, p)``: the grasps resampled with replacement ``draws`` times (seeded), each
     resample's ``H`` and ``J`` by ``torch`` in one batch. Whether a rate above 1 is the data's
     or the draw's."""
-    n, p = grad.shape
+    n = grad.shape[0]
     idx = torch.randint(n, (draws, n), generator=torch.Generator().manual_seed(seed))
-    H = -hess[idx].mean(1)  # (draws, p, p)
-    J = (grad[idx][..., :, None] * grad[idx][..., None, :]).mean(1)
-    ratio = torch.linalg.solve(H, J).diagonal(dim1=-2, dim2=-1).sum(-1)
-    w = torch.where(ratio > 0, p / ratio, torch.full_like(ratio, MIN_TEMPERATURE))
+    w = _sandwich(grad[idx], hess[idx])[2]  # (draws,)
     return torch.quantile(w, torch.tensor([0.025, 0.975], dtype=w.dtype)).tolist()
+
+
+def _sandwich(grad: torch.Tensor, hess: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``H (..., p, p)``, ``J (..., p, p)`` and the unclamped ``w = p / tr(H^-1 J)`` (``(...)``;
+    ``MIN_TEMPERATURE`` where the trace is not positive) of ``grad (..., n, p)`` and
+    ``hess (..., n, p, p)``, averaged over the grasps ``n``."""
+    H = -hess.mean(-3)
+    J = (grad[..., :, None] * grad[..., None, :]).mean(-3)
+    ratio = torch.linalg.solve(H, J).diagonal(dim1=-2, dim2=-1).sum(-1)
+    w = torch.where(ratio > 0, grad.shape[-1] / ratio, torch.full_like(ratio, MIN_TEMPERATURE))
+    return H, J, w
 
 
 def site_log_liks(models, readings, symmetry: int, offset_scale: torch.Tensor | None = None, offset_knee: float | None = None):

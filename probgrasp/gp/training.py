@@ -155,6 +155,13 @@ def belief_settings(bridged: bool) -> dict:
     return {"belief": {"bridging": True}} if bridged else {}
 
 
+def set_belief_settings(meta: dict, bridged: bool) -> None:
+    """Replace the sidecar ``meta``'s ``belief`` entry by ``belief_settings(bridged)``: rates or a
+    stretch refitted are calibrated for the beliefs they were fitted on, not those of before."""
+    meta.pop("belief", None)
+    meta.update(belief_settings(bridged))
+
+
 def unclamp_flags(unclamp_near: tuple[str, ...], bridged: bool) -> str:
     """The ``experiments.train_models`` flags of ``unclamp_near`` and ``bridged``."""
     return (f" --unclamp-near {','.join(unclamp_near)}" if unclamp_near else "") + (" --bridged" if bridged else "")
@@ -261,8 +268,7 @@ def refit_constants(path: Path, progress: bool = True, pose_offset: str | None =
     meta["constants_command"] = (f"python -m experiments.train_models --object {models.object_name} --refit-constants"
                                  + (f" --pose-offset {pose_offset}" if pose_offset else "") + (f" --far-knee {far_knee:g}" if far_knee is not None else "")
                                  + (" --far-by-outcome" if far_by_outcome else "") + unclamp_flags(unclamp_near, bridged))
-    meta.pop("belief", None)
-    meta.update(belief_settings(bridged))
+    set_belief_settings(meta, bridged)
     meta.pop("coupling_command", None)
     meta.pop("rate_command", None)  # the rates are the sandwich's again (experiments.rate_by_coverage sets others)
     meta.pop("stretch_command", None)  # and nothing is stretched (experiments.stretch_by_coverage)
