@@ -7,6 +7,9 @@ and runs the MH moves, so every figure includes rejuvenation. Each update meets 
 the first time, so it includes the search for the peak of their likelihood (``probgrasp.stretch``,
 the box's models are stretched), which is also timed alone. Baselines in the same run: the
 reweighting alone, the peak already known, and the same update with the stretch removed.
+Then the bridged update (``BeliefConfig.bridging``): the shipped cylinder's models, whose beliefs
+bridge by default, on one simulated side grasp from the same prior with the default ESS
+threshold, against the same update unbridged (``bridging=False``) in the same run.
 Writes ``OUT/benchmark_belief.json``.
 """
 
@@ -78,8 +81,39 @@ def main(argv=None) -> dict:
               f"reweight only {row['reweight_only_s'] * 1000:.1f} ms, unstretched {row['unstretched_update_s'] * 1000:.1f} ms "
               f"({row['stretch_ratio']:.2f} x), acceptance {row['acceptance']:.2f}")
     print(f"peak search for one attempt's readings: {report['peak_search_s'] * 1000:.1f} ms (median of {args.repeats})")
+    report["bridged"] = bridged_rows(args.particles, args.repeats, GraspWorld)
     print(f"wrote {write_json(args.out / 'benchmark_belief.json', report)}")
     return report
+
+
+def bridged_rows(particles: list[int], repeats: int, world_cls) -> dict:
+    """The cylinder's first update, bridged as its models ask and unbridged, median seconds of
+    ``repeats`` per particle count, with the number of powers the bridged one took."""
+    models = load_models("cylinder")
+    grasp = Grasp(0.0, 0.0, 0.0)
+    with world_cls("cylinder") as world:
+        readings = Readings.from_result(world.execute(grasp, Pose2D(0.01, 0.008, 0.0)))
+    out = {"object": "cylinder", "models_bridged": models.bridged, "runs": []}
+    for n in particles:
+        times = {True: [], False: []}
+        bridges = []
+        for r in range(repeats):
+            for bridging in (True, False):
+                belief = ParticleBelief.from_prior(large_uncertainty(), n, seed=r, models=models,
+                                                   config=BeliefConfig(bridging=None if bridging else False))
+                gm.forget_peaks(models)  # new readings for both
+                start = time.perf_counter()
+                info = belief.update(grasp, readings)
+                times[bridging].append(time.perf_counter() - start)
+                if bridging:
+                    bridges.append(info.bridges)
+        median = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
+        row = {"num_particles": n, "bridged_update_s": median[True], "unbridged_update_s": median[False],
+               "bridged_ratio": median[True] / median[False], "bridges": sorted(bridges)[len(bridges) // 2]}
+        out["runs"].append(row)
+        print(f"cylinder N={n}: bridged update {row['bridged_update_s'] * 1000:.1f} ms ({row['bridges']} powers, median of {repeats}), "
+              f"unbridged {row['unbridged_update_s'] * 1000:.1f} ms ({row['bridged_ratio']:.2f} x)")
+    return out
 
 
 if __name__ == "__main__":

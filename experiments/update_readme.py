@@ -107,6 +107,12 @@ def benchmark_lines(logs: Path) -> str:
                       "without the stretch, same run: " + ", ".join(f"{1000 * r['unstretched_update_s']:.0f} ms ({r['stretch_ratio']:.2f} x)"
                                                                      for r in report["runs"]) + ")"
                       if report.get("stretched") else ""))
+        if "bridged" in report:
+            out.append(f"* bridged update (the {report['bridged']['object']}'s default, `BeliefConfig.bridging`), first attempt: "
+                       + ", ".join(f"{1000 * r['bridged_update_s']:.0f} ms for {r['num_particles']} particles ({r['bridges']} powers)"
+                                   for r in report["bridged"]["runs"])
+                       + "; unbridged, same run: " + ", ".join(f"{1000 * r['unbridged_update_s']:.0f} ms ({r['bridged_ratio']:.2f} x)"
+                                                             for r in report["bridged"]["runs"]))
     planning = logs / "benchmark_planning" / "benchmark_planning.json"
     if planning.exists():
         p = json.loads(planning.read_text())

@@ -44,9 +44,18 @@ def test_belief_accuracy_tiny(tmp_path):
 
 
 def test_benchmarks_tiny(tmp_path):
-    b = benchmark_belief.main(["--out", str(tmp_path), "--particles", "100", "--repeats", "1"])
+    b = benchmark_belief.main(["--out", str(tmp_path / "benchmark_belief"), "--particles", "100", "--repeats", "1"])
     assert b["runs"][0]["update_with_rejuvenation_s"] > 0 and b["stretched"] and b["peak_search_s"] > 0
     assert b["runs"][0]["stretch_ratio"] == b["runs"][0]["update_with_rejuvenation_s"] / b["runs"][0]["unstretched_update_s"]
+    bridged = b["bridged"]["runs"][0]
+    assert b["bridged"]["models_bridged"] and bridged["bridges"] > 1  # the cylinder's default belief takes its first touch in powers
+    assert bridged["bridged_ratio"] == bridged["bridged_update_s"] / bridged["unbridged_update_s"]
+    from experiments.update_readme import benchmark_lines
+
+    line = [text for text in benchmark_lines(tmp_path).splitlines() if text.startswith("* bridged update")]
+    assert line == [f"* bridged update (the cylinder's default, `BeliefConfig.bridging`), first attempt: {1000 * bridged['bridged_update_s']:.0f} ms "
+                    f"for 100 particles ({bridged['bridges']} powers); unbridged, same run: {1000 * bridged['unbridged_update_s']:.0f} ms "
+                    f"({bridged['bridged_ratio']:.2f} x)"]
     p = benchmark_planning.main(["--particles", "100", "--grasps", "12", "--samples", "2", "--out", str(tmp_path), "--subsample", "40",
                                  "--subsample-trials", "2", "--lookahead-trials", "2", "--next-grasps", "2,12"])
     for key in ("expected_stability_s", "informative_step_s", "per_grasp_loop_s", "ratio", "chosen_grasp", "peak_memory_mb"):
