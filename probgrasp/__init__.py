@@ -1,11 +1,25 @@
 """probgrasp: sensor-based grasp planning under object-pose uncertainty.
 
-Public names: ``Pose2D`` and ``Grasp`` (``probgrasp.pose``), ``run_episode``
-(``probgrasp.episode``); the simulator is ``probgrasp.sim.GraspWorld``.
+The front door (everything a script needs, from one import)::
+
+    from probgrasp import (BeliefConfig, Grasp, GraspWorld, ParticleBelief, Pose2D, load_models,
+                           make_planner, priors, run_episode)
+
+``Pose2D`` and ``Grasp`` are batched planar poses and grasps; ``priors`` builds pose priors
+(any callable with ``pyro.sample`` sites ``x``, ``y``, ``theta`` is one too); ``load_models``
+reads an object's learned models; ``ParticleBelief`` (with ``BeliefConfig``) is the belief
+over the object's pose; ``make_planner`` turns a method spec into a planner; ``GraspWorld`` is
+the PyBullet simulator; ``run_episode`` runs plan, execute and update until a grasp holds.
 """
 
+from probgrasp import priors
+from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.episode import run_episode
+from probgrasp.gp.checkpoint import load_models
+from probgrasp.planning.planners import make_planner
 from probgrasp.pose import Grasp, Pose2D, relative_pose, wrap_angle
+from probgrasp.sim import GraspResult, GraspWorld
 
-__all__ = ["Grasp", "Pose2D", "relative_pose", "run_episode", "wrap_angle"]
+__all__ = ["BeliefConfig", "Grasp", "GraspResult", "GraspWorld", "ParticleBelief", "Pose2D", "load_models", "make_planner", "priors",
+           "relative_pose", "run_episode", "wrap_angle"]
 __version__ = "0.1.0"
