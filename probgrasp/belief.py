@@ -4,27 +4,26 @@ transition (physical mode), and summaries.
 ``N`` particles hold every latent site of the prior (``x``, ``y``, ``theta`` and any extras,
 ``(N, ...)``) with log-weights ``(N,)``. After an attempt:
 
-1. reweight: ``log w_i += log p(z_t, d_t, s_t | O_i)`` from the Pyro model (``probgrasp.model``);
+1. reweight: ``log w_i += log p(readings_t | readings_1..t-1, O_i)``, the attempt's likelihood
+   given the earlier ones (its errors are shared with theirs: ``probgrasp.likelihood``);
 2. if the effective sample size falls below ``ess_threshold * N``: systematic resampling, then
    ``mcmc_steps`` Metropolis-Hastings moves per particle, vectorised over all particles, whose
-   target is the full posterior ``log p(O) + sum_t log p(z_t, d_t, s_t | O)``
-   (``model.log_joint``). The random-walk proposal on ``(x, y, theta)`` adapts its scale towards
+   target is the full posterior ``log p(O) + log p(readings_1..t | O)`` (the Pyro model's
+   ``model.log_joint``, computed by the likelihood object without a trace). The random-walk proposal on ``(x, y, theta)`` adapts its scale towards
    ``target_accept``; discrete prior sites (a mixture's ``component``, the object's identity
    ``object``) get an exact Gibbs sweep before and after the moves; with an ``object`` site the
    resampling is within each object (``resample_by_object``), so that every plausible object
    keeps particles near its own pose posterior; other extra sites are held fixed (still invariant, not mixing).
    In physical mode the target after a move is the transition from each particle's pre-move pose
-   times the likelihoods since (``Transition``). ``kernel="nuts"`` runs Pyro's NUTS instead,
-   initialised at the particles (for comparison; much slower);
+   times the likelihoods since (``Transition``);
 3. if every particle has zero likelihood (all log-likelihoods ``-inf``, or all below
    ``min_log_likelihood``: readings that no particle can explain), it warns and draws fresh
    particles from a broadened proposal, importance-weighted by prior over proposal times every
    likelihood so far. Likelihoods that merely underflow in linear space are no problem:
    everything stays in log space.
 
-With ``BeliefConfig(bridging=True)``, or by default with models calibrated for it (the shipped
-cylinder's: ``LearnedGraspModels.bridged``), steps 1-2 are taken in likelihood powers instead,
-each followed by resampling and rejuvenation under the tempered target (``ParticleBelief._bridged``).
+With ``BeliefConfig(bridging=True)``, steps 1-2 are taken in likelihood powers instead, each
+followed by resampling and rejuvenation under the tempered target (``ParticleBelief._bridged``).
 
 Updates are transactional: the new state is computed aside and committed at the end.
 
@@ -49,7 +48,8 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp.gp.prediction import Readings
-from probgrasp.identity import OBJECT_SITE, ObjectModels
+from probgrasp.identity import OBJECT_SITE, ObjectLikelihood, ObjectModels
+from probgrasp.likelihood import GraspLikelihood, likelihood_for
 from probgrasp.pose import Grasp, wrap_angle, wrap_symmetric
 
 POSE_SITES = gm.POSE_SITES
@@ -67,19 +67,14 @@ class BeliefConfig:
     the attempt's likelihood to ``phi_k``) between; at most
     ``max_bridges`` steps (the last takes what is left). A likelihood much sharper than the
     particles' spread then finds its peak instead of collapsing onto the few particles near it.
-    ``None`` (the default): as the models were calibrated (``models.bridged``; the sidecar's
-    ``belief``, ``experiments.train_models --bridged``; models without it are not bridged): a
-    model's learning rates and stretch are fitted for one inference, and read with another they
-    are not calibrated.
     ``mcmc_steps``: MH moves per rejuvenation. ``initial_scale``: proposal std of x, y (m) and
     theta (rad); it adapts by ``exp(adapt_rate * (acceptance - target_accept))`` after each move.
     """
 
     ess_threshold: float = 0.5
-    bridging: bool | None = None
+    bridging: bool = False
     max_bridges: int = 20
     mcmc_steps: int = 10
-    kernel: str = "mh"  # or "nuts"
     initial_scale: tuple[float, float, float] = (0.004, 0.004, 0.04)
     target_accept: float = 0.3
     adapt_rate: float = 1.0
@@ -87,17 +82,13 @@ class BeliefConfig:
     max_scale: tuple[float, float, float] = (0.05, 0.05, 1.0)
     recovery_broadening: float = 2.0
     min_log_likelihood: float = -1e4
-    nuts_warmup: int = 10
-    nuts_samples: int = 1
 
     def __post_init__(self):
         _real(self.ess_threshold, "BeliefConfig.ess_threshold", 0.0, 1.0)
         _integer(self.mcmc_steps, "BeliefConfig.mcmc_steps", 1, hint=" (ess_threshold=0 never resamples)")
-        if self.bridging is not None and not isinstance(self.bridging, bool):
-            raise TypeError(f"BeliefConfig.bridging must be True, False or None (as the models were calibrated), got {self.bridging!r}")
+        if not isinstance(self.bridging, bool):
+            raise TypeError(f"BeliefConfig.bridging must be True or False, got {self.bridging!r}")
         _integer(self.max_bridges, "BeliefConfig.max_bridges", 1)
-        if self.kernel not in ("mh", "nuts"):
-            raise ValueError(f"unknown MCMC kernel {self.kernel!r}: BeliefConfig.kernel must be mh or nuts")
         scales = {}
         for name in ("initial_scale", "min_scale", "max_scale"):
             value = getattr(self, name)
@@ -116,8 +107,6 @@ class BeliefConfig:
         if isinstance(self.min_log_likelihood, bool) or not isinstance(self.min_log_likelihood, (int, float)) \
                 or math.isnan(self.min_log_likelihood):
             raise ValueError(f"BeliefConfig.min_log_likelihood must be a number (not NaN), got {self.min_log_likelihood!r}")
-        _integer(self.nuts_warmup, "BeliefConfig.nuts_warmup", 0)
-        _integer(self.nuts_samples, "BeliefConfig.nuts_samples", 1)
 
     @classmethod
     def from_dict(cls, data: dict) -> "BeliefConfig":
@@ -252,12 +241,23 @@ def _bridge_increment(log_weights: torch.Tensor, log_likelihood: torch.Tensor, r
     return low
 
 
-def _attempt_log_likelihoods(models, attempts: list, poses: torch.Tensor, labels: torch.Tensor | None) -> torch.Tensor:
-    """``(T, N)`` ``model.attempt_log_likelihoods``, given the particles' objects ``labels (N,)``
-    where the prior has an ``object`` site (the one-object call is unchanged otherwise)."""
+def as_likelihood(models):
+    """The likelihood object of ``models``: a ``GraspLikelihood`` or ``ObjectLikelihood`` as it is,
+    ``ObjectModels`` as their ``ObjectLikelihood``, one object's learned models with the
+    calibration record beside their checkpoint (``likelihood_for``); ``None`` for ``None``."""
+    if models is None or isinstance(models, (GraspLikelihood, ObjectLikelihood)):
+        return models
+    if isinstance(models, ObjectModels):
+        return ObjectLikelihood.for_models(models)
+    return likelihood_for(models)
+
+
+def _attempt_log_likelihoods(likelihood, attempts: list, poses: torch.Tensor, labels: torch.Tensor | None) -> torch.Tensor:
+    """``(T, N)``: each attempt's log-likelihood given the ones before it, tempered (the particles'
+    objects ``labels (N,)`` where the prior has an ``object`` site)."""
     if labels is None:
-        return gm.attempt_log_likelihoods(models, attempts, poses)
-    return gm.attempt_log_likelihoods(models, attempts, poses, labels)
+        return likelihood.attempt_log_likelihoods(attempts, poses)
+    return likelihood.attempt_log_likelihoods(attempts, poses, labels.long())
 
 
 def _poses(values: dict) -> torch.Tensor:
@@ -361,6 +361,31 @@ def find_modes(poses: torch.Tensor, weights: torch.Tensor, bandwidth: tuple[floa
     return [{"pose": modes[i].tolist(), "mass": float(mass[i])} for i in torch.argsort(mass, descending=True) if mass[i] >= min_mass]
 
 
+def weighted_cdf(values: torch.Tensor, weights: torch.Tensor, at: float) -> float:
+    """The weighted empirical CDF of ``values (N,)`` at ``at``, ties counting half."""
+    return float(weights[values < at].sum() + 0.5 * weights[values == at].sum())
+
+
+def posterior_cdf(belief, truth, psi: float | None = None) -> dict:
+    """The belief's CDF at the pose ``truth (3,)``: ``{"x", "y", "theta"}`` (theta modulo the object's
+    symmetry, the circle cut opposite the belief's circular mean; no theta for a body of
+    revolution), or with ``psi`` x and y read along the axes of a grasp approaching along ``psi``
+    (x along the approach, y across it). For a calibrated belief each is uniform on [0, 1] over
+    truths drawn from the prior: its central 90% interval holds the truth 90% of the time."""
+    poses, weights = belief.poses, belief.weights
+    tx, ty, tt = (float(v) for v in truth)
+    if psi is not None:
+        c, s = math.cos(psi), math.sin(psi)
+        return {"x": weighted_cdf(c * poses[:, 0] + s * poses[:, 1], weights, c * tx + s * ty),
+                "y": weighted_cdf(-s * poses[:, 0] + c * poses[:, 1], weights, -s * tx + c * ty)}
+    out = {"x": weighted_cdf(poses[:, 0], weights, tx), "y": weighted_cdf(poses[:, 1], weights, ty)}
+    k = belief.symmetry
+    if k >= 1:
+        centre = belief.mean()[2]
+        out["theta"] = weighted_cdf(wrap_symmetric(poses[:, 2] - centre, k), weights, float(wrap_symmetric(torch.tensor(tt) - centre, k)))
+    return out
+
+
 def _wrapped(diff: torch.Tensor) -> torch.Tensor:
     """Pose differences ``(..., 3)`` with the angle wrapped to ``(-pi, pi]`` (``wrap_angle``)."""
     return torch.cat([diff[..., :2], wrap_angle(diff[..., 2:])], dim=-1)
@@ -399,7 +424,7 @@ class ParticleBelief:
     """
 
     prior: Callable
-    models: object  # probgrasp.model.GraspModels; None until the first update
+    models: object  # learned models, ObjectModels or a likelihood object; None until the first update
     values: dict[str, torch.Tensor]
     log_weights: torch.Tensor
     config: BeliefConfig = field(default_factory=BeliefConfig)
@@ -409,6 +434,9 @@ class ParticleBelief:
     transition: Transition | None = None  # physical mode, after the first move
 
     def __post_init__(self):
+        self.likelihood = as_likelihood(self.models)
+        if isinstance(self.models, (GraspLikelihood, ObjectLikelihood)):
+            self.models = self.models.models
         self.generator = torch.Generator().manual_seed(self.seed)
         if self.scale is None:
             self.scale = torch.tensor(self.config.initial_scale, dtype=torch.float64)
@@ -439,14 +467,6 @@ class ParticleBelief:
     @property
     def num_particles(self) -> int:
         return self.log_weights.shape[0]
-
-    @property
-    def bridging(self) -> bool:
-        """Whether updates are taken in likelihood powers: ``config.bridging``, or where that is
-        ``None`` the models' ``bridged`` (False without models)."""
-        if self.config.bridging is not None:
-            return self.config.bridging
-        return bool(getattr(self.models, "bridged", False))
 
     @property
     def symmetry(self) -> int:
@@ -498,11 +518,17 @@ class ParticleBelief:
         keep = (self.object_labels == self.object_names.index(name)).nonzero().reshape(-1)
         if len(keep) == 0:
             raise ValueError(f"no particle of this belief is a {name}")
-        models = self.models.of(name) if isinstance(self.models, ObjectModels) else None
-        view = ParticleBelief(self.prior, models, {k: v[keep] for k, v in self.values.items()}, self.log_weights[keep], self.config,
+        likelihood = self.likelihood.of(name) if isinstance(self.likelihood, ObjectLikelihood) else None
+        view = ParticleBelief(self.prior, likelihood, {k: v[keep] for k, v in self.values.items()}, self.log_weights[keep], self.config,
                               seed=self.seed)
         view.values.pop(OBJECT_SITE)
         return view
+
+    @property
+    def conditioning_attempts(self) -> list:
+        """The attempts the next attempt's likelihood is conditioned on: every one so far, or in
+        physical mode those since the last move (earlier ones saw the object elsewhere)."""
+        return self.attempts if self.transition is None else self.attempts[self.transition.since:]
 
     @property
     def poses(self) -> torch.Tensor:
@@ -559,11 +585,11 @@ class ParticleBelief:
         Transactional: everything is checked first and the new state is computed aside, then
         committed in one step; an exception (or ``KeyboardInterrupt``) anywhere leaves the belief
         as it was, random generator included."""
-        if self.models is None:
-            raise ValueError("the belief has no learned models: pass models= to from_prior (e.g. LearnedGraspModels.load('box'))")
+        if self.likelihood is None:
+            raise ValueError("the belief has no learned models: pass models= to from_prior (e.g. load_models('box'))")
         if not isinstance(grasp, Grasp):
             raise TypeError(f"grasp must be a probgrasp.Grasp, got {type(grasp).__name__}")
-        readings = gm._check_readings(result if isinstance(result, Readings) else Readings.from_result(result))
+        readings = gm.check_readings(result if isinstance(result, Readings) else Readings.from_result(result))
         rng_state = self.generator.get_state()
         try:
             state, info = self._updated(grasp, readings)
@@ -576,7 +602,7 @@ class ParticleBelief:
     def _updated(self, grasp: Grasp, readings: Readings):
         """The state after an update, computed without touching ``self`` (but its generator)."""
         attempts = self.attempts + [(grasp, readings)]
-        log_likelihood = self._log_likelihood_at(grasp, readings, self.values)
+        log_likelihood = self._log_likelihood_at(attempts, self.values)
         if torch.isnan(log_likelihood).any():
             raise ValueError("the model gave NaN log-likelihoods for these readings; check the models and readings")
         values, transition = self.values, self.transition
@@ -589,7 +615,7 @@ class ParticleBelief:
         ess = float(1.0 / torch.exp(2 * log_weights).sum())
         info = UpdateInfo(ess, False, None, self.scale.tolist(), recovered)
         scale = self.scale
-        if self.bridging and not recovered and ess < self.config.ess_threshold * self.num_particles:
+        if self.config.bridging and not recovered and ess < self.config.ess_threshold * self.num_particles:
             values, log_weights, transition, scale = self._bridged(values, self.log_weights, log_likelihood, attempts, transition, scale, info)
         elif ess < self.config.ess_threshold * self.num_particles:
             values, log_weights, transition = self._resampled(values, log_weights, transition)
@@ -598,13 +624,12 @@ class ParticleBelief:
             info.proposal_scale = scale.tolist()
         return (values, log_weights, attempts, scale, transition), info
 
-    def _log_likelihood_at(self, grasp: Grasp, readings: Readings, values: dict) -> torch.Tensor:
-        """``(N,)`` log-likelihood of one attempt at the particles ``values`` (each scored by its
-        own object's models where the prior has an ``object`` site)."""
-        labels = values.get(OBJECT_SITE)
-        poses = _poses(values)
-        return (gm.log_likelihood(self.models, grasp, readings, poses) if labels is None
-                else gm.log_likelihood(self.models, grasp, readings, poses, labels.long()))
+    def _log_likelihood_at(self, attempts: list, values: dict) -> torch.Tensor:
+        """``(N,)``: the last of ``attempts``' log-likelihood given the ones before it (since the
+        last move, in physical mode) at the particles ``values`` (each scored by its own
+        object's likelihood where the prior has an ``object`` site), tempered."""
+        since = 0 if self.transition is None else self.transition.since
+        return _attempt_log_likelihoods(self.likelihood, attempts[since:], _poses(values), values.get(OBJECT_SITE))[-1]
 
     def _bridged(self, values: dict, log_weights: torch.Tensor, log_likelihood: torch.Tensor, attempts: list,
                  transition: Transition | None, scale: torch.Tensor, info: UpdateInfo):
@@ -615,7 +640,6 @@ class ParticleBelief:
         the particles under the tempered target, where the likelihood is recomputed; the last
         step (``phi = 1``) resamples only if its ESS is below the threshold, as an update without
         bridging does. Fills ``info`` in; returns ``(values, log_weights, transition, scale)``."""
-        grasp, readings = attempts[-1]
         target = self.config.ess_threshold * self.num_particles
         phi, acceptances = 0.0, []
         for step in range(self.config.max_bridges):
@@ -632,7 +656,7 @@ class ParticleBelief:
             acceptances.append(acceptance)
             if phi == 1.0:
                 break
-            log_likelihood = self._log_likelihood_at(grasp, readings, values)
+            log_likelihood = self._log_likelihood_at(attempts, values)
         info.bridges = step + 1
         if acceptances:
             info.resampled, info.acceptance, info.proposal_scale = True, sum(acceptances) / len(acceptances), scale.tolist()
@@ -669,7 +693,7 @@ class ParticleBelief:
                 pre["theta"] = wrap_angle(centre[2] + (wrap_angle(values["theta"] - centre[2]) + 2 * math.pi * n) / k)
                 images.append(gm.log_prior(self.prior, pre))
         log_q = torch.logsumexp(torch.stack(images), 0) - 3 * math.log(k)
-        log_weights = log_p - log_q + _attempt_log_likelihoods(self.models, attempts, _poses(values), values.get(OBJECT_SITE)).sum(0)
+        log_weights = log_p - log_q + _attempt_log_likelihoods(self.likelihood, attempts, _poses(values), values.get(OBJECT_SITE)).sum(0)
         log_weights = torch.where(torch.isnan(log_weights), -math.inf, log_weights)
         if not torch.isfinite(torch.logsumexp(log_weights, 0)):
             warnings.warn("nothing in the broadened proposal explains the readings either; keeping its draws equally weighted",
@@ -696,7 +720,7 @@ class ParticleBelief:
         for i, name in enumerate(POSE_SITES):
             values[name] = poses[:, i]
         ancestors = t.ancestors[torch.multinomial(torch.softmax(log_p_pairs, 1), 1, generator=self.generator)[:, 0]]
-        log_weights = log_p - log_q + _attempt_log_likelihoods(self.models, attempts[t.since:], poses, values.get(OBJECT_SITE)).sum(0)
+        log_weights = log_p - log_q + _attempt_log_likelihoods(self.likelihood, attempts[t.since:], poses, values.get(OBJECT_SITE)).sum(0)
         if not torch.isfinite(torch.logsumexp(log_weights, 0)):
             log_weights = torch.zeros_like(log_weights)
         return values, log_weights, Transition(ancestors, t.mean, t.std, t.since)
@@ -711,16 +735,18 @@ class ParticleBelief:
         Distribution validation is off here so that a proposal outside a prior's support scores
         ``-inf`` (and is rejected) instead of raising."""
         attempts = self.attempts if attempts is None else attempts
-        if last_power != 1.0:
-            with pyro.validation_enabled(False):
-                last = _attempt_log_likelihoods(self.models, attempts[-1:], _poses(values), values.get(OBJECT_SITE)).sum(0)
-            return self.log_target(values, attempts[:-1], transition) + last_power * last
+        poses, labels = _poses(values), values.get(OBJECT_SITE)
         with pyro.validation_enabled(False):
             if transition is None:
-                return gm.log_joint(self.prior, self.models, attempts, values)
-            poses = _poses(values)
-            since = attempts[transition.since:]
-            return transition.log_density(poses) + _attempt_log_likelihoods(self.models, since, poses, values.get(OBJECT_SITE)).sum(0)
+                base, since = gm.log_prior(self.prior, values), attempts
+            else:
+                base, since = transition.log_density(poses), attempts[transition.since:]
+        if not since:
+            return base
+        rows = _attempt_log_likelihoods(self.likelihood, since, poses, labels)
+        if last_power != 1.0:
+            rows[-1] = rows[-1] * last_power
+        return base + rows.sum(0)
 
     def _resampled(self, values: dict, log_weights: torch.Tensor, transition: Transition | None, min_object_prob: float | None = None):
         """Systematic resample of a state to equal weights, or within each object with an
@@ -780,9 +806,6 @@ class ParticleBelief:
         Gibbs sweep over the discrete prior sites before and after (static mode), under
         ``log_target`` (the last attempt to ``last_power``). Returns
         ``(values, scale, mean acceptance)``; ``self`` is not changed (its generator advances)."""
-        if self.config.kernel == "nuts":
-            moved = self._rejuvenated_nuts(values, attempts, transition, last_power)
-            return moved, scale, float((_poses(moved) != _poses(values)).any(-1).double().mean())
         gibbs = transition is None and bool(self._discrete_sites())
         if gibbs:
             values = self._gibbs(values, attempts, last_power)
@@ -811,30 +834,6 @@ class ParticleBelief:
             values = self._gibbs(values, attempts, last_power)
         return values, scale, sum(accepted) / len(accepted) if accepted else None
 
-    def _rejuvenated_nuts(self, values: dict, attempts: list, transition: Transition | None, last_power: float = 1.0) -> dict:
-        """Pyro NUTS on the stacked particles (the target factorises over particles, so one
-        chain over the ``(N, 3)`` state moves every particle under the full posterior)."""
-        from pyro.infer import MCMC, NUTS
-
-        extras = {k: v for k, v in values.items() if k not in POSE_SITES}
-
-        def potential(params):
-            trial = {name: params["poses"][:, k] for k, name in enumerate(POSE_SITES)} | extras
-            return -self.log_target(trial, attempts, transition, last_power).sum()
-
-        kernel = NUTS(potential_fn=potential, adapt_step_size=True, max_tree_depth=5)
-        with torch.random.fork_rng():
-            torch.manual_seed(int(torch.randint(2**31, (1,), generator=self.generator)))
-            mcmc = MCMC(kernel, num_samples=self.config.nuts_samples, warmup_steps=self.config.nuts_warmup,
-                        initial_params={"poses": _poses(values).clone()}, disable_progbar=True)
-            mcmc.run()
-        final = mcmc.get_samples()["poses"][-1]
-        out = dict(values)
-        for k, name in enumerate(POSE_SITES):
-            out[name] = final[:, k]
-        out["theta"] = wrap_angle(out["theta"])
-        return out
-
     def propagate(self, displacement_mean: torch.Tensor, displacement_std: torch.Tensor) -> None:
         """Physical mode: move the particles through the transition model, ``O' = O + d`` with
         ``d ~ N(displacement_mean, displacement_std)`` (world frame, ``(3,)`` each). Weights are
@@ -849,11 +848,6 @@ class ParticleBelief:
             self.values[name] = self.values[name] + step[:, k]
         self.values["theta"] = wrap_angle(self.values["theta"])
         self.transition = Transition(ancestors, mean, std, len(self.attempts))
-
-    def predict(self, displacement_mean: torch.Tensor, displacement_std: torch.Tensor) -> None:
-        """Deprecated name of ``propagate`` (it collided with the models' GP ``predict``)."""
-        warnings.warn("ParticleBelief.predict is deprecated; use ParticleBelief.propagate", DeprecationWarning, stacklevel=2)
-        self.propagate(displacement_mean, displacement_std)
 
     # -- serialisation -----------------------------------------------------------------------
     def to_dict(self) -> dict:
@@ -939,8 +933,8 @@ def _transition(saved, n: int, num_attempts: int) -> "Transition | None":
 
 
 def _check_models(models) -> None:
-    if models is not None and not callable(getattr(models, "predict", None)):
-        raise TypeError(f"models must provide predict(r, grasp_type) (e.g. load_models('box')) or be None, got {type(models).__name__}")
+    if models is not None and not isinstance(models, (GraspLikelihood, ObjectLikelihood)) and not callable(getattr(models, "predict", None)):
+        raise TypeError(f"models must be learned models (load_models('box')), ObjectModels, a likelihood, or None; got {type(models).__name__}")
 
 
 def _tensor(value, name: str, dtype: torch.dtype | None = None) -> torch.Tensor:

@@ -141,24 +141,46 @@ def _demo(args) -> int:
     return 0
 
 
+def _build_models(args) -> int:
+    from probgrasp.paths import shipped_models_dir, user_models_dir
+    from probgrasp.recipe.build import build
+    from probgrasp.recipe.spec import load
+
+    path = args.recipe if args.recipe is not None else shipped_models_dir() / args.object / "recipe.toml"
+    recipe = load(path)
+    root = user_models_dir(args.models_dir)
+    build(recipe, root, workers=args.workers, progress=not args.quiet)
+    print(f"next: probgrasp demo --object {recipe.object} --models-dir {root}")
+    return 0
+
+
 def _train(args) -> int:
-    from probgrasp.gp.models import TrainConfig
-    from probgrasp.gp.training import train_object
     from probgrasp.paths import user_models_dir
+    from probgrasp.recipe.build import build
+    from probgrasp.recipe.spec import default_recipe
+    from probgrasp.sim.custom import create_object
 
     root = user_models_dir(args.models_dir)
-    name = args.name if args.mesh is not None else args.object
-    if args.mesh is not None:
-        from probgrasp.sim.custom import create_object
+    create_object(args.name, args.mesh, root / args.name, scale=args.scale, mass=args.mass, friction=args.friction, up=args.up,
+                  symmetry=args.symmetry)
+    print(f"described {args.mesh} as {args.name!r} in {root / args.name / 'object.json'}")
+    recipe = default_recipe(args.name, grasps=args.grasps)
+    if not args.quiet:
+        print(f"building its models with the default recipe ({root / args.name / 'recipe.toml'}): simulated grasps, two rounds of GP fits, "
+              f"episodes for the likelihood's calibration and a calibration report; about 30-45 minutes on 2 cores", flush=True)
+    build(recipe, root, workers=args.workers, progress=not args.quiet)
+    print(f"calibration report: {root / args.name / 'calibration_report.md'}")
+    print(f"next: probgrasp demo --object {args.name} --models-dir {root}")
+    return 0
 
-        create_object(name, args.mesh, root / name, scale=args.scale, mass=args.mass, friction=args.friction, up=args.up,
-                      symmetry=args.symmetry)
-        print(f"described {args.mesh} as {name!r} in {root / name / 'object.json'}")
-    command = "probgrasp " + " ".join(sys.argv[1:] if args.argv is None else args.argv)
-    train_object(name, root / name / "models.pt", grasps=args.grasps, workers=args.workers, seed=args.seed, types=tuple(args.types.split(",")),
-                 config=TrainConfig(num_inducing=args.num_inducing, iterations=args.iterations), reuse_data=args.reuse_data,
-                 progress=not args.quiet, command=command)
-    print(f"next: probgrasp demo --object {name} --models-dir {root}")
+
+def _calibrate(args) -> int:
+    from probgrasp.paths import user_models_dir
+    from probgrasp.recipe.build import rerun_report
+
+    path = rerun_report(args.object, user_models_dir(args.models_dir) if args.models_dir is not None else None, args.seed, args.out,
+                        episodes=args.episodes, workers=args.workers, progress=not args.quiet)
+    print(f"wrote {path}")
     return 0
 
 
@@ -195,31 +217,53 @@ def build_parser() -> argparse.ArgumentParser:
         parser.commands[name] = commands.add_parser(name, help=help, description=description, formatter_class=_Formatter)
         return parser.commands[name]
 
-    train = command("train", "simulate grasps of an object and fit its models",
-                    "Simulate grasps of a shipped object (--object) or of your own mesh or URDF (--mesh PATH --name NAME),\n"
-                    "fit its learned models and write MODELS_DIR/NAME/: object.json (a mesh's or URDF's description),\n"
-                    "data_<type>.npz, models.pt and models.json. Then: probgrasp demo --object NAME --models-dir MODELS_DIR.")
-    what = train.add_mutually_exclusive_group(required=True)
-    what.add_argument("--mesh", type=existing_file, help="an OBJ or STL mesh (decomposed into convex parts if concave) or a URDF")
-    what.add_argument("--object", help="retrain a shipped object, or a user object already described in MODELS_DIR")
-    train.add_argument("--name", help="the new object's name (with --mesh)")
+    build_models = command("build-models", "build an object's models from its recipe",
+                           "Build an object's models end to end from a recipe file (probgrasp.recipe.spec): simulated grasps,\n"
+                           "GP fits on two rounds of data, the likelihood's calibration on simulated episodes and a calibration\n"
+                           "report. Writes MODELS_DIR/NAME/: recipe.toml, data_<type>.npz, planned_<type>.npz, models.pt and\n"
+                           "models.json, likelihood.json, calibration_report.json and .md. A shipped object's recipe is\n"
+                           "models/NAME/recipe.toml (--object NAME); in a checkout, --models-dir models rebuilds the shipped files.")
+    what = build_models.add_mutually_exclusive_group(required=True)
+    what.add_argument("recipe", nargs="?", type=existing_file, help="a recipe file (TOML)")
+    what.add_argument("--object", help="a shipped object's recipe")
+    build_models.add_argument("--workers", type=positive_int, default=2, help="simulation and episode processes")
+    build_models.add_argument("--models-dir", type=directory, default=None, help="where to write NAME/ (default: $" + ENV_VAR
+                              + ", else ~/.local/share/probgrasp/models)")
+    build_models.add_argument("--quiet", action="store_true")
+    build_models.set_defaults(func=_build_models)
+
+    train = command("train", "describe your own mesh or URDF and build its models",
+                    "Describe your own object (a mesh or URDF: --mesh PATH --name NAME) and build its models with the\n"
+                    "default recipe (probgrasp.recipe.spec.default_recipe): MODELS_DIR/NAME/ holds object.json, the\n"
+                    "recipe, data, models, the likelihood's calibration and the calibration report (coverage of the\n"
+                    "50% and 90% intervals of x, y and theta, on poses and seeds no fit saw). About 30-45 minutes on 2\n"
+                    "cores. Then: probgrasp demo --object NAME --models-dir MODELS_DIR.")
+    train.add_argument("--mesh", type=existing_file, required=True, help="an OBJ or STL mesh (decomposed into convex parts if concave) or a URDF")
+    train.add_argument("--name", required=True, help="the new object's name")
     train.add_argument("--scale", type=positive_float, default=1.0, help="mesh units to metres (0.001 for millimetres)")
     train.add_argument("--up", default="z", choices=["z", "y", "x", "-z", "-y", "-x"], help="the mesh axis that points up")
     train.add_argument("--symmetry", type=non_negative_int, default=1,
                        help="rotational symmetry order about the vertical (1 none, 2 like a box, 0 a body of revolution)")
     train.add_argument("--mass", type=positive_float, default=0.3, help="kg")
     train.add_argument("--friction", type=non_negative_float, default=0.6, help="lateral friction coefficient")
-    train.add_argument("--grasps", type=positive_int, default=2400, help="simulated grasps per grasp type")
-    train.add_argument("--types", default="side,top", help="grasp types to model")
-    train.add_argument("--iterations", type=positive_int, default=400, help="optimiser steps per GP")
-    train.add_argument("--num-inducing", type=positive_int, default=32, help="inducing points per GP")
-    train.add_argument("--workers", type=positive_int, default=2, help="simulation processes")
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--reuse-data", action="store_true", help="refit on the stored data_<type>.npz without simulating")
+    train.add_argument("--grasps", type=positive_int, default=None, help="simulated grasps per grasp type in round 1 (default: the default recipe's)")
+    train.add_argument("--workers", type=positive_int, default=2, help="simulation and episode processes")
     train.add_argument("--models-dir", type=directory, default=None, help="where to write NAME/ (default: $" + ENV_VAR
                        + ", else ~/.local/share/probgrasp/models)")
     train.add_argument("--quiet", action="store_true")
     train.set_defaults(func=_train)
+
+    calibrate = command("calibrate", "rerun an object's calibration report on another seed",
+                        "Rerun the calibration report of an object's models (the recipe's report round) on another seed:\n"
+                        "coverage of the 50% and 90% intervals after each attempt, with binomial intervals.")
+    calibrate.add_argument("object", help="a shipped object or one built into MODELS_DIR")
+    calibrate.add_argument("--seed", type=non_negative_int, required=True, help="the report's seed (not the recipe's: a replication)")
+    calibrate.add_argument("--episodes", type=positive_int, default=None, help="per planner and level (default: the recipe's)")
+    calibrate.add_argument("--out", type=directory, default=Path("logs/calibrate"), help="output directory")
+    calibrate.add_argument("--workers", type=positive_int, default=2)
+    calibrate.add_argument("--models-dir", type=directory, default=None, help=MODELS_DIR_HELP)
+    calibrate.add_argument("--quiet", action="store_true")
+    calibrate.set_defaults(func=_calibrate)
 
     demo = command("demo", "one sequential-grasping episode", "One sequential-grasping episode on an object's learned models: a table of\n"
                    "every attempt, OUT/episode.json and the recording OUT/episode.rrd.")
@@ -269,24 +313,21 @@ def _check(parser: argparse.ArgumentParser, args) -> None:
     """What argparse cannot check alone, before any work."""
     sub = parser.commands[args.command]
     if args.command == "train":
-        if args.mesh is not None:
-            if not args.name:
-                sub.error("--mesh needs --name NAME")
-            from probgrasp.sim.objects import check_object_name
+        from probgrasp.sim.objects import check_object_name
 
-            try:
-                check_object_name(args.name)
-            except ValueError as e:
-                sub.error(f"argument --name: {e}")
-            if args.mesh.suffix.lower() not in (".obj", ".stl", ".urdf"):
-                sub.error(f"argument --mesh: {args.mesh} is neither OBJ, STL nor URDF")
-        else:
-            if args.name:
-                sub.error("--name goes with --mesh; to retrain an object give --object NAME")
-            _check_object(sub, args.object, args.models_dir)
-        unknown = [t for t in args.types.split(",") if t not in ("side", "top")]
-        if unknown:
-            sub.error(f"argument --types: unknown grasp types {', '.join(unknown)}; known: side, top")
+        try:
+            check_object_name(args.name)
+        except ValueError as e:
+            sub.error(f"argument --name: {e}")
+        if args.mesh.suffix.lower() not in (".obj", ".stl", ".urdf"):
+            sub.error(f"argument --mesh: {args.mesh} is neither OBJ, STL nor URDF")
+    if args.command == "build-models" and args.object is not None:
+        from probgrasp.paths import shipped_models_dir
+
+        if not (shipped_models_dir() / args.object / "recipe.toml").is_file():
+            sub.error(f"argument --object: no shipped recipe for {args.object!r} (models/{args.object}/recipe.toml); give a recipe file")
+    if args.command == "calibrate":
+        _check_object(sub, args.object, args.models_dir)
     if args.command in ("demo", "grasp"):
         _check_object(sub, args.object, args.models_dir)
     if args.command == "study":
@@ -320,7 +361,7 @@ def main(argv=None) -> int:
     _check(parser, args)
     try:
         return args.func(args)
-    except (FileNotFoundError, ValueError, CheckpointError) as e:
+    except (FileNotFoundError, ValueError, CheckpointError) as e:  # a RecipeError is a ValueError
         print(f"probgrasp {args.command}: error: {e}", file=sys.stderr)
         return 1
 

@@ -1,6 +1,9 @@
 """One sequential-grasping episode: plan -> execute -> sense -> update, until a grasp holds.
 
-This is the one place where the simulated world and the belief meet.
+This is the one place where the simulated world and the belief meet. The same loop serves the
+study (stop at the first grasp that holds), the calibration against the simulator and the
+recipe's episodes (``stop_on_success=False``: every attempt is made, and ``calibration=True``
+records the belief's CDF at the truth after each).
 """
 
 from __future__ import annotations
@@ -16,8 +19,8 @@ import pyro
 import torch
 
 from probgrasp import model as gm
-from probgrasp.belief import BeliefConfig, ParticleBelief
-from probgrasp.identity import OBJECT_SITE, ObjectModels
+from probgrasp.belief import BeliefConfig, ParticleBelief, posterior_cdf
+from probgrasp.identity import OBJECT_SITE, ObjectLikelihood, ObjectModels
 from probgrasp.io import write_json
 from probgrasp.planning import make_planner
 from probgrasp.pose import Pose2D, as_pose2d, wrap_symmetric
@@ -52,6 +55,14 @@ class AttemptRecord:
     object_pose_after: list[float]
     timings: dict
     approach_shortfall: float = 0.0  # where the guarded approach stopped, metres short of the grasp point
+    approach_stop: str = "object"  # why it stopped (GraspResult.approach_stop)
+    touched: bool = True  # some pad touched the object
+    update: dict | None = None  # what the belief's update did (ESS before resampling, resampled, recovered)
+    # With calibration=True: the belief's CDF at the true pose after this update, per axis
+    # (theta modulo the object's symmetry, cut opposite the belief's circular mean; none for a body
+    # of revolution), and x and y read along this grasp's axes (``probgrasp.belief.posterior_cdf``).
+    pit: dict | None = None
+    hand_pit: dict | None = None
 
 
 @dataclass
@@ -98,7 +109,8 @@ def pose_error(belief_mean: torch.Tensor, true_pose, symmetry: int = 1) -> dict:
 
 def run_episode(prior: Callable, object: str = "box", method: str = "informative", true_pose=None, attempts: int = 5, seed: int = 0,
                 recording=None, motion: str = "static", num_particles: int = 1000, models=None, planner_options: dict | None = None,
-                belief_config: BeliefConfig | None = None, progress=None, models_dir=None) -> Episode:
+                belief_config: BeliefConfig | None = None, progress=None, models_dir=None, stop_on_success: bool = True,
+                calibration: bool = False) -> Episode:
     """Run one episode and return its record.
 
     ``prior``: any callable with ``pyro.sample`` sites ``x``, ``y``, ``theta`` (e.g.
@@ -112,6 +124,9 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     particles with ``PROCESS_NOISE``. ``progress``: an optional callable ``(attempt, record)``.
     ``models_dir``: the user models directory to load ``object``'s models (and a user object's
     description) from, before the shipped ones (default ``$PROBGRASP_MODELS_DIR``: ``probgrasp.paths``).
+    ``stop_on_success=False`` makes every attempt, held or not (a calibration measures the belief,
+    not the episode); ``calibration=True`` records the belief's CDF at the truth after each
+    attempt (``AttemptRecord.pit``, ``hand_pit``).
 
     A prior over the object's identity (``probgrasp.priors.unknown_object``, with ``objects``):
     ``object`` is the object really there (the world spawns it; it must be one of the prior's),
@@ -139,9 +154,9 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     if true_pose is not None:
         true_pose = as_pose2d(true_pose, "true_pose")
     identity = getattr(prior, "objects", None)
-    if identity is None and OBJECT_SITE in sites and not isinstance(models, ObjectModels):
+    if identity is None and OBJECT_SITE in sites and not isinstance(models, (ObjectModels, ObjectLikelihood)):
         raise ValueError(f"prior {prior!r} has an {OBJECT_SITE!r} site but no objects list: pass models=ObjectModels(...) of its objects")
-    if isinstance(models, ObjectModels):
+    if isinstance(models, (ObjectModels, ObjectLikelihood)):
         identity = identity or models.names
         if tuple(identity) != models.names:
             raise ValueError(f"models are for the objects {list(models.names)}, the prior for {list(identity)}: load them with "
@@ -198,13 +213,12 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                                  **_identity_logs(belief))
         for t in range(attempts):
             start = time.perf_counter()
-            decision = planner.decide(belief, models, step=t)
+            decision = planner.decide(belief, step=t)
             planned = time.perf_counter()
             result = world.execute(decision.grasp, Pose2D(*current), trace_every=TRACE_EVERY if recorder is not None else 0)
             executed = time.perf_counter()
-            realised = planner.realised_entropy(belief, decision.grasp, Readings.from_result(result), models, step=t)
-            if planner.updates_belief:
-                belief.update(decision.grasp, result)
+            realised = planner.realised_entropy(belief, decision.grasp, Readings.from_result(result), step=t)
+            info = belief.update(decision.grasp, result) if planner.updates_belief else None
             updated = time.perf_counter()
             mean = belief.mean()
             record = AttemptRecord(
@@ -215,7 +229,11 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                         "differential_entropy": belief.differential_entropy(), "object_probs": belief.object_probs()},
                 pose_error=pose_error(mean, current, symmetry), true_pose=list(current), object_pose_after=result.object_pose_after,
                 timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
-                approach_shortfall=float(result.approach_shortfall),
+                approach_shortfall=float(result.approach_shortfall), approach_stop=result.approach_stop, touched=bool(result.touched),
+                update=None if info is None else {"ess_before_resampling": info.ess_before_resampling, "resampled": info.resampled,
+                                                  "recovered": info.recovered, "bridges": info.bridges},
+                pit=posterior_cdf(belief, current) if calibration else None,
+                hand_pit=posterior_cdf(belief, current, decision.grasp.psi) if calibration else None,
             )
             episode.attempts.append(record)
             if recorder is not None:
@@ -226,7 +244,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                                      **_identity_logs(belief))
             if progress is not None:
                 progress(t, record)
-            if result.stable:
+            if result.stable and stop_on_success:
                 break
             if motion == "physical":
                 if not result.object_upright_after:

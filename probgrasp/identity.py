@@ -1,19 +1,20 @@
-"""The object's identity as a latent site: the learned models of several objects, and their
-predictions for particles that each carry their own object.
+"""The object's identity as a latent site: several objects' models, and one likelihood over
+particles that each carry their own object.
 
 A prior with an ``object`` site (``probgrasp.priors.unknown_object``) gives every particle an
 object index ``k`` into a list of known objects. ``ObjectModels`` holds those objects' learned
-models in the same order; ``ObjectModels.for_particles(labels)`` binds them to the particles'
-labels ``(N,)``, and its ``predict(r (*B, N, 3), ...)`` asks each object's models for its own
-particles only (one batched call per object present) and returns an ``ObjectPrediction``: the
-per-object predictions with the particle indices to scatter them back. Consumers that mix over
-particles (the Pyro model's sites, expected stability and entropy) read the assembled
-``(*B, N, ...)`` tensors or work per object and scatter; no loop over particles anywhere.
+models in the same order; ``ObjectLikelihood`` their likelihoods (``probgrasp.likelihood``), and
+scores every particle under its own object's: each object's likelihood on its own particles
+(one batched call per object present), scattered back. No loop over particles anywhere.
 
->>> models = ObjectModels.load(["box", "cylinder"])                        # doctest: +SKIP
->>> pred = models.for_particles(torch.tensor([0, 1, 1])).predict(torch.zeros(5, 3, 3), "side")  # doctest: +SKIP
->>> pred.stable_prob.shape                                                 # doctest: +SKIP
-torch.Size([5, 3])
+The objects' likelihoods are compared with each other (which object is it?), so an update
+counts every object's readings with one learning rate per grasp type, the smallest of theirs:
+a tempered likelihood's scale is its power, and each object's own would favour the objects
+believed most.
+
+>>> likelihood = ObjectLikelihood.load(["box", "cylinder"])                 # doctest: +SKIP
+>>> likelihood.log_likelihood(attempts, poses, labels).shape                 # doctest: +SKIP
+torch.Size([1000])
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ from typing import Sequence
 
 import torch
 
-from probgrasp.gp.prediction import Prediction
-from probgrasp.sensing import common_learning_rate
+from probgrasp.gp.prediction import Readings
+from probgrasp.likelihood import LIKELIHOOD_HEADS, NextAttempt, NextAttempts, grasp_type, likelihood_for
 
 OBJECT_SITE = "object"
 
@@ -41,11 +42,9 @@ def object_groups(labels: torch.Tensor, num_objects: int) -> list[tuple[int, tor
 
 
 class ObjectModels:
-    """The learned models of the objects ``names`` (``probgrasp.model.GraspModels`` each), in the
-    order of the prior's ``object`` site: particle label ``k`` is ``names[k]``.
-
-    ``grasp_types`` are the types every object has (a candidate grasp is scored against every
-    particle's object). ``predict`` needs the particles' labels: use ``for_particles``."""
+    """The learned models of the objects ``names``, in the order of the prior's ``object`` site:
+    particle label ``k`` is ``names[k]``. ``grasp_types`` are the types every object has (a
+    candidate grasp is scored against every particle's object)."""
 
     def __init__(self, models: Sequence):
         models = tuple(models)
@@ -74,15 +73,6 @@ class ObjectModels:
     def __len__(self) -> int:
         return len(self.names)
 
-    @property
-    def bridged(self) -> bool:
-        """Whether every object's models were calibrated for bridged beliefs (``LearnedGraspModels.bridged``).
-        One belief holds every object; an object's stretch fitted on unbridged beliefs would read
-        wider than calibrated in a bridged one, while a bridged object's calibration does not carry
-        over anyway: over several objects every likelihood counts with the smallest rate
-        (``learning_rate``), not its own."""
-        return all(getattr(m, "bridged", False) for m in self.models)
-
     def __repr__(self) -> str:
         return f"ObjectModels({list(self.names)})"
 
@@ -97,101 +87,145 @@ class ObjectModels:
         """One object's models, by name or label."""
         return self.models[self.index(name_or_index) if isinstance(name_or_index, str) else int(name_or_index)]
 
-    def learning_rate(self, grasp_type: str):
-        """The learning rate of an update over these objects with a grasp of ``grasp_type``: the
-        smallest of theirs (``sensing.common_learning_rate``), whatever objects the particles
-        hold. Which objects still have particles must not change the likelihood: the Gibbs move
-        scores a particle under each object in turn (all particles set to it), and the weights
-        of one update and the next are compared."""
-        return common_learning_rate([m.types[grasp_type].params for m in self.models])
 
-    def for_particles(self, labels: torch.Tensor) -> "ParticleObjectModels":
-        """These models bound to particles whose objects are ``labels (N,)`` (ints in ``[0, K)``)."""
-        return ParticleObjectModels(self, labels)
+class ObjectLikelihood:
+    """The likelihood of particles that each carry their object's label: the objects'
+    ``GraspLikelihood`` s (``likelihoods``, in label order), every method taking the particles'
+    ``labels (N,)`` beside their poses."""
 
-    def predict(self, r, grasp_type, heads=None):
-        raise TypeError("ObjectModels.predict needs to know each particle's object: predict with "
-                        "models.for_particles(belief.values['object']) (expected_stability and expected_entropy do this)")
+    def __init__(self, likelihoods: Sequence):
+        self.likelihoods = tuple(likelihoods)
+        self.names = tuple(lik.object_name for lik in self.likelihoods)
+        self.models = ObjectModels([lik.models for lik in self.likelihoods])
+        self.grasp_types = self.models.grasp_types
+        self.object_name = None
 
+    @classmethod
+    def for_models(cls, models: ObjectModels) -> "ObjectLikelihood":
+        """Each object's likelihood with its own calibration record (``likelihood_for``)."""
+        return cls([likelihood_for(m) for m in models.models])
 
-class ParticleObjectModels:
-    """``ObjectModels`` bound to ``N`` particles' labels; ``predict`` over ``(*B, N, 3)``."""
+    @classmethod
+    def load(cls, names: Sequence[str], models_dir=None) -> "ObjectLikelihood":
+        return cls.for_models(ObjectModels.load(names, models_dir))
 
-    def __init__(self, models: ObjectModels, labels: torch.Tensor):
+    def __repr__(self) -> str:
+        return f"ObjectLikelihood({list(self.names)})"
+
+    def of(self, name_or_index):
+        """One object's likelihood, by name or label."""
+        return self.likelihoods[self.models.index(name_or_index) if isinstance(name_or_index, str) else int(name_or_index)]
+
+    def rate(self, kind: str) -> float:
+        """The learning rate of an update with a grasp of ``kind``: the smallest of the objects',
+        whatever objects the particles hold (which objects still have particles must not change
+        the likelihood: the Gibbs move scores a particle under each object in turn)."""
+        return min(lik.rate(kind) for lik in self.likelihoods)
+
+    def _check(self, poses: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         labels = torch.as_tensor(labels)
-        if labels.ndim != 1 or (labels.is_floating_point() and not (labels == labels.round()).all()):
-            raise ValueError(f"labels must be (N,) object indices, got shape {tuple(labels.shape)}")
+        if labels.shape != poses.shape[:1]:
+            raise ValueError(f"labels must be ({poses.shape[0]},) object indices, one per pose, got shape {tuple(labels.shape)}")
         labels = labels.long()
-        if len(labels) and (labels.min() < 0 or labels.max() >= len(models)):
-            raise ValueError(f"labels must lie in [0, {len(models)}) (objects {list(models.names)}), got {labels.unique().tolist()}")
-        self.objects, self.labels = models, labels
-        self.names, self.grasp_types, self.object_name = models.names, models.grasp_types, None
-        self.groups = object_groups(labels, len(models))
+        if len(labels) and (labels.min() < 0 or labels.max() >= len(self.names)):
+            raise ValueError(f"labels must lie in [0, {len(self.names)}) (objects {list(self.names)}), got {labels.unique().tolist()}")
+        return labels
 
-    def predict(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] | None = None) -> "ObjectPrediction":
-        """``r (*B, N, 3)`` relative poses, the last batch dimension the particles: each object's
-        models on its own particles' poses."""
-        return self._per_object(r, grasp_type, lambda m, sub: m.predict(sub, grasp_type) if heads is None else m.predict(sub, grasp_type, heads=heads))
+    def attempt_log_likelihoods(self, attempts: list, poses: torch.Tensor, labels: torch.Tensor, tempered: bool = True,
+                                include_stable: bool = True) -> torch.Tensor:
+        """``(T, N)``: ``GraspLikelihood.attempt_log_likelihoods``, particle ``n`` under its object's
+        likelihood, tempered with the common rates."""
+        poses = torch.as_tensor(poses, dtype=torch.float64)
+        labels = self._check(poses, labels)
+        out = torch.zeros(len(attempts), len(poses), dtype=torch.float64)
+        for k, index in object_groups(labels, len(self.names)):
+            out[:, index] = self.likelihoods[k].attempt_log_likelihoods(attempts, poses[index], tempered=False, include_stable=include_stable)
+        if tempered and attempts:
+            out = out * torch.tensor([self.rate(grasp_type(g)) for g, _ in attempts], dtype=torch.float64)[:, None]
+        return out
 
-    def predict_shifted(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] | None = None) -> "ObjectPrediction":
-        """``predict`` as an attempt's likelihood needs it: each object's ``predict_shifted``
-        (with its own pose offset, if it has one)."""
-        def one(m, sub):
-            predict = getattr(m, "predict_shifted", m.predict)
-            return predict(sub, grasp_type) if heads is None else predict(sub, grasp_type, heads=heads)
+    def log_likelihood(self, attempts: list, poses: torch.Tensor, labels: torch.Tensor, tempered: bool = True) -> torch.Tensor:
+        return self.attempt_log_likelihoods(attempts, poses, labels, tempered).sum(0)
 
-        return self._per_object(r, grasp_type, one)
+    def stable_prob(self, grasps, poses: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """``(G, N)``: each particle's own object's probability that the shake test holds."""
+        poses = torch.as_tensor(poses, dtype=torch.float64)
+        labels = self._check(poses, labels)
+        out = torch.empty(len(grasps), len(poses), dtype=torch.float64)
+        for k, index in object_groups(labels, len(self.names)):
+            out[:, index] = self.likelihoods[k].stable_prob(grasps, poses[index])
+        return out
 
-    def _per_object(self, r: torch.Tensor, grasp_type: str, predict) -> "ObjectPrediction":
-        if r.shape[-2] != len(self.labels):
-            raise ValueError(f"r has {r.shape[-2]} particles in its last batch dimension, the labels {len(self.labels)}")
-        parts = [(k, index, predict(self.objects.models[k], r.index_select(-2, index))) for k, index in self.groups]
-        return ObjectPrediction(parts, self.labels, self.objects.learning_rate(grasp_type))
+    def next_attempt(self, attempts: list, grasps, poses: torch.Tensor, labels: torch.Tensor,
+                     heads: tuple[str, ...] = LIKELIHOOD_HEADS) -> NextAttempts:
+        """``GraspLikelihood.next_attempt`` with each particle under its own object: per candidate
+        type an ``ObjectNextAttempt``."""
+        poses = torch.as_tensor(poses, dtype=torch.float64)
+        labels = self._check(poses, labels)
+        groups = object_groups(labels, len(self.names))
+        per_object = [(k, index, self.likelihoods[k].next_attempt(attempts, grasps, poses[index], heads)) for k, index in groups]
+        parts = []
+        for i, (index, _) in enumerate(per_object[0][2].parts):
+            kind = grasps.approach[int(index[0])]
+            parts.append((index, ObjectNextAttempt([(k, ix, nxt.parts[i][1]) for k, ix, nxt in per_object], labels, self.rate(kind))))
+        return NextAttempts(parts, len(grasps))
 
 
 @dataclass
-class ObjectPrediction:
-    """Predictions of batch ``(*B, N)`` whose particle ``n`` comes from its own object's models:
-    ``parts`` lists ``(k, index (N_k,), Prediction of batch (*B, N_k))`` per object present,
-    ``labels (N,)`` each particle's object. Reading a ``Prediction`` field (``stable_prob``...)
-    gives it assembled, ``(*B, N, ...)``. ``map(fn)`` applies ``fn`` to every part, so ``fn``
-    may index the leading dimensions ``B`` but not the particles (use ``select_particles``).
-    ``learning_rate``: an update's with these readings (``ObjectModels.learning_rate``)."""
+class ObjectNextAttempt:
+    """``NextAttempt`` over particles of several objects: ``parts`` lists ``(k, index (N_k,),
+    NextAttempt over those particles)``, ``labels (N,)`` each particle's object, ``rate`` the
+    objects' common learning rate. The same interface as ``NextAttempt``."""
 
-    parts: list[tuple[int, torch.Tensor, Prediction]]
+    parts: list[tuple[int, torch.Tensor, NextAttempt]]
     labels: torch.Tensor
-    learning_rate: torch.Tensor | float
+    rate: float
+
+    @property
+    def num_grasps(self) -> int:
+        return self.parts[0][2].num_grasps
 
     @property
     def num_particles(self) -> int:
         return len(self.labels)
 
-    @property
-    def batch_shape(self) -> torch.Size:
-        return self.parts[0][2].batch_shape[:-1] + torch.Size([self.num_particles])
-
-    def __getattr__(self, name: str):
-        if name in Prediction.TENSORS:
-            return self.assemble(lambda p: getattr(p, name))
-        raise AttributeError(name)
-
-    def assemble(self, fn) -> torch.Tensor | None:
-        """``fn(part) -> (*B, N_k, ...)`` of every part scattered into ``(*B, N, ...)``
-        (``None`` where the parts have no such head)."""
-        values = [fn(p) for _, _, p in self.parts]
-        if values[0] is None:
-            return None
-        first = values[0]
-        dim = len(self.parts[0][2].batch_shape) - 1  # the particles' dimension, the last of the batch
-        shape = list(first.shape)
-        shape[dim] = self.num_particles
-        out = first.new_empty(shape)
+    def _assemble(self, values: list[torch.Tensor]) -> torch.Tensor:
+        """Per-object ``(..., N_k)`` tensors scattered into ``(..., N)``."""
+        out = values[0].new_empty(values[0].shape[:-1] + (self.num_particles,))
         for (_, index, _), v in zip(self.parts, values):
-            out.index_copy_(dim, index, v)
+            out[..., index] = v
         return out
 
-    def map(self, fn) -> "ObjectPrediction":
-        return ObjectPrediction([(k, index, p.map(fn)) for k, index, p in self.parts], self.labels, self.learning_rate)
+    @property
+    def stable_prob(self) -> torch.Tensor:
+        return self._assemble([p.stable_prob for _, _, p in self.parts])
 
-    def to(self, dtype: torch.dtype) -> "ObjectPrediction":
-        return ObjectPrediction([(k, index, p.to(dtype)) for k, index, p in self.parts], self.labels, self.learning_rate)
+    def rows(self, index) -> "ObjectNextAttempt":
+        return ObjectNextAttempt([(k, ix, p.rows(index)) for k, ix, p in self.parts], self.labels, self.rate)
+
+    def to(self, dtype: torch.dtype) -> "ObjectNextAttempt":
+        return ObjectNextAttempt([(k, ix, p.to(dtype)) for k, ix, p in self.parts], self.labels, self.rate)
+
+    def log_prob(self, readings: Readings, include_stable: bool = True, tempered: bool = True) -> torch.Tensor:
+        """``(G, K, N)``: each particle's own object's conditional density of the readings."""
+        out = self._assemble([p.log_prob(readings, include_stable, tempered=False) for _, _, p in self.parts])
+        return out * self.rate if tempered else out
+
+    def sample(self, particle_index: torch.Tensor, seed: int, dtype: torch.dtype = torch.float64) -> Readings:
+        """Readings ``(G, K)`` at the particles ``particle_index`` (``(K,)`` or ``(G, K)``), each from
+        its own object's model, with the same random numbers for every object (seeded by ``seed``)."""
+        G = self.num_grasps
+        index = particle_index.expand(G, particle_index.shape[-1])
+        labels = self.labels[index]  # (G, K)
+        out = None
+        for k, members, p in self.parts:
+            position = torch.zeros(self.num_particles, dtype=torch.long)
+            position[members] = torch.arange(len(members))
+            readings = p.sample(position[index], seed, dtype)
+            if out is None:
+                out = readings
+                continue
+            mine = labels == k
+            out = Readings(*(torch.where(mine[(...,) + (None,) * (getattr(readings, n).dim() - 2)], getattr(readings, n), getattr(out, n))
+                             for n in ("joint_angles", "pads", "approach", "stable")))
+        return out

@@ -1,6 +1,6 @@
-"""The Pyro generative model: a prior over the object pose, then one reading and one outcome
-site per grasp attempt. Declared once (``grasp_model``); every log density below comes from a
-trace of it.
+"""The Pyro generative model: a prior over the object pose, then one readings site and one
+outcome site per grasp attempt. Declared once (``grasp_model``); every density the package uses
+is this model's, computed by its likelihood object (``probgrasp.likelihood``).
 
 ::
 
@@ -8,27 +8,22 @@ trace of it.
         prior()                                   # sites x, y, theta (+ extras, e.g. object), each (N,)
         O = Pose2D(x, y, wrap(theta))
         for t, (G_t, Z_t) in enumerate(attempts):
-            pred = models.predict(G_t^-1 * O, grasp_type(G_t))       # batch (N,); with an object site,
-                                                  # particle i's from its object's models
-            d_t ~ ApproachDistribution(pred)      # (N,): where the guarded approach stopped
-            z_t ~ ReadingDistribution(pred, d_t)  # (N, 13): 6 joint angles, 7 pads (per-finger mixture)
-            s_t ~ Bernoulli(pred.stable_prob)     # (N,)
-            # with a pose offset (SensorParams.offset_scale) pred is at Q shifted poses and each
-            # site is the mixture over the shifts given the sites before it
+            z_t ~ AttemptReadings(likelihood, attempts before t, G_t, O)   # (N, 14): the readings of
+                      # attempt t given those before it: their errors are shared (likelihood docstring)
+            s_t ~ Bernoulli(P(stable | G_t^-1 O))  # (N,): the shake test, independent given the pose
 
-The distributions, and the planners' batched density and sampler, are ``probgrasp.sensing``.
+Each attempt's two sites count with its grasp type's learning rate (``poutine.scale``; 1 unless
+the likelihood's calibration record says otherwise). ``log_joint`` and the likelihood helpers
+below trace the model and sum its observed sites; the belief's MCMC moves call the likelihood
+object directly (one batched call, no trace), and a test holds the two equal.
 
-Log densities are evaluated by conditioning the model on latent values (``poutine.condition``),
-tracing it once (vectorised over the particle plate) and summing the ``log_prob`` of every
-*observed* site: conditioned latents, ``pyro.factor`` terms inside a prior, and the ``z_t``,
-``d_t`` and ``s_t`` of attempts that have readings (an attempt with ``readings=None`` is unobserved and adds nothing).
+A readings value is the 14-vector ``[joint_angles (6), pads (7), approach (1)]``.
 """
 
 from __future__ import annotations
 
 import re
-import weakref
-from typing import Callable, Protocol, Sequence
+from typing import Callable, Sequence
 
 import pyro
 import pyro.distributions as dist
@@ -37,67 +32,99 @@ from pyro import poutine
 from pyro.poutine.util import site_is_subsample
 from torch.distributions import constraints
 
-from probgrasp import sensing, stretch
-from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, READING_SIZE, OffsetPrediction, Prediction, Readings, SensorParams
-from probgrasp.identity import OBJECT_SITE, ObjectModels, object_groups
-from probgrasp.pose import Grasp, Pose2D, wrap_angle
+from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, Readings
+from probgrasp.identity import OBJECT_SITE, ObjectLikelihood
+from probgrasp.likelihood import clamp_prob, grasp_type
+from probgrasp.pose import Grasp, GraspSet, Pose2D, wrap_angle
 
 POSE_SITES = ("x", "y", "theta")
 PLATE = "particles"
-PROB_EPS = sensing.PROB_EPS  # probabilities are clamped to [PROB_EPS, 1 - PROB_EPS]
 _ATTEMPT_SITE = re.compile(r"[zds]_\d+$")
+READINGS_SIZE = NUM_JOINTS + NUM_PADS + 1
 
 Attempt = tuple[Grasp, "Readings | None"]
-# The heads the likelihood of an attempt needs (probgrasp.gp.models.HEADS, less epsilon).
-LIKELIHOOD_HEADS = ("closed", "joints", "pads", "approach_free", "approach", "stable")
 
 
-class GraspModels(Protocol):
-    """What the model needs from the learned models (``probgrasp.gp``). Models with a pose
-    offset (``SensorParams.offset_scale``) also have ``predict_shifted(r, grasp_type, heads)``,
-    which the likelihood uses where it exists (``predict_for_likelihood``); models without it
-    are scored at ``predict`` alone. Models whose likelihood is stretched about its peak
-    (``SensorParams.stretch``) also have ``stretch(grasp_type) -> (3,) | (2, 3) | None``."""
-
-    object_name: str
-
-    def predict(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = ...) -> Prediction:
-        """``r``: ``(..., 3)`` float64 relative poses; the prediction of ``heads`` (names in
-        ``probgrasp.gp.models.HEADS``) has batch shape ``r.shape[:-1]``."""
-        ...
+# -- the readings site ------------------------------------------------------------------------
+def readings_vector(readings: Readings) -> torch.Tensor:
+    """``(*B, 14)``: a ``z_t`` site's value, ``[joint_angles, pads, approach]``."""
+    return torch.cat([readings.joint_angles, readings.pads, readings.approach[..., None]], dim=-1)
 
 
-def grasp_type(grasp: Grasp) -> str:
-    """The models' key for a grasp: ``"side"``, ``"top"``, or e.g. ``"side@0.50"`` with a spread."""
-    return grasp.approach if grasp.spread == 0 else f"{grasp.approach}@{grasp.spread:.2f}"
+def readings_from_vector(value: torch.Tensor, stable: torch.Tensor | None = None) -> Readings:
+    stable = torch.zeros(value.shape[:-1], dtype=value.dtype) if stable is None else torch.as_tensor(stable, dtype=value.dtype).expand(value.shape[:-1])
+    return Readings(value[..., :NUM_JOINTS], value[..., NUM_JOINTS:NUM_JOINTS + NUM_PADS], value[..., -1], stable)
 
 
-# -- the sites' distributions -----------------------------------------------------------------
-def reading_distribution(pred: Prediction, approach: torch.Tensor, validate_args=None) -> sensing.ReadingDistribution:
-    """The ``z_t`` site's distribution for a prediction of batch shape ``B``, given the attempt's
-    approach stop ``approach`` (the ``d_t`` site's value)."""
-    return sensing.ReadingDistribution(pred, approach, validate_args=validate_args)
+class _ReadingsSupport(constraints.Constraint):
+    """14-vectors: 6 finite joint angles, 7 pads in {0, 1}, a finite approach shortfall."""
+
+    event_dim = 1
+
+    def check(self, value: torch.Tensor) -> torch.Tensor:
+        pads = value[..., NUM_JOINTS:NUM_JOINTS + NUM_PADS]
+        return torch.isfinite(value).all(-1) & ((pads == 0) | (pads == 1)).all(-1)
 
 
-def approach_distribution(pred: Prediction, validate_args=None) -> sensing.ApproachDistribution:
-    """The ``d_t`` site's distribution (where the guarded approach stopped) for batch ``B``."""
-    return sensing.ApproachDistribution(pred, validate_args=validate_args)
+class AttemptReadings(dist.TorchDistribution):
+    """The ``z_t`` site: attempt ``t``'s readings given the attempts before it, at ``N`` poses (or
+    the particles of several objects: an ``ObjectLikelihood`` with their ``labels``); batch shape
+    ``(N,)``, event shape ``(14,)``. ``log_prob`` is the likelihood's conditional density of the
+    readings without the shake outcome (``s_t`` is its own site), untempered (the model scales
+    the site)."""
+
+    arg_constraints: dict = {}
+    support = _ReadingsSupport()
+    has_rsample = False
+
+    def __init__(self, likelihood, past: list, grasp: Grasp, poses: torch.Tensor, labels: torch.Tensor | None = None, validate_args=None):
+        self.likelihood, self.past, self.grasp, self.poses, self.labels = likelihood, past, grasp, poses, labels
+        super().__init__(torch.Size([poses.shape[0]]), torch.Size([READINGS_SIZE]), validate_args=validate_args)
+
+    def expand(self, batch_shape, _instance=None):
+        if torch.Size(batch_shape) != self.batch_shape:
+            raise NotImplementedError("AttemptReadings has the particle plate's batch shape only")
+        return self
+
+    def _next(self, heads=None):
+        grasps = GraspSet.from_grasps([self.grasp])
+        kwargs = {} if heads is None else {"heads": heads}
+        if self.labels is None:
+            return self.likelihood.next_attempt(self.past, grasps, self.poses, **kwargs)
+        return self.likelihood.next_attempt(self.past, grasps, self.poses, self.labels, **kwargs)
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        if self._validate_args:
+            self._validate_sample(value)
+        value = torch.as_tensor(value, dtype=torch.float64)
+        if value.shape[:-1] not in ((), self.batch_shape):
+            raise ValueError(f"AttemptReadings scores one reading or one per particle, got shape {tuple(value.shape)}")
+        (_, part), = self._next().parts
+        if value.ndim == 1:  # the observed readings, the same for every particle
+            return part.log_prob(readings_from_vector(value).map(lambda t: t[None, None]), include_stable=False, tempered=False)[0, 0]
+        # Drawn readings, one per particle: each scored by its own particle (a sampled site's value).
+        return torch.stack([part.log_prob(readings_from_vector(value[i]).map(lambda t: t[None, None]), include_stable=False, tempered=False)[0, 0, i]
+                            for i in range(len(value))])
+
+    def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
+        """One reading per particle, each from its own conditional (``sample_shape`` must be ``()``),
+        with random numbers from torch's global generator."""
+        if torch.Size(sample_shape) != torch.Size():
+            raise NotImplementedError("AttemptReadings draws one reading per particle")
+        with torch.no_grad():
+            (_, part), = self._next().parts
+            n = self.batch_shape[0]
+            return readings_vector(part.sample(torch.arange(n), int(torch.randint(2**31, ())), dtype=torch.float64))[0]
 
 
-stability_distribution = sensing.stability_distribution
-
-
-# -- the model -------------------------------------------------------------------------------
-def _check_readings(readings) -> Readings:
+# -- the model ---------------------------------------------------------------------------------
+def check_readings(readings) -> Readings:
+    """``readings`` if they are one attempt's ``Readings`` (unbatched, finite), else a clear error."""
     if not isinstance(readings, Readings):
         raise TypeError(f"readings must be probgrasp.gp.prediction.Readings or None, got {type(readings).__name__}")
-    j, p, d, s = (torch.as_tensor(v) for v in (readings.joint_angles, readings.pads, readings.approach, readings.stable))
-    if j.shape[-1:] != (NUM_JOINTS,) or p.shape[-1:] != (NUM_PADS,):
-        raise ValueError(f"readings need joint_angles (..., {NUM_JOINTS}) and pads (..., {NUM_PADS}), got {tuple(j.shape)} and {tuple(p.shape)}")
-    if not (torch.isfinite(j).all() and torch.isfinite(p).all() and torch.isfinite(d).all() and torch.isfinite(s).all()):
-        raise ValueError("readings contain NaN or infinite values")
-    if not (((p == 0) | (p == 1)).all() and ((s == 0) | (s == 1)).all()):
-        raise ValueError("readings' pads and stable must be 0 or 1")
+    if readings.joint_angles.shape != (NUM_JOINTS,) or readings.pads.shape != (NUM_PADS,) or readings.approach.ndim != 0:
+        raise ValueError(f"readings must be one attempt's: joint_angles ({NUM_JOINTS},), pads ({NUM_PADS},), approach and stable scalars; "
+                         f"got shapes {tuple(readings.joint_angles.shape)}, {tuple(readings.pads.shape)}, {tuple(readings.approach.shape)}")
     return readings
 
 
@@ -110,13 +137,17 @@ def _check_attempts(attempts) -> list:
             raise TypeError(f"attempt {t} must be a (Grasp, Readings | None) pair, got {attempt!r}") from None
         if not isinstance(grasp, Grasp):
             raise TypeError(f"attempt {t}: expected a probgrasp.Grasp, got {type(grasp).__name__}")
-        out.append((grasp, None if readings is None else _check_readings(readings)))
+        if readings is not None and out and out[-1][1] is None:
+            raise ValueError(f"attempt {t} has readings but an attempt before it has none: observed attempts come first "
+                             "(each attempt's readings are conditioned on those before it)")
+        out.append((grasp, None if readings is None else check_readings(readings)))
     return out
 
 
-def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[Attempt], num_particles: int) -> torch.Tensor:
-    """The generative model. ``attempts``: ``(Grasp, Readings | None)`` pairs; ``None`` leaves
-    ``z_t``, ``d_t`` and ``s_t`` unobserved (sampled). ``models`` may be ``None`` when there are no attempts.
+def grasp_model(prior: Callable, likelihood, attempts: Sequence[Attempt], num_particles: int) -> torch.Tensor:
+    """The generative model. ``likelihood``: a ``GraspLikelihood`` (or an ``ObjectLikelihood`` for
+    a prior with an ``object`` site); ``None`` when there are no attempts. ``attempts``:
+    ``(Grasp, Readings | None)`` pairs; ``None`` leaves ``z_t`` and ``s_t`` unobserved (sampled).
     Returns the ``(N, 3)`` float64 poses ``(x, y, theta)`` with theta wrapped to ``(-pi, pi]``."""
     attempts = _check_attempts(attempts)
     with pyro.plate(PLATE, num_particles, dim=-1):
@@ -129,169 +160,48 @@ def grasp_model(prior: Callable, models: GraspModels | None, attempts: Sequence[
         pose = Pose2D(*(torch.as_tensor(sites[name]["value"]).to(torch.float64) for name in POSE_SITES))
         if not attempts:
             return pose.as_tensor()
-        groups = _object_groups(prior, models, sites, num_particles)
-        if groups is None:
-            preds = _predict_attempts(models, attempts, pose)
-            for t, ((grasp, readings), pred) in enumerate(zip(attempts, preds)):
-                # An attempt's readings count with the models' learning rate (probgrasp.gp.tempering).
-                with poutine.scale(scale=attempt_rate(models, grasp_type(grasp), readings, pred.params)):
-                    d = pyro.sample(f"d_{t}", approach_distribution(pred), obs=None if readings is None else readings.approach)
-                    readings_dist = reading_distribution(pred, d)
-                    z = pyro.sample(f"z_{t}", readings_dist, obs=None if readings is None else readings.vector())
-                    pyro.sample(f"s_{t}", stability_distribution(pred, _shift_posterior(readings_dist, z)),
-                                obs=None if readings is None else readings.stable)
-        else:  # each particle's sites from its own object's models
-            index = [ix for _, ix in groups]
-            per_object = [_predict_attempts(models.of(k), attempts, pose[ix]) for k, ix in groups]
-            batch = torch.Size([num_particles])
-            for t, (grasp, readings) in enumerate(attempts):
-                preds = [p[t] for p in per_object]
-                # One learning rate for all objects: their likelihoods are compared (so no far
-                # rate, SensorParams.temperature_far, which one object's models may have alone).
-                with poutine.scale(scale=models.learning_rate(grasp_type(grasp))):
-                    d = pyro.sample(f"d_{t}", ObjectSwitch(index, [approach_distribution(p) for p in preds], batch),
-                                    obs=None if readings is None else readings.approach)
-                    d_all = torch.as_tensor(d).expand(batch)
-                    parts = [reading_distribution(p, d_all[ix]) for p, ix in zip(preds, index)]
-                    z = pyro.sample(f"z_{t}", ObjectSwitch(index, parts, batch), obs=None if readings is None else readings.vector())
-                    z_all = torch.as_tensor(z).expand(batch + (READING_SIZE,))
-                    pyro.sample(f"s_{t}", ObjectSwitch(index, [stability_distribution(p, _shift_posterior(part, z_all[ix]))
-                                                             for p, part, ix in zip(preds, parts, index)], batch),
-                                obs=None if readings is None else readings.stable)
+        labels = _object_labels(prior, likelihood, sites, num_particles)
+        poses = pose.as_tensor().expand(num_particles, 3)
+        past: list = []
+        for t, (grasp, readings) in enumerate(attempts):
+            kind = grasp_type(grasp)
+            with poutine.scale(scale=likelihood.rate(kind)):
+                z = pyro.sample(f"z_{t}", AttemptReadings(likelihood, list(past), grasp, poses, labels),
+                                obs=None if readings is None else readings_vector(readings))
+                stable_prob = _stable_prob(likelihood, grasp, poses, labels)
+                s = pyro.sample(f"s_{t}", dist.Bernoulli(probs=clamp_prob(stable_prob)), obs=None if readings is None else readings.stable)
+            if readings is not None:  # an unobserved attempt is drawn given the observed ones only
+                past.append((grasp, readings))
     return pose.as_tensor()
 
 
-class ObjectSwitch(dist.TorchDistribution):
-    """A site whose particles follow different distributions: particle ``i`` in ``index[k]``
-    follows ``parts[k]`` (batch ``(N_k,)``); batch shape ``batch_shape = (N,)``, the parts' event
-    shape. ``log_prob`` and ``sample`` scatter the parts' results (one call per part)."""
-
-    arg_constraints: dict = {}
-
-    def __init__(self, index: list[torch.Tensor], parts: list, batch_shape: torch.Size, validate_args=None):
-        self.index, self.parts = index, parts
-        super().__init__(torch.Size(batch_shape), parts[0].event_shape, validate_args=False)
-
-    @property
-    def support(self):
-        return self.parts[0].support
-
-    def _scatter(self, values: list[torch.Tensor], lead: torch.Size, tail: torch.Size) -> torch.Tensor:
-        out = values[0].new_empty(lead + self.batch_shape + tail)
-        for ix, v in zip(self.index, values):
-            out.index_copy_(len(lead), ix, v)
-        return out
-
-    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
-        value = torch.as_tensor(value)
-        event = len(self.event_shape)
-        value = value.expand(torch.broadcast_shapes(value.shape, self.batch_shape + self.event_shape))
-        dim = value.ndim - event - 1
-        lps = [part.log_prob(value.index_select(dim, ix)) for ix, part in zip(self.index, self.parts)]
-        return self._scatter([lp.to(torch.float64) for lp in lps], value.shape[:dim], torch.Size())
-
-    def sample(self, sample_shape=torch.Size()) -> torch.Tensor:
-        sample_shape = torch.Size(sample_shape)
-        return self._scatter([part.sample(sample_shape) for part in self.parts], sample_shape, self.event_shape)
+def _stable_prob(likelihood, grasp: Grasp, poses: torch.Tensor, labels) -> torch.Tensor:
+    grasps = GraspSet.from_grasps([grasp])
+    if labels is None:
+        return likelihood.stable_prob(grasps, poses)[0]
+    return likelihood.stable_prob(grasps, poses, labels)[0]
 
 
-def _object_groups(prior, models, sites: dict, num_particles: int) -> list[tuple[int, torch.Tensor]] | None:
-    """``(k, index (N_k,))`` of the particles of each object when the prior has an ``object``
-    site (its values index ``models.names``, an ``ObjectModels``); ``None`` without one."""
+def _object_labels(prior, likelihood, sites: dict, num_particles: int) -> torch.Tensor | None:
+    """The particles' object labels ``(N,)`` when the prior has an ``object`` site (its values index
+    the likelihood's ``names``, an ``ObjectLikelihood``); ``None`` without one."""
     site = sites.get(OBJECT_SITE)
     if site is None or site["type"] != "sample":
-        if isinstance(models, ObjectModels):
-            raise ValueError(f"ObjectModels {models!r} need a prior with an {OBJECT_SITE!r} site; prior {prior!r} has none")
+        if isinstance(likelihood, ObjectLikelihood):
+            raise ValueError(f"a likelihood over several objects {likelihood!r} needs a prior with an {OBJECT_SITE!r} site; prior {prior!r} has none")
         return None
-    if not isinstance(models, ObjectModels):
+    if not isinstance(likelihood, ObjectLikelihood):
         raise TypeError(f"prior {prior!r} has an {OBJECT_SITE!r} site: the models must be probgrasp.identity.ObjectModels of its objects "
-                        f"(ObjectModels.load(prior.objects)), got {type(models).__name__}")
+                        f"(ObjectModels.load(prior.objects)), got {type(likelihood).__name__}")
     names = getattr(prior, "objects", None)
-    if names is not None and tuple(names) != models.names:
-        raise ValueError(f"prior {prior!r} is over the objects {list(names)}, the models over {list(models.names)}: load them with "
+    if names is not None and tuple(names) != likelihood.names:
+        raise ValueError(f"prior {prior!r} is over the objects {list(names)}, the models over {list(likelihood.names)}: load them with "
                          f"ObjectModels.load(prior.objects)")
     labels = torch.as_tensor(site["value"]).long().expand(num_particles)
-    if (labels < 0).any() or (labels >= len(models)).any():
-        raise ValueError(f"the {OBJECT_SITE!r} site's values must index the {len(models)} objects {list(models.names)}, got "
+    if (labels < 0).any() or (labels >= len(likelihood.names)).any():
+        raise ValueError(f"the {OBJECT_SITE!r} site's values must index the {len(likelihood.names)} objects {list(likelihood.names)}, got "
                          f"{labels.unique().tolist()}")
-    return object_groups(labels, len(models))
-
-
-def _shift_posterior(readings_dist: sensing.ReadingDistribution, z: torch.Tensor) -> torch.Tensor | None:
-    """The pose offset's shifts given an attempt's ``d`` and ``z`` (``None`` without an offset)."""
-    return readings_dist.shift_log_posterior(z) if isinstance(readings_dist.pred, OffsetPrediction) else None
-
-
-def predict_for_likelihood(models: GraspModels, r: torch.Tensor, kind: str, heads: tuple[str, ...]) -> Prediction | OffsetPrediction:
-    """The ``heads`` at relative poses ``r (*B, 3)`` as an attempt's likelihood needs them: with
-    the type's pose offset where the models have one (their ``predict_shifted``: an
-    ``OffsetPrediction``), else ``models.predict``."""
-    return getattr(models, "predict_shifted", models.predict)(r, kind, heads=heads)
-
-
-def _predict_attempts(models: GraspModels, attempts: list[Attempt], pose: Pose2D) -> list[Prediction | OffsetPrediction]:
-    """The likelihood heads at ``r_t = G_t^-1 * O`` for every attempt, ``(N,)`` each: one batched
-    ``(T_type, N)`` call per grasp type rather than one per attempt (the MCMC target calls this
-    for every move). A type with a ``stretch`` reads an attempt that touched at the stretched
-    poses (``probgrasp.stretch``)."""
-    groups: dict[str, list[int]] = {}
-    for t, (grasp, _) in enumerate(attempts):
-        groups.setdefault(grasp_type(grasp), []).append(t)
-    preds: list = [None] * len(attempts)
-    for kind, ts in groups.items():
-        r = torch.stack([likelihood_poses(models, kind, attempts[t], pose) for t in ts])  # (T_type, N, 3)
-        batch = predict_for_likelihood(models, r, kind, LIKELIHOOD_HEADS)
-        for i, t in enumerate(ts):
-            preds[t] = batch.map(lambda v, i=i: v[i])
-    return preds
-
-
-# models -> {(kind, readings bytes): peak (3,)}. The peak is the loaded models' (GPs and offset);
-# changing either in place after a stretched likelihood was read needs forget_peaks(models).
-_PEAKS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
-def forget_peaks(models: GraspModels) -> None:
-    """Drop the likelihood peaks found for ``models`` (the next stretched read searches again)."""
-    _PEAKS.pop(models, None)
-
-
-def likelihood_poses(models: GraspModels, kind: str, attempt: Attempt, pose: Pose2D) -> torch.Tensor:
-    """``(N, 3)``: the relative poses at which ``attempt``'s likelihood is read, ``G^-1 * O``, or
-    with the type's ``stretch`` (of the attempt's outcome: ``stretch.for_outcome``) and readings
-    that touched, those stretched about the peak of the readings' likelihood (found once per
-    models and readings: ``stretch.find_peak``)."""
-    grasp, readings = attempt
-    r = grasp.relative(pose).as_tensor()
-    factor = getattr(models, "stretch", lambda kind: None)(kind)
-    if factor is None or readings is None or not bool(readings.pads.any()):
-        return r
-    return stretch.stretch_about(r, readings_peak(models, kind, readings), stretch.for_outcome(factor, bool(readings.stable)), models.symmetry)
-
-
-def readings_peak(models: GraspModels, kind: str, readings: Readings) -> torch.Tensor:
-    """``(3,)``: the relative pose at which ``readings``' untempered, unstretched likelihood under
-    ``kind``'s models peaks (``stretch.find_peak``), found once per models and readings."""
-    cache = _PEAKS.setdefault(models, {})
-    key = (kind, torch.cat([readings.joint_angles, readings.pads, readings.approach[None], readings.stable[None]]).numpy().tobytes())
-    if key not in cache:
-        cache[key] = stretch.find_peak(lambda q: sensing.log_prob(predict_for_likelihood(models, q, kind, LIKELIHOOD_HEADS), readings),
-                                       models.symmetry)
-    return cache[key]
-
-
-def attempt_rate(models: GraspModels, kind: str, readings: Readings | None, params: SensorParams):
-    """The learning rate an observed attempt's readings count with: the type's
-    (``sensing.learning_rate``), or ``params.temperature_far`` for readings that touched and
-    whose likelihood peaks at least ``params.temperature_knee`` from the hand's centre
-    (``readings_peak``; a function of the readings alone, so every move scores the same target);
-    a ``(2,)`` far rate is read at the attempt's outcome (``STRETCH_OUTCOMES``: the shake test
-    failed, it held). Unobserved attempts (``readings`` None) and misses keep the type's rate."""
-    if params.temperature_far is None or readings is None or not bool(readings.pads.any()):
-        return sensing.learning_rate(params)
-    if float(readings_peak(models, kind, readings)[:2].norm()) < float(params.temperature_knee):
-        return sensing.learning_rate(params)
-    return stretch.for_outcome(params.temperature_far, bool(readings.stable), attempt_dims=0)
+    return labels
 
 
 # -- traces ----------------------------------------------------------------------------------
@@ -303,7 +213,7 @@ def _sample_sites(trace) -> dict:
     return {n: s for n, s in trace.nodes.items() if s["type"] == "sample" and not site_is_subsample(s)}
 
 
-def _run(prior, models, attempts, num_particles: int, values: dict | None = None):
+def _run(prior, likelihood, attempts, num_particles: int, values: dict | None = None):
     """One trace of ``grasp_model`` (conditioned on ``values`` if given), with its sites'
     shapes checked against the particle plate."""
     if not callable(prior):
@@ -311,7 +221,7 @@ def _run(prior, models, attempts, num_particles: int, values: dict | None = None
     fn = grasp_model if values is None else poutine.condition(grasp_model, data=values)
     plate = f"pyro.plate({PLATE!r}, {num_particles}, dim=-1)"
     try:
-        trace = poutine.trace(fn).get_trace(prior, models, attempts, num_particles)
+        trace = poutine.trace(fn).get_trace(prior, likelihood, attempts, num_particles)
     except ValueError as e:
         if "Shape mismatch inside plate" not in str(e):
             raise
@@ -323,8 +233,6 @@ def _run(prior, models, attempts, num_particles: int, values: dict | None = None
     want = torch.Size([num_particles])
     for name, site in _sample_sites(trace).items():
         if _is_attempt_site(name):
-            if site["fn"].batch_shape != want:
-                raise ValueError(f"site {name!r}: models.predict returned batch shape {tuple(site['fn'].batch_shape)}, expected {tuple(want)}")
             continue
         bad_value = name in POSE_SITES and torch.as_tensor(site["value"]).shape != want
         if site["fn"].batch_shape != want or bad_value:
@@ -386,11 +294,11 @@ def _check_values(values: dict) -> tuple[dict, int]:
     return values, n
 
 
-def _observed_log_prob(prior, models, attempts, values: dict) -> tuple[object, int]:
+def _observed_log_prob(prior, likelihood, attempts, values: dict) -> tuple[object, int]:
     """Conditioned trace with log-probs of its observed sites computed; checks that ``values``
     covers exactly the prior's latent sites."""
     values, n = _check_values(values)
-    trace = _run(prior, models, attempts, n, values)
+    trace = _run(prior, likelihood, attempts, n, values)
     sites = _sample_sites(trace)
     unknown = [k for k in values if k not in sites]
     if unknown:
@@ -402,10 +310,10 @@ def _observed_log_prob(prior, models, attempts, values: dict) -> tuple[object, i
     return trace, n
 
 
-def _sum_observed(trace, n: int) -> torch.Tensor:
+def _sum_observed(trace, n: int, attempts_only: bool = False) -> torch.Tensor:
     total = torch.zeros(n, dtype=torch.float64)
-    for site in _sample_sites(trace).values():
-        if site["is_observed"]:
+    for name, site in _sample_sites(trace).items():
+        if site["is_observed"] and (not attempts_only or _is_attempt_site(name)):
             total = total + site["log_prob"]
     return total
 
@@ -416,10 +324,12 @@ def log_prior(prior, values: dict[str, torch.Tensor]) -> torch.Tensor:
     return _sum_observed(trace, n)
 
 
-def log_joint(prior, models: GraspModels, attempts: Sequence[Attempt], values: dict[str, torch.Tensor]) -> torch.Tensor:
-    """``(N,)`` unnormalised log posterior: ``log p(O) + sum_t log p(z_t, d_t, s_t | O)`` over the
-    attempts with readings; the MCMC target. ``values``: every latent prior site, ``(N, ...)``."""
-    trace, n = _observed_log_prob(prior, models, attempts, values)
+def log_joint(prior, likelihood, attempts: Sequence[Attempt], values: dict[str, torch.Tensor]) -> torch.Tensor:
+    """``(N,)`` unnormalised log posterior from a trace of the model: ``log p(O) + log p(readings of
+    every attempt | O)``, each attempt tempered by its rate. ``values``: every latent prior site,
+    ``(N, ...)``. (The belief's moves compute the same without a trace: ``log_prior`` plus the
+    likelihood's ``log_likelihood``.)"""
+    trace, n = _observed_log_prob(prior, likelihood, attempts, values)
     return _sum_observed(trace, n)
 
 
@@ -429,59 +339,23 @@ def _conditioned_pose():
         pyro.sample(name, dist.ImproperUniform(constraints.real, (), ()))
 
 
-def _check_poses(poses) -> torch.Tensor:
-    poses = torch.as_tensor(poses)
-    if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] < 1:
-        raise ValueError(f"poses must be an (N, 3) tensor of (x, y, theta), got shape {tuple(poses.shape)}")
-    if not torch.isfinite(poses).all():
-        raise ValueError("poses contain NaN or infinite values")
-    return poses
-
-
 def _conditioned_pose_and_object():
     """``_conditioned_pose`` with an ``object`` site too (always conditioned, log-density 0)."""
     pyro.sample(OBJECT_SITE, dist.ImproperUniform(constraints.nonnegative_integer, (), ()))
     _conditioned_pose()
 
 
-SITE_PARTS = {"readings": "z", "approach": "d", "stable": "s"}  # an attempt's observed sites: joints and pads, the approach stop, the shake
-
-
-def attempt_log_likelihoods(models: GraspModels, attempts: Sequence[Attempt], poses: torch.Tensor,
-                            objects: torch.Tensor | None = None) -> torch.Tensor:
-    """``(T, N)``: row ``t`` is ``log p(z_t, d_t, s_t | O_i)`` for the ``(N, 3)`` poses (0 for an
-    attempt without readings). One trace for all attempts. ``objects (N,)``: each particle's
-    object label (``models`` an ``ObjectModels``), or ``None`` for one object's models."""
-    return sum(site_log_likelihoods(models, attempts, poses, objects).values())
-
-
-def site_log_likelihoods(models: GraspModels, attempts: Sequence[Attempt], poses: torch.Tensor,
-                         objects: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-    """``attempt_log_likelihoods`` by site: ``{part: (T, N)}`` for the parts of ``SITE_PARTS``
-    (each tempered as in the model; they sum to the attempt's log-likelihood)."""
-    poses = _check_poses(poses)
+def traced_log_likelihood(likelihood, attempts: Sequence[Attempt], poses: torch.Tensor, objects: torch.Tensor | None = None) -> torch.Tensor:
+    """``(N,)``: the attempts' log-likelihood at the ``(N, 3)`` poses (of the objects ``objects (N,)``
+    with an ``ObjectLikelihood``) from a trace of ``grasp_model``: the sum of its observed
+    attempt sites, tempered as the model scales them. Equal to the likelihood's own
+    ``log_likelihood`` (tested); slower, since every site is its own call."""
+    poses = torch.as_tensor(poses, dtype=torch.float64)
+    if poses.ndim != 2 or poses.shape[1] != 3 or poses.shape[0] < 1 or not torch.isfinite(poses).all():
+        raise ValueError(f"poses must be a finite (N, 3) tensor of (x, y, theta), got shape {tuple(poses.shape)}")
     values = {name: poses[:, i] for i, name in enumerate(POSE_SITES)}
-    attempts = list(attempts)
     placeholder = _conditioned_pose
     if objects is not None:
-        objects = torch.as_tensor(objects)
-        if objects.shape != (len(poses),):
-            raise ValueError(f"objects must be ({len(poses)},) labels, one per pose, got shape {tuple(objects.shape)}")
-        values[OBJECT_SITE], placeholder = objects, _conditioned_pose_and_object
-    trace, n = _observed_log_prob(placeholder, models, attempts, values)
-    zero = torch.zeros(n, dtype=torch.float64)
-    out = {}
-    for part, site in SITE_PARTS.items():
-        rows = [trace.nodes[f"{site}_{t}"]["log_prob"] if trace.nodes[f"z_{t}"]["is_observed"] else zero for t in range(len(attempts))]
-        out[part] = torch.stack(rows) if rows else torch.zeros(0, n, dtype=torch.float64)
-    return out
-
-
-def log_likelihood(models: GraspModels, grasp: Grasp, readings: Readings, poses: torch.Tensor,
-                   objects: torch.Tensor | None = None) -> torch.Tensor:
-    """``(N,)`` ``log p(z, d, s | O_i)`` of one attempt's ``readings`` for the ``(N, 3)`` poses
-    (of the objects ``objects (N,)`` with ``ObjectModels``), from a trace of ``grasp_model``. NaN
-    or wrongly shaped readings raise ``ValueError``."""
-    if readings is None:
-        raise ValueError("log_likelihood needs readings (got None)")
-    return attempt_log_likelihoods(models, [(grasp, readings)], poses, objects)[0]
+        values[OBJECT_SITE], placeholder = torch.as_tensor(objects), _conditioned_pose_and_object
+    trace, n = _observed_log_prob(placeholder, likelihood, list(attempts), values)
+    return _sum_observed(trace, n, attempts_only=True)

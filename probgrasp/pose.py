@@ -274,3 +274,36 @@ def wrap_symmetric(angle: torch.Tensor | float, symmetry: int) -> torch.Tensor:
     if symmetry == 0:
         return torch.zeros_like(angle)
     return wrap_angle(symmetry * angle) / symmetry
+
+
+@dataclass
+class GraspSet:
+    """``G`` grasps as tensors: ``poses`` a ``Pose2D`` of shape ``(G,)``; ``approach`` a list of
+    ``G`` strings. Spread is 0 (the models' grasp types)."""
+
+    poses: Pose2D
+    approach: list[str]
+
+    def __len__(self) -> int:
+        return len(self.approach)
+
+    def grasp(self, index: int) -> Grasp:
+        p = self.poses[index]
+        return Grasp(float(p.x), float(p.y), float(p.theta), approach=self.approach[index])
+
+    def relative(self, poses: torch.Tensor) -> torch.Tensor:
+        """``r = G^-1 * O`` for every grasp and particle: poses ``(N, 3)`` -> ``(G, N, 3)``."""
+        frames = Pose2D(self.poses.x[:, None], self.poses.y[:, None], self.poses.theta[:, None])
+        return relative_pose(frames, Pose2D.from_tensor(poses)).as_tensor()
+
+    def types(self) -> dict[str, torch.Tensor]:
+        """Indices ``(G_type,)`` of the grasps of each approach type."""
+        out: dict[str, list[int]] = {}
+        for i, a in enumerate(self.approach):
+            out.setdefault(a, []).append(i)
+        return {a: torch.tensor(ix) for a, ix in out.items()}
+
+    @classmethod
+    def from_grasps(cls, grasps: list[Grasp]) -> "GraspSet":
+        t = lambda v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+        return cls(Pose2D(t([g.x for g in grasps]), t([g.y for g in grasps]), t([g.psi for g in grasps])), [g.approach for g in grasps])

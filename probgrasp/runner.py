@@ -37,6 +37,9 @@ class Trial:
     num_samples: int = 16
     motion: str = "static"
     recording: str | None = None
+    stop_on_success: bool = True  # False: every attempt is made (calibration, the recipe's episodes)
+    calibration: bool = False  # record the belief's CDF at the truth after each attempt
+    models_dir: str | None = None  # where the object's models are read from first (a recipe's staging directory)
 
 
 def derive_seed(*parts) -> int:
@@ -47,14 +50,20 @@ def derive_seed(*parts) -> int:
 _LOADED: dict = {}
 
 
-def _models(object_name: str):
-    """The object's shipped models, loaded once per process: loading them and the first
-    predictions' set-up cost more than a quick episode (models hold no episode state)."""
-    from probgrasp.gp.checkpoint import load_models
+def _models(object_name: str, models_dir: str | None = None):
+    """The object's models (from ``models_dir`` first, then the shipped ones) with their
+    likelihood, loaded once per process and checkpoint: loading them and the first predictions'
+    set-up cost more than a quick episode (they hold no episode state)."""
+    from probgrasp.belief import as_likelihood
+    from probgrasp.gp.checkpoint import checkpoint_path, load_models
 
-    if object_name not in _LOADED:
-        _LOADED[object_name] = load_models(object_name)
-    return _LOADED[object_name]
+    path = checkpoint_path(object_name, models_dir)
+    stamp = path.stat().st_mtime_ns if path.exists() else None
+    calibration = path.parent / "likelihood.json"
+    key = (object_name, str(path), stamp, calibration.stat().st_mtime_ns if calibration.exists() else None)
+    if key not in _LOADED:
+        _LOADED[key] = as_likelihood(load_models(object_name, models_dir=models_dir))
+    return _LOADED[key]
 
 
 def run_trial(trial: Trial) -> dict:
@@ -77,7 +86,9 @@ def run_trial(trial: Trial) -> dict:
         spec_options = parse_method(trial.method)[1]
         episode = run_episode(prior, trial.object, trial.method, true_pose=true_pose, attempts=trial.attempts, seed=trial.seed,
                               recording=trial.recording, motion=trial.motion, num_particles=trial.num_particles,
-                              planner_options={k: v for k, v in sizes.items() if k not in spec_options}, models=_models(trial.object))
+                              planner_options={k: v for k, v in sizes.items() if k not in spec_options},
+                              models=_models(trial.object, trial.models_dir), models_dir=trial.models_dir,
+                              stop_on_success=trial.stop_on_success, calibration=trial.calibration)
     finally:
         torch.set_num_threads(threads)
     return {"trial": asdict(trial), **episode.to_dict()}

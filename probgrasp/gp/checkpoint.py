@@ -29,12 +29,12 @@ from pathlib import Path
 import torch
 
 from probgrasp.gp.models import HEAD_OUTPUTS, HEADS, GraspTypeModels, LearnedGraspModels, feature_dim
-from probgrasp.gp.prediction import NUM_FINGERS, NUM_JOINTS
+from probgrasp.gp.prediction import NUM_CONTINUOUS, NUM_JOINTS
 from probgrasp.io import atomic_write
 from probgrasp.paths import search_dirs, user_models_dir
 from probgrasp.sim.hand import HAND_URDF
 
-FORMAT_VERSION = 2  # 2: approach heads, symmetric features, sensor constants
+FORMAT_VERSION = 3  # 3: warped-Gaussian marginals and the readings' correlation (no rates, stretches or offsets)
 KIND = "probgrasp-grasp-models"
 
 
@@ -43,7 +43,7 @@ class CheckpointError(RuntimeError):
 
 
 def regenerate_command(object_name: str) -> str:
-    return f"probgrasp train --object {object_name}"
+    return f"probgrasp build-models --object {object_name}"
 
 
 def checkpoint_path(object_name: str, models_dir=None) -> Path:
@@ -180,12 +180,8 @@ def load_models(object_name_or_path, expected_object: str | None = None, models_
         raise CheckpointError(f"checkpoint {path} was trained for a different {name!r} (size, mass or friction changed since); "
                               f"regenerate with `{regenerate_command(name)}`")
     check_payload_tensors(payload, path, hint)
-    belief = sidecar.get("belief", {})  # the belief settings the rates were calibrated under (LearnedGraspModels.bridged)
-    if not isinstance(belief, dict) or set(belief) - {"bridging"} or not isinstance(belief.get("bridging", False), bool):
-        raise CheckpointError(f"{sidecar_path(path)}: 'belief' must be {{}} or {{\"bridging\": true|false}}, got {belief!r}; "
-                              f"regenerate with `{hint}`")
     types = {t: GraspTypeModels.from_state(state) for t, state in payload["types"].items()}
-    return LearnedGraspModels(name, types, sidecar)
+    return LearnedGraspModels(name, types, sidecar, directory=path.parent)
 
 
 def check_payload_tensors(payload: dict, path, hint: str) -> None:
@@ -193,10 +189,9 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
     (written by a buggy or diverged training run): every grasp type needs every head; every
     tensor must be finite (constraint bounds may be infinite) and lead with the head's output
     count; the inducing points must be ``(outputs, num_inducing, feature_dim)``; the sensor
-    constants finite, ``closed_mean``/``closed_scale`` ``(6,)``, ``joint_rho`` ``(3,)`` in
-    [-1, 1], scales positive, a pose offset's ``offset_scale`` ``(2,)`` and ``offset_knee`` (scalar)
-    not negative, a ``stretch`` ``(3,)`` or ``(2, 3)`` positive, a far rate and its knee positive
-    scalars, both or neither. Raises ``CheckpointError`` naming the entry."""
+    constants finite, ``closed_mean``/``closed_scale`` ``(6,)``, scales and degrees of freedom
+    positive, ``reading_corr`` a ``(7, 7)`` correlation matrix. Raises ``CheckpointError``
+    naming the entry."""
     def bad(what: str) -> CheckpointError:
         return CheckpointError(f"checkpoint {path}: {what}; regenerate with `{hint}`")
 
@@ -210,32 +205,19 @@ def check_payload_tensors(payload: dict, path, hint: str) -> None:
         for key, value in constants.items():
             if isinstance(value, torch.Tensor) and not torch.isfinite(value).all():
                 raise bad(f"{name}.constants[{key!r}] holds NaN or infinite values")
-        shapes = {"closed_mean": (NUM_JOINTS,), "closed_scale": (NUM_JOINTS,), "joint_rho": (NUM_FINGERS,), "approach_beta": (NUM_FINGERS,)}
-        constants.setdefault("approach_beta", torch.zeros(NUM_FINGERS, dtype=torch.float64))  # absent: no coupling
+        shapes = {"closed_mean": (NUM_JOINTS,), "closed_scale": (NUM_JOINTS,), "joint_df": (NUM_JOINTS,), "approach_df": (),
+                  "reading_corr": (NUM_CONTINUOUS, NUM_CONTINUOUS)}
         for key, shape in shapes.items():
             t = constants.get(key)
             if not isinstance(t, torch.Tensor) or tuple(t.shape) != shape:
                 raise bad(f"{name}.constants[{key!r}] must be a {shape} tensor, got {t if not isinstance(t, torch.Tensor) else tuple(t.shape)}")
-        for key in ("closed_scale", "tie_scale", "free_scale"):
+        for key in ("closed_scale", "tie_scale", "free_scale", "joint_df", "approach_df"):
             if key in constants and not (torch.as_tensor(constants[key]) > 0).all():
                 raise bad(f"{name}.constants[{key!r}] must be positive, got {torch.as_tensor(constants[key]).tolist()}")
-        for key, shape in (("offset_scale", (2,)), ("offset_knee", ())):  # the optional pose offset: metres, not negative
-            t = constants.get(key)
-            if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) != shape or (t < 0).any()):
-                raise bad(f"{name}.constants[{key!r}] must be a non-negative {shape or 'scalar'} tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
-        for key, shapes in (("temperature_far", ((), (2,))), ("temperature_knee", ((),))):  # the optional far rate (SensorParams.temperature_far)
-            t = constants.get(key)
-            if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) not in shapes or not (t > 0).all()):
-                what = "scalar or (2,)" if len(shapes) == 2 else "scalar"
-                raise bad(f"{name}.constants[{key!r}] must be a positive {what} tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
-        if ("temperature_far" in constants) != ("temperature_knee" in constants):
-            raise bad(f"{name}.constants has one of 'temperature_far' and 'temperature_knee' without the other")
-        t = constants.get("stretch")
-        if t is not None and (not isinstance(t, torch.Tensor) or tuple(t.shape) not in ((3,), (2, 3)) or not (t > 0).all()):
-            raise bad(f"{name}.constants['stretch'] must be a positive (3,) or (2, 3) tensor, got {t if not isinstance(t, torch.Tensor) else t.tolist()}")
-        for key in ("joint_rho", "approach_beta"):
-            if not (constants[key].abs() < 1).all():
-                raise bad(f"{name}.constants[{key!r}] must be correlations in (-1, 1), got {constants[key].tolist()}")
+        corr = constants["reading_corr"]
+        if not (torch.allclose(corr, corr.T) and torch.allclose(corr.diagonal(), torch.ones(NUM_CONTINUOUS, dtype=corr.dtype))
+                and bool((torch.linalg.eigvalsh(corr) > 0).all())):
+            raise bad(f"{name}.constants['reading_corr'] must be a symmetric positive definite correlation matrix")
         missing = [h for h in HEADS if h not in state["heads"]]
         if missing:
             raise bad(f"grasp type {name!r} lacks the head(s) {missing}")

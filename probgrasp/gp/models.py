@@ -20,9 +20,11 @@ For each grasp type (``"side"``, ``"top"``) seven batched SVGPs share the input 
 
 Constants fitted beside the GPs (``SensorParams``): the closed-finger and free-approach Normals,
 whether fingers 1 and 2 are *tied* (sense the same in this grasp type's data), each continuous
-reading's Student-t scale factor and degrees of freedom (``fit_noise_shape``), the residual
-coupling of the continuous readings (``chain``, ``fit_correlations``), and, on the held-out
-split, the likelihood's learning rate (``probgrasp.gp.tempering``, set by the training code).
+reading's scale factor and degrees of freedom of its heavy-tailed marginal (a warped Gaussian,
+``probgrasp.gp.warping``; ``fit_noise_shape``), and the correlation of the continuous readings'
+warped residuals within an attempt (``fit_correlations``). What attempts share across relative
+poses and how much to believe the likelihood are not the learned models' business: they are
+fitted on simulated episodes by the recipe and read by ``probgrasp.likelihood``.
 
 ``LearnedGraspModels.predict(r, grasp_type, heads=...)`` runs the fused fast path
 (``FastSVGP``) over any batch shape, in chunks so that memory stays bounded, for the heads asked
@@ -37,8 +39,9 @@ from dataclasses import asdict, dataclass
 
 import torch
 
+from probgrasp.gp import warping
 from probgrasp.gp.dataset import APPROACH_STOPS, GraspDataset
-from probgrasp.gp.prediction import CHAIN_SIZE, CLOSED_MARGIN, NUM_FINGERS, NUM_JOINTS, NUM_PADS, OffsetPrediction, Prediction, SensorParams, shifted_poses
+from probgrasp.gp.prediction import CLOSED_MARGIN, NUM_CONTINUOUS, NUM_FINGERS, NUM_JOINTS, NUM_PADS, Prediction, SensorParams, free_band
 from probgrasp.gp.svgp import BatchSVGP, FastSVGP, fit_svgp, make_likelihood, model_predict
 from probgrasp.sim.hand import DISTAL_LIMIT, PROXIMAL_LIMIT
 
@@ -61,10 +64,10 @@ MIN_FREE_SCALE = 5e-4  # m, floor on the spread of a free approach's shortfall
 TIE_TOLERANCE = 0.02  # rad: fingers 1 and 2 agree when both joints are this close and the pads equal
 TIE_FRACTION = 0.97  # ... in at least this fraction of the data: they are tied
 MIN_TIE_SCALE = 1e-3  # rad
-RHO_CLIP = 3.0  # standardised residuals are clipped here when the correlation is estimated and used
-MAX_RHO = 0.95
 MIN_PAIRS = 20  # fewer grasps with both readings present: no correlation is estimated
 MIN_EIGEN = 0.05  # floor on the residual correlation matrix's eigenvalues
+# The continuous readings' heads, in NUM_CONTINUOUS order (the approach stop, then the joints).
+CONTINUOUS_HEADS = ("approach", "joints")
 
 
 def features(r: torch.Tensor, symmetry: int = 1) -> torch.Tensor:
@@ -139,54 +142,39 @@ def tie_statistics(joints: torch.Tensor, pads: torch.Tensor) -> tuple[bool, torc
     return tied, scale
 
 
-SCALE_FACTORS = torch.exp(torch.linspace(math.log(0.1), math.log(3.0), 60, dtype=torch.float64))
-DEGREES_OF_FREEDOM = torch.exp(torch.linspace(math.log(1.5), math.log(100.0), 30, dtype=torch.float64))
+def approach_regime(shortfall: torch.Tensor, approach_stop: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The free approach's Normal ``(free_mean, free_scale)`` from the grasps the object did not
+    stop (``approach_stop``, ``APPROACH_STOPS`` codes), and which grasps the object stopped *as the
+    readings say* (``SensorParams.approach_stopped``: outside the free band), the rule inference
+    reads an attempt by: ``(n,)`` booleans."""
+    by_object = approach_stop == APPROACH_STOPS.index("object")
+    free = shortfall[~by_object]
+    free_mean = free.mean() if len(free) else torch.tensor(0.0, dtype=torch.float64)
+    free_scale = (free.std() if len(free) > 1 else torch.tensor(0.0, dtype=torch.float64)).clamp_min(MIN_FREE_SCALE)
+    band = free_band(free_scale)
+    return free_mean, free_scale, (shortfall - free_mean).abs() > band
 
 
-def noise_shape(z: torch.Tensor) -> tuple[float, float]:
-    """The scale factor and degrees of freedom ``(k, df)`` maximising the likelihood of
-    standardised residuals ``z (n,)`` under ``StudentT(df, 0, k)``, on the grid ``SCALE_FACTORS``
-    x ``DEGREES_OF_FREEDOM``; ``(1, 5)`` with fewer than 10 residuals."""
-    if len(z) < 10:
-        return 1.0, 5.0
-    k = SCALE_FACTORS[:, None, None]
-    df = DEGREES_OF_FREEDOM[None, :, None]
-    ll = torch.distributions.StudentT(df, 0.0, k).log_prob(z[None, None, :]).sum(-1)  # (K, D)
-    best = int(torch.argmax(ll))
-    return float(SCALE_FACTORS[best // len(DEGREES_OF_FREEDOM)]), float(DEGREES_OF_FREEDOM[best % len(DEGREES_OF_FREEDOM)])
-
-
-def reading_coupling(residuals: torch.Tensor, present: torch.Tensor, exclude: tuple[int, ...] = ()) -> tuple[torch.Tensor, torch.Tensor]:
-    """The residual coupling of the continuous readings (``SensorParams.chain``): from
-    standardised residuals ``residuals (n, 7)`` in ``CHAIN_ORDER`` (clipped at ``RHO_CLIP``) and
-    where each is in its continuous regime, ``present (n, 7)``:
-
-    * ``chain_corr (7, 7)``: pairwise correlations over the grasps where both are present (none
-      under ``MIN_PAIRS`` pairs), made positive definite (eigenvalues floored at
-      ``MIN_EIGEN``, unit diagonal);
-    * ``chain (7, 7)``, strictly lower triangular: row ``i`` regresses reading ``i`` on all
-      before it, ``C[P, P]^-1 C[P, i]``.
-
-    ``exclude``: readings that take no part (finger 2's joints where fingers 1 and 2 are tied)."""
-    e = torch.where(present, residuals.clamp(-RHO_CLIP, RHO_CLIP), 0.0)
-    both = present.to(e.dtype).T @ present.to(e.dtype)  # pair counts
+def reading_correlation(z: torch.Tensor, present: torch.Tensor, exclude: tuple[int, ...] = ()) -> torch.Tensor:
+    """``(7, 7)``: the correlation of the continuous readings' warped residuals ``z (n, 7)``
+    (``NUM_CONTINUOUS`` order) over the grasps where both of a pair are present
+    (``present (n, 7)``); a pair with fewer than ``MIN_PAIRS`` such grasps, or a reading in
+    ``exclude`` (finger 2's joints where fingers 1 and 2 are tied), gets 0. Made positive
+    definite: eigenvalues floored at ``MIN_EIGEN``, unit diagonal."""
+    e = torch.where(present, z, 0.0)
+    p = present.to(e.dtype)
+    both = p.T @ p  # pair counts
     cross = e.T @ e
-    sq = (e * e).T @ present.to(e.dtype)  # sq[j, k]: sum of e_j^2 where j and k are present
+    sq = (e * e).T @ p  # sq[j, k]: sum of z_j^2 where j and k are present
     corr = cross / (sq * sq.T).sqrt().clamp_min(1e-12)
-    keep = torch.ones(CHAIN_SIZE, dtype=torch.bool)
+    keep = torch.ones(NUM_CONTINUOUS, dtype=torch.bool)
     keep[list(exclude)] = False
     corr = torch.where((both >= MIN_PAIRS) & keep[:, None] & keep[None, :], corr, 0.0)
     corr.fill_diagonal_(1.0)
     values, vectors = torch.linalg.eigh(corr)
     corr = vectors @ torch.diag(values.clamp_min(MIN_EIGEN)) @ vectors.T
     d = corr.diagonal().sqrt()
-    corr = corr / (d[:, None] * d[None, :])
-    chain = torch.zeros_like(corr)
-    for i in range(1, CHAIN_SIZE):
-        before = torch.arange(i)[keep[:i]]
-        if keep[i] and len(before):
-            chain[i, before] = torch.linalg.solve(corr[before][:, before], corr[before, i])
-    return chain, corr
+    return corr / (d[:, None] * d[None, :])
 
 
 class GraspTypeModels:
@@ -212,15 +200,12 @@ class GraspTypeModels:
         self.approach_noise = approach.noise.detach().reshape(()).to(torch.float64)
         self.epsilon_noise = self.heads["epsilon"][1].noise.detach().reshape(()).to(torch.float64)
         c = self.constants
+        default_df = torch.full((NUM_JOINTS,), 5.0, dtype=torch.float64)
         self.params = SensorParams(
-            joint_df=c.get("joint_df", joints.deg_free.detach().reshape(NUM_JOINTS).to(torch.float64)), joint_rho=c["joint_rho"],
-            approach_beta=c.get("approach_beta", torch.zeros(NUM_FINGERS, dtype=torch.float64)),
+            joint_df=c.get("joint_df", default_df), approach_df=c.get("approach_df", torch.tensor(5.0, dtype=torch.float64)),
             closed_mean=c["closed_mean"], closed_scale=c["closed_scale"], tied=bool(c["tied"]), tie_scale=c["tie_scale"],
-            approach_df=c.get("approach_df", approach.deg_free.detach().reshape(()).to(torch.float64)),
-            free_mean=c["free_mean"], free_scale=c["free_scale"], chain=c.get("chain"), chain_corr=c.get("chain_corr"),
-            temperature=c.get("temperature"), offset_scale=c.get("offset_scale"),
-            offset_knee=c.get("offset_knee"), stretch=c.get("stretch"), temperature_far=c.get("temperature_far"),
-            temperature_knee=c.get("temperature_knee"))
+            free_mean=c["free_mean"], free_scale=c["free_scale"],
+            reading_corr=c.get("reading_corr", torch.eye(NUM_CONTINUOUS, dtype=torch.float64)))
 
     @classmethod
     def fit(cls, data: GraspDataset, config: TrainConfig = TrainConfig(), seed: int = 0, progress: bool = False) -> "GraspTypeModels":
@@ -237,12 +222,9 @@ class GraspTypeModels:
         defaults = torch.tensor([PROXIMAL_LIMIT, DISTAL_LIMIT] * NUM_FINGERS, dtype=torch.float64)
         closed_mean = torch.where(closed_joint.any(0), closed_mean, defaults)
         shortfall = torch.as_tensor(data.approach_shortfall, dtype=torch.float64)
-        by_object = torch.as_tensor(data.approach_stop) == APPROACH_STOPS.index("object")
+        free_mean, free_scale, by_object = approach_regime(shortfall, torch.as_tensor(data.approach_stop))
         if not by_object.any():
             raise ValueError("the approach model needs grasps in which the object stopped the approach; widen or enlarge the data")
-        free = shortfall[~by_object]
-        free_mean = free.mean() if len(free) else torch.tensor(0.0, dtype=torch.float64)
-        free_scale = (free.std() if len(free) > 1 else torch.tensor(0.0, dtype=torch.float64)).clamp_min(MIN_FREE_SCALE)
         tied, tie_scale = tie_statistics(joints, pads)
         targets = {
             "closed": (closed.T.to(torch.float64), None),
@@ -277,56 +259,53 @@ class GraspTypeModels:
             fit_head(HEADS.index(companion), companion)
         constants = {"closed_mean": closed_mean, "closed_scale": closed_var.sqrt().clamp_min(MIN_CLOSED_SCALE), "tied": tied,
                      "tie_scale": tie_scale, "free_mean": free_mean, "free_scale": free_scale,
-                     "joint_rho": torch.zeros(NUM_FINGERS, dtype=torch.float64),
                      "joint_logscale_centre": centres["joint_logscale"], "approach_logscale_centre": centres["approach_logscale"].reshape(())}
         models = cls(heads, constants, config)
-        models.fit_noise_shape(data)
-        models.fit_correlations(data)
+        models.fit_constants(data)
         return models
 
+    def _residuals(self, data: GraspDataset) -> tuple[torch.Tensor, torch.Tensor]:
+        """Standardised residuals ``(n, 7)`` of the continuous readings on ``data`` (``NUM_CONTINUOUS``
+        order) under the current heads and scales, and where each is present ``(n, 7)``."""
+        x = features(torch.as_tensor(data.relative, dtype=torch.float64), self.config.symmetry)
+        joints = torch.as_tensor(data.joint_angles, dtype=torch.float64)
+        shortfall = torch.as_tensor(data.approach_shortfall, dtype=torch.float64)
+        pred = self.predict_flat(x, CONTINUOUS_HEADS)
+        e = torch.cat([((shortfall - pred.approach_mean) / pred.approach_scale)[:, None], (joints - pred.joint_mean) / pred.joint_scale], 1)
+        stopped = (~closed_fingers(joints)).repeat_interleave(2, dim=1)
+        present = torch.cat([self.params.approach_stopped(shortfall)[:, None], stopped], 1)
+        return e, present
+
+    def fit_constants(self, data: GraspDataset) -> None:
+        """Fit, on (training) data with the trained heads, each continuous reading's marginal
+        (``fit_noise_shape``) and then their correlation within an attempt (``fit_correlations``)."""
+        self.fit_noise_shape(data)
+        self.fit_correlations(data)
+
     def fit_noise_shape(self, data: GraspDataset) -> None:
-        """Refit the spread and tails of each continuous reading's Student-t on its standardised
-        residuals on (training) data: a scale factor and the degrees of freedom per joint and for
-        the approach shortfall, by maximum likelihood on a grid (``noise_shape``). The
+        """Refit the spread and tails of each continuous reading's marginal on its standardised
+        residuals: a scale factor and the degrees of freedom of the warped Gaussian per joint and
+        for the approach shortfall, by maximum likelihood on a grid (``warping.fit_shape``). The
         variational fit leaves the scales too wide once the pose-dependent noise rescales them
         (held-out residuals had an RMS of half a scale, the joints' 95% intervals held 99%)."""
         for key in ("joint_scale_factor", "joint_df", "approach_scale_factor", "approach_df"):
             self.constants.pop(key, None)
         self.refresh()
-        x = features(torch.as_tensor(data.relative, dtype=torch.float64), self.config.symmetry)
-        joints = torch.as_tensor(data.joint_angles, dtype=torch.float64)
-        stopped = (~closed_fingers(joints)).repeat_interleave(2, dim=1)
-        by_object = torch.as_tensor(data.approach_stop) == APPROACH_STOPS.index("object")
-        pred = self.predict_flat(x, ("joints", "approach"))
-        z = (joints - pred.joint_mean) / pred.joint_scale
-        z_approach = (torch.as_tensor(data.approach_shortfall, dtype=torch.float64) - pred.approach_mean) / pred.approach_scale
-        shapes = [noise_shape(z[stopped[:, j], j]) for j in range(NUM_JOINTS)]
-        self.constants["joint_scale_factor"] = torch.tensor([k for k, _ in shapes], dtype=torch.float64)
-        self.constants["joint_df"] = torch.tensor([df for _, df in shapes], dtype=torch.float64)
-        k, df = noise_shape(z_approach[by_object])
-        self.constants["approach_scale_factor"] = torch.tensor(k, dtype=torch.float64)
-        self.constants["approach_df"] = torch.tensor(df, dtype=torch.float64)
+        e, present = self._residuals(data)
+        shapes = [warping.fit_shape(e[present[:, c], c]) for c in range(NUM_CONTINUOUS)]
+        self.constants["approach_scale_factor"] = torch.tensor(shapes[0][0], dtype=torch.float64)
+        self.constants["approach_df"] = torch.tensor(shapes[0][1], dtype=torch.float64)
+        self.constants["joint_scale_factor"] = torch.tensor([k for k, _ in shapes[1:]], dtype=torch.float64)
+        self.constants["joint_df"] = torch.tensor([df for _, df in shapes[1:]], dtype=torch.float64)
         self.refresh()
 
     def fit_correlations(self, data: GraspDataset) -> None:
-        """Estimate the residual coupling of the continuous readings from (training) data with
-        the trained GP heads: ``chain`` and ``chain_corr`` (``reading_coupling``), and for the
-        record the pairwise correlations ``joint_rho`` (distal with proximal) and
-        ``approach_beta`` (proximal with the approach stop). Also brings older checkpoints up
-        to date."""
-        x = features(torch.as_tensor(data.relative, dtype=torch.float64), self.config.symmetry)
-        joints = torch.as_tensor(data.joint_angles, dtype=torch.float64)
-        stopped = ~closed_fingers(joints)
-        pred = self.predict_flat(x, ("joints", "approach"))
-        z = (joints - pred.joint_mean) / pred.joint_scale
-        by_object = torch.as_tensor(data.approach_stop) == APPROACH_STOPS.index("object")
-        z_approach = (torch.as_tensor(data.approach_shortfall, dtype=torch.float64) - pred.approach_mean) / pred.approach_scale
-        residuals = torch.cat([z_approach[:, None], z], dim=1)
-        present = torch.cat([by_object[:, None], stopped.repeat_interleave(2, dim=1)], dim=1)
-        chain, corr = reading_coupling(residuals, present, exclude=(3, 4) if self.constants["tied"] else ())
-        self.constants["chain"], self.constants["chain_corr"] = chain, corr
-        self.constants["joint_rho"] = corr[torch.arange(2, CHAIN_SIZE, 2), torch.arange(1, CHAIN_SIZE, 2)].clamp(-MAX_RHO, MAX_RHO)
-        self.constants["approach_beta"] = corr[torch.arange(1, CHAIN_SIZE, 2), 0].clamp(-MAX_RHO, MAX_RHO)
+        """The correlation of the continuous readings' warped residuals within an attempt, on
+        (training) data with the trained heads (``reading_correlation``; finger 2's joints take
+        no part where fingers 1 and 2 are tied)."""
+        e, present = self._residuals(data)
+        z = warping.warp(e, self.params.continuous_df)
+        self.constants["reading_corr"] = reading_correlation(z, present, exclude=(3, 4) if self.constants["tied"] else ())
         self.refresh()
 
     @staticmethod
@@ -356,8 +335,7 @@ class GraspTypeModels:
             if head in ("closed", "pads"):
                 out["closed_prob" if head == "closed" else "pad_prob"] = _probit(m, v).T
             elif head == "joints":
-                out["joint_mean"] = m.T
-                out["joint_scale"] = (v + self.joint_noise[:, None].to(v.dtype)).sqrt().T
+                out["joint_mean"], out["joint_scale"] = m.T, (v + self.joint_noise[:, None].to(v.dtype)).sqrt().T
             elif head in ("stable", "approach_free"):
                 out[f"{head}_prob"] = _probit(m[0], v[0])
             elif head == "epsilon":
@@ -429,21 +407,15 @@ class LearnedGraspModels:
     chunk_size = 1024
     CHUNK_OUTPUTS = 25
 
-    def __init__(self, object_name: str, types: dict[str, GraspTypeModels], metadata: dict | None = None):
+    def __init__(self, object_name: str, types: dict[str, GraspTypeModels], metadata: dict | None = None, directory=None):
         self.object_name = object_name
         self.types = types
         self.metadata = metadata or {}
+        self.directory = directory  # where the checkpoint was loaded from (its likelihood calibration lies beside it)
 
     @property
     def grasp_types(self) -> tuple[str, ...]:
         return tuple(self.types)
-
-    @property
-    def bridged(self) -> bool:
-        """Whether these models' learning rates (and any stretch) were calibrated for bridged
-        beliefs (the sidecar's ``belief``; ``experiments.train_models --bridged``): a belief whose
-        ``BeliefConfig.bridging`` is left at ``None`` then takes its updates in likelihood powers."""
-        return bool(self.metadata.get("belief", {}).get("bridging", False))
 
     @property
     def symmetry(self) -> int:
@@ -473,22 +445,6 @@ class LearnedGraspModels:
         parts = [models.predict_flat(part, heads) for part in torch.split(x, -(-len(x) // calls))]
         pred = parts[0] if len(parts) == 1 else Prediction.cat(parts)
         return pred.map(lambda t: t.reshape(batch + t.shape[1:]))
-
-    def stretch(self, grasp_type: str) -> torch.Tensor | None:
-        """The ``(3,)`` or ``(2, 3)`` stretch of ``grasp_type``'s likelihood (``SensorParams.stretch``), or
-        ``None`` (also for a type without models: the likelihood reports that)."""
-        models = self.types.get(grasp_type)
-        return None if models is None else models.params.stretch
-
-    def predict_shifted(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS) -> Prediction | OffsetPrediction:
-        """What an attempt's likelihood needs at ``r (*B, 3)``: ``predict`` there, or where the
-        type's sensor model has a pose offset (``SensorParams.offset_scale``) an
-        ``OffsetPrediction`` at its ``Q`` shifted poses (one call on ``(*B, Q, 3)``)."""
-        shifted = shifted_poses(r, self._type(grasp_type).params)
-        if shifted is None:
-            return self.predict(r, grasp_type, heads)
-        at, log_w = shifted
-        return OffsetPrediction(self.predict(at, grasp_type, heads), log_w)
 
     def predict_with_model(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS) -> Prediction:
         """``predict`` through the GPyTorch model calls (for checks and baselines)."""

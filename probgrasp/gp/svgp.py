@@ -184,9 +184,10 @@ class FastSVGP:
         self.alpha = (s2 * alpha).to(dtype)  # (O, m)
         self.middle = (s2[..., None] ** 2 * middle).to(dtype)  # (O, m, m)
         self.constant = model.mean_module.constant.detach().to(dtype)  # (O,)
+        self.outputscale = outputscale.to(dtype)  # (O,)
         self.prior_var = (outputscale + jitter).to(dtype)  # k(x, x) + jitter
 
-    _FIELDS = ("scale", "zs", "zz", "alpha", "middle", "constant", "prior_var")
+    _FIELDS = ("scale", "zs", "zz", "alpha", "middle", "constant", "outputscale", "prior_var")
 
     @classmethod
     def concat(cls, parts: list["FastSVGP"]) -> "FastSVGP":
@@ -220,3 +221,29 @@ class FastSVGP:
         V = self.num_outputs if var_outputs is None else var_outputs
         var = self.prior_var[:V, None] + (torch.bmm(K[:V], self.middle[:V]) * K[:V]).sum(-1)
         return mean, var.clamp_min(1e-12)
+
+    def mean_gradient(self, x: torch.Tensor) -> torch.Tensor:
+        """``(O, n, d)``: the gradient of each output's predictive mean with respect to the inputs
+        ``x (n, d)``. With scaled inputs ``u = x sqrt(5) / l`` and ``rho = |u - z|`` the unit Matern-5/2
+        kernel's derivative is ``-(1 + rho) exp(-rho) (u - z) / 3``, so the gradient is
+        ``-(u W - W Z) / 3`` times the scales, ``W = (1 + rho) exp(-rho) alpha``: no ``(O, n, m, d)`` tensor."""
+        xs = x.to(self.dtype) * self.scale  # (O, n, d)
+        rho = torch.baddbmm(self.zz[:, None, :], xs, self.zs.mT, alpha=-2.0).add_((xs * xs).sum(-1, keepdim=True)).clamp_min_(0.0).sqrt_()
+        w = (rho + 1.0).mul_(torch.exp(-rho)).mul_(self.alpha[:, None, :])  # (O, n, m)
+        grad_u = -(xs * w.sum(-1, keepdim=True) - torch.bmm(w, self.zs)) / 3.0
+        return grad_u * self.scale
+
+    def paired_covariance(self, x1: torch.Tensor, x2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The latent posterior's variances at paired inputs ``x1, x2 (n, d)`` and their
+        covariance, each output's: ``var(f(x1_i))``, ``var(f(x2_i))``, ``cov(f(x1_i), f(x2_i))``,
+        ``(O, n)`` each. ``cov = s^2 k(x1, x2) + K_1Z B K_Z2`` (the module docstring's ``B``), so
+        ``cov`` at ``x1 = x2`` is the variance without the jitter."""
+        xs1, xs2 = x1.to(self.dtype) * self.scale, x2.to(self.dtype) * self.scale  # (O, n, d)
+        K1, K2 = unit_matern52(xs1, self.zs, self.zz), unit_matern52(xs2, self.zs, self.zz)  # (O, n, m)
+        r = (xs1 - xs2).norm(dim=-1)  # (O, n)
+        prior = self.outputscale[:, None] * (1.0 + r + r * r / 3.0) * torch.exp(-r)
+        K1B = torch.bmm(K1, self.middle)
+        jitter = (self.prior_var - self.outputscale)[:, None]
+        var1 = (jitter + self.outputscale[:, None] + (K1B * K1).sum(-1)).clamp_min(1e-12)
+        var2 = (jitter + self.outputscale[:, None] + (torch.bmm(K2, self.middle) * K2).sum(-1)).clamp_min(1e-12)
+        return var1, var2, prior + (K1B * K2).sum(-1)

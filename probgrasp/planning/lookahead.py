@@ -7,15 +7,11 @@ For a candidate ``g`` with ``p_i = P(stable | r_i(g))`` at particle ``i`` of wei
 
 with ``P(S | g) = sum_i w_i p_i``, the failure's posterior ``w_i (1 - p_i) / (1 - P(S | g))``,
 readings ``z`` drawn from it (a particle, then a reading from the sensor model there) and
-``w'_i(z) ∝ w_i [(1 - p_i) p(z | r_i(g))]^lambda`` the belief after failing at ``g`` and reading
-``z``, tempered by the models' learning rate ``lambda`` (``sensing.learning_rate``) as the
-belief's own update is (readings are drawn from the untempered model).
-The shake outcome enters once, as the failure; the readings are the sensor heads (joints, pads,
-where the approach stopped), as in ``expected_entropy``. With a pose offset
-(``SensorParams.offset_scale``, opt-in) the failure and the readings are treated as independent
-given ``r``: ``p_i`` is the shifts' mixed stability and the readings come from the mixture
-unconditioned on the failure, an approximation (the belief's update conditions the shake on
-the readings' shift).
+``w'_i(z) ∝ w_i [(1 - p_i) p(z | r_i(g), earlier attempts)]^lambda`` the belief after failing
+at ``g`` and reading ``z``, tempered by the learning rate ``lambda`` as the belief's own update is
+(readings are drawn from the untempered predictive: ``GraspLikelihood.next_attempt``). The shake
+outcome enters once, as the failure; the readings are the sensor heads (joints, pads, where the
+approach stopped), as in ``expected_entropy``.
 
 Shapes: ``G`` candidates, ``N`` particles, ``K`` simulated readings per candidate, ``M`` next
 grasps. The next grasps are a subset of the candidates (``next_grasp_set``), so their
@@ -27,8 +23,8 @@ from __future__ import annotations
 
 import torch
 
-from probgrasp import sensing
-from probgrasp.planning.expected import GraspPredictions, likelihood_chunk, simulate_readings, tempered_log_prob, update_rate
+from probgrasp.likelihood import NextAttempts, bernoulli_log_prob
+from probgrasp.planning.expected import likelihood_chunk
 
 
 def next_grasp_set(stable_prob: torch.Tensor, weights: torch.Tensor, num_next: int) -> torch.Tensor:
@@ -62,50 +58,40 @@ def failure_draws(log_fail: torch.Tensor, uniforms: torch.Tensor) -> torch.Tenso
     return index.clamp(max=log_fail.shape[-1] - 1)
 
 
-def lookahead_values(pred: GraspPredictions, log_weights: torch.Tensor, num_samples: int = 16, seed: int = 0, num_next: int = 40,
+def lookahead_values(predictive: NextAttempts, log_weights: torch.Tensor, num_samples: int = 16, seed: int = 0, num_next: int = 40,
                      max_elements: int = 400_000, dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
     """``(G,)`` lookahead values ``V(g)`` (module docstring) and the next-grasp indices ``(M,)``.
 
-    ``pred``: the stability and sensor heads of every candidate at the particles of normalised
-    ``log_weights (N,)``. ``K = num_samples`` readings per candidate, drawn stratified from its
-    failure posterior with uniforms and reading noise seeded by ``seed`` alone; ``num_next``:
-    the size ``M`` of the second attempt's candidate set (``next_grasp_set``); likelihoods in
-    chunks of at most ``max_elements``, in ``dtype``.
+    ``predictive``: the likelihood's predictive of an attempt at every candidate (stability and
+    sensor heads) at the particles of normalised ``log_weights (N,)``. ``K = num_samples``
+    readings per candidate, drawn stratified from its failure posterior with uniforms and reading
+    noise seeded by ``seed`` alone; ``num_next``: the size ``M`` of the second attempt's
+    candidate set (``next_grasp_set``); likelihoods in chunks of at most ``max_elements``, in ``dtype``.
     """
     weights = torch.exp(log_weights)
-    stable = _stable_matrix(pred, len(log_weights))  # (G, N)
+    stable = predictive.scatter_rows(lambda part: part.stable_prob, len(log_weights))  # (G, N)
     next_index = next_grasp_set(stable, weights, num_next)
     next_stable = stable[next_index].to(dtype)  # (M, N)
     g = torch.Generator().manual_seed(seed + 3)
     uniforms = (torch.arange(num_samples, dtype=torch.float64) + torch.rand(num_samples, generator=g, dtype=torch.float64)) / num_samples
     log_w = log_weights.to(dtype)
-    N = len(log_w)
+    chunk = likelihood_chunk(max_elements, num_samples * len(log_w))
 
-    def value_of(p) -> torch.Tensor:
-        p = p.to(dtype)
-        chunk = likelihood_chunk(p, max_elements, num_samples * N)
-        rate = update_rate(p)  # the belief's update is tempered alike
-        log_failure = sensing.bernoulli_log_prob(torch.zeros((), dtype=dtype), p.stable_prob)  # (G_t, N) log(1 - p_i)
+    def value_of(part) -> torch.Tensor:
+        part = part.to(dtype)
+        log_failure = bernoulli_log_prob(torch.zeros((), dtype=dtype), part.stable_prob)  # (G_t, N) log(1 - p_i)
         log_fail = log_w + log_failure
         fail_mass = torch.logsumexp(log_fail, -1)  # (G_t,) log P(fail | g)
         index = failure_draws(log_fail - fail_mass[:, None], uniforms)
-        readings = simulate_readings(p, index, seed, dtype)  # (G_t, K)
-        log_updated = log_w + rate * log_failure  # the belief after the failure, before the readings
+        readings = part.sample(index, seed, dtype)  # (G_t, K)
+        log_updated = log_w + part.rate * log_failure  # the belief after the failure, before the readings
         second = torch.empty(len(fail_mass), dtype=dtype)
         for start in range(0, len(second), chunk):
             sl = slice(start, start + chunk)
-            ll = tempered_log_prob(p.map(lambda t: t[sl, None]), readings.map(lambda t: t[sl, :, None]), include_stable=False)  # (g, K, N)
+            ll = part.rows(sl).log_prob(readings.map(lambda t: t[sl]), include_stable=False)  # (g, K, N), tempered
             posterior = torch.softmax(log_updated[sl, None, :] + ll, -1)
             second[sl] = (posterior @ next_stable.T).amax(-1).mean(-1)
-        now = p.stable_prob @ weights.to(dtype)  # (G_t,) P(S | g)
+        now = part.stable_prob @ weights.to(dtype)  # (G_t,) P(S | g)
         return now + (1 - now) * second
 
-    return pred.scatter(value_of), next_index
-
-
-def _stable_matrix(pred: GraspPredictions, num_particles: int) -> torch.Tensor:
-    """``(G, N)`` stability of every candidate at every particle, in candidate order."""
-    out = torch.empty(pred.num_grasps, num_particles, dtype=torch.float64)
-    for index, part in pred.parts:
-        out[index] = part.stable_prob.to(torch.float64)
-    return out
+    return predictive.scatter(value_of), next_index

@@ -1,4 +1,4 @@
-"""Planners: one interface, ``planner.decide(belief, models) -> Decision``.
+"""Planners: one interface, ``planner.decide(belief) -> Decision``.
 
 * ``stability`` (paper, approach 1): the candidate with the highest expected stability;
 * ``informative`` (paper, approach 2): if the best expected stability is below ``tau``, the
@@ -22,7 +22,9 @@ values (``informative@tau=0.3``, ``lookahead@next_grasps=40``): ``parse_method``
 ``make_planner`` accepts it.
 
 Every decision reports the chosen grasp with its expected stability and expected entropy under
-the current belief, and whether it explored or exploited.
+the current belief, and whether it explored or exploited. Every planner that simulates an update
+does it with the belief's own likelihood object (``belief.likelihood``, or the one passed to
+``decide``): the same density, the same rates, the same errors shared with earlier attempts.
 """
 
 from __future__ import annotations
@@ -32,14 +34,14 @@ from dataclasses import dataclass
 
 import torch
 
-from probgrasp.planning.candidates import GraspSet, candidate_grasps, canonical_grasps, place_grasps
-from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
-from probgrasp.belief import discrete_entropy
-from probgrasp.identity import ObjectModels
-from probgrasp.planning.expected import (entropy_particles, entropy_view, expected_entropy, expected_object_entropy, expected_stability, predict_grasps,
-                                        realised_entropy)
+from probgrasp.belief import as_likelihood, discrete_entropy
+from probgrasp.identity import ObjectLikelihood
+from probgrasp.likelihood import SENSOR_HEADS
+from probgrasp.planning.candidates import candidate_grasps, canonical_grasps, place_grasps
+from probgrasp.planning.expected import (STABILITY_HEADS, entropy_particles, expected_entropy, expected_object_entropy, expected_stability,
+                                        next_attempt, realised_entropy, stable_prob)
 from probgrasp.planning.lookahead import lookahead_values
-from probgrasp.pose import Grasp
+from probgrasp.pose import Grasp, GraspSet
 
 
 @dataclass
@@ -88,33 +90,39 @@ class Planner:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not low <= value <= high:
             raise ValueError(f"{self.name} planner option {field_name} must be a finite number in [{low:g}, {high:g}], got {value!r}")
 
-    def candidates(self, belief, models) -> GraspSet:
-        return candidate_grasps(belief, models.grasp_types, self.num_grasps, seed=self.seed)
+    def candidates(self, belief, likelihood) -> GraspSet:
+        return candidate_grasps(belief, likelihood.grasp_types, self.num_grasps, seed=self.seed)
 
-    def _entropy(self, belief, grasps: GraspSet, models, step: int) -> torch.Tensor:
+    def _entropy(self, belief, grasps: GraspSet, likelihood, step: int) -> torch.Tensor:
         """Expected entropies ``(G,)`` with this planner's sample count and per-attempt seed."""
-        return expected_entropy(belief, grasps, models, num_samples=self.num_samples, seed=self.seed + step,
+        return expected_entropy(belief, grasps, likelihood, num_samples=self.num_samples, seed=self.seed + step,
                                 max_particles=self.entropy_particles)
 
-    def realised_entropy(self, belief, grasp: Grasp, readings, models=None, step: int = 0) -> float:
+    def realised_entropy(self, belief, grasp: Grasp, readings, likelihood=None, step: int = 0) -> float:
         """What this planner's expected entropy predicted for ``grasp`` at ``step``, realised: the
         discrete entropy after reweighting by the attempt's ``readings`` (no shake outcome) on the
         same particles (``entropy_particles``), before any resampling."""
-        poses, log_w, models = entropy_view(belief, models, self.entropy_particles, self.seed + step)
-        return realised_entropy(models, grasp, readings, poses, log_w)
+        likelihood = as_likelihood(likelihood) or belief.likelihood
+        poses, log_w, labels = entropy_particles(belief, self.entropy_particles, self.seed + step)
+        return realised_entropy(likelihood, belief, grasp, readings, poses, log_w, labels)
 
-    def _decide(self, belief, models, grasps: GraspSet, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
+    def _decide(self, belief, likelihood, grasps: GraspSet, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
         raise NotImplementedError
 
-    def decide(self, belief, models=None, step: int = 0, grasps: GraspSet | None = None) -> Decision:
-        """Plan the next grasp for ``belief``; ``step`` varies the random numbers per attempt;
-        ``grasps`` replaces the planner's own candidates."""
-        models = models or belief.models
-        grasps = grasps if grasps is not None else self.candidates(belief, models)
-        index, mode, stability, entropy = self._decide(belief, models, grasps, step)
+    def decide(self, belief, likelihood=None, step: int = 0, grasps: GraspSet | None = None) -> Decision:
+        """Plan the next grasp for ``belief`` under ``likelihood`` (the belief's own by default;
+        learned models are read as their likelihood); ``step`` varies the random numbers per
+        attempt; ``grasps`` replaces the planner's own candidates."""
+        likelihood = as_likelihood(likelihood) or belief.likelihood
+        if likelihood is None:
+            raise ValueError("the belief has no learned models: pass models= to ParticleBelief.from_prior (e.g. load_models('box'))")
+        if grasps is not None and (not isinstance(grasps, GraspSet) or len(grasps) == 0):
+            raise ValueError(f"grasps must be a non-empty GraspSet, got {grasps!r}")
+        grasps = grasps if grasps is not None else self.candidates(belief, likelihood)
+        index, mode, stability, entropy = self._decide(belief, likelihood, grasps, step)
         chosen = GraspSet(grasps.poses[index:index + 1], [grasps.approach[index]])
-        s = float(stability[index]) if stability is not None else float(expected_stability(belief, chosen, models)[0])
-        h = float(entropy[index]) if entropy is not None else float(self._entropy(belief, chosen, models, step)[0])
+        s = float(stability[index]) if stability is not None else float(expected_stability(belief, chosen, likelihood)[0])
+        h = float(entropy[index]) if entropy is not None else float(self._entropy(belief, chosen, likelihood, step)[0])
         return Decision(grasps.grasp(index), s, h, mode, int(index), len(grasps))
 
 
@@ -122,8 +130,8 @@ class Planner:
 class StabilityPlanner(Planner):
     name = "stability"
 
-    def _decide(self, belief, models, grasps, step):
-        stability = expected_stability(belief, grasps, models)
+    def _decide(self, belief, likelihood, grasps, step):
+        stability = expected_stability(belief, grasps, likelihood)
         return int(torch.argmax(stability)), "exploit", stability, None
 
 
@@ -140,11 +148,11 @@ class InformativePlanner(Planner):
         # (on purpose: the planning benchmark times the exploring step that way).
         self._check_real("tau", 0.0, math.inf)
 
-    def _decide(self, belief, models, grasps, step):
-        stability = expected_stability(belief, grasps, models)
+    def _decide(self, belief, likelihood, grasps, step):
+        stability = expected_stability(belief, grasps, likelihood)
         if float(stability.max()) >= self.tau:
             return int(torch.argmax(stability)), "exploit", stability, None
-        entropy = self._entropy(belief, grasps, models, step)
+        entropy = self._entropy(belief, grasps, likelihood, step)
         return int(torch.argmin(entropy)), "explore", stability, entropy
 
 
@@ -161,11 +169,11 @@ class IdentifyPlanner(InformativePlanner):
         super().__post_init__()
         self._check_real("confidence", 0.0, 1.0)
 
-    def _decide(self, belief, models, grasps, step):
+    def _decide(self, belief, likelihood, grasps, step):
         if getattr(belief, "object_labels", None) is None or max(belief.object_probs().values()) >= self.confidence:
-            return super()._decide(belief, models, grasps, step)
-        stability = expected_stability(belief, grasps, models)
-        identity = expected_object_entropy(belief, grasps, models, num_samples=self.num_samples, seed=self.seed + step,
+            return super()._decide(belief, likelihood, grasps, step)
+        stability = expected_stability(belief, grasps, likelihood)
+        identity = expected_object_entropy(belief, grasps, likelihood, num_samples=self.num_samples, seed=self.seed + step,
                                            max_particles=self.entropy_particles)
         # The decision reports the pose entropy of its choice, as every planner's does.
         return int(torch.argmin(identity)), "explore", stability, None
@@ -182,9 +190,9 @@ class HybridPlanner(Planner):
         super().__post_init__()
         self._check_real("lam", 0.0, math.inf)
 
-    def _decide(self, belief, models, grasps, step):
-        stability = expected_stability(belief, grasps, models)
-        entropy = self._entropy(belief, grasps, models, step)
+    def _decide(self, belief, likelihood, grasps, step):
+        stability = expected_stability(belief, grasps, likelihood)
+        entropy = self._entropy(belief, grasps, likelihood, step)
         # The gain is measured on the particles the expected entropy was computed on.
         prior = float(discrete_entropy(entropy_particles(belief, self.entropy_particles, self.seed + step)[1]))
         gain = prior - entropy
@@ -209,15 +217,16 @@ class LookaheadPlanner(Planner):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{self.name} planner option next_grasps must be an int >= 1, got {value!r}")
 
-    def values(self, belief, models, grasps: GraspSet, step: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    def values(self, belief, likelihood, grasps: GraspSet, step: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """Lookahead values ``(G,)`` of ``grasps`` and the next-grasp indices ``(M,)``."""
-        poses, log_w, models = entropy_view(belief, models, self.entropy_particles, self.seed + step)
-        pred = predict_grasps(models, grasps, poses, STABILITY_HEADS + SENSOR_HEADS)
-        return lookahead_values(pred, log_w, num_samples=self.num_samples, seed=self.seed + step, num_next=self.next_grasps)
+        likelihood = as_likelihood(likelihood) or belief.likelihood
+        poses, log_w, labels = entropy_particles(belief, self.entropy_particles, self.seed + step)
+        predictive = next_attempt(likelihood, belief, grasps, poses, labels, STABILITY_HEADS + SENSOR_HEADS)
+        return lookahead_values(predictive, log_w, num_samples=self.num_samples, seed=self.seed + step, num_next=self.next_grasps)
 
-    def _decide(self, belief, models, grasps, step):
-        values, _ = self.values(belief, models, grasps, step)
-        stability = expected_stability(belief, grasps, models)
+    def _decide(self, belief, likelihood, grasps, step):
+        values, _ = self.values(belief, likelihood, grasps, step)
+        stability = expected_stability(belief, grasps, likelihood)
         index = int(torch.argmax(values))
         return index, "exploit" if index == int(torch.argmax(stability)) else "explore", stability, None
 
@@ -229,18 +238,18 @@ class MeanPosePlanner(Planner):
 
     name = "mean_pose"
 
-    def candidates(self, belief, models) -> GraspSet:
-        models = _most_probable_models(belief, models)
-        return place_grasps(belief.mean()[None], canonical_grasps(models.grasp_types, getattr(models, "object_name", None)))
+    def candidates(self, belief, likelihood) -> GraspSet:
+        likelihood = _most_probable(belief, likelihood)
+        return place_grasps(belief.mean()[None], canonical_grasps(likelihood.grasp_types, likelihood.object_name))
 
-    def _decide(self, belief, models, grasps, step):
-        at_mean = predict_grasps(_most_probable_models(belief, models), grasps, belief.mean()[None], STABILITY_HEADS)
-        return int(torch.argmax(at_mean.scatter(lambda p: p.stable_prob[:, 0]))), "exploit", None, None
+    def _decide(self, belief, likelihood, grasps, step):
+        at_mean = stable_prob(_most_probable(belief, likelihood), grasps, belief.mean()[None], None)  # (G, 1)
+        return int(torch.argmax(at_mean[:, 0])), "exploit", None, None
 
 
-def _most_probable_models(belief, models):
-    """The most probable object's models, for ``ObjectModels``; ``models`` otherwise."""
-    return models.of(belief.most_probable_object()) if isinstance(models, ObjectModels) else models
+def _most_probable(belief, likelihood):
+    """The most probable object's likelihood, for an ``ObjectLikelihood``; ``likelihood`` otherwise."""
+    return likelihood.of(belief.most_probable_object()) if isinstance(likelihood, ObjectLikelihood) else likelihood
 
 
 @dataclass
@@ -253,7 +262,7 @@ class NoUpdatePlanner(MeanPosePlanner):
 class RandomPlanner(Planner):
     name = "random"
 
-    def _decide(self, belief, models, grasps, step):
+    def _decide(self, belief, likelihood, grasps, step):
         g = torch.Generator().manual_seed(self.seed * 7919 + step)
         return int(torch.randint(len(grasps), (1,), generator=g)), "explore", None, None
 

@@ -1,13 +1,16 @@
-"""Held-out accuracy of the learned models (numpy/scipy; not a hot path)."""
+"""Held-out accuracy of the learned models on simulated grasps (numpy/scipy; not a hot path):
+shake AUC and Brier, joint and approach coverage, pad accuracy, and the held-out negative log
+predictive density of whole attempts under the likelihood (``probgrasp.likelihood``)."""
 
 from __future__ import annotations
 
 import numpy as np
+import torch
 from scipy import stats
 
-from probgrasp import sensing
-from probgrasp.gp.dataset import APPROACH_STOPS
+from probgrasp.gp import warping
 from probgrasp.gp.prediction import Prediction
+from probgrasp.likelihood import attempt_log_prob
 
 
 def roc_auc(labels: np.ndarray, scores: np.ndarray) -> float:
@@ -40,23 +43,26 @@ def _np(t) -> np.ndarray:
 def joint_pit(pred: Prediction, joint_angles: np.ndarray) -> np.ndarray:
     """Probability integral transform: the predictive CDF of each joint at its reading, ``(n, 6)``.
 
-    The marginal of joint ``j`` of finger ``f`` is ``c_f N(closed) + (1 - c_f) StudentT(stopped)``.
+    The marginal of joint ``j`` of finger ``f`` is ``c_f N(closed) + (1 - c_f) W(stopped)``, ``W`` the
+    warped Gaussian of a stopped finger's joints (``probgrasp.gp.warping``).
     A reading lies inside the central 95% predictive interval iff its PIT is in [0.025, 0.975].
     """
     c = np.repeat(np.clip(_np(pred.closed_prob), 1e-6, 1 - 1e-6), 2, axis=-1)
     par = pred.params
     closed = stats.norm.cdf(joint_angles, _np(par.closed_mean), _np(par.closed_scale))
-    stopped = stats.t.cdf(joint_angles, _np(par.joint_df), _np(pred.joint_mean), _np(pred.joint_scale))
+    e = (np.asarray(joint_angles) - _np(pred.joint_mean)) / _np(pred.joint_scale)
+    stopped = stats.norm.cdf(_np(warping.warp(torch.as_tensor(e), par.joint_df)))
     return c * closed + (1 - c) * stopped
 
 
 def approach_pit(pred: Prediction, shortfall: np.ndarray) -> np.ndarray:
     """The predictive CDF of the approach shortfall at its reading, ``(n,)``: the mixture of the
-    free Normal and the stopped Student-t."""
+    free Normal and the stopped warped Gaussian."""
     a = np.clip(_np(pred.approach_free_prob), 1e-6, 1 - 1e-6)
     par = pred.params
     free = stats.norm.cdf(shortfall, float(par.free_mean), float(par.free_scale))
-    stopped = stats.t.cdf(shortfall, float(par.approach_df), _np(pred.approach_mean), _np(pred.approach_scale))
+    e = (np.asarray(shortfall) - _np(pred.approach_mean)) / _np(pred.approach_scale)
+    stopped = stats.norm.cdf(_np(warping.warp(torch.as_tensor(e), par.approach_df)))
     return a * free + (1 - a) * stopped
 
 
@@ -77,8 +83,15 @@ def per_grasp(pred: Prediction, data) -> dict:
     return {"stable": data.stable, "stable_p": _np(pred.stable_prob), "epsilon": data.epsilon, "epsilon_mean": _np(pred.epsilon_mean),
             "joints": data.joint_angles, "joint_hat": joint_point_prediction(pred), "pit": joint_pit(pred, data.joint_angles),
             "pads": data.pads, "pad_p": pad_p, "approach_pit": approach_pit(pred, data.approach_shortfall),
-            "free": data.approach_stop != APPROACH_STOPS.index("object"), "free_p": _np(pred.approach_free_prob),
-            "nlpd": -_np(sensing.log_prob(pred, readings))}
+            "free": ~_np(pred.params.approach_stopped(torch.as_tensor(data.approach_shortfall))), "free_p": _np(pred.approach_free_prob),
+            "nlpd": -_np(single_attempt_log_prob(pred, readings))}
+
+
+def single_attempt_log_prob(pred: Prediction, readings) -> "torch.Tensor":
+    """``(n,)``: each grasp's readings' log density under its own prediction ``(n,)``, the grasps
+    taken one at a time (``probgrasp.likelihood``: discrete terms, the continuous readings'
+    Jacobian and their Gaussian within the attempt)."""
+    return attempt_log_prob(pred, readings)
 
 
 def accuracy_report(pred: Prediction | list, data=None) -> dict:
