@@ -33,6 +33,7 @@ from experiments._args import choice_list, nonnegative_int, output_dir, positive
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief, weighted_moments
 from probgrasp.gp.checkpoint import load_models
+from probgrasp.likelihood import likelihood_for
 from probgrasp.gp.prediction import Readings
 from probgrasp.io import write_json
 from probgrasp.pose import Grasp, Pose2D, wrap_angle
@@ -158,7 +159,7 @@ def run_case(case: str, particle_counts: list[int], max_attempts: int, repeats: 
              bridging: bool = False) -> list[dict]:
     rng = np.random.default_rng(seed)
     object_name, prior, truth, prior_mean = case_setup(case, rng)
-    models = load_models(object_name)
+    models = likelihood_for(load_models(object_name))  # the Pyro model's and the belief's likelihood
     attempts = simulate_attempts(object_name, truth, prior_mean, max_attempts)
     extras = {"component": [0, 1]} if case == "bimodal" else None
     rows = []

@@ -36,7 +36,7 @@ import numpy as np
 
 from experiments._args import nonnegative_int, output_dir, positive_int
 from experiments._jobs import run_jobs
-from experiments.calibration import READING_FIELDS
+READING_FIELDS = ("joint_angles", "pads", "approach", "stable")  # a recorded attempt's readings, as Readings orders them
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import derive_seed
 from probgrasp.study import wilson
@@ -85,7 +85,7 @@ def run_one(job: dict) -> dict:
     from probgrasp import model as gm
     from probgrasp.episode import run_episode
     from probgrasp.gp.prediction import Readings
-    from probgrasp.identity import ObjectModels
+    from probgrasp.identity import ObjectLikelihood
     from probgrasp.pose import Grasp
     from probgrasp.priors import get_prior, unknown_object
 
@@ -96,7 +96,7 @@ def run_one(job: dict) -> dict:
     known = job["method"].startswith(KNOWN)
     objects = tuple(job["objects"])
     if objects not in _MODELS:
-        _MODELS[objects] = ObjectModels.load(objects)
+        _MODELS[objects] = ObjectLikelihood.load(objects)
     models = _MODELS[objects]
     prior = pose_prior if known else unknown_object(list(objects), pose=pose_prior)
     episode = run_episode(prior, object=job["object"], method=job["method"][len(KNOWN):] if known else job["method"], true_pose=truth,
@@ -125,17 +125,14 @@ def reference_poses(prior, num_particles: int, seed: int):
     return torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
 
 
-def draw_log_likelihoods(models, attempts: list, poses) -> dict:
-    """Every object's log-likelihood of ``attempts`` at the pose draws ``poses (N, 3)``, by site
-    (``model.SITE_PARTS``): ``{part: (K, N)}``, summed over the attempts, each object at the
-    objects' common learning rate (``ObjectModels.learning_rate``), as the belief weighs them."""
+def draw_log_likelihoods(likelihood, attempts: list, poses) -> "torch.Tensor":
+    """``(K, N)``: every object's log-likelihood of ``attempts`` at the pose draws ``poses (N, 3)``,
+    each at the objects' common learning rate (``ObjectLikelihood.rate``), as the belief weighs them."""
     import torch
 
-    from probgrasp import model as gm
-
-    n, k = len(poses), len(models)
+    n, k = len(poses), len(likelihood.names)
     labels = torch.arange(k).repeat_interleave(n)
-    return {part: v.sum(0).view(k, n) for part, v in gm.site_log_likelihoods(models, attempts, poses.repeat(k, 1), objects=labels).items()}
+    return likelihood.log_likelihood(attempts, poses.repeat(k, 1), labels).view(k, n)
 
 
 def reference_object_probs(prior, models, attempts: list, num_particles: int, seed: int) -> dict[str, float]:
@@ -149,7 +146,7 @@ def reference_object_probs(prior, models, attempts: list, num_particles: int, se
 
     import torch
 
-    log_lik = sum(draw_log_likelihoods(models, attempts, reference_poses(prior, num_particles, seed)).values())  # (K, N)
+    log_lik = draw_log_likelihoods(models, attempts, reference_poses(prior, num_particles, seed))  # (K, N)
     log_ml = torch.logsumexp(log_lik, 1) - math.log(num_particles)
     return dict(zip(models.names, torch.softmax(log_ml + torch.log(prior.probs), 0).tolist()))
 

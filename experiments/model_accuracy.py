@@ -24,7 +24,7 @@ import torch
 from experiments._args import nonnegative_int, object_name, output_dir, positive_int
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.dataset import GraspDataset
-from probgrasp.gp.metrics import accuracy_report
+from probgrasp.accuracy import accuracy_report
 from probgrasp.gp.models import GraspTypeModels, TrainConfig, closed_fingers, features
 from probgrasp.io import write_json
 
@@ -34,7 +34,7 @@ CURVE_METRICS = ("shake_auc", "joint_coverage95", "joint_rmse", "pad_accuracy")
 def fresh_dataset(object_name: str, approach: str, num: int, seed: int, type_index: int, workers: int) -> GraspDataset:
     """Grasps at relative poses from the stream ``[seed, 7919, type_index]``: a sequence seed,
     so it never coincides with training's integer seeds."""
-    from experiments.train_models import simulate_dataset
+    from probgrasp.recipe.build import simulate_dataset
 
     return simulate_dataset(object_name, approach, num, np.random.SeedSequence([seed, 7919, type_index]), workers, progress=False)
 
@@ -47,26 +47,23 @@ def pooled(datasets: list[GraspDataset]) -> GraspDataset:
 
 def structure_ablations(pred, data: GraspDataset) -> dict:
     """Held-out NLPD (nats per grasp, lower is better) of the sensor model as trained and with
-    parts of its structure removed, on the same readings: only the couplings within a finger and
-    to the approach (``joint_rho``, ``approach_beta``: no coupling across fingers), fingers 1 and
-    2 scored independently (no tie), the distal joint independent of the proximal too, and
-    all of these."""
+    parts of its structure removed, on the same readings: the continuous readings independent
+    within an attempt (no ``reading_corr``), fingers 1 and 2 scored independently (no tie), and
+    both."""
     from dataclasses import replace
 
-    from probgrasp.gp.metrics import per_grasp
+    from probgrasp.accuracy import per_grasp
 
     p = pred.params
-    within = replace(p, chain=None, chain_corr=None)
-    variants = {"as_trained": p, "within_finger": within, "no_tie": replace(p, tied=False),
-                "no_joint_correlation": replace(within, joint_rho=torch.zeros_like(p.joint_rho)),
-                "independent": replace(within, tied=False, joint_rho=torch.zeros_like(p.joint_rho))}
+    eye = torch.eye(p.reading_corr.shape[0], dtype=p.reading_corr.dtype)
+    variants = {"as_trained": p, "independent_readings": replace(p, reading_corr=eye), "no_tie": replace(p, tied=False),
+                "independent": replace(p, reading_corr=eye, tied=False)}
     out = {}
     for name, params in variants.items():
         variant = pred.map(lambda t: t)
         variant.params = params
         out[name] = float(np.mean(per_grasp(variant, data)["nlpd"]))
     out["tied"] = bool(pred.params.tied)
-    out["joint_rho"] = pred.params.joint_rho.tolist()
     return out
 
 
@@ -196,7 +193,7 @@ def main(argv=None) -> dict:
               "training_seed": models.metadata.get("seed"), "held_out_stream": f"SeedSequence([{args.seed}, 7919, type_index])"}
 
     args.out.mkdir(parents=True, exist_ok=True)
-    from experiments.train_models import split
+    from probgrasp.gp.training import split
     from probgrasp.gp.checkpoint import checkpoint_path
 
     data_dir = checkpoint_path(args.object).parent
