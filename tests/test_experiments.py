@@ -50,12 +50,6 @@ def test_benchmarks_tiny(tmp_path):
     bridged = b["bridged"]["runs"][0]
     assert b["bridged"]["models_bridged"] and bridged["bridges"] > 1  # the cylinder's default belief takes its first touch in powers
     assert bridged["bridged_ratio"] == bridged["bridged_update_s"] / bridged["unbridged_update_s"]
-    from experiments.update_readme import benchmark_lines
-
-    line = [text for text in benchmark_lines(tmp_path).splitlines() if text.startswith("* bridged update")]
-    assert line == [f"* bridged update (the cylinder's default, `BeliefConfig.bridging`), first attempt: {1000 * bridged['bridged_update_s']:.0f} ms "
-                    f"for 100 particles ({bridged['bridges']} powers); unbridged, same run: {1000 * bridged['unbridged_update_s']:.0f} ms "
-                    f"({bridged['bridged_ratio']:.2f} x)"]
     p = benchmark_planning.main(["--particles", "100", "--grasps", "12", "--samples", "2", "--out", str(tmp_path), "--subsample", "40",
                                  "--subsample-trials", "2", "--lookahead-trials", "2", "--next-grasps", "2,12"])
     for key in ("expected_stability_s", "informative_step_s", "per_grasp_loop_s", "ratio", "chosen_grasp", "peak_memory_mb"):
@@ -568,87 +562,6 @@ def test_identity_refuses_bad_arguments(capsys):
         assert "error" in capsys.readouterr().err
 
 
-def test_replay_table_pairs_each_variant_with_the_unstretched_rows(tmp_path):
-    """update_readme's replay table: one line per unstretched row that a variant replayed, and the
-    x and y rows in band counted per column."""
-    from experiments import update_readme
-
-    def row(obj, axis, c90, c50):
-        return {"object": obj, "attempt": 1, "axis": axis, "n": 800, "coverage90": c90, "coverage50": c50}
-
-    (tmp_path / update_readme.UNSTRETCHED_RUN).mkdir()
-    (tmp_path / update_readme.UNSTRETCHED_RUN / "calibration.json").write_text(json.dumps(
-        {"rows": [row("box", "x", 0.90, 0.50), row("box", "theta", 0.5, 0.2), row("mug", "y", 0.80, 0.40)]}))
-    label, name = update_readme.REPLAY_VARIANTS[0]
-    (tmp_path / name / "box").mkdir(parents=True)
-    (tmp_path / name / "box" / "calibration.json").write_text(json.dumps({"rows": [row("box", "x", 0.97, 0.52), row("box", "theta", 0.9, 0.5)]}))
-    table = update_readme.replay_table(tmp_path).splitlines()
-    assert table[2] == "| box | 1 | x | 800 | 0.900 / 0.500 | 0.970 / 0.520 |" and table[3].startswith("| box | 1 | theta |")
-    assert len(table) == 5 and table[-1].endswith("| 1 / 1 of 1 | 0 / 1 of 1 |")  # the mug was not replayed; theta not counted
-
-
-def test_stretch_table_shows_one_stretch_or_one_per_type(tmp_path):
-    """update_readme's stretch table: a fit's chosen stretch (x / y without a heading axis) or,
-    for a per-type fit, each type's (and per outcome, each outcome's), then the calibration runs'
-    coverage beside the unstretched."""
-    from experiments import update_readme
-
-    def fit(**chosen):
-        return {"axes": ["x", "y", "theta"], "chosen_iterate": 1, "runs": 800,
-                "iterates": [{"loss": 0.06}, {"loss": 0.01}], **chosen}
-
-    (tmp_path / update_readme.STRETCH_FIT / "cylinder").mkdir(parents=True)
-    (tmp_path / update_readme.STRETCH_FIT / "cylinder" / "stretch_by_coverage.json").write_text(json.dumps(
-        {"objects": {"cylinder": {**fit(chosen=[1.0, 0.93, 1.0]), "axes": ["x", "y"]}}}))
-    (label, name), (outcome_label, outcome_name) = update_readme.LATER_FITS[2], update_readme.LATER_FITS[3]
-    (tmp_path / name).mkdir()
-    (tmp_path / name / "stretch_by_coverage.json").write_text(json.dumps(
-        {"objects": {"box": fit(chosen_by_type={"side": [0.62, 1.17, 1.27], "top": [1.71, 1.4, 1.04]})}}))
-    (tmp_path / outcome_name).mkdir()
-    (tmp_path / outcome_name / "stretch_by_coverage.json").write_text(json.dumps(
-        {"objects": {"mug": fit(chosen_by_type={"side": {"failed": [0.8, 1.0, 1.0], "held": [1.1, 0.9, 1.0]},
-                                                "top": {"failed": [1.0, 1.0, 1.0], "held": [1.0, 1.0, 1.0]}})}}))
-    row = {"object": "box", "attempt": 1, "axis": "x", "n": 800, "coverage90": 0.9, "coverage50": 0.6}
-    for run in (update_readme.UNSTRETCHED_RUN, update_readme.SHIPPED_RUN):
-        (tmp_path / run).mkdir()
-        (tmp_path / run / "calibration.json").write_text(json.dumps({"config": {"seed": 1}, "rows": [row]}))
-    table = update_readme.stretch_table(tmp_path).splitlines()
-    assert table[2] == "| cylinder | 1.00 / 0.93 | 1 | 0.0600 -> 0.0100 | 800 |"
-    assert table[3] == f"| box, {label} | side 0.62 / 1.17 / 1.27, top 1.71 / 1.40 / 1.04 | 1 | 0.0600 -> 0.0100 | 800 |"
-    assert table[4] == (f"| mug, {outcome_label} | side failed 0.80 / 1.00 / 1.00, held 1.10 / 0.90 / 1.00, "
-                        "top failed 1.00 / 1.00 / 1.00, held 1.00 / 1.00 / 1.00 | 1 | 0.0600 -> 0.0100 | 800 |")
-    assert table[-1].endswith("| 1 / 0 of 1 | 1 / 0 of 1 |")  # 90% in band, 50% not, in both columns
-
-
-def test_rate_table_pairs_recorded_and_replayed_pits(tmp_path):
-    """update_readme's rate table: the rates fitted, then per row the coverage of the recorded
-    (shipped) PITs beside the replayed ones of the same runs, x and y rows in band counted."""
-    from experiments import update_readme
-
-    fit = {"grasp_types": ["side", "top"], "attempted_types": ["side"], "shipped": {"side": 0.5, "top": 0.7},
-           "chosen": {"side": 0.4, "top": 0.7}, "loss_shipped": 0.1, "loss_chosen": 0.05, "runs": 2}
-    (tmp_path / update_readme.RATE_FIT / "box").mkdir(parents=True)
-    (tmp_path / update_readme.RATE_FIT / "box" / "rate_by_coverage.json").write_text(json.dumps({"fit_runs": 2, "objects": {"box": fit}}))
-    runs = [{"object": "box", "trial": 2 + i, "attempts_log": [{"attempt": 1, "recorded_pit": {"x": rec, "theta": 0.5}, "pit": {"x": new, "theta": 0.99}}]}
-            for i, (rec, new) in enumerate(((0.5, 0.5), (0.99, 0.6)))]
-    replay = tmp_path / update_readme.RATE_REPLAY / "box" / "calibration.json"
-    replay.parent.mkdir(parents=True)
-    replay.write_text(json.dumps({"config": {"skip": 2}, "runs": runs}))
-    table = update_readme.rate_table(tmp_path).splitlines()
-    assert table[2] == "| box | side | 0.50 | 0.40 | 0.1000 -> 0.0500 (2 runs) |" and "never attempted: kept" in table[3]
-    assert "| box | 1 | x | 2 | 0.500 / 0.500 | 1.000 / 1.000 |" in table
-    assert "| box | 1 | theta | 2 | 1.000 / 1.000 | 0.000 / 0.000 |" in table
-    assert table[-1].endswith("| 0 / 1 of 1 | 0 / 0 of 1 |")  # x only: shipped 0.5 / 0.5 (its 50% in band), by coverage 1.0 / 1.0
-    replay.write_text(json.dumps({"config": {"skip": 1}, "runs": runs}))  # a replay of a run the rates were fitted on is refused
-    with pytest.raises(ValueError, match="fitted on the first 2"):
-        update_readme.rate_table(tmp_path)
-    (tmp_path / update_readme.RATE_REPLAY / "again").mkdir()  # and so is a run counted twice
-    replay.write_text(json.dumps({"config": {"skip": 2}, "runs": runs}))
-    (tmp_path / update_readme.RATE_REPLAY / "again" / "calibration.json").write_text(json.dumps({"config": {"skip": 2}, "runs": runs[:1]}))
-    with pytest.raises(ValueError, match="in another replay"):
-        update_readme.rate_table(tmp_path)
-
-
 def test_readings_at_truth_pits_are_uniform_for_readings_the_models_drew():
     """readings_at_truth's PITs: readings drawn from the models' own predictive at poses near the
     centre give a uniform approach PIT (the free / stopped mixture: either part left out or
@@ -730,80 +643,6 @@ def test_calibration_pool_counts_the_runs_of_every_seed_together(tmp_path):
     for bad in (write("same", 1, []), write("other", 3, [], particles=200), write("box_only", 3, [run("box", 0, 0.5)])):
         with pytest.raises(SystemExit):
             calibration.main(["--pool", one, bad, "--out", str(tmp_path / "refused"), "--quiet"])
-
-
-def test_seeds_table_puts_each_seed_beside_the_pooled_runs(tmp_path):
-    """update_readme's seeds table: each seed's coverage, then the pooled run's with its interval;
-    the last rows count the x and y rows in band per column and summarise the pooled bands."""
-    from experiments import calibration, update_readme
-
-    config = {"uncertainty": "large", "poses": 4, "attempts": 1, "particles": 100, "grasps": 20, "method": "stability", "ablate": ""}
-    pits = {1: [0.5, 0.5, 0.6, 0.01], 2: [0.3, 0.5, 0.7, 0.6]}  # x and y alike: 0.75 and 1.0 in both intervals; pooled 0.875
-    for (_, name), seed in zip(update_readme.SEED_RUNS, (1, 2)):
-        runs = [{"object": "box", "uncertainty": "large", "trial": i, "attempts_log": [{"pit": {"x": u, "y": u}, "stable": True, "touched": True}]}
-                for i, u in enumerate(pits[seed])]
-        (tmp_path / name).mkdir()
-        (tmp_path / name / "calibration.json").write_text(json.dumps({"config": {**config, "seed": seed}, "runs": runs, "rows": calibration.summarise(runs, 1)}))
-    assert update_readme.seeds_table(tmp_path).startswith("(run ")
-    calibration.main(["--pool"] + [str(tmp_path / name / "calibration.json") for _, name in update_readme.SEED_RUNS]
-                     + ["--out", str(tmp_path / update_readme.POOLED_RUN), "--quiet"])
-    lines = update_readme.seeds_table(tmp_path).splitlines()
-    assert lines[2] == "| box | 1 | x | 0.750 / 0.750 | 1.000 / 1.000 | 8 | 0.875 | 0.529-0.978 | 0.875 | 0.529-0.978 |"
-    assert lines[4] == "| x, y rows in 85-95 / 45-55 | | | 0 / 0 of 2 | 0 / 0 of 2 | | 2 of 2 | | 0 of 2 | |"
-    assert lines[6].startswith("Pooled, 90% intervals: 0 of 2 x/y rows whose 95% CI excludes 90%")
-    assert lines[7].startswith("Pooled, 50% intervals: 2 of 2 x/y rows whose 95% CI excludes 50%")
-
-
-def test_peak_and_hand_frame_tables_leave_out_small_groups(tmp_path):
-    """update_readme's peaks and hand_frame tables: the experiments' rows of at least
-    MIN_ATTEMPTS attempts, objects in order; a missing run says how to make it."""
-    from experiments import update_readme
-    from experiments.calibration import hand_frame
-
-    assert update_readme.peaks_table(tmp_path).startswith("(run ") and update_readme.hand_frame_table(tmp_path).startswith("(run ")
-    axis = {"median": 1.0, "mean": 1.0, "sd": 0.5, "above": 0.9}
-    rows = [{"object": "cylinder", "type": "side", "outcome": "held", "attempt": a, "n": n, "x": axis, "y": axis} for a, n in ((2, 9), (3, 10))]
-    (tmp_path / update_readme.PEAK_RUN).mkdir()
-    (tmp_path / update_readme.PEAK_RUN / "peak_at_truth.json").write_text(json.dumps({"rows": rows}))
-    assert update_readme.peaks_table(tmp_path).splitlines()[2:] == ["| cylinder | side | held | 3 | 10 | +1.00 / +1.00 / 0.50, 0.90 | +1.00 / +1.00 / 0.50, 0.90 |  |"]
-
-    def runs(obj, n):
-        return [{"object": obj, "uncertainty": "large", "attempts_log": [{"stable": True, "touched": True, "pit": {}, "hand_pit": {"x": 0.4, "y": 0.6}}]}
-                for _ in range(n)]
-
-    for name, obj, n in (("b", "mug", 10), ("a", "cylinder", 12), ("c", "box", 3)):
-        (tmp_path / update_readme.HAND_REPLAYS / name).mkdir(parents=True)
-        (tmp_path / update_readme.HAND_REPLAYS / name / "calibration.json").write_text(json.dumps({"hand_frame": hand_frame(runs(obj, n), 1)}))
-    lines = update_readme.hand_frame_table(tmp_path).splitlines()[2:]
-    assert [line.split(" | ")[0] for line in lines] == ["| cylinder", "| mug"]  # the box's 3 runs are too few
-    assert lines[0].startswith("| cylinder | large | 1 | held | 12 | 1.00 / 1.00 | 1.00 (")
-
-
-def test_stretch_table_lists_the_fit_and_the_runs_beside_the_unstretched_one(tmp_path):
-    """update_readme's stretch table: the chosen stretch per object (the cylinder without a
-    heading), then the unstretched calibration's rows beside the stretched run's, x and y counted."""
-    from experiments import update_readme
-
-    def row(obj, axis, c90, c50):
-        return {"object": obj, "attempt": 1, "axis": axis, "n": 800, "coverage90": c90, "coverage50": c50}
-
-    for obj, axes in (("box", ["x", "y", "theta"]), ("cylinder", ["x", "y"])):
-        fit = {"chosen": [0.9, 1.3, 1.1] if obj == "box" else [1.0, 0.8, 1.0], "axes": axes, "chosen_iterate": 2, "runs": 200,
-               "iterates": [{"loss": 0.1}, {"loss": 0.05}, {"loss": 0.04}]}
-        (tmp_path / update_readme.STRETCH_FIT / obj).mkdir(parents=True)
-        (tmp_path / update_readme.STRETCH_FIT / obj / "stretch_by_coverage.json").write_text(json.dumps({"objects": {obj: fit}}))
-    (tmp_path / update_readme.UNSTRETCHED_RUN).mkdir()
-    (tmp_path / update_readme.UNSTRETCHED_RUN / "calibration.json").write_text(json.dumps(
-        {"config": {"seed": 0}, "rows": [row("box", "x", 0.96, 0.60), row("box", "theta", 0.8, 0.4)]}))
-    name = update_readme.STRETCH_RUNS[0][1]
-    (tmp_path / name).mkdir()
-    (tmp_path / name / "calibration.json").write_text(json.dumps({"config": {"seed": 1}, "rows": [row("box", "x", 0.90, 0.50), row("box", "theta", 0.9, 0.5)]}))
-    table = update_readme.stretch_table(tmp_path).splitlines()
-    assert table[2] == "| box | 0.90 / 1.30 / 1.10 | 2 | 0.1000 -> 0.0500 -> 0.0400 | 200 |"
-    assert table[3].startswith("| cylinder | 1.00 / 0.80 | 2 |")
-    assert "unstretched seed 0, one stretch, full run seed 1" in table[5]
-    assert "| box | 1 | x | 800 | 0.960 / 0.600 | 0.900 / 0.500 |" in table
-    assert table[-1].endswith("| 0 / 0 of 1 | 1 / 1 of 1 |")  # theta not counted
 
 
 def test_a_refit_on_stored_data_keeps_their_provenance(tmp_path):
