@@ -35,6 +35,9 @@ markdown_extensions:
       base_path: ["."]
       check_paths: true
 
+extra_css:
+  - stylesheets/extra.css
+
 extra_javascript:
   - https://unpkg.com/mathjax@3/es5/tex-mml-chtml.js
 

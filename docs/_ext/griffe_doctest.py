@@ -27,7 +27,18 @@ def fence_doctests(text: str) -> str:
     return "\n".join(out)
 
 
+def _walk(obj, seen: set) -> None:
+    if obj.is_alias or id(obj) in seen:
+        return
+    seen.add(id(obj))
+    if obj.docstring is not None and "```pycon" not in obj.docstring.value:
+        obj.docstring.value = fence_doctests(obj.docstring.value)
+    for member in obj.members.values():
+        _walk(member, seen)
+
+
 class DoctestFences(griffe.Extension):
-    def on_object(self, *, obj, **kwargs):
-        if obj.docstring is not None:
-            obj.docstring.value = fence_doctests(obj.docstring.value)
+    """Rewrites every docstring of a package once it is loaded (the package's own included)."""
+
+    def on_package(self, *, pkg, **kwargs):
+        _walk(pkg, set())
