@@ -285,6 +285,43 @@ def masked_gaussian_terms(z: torch.Tensor, sigma: torch.Tensor, present: torch.T
     return torch.where(present, terms, 0.0)
 
 
+def grouped_gaussian_log_prob(x: torch.Tensor, cov: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    """``(G, K, N)``: ``log N(x_P; 0, cov_PP)`` over the present entries ``P`` of ``x (G, K, N, 7)``, with
+    ``present (G, K, 7)`` the same for every particle and ``cov`` either ``(7, 7)`` for every grasp
+    and particle or ``(G, N, 7, 7)``. A Cholesky factor per distinct pattern of present readings
+    (per grasp, when ``cov`` varies), not per reading: the planners score thousands of simulated
+    readings that share a handful of patterns."""
+    n = x.shape[-1]
+    codes = (present.long() << torch.arange(n)).sum(-1)  # (G, K)
+    eye = torch.eye(n, dtype=x.dtype)
+    if cov.ndim == 2:
+        unique, inverse = torch.unique(codes, return_inverse=True)
+        masks = ((unique[:, None] >> torch.arange(n)) & 1).bool()  # (U, 7)
+        masked = torch.where(masks[:, :, None] & masks[:, None, :], cov.to(x.dtype), eye)  # (U, 7, 7)
+        L = torch.linalg.cholesky(masked)
+        inv = torch.linalg.solve_triangular(L, eye.expand_as(L), upper=False)
+        logdet = torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)  # (U,)
+        w = torch.einsum("gkij,gknj->gkni", inv[inverse], x)
+        half_logdet = logdet[inverse][..., None]  # (G, K, 1)
+    else:
+        G = x.shape[0]
+        keys = torch.arange(G)[:, None] * (1 << n) + codes
+        unique, inverse = torch.unique(keys, return_inverse=True)
+        grasp, code = unique // (1 << n), unique % (1 << n)
+        masks = ((code[:, None] >> torch.arange(n)) & 1).bool()  # (U, 7)
+        both = (masks[:, :, None] & masks[:, None, :])[:, None]  # (U, 1, 7, 7)
+        masked = torch.where(both, cov[grasp].to(x.dtype), eye)  # (U, N, 7, 7)
+        L, info = torch.linalg.cholesky_ex(masked)
+        if bool((info > 0).any()):
+            L = torch.linalg.cholesky(masked + 1e-4 * eye)
+        inv = torch.linalg.solve_triangular(L, eye.expand_as(L), upper=False)
+        logdet = torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)  # (U, N)
+        w = torch.einsum("gknij,gknj->gkni", inv[inverse], x)
+        half_logdet = logdet[inverse]  # (G, K, N)
+    count = present.sum(-1).to(x.dtype)[..., None]  # (G, K, 1)
+    return -0.5 * (w * w).sum(-1) - half_logdet - count * _HALF_LOG_2PI
+
+
 # -- the likelihood object ----------------------------------------------------------------------
 def grasp_type(grasp: Grasp) -> str:
     """The models' key for a grasp: ``"side"``, ``"top"``, or e.g. ``"side@0.50"`` with a spread."""
@@ -393,10 +430,9 @@ class GraspLikelihood:
         ``Sigma``, whose cross-covariance with attempt ``t`` is ``share k(r, r_t) C``."""
         C = pred.params.reading_corr.to(torch.float64)
         G, N = r.shape[:2]
-        cov = C.expand(G, N, NUM_CONTINUOUS, NUM_CONTINUOUS)
         share = self.calibration.of(kind).share
         if not past or share == 0.0:
-            return torch.zeros(G, N, NUM_CONTINUOUS, dtype=torch.float64), cov
+            return None, C  # the readings' own correlation, the same at every candidate and particle
         r_past, terms, sigma = self._type_terms(kind, past, poses, include_stable=False)
         T = r_past.shape[1]
         eye = torch.eye(T * NUM_CONTINUOUS, dtype=sigma.dtype)
@@ -408,7 +444,7 @@ class GraspLikelihood:
         cross = torch.where(present.reshape(T, NUM_CONTINUOUS), cross, 0.0).reshape(G, N, NUM_CONTINUOUS, -1)  # (G, N, 7, 7T)
         A = torch.linalg.solve_triangular(L[None], cross.transpose(-1, -2), upper=False)  # (G, N, 7T, 7)
         mean = (A * w[None, :, :, None]).sum(-2)
-        return mean, cov - A.transpose(-1, -2) @ A
+        return mean, C - A.transpose(-1, -2) @ A
 
 
 def likelihood_for(models) -> GraspLikelihood:
@@ -431,31 +467,38 @@ def likelihood_for(models) -> GraspLikelihood:
 class NextAttempt:
     """The predictive of one more attempt of one grasp type at ``G`` candidates and ``N``
     particles: ``pred (G, N)``, the warped residuals' conditional ``mean (G, N, 7)`` and ``cov
-    (G, N, 7, 7)`` given the earlier attempts, and the type's learning ``rate``."""
+    (G, N, 7, 7)`` given the earlier attempts (``mean`` ``None`` and ``cov`` the readings' own
+    ``(7, 7)`` correlation where no earlier attempt shares its errors), and the type's ``rate``."""
 
     pred: Prediction
-    mean: torch.Tensor
+    mean: torch.Tensor | None
     cov: torch.Tensor
     rate: float
 
     @property
     def num_grasps(self) -> int:
-        return self.mean.shape[0]
+        return self.pred.batch_shape[0]
+
+    def _conditioned(self) -> bool:
+        return self.mean is not None
 
     def rows(self, index) -> "NextAttempt":
         """The candidates ``index`` (a slice or indices) alone."""
+        if not self._conditioned():
+            return NextAttempt(self.pred.map(lambda t: t[index]), None, self.cov, self.rate)
         return NextAttempt(self.pred.map(lambda t: t[index]), self.mean[index], self.cov[index], self.rate)
 
     def to(self, dtype: torch.dtype) -> "NextAttempt":
-        return NextAttempt(self.pred.to(dtype), self.mean.to(dtype), self.cov.to(dtype), self.rate)
+        return NextAttempt(self.pred.to(dtype), None if self.mean is None else self.mean.to(dtype), self.cov.to(dtype), self.rate)
 
     def log_prob(self, readings: Readings, include_stable: bool = True, tempered: bool = True) -> torch.Tensor:
         """``(G, K, N)``: ``log p(readings_gk | earlier attempts, O_n)`` of readings ``(G, K)`` under every
         particle (times the rate if ``tempered``)."""
         pred = self.pred.map(lambda t: t[:, None])
         terms = attempt_terms(pred, readings.map(lambda t: t[:, :, None]), include_stable)  # z (G, K, N, 7)
-        present = terms.present  # (G, K, 1, 7)
-        gauss = masked_gaussian_terms(terms.z, self.cov[:, None], present, self.mean[:, None].to(terms.z.dtype)).sum(-1)
+        present = terms.present[:, :, 0]  # (G, K, 7)
+        x = torch.where(present[:, :, None], terms.z - (0.0 if self.mean is None else self.mean[:, None].to(terms.z.dtype)), 0.0)
+        gauss = grouped_gaussian_log_prob(x, self.cov, present)
         out = terms.discrete + terms.jacobian + gauss
         return out * self.rate if tempered else out
 
@@ -479,9 +522,12 @@ class NextAttempt:
         index = particle_index.expand(G, particle_index.shape[-1])
         rows = torch.arange(G)[:, None]
         pred = self.pred.map(lambda t: t[rows, index])  # (G, K)
-        mean, cov = self.mean[rows, index], self.cov[rows, index]
-        L = torch.linalg.cholesky(cov + 1e-9 * torch.eye(NUM_CONTINUOUS, dtype=cov.dtype))
-        z = mean + (L @ noise["normal"].to(L.dtype)[..., None])[..., 0]
+        eye = torch.eye(NUM_CONTINUOUS, dtype=self.cov.dtype)
+        if not self._conditioned():
+            z = (torch.linalg.cholesky(self.cov + 1e-9 * eye) @ noise["normal"].to(self.cov.dtype)[..., None])[..., 0].expand(pred.batch_shape + (NUM_CONTINUOUS,))
+        else:
+            L = torch.linalg.cholesky(self.cov[rows, index] + 1e-9 * eye)
+            z = self.mean[rows, index] + (L @ noise["normal"].to(L.dtype)[..., None])[..., 0]
         return sample_readings(pred, z, noise)
 
 

@@ -169,7 +169,7 @@ def test_sampled_readings_have_the_conditional_distribution():
     drawn = part.sample(torch.zeros(K, dtype=torch.long), seed=5)
     terms = attempt_terms(part.pred.map(lambda t: t[:, :1]), drawn)  # (1, K, 7)
     z, present = terms.z[0], terms.present[0]
-    mean, cov = part.mean[0, 0], part.cov[0, 0]
+    mean, cov = part.mean[0, 0], part.cov[0, 0]  # conditioned on the earlier side grasps
     checked = 0
     # The regimes are drawn apart from the warped residuals, so the draws where a pair of readings
     # is present have the pair's conditional moments.
@@ -223,3 +223,19 @@ def test_calibration_records_round_trip_and_refuse_what_is_wrong(tmp_path):
     models.metadata["checkpoint_sha256"] = "another"
     with pytest.raises(ValueError, match="another checkpoint"):
         likelihood_for(models)
+
+
+def test_grouped_gaussian_log_prob_equals_one_factorisation_per_reading():
+    from probgrasp.likelihood import grouped_gaussian_log_prob
+
+    g = torch.Generator().manual_seed(2)
+    G, K, N = 3, 5, 4
+    X = torch.randn(G, N, 7, 7, generator=g, dtype=D)
+    cov = X @ X.mT + torch.eye(7, dtype=D)
+    present = torch.rand(G, K, 7, generator=g) < 0.6
+    present[0, :2] = present[0, 2]  # repeated patterns are factorised once
+    x = torch.where(present[:, :, None], torch.randn(G, K, N, 7, generator=g, dtype=D), 0.0)
+    direct = masked_gaussian_terms(x, cov[:, None], present[:, :, None]).sum(-1)
+    assert torch.allclose(grouped_gaussian_log_prob(x, cov, present), direct)
+    shared = cov[0, 0]
+    assert torch.allclose(grouped_gaussian_log_prob(x, shared, present), masked_gaussian_terms(x, shared, present[:, :, None]).sum(-1))

@@ -61,6 +61,19 @@ def simulate_dataset(obj, approach: str, num_grasps: int, seed: int, workers: in
     return GraspDataset.from_results(relative, results)
 
 
+def stored_round_one(path: Path, num_grasps: int, seed: int) -> GraspDataset | None:
+    """The stored simulation of round 1 at ``path`` if its first ``num_grasps`` grasps were made at
+    exactly the relative poses this recipe draws (the simulator is deterministic given them, so
+    simulating again would give the same readings); ``None`` otherwise."""
+    if not path.is_file():
+        return None
+    data = GraspDataset.load(path)
+    wanted = sample_relative_poses(num_grasps, np.random.default_rng(seed))
+    if len(data) < num_grasps or not np.array_equal(data.relative[:num_grasps], wanted):
+        return None
+    return data.subset(np.arange(num_grasps))
+
+
 def round_trials(recipe: Recipe, spec: RoundSpec, stage: str, models_dir: Path) -> list[Trial]:
     """The episodes of a round: ``spec.episodes`` per planner and level, every attempt made, the
     belief's CDF at the truth recorded; true poses and seeds from the round's seed alone."""
@@ -186,8 +199,14 @@ class Builder:
         started = time.perf_counter()
         mixture = {}
         for k, kind in enumerate(recipe.models.types):
-            mixture[kind] = self._timed("data", simulate_dataset, spec, kind, recipe.data.grasps, recipe.data.seed + 1000 * k, self.workers, self.progress)
-            mixture[kind].save(self.out / f"data_{kind}.npz")
+            path, seed = self.out / f"data_{kind}.npz", recipe.data.seed + 1000 * k
+            stored = stored_round_one(path, recipe.data.grasps, seed)
+            if stored is not None:
+                self.say(f"round 1 {kind}: reusing the {len(stored)} grasps stored in {path.name} (simulated at this recipe's poses)")
+                mixture[kind] = stored
+            else:
+                mixture[kind] = self._timed("data", simulate_dataset, spec, kind, recipe.data.grasps, seed, self.workers, self.progress)
+            mixture[kind].save(path)
         models, report, metrics, config = self._timed("fit_round1", self._fit, mixture, "round 1")
         self._save(models, report, metrics, config, "round 1")
         planned_runs = self._timed("planned", self._episodes, recipe.planned, "planned")
