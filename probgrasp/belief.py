@@ -260,6 +260,13 @@ def _attempt_log_likelihoods(likelihood, attempts: list, poses: torch.Tensor, la
     return likelihood.attempt_log_likelihoods(attempts, poses, labels.long())
 
 
+def _tempered_sum(rows: torch.Tensor, last_power: float) -> torch.Tensor:
+    """``(N,)``: the sum of the attempts' rows ``(T, N)``, the last one to the power ``last_power``."""
+    if last_power == 1.0:
+        return rows.sum(0)
+    return rows[:-1].sum(0) + last_power * rows[-1]
+
+
 def _poses(values: dict) -> torch.Tensor:
     return torch.stack([values["x"], values["y"], wrap_angle(values["theta"])], dim=-1).to(torch.float64)
 
@@ -602,7 +609,8 @@ class ParticleBelief:
     def _updated(self, grasp: Grasp, readings: Readings):
         """The state after an update, computed without touching ``self`` (but its generator)."""
         attempts = self.attempts + [(grasp, readings)]
-        log_likelihood = self._log_likelihood_at(attempts, self.values)
+        rows = self._rows_at(attempts, self.values)  # (T since the last move, N)
+        log_likelihood = rows[-1]
         if torch.isnan(log_likelihood).any():
             raise ValueError("the model gave NaN log-likelihoods for these readings; check the models and readings")
         values, transition = self.values, self.transition
@@ -616,26 +624,28 @@ class ParticleBelief:
         info = UpdateInfo(ess, False, None, self.scale.tolist(), recovered)
         scale = self.scale
         if self.config.bridging and not recovered and ess < self.config.ess_threshold * self.num_particles:
-            values, log_weights, transition, scale = self._bridged(values, self.log_weights, log_likelihood, attempts, transition, scale, info)
+            values, log_weights, transition, scale = self._bridged(values, self.log_weights, rows, attempts, transition, scale, info)
         elif ess < self.config.ess_threshold * self.num_particles:
-            values, log_weights, transition = self._resampled(values, log_weights, transition)
-            values, scale, info.acceptance = self._rejuvenated(values, attempts, transition, scale)
+            values, log_weights, transition, index = self._resampled(values, log_weights, transition)
+            # The moves start from the target already known at the resampled particles (not after a recovery).
+            current = None if recovered else self._log_base(values, transition, attempts)[0] + rows[:, index].sum(0)
+            values, scale, info.acceptance = self._rejuvenated(values, attempts, transition, scale, current=current)
             info.resampled = True
             info.proposal_scale = scale.tolist()
         return (values, log_weights, attempts, scale, transition), info
 
-    def _log_likelihood_at(self, attempts: list, values: dict) -> torch.Tensor:
-        """``(N,)``: the last of ``attempts``' log-likelihood given the ones before it (since the
-        last move, in physical mode) at the particles ``values`` (each scored by its own
-        object's likelihood where the prior has an ``object`` site), tempered."""
+    def _rows_at(self, attempts: list, values: dict) -> torch.Tensor:
+        """``(T, N)``: each of ``attempts``' log-likelihood given the ones before it (those since the
+        last move, in physical mode) at the particles ``values`` (each scored by its own object's
+        likelihood where the prior has an ``object`` site), tempered; the last row is the update's."""
         since = 0 if self.transition is None else self.transition.since
-        return _attempt_log_likelihoods(self.likelihood, attempts[since:], _poses(values), values.get(OBJECT_SITE))[-1]
+        return _attempt_log_likelihoods(self.likelihood, attempts[since:], _poses(values), values.get(OBJECT_SITE))
 
-    def _bridged(self, values: dict, log_weights: torch.Tensor, log_likelihood: torch.Tensor, attempts: list,
+    def _bridged(self, values: dict, log_weights: torch.Tensor, rows: torch.Tensor, attempts: list,
                  transition: Transition | None, scale: torch.Tensor, info: UpdateInfo):
         """The last of ``attempts`` added in likelihood powers (``BeliefConfig.bridging``), from
-        the weights before it ``log_weights (N,)`` and its log-likelihood at the particles
-        ``log_likelihood (N,)``. Each step multiplies the weights by the likelihood to the power
+        the weights before it ``log_weights (N,)`` and the attempts' rows at the particles
+        ``rows (T, N)`` (the last one the new attempt's log-likelihood). Each step multiplies the weights by the likelihood to the power
         ``delta`` whose conditional ESS is the threshold (``_bridge_increment``), then resamples and moves
         the particles under the tempered target, where the likelihood is recomputed; the last
         step (``phi = 1``) resamples only if its ESS is below the threshold, as an update without
@@ -643,6 +653,7 @@ class ParticleBelief:
         target = self.config.ess_threshold * self.num_particles
         phi, acceptances = 0.0, []
         for step in range(self.config.max_bridges):
+            log_likelihood = rows[-1]
             remaining = 1.0 - phi
             delta = remaining if step == self.config.max_bridges - 1 else _bridge_increment(log_weights, log_likelihood, remaining, target)
             log_weights = log_weights + delta * log_likelihood
@@ -651,12 +662,13 @@ class ParticleBelief:
             if phi == 1.0 and effective_sample_size(log_weights) >= target:
                 break
             # An object improbable half way may come back at phi = 1: only the last step drops objects.
-            values, log_weights, transition = self._resampled(values, log_weights, transition, None if phi == 1.0 else 0.0)
-            values, scale, acceptance = self._rejuvenated(values, attempts, transition, scale, last_power=phi)
+            values, log_weights, transition, index = self._resampled(values, log_weights, transition, None if phi == 1.0 else 0.0)
+            current = self._log_base(values, transition, attempts)[0] + _tempered_sum(rows[:, index], phi)
+            values, scale, acceptance = self._rejuvenated(values, attempts, transition, scale, last_power=phi, current=current)
             acceptances.append(acceptance)
             if phi == 1.0:
                 break
-            log_likelihood = self._log_likelihood_at(attempts, values)
+            rows = self._rows_at(attempts, values)
         info.bridges = step + 1
         if acceptances:
             info.resampled, info.acceptance, info.proposal_scale = True, sum(acceptances) / len(acceptances), scale.tolist()
@@ -736,17 +748,21 @@ class ParticleBelief:
         ``-inf`` (and is rejected) instead of raising."""
         attempts = self.attempts if attempts is None else attempts
         poses, labels = _poses(values), values.get(OBJECT_SITE)
-        with pyro.validation_enabled(False):
-            if transition is None:
-                base, since = gm.log_prior(self.prior, values), attempts
-            else:
-                base, since = transition.log_density(poses), attempts[transition.since:]
+        base, since = self._log_base(values, transition, attempts)
         if not since:
             return base
-        rows = _attempt_log_likelihoods(self.likelihood, since, poses, labels)
-        if last_power != 1.0:
-            rows[-1] = rows[-1] * last_power
-        return base + rows.sum(0)
+        return base + _tempered_sum(_attempt_log_likelihoods(self.likelihood, since, poses, labels), last_power)
+
+    def _log_base(self, values: dict, transition: Transition | None, attempts: list) -> tuple[torch.Tensor, list]:
+        """``(N,)`` the target's part other than the likelihood (the prior, or physical mode's
+        transition from each particle's ancestor) and the attempts whose likelihood it takes."""
+        if transition is not None:
+            return transition.log_density(_poses(values)), attempts[transition.since:]
+        fast = getattr(self.prior, "log_prob", None)  # a built-in prior's closed form (the trace's density; tested)
+        if callable(fast) and set(values) == set(POSE_SITES):
+            return fast(values), attempts
+        with pyro.validation_enabled(False):
+            return gm.log_prior(self.prior, values), attempts
 
     def _resampled(self, values: dict, log_weights: torch.Tensor, transition: Transition | None, min_object_prob: float | None = None):
         """Systematic resample of a state to equal weights, or within each object with an
@@ -761,12 +777,12 @@ class ParticleBelief:
             index, log_weights = resample_by_object(log_weights, labels.long(), len(self.object_names), self.generator, min_prob)
         if transition is not None:
             transition = Transition(transition.ancestors[index], transition.mean, transition.std, transition.since)
-        return {name: v[index] for name, v in values.items()}, log_weights, transition
+        return {name: v[index] for name, v in values.items()}, log_weights, transition, index
 
     def resample(self) -> None:
         """Systematic resampling to equal weights; over the object's identity, within each
         object (``resample_by_object``)."""
-        self.values, self.log_weights, self.transition = self._resampled(self.values, self.log_weights, self.transition)
+        self.values, self.log_weights, self.transition, _ = self._resampled(self.values, self.log_weights, self.transition)
 
     def rejuvenate(self) -> float:
         """MCMC moves on the current (equally weighted) particles; returns the mean acceptance."""
@@ -801,16 +817,19 @@ class ParticleBelief:
             values[name] = support.to(values[name].dtype)[pick]
         return values
 
-    def _rejuvenated(self, values: dict, attempts: list, transition: Transition | None, scale: torch.Tensor, last_power: float = 1.0):
+    def _rejuvenated(self, values: dict, attempts: list, transition: Transition | None, scale: torch.Tensor, last_power: float = 1.0,
+                     current: torch.Tensor | None = None):
         """``mcmc_steps`` random-walk MH moves on ``(x, y, theta)`` of every particle, with an exact
         Gibbs sweep over the discrete prior sites before and after (static mode), under
-        ``log_target`` (the last attempt to ``last_power``). Returns
-        ``(values, scale, mean acceptance)``; ``self`` is not changed (its generator advances)."""
+        ``log_target`` (the last attempt to ``last_power``), from ``current``, the target at
+        ``values`` where the caller knows it. Returns ``(values, scale, mean acceptance)``; ``self``
+        is not changed (its generator advances)."""
         gibbs = transition is None and bool(self._discrete_sites())
         if gibbs:
-            values = self._gibbs(values, attempts, last_power)
+            values, current = self._gibbs(values, attempts, last_power), None
         values = dict(values)
-        current = self.log_target(values, attempts, transition, last_power)
+        if current is None:
+            current = self.log_target(values, attempts, transition, last_power)
         min_scale = torch.tensor(self.config.min_scale, dtype=torch.float64)
         max_scale = torch.tensor(self.config.max_scale, dtype=torch.float64)
         accepted = []

@@ -187,6 +187,29 @@ def present_readings(readings: Readings, params: SensorParams) -> torch.Tensor:
     return present
 
 
+def unused_outputs(params: SensorParams, readings: Readings | None = None) -> frozenset:
+    """The ``(head, output)`` pairs of the models that cannot change an attempt's likelihood, so
+    are not predicted: a tied finger 2's (its readings are finger 1's copy), and with the
+    ``readings`` of a type's attempts ``(T, ...)``, the joints and pads of a finger closed in every
+    one and the approach stop's where the object stopped the approach in none."""
+    skip = set()
+    if params.tied:
+        skip |= {("closed", 1), ("joints", 2), ("joints", 3), ("pads", 3), ("pads", 4)}
+    if readings is not None:
+        stopped = observed_stopped(readings.joint_angles, params).reshape(-1, NUM_FINGERS).any(0)
+        for f in range(NUM_FINGERS):
+            if not stopped[f]:
+                skip |= {("joints", 2 * f), ("joints", 2 * f + 1), ("pads", 1 + 2 * f), ("pads", 2 + 2 * f)}
+        if not bool(params.approach_stopped(readings.approach).any()):
+            skip.add(("approach", 0))
+    return frozenset(skip)
+
+
+def _params_of(models, kind: str) -> SensorParams | None:
+    types = getattr(models, "types", None)
+    return None if types is None or kind not in types else types[kind].params
+
+
 @dataclass
 class AttemptTerms:
     """What one attempt's readings (batch ``R``) contribute at predictions of batch ``B``, broadcast
@@ -199,6 +222,7 @@ class AttemptTerms:
     jacobian: torch.Tensor
     z: torch.Tensor
     present: torch.Tensor
+    reading_corr: torch.Tensor  # the readings' correlation within an attempt (SensorParams.reading_corr)
 
 
 def attempt_terms(pred: Prediction, readings: Readings, include_stable: bool = True) -> AttemptTerms:
@@ -233,7 +257,7 @@ def attempt_terms(pred: Prediction, readings: Readings, include_stable: bool = T
     df = par.continuous_df.to(e.dtype)
     z = torch.where(present, warping.warp(e, df), 0.0)
     jacobian = torch.where(present, warping.log_slope(e, df) - log_scale, 0.0).sum(-1)
-    return AttemptTerms(discrete, jacobian, z, present)
+    return AttemptTerms(discrete, jacobian, z, present, par.reading_corr)
 
 
 def attempt_log_prob(pred: Prediction, readings: Readings, include_stable: bool = True) -> torch.Tensor:
@@ -283,6 +307,26 @@ def masked_gaussian_terms(z: torch.Tensor, sigma: torch.Tensor, present: torch.T
     w = torch.linalg.solve_triangular(L, x[..., None], upper=False)[..., 0]
     terms = -0.5 * w * w - torch.log(torch.diagonal(L, dim1=-2, dim2=-1)) - _HALF_LOG_2PI
     return torch.where(present, terms, 0.0)
+
+
+def kronecker_gaussian_terms(z: torch.Tensor, R: torch.Tensor, C: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
+    """``masked_gaussian_terms`` of ``z (*N, T, 7)`` under ``Sigma = R kron C`` (attempt-major), when
+    every attempt has the same ``present (7,)`` readings: then ``Sigma_PP = R kron C_PP`` and its
+    Cholesky factor ``L_R kron L_C``, so one ``T x T`` factor per particle and one ``7 x 7`` serve
+    (``w = L_R^-1 Z L_C^-T``). Returns ``(*N, T, 7)``, 0 at absent readings."""
+    keep = present.nonzero().reshape(-1)
+    out = torch.zeros_like(z)
+    if len(keep) == 0:
+        return out
+    L_C = torch.linalg.cholesky(C.to(z.dtype)[keep][:, keep])
+    L_R, info = torch.linalg.cholesky_ex(R)
+    if bool((info > 0).any()):
+        L_R = torch.linalg.cholesky(R + 1e-6 * torch.eye(R.shape[-1], dtype=R.dtype))
+    Z = z[..., keep]  # (*N, T, P)
+    W = torch.linalg.solve_triangular(L_R, torch.linalg.solve_triangular(L_C, Z.mT, upper=False).mT, upper=False)
+    log_diag = torch.log(torch.diagonal(L_R, dim1=-2, dim2=-1))[..., :, None] + torch.log(torch.diagonal(L_C))
+    out[..., keep] = -0.5 * W * W - log_diag - _HALF_LOG_2PI
+    return out
 
 
 def grouped_gaussian_log_prob(x: torch.Tensor, cov: torch.Tensor, present: torch.Tensor) -> torch.Tensor:
@@ -368,14 +412,14 @@ class GraspLikelihood:
 
     def _type_terms(self, kind: str, attempts: list, poses: torch.Tensor, include_stable: bool):
         """One type's attempts at ``poses (N, 3)``: relative poses ``(N, T, 3)``, ``AttemptTerms``
-        stacked ``(N, T, ...)`` and ``Sigma (N, 7T, 7T)``."""
+        stacked ``(N, T, ...)`` and a function that builds ``Sigma (N, 7T, 7T)`` when asked."""
         frame = Pose2D.from_tensor(poses)
         r = torch.stack([g.relative(frame).as_tensor() for g, _ in attempts], dim=1)  # (N, T, 3)
-        pred = self.models.predict(r, kind, heads=LIKELIHOOD_HEADS)
         readings = Readings(*(torch.stack([getattr(z, name) for _, z in attempts]) for name in ("joint_angles", "pads", "approach", "stable")))
+        params = _params_of(self.models, kind)
+        pred = self.models.predict(r, kind, heads=LIKELIHOOD_HEADS, skip=frozenset() if params is None else unused_outputs(params, readings))
         terms = attempt_terms(pred, readings, include_stable)  # z (N, T, 7), present (T, 7)
-        sigma = joint_covariance(self._kernel(kind, r), pred.params.reading_corr, self.calibration.of(kind).share)
-        return r, terms, sigma
+        return r, terms, lambda: joint_covariance(self._kernel(kind, r), pred.params.reading_corr, self.calibration.of(kind).share)
 
     def _kernel(self, kind: str, r: torch.Tensor) -> torch.Tensor:
         return pose_kernel(r[..., :, None, :], r[..., None, :, :], self.calibration.of(kind).lengthscale, self.symmetry)
@@ -387,9 +431,14 @@ class GraspLikelihood:
         poses = torch.as_tensor(poses, dtype=torch.float64)
         out = torch.zeros(len(attempts), poses.shape[0], dtype=torch.float64)
         for kind, ts in self._groups(attempts).items():
-            _, terms, sigma = self._type_terms(kind, [attempts[t] for t in ts], poses, include_stable)
+            r, terms, sigma = self._type_terms(kind, [attempts[t] for t in ts], poses, include_stable)
             N, T = terms.z.shape[:2]
-            gauss = masked_gaussian_terms(terms.z.reshape(N, -1), sigma, terms.present.reshape(-1)).reshape(N, T, NUM_CONTINUOUS).sum(-1)
+            if bool((terms.present == terms.present[:1]).all()):  # the same readings present in every attempt: Kronecker factors
+                share = self.calibration.of(kind).share
+                R = share * self._kernel(kind, r) + (1.0 - share) * torch.eye(T, dtype=terms.z.dtype)
+                gauss = kronecker_gaussian_terms(terms.z, R, terms.reading_corr, terms.present[0]).sum(-1)
+            else:
+                gauss = masked_gaussian_terms(terms.z.reshape(N, -1), sigma(), terms.present.reshape(-1)).reshape(N, T, NUM_CONTINUOUS).sum(-1)
             rows = terms.discrete + terms.jacobian + gauss  # (N, T)
             out[ts] = (rows * (self.rate(kind) if tempered else 1.0)).T
         return out
@@ -418,7 +467,8 @@ class GraspLikelihood:
         parts = []
         for kind, index in grasps.types().items():
             r = r_all[index]
-            pred = self.models.predict(r, kind, heads=heads)
+            params = _params_of(self.models, kind)
+            pred = self.models.predict(r, kind, heads=heads, skip=frozenset() if params is None else unused_outputs(params))
             past = [attempts[t] for t in groups.get(kind, [])]
             mean, cov = self._conditional(kind, r, pred, past, poses)
             parts.append((index, NextAttempt(pred, mean, cov, self.rate(kind))))
@@ -434,6 +484,7 @@ class GraspLikelihood:
         if not past or share == 0.0:
             return None, C  # the readings' own correlation, the same at every candidate and particle
         r_past, terms, sigma = self._type_terms(kind, past, poses, include_stable=False)
+        sigma = sigma()
         T = r_past.shape[1]
         eye = torch.eye(T * NUM_CONTINUOUS, dtype=sigma.dtype)
         present = terms.present.reshape(-1)  # (7T,)

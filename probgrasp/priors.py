@@ -114,6 +114,14 @@ class GaussianPrior:
         theta = pyro.sample("theta", _heading(self.mean[2], self.kappa))
         return x, y, theta
 
+    def log_prob(self, values: dict) -> torch.Tensor:
+        """``(N,)``: the log density of particle ``values`` (``x``, ``y``, ``theta``, ``(N,)`` each),
+        the same as a trace of the sites (``probgrasp.model.log_prior``; tested) without one: the
+        belief's MCMC moves evaluate it every move."""
+        normal = dist.Normal(self.mean[:2], self.sigma_xy)
+        return (normal.log_prob(torch.stack([values["x"], values["y"]], -1)).sum(-1)
+                + _heading(self.mean[2], self.kappa).log_prob(values["theta"]))
+
     def __repr__(self) -> str:
         body = f"mean={_fmt(self.mean)}, sigma_xy={float(self.sigma_xy):g}, kappa={float(self.kappa):g}"
         return f"{self.label}({body})" if self.label else f"gaussian_prior({body})"

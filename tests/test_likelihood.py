@@ -45,7 +45,7 @@ class FakeModels:
     def __init__(self):
         self.types = {k: SimpleNamespace(params=fake_params(k == "side")) for k in self.grasp_types}
 
-    def predict(self, r, grasp_type, heads=None):
+    def predict(self, r, grasp_type, heads=None, skip=frozenset()):
         off = 0.25 if grasp_type == "top" else 0.0
         batch = r.shape[:-1]
         return Prediction(self.types[grasp_type].params, joint_mean=0.5 + r @ A.T * 5 + off, joint_scale=0.2 + 0.05 * torch.sin(r[..., :1] * 50).expand(batch + (6,)) ** 2,
@@ -239,3 +239,16 @@ def test_grouped_gaussian_log_prob_equals_one_factorisation_per_reading():
     assert torch.allclose(grouped_gaussian_log_prob(x, cov, present), direct)
     shared = cov[0, 0]
     assert torch.allclose(grouped_gaussian_log_prob(x, shared, present), masked_gaussian_terms(x, shared, present[:, :, None]).sum(-1))
+
+
+def test_kronecker_terms_equal_the_full_factorisation():
+    from probgrasp.likelihood import kronecker_gaussian_terms
+
+    r = POSES[:, None] + torch.tensor([[0.0, 0.0, 0.0], [0.002, 0.001, 0.05], [0.004, -0.002, 0.1]], dtype=D)  # (3 particles, 3 attempts)
+    kernel = pose_kernel(r[:, :, None], r[:, None], (0.01, 0.01, 0.2), 1)
+    C = _corr()
+    present = torch.tensor([1, 1, 0, 1, 1, 0, 1], dtype=torch.bool)
+    z = torch.where(present, torch.randn(3, 3, 7, generator=torch.Generator().manual_seed(4), dtype=D), 0.0)
+    R = 0.8 * kernel + 0.2 * torch.eye(3, dtype=D)
+    full = masked_gaussian_terms(z.reshape(3, -1), joint_covariance(kernel, C, 0.8), present.repeat(3)).reshape(3, 3, 7)
+    assert torch.allclose(kronecker_gaussian_terms(z, R, C, present), full)

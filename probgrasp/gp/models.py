@@ -316,13 +316,21 @@ class GraspTypeModels:
         base = tuple(h for h in heads if h not in companions)
         return base + tuple(c for c in COMPANIONS.values() if c in heads or any(COMPANIONS.get(h) == c for h in base))
 
-    def _fast(self, heads: tuple[str, ...]) -> FastSVGP:
-        if heads == HEADS:
-            return self.fast
-        if heads not in self._selected:
-            rows = torch.cat([torch.arange(HEAD_SLICES[h].start, HEAD_SLICES[h].stop) for h in heads])
-            self._selected[heads] = self.fast.select(rows)
-        return self._selected[heads]
+    def _fast(self, heads: tuple[str, ...], skip: frozenset = frozenset()) -> tuple[FastSVGP, torch.Tensor]:
+        """The fast predictor of ``heads``' outputs less ``skip`` (``(head, output)`` pairs), and
+        where those outputs sit among all of ``heads``' outputs ``(O',)``."""
+        key = (heads, skip)
+        if key not in self._selected:
+            rows, kept, start = [], [], 0
+            for h in heads:
+                for o in range(HEAD_OUTPUTS[h]):
+                    if (h, o) not in skip:
+                        rows.append(HEAD_SLICES[h].start + o)
+                        kept.append(start + o)
+                start += HEAD_OUTPUTS[h]
+            fast = self.fast if (heads == HEADS and not skip) else self.fast.select(torch.tensor(rows))
+            self._selected[key] = (fast, torch.tensor(kept))
+        return self._selected[key]
 
     def _assemble(self, mean: torch.Tensor, var: torch.Tensor, heads: tuple[str, ...]) -> Prediction:
         """Latent ``(O, n)`` moments of the stacked outputs of ``heads`` -> a ``Prediction`` of
@@ -352,14 +360,25 @@ class GraspTypeModels:
                 out[key] = out[key] * self.constants[factor].to(out[key].dtype)
         return Prediction(self.params, **out)
 
-    def predict_flat(self, x: torch.Tensor, heads: tuple[str, ...] = HEADS) -> Prediction:
+    def predict_flat(self, x: torch.Tensor, heads: tuple[str, ...] = HEADS, skip: frozenset = frozenset()) -> Prediction:
         """Fast path on ``(n, d)`` features for ``heads`` (computed in the fast predictor's
-        dtype, returned in float64 like the model call)."""
+        dtype, returned in float64 like the model call). ``skip``: ``(head, output)`` pairs not
+        computed (NaN in the prediction; a companion follows its head): the likelihood skips the
+        outputs its readings cannot use, e.g. a tied finger's."""
         heads = self._with_companions(heads)
+        skip = frozenset(skip) | frozenset((c, o) for h, c in COMPANIONS.items() for hh, o in skip if hh == h)
+        fast, kept = self._fast(heads, skip)
         # The companions come last and only their means are used (``_assemble``).
-        var_outputs = sum(HEAD_OUTPUTS[h] for h in heads if h not in COMPANIONS.values())
-        mean, var = self._fast(heads).predict(x, var_outputs)
-        return self._assemble(mean.to(torch.float64), var.to(torch.float64), heads)
+        var_outputs = sum(1 for h in heads if h not in COMPANIONS.values() for o in range(HEAD_OUTPUTS[h]) if (h, o) not in skip)
+        mean, var = fast.predict(x, var_outputs)
+        if not skip:
+            return self._assemble(mean.to(torch.float64), var.to(torch.float64), heads)
+        total = sum(HEAD_OUTPUTS[h] for h in heads)
+        full_mean = torch.full((total, x.shape[0]), float("nan"), dtype=torch.float64)
+        full_var = torch.full((total, x.shape[0]), float("nan"), dtype=torch.float64)
+        full_mean[kept] = mean.to(torch.float64)
+        full_var[kept[:var_outputs]] = var.to(torch.float64)
+        return self._assemble(full_mean, full_var, heads)
 
     def predict_with_model(self, x: torch.Tensor, heads: tuple[str, ...] = HEADS) -> Prediction:
         """The same through the GPyTorch model calls (slower)."""
@@ -428,9 +447,10 @@ class LearnedGraspModels:
         except KeyError:
             raise ValueError(f"no model for grasp type {grasp_type!r} of the {self.object_name}; known: {', '.join(self.types)}") from None
 
-    def predict(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS) -> Prediction:
+    def predict(self, r: torch.Tensor, grasp_type: str, heads: tuple[str, ...] = HEADS, skip: frozenset = frozenset()) -> Prediction:
         """Predictions of ``heads`` (all by default; ``SENSOR_HEADS`` or ``STABILITY_HEADS`` for
-        a decision that needs only those) at relative poses ``r (*B, 3)``; batch shape ``B``."""
+        a decision that needs only those) at relative poses ``r (*B, 3)``; batch shape ``B``.
+        ``skip``: ``(head, output)`` pairs left out (NaN; ``GraspTypeModels.predict_flat``)."""
         models = self._type(grasp_type)
         unknown = [h for h in heads if h not in HEADS]
         if unknown:
@@ -442,7 +462,7 @@ class LearnedGraspModels:
         # The number of calls nearest to n / chunk, of equal size: a batch a little above the
         # chunk (an MH move's 1000 particles) is one call, not a full one and a sliver.
         calls = max(1, round(len(x) / chunk))
-        parts = [models.predict_flat(part, heads) for part in torch.split(x, -(-len(x) // calls))]
+        parts = [models.predict_flat(part, heads, skip) for part in torch.split(x, -(-len(x) // calls))]
         pred = parts[0] if len(parts) == 1 else Prediction.cat(parts)
         return pred.map(lambda t: t.reshape(batch + t.shape[1:]))
 
