@@ -73,9 +73,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    if args.preset:
+    if args.preset:  # the preset's sizes, where the command line left an option at its default
         for key, value in PRESETS[args.preset].items():
-            setattr(args, key, value)
+            if getattr(args, key) == parser.get_default(key):
+                setattr(args, key, value)
     for name in ("poses", "attempts", "particles", "grasps", "readings", "workers"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be at least 1, got {getattr(args, name)}")

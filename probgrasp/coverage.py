@@ -68,7 +68,8 @@ def band_summary(rows: list[dict], axes: tuple[str, ...] = ("x", "y")) -> dict:
     """Per interval (90%, 50%), over the rows of ``axes``: how many coverages lie in the target band
     (``BANDS``), how many rows' 95% Wilson intervals exclude the nominal level, the rows that
     miss, and what a calibrated belief would give at the rows' sizes: the expected number in band
-    and the probability that every row is (binomial, rows taken as independent)."""
+    and the probability that every row is (binomial, rows taken as independent). Keyed ``"90"``
+    and ``"50"`` (as a JSON file reads back)."""
     from scipy.stats import binom
 
     out = {}
@@ -77,7 +78,7 @@ def band_summary(rows: list[dict], axes: tuple[str, ...] = ("x", "y")) -> dict:
         p = level / 100
         inside = [binom.cdf(math.floor(hi * r["n"] + 1e-9), r["n"], p) - binom.cdf(math.ceil(lo * r["n"] - 1e-9) - 1, r["n"], p) for r in chosen]
         key = f"coverage{level}"
-        out[level] = {"rows": len(chosen), "in_band": sum(in_band(r, level) for r in chosen),
+        out[str(level)] = {"rows": len(chosen), "in_band": sum(in_band(r, level) for r in chosen),
                       "ci_excludes_nominal": sum(not (r[f"{key}_ci"][0] <= p <= r[f"{key}_ci"][1]) for r in chosen),
                       "missed": [{k: r[k] for k in ("object", "uncertainty", "method", "attempt", "axis", "n", key, f"{key}_ci")}
                                  for r in chosen if not in_band(r, level)],
@@ -94,7 +95,8 @@ def markdown(rows: list[dict], axes: tuple[str, ...] = ("x", "y")) -> str:
                      f"{r['coverage90_ci'][0]:.3f}-{r['coverage90_ci'][1]:.3f} | {r['coverage50']:.3f} | "
                      f"{r['coverage50_ci'][0]:.3f}-{r['coverage50_ci'][1]:.3f} |")
     lines.append("")
-    for level, b in band_summary(rows, axes).items():
+    for key, b in band_summary(rows, axes).items():
+        level = int(key)
         lo, hi = BANDS[level]
         lines.append(f"{level}% intervals, {' and '.join(axes)}: {b['in_band']} of {b['rows']} rows in {lo:.0%}-{hi:.0%}, {b['ci_excludes_nominal']} "
                      f"whose 95% CI excludes {level}%; a calibrated belief at these sizes: {b['calibrated_expected_in_band']:.1f} "
