@@ -6,7 +6,8 @@ three grasps made where a belief put them. Per grasp type, on the episodes of th
 
 * the **shared error** (``share``, ``lengthscale``: ``probgrasp.likelihood``) by maximum likelihood
   of the episodes' readings at their true poses, on a grid (``SHARES`` x ``LENGTHS_XY`` x
-  ``LENGTHS_THETA``): the log score of the joint predictive, a proper scoring rule. Only the
+  ``LENGTHS_THETA``): the log score of the joint predictive, a proper scoring rule; kept only
+  where it beats independent attempts by more than its parameters (AIC). Only the
   Gaussian part of the likelihood depends on them, so it alone is evaluated, batched over the
   episodes that made two or more attempts of the type;
 * the **learning rate** by the sandwich on the same episodes (Pauli, Racugno and Ventura 2011;
@@ -105,7 +106,8 @@ def fit_shared_error(models, kind: str, episodes: list[Episode]) -> dict:
     for share, lxy, lt in itertools.product(SHARES[1:], LENGTHS_XY, thetas):
         grid.append({"share": share, "lengthscale": [lxy, lxy, lt], "log_score": gaussian_log_score(groups, C, share, (lxy, lxy, lt), symmetry)})
     best = max(grid, key=lambda row: row["log_score"])
-    if best["log_score"] <= independent:
+    if best["log_score"] - independent <= len(best["lengthscale"]) - (symmetry < 1) + 1:
+        # AIC: the shared error's share and lengthscales must buy more log score than they cost.
         best = {"share": 0.0, "lengthscale": list(TypeCalibration().lengthscale), "log_score": independent}
     return {**best, "log_score_independent": independent, "episodes": count, "grid": grid}
 
