@@ -9,12 +9,13 @@ import torch
 
 from probgrasp.gp.checkpoint import CheckpointError, load_models, save_models
 from probgrasp.gp.dataset import POSITION_RANGE, GraspDataset, sample_relative_poses
-from probgrasp.gp.metrics import joint_pit, roc_auc
-from probgrasp.gp.models import GraspTypeModels, LearnedGraspModels, TrainConfig, features
+from probgrasp.accuracy import joint_pit, roc_auc
+from probgrasp.gp import warping
+from probgrasp.gp.models import GraspTypeModels, LearnedGraspModels, TrainConfig, features, reading_correlation
 from probgrasp.gp.prediction import Readings
 from probgrasp.gp.svgp import FastSVGP, fit_svgp, model_predict
-from probgrasp.model import log_likelihood
-from probgrasp.sensing import log_prob
+from probgrasp.likelihood import GraspLikelihood, attempt_log_prob
+from probgrasp.model import traced_log_likelihood
 from probgrasp.pose import Grasp
 from probgrasp.sim.hand import DISTAL_LIMIT, PROXIMAL_LIMIT
 
@@ -126,15 +127,38 @@ def test_batched_log_likelihood_equals_loop_over_pairs(type_models):
     frames = Pose2D(torch.tensor([g.x for g in grasps], dtype=D)[:, None], torch.tensor([g.y for g in grasps], dtype=D)[:, None],
                     torch.tensor([g.psi for g in grasps], dtype=D)[:, None])
     r = Pose2D.from_tensor(poses).relative_to(frames).as_tensor()  # (G, N, 3)
-    batched = log_prob(learned.predict(r, "side"), readings)
+    batched = attempt_log_prob(learned.predict(r, "side"), readings)
     assert batched.shape == (G, N)
     # Loop: one (grasp, pose) pair at a time, through the Pyro model's trace and GPyTorch calls.
+    likelihood = GraspLikelihood(learned)
     for g, grasp in enumerate(grasps):
         for n in range(N):
-            single = log_likelihood(learned, grasp, readings, poses[n:n + 1])
+            single = traced_log_likelihood(likelihood, [(grasp, readings)], poses[n:n + 1])
             assert single.item() == pytest.approx(batched[g, n].item(), rel=1e-9, abs=1e-9)
             pred = learned.predict_with_model(r[g, n][None], "side")
-            assert log_prob(pred, readings).item() == pytest.approx(batched[g, n].item(), rel=1e-9, abs=1e-9)
+            assert attempt_log_prob(pred, readings).item() == pytest.approx(batched[g, n].item(), rel=1e-9, abs=1e-9)
+
+
+def test_skipped_outputs_change_nothing_else(type_models):
+    x = features(torch.as_tensor(synthetic_dataset(30, 4).relative))
+    full = type_models.predict_flat(x)
+    part = type_models.predict_flat(x, skip=frozenset({("joints", 2), ("joints", 3), ("pads", 3), ("approach", 0)}))
+    assert torch.isnan(part.joint_mean[:, 2:4]).all() and torch.isnan(part.approach_mean).all() and torch.isnan(part.pad_prob[:, 3]).all()
+    assert torch.equal(part.joint_mean[:, :2], full.joint_mean[:, :2]) and torch.equal(part.joint_scale[:, 4:], full.joint_scale[:, 4:])
+    assert torch.equal(part.closed_prob, full.closed_prob) and torch.equal(part.stable_prob, full.stable_prob)
+
+
+def test_the_readings_constants_recover_a_known_shape_and_correlation():
+    g = torch.Generator().manual_seed(0)
+    e = torch.distributions.StudentT(4.0).sample((4000,)) * 0.6
+    k, df = warping.fit_shape(e)
+    assert k == pytest.approx(0.6, rel=0.1) and 2.5 < df < 7
+    corr = torch.tensor([[1.0, 0.6, 0.0], [0.6, 1.0, -0.3], [0.0, -0.3, 1.0]], dtype=D)
+    z = torch.randn(5000, 3, generator=g, dtype=D) @ torch.linalg.cholesky(corr).T
+    z7 = torch.cat([z, torch.randn(5000, 4, generator=g, dtype=D)], 1)
+    present = torch.rand(5000, 7, generator=g) < 0.8
+    found = reading_correlation(z7, present, exclude=(5,))
+    assert torch.allclose(found[:3, :3], corr, atol=0.05) and found[5, :5].abs().max() < 1e-12 and found[5, 5] == pytest.approx(1.0)
 
 
 def test_unknown_grasp_type_lists_known(learned):
@@ -153,7 +177,7 @@ def test_checkpoint_round_trip(tmp_path, learned):
         va, vb = getattr(a.params, name), getattr(b.params, name)
         assert (va is None and vb is None) or torch.equal(torch.as_tensor(va), torch.as_tensor(vb)), name
     sidecar = json.loads((tmp_path / "models.json").read_text())
-    assert sidecar["object"] == "box" and sidecar["format_version"] == 2 and sidecar["seed"] == 0
+    assert sidecar["object"] == "box" and sidecar["format_version"] == 3 and sidecar["seed"] == 0
 
 
 def test_corrupt_truncated_and_mismatched_checkpoints_are_refused(tmp_path, learned, monkeypatch):
@@ -177,7 +201,7 @@ def test_corrupt_truncated_and_mismatched_checkpoints_are_refused(tmp_path, lear
         load_models(path)
     monkeypatch.undo()
     monkeypatch.setattr(ckpt, "FORMAT_VERSION", 99)
-    with pytest.raises(CheckpointError, match="format version 2"):
+    with pytest.raises(CheckpointError, match="format version 3"):
         load_models(path)
     monkeypatch.undo()
     (tmp_path / "models.json").unlink()

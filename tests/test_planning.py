@@ -6,13 +6,12 @@ import pytest
 import torch
 
 from probgrasp.belief import ParticleBelief, discrete_entropy
-from probgrasp.gp.models import SENSOR_HEADS, STABILITY_HEADS
 from probgrasp.gp.prediction import Prediction, SensorParams
-from probgrasp.planning import GraspSet, candidate_grasps, expected_entropy, expected_stability, make_planner, predict_grasps
-from probgrasp.planning.expected import reading_draws, simulate_readings
+from probgrasp.likelihood import SENSOR_HEADS, Calibration, GraspLikelihood, TypeCalibration
+from probgrasp.planning import GraspSet, candidate_grasps, expected_entropy, expected_stability, make_planner
+from probgrasp.planning.expected import STABILITY_HEADS, reading_draws
 from probgrasp.planning.lookahead import lookahead_values, next_grasp_set
 from probgrasp.planning.planners import parse_method
-from probgrasp.sensing import log_prob
 from probgrasp.pose import Grasp
 from probgrasp.priors import gaussian_prior, large_uncertainty
 
@@ -31,15 +30,17 @@ class ToyModels:
     def __init__(self):
         self.heads = []
 
-    def predict(self, r, grasp_type, heads=None):
+    def predict(self, r, grasp_type, heads=None, skip=frozenset()):
         self.heads.append(tuple(heads))
         b = r.shape[:-1]
         full = lambda v, w: torch.full(b + (w,), v, dtype=D)  # noqa: E731
         mean = torch.zeros(b + (6,), dtype=D)
         mean[..., 0] = 20 * r[..., 1]
-        params = SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), approach_beta=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
+        # Closed fingers never (closed_prob 0; the joints read below the closed mean); the approach
+        # always reads as free (its band spans metres): the joints alone carry information.
+        params = SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), approach_df=torch.tensor(5.0, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
                               closed_scale=torch.full((6,), 0.01, dtype=D), tied=False, tie_scale=torch.full((2,), 0.01, dtype=D),
-                              approach_df=torch.tensor(5.0, dtype=D), free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D))
+                              free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D), reading_corr=torch.eye(7, dtype=D))
         return Prediction(params, joint_mean=mean, joint_scale=full(0.01, 6), closed_prob=full(0.0, 3), pad_prob=full(0.5, 7),
                           approach_free_prob=full(0.5, 1)[..., 0], approach_mean=torch.zeros(b, dtype=D), approach_scale=torch.ones(b, dtype=D),
                           stable_prob=torch.exp(-(r[..., 0] ** 2 + r[..., 1] ** 2) / (2 * WIDTH**2)),
@@ -104,15 +105,14 @@ def test_batched_expected_entropy_equals_loop():
     belief = ParticleBelief.from_prior(prior, 40, seed=0, models=ToyModels())
     belief.log_weights = torch.log_softmax(torch.randn(40, dtype=D, generator=torch.Generator().manual_seed(1)), 0)
     grasps = candidate_grasps(belief, ("side",), num_grasps=12, seed=0)
-    pred = predict_grasps(belief.models, grasps, belief.poses, SENSOR_HEADS)
-    batched = expected_entropy(belief, grasps, num_samples=5, seed=3, pred=pred, max_elements=100, dtype=D)  # forces chunking
-    (index, part), = pred.parts
-    readings = simulate_readings(part, reading_draws(belief.weights, 5, 3), 3)
+    batched = expected_entropy(belief, grasps, num_samples=5, seed=3, max_elements=100, dtype=D)  # forces chunking
+    (index, part), = belief.likelihood.next_attempt([], grasps, belief.poses, SENSOR_HEADS).parts
+    readings = part.sample(reading_draws(belief.weights, 5, 3), 3)
     for g in range(len(grasps)):
         values = []
         for k in range(5):
             z = readings.map(lambda t: t[g, k])
-            ll = torch.stack([log_prob(part.map(lambda t: t[g, i]), z, include_stable=False) for i in range(40)])
+            ll = torch.stack([part.rows(slice(g, g + 1)).log_prob(z.map(lambda t: t[None, None]), include_stable=False)[0, 0, i] for i in range(40)])
             values.append(discrete_entropy(belief.log_weights + ll))
         assert batched[index[g]].item() == pytest.approx(torch.stack(values).mean().item(), rel=1e-10, abs=1e-12)
     # a grasp's readings do not depend on the other candidates scored beside it
@@ -126,7 +126,7 @@ def test_decisions_predict_only_the_heads_they_need():
     assert set(belief.models.heads[:-1]) == {STABILITY_HEADS}  # the last call: the chosen grasp's entropy, for the record
     belief.models.heads.clear()
     make_planner("informative", tau=0.6).decide(belief, grasps=GRASPS)
-    assert belief.models.heads[0] == STABILITY_HEADS and belief.models.heads[1] == SENSOR_HEADS
+    assert belief.models.heads[0] == STABILITY_HEADS and belief.models.heads[1] == SENSOR_HEADS and len(belief.models.heads) == 2
 
 
 def test_expected_stability_equals_monte_carlo():
@@ -136,7 +136,7 @@ def test_expected_stability_equals_monte_carlo():
     exact = expected_stability(belief, grasps)
     g = torch.Generator().manual_seed(5)
     draws = torch.multinomial(belief.weights, 200000, replacement=True, generator=g)
-    mc = predict_grasps(belief.models, grasps, belief.poses[draws], STABILITY_HEADS).scatter(lambda p: p.stable_prob.mean(1))
+    mc = belief.models.predict(grasps.relative(belief.poses[draws]), "side", heads=STABILITY_HEADS).stable_prob.mean(1)
     assert torch.allclose(exact, mc, atol=3e-3)
 
 
@@ -186,7 +186,7 @@ PROBE_GRASPS = GraspSet.from_grasps([Grasp(0.0, 10.0 * j, 0.0) for j in range(le
 
 
 class TableModels(ToyModels):
-    def predict(self, r, grasp_type, heads=None):
+    def predict(self, r, grasp_type, heads=None, skip=frozenset()):
         pred = super().predict(r, grasp_type, heads)
         pose = r[..., 0].round().long().clamp(0, 1)
         grasp = (-r[..., 1] / 10).round().long()
@@ -225,8 +225,7 @@ def test_lookahead_values_closed_form():
 
 def test_lookahead_next_grasp_set_and_its_size():
     belief = table_belief()
-    (_, part), = predict_grasps(belief.models, PROBE_GRASPS, belief.poses, STABILITY_HEADS).parts
-    stable = part.stable_prob  # (G, N), one grasp type
+    stable = belief.likelihood.stable_prob(PROBE_GRASPS, belief.poses)  # (G, N)
     # Three next grasps: the two most stable (0, then 2 at A), then the best for B's mass (3).
     assert next_grasp_set(stable, belief.weights, 3).tolist() == [0, 2, 3]
     assert next_grasp_set(stable, belief.weights, 9).tolist() == [0, 1, 2, 3, 4]
@@ -245,7 +244,7 @@ def test_lookahead_values_do_not_depend_on_the_other_candidates():
     planner = make_planner("lookahead", num_samples=8, next_grasps=12, seed=2)
     values, _ = planner.values(belief, belief.models, grasps)
     assert ((values >= expected_stability(belief, grasps) - 1e-6) & (values <= 1 + 1e-6)).all()  # a second try never hurts
-    chunked = lookahead_values(predict_grasps(belief.models, grasps, belief.poses, STABILITY_HEADS + SENSOR_HEADS),
+    chunked = lookahead_values(belief.likelihood.next_attempt([], grasps, belief.poses, STABILITY_HEADS + SENSOR_HEADS),
                                belief.log_weights - torch.logsumexp(belief.log_weights, 0), num_samples=8, seed=2, num_next=12,
                                max_elements=50, dtype=D)[0]
     assert torch.allclose(values.to(D), chunked, atol=1e-5)
@@ -269,9 +268,8 @@ def test_lookahead_options_and_method_specs():
 
 def test_realised_entropy_is_what_the_expected_entropy_averages():
     belief = two_pose_belief()
-    pred = predict_grasps(belief.models, GRASPS, belief.poses, SENSOR_HEADS)
-    (_, part), = pred.parts
-    readings = simulate_readings(part, torch.tensor([0]), seed=0)  # a reading of pose A at every grasp
+    (_, part), = belief.likelihood.next_attempt([], GRASPS, belief.poses, SENSOR_HEADS).parts
+    readings = part.sample(torch.tensor([0]), seed=0)  # a reading of pose A at every grasp
     planner = make_planner("informative")
     realised = [planner.realised_entropy(belief, GRASPS.grasp(g), readings.map(lambda t: t[g, 0])) for g in range(3)]
     assert realised[0] == pytest.approx(math.log(2), abs=1e-9) and realised[2] == pytest.approx(math.log(2), abs=1e-9)
@@ -279,17 +277,10 @@ def test_realised_entropy_is_what_the_expected_entropy_averages():
 
 
 def test_lookahead_tempers_the_update_as_the_belief_does():
-    from dataclasses import replace
-
-    class Tempered(TableModels):
-        def predict(self, r, grasp_type, heads=None):
-            pred = super().predict(r, grasp_type, heads)
-            pred.params = replace(pred.params, temperature=torch.tensor(0.5, dtype=D))
-            return pred
-
+    tempered = GraspLikelihood(TableModels(), Calibration({"side": TypeCalibration(rate=0.5)}))
     values = {"x": torch.tensor([0.0, 1.0], dtype=D), "y": torch.zeros(2, dtype=D), "theta": torch.zeros(2, dtype=D)}
-    belief = ParticleBelief(gaussian_prior(), Tempered(), values, torch.full((2,), -math.log(2), dtype=D))
-    got, _ = make_planner("lookahead", num_samples=16, next_grasps=5).values(belief, belief.models, PROBE_GRASPS)
+    belief = ParticleBelief(gaussian_prior(), tempered, values, torch.full((2,), -math.log(2), dtype=D))
+    got, _ = make_planner("lookahead", num_samples=16, next_grasps=5).values(belief, None, PROBE_GRASPS)  # the belief's own likelihood
     # Failing at 2 (at A) leaves w ∝ (0.1^0.5, 1): the next grasp 3 at B then holds with 0.85 * P(B).
     b = 1 / (1 + 0.1**0.5)
     assert got[2].item() == pytest.approx(0.45 + 0.55 * 0.85 * b, abs=1e-5)
