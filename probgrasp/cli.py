@@ -164,7 +164,8 @@ def _train(args) -> int:
     create_object(args.name, args.mesh, root / args.name, scale=args.scale, mass=args.mass, friction=args.friction, up=args.up,
                   symmetry=args.symmetry)
     print(f"described {args.mesh} as {args.name!r} in {root / args.name / 'object.json'}")
-    recipe = default_recipe(args.name, grasps=args.grasps)
+    recipe = default_recipe(args.name, grasps=args.grasps, types=tuple(args.types.split(",")), iterations=args.iterations,
+                            num_inducing=args.num_inducing, episodes=args.episodes, particles=args.particles)
     if not args.quiet:
         print(f"building its models with the default recipe ({root / args.name / 'recipe.toml'}): simulated grasps, two rounds of GP fits, "
               f"episodes for the likelihood's calibration and a calibration report; about 30-45 minutes on 2 cores", flush=True)
@@ -247,6 +248,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--mass", type=positive_float, default=0.3, help="kg")
     train.add_argument("--friction", type=non_negative_float, default=0.6, help="lateral friction coefficient")
     train.add_argument("--grasps", type=positive_int, default=None, help="simulated grasps per grasp type in round 1 (default: the default recipe's)")
+    train.add_argument("--types", default="side,top", help="grasp types to model")
+    train.add_argument("--iterations", type=positive_int, default=None, help="optimiser steps per GP (default: the default recipe's)")
+    train.add_argument("--num-inducing", type=positive_int, default=None, help="inducing points per GP (default: the default recipe's)")
+    train.add_argument("--episodes", type=positive_int, default=None,
+                       help="episodes per planner and level in every round of episodes (default: the default recipe's)")
+    train.add_argument("--particles", type=positive_int, default=None, help="belief particles in the recipe's episodes (default: the default recipe's)")
     train.add_argument("--workers", type=positive_int, default=2, help="simulation and episode processes")
     train.add_argument("--models-dir", type=directory, default=None, help="where to write NAME/ (default: $" + ENV_VAR
                        + ", else ~/.local/share/probgrasp/models)")
@@ -321,6 +328,9 @@ def _check(parser: argparse.ArgumentParser, args) -> None:
             sub.error(f"argument --name: {e}")
         if args.mesh.suffix.lower() not in (".obj", ".stl", ".urdf"):
             sub.error(f"argument --mesh: {args.mesh} is neither OBJ, STL nor URDF")
+        unknown = [t for t in args.types.split(",") if t not in ("side", "top")]
+        if unknown:
+            sub.error(f"argument --types: unknown grasp types {', '.join(unknown)}; known: side, top")
     if args.command == "build-models" and args.object is not None:
         from probgrasp.paths import shipped_models_dir
 

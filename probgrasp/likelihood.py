@@ -107,11 +107,14 @@ class Calibration:
     fit: dict = field(default_factory=dict)
 
     @classmethod
-    def default(cls, grasp_types) -> "Calibration":
-        """No shared error, rate 1, for every type (a checkpoint without a record)."""
+    def default(cls, grasp_types=()) -> "Calibration":
+        """No shared error, rate 1, for every type (a checkpoint without a record; with no
+        ``grasp_types``, for whatever type is asked)."""
         return cls({t: TypeCalibration() for t in grasp_types})
 
     def of(self, grasp_type: str) -> TypeCalibration:
+        if not self.types:
+            return TypeCalibration()
         try:
             return self.types[grasp_type]
         except KeyError:
@@ -383,8 +386,8 @@ class GraspLikelihood:
 
     def __init__(self, models, calibration: Calibration | None = None):
         self.models = models
-        self.calibration = calibration if calibration is not None else Calibration.default(models.grasp_types)
-        missing = [t for t in models.grasp_types if t not in self.calibration.types]
+        self.calibration = calibration if calibration is not None else Calibration.default(getattr(models, "grasp_types", ()))
+        missing = [t for t in getattr(models, "grasp_types", ()) if self.calibration.types and t not in self.calibration.types]
         if missing:
             raise ValueError(f"the likelihood calibration of the {models.object_name} lacks grasp type(s) {missing}")
 
@@ -394,7 +397,7 @@ class GraspLikelihood:
 
     @property
     def grasp_types(self) -> tuple[str, ...]:
-        return self.models.grasp_types
+        return tuple(getattr(self.models, "grasp_types", ("side", "top")))
 
     @property
     def symmetry(self) -> int:

@@ -218,11 +218,15 @@ def load(path) -> Recipe:
     return parse(text, str(path))
 
 
-def default_recipe(object_name: str, grasps: int | None = None) -> Recipe:
+def default_recipe(object_name: str, grasps: int | None = None, types: tuple[str, ...] | None = None, iterations: int | None = None,
+                   num_inducing: int | None = None, episodes: int | None = None, particles: int | None = None) -> Recipe:
     """The defaults for a user's own object (``probgrasp train --mesh``): sized to finish in well
-    under 45 minutes on 2 cores, report included; ``grasps`` per type in round 1 if given."""
-    recipe = Recipe(object_name, data=DataSpec(grasps=grasps or 1500),
-                    planned=RoundSpec(uncertainty=("large",), episodes=40, seed=100),
-                    fit=RoundSpec(episodes=40, seed=200),
-                    report=RoundSpec(planners=("stability",), uncertainty=("large",), episodes=200, seed=300))
+    under 45 minutes on 2 cores, report included. Any argument given replaces its default:
+    ``grasps`` per type in round 1, the grasp ``types``, the GPs' ``iterations`` and
+    ``num_inducing``, the ``episodes`` per planner and level of every round, their ``particles``."""
+    models = ModelsSpec(types=types or GRASP_TYPES, iterations=iterations or ModelsSpec.iterations, num_inducing=num_inducing or ModelsSpec.num_inducing)
+    recipe = Recipe(object_name, models=models, data=DataSpec(grasps=grasps or 1500), episodes=EpisodeSpec(particles=particles or EpisodeSpec.particles),
+                    planned=RoundSpec(uncertainty=("large",), episodes=episodes or 40, seed=100),
+                    fit=RoundSpec(episodes=episodes or 40, seed=200),
+                    report=RoundSpec(planners=("stability",), uncertainty=("large",), episodes=episodes or 200, seed=300))
     return parse(recipe.to_toml(), f"the default recipe of {object_name}")
