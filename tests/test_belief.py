@@ -9,6 +9,7 @@ import torch
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief, circular_mean, discrete_entropy, find_modes, knn_entropy, systematic_resample
 from probgrasp.gp.prediction import Prediction, Readings, SensorParams
+from probgrasp.likelihood import GraspLikelihood
 from probgrasp.pose import Grasp
 from probgrasp.priors import gaussian_prior, mixture_prior
 
@@ -23,7 +24,7 @@ class LinearGaussianModels:
 
     object_name = "toy"
 
-    def predict(self, r, grasp_type, heads=None):
+    def predict(self, r, grasp_type, heads=None, skip=frozenset()):
         b = r.shape[:-1]
         mean = torch.zeros(b + (6,), dtype=D)
         mean[..., 0], mean[..., 1] = r[..., 0], r[..., 1]
@@ -35,11 +36,11 @@ class LinearGaussianModels:
 
 
 def toy_params():
-    """Nearly Gaussian joints (1e6 degrees of freedom), no correlation, no tie; an approach
-    reading that says nothing (its distribution does not depend on the pose)."""
-    return SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), approach_beta=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
+    """Nearly Gaussian joints (1e6 degrees of freedom), no correlation between readings, no tie;
+    an approach reading that says nothing (its distribution does not depend on the pose)."""
+    return SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), approach_df=torch.tensor(5.0, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
                         closed_scale=torch.full((6,), 0.01, dtype=D), tied=False, tie_scale=torch.full((2,), 0.01, dtype=D),
-                        approach_df=torch.tensor(5.0, dtype=D), free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D))
+                        free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D), reading_corr=torch.eye(7, dtype=D))
 
 
 def reading(zx, zy):
@@ -75,7 +76,7 @@ def grid_posterior(prior, models, attempts, n=41):
     ts = torch.linspace(-math.pi, math.pi, 37, dtype=D)[:-1]
     X, Y, T = torch.meshgrid(xs, xs, ts, indexing="ij")
     values = {"x": X.reshape(-1), "y": Y.reshape(-1), "theta": T.reshape(-1)}
-    log_p = gm.log_joint(prior, models, attempts, values)
+    log_p = gm.log_joint(prior, GraspLikelihood(models), attempts, values)
     w = torch.exp(log_p - torch.logsumexp(log_p, 0))
     return values, w
 
@@ -150,7 +151,7 @@ def test_entropies():
 def test_underflowing_likelihoods_stay_finite(monkeypatch):
     belief = ParticleBelief.from_prior(gaussian_prior(), 100, seed=4, models=LinearGaussianModels())
     ll = -900.0 - torch.arange(100, dtype=D)  # e^-900 underflows to 0 in float64
-    monkeypatch.setattr(gm, "log_likelihood", lambda *a: ll.clone())
+    monkeypatch.setattr(GraspLikelihood, "attempt_log_likelihoods", lambda self, attempts, poses, *a, **k: ll.clone()[None])
     info = belief.update(Grasp(0, 0, 0), reading(0, 0))
     assert torch.isfinite(belief.log_weights).all() and not info.recovered
     expected = torch.softmax(-torch.arange(100, dtype=D), 0)  # what linear space would give, were it not 0/0
@@ -161,8 +162,8 @@ def test_underflowing_likelihoods_stay_finite(monkeypatch):
 def test_zero_likelihood_everywhere_recovers_with_a_warning(monkeypatch):
     belief = ParticleBelief.from_prior(gaussian_prior(sigma_xy=0.01), 200, seed=5, models=LinearGaussianModels())
     spread_before = belief.covariance()[0, 0].item()
-    monkeypatch.setattr(gm, "log_likelihood", lambda *a: torch.full((200,), -math.inf, dtype=D))
-    monkeypatch.setattr(gm, "attempt_log_likelihoods", lambda models, attempts, poses: torch.full((1, 200), -math.inf, dtype=D))
+    monkeypatch.setattr(GraspLikelihood, "attempt_log_likelihoods",
+                        lambda self, attempts, poses, *a, **k: torch.full((len(attempts), len(poses)), -math.inf, dtype=D))
     with pytest.warns(RuntimeWarning, match="zero likelihood"):
         info = belief.update(Grasp(0, 0, 0), reading(0, 0))
     assert info.recovered
@@ -200,15 +201,6 @@ def test_rejuvenation_targets_the_posterior_and_adapts():
     assert belief.covariance()[0, 0].item() == pytest.approx(post_var, rel=0.15)
 
 
-def test_nuts_kernel_runs_from_the_particles():
-    belief = ParticleBelief.from_prior(gaussian_prior(sigma_xy=0.02), 200, seed=8, models=LinearGaussianModels(),
-                                       config=BeliefConfig(ess_threshold=1.0, kernel="nuts", nuts_warmup=5))
-    info = belief.update(Grasp(0, 0, 0), reading(0.01, 0.0))
-    assert info.resampled and info.acceptance > 0.5  # fraction of particles moved
-    post_var = 1 / (1 / 0.02**2 + 1 / NOISE**2)
-    assert belief.mean()[0].item() == pytest.approx(post_var * 0.01 / NOISE**2, abs=0.003)
-
-
 def test_serialisation_round_trip():
     prior = gaussian_prior()
     belief = ParticleBelief.from_prior(prior, 100, seed=9, models=LinearGaussianModels())
@@ -244,7 +236,8 @@ def bimodal_grid(prior, models, attempts):
     xs = torch.linspace(-0.06, 0.06, 241, dtype=D)
     X, Y = torch.meshgrid(xs, xs, indexing="ij")
     grid = {"x": X.reshape(-1), "y": Y.reshape(-1), "theta": torch.zeros(X.numel(), dtype=D)}
-    log_p = torch.logsumexp(torch.stack([gm.log_joint(prior, models, attempts, {**grid, "component": torch.full_like(grid["x"], k)})
+    likelihood = GraspLikelihood(models)
+    log_p = torch.logsumexp(torch.stack([gm.log_joint(prior, likelihood, attempts, {**grid, "component": torch.full_like(grid["x"], k)})
                                          for k in (0.0, 1.0)]), 0)
     return grid, torch.exp(log_p - torch.logsumexp(log_p, 0))
 
@@ -363,8 +356,8 @@ class SharpModels(LinearGaussianModels):
 
     noise = 3e-4
 
-    def predict(self, r, grasp_type, heads=None):
-        pred = super().predict(r, grasp_type, heads)
+    def predict(self, r, grasp_type, heads=None, skip=frozenset()):
+        pred = super().predict(r, grasp_type, heads, skip)
         pred.joint_scale = torch.full_like(pred.joint_scale, self.noise)
         return pred
 
@@ -393,20 +386,17 @@ def test_bridging_finds_a_sharp_likelihood_that_one_step_collapses_on():
     assert max(one_step_ratio) > 1.5  # the check can tell them apart
 
 
-class BridgedSharpModels(SharpModels):
-    bridged = True
-
-
-@pytest.mark.parametrize("models, config, bridged", [(BridgedSharpModels(), None, True), (BridgedSharpModels(), BeliefConfig(bridging=False), False),
-                                                     (SharpModels(), None, False), (SharpModels(), BeliefConfig(bridging=True), True)])
-def test_a_default_belief_bridges_as_its_models_were_calibrated(models, config, bridged):
+@pytest.mark.parametrize("config, bridged", [(None, False), (BeliefConfig(bridging=False), False), (BeliefConfig(bridging=True), True)])
+def test_a_belief_bridges_as_its_config_says(config, bridged):
     """A likelihood 70 times narrower than the prior: bridged, the update takes several powers;
-    a config's own True or False overrides the models'."""
+    the default config does not bridge, and ``bridging`` is True or False only."""
     prior = gaussian_prior(mean=(0.0, 0.0, 0.0), sigma_xy=0.02, kappa=10.0)
-    belief = ParticleBelief.from_prior(prior, 300, seed=0, models=models, config=config)
-    assert belief.bridging is bridged
+    belief = ParticleBelief.from_prior(prior, 300, seed=0, models=SharpModels(), config=config)
+    assert belief.config.bridging is bridged
     info = belief.update(Grasp(0.0, 0.0, 0.0), reading(*np.array([0.013, -0.007])))
     assert (info.bridges > 1) is bridged
+    with pytest.raises(TypeError, match="bridging"):
+        BeliefConfig(bridging=None)
 
 
 def test_bridging_with_one_step_is_the_update_without_it_and_keeps_the_grid_posterior():
@@ -454,8 +444,8 @@ def test_bridge_increment_hits_the_conditional_ess():
 class SharpXModels(SharpModels):
     """The sharp toy sensor in x; its y reading says nothing (a 1 m spread)."""
 
-    def predict(self, r, grasp_type, heads=None):
-        pred = super().predict(r, grasp_type, heads)
+    def predict(self, r, grasp_type, heads=None, skip=frozenset()):
+        pred = super().predict(r, grasp_type, heads, skip)
         pred.joint_scale[..., 1] = 1.0
         return pred
 
