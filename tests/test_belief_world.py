@@ -36,21 +36,21 @@ def test_a_grasp_along_the_axis_of_a_two_spot_prior_leaves_the_belief_on_the_rig
 def test_readings_the_models_predict_cover_what_the_simulator_reads(box_models):
     # A handful of simulated grasps near the centre: each reading's log-likelihood at the true
     # pose lies within the spread of log-likelihoods of readings the model itself samples there.
-    from probgrasp.model import log_likelihood
-    from probgrasp.planning.expected import simulate_readings
-    from probgrasp.sensing import learning_rate, log_prob
+    from probgrasp.gp.prediction import Readings
+    from probgrasp.likelihood import likelihood_for
+    from probgrasp.pose import GraspSet
 
+    likelihood = likelihood_for(box_models)
     g = torch.Generator().manual_seed(0)
     with GraspWorld("box") as world:
         for k in range(4):
             truth = (torch.randn(3, generator=g, dtype=torch.float64) * torch.tensor([0.015, 0.015, 0.5], dtype=torch.float64)).tolist()
             grasp = Grasp(0.0, 0.0, k * math.pi / 4)
             result = world.execute(grasp, Pose2D(*truth))
-            from probgrasp.gp.prediction import Readings
-
             readings = Readings.from_result(result)
-            ll = float(log_likelihood(box_models, grasp, readings, torch.tensor([truth], dtype=torch.float64))[0])
-            pred = box_models.predict(grasp.relative(Pose2D(*truth)).as_tensor()[None], "side")
-            sampled = simulate_readings(pred.map(lambda t: t[None]), torch.zeros(400, dtype=torch.long), seed=k)
-            own = log_prob(pred.map(lambda t: t[None]), sampled).reshape(-1) * learning_rate(pred.params)  # updates are tempered
+            pose = torch.tensor([truth], dtype=torch.float64)
+            ll = float(likelihood.log_likelihood([(grasp, readings)], pose)[0])  # tempered, as updates are
+            (_, part), = likelihood.next_attempt([], GraspSet.from_grasps([grasp]), pose).parts
+            sampled = part.sample(torch.zeros(400, dtype=torch.long), seed=k)  # (1, 400) readings at the true pose
+            own = part.log_prob(sampled).reshape(-1)  # tempered likewise
             assert ll > float(torch.quantile(own, 0.005)), (k, ll, float(own.median()))
