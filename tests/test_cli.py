@@ -2,12 +2,15 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from probgrasp.cli import main
 
-COMMANDS = ("train", "demo", "grasp", "view", "study")
+COMMANDS = ("train", "build-models", "calibrate", "demo", "grasp", "view", "study")
+# A file the mesh argument accepts (an existing URDF), outside the tests' empty working directories.
+SOME_URDF = str(Path(__file__).resolve().parents[1] / "models" / "hand" / "bh8.urdf")
 
 
 def _error(capsys, argv) -> str:
@@ -24,7 +27,7 @@ def test_every_command_has_help(command, capsys):
     assert exit_.value.code == 0
     text = capsys.readouterr().out
     assert text.startswith(f"usage: probgrasp {command}")
-    if command in ("train", "demo", "grasp", "study"):
+    if command != "view":
         assert "--models-dir" in text
 
 
@@ -49,10 +52,19 @@ def test_unknown_option_is_reported_as_such(capsys):
     (["demo", "--particles", "many"], "argument --particles: must be a positive integer, got 'many'"),
     (["demo", "--object", "teapot"], "argument --object: unknown object 'teapot'"),
     (["grasp", "--object", "teapot"], "argument --object: unknown object 'teapot'"),
-    (["train", "--object", "box", "--grasps", "-5"], "argument --grasps: must be a positive integer, got -5"),
+    (["train", "--grasps", "-5", "--mesh", "absent.obj", "--name", "x"], "argument --grasps: must be a positive integer, got -5"),
+    (["train", "--iterations", "0", "--mesh", SOME_URDF, "--name", "x"], "argument --iterations: must be a positive integer, got 0"),
     (["train", "--mesh", "absent.obj", "--name", "x"], "argument --mesh: no file at absent.obj"),
-    (["train"], "one of the arguments --mesh --object is required"),
-    (["train", "--object", "box", "--types", "side,under"], "unknown grasp types under"),
+    (["train"], "the following arguments are required: --mesh, --name"),
+    (["train", "--mesh", SOME_URDF, "--name", "x", "--object", "box"], "unrecognized arguments: --object box"),  # no train --object: build-models
+    (["train", "--mesh", SOME_URDF, "--name", "x", "--types", "side,under"], "unknown grasp types under"),
+    (["build-models"], "one of the arguments recipe --object is required"),
+    (["build-models", "absent.toml"], "argument recipe: no file at absent.toml"),
+    (["build-models", "--object", "teapot"], "argument --object: no shipped recipe for 'teapot'"),
+    (["build-models", "--object", "box", "--workers", "0"], "argument --workers: must be a positive integer, got 0"),
+    (["calibrate", "box"], "the following arguments are required: --seed"),
+    (["calibrate", "box", "--seed", "-1"], "argument --seed: must be a non-negative integer, got -1"),
+    (["calibrate", "teapot", "--seed", "1"], "argument --object: unknown object 'teapot'"),
     (["study", "--out", "x", "--trials", "0"], "argument --trials: must be a positive integer, got 0"),
     (["study", "--out", "x", "--methods", "informative,psychic"], "argument --methods: unknown method 'psychic'"),
     (["study", "--out", "x", "--methods", "stability,informative@tau=x"], "argument --methods: method 'informative@tau=x': option tau must be a number"),
@@ -71,14 +83,16 @@ def test_output_path_that_is_a_file_is_refused(tmp_path, capsys):
     taken = tmp_path / "taken"
     taken.write_text("")
     for argv in (["demo", "--out", str(taken)], ["grasp", "--out", str(taken)], ["study", "--out", str(taken)],
-                 ["train", "--object", "box", "--models-dir", str(taken)]):
+                 ["train", "--mesh", SOME_URDF, "--name", "x", "--models-dir", str(taken)],
+                 ["build-models", "--object", "box", "--models-dir", str(taken)], ["calibrate", "box", "--seed", "1", "--out", str(taken)],
+                 ["calibrate", "box", "--seed", "1", "--models-dir", str(taken)]):
         assert f"{taken} is a file, not a directory" in _error(capsys, argv)
 
 
 def test_mesh_needs_a_valid_name(tmp_path, capsys):
     mesh = tmp_path / "part.obj"
     mesh.write_text("v 0 0 0\n")
-    assert "--mesh needs --name" in _error(capsys, ["train", "--mesh", str(mesh)])
+    assert "the following arguments are required: --name" in _error(capsys, ["train", "--mesh", str(mesh)])
     assert "shipped object" in _error(capsys, ["train", "--mesh", str(mesh), "--name", "box"])
     assert "argument --name" in _error(capsys, ["train", "--mesh", str(mesh), "--name", "a b"])
 
