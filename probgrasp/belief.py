@@ -952,7 +952,7 @@ def _transition(saved, n: int, num_attempts: int) -> "Transition | None":
 
 
 def _check_models(models) -> None:
-    if models is not None and not isinstance(models, (GraspLikelihood, ObjectLikelihood)) and not callable(getattr(models, "predict", None)):
+    if models is not None and not isinstance(models, (GraspLikelihood, ObjectLikelihood, ObjectModels)) and not callable(getattr(models, "predict", None)):
         raise TypeError(f"models must be learned models (load_models('box')), ObjectModels, a likelihood, or None; got {type(models).__name__}")
 
 

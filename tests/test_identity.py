@@ -1,6 +1,7 @@
 """The object's identity as a latent site: the prior, the model's per-particle objects, the Gibbs
 move over the object, the planners' mixing and an episode with ``object=``, on the shipped models
-(compared with single-object computations, never with numbers from the checkpoints)."""
+read with calibrations whose rates differ by object (so that the common rate is seen), compared
+with single-object computations, never with numbers from the checkpoints."""
 
 import math
 
@@ -8,24 +9,26 @@ import pytest
 import torch
 
 from probgrasp import model as gm
-from probgrasp import sensing
 from probgrasp.belief import BeliefConfig, ParticleBelief, discrete_entropy, object_counts
-from probgrasp.gp.models import SENSOR_HEADS
 from probgrasp.gp.prediction import Readings
-from probgrasp.identity import ObjectModels, ObjectPrediction
-from probgrasp.planning import candidate_grasps, expected_entropy, expected_stability, make_planner, predict_grasps
+from probgrasp.identity import ObjectLikelihood, ObjectModels
+from probgrasp.likelihood import LIKELIHOOD_HEADS, SENSOR_HEADS, Calibration, GraspLikelihood, TypeCalibration, attempt_log_prob
+from probgrasp.planning import candidate_grasps, expected_entropy, expected_stability, make_planner
 from probgrasp.planning.candidates import canonical_grasps
-from probgrasp.planning.expected import expected_object_entropy, particle_models, reading_draws, simulate_readings
-from probgrasp.pose import Grasp
+from probgrasp.planning.expected import expected_object_entropy, reading_draws
+from probgrasp.pose import Grasp, GraspSet, Pose2D
 from probgrasp.priors import large_uncertainty, small_uncertainty, unknown_object
-from probgrasp.sensing import learning_rate
 
 OBJECTS = ["box", "cylinder", "mug"]
+RATES = {"box": (0.7, 0.9), "cylinder": (1.0, 1.0), "mug": (0.5, 0.8)}  # (side, top): the common rates are 0.5 and 0.8
 
 
 @pytest.fixture(scope="module")
 def models():
-    return ObjectModels.load(OBJECTS)
+    loaded = ObjectModels.load(OBJECTS)
+    return ObjectLikelihood([GraspLikelihood(m, Calibration({"side": TypeCalibration(share=0.5, rate=RATES[m.object_name][0]),
+                                                              "top": TypeCalibration(rate=RATES[m.object_name][1])}))
+                             for m in loaded.models])
 
 
 def readings(seed: int = 0) -> Readings:
@@ -35,7 +38,8 @@ def readings(seed: int = 0) -> Readings:
                     torch.tensor(0.0, dtype=torch.float64))
 
 
-ATTEMPTS = [(Grasp(0.01, 0.0, 0.3), readings(0)), (Grasp(0.0, -0.01, 1.9, approach="top"), readings(1))]
+ATTEMPTS = [(Grasp(0.01, 0.0, 0.3), readings(0)), (Grasp(0.0, -0.01, 1.9, approach="top"), readings(1)), (Grasp(0.012, 0.002, 0.35), readings(2))]
+COMMON = torch.tensor([0.5, 0.8, 0.5], dtype=torch.float64)  # each attempt's common rate (side, top, side)
 
 
 # -- the prior ---------------------------------------------------------------------------------
@@ -67,7 +71,7 @@ def test_unknown_object_prior_refuses_bad_input(objects, kwargs, error, match):
         unknown_object(objects, **kwargs)
 
 
-def test_object_models_refuse_wrong_use(models):
+def test_object_likelihoods_refuse_wrong_use(models):
     prior = unknown_object(OBJECTS)
     values = gm.sample_prior(prior, 5, seed=0)
     with pytest.raises(TypeError, match="ObjectModels"):
@@ -77,68 +81,44 @@ def test_object_models_refuse_wrong_use(models):
     pose_only = {k: v for k, v in values.items() if k != "object"}
     with pytest.raises(ValueError, match="object' site"):
         gm.log_joint(large_uncertainty(), models, ATTEMPTS, pose_only)
-    with pytest.raises(TypeError, match="for_particles"):
-        models.predict(torch.zeros(2, 3), "side")
+    with pytest.raises(ValueError, match="labels"):
+        models.log_likelihood(ATTEMPTS, torch.zeros(4, 3, dtype=torch.float64), torch.tensor([0, 1, 5, 0]))
 
 
 # -- the model ---------------------------------------------------------------------------------
-def rates(models, name: str) -> torch.Tensor:
-    """``(T,)``: the learning rate of ``name``'s models' grasp type for each of ``ATTEMPTS`` (what
-    the objects' common rate is the smallest of)."""
-    return torch.tensor([float(learning_rate(models.of(name).types[grasp.approach].params)) for grasp, _ in ATTEMPTS], dtype=torch.float64)
-
-
-def own_rates(models, name: str, attempts) -> torch.Tensor:
-    """``(T,)``: the rate each of ``attempts`` counts with under ``name``'s models alone (the type's,
-    or its far rate for a touch that peaks beyond the knee: ``model.attempt_rate``)."""
-    one = models.of(name)
-    return torch.tensor([float(gm.attempt_rate(one, grasp.approach, z, one.types[grasp.approach].params)) for grasp, z in attempts],
-                        dtype=torch.float64)
-
-
-def test_per_particle_objects_match_single_object_models(models):
-    """Every particle's log joint is its own object's single-object log joint plus log P(object),
-    its likelihood tempered by the objects' common (smallest) learning rate instead of its own."""
+def test_per_particle_objects_match_single_object_likelihoods(models):
+    """Every particle's log joint is its own object's untempered likelihood at the objects' common
+    rates, plus its pose prior and log P(object)."""
     prior = unknown_object(OBJECTS, probs=[0.5, 0.3, 0.2])
     values = gm.sample_prior(prior, 60, seed=4)
     assert set(values["object"].tolist()) == {0, 1, 2}
     mixed = gm.log_joint(prior, models, ATTEMPTS, values)
     pose = {k: v for k, v in values.items() if k != "object"}
     poses = torch.stack([values[k] for k in ("x", "y", "theta")], -1)
-    common = torch.stack([rates(models, name) for name in OBJECTS]).min(0).values  # (T,)
-    assert (common < rates(models, "box")).any() or (common < rates(models, "mug")).any()  # the rates differ: the check can fail
-    rows = gm.attempt_log_likelihoods(models, ATTEMPTS, poses, values["object"])
+    rows = models.attempt_log_likelihoods(ATTEMPTS, poses, values["object"])
     for k, name in enumerate(OBJECTS):
-        own = gm.attempt_log_likelihoods(models.of(name), ATTEMPTS, poses)  # (T, N), tempered by its own rates
-        prior_part = gm.log_joint(prior.pose, models.of(name), ATTEMPTS, pose) - own.sum(0)
-        retempered = own * (common / own_rates(models, name, ATTEMPTS))[:, None]
+        own = models.of(name).attempt_log_likelihoods(ATTEMPTS, poses, tempered=False)  # (T, N)
         mine = values["object"] == k
-        torch.testing.assert_close(mixed[mine], (prior_part + retempered.sum(0) + math.log(float(prior.probs[k])))[mine], rtol=1e-10, atol=1e-9)
-        torch.testing.assert_close(rows[:, mine], retempered[:, mine], rtol=1e-10, atol=1e-9)
+        torch.testing.assert_close(rows[:, mine], (own * COMMON[:, None])[:, mine], rtol=1e-10, atol=1e-9)
+        expected = gm.log_prior(prior.pose, pose) + (own * COMMON[:, None]).sum(0) + math.log(float(prior.probs[k]))
+        torch.testing.assert_close(mixed[mine], expected[mine], rtol=1e-8, atol=1e-9)  # float32 predictions round by the batch they are in
+    assert models.rate("side") == 0.5 and models.rate("top") == 0.8
 
 
 def test_model_samples_each_particles_readings_from_its_object(models):
-    """Unobserved attempts are sampled from the mixed sites: shapes and supports hold."""
-    import pyro
+    """An unobserved attempt is sampled from each particle's own object: shapes and supports hold."""
     from pyro import poutine
 
-    prior = unknown_object(OBJECTS)
-    trace = poutine.trace(gm.grasp_model).get_trace(prior, models, [(Grasp(0.0, 0.0, 0.0), None)], 30)
-    z, d = trace.nodes["z_0"]["value"], trace.nodes["d_0"]["value"]
-    assert z.shape == (30, 13) and d.shape == (30,) and torch.isfinite(z).all()
-    assert ((z[:, 6:] == 0) | (z[:, 6:] == 1)).all()
-    pyro.clear_param_store()
+    trace = poutine.trace(gm.grasp_model).get_trace(unknown_object(OBJECTS), models, [(Grasp(0.0, 0.0, 0.0), None)], 30)
+    z = trace.nodes["z_0"]["value"]
+    assert z.shape == (30, 14) and torch.isfinite(z).all() and ((z[:, 6:13] == 0) | (z[:, 6:13] == 1)).all()
 
 
 # -- the belief: Gibbs over the object ---------------------------------------------------------
-def model_reading(models_k, grasp: Grasp, pose, seed: int) -> Readings:
-    """One reading drawn from an object's sensor and stability models at ``pose``."""
-    from probgrasp.gp.models import HEADS
-    from probgrasp.pose import Pose2D
-
-    r = grasp.relative(Pose2D(*torch.tensor(pose, dtype=torch.float64))).as_tensor()[None, None]
-    pred = models_k.predict(r, gm.grasp_type(grasp), heads=HEADS)
-    return simulate_readings(pred, torch.zeros(1, dtype=torch.long), seed).map(lambda t: t[0, 0])
+def model_reading(likelihood, grasp: Grasp, pose, seed: int) -> Readings:
+    """One reading drawn from an object's likelihood at ``pose`` (no earlier attempt)."""
+    (_, part), = likelihood.next_attempt([], GraspSet.from_grasps([grasp]), torch.tensor([pose], dtype=torch.float64)).parts
+    return part.sample(torch.zeros(1, dtype=torch.long), seed).map(lambda t: t[0, 0])
 
 
 def test_gibbs_move_draws_the_exact_conditional_of_the_object(models):
@@ -152,10 +132,8 @@ def test_gibbs_move_draws_the_exact_conditional_of_the_object(models):
     attempts = [(grasp, model_reading(models.of("cylinder"), grasp, (0.0, 0.0, 0.3), seed=0))]
     drawn = gm.sample_prior(large_uncertainty(), 400, seed=1)
     candidates = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
-    side = torch.tensor([float(learning_rate(models.of(k).types["side"].params)) for k in range(3)], dtype=torch.float64)
-    own_rate = torch.cat([own_rates(models, name, attempts) for name in OBJECTS])  # (K,): each object's rate for this attempt alone
-    own = torch.stack([gm.attempt_log_likelihoods(models.of(k), attempts, candidates)[0] for k in range(3)], 1)  # (400, K), own rates
-    log_l = own * side.min() / own_rate
+    own = torch.stack([models.of(k).log_likelihood(attempts, candidates, tempered=False) for k in range(3)], 1)  # (400, K)
+    log_l = own * models.rate("side")
     exact = torch.softmax(log_l + torch.log(prior.probs), 1)
     ambiguous = torch.argsort((exact * exact).sum(1))[:3]  # least concentrated
     poses, exact = candidates[ambiguous], exact[ambiguous]
@@ -182,7 +160,7 @@ def test_belief_reports_object_probs_and_views_given_an_object(models):
     assert belief.summary()["object_probs"] == probs
     assert belief.most_probable_object() == "box"
     box = belief.given_object("box")
-    assert box.models is models.of("box") and box.num_particles == int((belief.object_labels == 0).sum())
+    assert box.likelihood is models.of("box") and box.num_particles == int((belief.object_labels == 0).sum())
     assert float(box.weights.sum()) == pytest.approx(1.0) and "object" not in box.values
     # Mean and covariance: given the most probable object, modulo its symmetry (the box's, 2).
     torch.testing.assert_close(belief.mean(), box.mean())
@@ -201,11 +179,10 @@ def test_update_with_objects_reweights_each_particle_by_its_own_object(models):
     grasp = Grasp(0.0, 0.0, 0.4)
     reading = model_reading(models.of("mug"), grasp, (0.0, 0.0, 0.3), seed=2)
     expected = torch.zeros(400, dtype=torch.float64)
-    side = [float(learning_rate(models.of(name).types["side"].params)) for name in OBJECTS]
     for k, name in enumerate(OBJECTS):
         mine = belief.object_labels == k
         # its own object's likelihood, at the objects' common learning rate instead of its own
-        expected[mine] = gm.log_likelihood(models.of(name), grasp, reading, belief.poses[mine]) * min(side) / side[k]
+        expected[mine] = models.of(name).log_likelihood([(grasp, reading)], belief.poses[mine], tempered=False) * models.rate("side")
     expected = belief.log_weights + expected
     info = belief.update(grasp, reading)
     assert not info.resampled and not info.recovered
@@ -223,12 +200,10 @@ def test_reference_object_probs_weigh_every_object_at_the_common_rate(models):
     prior = unknown_object(OBJECTS)
     grasp = Grasp(0.0, 0.0, 0.4)
     attempts = [(grasp, model_reading(models.of("mug"), grasp, (0.0, 0.0, 0.3), seed=2))]
-    side = [float(learning_rate(models.of(name).types["side"].params)) for name in OBJECTS]
-    assert max(side) - min(side) > 0.1  # so that the rate is seen
     drawn = gm.sample_prior(prior.pose, 500, seed=7 + 11)  # the reference's draws (seed + 11)
     poses = torch.stack([drawn[k] for k in ("x", "y", "theta")], -1)
-    log_ml = torch.stack([torch.logsumexp(gm.log_likelihood(models.of(name), grasp, attempts[0][1], poses) * min(side) / side[k], 0)
-                          for k, name in enumerate(OBJECTS)])
+    log_ml = torch.stack([torch.logsumexp(models.of(name).log_likelihood(attempts, poses, tempered=False) * models.rate("side"), 0)
+                          for name in OBJECTS])
     expected = torch.softmax(log_ml, 0).tolist()
     assert list(reference_object_probs(prior, models, attempts, 500, seed=7).values()) == pytest.approx(expected, rel=1e-6, abs=1e-12)
 
@@ -285,41 +260,39 @@ def test_expected_stability_is_the_object_weighted_combination(mixed_belief, mod
 def test_mixed_readings_come_from_each_drawn_particles_object(mixed_belief, models):
     grasps = candidate_grasps(mixed_belief, models.grasp_types, 12, seed=0)
     side = grasps.types()["side"]
-    pred = predict_grasps(particle_models(models, mixed_belief.object_labels), grasps, mixed_belief.poses, SENSOR_HEADS)
-    mixed_pred = next(p for index, p in pred.parts if torch.equal(index, side))
-    assert isinstance(mixed_pred, ObjectPrediction)
+    side_grasps = GraspSet(grasps.poses[side], [grasps.approach[i] for i in side])
+    poses, labels = mixed_belief.poses, mixed_belief.object_labels
+    (_, mixed_part), = models.next_attempt([], side_grasps, poses, labels, SENSOR_HEADS).parts
     draws = reading_draws(mixed_belief.weights, 32, seed=5)
-    mixed = simulate_readings(mixed_pred, draws, seed=5)
-    r = grasps.relative(mixed_belief.poses)[side]
-    labels = mixed_belief.object_labels
+    mixed = mixed_part.sample(draws, seed=5)
     for k, name in enumerate(OBJECTS):
-        single = simulate_readings(models.of(name).predict_shifted(r, "side", heads=SENSOR_HEADS), draws, seed=5)
+        (_, single), = models.of(name).next_attempt([], side_grasps, poses, SENSOR_HEADS).parts
+        readings_k = single.sample(draws, seed=5)  # every particle read as this object: the same random numbers
         mine = labels[draws] == k
         assert mine.any()
         for field in ("joint_angles", "pads", "approach"):
-            torch.testing.assert_close(getattr(mixed, field)[:, mine], getattr(single, field)[:, mine])
+            torch.testing.assert_close(getattr(mixed, field)[:, mine], getattr(readings_k, field)[:, mine])
 
 
 def by_hand_updates(belief, models, grasps, num_samples: int, seed: int, include_stable: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """The normalised log-weights ``(N,)`` and the tempered log-likelihoods ``(G, K, N)`` of the
-    planners' simulated updates, assembled from single-object predictions: each draw's reading
+    planners' simulated updates, assembled from single-object likelihoods: each draw's reading
     from the drawn particle's object, each particle scored under its own object."""
     heads = SENSOR_HEADS + (("stable",) if include_stable else ())
     labels, poses = belief.object_labels, belief.poses
     log_w = belief.log_weights - torch.logsumexp(belief.log_weights, 0)
     draws = reading_draws(torch.exp(log_w), num_samples, seed)
     out = torch.empty(len(grasps), num_samples, len(poses), dtype=torch.float64)
-    for grasp_type, index in grasps.types().items():
-        r = grasps.relative(poses)[index]
-        full = [models.of(name).predict_shifted(r, grasp_type, heads=heads) for name in OBJECTS]  # every object at every particle
-        sims = [simulate_readings(p, draws, seed) for p in full]
+    for kind, index in grasps.types().items():
+        some = GraspSet(grasps.poses[index], [grasps.approach[i] for i in index])
+        parts = [models.of(name).next_attempt([], some, poses, heads).parts[0][1] for name in OBJECTS]  # every object at every particle
+        sims = [p.sample(draws, seed) for p in parts]
         pick = labels[draws]
         reading = Readings(*(torch.stack([getattr(s, f) for s in sims])[pick, :, torch.arange(num_samples)].transpose(0, 1)
                              for f in ("joint_angles", "pads", "approach", "stable")))
-        ll = torch.stack([sensing.log_prob(p.map(lambda t: t[:, None]), reading.map(lambda t: t[:, :, None]), include_stable)
-                          for p in full])  # (objects, G_t, K, N)
+        ll = torch.stack([p.log_prob(reading, include_stable, tempered=False) for p in parts])  # (objects, G_t, K, N)
         ll = ll.gather(0, labels.expand(1, *ll.shape[1:]))[0]  # each particle under its own object
-        out[index] = ll * min(float(learning_rate(p.params)) for p in full)  # the objects' common rate, as updates use
+        out[index] = ll * models.rate(kind)  # the objects' common rate, as updates use
     return log_w, out
 
 
@@ -366,32 +339,32 @@ def test_one_object_population_plans_as_the_known_object(models):
     belief (the box's side learning rate is the objects' common one); a top grasp's update keeps
     the common rate, below the box's own, though no other object has particles left."""
     prior = unknown_object(OBJECTS)
-    known = ParticleBelief.from_prior(large_uncertainty(), 150, seed=3, models=models.of("box"))
-    values = dict(known.values, object=torch.zeros(150, dtype=torch.long))
+    values = dict(ParticleBelief.from_prior(large_uncertainty(), 150, seed=3).values, object=torch.zeros(150, dtype=torch.long))
+    pose_values = {k: v for k, v in values.items() if k != "object"}
+    # The box at the objects' common rates: what the box-only belief must plan as.
+    box = models.of("box")
+    common = GraspLikelihood(box.models, Calibration({t: TypeCalibration(box.calibration.of(t).share, box.calibration.of(t).lengthscale,
+                                                                         models.rate(t)) for t in ("side", "top")}))
+    known = ParticleBelief(large_uncertainty(), common, pose_values, torch.full((150,), -math.log(150), dtype=torch.float64), seed=3)
     belief = ParticleBelief(prior, models, values, known.log_weights.clone(), seed=3)
-    box_rate = {t: float(learning_rate(models.of("box").types[t].params)) for t in ("side", "top")}
-    assert box_rate["side"] == float(models.learning_rate("side")) and float(models.learning_rate("top")) < box_rate["top"]
-    from probgrasp.planning.expected import update_rate
-
-    all_boxes = models.for_particles(values["object"]).predict(torch.zeros(150, 3, dtype=torch.float64), "top")
-    assert float(update_rate(all_boxes)) == float(models.learning_rate("top"))
+    assert models.rate("top") < box.rate("top")  # a top grasp's update keeps the common rate, below the box's own
     grasps = candidate_grasps(known, ("side",), 20, seed=0)
     torch.testing.assert_close(expected_stability(belief, grasps), expected_stability(known, grasps))
     torch.testing.assert_close(expected_entropy(belief, grasps, num_samples=4, seed=1), expected_entropy(known, grasps, num_samples=4, seed=1))
     torch.testing.assert_close(expected_entropy(belief, grasps, num_samples=4, seed=1, max_particles=60),
                                expected_entropy(known, grasps, num_samples=4, seed=1, max_particles=60))
     lookahead = make_planner("lookahead", num_samples=4, next_grasps=5, entropy_particles=60)
-    torch.testing.assert_close(lookahead.values(belief, models, grasps, step=1)[0], lookahead.values(known, models.of("box"), grasps, step=1)[0])
+    torch.testing.assert_close(lookahead.values(belief, None, grasps, step=1)[0], lookahead.values(known, None, grasps, step=1)[0])
 
 
 def test_lookahead_and_realised_entropy_run_on_mixed_objects(mixed_belief, models):
     grasps = candidate_grasps(mixed_belief, models.grasp_types, 12, seed=2)
     planner = make_planner("lookahead", num_samples=4, next_grasps=4)
-    values, _ = planner.values(mixed_belief, models, grasps)
+    values, _ = planner.values(mixed_belief, None, grasps)
     assert values.shape == (12,) and torch.isfinite(values).all() and ((values >= 0) & (values <= 1)).all()
     decision = planner.decide(mixed_belief, models, grasps=grasps)
     reading = model_reading(models.of("box"), decision.grasp, (0.0, 0.0, 0.0), seed=3)
-    assert math.isfinite(planner.realised_entropy(mixed_belief, decision.grasp, reading, models))
+    assert math.isfinite(planner.realised_entropy(mixed_belief, decision.grasp, reading))
 
 
 def test_candidates_hold_every_plausible_objects_canonical_grasps(models):
@@ -433,4 +406,4 @@ def test_episode_with_a_true_object_reports_object_probs(tmp_path, models):
     with pytest.raises(ValueError, match="not among the prior's objects"):
         run_episode(unknown_object(["box", "mug"]), object="cylinder", attempts=1, num_particles=10)
     with pytest.raises(ValueError, match="objects"):
-        run_episode(prior, object="box", models=ObjectModels([models.of("box"), models.of("mug")]), attempts=1, num_particles=10)
+        run_episode(prior, object="box", models=ObjectLikelihood([models.of("box"), models.of("mug")]), attempts=1, num_particles=10)
