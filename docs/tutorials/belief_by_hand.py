@@ -43,7 +43,7 @@ with GraspWorld("box", seed=0) as world:
     # A planner's decision on the updated belief: the informative planner explores (lowest
     # expected posterior entropy) while the best expected stability is below tau, else exploits.
     planner = make_planner("informative", num_grasps=40 if TINY else 100, num_samples=4 if TINY else 8)
-    decision = planner.decide(belief, models)
+    decision = planner.decide(belief)              # under the belief's own likelihood (belief.likelihood)
     g = decision.grasp
     print(f"planner: {decision.mode}, grasp at ({1000 * g.x:+.1f}, {1000 * g.y:+.1f}) mm from psi {math.degrees(g.psi):+.0f} deg "
           f"({g.approach}); expected stability {decision.expected_stability:.2f}, expected entropy {decision.expected_entropy:.2f}")

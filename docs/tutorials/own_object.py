@@ -1,5 +1,5 @@
-"""Your own object from a mesh: describe it, simulate its training grasps, fit its models, run
-the demo on it.
+"""Your own object from a mesh: describe it, build its models with the default recipe, run the
+demo on it.
 
     python docs/tutorials/own_object.py [--tiny]
 
@@ -9,8 +9,10 @@ script runs anywhere probgrasp is installed. On the command line the same is:
     probgrasp train --mesh DUCK.obj --name duck --scale 0.05 --up y --mass 0.2 --friction 0.7 --models-dir my-models
     probgrasp demo --object duck --models-dir my-models
 
-At the defaults (2,400 grasps per grasp type, two types) training simulates for 20-40 minutes
-on 2 cores; ``--tiny`` trains on 20 side grasps only, which is enough to run, not to trust.
+``train`` runs the default recipe (``probgrasp.recipe.spec.default_recipe``): simulated grasps
+(1,500 per grasp type, two types, in round 1), two rounds of GP fits, simulated episodes for the
+likelihood's calibration and a calibration report, 30-45 minutes on 2 cores. ``--tiny`` builds
+on 40 side grasps, 2 episodes per round and 40 particles, which is enough to run, not to trust.
 """
 
 import sys
@@ -25,11 +27,15 @@ TINY = "--tiny" in sys.argv
 duck = Path(pybullet_data.getDataPath()) / "duck.obj"
 models_dir = Path("logs/tutorials/my-models")
 
-size = ["--grasps", "20", "--types", "side", "--iterations", "10", "--num-inducing", "8", "--workers", "1"] if TINY else []
+size = ["--grasps", "40", "--types", "side", "--iterations", "10", "--num-inducing", "6", "--episodes", "2", "--particles", "40",
+        "--workers", "1"] if TINY else []
 status = probgrasp(["train", "--mesh", str(duck), "--name", "duck", "--scale", "0.05", "--up", "y", "--mass", "0.2",
                     "--friction", "0.7", "--models-dir", str(models_dir), "--quiet", *size])
 assert status == 0
-print("wrote:", ", ".join(sorted(p.name for p in (models_dir / "duck").iterdir())))
+written = sorted(p.name for p in (models_dir / "duck").iterdir())
+print("wrote:", ", ".join(written))
+assert {"object.json", "recipe.toml", "models.pt", "likelihood.json", "calibration_report.md"} <= set(written)
+print((models_dir / "duck" / "calibration_report.md").read_text().splitlines()[0])  # the report's title
 
 # The models load like a shipped object's, from the models directory first.
 models = load_models("duck", models_dir=models_dir)
