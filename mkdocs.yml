@@ -122,4 +122,5 @@ nav:
       - "2026-12-19: what the study showed": notes/2026-12-19-study.md
       - "2026-12-19: where the time goes": notes/2026-12-19-performance.md
       - "2026-12-19: how the current checkpoints were built": notes/2026-12-19-checkpoint-recipe.md
+      - "2026-12-23: one likelihood with the error it has": notes/2026-12-23-joint-likelihood.md
   - Changelog: changelog.md
