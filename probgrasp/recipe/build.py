@@ -258,7 +258,7 @@ def write_report(out: Path, recipe: Recipe, episodes: list[dict], timings: dict)
 def _refine_canonical(spec, datasets: dict[str, GraspDataset], directory: Path) -> None:
     """Reorder and extend a user object's canonical grasps from its simulated data; rewrite
     ``object.json`` (the canonical grasps are planning hints, outside the object fingerprint)."""
-    from probgrasp.planning.candidates import canonical_from_axes, canonical_from_data
+    from probgrasp.canonical import canonical_from_axes, canonical_from_data
     from probgrasp.sim.objects import OBJECT_SIDECAR, register_object, write_object
 
     sidecar = Path(directory) / OBJECT_SIDECAR

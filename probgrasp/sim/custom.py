@@ -14,7 +14,7 @@ Derived as for the shipped objects: ``grasp_height`` and ``char_length`` half th
 grasp no lower than ``MIN_GRASP_HEIGHT``, where the palm clears the table), ``footprint_radius``
 the largest horizontal distance from the origin, ``size`` the bounding cylinder
 ``(footprint, footprint, height)``, canonical grasps along the footprint's principal axes
-(``probgrasp.planning.candidates.canonical_from_axes``; training reorders and extends them with
+(``probgrasp.canonical.canonical_from_axes``; training reorders and extends them with
 its stable grasps).
 """
 
@@ -77,7 +77,7 @@ def create_object(name: str, path, directory, scale: float = 1.0, mass: float = 
         raise ValueError(f"{path} at scale {scale} is {height * 100:.1f} cm tall with a footprint radius of {radius * 100:.1f} cm: "
                          f"the hand grasps objects {MIN_HEIGHT * 100:.0f} to {MAX_HEIGHT * 100:.0f} cm tall within "
                          f"{MAX_FOOTPRINT_RADIUS * 100:.0f} cm of their centre (is the mesh in millimetres? try --scale 0.001)")
-    from probgrasp.planning.candidates import canonical_from_axes
+    from probgrasp.canonical import canonical_from_axes
 
     axis = source["principal_axis"] = fields.pop("axis_angle")  # training re-derives the canonical grasps from it
     spec = ObjectSpec(name, "mesh", (radius, radius, height), mass=mass, friction=friction,
@@ -110,7 +110,7 @@ def _from_mesh(path: Path, directory: Path, scale: float, up: str, source: dict)
 
 
 def _footprint_axis(vertices: np.ndarray) -> float:
-    from probgrasp.planning.candidates import principal_axis_angle
+    from probgrasp.canonical import principal_axis_angle
     from scipy.spatial import ConvexHull
 
     hull = ConvexHull(vertices[:, :2])  # the footprint's outline, not the vertex density
