@@ -19,7 +19,8 @@ import pyro
 import torch
 
 from probgrasp import model as gm
-from probgrasp.belief import BeliefConfig, ParticleBelief, posterior_cdf
+from probgrasp.belief import BeliefConfig, ParticleBelief
+from probgrasp.inference.summaries import posterior_cdf
 from probgrasp.identity import OBJECT_SITE, ObjectLikelihood, ObjectModels
 from probgrasp.io import write_json
 from probgrasp.planning import make_planner
@@ -60,7 +61,7 @@ class AttemptRecord:
     update: dict | None = None  # what the belief's update did (ESS before resampling, resampled, recovered)
     # With calibration=True: the belief's CDF at the true pose after this update, per axis
     # (theta modulo the object's symmetry, cut opposite the belief's circular mean; none for a body
-    # of revolution), and x and y read along this grasp's axes (``probgrasp.belief.posterior_cdf``).
+    # of revolution), and x and y read along this grasp's axes (``probgrasp.inference.summaries.posterior_cdf``).
     pit: dict | None = None
     hand_pit: dict | None = None
 

@@ -264,6 +264,14 @@ def check_prior(prior) -> tuple[str, ...]:
     return _latent_names(trace)
 
 
+def discrete_sites(prior) -> dict[str, torch.Tensor]:
+    """The prior's latent sites other than the pose with a finite support (a mixture's
+    ``component``, the object's identity ``object``), each with its support values ``(K,)``."""
+    trace = _run(prior, None, (), 1)
+    return {name: site["fn"].enumerate_support(expand=False).reshape(-1) for name, site in _sample_sites(trace).items()
+            if name not in POSE_SITES and not site["is_observed"] and site["fn"].has_enumerate_support}
+
+
 def sample_prior(prior, num_particles: int, seed: int | None = None) -> dict[str, torch.Tensor]:
     """Draw ``num_particles`` values of every latent prior site in one vectorised trace.
 

@@ -17,7 +17,8 @@ import math
 
 import torch
 
-from probgrasp.belief import discrete_entropy, systematic_resample
+from probgrasp.inference.smc import systematic_resample
+from probgrasp.inference.summaries import discrete_entropy
 from probgrasp.identity import ObjectLikelihood
 from probgrasp.likelihood import SENSOR_HEADS
 from probgrasp.pose import Grasp, GraspSet

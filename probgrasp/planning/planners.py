@@ -34,7 +34,8 @@ from dataclasses import dataclass
 
 import torch
 
-from probgrasp.belief import as_likelihood, discrete_entropy
+from probgrasp.belief import as_likelihood
+from probgrasp.inference.summaries import discrete_entropy
 from probgrasp.identity import ObjectLikelihood
 from probgrasp.likelihood import SENSOR_HEADS
 from probgrasp.planning.candidates import candidate_grasps, canonical_grasps, place_grasps
