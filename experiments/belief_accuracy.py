@@ -31,7 +31,8 @@ import torch
 
 from experiments._args import choice_list, nonnegative_int, output_dir, positive_int, positive_int_list
 from probgrasp import model as gm
-from probgrasp.belief import BeliefConfig, ParticleBelief, weighted_moments
+from probgrasp.belief import BeliefConfig, ParticleBelief
+from probgrasp.inference.summaries import weighted_moments
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.likelihood import likelihood_for
 from probgrasp.gp.prediction import Readings

@@ -8,7 +8,7 @@ For each object, uncertainty level and method, ``--poses`` true poses are drawn 
 the simulator executes them at the true pose and the belief is updated on what the hand sensed
 (every attempt is made: this measures the belief, not the episode). After each attempt the
 belief's CDF at the truth is recorded for x, y and theta (theta modulo the object's symmetry;
-the cylinder's heading is not reported; ``probgrasp.belief.posterior_cdf``). A calibrated
+the cylinder's heading is not reported; ``probgrasp.inference.summaries.posterior_cdf``). A calibrated
 belief holds the truth inside its central 90% interval in 90% of runs and inside its 50% one in
 50% (``probgrasp.coverage``).
 
