@@ -166,10 +166,10 @@ def grasp_model(prior: Callable, likelihood, attempts: Sequence[Attempt], num_pa
         for t, (grasp, readings) in enumerate(attempts):
             kind = grasp_type(grasp)
             with poutine.scale(scale=likelihood.rate(kind)):
-                z = pyro.sample(f"z_{t}", AttemptReadings(likelihood, list(past), grasp, poses, labels),
-                                obs=None if readings is None else readings_vector(readings))
+                pyro.sample(f"z_{t}", AttemptReadings(likelihood, list(past), grasp, poses, labels),
+                            obs=None if readings is None else readings_vector(readings))
                 stable_prob = _stable_prob(likelihood, grasp, poses, labels)
-                s = pyro.sample(f"s_{t}", dist.Bernoulli(probs=clamp_prob(stable_prob)), obs=None if readings is None else readings.stable)
+                pyro.sample(f"s_{t}", dist.Bernoulli(probs=clamp_prob(stable_prob)), obs=None if readings is None else readings.stable)
             if readings is not None:  # an unobserved attempt is drawn given the observed ones only
                 past.append((grasp, readings))
     return pose.as_tensor()
