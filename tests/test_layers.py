@@ -17,3 +17,12 @@ def test_layers_hold():
         pytest.fail("lint-imports is missing: install the dev extra (pip install -e '.[dev]')")
     done = subprocess.run([lint, "--no-cache"], cwd=ROOT, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+
+
+def test_no_import_cycles():
+    """No module reaches itself through its imports (lazy imports inside functions included)."""
+    grimp = pytest.importorskip("grimp")  # import-linter's graph builder, installed with it
+    graph = grimp.build_graph("probgrasp", cache_dir=None)
+    cycles = sorted((m, n) for m in graph.modules for n in graph.find_modules_directly_imported_by(m)
+                    if graph.chain_exists(importer=n, imported=m))
+    assert not cycles, f"modules importing each other (directly or through others): {cycles}"

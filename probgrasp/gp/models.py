@@ -413,7 +413,9 @@ class GraspTypeModels:
 class LearnedGraspModels:
     """All grasp types of one object; implements ``probgrasp.model.GraspModels``.
 
-    >>> models = LearnedGraspModels.load("box")              # doctest: +SKIP
+    Checkpoints are written and read by ``probgrasp.gp.checkpoint`` (``save_models``, ``load_models``).
+
+    >>> models = probgrasp.load_models("box")                 # doctest: +SKIP
     >>> pred = models.predict(torch.zeros(200, 1000, 3), "side")  # doctest: +SKIP
     >>> pred.joint_mean.shape                                 # doctest: +SKIP
     torch.Size([200, 1000, 6])
@@ -472,15 +474,3 @@ class LearnedGraspModels:
         batch = r.shape[:-1]
         pred = models.predict_with_model(features(r.reshape(-1, 3).to(torch.float64), models.symmetry), heads)
         return pred.map(lambda t: t.reshape(batch + t.shape[1:]))
-
-    # Checkpoints live in probgrasp.gp.checkpoint; these are conveniences.
-    def save(self, path) -> None:
-        from probgrasp.gp.checkpoint import save_models
-
-        save_models(self, path)
-
-    @classmethod
-    def load(cls, object_name_or_path, expected_object: str | None = None) -> "LearnedGraspModels":
-        from probgrasp.gp.checkpoint import load_models
-
-        return load_models(object_name_or_path, expected_object)
