@@ -22,7 +22,7 @@ from experiments._args import nonnegative_int, object_name, output_dir, positive
 from probgrasp.io import write_json
 from probgrasp.pose import Grasp
 from probgrasp.sim import parallel
-from probgrasp.sim.parallel import simulate_many
+from probgrasp.runner import simulate_grasps
 
 
 def make_jobs(num_attempts: int, seed: int) -> list:
@@ -66,7 +66,7 @@ def main(argv=None) -> dict:
         print(f"{workers} worker(s): {rate:.1f} attempts/s ({elapsed:.1f} s after {startup:.1f} s start-up, speed-up {rate / baseline:.2f})")
     # The same attempts through the public entry point, start-up included, in one process.
     start = time.perf_counter()
-    simulate_many(args.object, jobs, workers=1, progress=False)
+    simulate_grasps(args.object, jobs, workers=1, progress=False)
     report["in_process_attempts_per_s"] = len(jobs) / (time.perf_counter() - start)
     print(f"in-process (no pool): {report['in_process_attempts_per_s']:.1f} attempts/s")
     print(f"wrote {write_json(args.out / 'benchmark_sim.json', report)}")

@@ -22,8 +22,8 @@ the same readings: the model's own answer, which tells the belief's particle err
 learned models' (``reference_p_true``). ``reliability``: whether the identity means what it
 says, the most probable object's stated probability against how often it was the object there.
 Writes ``OUT/identity.json`` (config, rows, reliability, every episode's summary, each attempt's
-grasp and readings as ``experiments.calibration`` records them, read back by its ``recorded_attempt``),
-``OUT/identity.md`` and ``OUT/identity.png``.
+grasp and readings), ``OUT/identity.md`` and ``OUT/identity.png``. The episodes run on
+``probgrasp.runner.run_trials``, as the study's and the calibration's do.
 """
 
 from __future__ import annotations
@@ -33,12 +33,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from experiments._args import nonnegative_int, output_dir, positive_int
-from experiments._jobs import run_jobs
-READING_FIELDS = ("joint_angles", "pads", "approach", "stable")  # a recorded attempt's readings, as Readings orders them
 from probgrasp.io import atomic_write, write_json
-from probgrasp.runner import derive_seed
+from probgrasp.runner import Trial, derive_seed, run_trials
 from probgrasp.study import wilson
 
 PRESETS = {"tiny": dict(objects="box,cylinder", methods="stability,known:stability", trials=1, attempts=2, particles=80, grasps=20,
@@ -46,7 +45,7 @@ PRESETS = {"tiny": dict(objects="box,cylinder", methods="stability,known:stabili
 IDENTIFIED = 0.9  # P(true object) that counts as identified
 IDENTIFIED_BY = 2  # ... after this attempt (or at the end of an episode that ended sooner)
 KNOWN = "known:"
-_MODELS: dict = {}
+READING_FIELDS = ("joint_angles", "pads", "approach", "stable")  # a recorded attempt's readings, as Readings orders them
 
 
 def default_methods() -> str:
@@ -78,47 +77,62 @@ def check_objects(text: str) -> list[str]:
     return objects
 
 
-def run_one(job: dict) -> dict:
-    """One episode: ``job``'s true object and pose, its method; a summary per attempt."""
-    import torch
+def trials(args) -> list:
+    """The sweep's ``Trial`` s: per true object, trial and method, paired on the pose and seed; a
+    ``known:NAME`` method is planner ``NAME`` with the true object's prior and models."""
+    out = []
+    for obj in args.true_objects:
+        for i in range(args.trials):
+            for method in args.methods:
+                known = method.startswith(KNOWN)
+                out.append(Trial(obj, args.uncertainty, method[len(KNOWN):] if known else method, i,
+                                 seed=derive_seed(args.seed, "identity-episode", obj, i), pose_seed=derive_seed(args.seed, "identity", obj, i),
+                                 attempts=args.attempts, num_particles=args.particles, num_grasps=args.grasps, num_samples=args.samples,
+                                 objects=None if known else tuple(args.objects)))
+    return out
 
-    from probgrasp import model as gm
-    from probgrasp.episode import run_episode
+
+def run_record(episode: dict, method: str, args) -> dict:
+    """An episode of ``run_trials`` as the identity reports it: a summary per attempt, with its
+    grasp and readings (``READING_FIELDS``)."""
+    from types import SimpleNamespace
+
+    from probgrasp.gp.prediction import Readings
+
+    obj = episode["object"]
+    attempts = []
+    for a in episode["attempts"]:
+        z = Readings.from_result(SimpleNamespace(**a))
+        attempts.append({"stable": a["stable"], "mode": a["mode"], "p_true": a["belief"]["object_probs"][obj],
+                         "object_probs": a["belief"]["object_probs"], "plan_s": a["timings"]["plan_s"], "grasp": a["grasp"],
+                         "readings": {name: getattr(z, name).tolist() for name in READING_FIELDS}})
+    trial = episode["trial"]
+    return {"object": obj, "objects": args.objects, "uncertainty": args.uncertainty, "trial": trial["trial"], "method": method,
+            "pose_seed": trial["pose_seed"], "seed": trial["seed"], "attempts": args.attempts, "particles": args.particles,
+            "grasps": args.grasps, "samples": args.samples, "reference_particles": args.reference_particles,
+            "truth": episode["true_pose"], "attempts_log": attempts}
+
+
+def add_references(runs: list[dict], args) -> None:
+    """``reference_p_true`` of every run that does not know the object (``reference_object_probs``
+    after attempt ``IDENTIFIED_BY``, or the last one of an episode that ended sooner)."""
     from probgrasp.gp.prediction import Readings
     from probgrasp.identity import ObjectLikelihood
     from probgrasp.pose import Grasp
     from probgrasp.priors import get_prior, unknown_object
 
-    torch.set_num_threads(1)
-    pose_prior = get_prior(job["uncertainty"])
-    drawn = gm.sample_prior(pose_prior, 1, seed=job["pose_seed"])
-    truth = [float(drawn[k][0]) for k in ("x", "y", "theta")]
-    known = job["method"].startswith(KNOWN)
-    objects = tuple(job["objects"])
-    if objects not in _MODELS:
-        _MODELS[objects] = ObjectLikelihood.load(objects)
-    models = _MODELS[objects]
-    prior = pose_prior if known else unknown_object(list(objects), pose=pose_prior)
-    episode = run_episode(prior, object=job["object"], method=job["method"][len(KNOWN):] if known else job["method"], true_pose=truth,
-                          attempts=job["attempts"], seed=job["seed"], num_particles=job["particles"],
-                          models=models.of(job["object"]) if known else models,
-                          planner_options={"num_grasps": job["grasps"], "num_samples": job["samples"]})
-    sensed = [(Grasp.from_dict(a.grasp), Readings.from_result(a)) for a in episode.attempts]
-    attempts = [{"stable": a.stable, "mode": a.mode, "p_true": a.belief["object_probs"][job["object"]],
-                 "object_probs": a.belief["object_probs"], "plan_s": a.timings["plan_s"], "grasp": grasp.to_dict(),
-                 "readings": {name: getattr(z, name).tolist() for name in READING_FIELDS}}
-                for a, (grasp, z) in zip(episode.attempts, sensed)]
-    out = {**job, "truth": truth, "attempts_log": attempts}
-    if job["reference_particles"] and not known:
-        t = min(IDENTIFIED_BY, len(sensed))
-        out["reference_p_true"] = reference_object_probs(prior, models, sensed[:t], job["reference_particles"], job["seed"])[job["object"]]
-    return out
+    prior = unknown_object(list(args.objects), pose=get_prior(args.uncertainty))
+    likelihood = ObjectLikelihood.load(args.objects)
+    for run in runs:
+        if run["method"].startswith(KNOWN):
+            continue
+        sensed = [(Grasp.from_dict(a["grasp"]), Readings(*(torch.tensor(a["readings"][k], dtype=torch.float64) for k in READING_FIELDS)))
+                  for a in run["attempts_log"][:IDENTIFIED_BY]]
+        run["reference_p_true"] = reference_object_probs(prior, likelihood, sensed, args.reference_particles, run["seed"])[run["object"]]
 
 
 def reference_poses(prior, num_particles: int, seed: int):
     """The reference's ``(num_particles, 3)`` pose-prior draws for an episode of ``seed``."""
-    import torch
-
     from probgrasp import model as gm
 
     drawn = gm.sample_prior(prior.pose, num_particles, seed=seed + 11)
@@ -128,8 +142,6 @@ def reference_poses(prior, num_particles: int, seed: int):
 def draw_log_likelihoods(likelihood, attempts: list, poses) -> "torch.Tensor":
     """``(K, N)``: every object's log-likelihood of ``attempts`` at the pose draws ``poses (N, 3)``,
     each at the objects' common learning rate (``ObjectLikelihood.rate``), as the belief weighs them."""
-    import torch
-
     n, k = len(poses), len(likelihood.names)
     labels = torch.arange(k).repeat_interleave(n)
     return likelihood.log_likelihood(attempts, poses.repeat(k, 1), labels).view(k, n)
@@ -143,8 +155,6 @@ def reference_object_probs(prior, models, attempts: list, num_particles: int, se
     would weigh the objects unequally). With many draws this is the model's own answer, free of
     the belief's particle approximation (what the belief's ``object_probs`` estimate)."""
     import math
-
-    import torch
 
     log_lik = draw_log_likelihoods(models, attempts, reference_poses(prior, num_particles, seed))  # (K, N)
     log_ml = torch.logsumexp(log_lik, 1) - math.log(num_particles)
@@ -294,13 +304,12 @@ def main(argv=None) -> dict:
         parser.error(f"--uncertainty must be one of {', '.join(PRIORS)}, got {args.uncertainty!r}")
 
 
-    jobs = [{"object": obj, "objects": args.objects, "uncertainty": args.uncertainty, "trial": i, "method": method,
-             "pose_seed": derive_seed(args.seed, "identity", obj, i), "seed": derive_seed(args.seed, "identity-episode", obj, i),
-             "attempts": args.attempts, "particles": args.particles, "grasps": args.grasps, "samples": args.samples,
-             "reference_particles": args.reference_particles}
-            for obj in args.true_objects for i in range(args.trials) for method in args.methods]
     started = time.perf_counter()
-    runs = run_jobs(run_one, jobs, args.workers, "identity", "episode", args.quiet)  # in job order
+    sweep = trials(args)
+    episodes = run_trials(sweep, workers=args.workers, progress=not args.quiet)  # in trial order
+    runs = [run_record(e, (KNOWN if t.objects is None else "") + t.method, args) for e, t in zip(episodes, sweep)]
+    if args.reference_particles:
+        add_references(runs, args)
     rows = summarise(runs, args.attempts)
     bins = reliability(runs)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}

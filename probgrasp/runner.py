@@ -1,8 +1,9 @@
-"""Parallel sweeps of episodes: worker processes by default, Ray tasks when asked.
+"""The one runtime of sweeps: episodes (``run_trials``, worker processes or Ray tasks) and
+simulated grasps (``simulate_grasps``, one world per worker), both on ``map_jobs``.
 
 Every trial is self-contained: its seed fixes the true pose, the belief, the planner and the
 simulator, and it runs with one torch thread, so a sweep gives the same results on every
-backend and worker count.
+backend and worker count. Each worker process loads an object's models once (``_likelihood``).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import multiprocessing as mp
 import signal
 import threading
 import zlib
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 from tqdm.auto import tqdm
@@ -40,6 +42,9 @@ class Trial:
     stop_on_success: bool = True  # False: every attempt is made (calibration, the recipe's episodes)
     calibration: bool = False  # record the belief's CDF at the truth after each attempt
     models_dir: str | None = None  # where the object's models are read from first (a recipe's staging directory)
+    # The identity's candidates: the prior is uniform over these objects with the uncertainty's
+    # pose prior (``probgrasp.priors.unknown_object``); ``object`` is the one really there.
+    objects: tuple[str, ...] | None = None
 
 
 def derive_seed(*parts) -> int:
@@ -50,10 +55,10 @@ def derive_seed(*parts) -> int:
 _LOADED: dict = {}
 
 
-def _models(object_name: str, models_dir: str | None = None):
-    """The object's models (from ``models_dir`` first, then the shipped ones) with their
-    likelihood, loaded once per process and checkpoint: loading them and the first predictions'
-    set-up cost more than a quick episode (they hold no episode state)."""
+def _likelihood(object_name: str, models_dir: str | None = None):
+    """The object's likelihood (models from ``models_dir`` first, then the shipped ones), loaded
+    once per process and checkpoint: loading and the first predictions' set-up cost more than a
+    quick episode (they hold no episode state)."""
     from probgrasp.belief import as_likelihood
     from probgrasp.gp.checkpoint import checkpoint_path, load_models
 
@@ -66,6 +71,13 @@ def _models(object_name: str, models_dir: str | None = None):
     return _LOADED[key]
 
 
+def _object_likelihood(objects: tuple[str, ...], models_dir: str | None = None):
+    """The identity's likelihood over ``objects``, from the per-object cache."""
+    from probgrasp.identity import ObjectLikelihood
+
+    return ObjectLikelihood([_likelihood(name, models_dir) for name in objects])
+
+
 def run_trial(trial: Trial) -> dict:
     """Run one trial; returns its episode dict with the trial's settings."""
     import torch
@@ -73,7 +85,7 @@ def run_trial(trial: Trial) -> dict:
     from probgrasp import model as gm
     from probgrasp.episode import run_episode
     from probgrasp.planning.planners import parse_method
-    from probgrasp.priors import get_prior
+    from probgrasp.priors import get_prior, unknown_object
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -81,13 +93,17 @@ def run_trial(trial: Trial) -> dict:
         prior = get_prior(trial.uncertainty)
         drawn = gm.sample_prior(prior, 1, seed=trial.pose_seed)
         true_pose = [float(drawn[k][0]) for k in ("x", "y", "theta")]
+        if trial.objects:
+            prior, models = unknown_object(list(trial.objects), pose=prior), _object_likelihood(trial.objects, trial.models_dir)
+        else:
+            models = _likelihood(trial.object, trial.models_dir)
         # The sweep's sizes, unless the method's spec sets its own (``lookahead@num_samples=4``).
         sizes = {"num_grasps": trial.num_grasps, "num_samples": trial.num_samples}
         spec_options = parse_method(trial.method)[1]
         episode = run_episode(prior, trial.object, trial.method, true_pose=true_pose, attempts=trial.attempts, seed=trial.seed,
                               recording=trial.recording, motion=trial.motion, num_particles=trial.num_particles,
                               planner_options={k: v for k, v in sizes.items() if k not in spec_options},
-                              models=_models(trial.object, trial.models_dir), models_dir=trial.models_dir,
+                              models=models, models_dir=trial.models_dir,
                               stop_on_success=trial.stop_on_success, calibration=trial.calibration)
     finally:
         torch.set_num_threads(threads)
@@ -113,12 +129,45 @@ def sigterm_as_exit():
         signal.signal(signal.SIGTERM, previous)
 
 
-def _init_worker() -> None:
+def _init_worker(initializer=None, initargs: tuple = ()) -> None:
     import torch
 
     torch.set_num_threads(1)
     # The pool terminates its workers with SIGTERM (when the sweep fails or is killed).
     signal.signal(signal.SIGTERM, _exit_on_signal)
+    if initializer is not None:
+        initializer(*initargs)
+
+
+def _call(item: tuple) -> tuple[int, object]:
+    fn, index, job = item
+    return index, fn(job)
+
+
+def map_jobs(fn, jobs: Sequence, workers: int = 1, desc: str = "jobs", unit: str = "job", progress: bool = True,
+             initializer=None, initargs: tuple = (), chunksize: int = 1) -> list:
+    """``[fn(job) for job in jobs]``, in job order, on ``workers`` spawned processes (spawn, not
+    fork: PyBullet clients and torch threads do not survive a fork) or here for one; each worker
+    runs with one torch thread and calls ``initializer(*initargs)`` first. ``fn`` and
+    ``initializer`` must be module-level functions."""
+    results: list = [None] * len(jobs)
+    with tqdm(total=len(jobs), desc=desc, disable=not progress, unit=unit) as bar:
+        if workers <= 1:
+            if initializer is not None:
+                initializer(*initargs)
+            for i, job in enumerate(jobs):
+                results[i] = fn(job)
+                bar.update()
+            return results
+        with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(initializer, initargs)) as pool:
+            for i, result in pool.imap_unordered(_call, [(fn, i, job) for i, job in enumerate(jobs)], chunksize=chunksize):
+                results[i] = result
+                bar.update()
+            # Let idle workers exit on their own: the pool's exit would SIGTERM them, which the
+            # workers turn into SystemExit (for cleanup mid-trial) and report as noise.
+            pool.close()
+            pool.join()
+    return results
 
 
 def run_trials(trials: list[Trial], workers: int = 2, backend: str = "local", address: str | None = None,
@@ -132,48 +181,57 @@ def run_trials(trials: list[Trial], workers: int = 2, backend: str = "local", ad
     if not all(isinstance(t, Trial) for t in trials):
         raise TypeError(f"trials must be a list of Trial, got {[type(t).__name__ for t in trials if not isinstance(t, Trial)][:3]}")
     with sigterm_as_exit():
-        return _run_trials(trials, workers, backend, address, progress)
+        if backend == "ray":
+            return _run_on_ray(trials, workers, address, progress)
+        return map_jobs(run_trial, trials, workers, "episodes", "episode", progress)
 
 
-def _run_trials(trials: list[Trial], workers: int, backend: str, address: str | None, progress: bool) -> list[dict]:
-    bar = tqdm(total=len(trials), desc="episodes", disable=not progress, unit="episode")
+def _run_on_ray(trials: list[Trial], workers: int, address: str | None, progress: bool) -> list[dict]:
+    try:
+        import ray
+    except ImportError as e:
+        raise RuntimeError("the ray backend needs the 'distributed' extra: pip install -e '.[distributed]'") from e
     results: list[dict | None] = [None] * len(trials)
-    if backend == "ray":
-        try:
-            import ray
-        except ImportError as e:
-            raise RuntimeError("the ray backend needs the 'distributed' extra: pip install -e '.[distributed]'") from e
-        started_here = not ray.is_initialized()
-        if started_here:
-            ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(num_cpus=1)(run_trial)
-        pending = {remote.remote(t): i for i, t in enumerate(trials)}
-        try:
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(run_trial)
+    pending = {remote.remote(t): i for i, t in enumerate(trials)}
+    try:
+        with tqdm(total=len(trials), desc="episodes", disable=not progress, unit="episode") as bar:
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
                     results[pending.pop(ref)] = ray.get(ref)
                     bar.update()
-        finally:
-            if started_here:
-                ray.shutdown()
-    elif workers <= 1:
-        for i, t in enumerate(trials):
-            results[i] = run_trial(t)
-            bar.update()
-    else:
-        with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
-            for i, result in pool.imap_unordered(_indexed, list(enumerate(trials))):
-                results[i] = result
-                bar.update()
-            # Let idle workers exit on their own: the pool's exit would SIGTERM them, which the
-            # workers turn into SystemExit (for cleanup mid-trial) and report as noise.
-            pool.close()
-            pool.join()
-    bar.close()
+    finally:
+        if started_here:
+            ray.shutdown()
     return results
 
 
-def _indexed(item: tuple[int, Trial]) -> tuple[int, dict]:
-    index, trial = item
-    return index, run_trial(trial)
+# -- simulated grasps ---------------------------------------------------------------------------
+_WORLD = None  # this worker's GraspWorld
+
+
+def _open_world(object_name: str, seed: int, joint_noise_std: float) -> None:
+    global _WORLD
+    from probgrasp.sim.world import GraspWorld
+
+    _WORLD = GraspWorld(object_name, seed=seed, joint_noise_std=joint_noise_std)
+
+
+def _execute(job: tuple) -> object:
+    from probgrasp.pose import Pose2D
+
+    grasp, pose = job
+    return _WORLD.execute(grasp, Pose2D(*pose))
+
+
+def simulate_grasps(object_name: str, jobs: Sequence, workers: int = 1, seed: int = 0, joint_noise_std: float = 0.0,
+                    progress: bool = True, desc: str = "grasps") -> list:
+    """``GraspResult`` s of ``(grasp, (x, y, theta))`` jobs, in job order, one ``GraspWorld`` per
+    worker process. Every worker's world gets ``seed``, which matters only for encoder noise:
+    with the default ``joint_noise_std = 0`` the results do not depend on the worker count (tested)."""
+    jobs = [(g, tuple(float(v) for v in pose)) for g, pose in jobs]
+    return map_jobs(_execute, jobs, workers, desc, "grasp", progress, _open_world, (object_name, seed, joint_noise_std), chunksize=4)

@@ -40,7 +40,7 @@ from probgrasp.likelihood import CALIBRATION_FILE
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.recipe.shared_error import Episode, fit_calibration
 from probgrasp.recipe.spec import Recipe, RoundSpec
-from probgrasp.runner import Trial, derive_seed, run_trials
+from probgrasp.runner import Trial, derive_seed, run_trials, simulate_grasps
 
 REPORT_FILE = "calibration_report.json"
 
@@ -51,13 +51,12 @@ def simulate_dataset(obj, approach: str, num_grasps: int, seed: int, workers: in
     world origin and the object at ``G * r``: physics on the flat table depends only on ``r``
     (tested in ``tests/test_sim.py``)."""
     from probgrasp.sim.objects import get_object
-    from probgrasp.sim.parallel import simulate_many
 
     spec = get_object(obj)
     relative = sample_relative_poses(num_grasps, np.random.default_rng(seed))
     grasp = Grasp(0.0, 0.0, 0.0, approach=approach)
     jobs = [(grasp, tuple(grasp.pose.compose(Pose2D(*r)).as_tensor().tolist())) for r in relative]
-    results = simulate_many(spec, jobs, workers=workers, progress=progress, desc=f"{spec.name} {approach}")
+    results = simulate_grasps(spec, jobs, workers=workers, progress=progress, desc=f"{spec.name} {approach}")
     return GraspDataset.from_results(relative, results)
 
 
