@@ -38,7 +38,7 @@ import torch
 from experiments._args import nonnegative_int, output_dir, positive_int
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import Trial, derive_seed, run_trials
-from probgrasp.study import wilson
+from probgrasp.coverage import wilson
 
 PRESETS = {"tiny": dict(objects="box,cylinder", methods="stability,known:stability", trials=1, attempts=2, particles=80, grasps=20,
                         samples=2, workers=1, reference_particles=200)}

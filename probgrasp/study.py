@@ -45,13 +45,13 @@ that object alone and merge it into the others' run.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from probgrasp.coverage import wilson
 from probgrasp.io import write_json
 from probgrasp.paths import ENV_VAR, user_models_dir
 from probgrasp.runner import Trial, derive_seed, run_trials
@@ -60,16 +60,6 @@ PRESETS = {
     "tiny": dict(objects="box", uncertainty="large", methods="stability,informative", trials=2, attempts=2, particles=150,
                  grasps=40, samples=4, record_trials=1),
 }
-
-
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a binomial proportion."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def by_attempt(episodes: list[dict], attempts: int, value) -> list[float]:
