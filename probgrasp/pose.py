@@ -11,30 +11,18 @@ Every function broadcasts over leading dimensions, so a ``(G, 1)`` batch of gras
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from probgrasp import checks
+
 APPROACHES = ("side", "top")
 # The hand's spread joint range (probgrasp.sim.hand.SPREAD_LIMIT; not imported: pose must not
 # load pybullet). A test checks the two agree.
 SPREAD_LIMIT = math.pi
-
-
-def _finite_number(value: Any, name: str) -> float:
-    """``value`` as a finite float: a real number (not a bool, not a string) or a one-element
-    tensor or array; anything else raises naming ``name``."""
-    if isinstance(value, (torch.Tensor, np.ndarray)) and np.prod(value.shape, dtype=int) == 1:
-        value = value.item()
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {type(value).__name__}: {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
 
 
 def wrap_angle(angle: torch.Tensor | float) -> torch.Tensor:
@@ -228,7 +216,7 @@ class Grasp:
 
     def __post_init__(self) -> None:
         for name in ("x", "y", "psi", "spread"):
-            object.__setattr__(self, name, _finite_number(getattr(self, name), f"Grasp.{name}"))
+            object.__setattr__(self, name, checks.real(getattr(self, name), f"Grasp.{name}"))
         if not isinstance(self.approach, str) or self.approach not in APPROACHES:
             raise ValueError(f"unknown approach {self.approach!r}: Grasp.approach must be one of {', '.join(APPROACHES)}")
         if not 0.0 <= self.spread <= SPREAD_LIMIT:

@@ -26,6 +26,8 @@ import pyro.distributions as dist
 import torch
 from torch.distributions import constraints
 
+from probgrasp import checks
+
 # The documented uncertainty levels (per-axis position std in metres, von Mises concentration).
 # For large kappa the von Mises std is about 1/sqrt(kappa): kappa=100 -> ~0.1 rad; for kappa=4
 # the circular std sqrt(-2 ln(I1(4)/I0(4))) is ~0.54 rad (~0.5 rad); kappa=0 is any heading.
@@ -81,9 +83,7 @@ def _vec3(value, what: str) -> torch.Tensor:
 
 
 def _positive(value, what: str, allow_zero: bool = False) -> torch.Tensor:
-    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 or (allow_zero and value == 0))):
-        raise ValueError(f"{what} must be a {'non-negative' if allow_zero else 'positive'} finite number, got {value!r}")
-    return torch.tensor(float(value), dtype=torch.float64)
+    return torch.tensor(checks.positive(value, what, allow_zero), dtype=torch.float64)
 
 
 def _heading(mean: torch.Tensor, kappa: torch.Tensor):

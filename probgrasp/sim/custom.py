@@ -21,12 +21,12 @@ its stable grasps).
 from __future__ import annotations
 
 import hashlib
-import math
 import re
 from pathlib import Path
 
 import numpy as np
 
+from probgrasp import checks
 from probgrasp.sim import meshes
 from probgrasp.sim.objects import ObjectSpec, check_object_name, register_object, write_object
 
@@ -37,12 +37,6 @@ MIN_HEIGHT = 0.02
 MAX_HEIGHT = 0.40
 
 
-def _check_positive(value, name: str, allow_zero: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        raise ValueError(f"{name} must be a {'non-negative' if allow_zero else 'positive'} finite number, got {value!r}")
-    return float(value)
-
-
 def create_object(name: str, path, directory, scale: float = 1.0, mass: float = 0.3, friction: float = 0.6, up: str = "z",
                   symmetry: int = 1, rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.65, 1.0)) -> ObjectSpec:
     """Describe the mesh or URDF at ``path`` as object ``name`` in ``directory`` and register it.
@@ -51,9 +45,9 @@ def create_object(name: str, path, directory, scale: float = 1.0, mass: float = 
     check_object_name(name)
     if isinstance(symmetry, bool) or not isinstance(symmetry, int) or symmetry < 0:
         raise ValueError(f"symmetry must be a non-negative int (0: full rotational symmetry), got {symmetry!r}")
-    scale = _check_positive(scale, "scale")
-    mass = _check_positive(mass, "mass")
-    friction = _check_positive(friction, "friction", allow_zero=True)
+    scale = checks.positive(scale, "scale")
+    mass = checks.positive(mass, "mass")
+    friction = checks.positive(friction, "friction", allow_zero=True)
     if up not in meshes.UP_AXES:
         raise ValueError(f"up must be one of {', '.join(meshes.UP_AXES)}, got {up!r}")
     path = Path(path).expanduser().resolve()
