@@ -264,12 +264,12 @@ class ParticleBelief:
         if torch.isnan(rows[-1]).any():
             raise ValueError("the model gave NaN log-likelihoods for these readings; check the models and readings")
         values, log_weights = self.values, self.log_weights + rows[-1]
-        recovered = not torch.isfinite(torch.logsumexp(log_weights, 0)) or rows[-1].max() < self.config.min_log_likelihood
+        recovered = bool(not torch.isfinite(torch.logsumexp(log_weights, 0)) or rows[-1].max() < self.config.min_log_likelihood)
         if recovered:
             values, log_weights, transition = recover(target, values, self.config.recovery_broadening, self.generator)
             target = target.moved(transition)
         log_weights = log_weights - torch.logsumexp(log_weights, 0)
-        ess = effective_sample_size(log_weights)
+        ess = float(1.0 / torch.exp(2 * log_weights).sum())  # the weights are normalised
         info = UpdateInfo(ess, False, None, self.scale.tolist(), recovered)
         walk = RandomWalk.from_config(self.config, self.scale)
         if ess < self.config.ess_threshold * self.num_particles:
