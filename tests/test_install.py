@@ -12,8 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from probgrasp import paths
-from probgrasp.gp.checkpoint import CheckpointError, checkpoint_path, load_models, object_fingerprint
+from probgrasp import paths, priors
+from probgrasp.gp.checkpoint import FORMAT_VERSION, CheckpointError, checkpoint_path, load_models, object_fingerprint
+from probgrasp.likelihood import CALIBRATION_FILE, likelihood_for
+from probgrasp.recipe import spec
 from probgrasp.sim import hand
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,6 +51,22 @@ def test_shipped_checkpoints_load_as_the_fallback(name, tmp_path, monkeypatch):
     assert checkpoint_path(name) == REPO / "models" / name / "models.pt"
     models = load_models(name)
     assert models.object_name == name and models.grasp_types == ("side", "top")
+    assert models.metadata["format_version"] == FORMAT_VERSION
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_objects_carry_their_recipe_and_the_likelihood_record_fitted_for_their_checkpoint(name, tmp_path, monkeypatch):
+    # A shipped object is built by its recipe (probgrasp build-models --object NAME), which writes
+    # the likelihood's calibration record beside the checkpoint; the two must belong together.
+    monkeypatch.setenv(paths.ENV_VAR, str(tmp_path))
+    recipe = spec.load(REPO / "models" / name / "recipe.toml")
+    assert recipe.object == name
+    assert (REPO / "models" / name / CALIBRATION_FILE).is_file(), f"models/{name} has no {CALIBRATION_FILE}: rebuild it with `probgrasp build-models --object {name}`"
+    models = load_models(name)
+    calibration = likelihood_for(models).calibration
+    assert calibration.checkpoint_sha256 == models.metadata["checkpoint_sha256"]
+    assert calibration.recipe_sha256 == recipe.sha256
+    assert set(calibration.types) == set(models.grasp_types)
 
 
 def test_user_models_dir_order_and_refusals(tmp_path, monkeypatch):
@@ -78,6 +96,19 @@ def test_a_user_checkpoint_comes_before_the_shipped_one(tmp_path):
         load_models("teapot", models_dir=tmp_path)
 
 
+@pytest.mark.xfail(strict=True, reason="library bug: the missing-models errors name deleted commands: probgrasp/gp/checkpoint.py:151-152 "
+                   "(load_models: `python -m experiments.train_models --object NAME`) and probgrasp/priors.py:241 (unknown_object: "
+                   "`probgrasp train --object NAME`)")
+def test_missing_models_errors_name_commands_that_exist(tmp_path):
+    with pytest.raises(FileNotFoundError) as missing:
+        load_models("teapot", models_dir=tmp_path)
+    with pytest.raises(ValueError) as unknown:
+        priors.unknown_object(["teapot"], models_dir=tmp_path)
+    for message in (str(missing.value), str(unknown.value)):
+        assert "train_models" not in message and "train --object" not in message, message
+        assert "probgrasp train --mesh" in message or "probgrasp build-models" in message, message
+
+
 def _source_tree(dest: Path) -> Path:
     """What a fresh clone holds for building: the package, the assets, the project files."""
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.tmp")
@@ -97,7 +128,8 @@ def test_wheel_installed_in_a_fresh_venv_runs_the_demo_from_anywhere(tmp_path):
                    check=True, capture_output=True, cwd=tmp_path)
     (wheel,) = wheels.glob("probgrasp-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    for asset in ["hand/bh8.urdf"] + [f"{o}/{f}" for o in SHIPPED for f in ("models.pt", "models.json", "data_side.npz", "data_top.npz")]:
+    for asset in ["hand/bh8.urdf"] + [f"{o}/{f}" for o in SHIPPED for f in ("models.pt", "models.json", "data_side.npz", "data_top.npz",
+                                                                            "recipe.toml", CALIBRATION_FILE)]:
         assert f"probgrasp/_models/{asset}" in names
     code = {str(p.relative_to(REPO)) for p in (REPO / "probgrasp").rglob("*.py")}
     assert code <= names, f"missing from the wheel: {sorted(code - names)}"
