@@ -1,5 +1,5 @@
-"""A researcher's own object: meshes, descriptions, canonical grasps, and a mesh trained and
-grasped end to end from the command line."""
+"""A researcher's own object: meshes, descriptions, canonical grasps, and a mesh whose models are
+built by the default recipe and grasped end to end from the command line."""
 
 import json
 import math
@@ -13,9 +13,12 @@ import pytest
 
 from probgrasp import Grasp, Pose2D, run_episode
 from probgrasp.cli import main as cli_main
-from probgrasp.gp.checkpoint import load_models, object_fingerprint
-from probgrasp.planning.candidates import SIDE_DIRECTIONS, TOP_DIRECTIONS, canonical_from_axes, canonical_from_data, canonical_grasps
+from probgrasp.gp.checkpoint import FORMAT_VERSION, load_models, object_fingerprint
+from probgrasp.likelihood import Calibration, likelihood_for
+from probgrasp.canonical import SIDE_DIRECTIONS, TOP_DIRECTIONS, canonical_from_axes, canonical_from_data
+from probgrasp.planning.candidates import canonical_grasps
 from probgrasp.priors import large_uncertainty
+from probgrasp.recipe import spec
 from probgrasp.sim import GraspWorld, meshes, objects
 from probgrasp.sim.custom import create_object
 from probgrasp.sim.objects import OBJECTS, get_object, read_object
@@ -157,11 +160,14 @@ def test_canonical_grasps_follow_the_principal_axes_and_the_stable_data():
 @pytest.mark.slow
 def test_a_mesh_never_seen_is_trained_and_grasped_from_the_command_line(tmp_path, registry, capsys):
     models_dir = tmp_path / "my-models"
+    # The default recipe at a tiny size: 60 grasps per type in round 1, 2 episodes per planner and
+    # level in every round of episodes, 40 particles.
     assert cli_main(["train", "--mesh", str(DUCK), "--name", "duck", "--scale", "0.05", "--up", "y", "--mass", "0.2", "--friction", "0.7",
-                     "--grasps", "60", "--iterations", "10", "--num-inducing", "8", "--workers", "1", "--models-dir", str(models_dir),
-                     "--quiet"]) == 0
+                     "--grasps", "60", "--iterations", "10", "--num-inducing", "8", "--episodes", "2", "--particles", "40", "--workers", "1",
+                     "--models-dir", str(models_dir), "--quiet"]) == 0
     folder = models_dir / "duck"
-    assert {"object.json", "visual.obj", "collision.obj", "data_side.npz", "data_top.npz", "models.pt", "models.json"} <= {p.name for p in folder.iterdir()}
+    assert {"object.json", "visual.obj", "collision.obj", "recipe.toml", "data_side.npz", "data_top.npz",
+            "models.pt", "models.json", "likelihood.json", "calibration_report.json", "calibration_report.md"} <= {p.name for p in folder.iterdir()}
     description = json.loads((folder / "object.json").read_text())
     assert description["name"] == "duck" and description["shape"] == "mesh"
     assert description["mass"] == 0.2 and description["friction"] == 0.7 and description["collision_file"] == "collision.obj"
@@ -169,12 +175,29 @@ def test_a_mesh_never_seen_is_trained_and_grasped_from_the_command_line(tmp_path
     assert sum(line.startswith("o ") for line in (folder / "collision.obj").read_text().splitlines()) > 1  # V-HACD parts
     assert 0.05 < description["size"][2] < 0.1 and description["footprint_radius"] < 0.06
     assert len(description["canonical_grasps"]) >= 10
+    recipe = spec.load(folder / "recipe.toml")
+    assert recipe.object == "duck" and recipe.data.grasps == 60 and recipe.models.types == ("side", "top") and recipe.episodes.particles == 40
+    assert recipe.planned.episodes == recipe.fit.episodes == recipe.report.episodes == 2
     sidecar = json.loads((folder / "models.json").read_text())
-    assert sidecar["object"] == "duck" and sidecar["data"]["side"]["size"] == 60
+    assert sidecar["object"] == "duck" and sidecar["format_version"] == FORMAT_VERSION
+    # Round 1's simulated grasps, then round 2's: the attempts of the planners' episodes
+    # (planned_<type>.npz, absent for a type no planner chose in so few episodes).
+    assert any((folder / f"planned_{kind}.npz").is_file() for kind in ("side", "top"))
+    for kind in ("side", "top"):
+        first = len(np.load(folder / f"data_{kind}.npz")["relative"])
+        planned = len(np.load(folder / f"planned_{kind}.npz")["relative"]) if (folder / f"planned_{kind}.npz").is_file() else 0
+        assert first == 60 and sidecar["data"][kind]["size"] == first + planned
+    calibration = Calibration.load(folder / "likelihood.json")
+    assert calibration.checkpoint_sha256 == sidecar["checkpoint_sha256"] and calibration.recipe_sha256 == recipe.sha256
+    assert set(calibration.types) == {"side", "top"}
+    report = json.loads((folder / "calibration_report.json").read_text())
+    assert report["object"] == "duck" and report["recipe_sha256"] == recipe.sha256 and report["rows"]
+    assert (folder / "calibration_report.md").read_text().startswith("# Calibration report: duck")
 
     objects._USER_OBJECTS.clear()  # as in a new process: found through the models directory alone
     models = load_models("duck", models_dir=models_dir)
     assert models.object_name == "duck" and models.grasp_types == ("side", "top")
+    assert likelihood_for(models).calibration == calibration  # the record beside the checkpoint is the belief's
     assert get_object("duck").canonical_grasps == tuple((p, a) for p, a in description["canonical_grasps"])
 
     objects._USER_OBJECTS.clear()
