@@ -9,9 +9,9 @@ import math
 import pytest
 import torch
 
-from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.gp.prediction import Prediction, Readings, SensorParams
+from probgrasp.likelihood import GraspLikelihood
 from probgrasp.pose import Grasp
 from probgrasp.priors import gaussian_prior, mixture_prior
 
@@ -28,7 +28,7 @@ class ToyModels:
     def __init__(self, fail_on: int | None = None, error: BaseException | None = None, nan: bool = False):
         self.calls, self.fail_on, self.error, self.nan = 0, fail_on, error, nan
 
-    def predict(self, r, grasp_type, heads=None):
+    def predict(self, r, grasp_type, heads=None, skip=frozenset()):
         self.calls += 1
         if self.fail_on is not None and self.calls >= self.fail_on:
             raise self.error
@@ -45,9 +45,9 @@ class ToyModels:
 
 
 def toy_params():
-    return SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), joint_rho=torch.zeros(3, dtype=D), approach_beta=torch.zeros(3, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
+    return SensorParams(joint_df=torch.full((6,), 1e6, dtype=D), approach_df=torch.tensor(5.0, dtype=D), closed_mean=torch.full((6,), 2.4, dtype=D),
                         closed_scale=torch.full((6,), 0.01, dtype=D), tied=False, tie_scale=torch.full((2,), 0.01, dtype=D),
-                        approach_df=torch.tensor(5.0, dtype=D), free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D))
+                        free_mean=torch.tensor(0.0, dtype=D), free_scale=torch.tensor(1.0, dtype=D), reading_corr=torch.eye(7, dtype=D))
 
 
 def reading(zx, zy):
@@ -62,10 +62,19 @@ def make_belief(prior=None):
     return belief
 
 
+def use(belief, models):
+    """Swap the belief's models (and so its likelihood, which the update calls) for ``models``."""
+    belief.models, belief.likelihood = models, GraspLikelihood(models)
+
+
 def snapshot(belief):
     return {"dict": copy.deepcopy(belief.to_dict()), "attempts": list(belief.attempts), "scale": belief.scale.clone(),
             "generator": belief.generator.get_state().clone(), "values": {k: v.clone() for k, v in belief.values.items()},
-            "log_weights": belief.log_weights.clone(), "models": belief.models}
+            "log_weights": belief.log_weights.clone(), "models": belief.models, "likelihood": belief.likelihood}
+
+
+def restore_models(belief, before):
+    belief.models, belief.likelihood = before["models"], before["likelihood"]
 
 
 def assert_unchanged(belief, before):
@@ -81,7 +90,8 @@ def assert_unchanged(belief, before):
 def assert_later_update_unaffected(belief, models):
     """After the failure, an update gives what it gives on a belief that never saw the failure."""
     twin = make_belief()
-    belief.models = twin.models = models
+    use(belief, models)
+    use(twin, models)
     belief.update(Grasp(0.0, 0.0, math.pi / 2), reading(-0.002, 0.001))
     twin.update(Grasp(0.0, 0.0, math.pi / 2), reading(-0.002, 0.001))
     assert belief.to_dict() == twin.to_dict()
@@ -148,11 +158,11 @@ def test_a_grasp_that_is_not_a_grasp_leaves_the_belief_as_it_was(grasp):
 def test_models_that_raise_inside_leave_the_belief_as_it_was(fail_on, error):
     belief = make_belief()
     before = snapshot(belief)
-    belief.models = ToyModels(fail_on=fail_on, error=error)
+    use(belief, ToyModels(fail_on=fail_on, error=error))
     with pytest.raises(type(error)):
         belief.update(Grasp(0.0, 0.0, 0.0), reading(0.001, 0.0))
     assert belief.models.calls >= fail_on  # it really failed where intended
-    belief.models = before["models"]
+    restore_models(belief, before)
     assert_unchanged(belief, before)
     assert_later_update_unaffected(belief, ToyModels())
 
@@ -160,15 +170,15 @@ def test_models_that_raise_inside_leave_the_belief_as_it_was(fail_on, error):
 def test_nan_likelihoods_leave_the_belief_as_it_was():
     belief = make_belief()
     before = snapshot(belief)
-    belief.models = ToyModels(nan=True)
+    use(belief, ToyModels(nan=True))
     with pytest.raises(ValueError):
         belief.update(Grasp(0.0, 0.0, 0.0), reading(0.001, 0.0))
-    belief.models = before["models"]
+    restore_models(belief, before)
     assert_unchanged(belief, before)
     assert_later_update_unaffected(belief, ToyModels())
 
 
-@pytest.mark.parametrize("target", ["log_target", "log_joint"])
+@pytest.mark.parametrize("target", ["log_target", "attempt_log_likelihoods"])
 @pytest.mark.parametrize("nth", [1, 3])
 def test_keyboard_interrupt_during_rejuvenation_leaves_the_belief_as_it_was(monkeypatch, target, nth):
     belief = make_belief()
@@ -184,16 +194,16 @@ def test_keyboard_interrupt_during_rejuvenation_leaves_the_belief_as_it_was(monk
             return original(self, *args, **kwargs)
 
         monkeypatch.setattr(ParticleBelief, "log_target", interrupted)
-    else:
-        original = gm.log_joint
+    else:  # the likelihood's rows, which the reweighting and every MH move call
+        original = GraspLikelihood.attempt_log_likelihoods
 
-        def interrupted(*args, **kwargs):
+        def interrupted(self, *args, **kwargs):
             calls["n"] += 1
             if calls["n"] == nth:
                 raise KeyboardInterrupt
-            return original(*args, **kwargs)
+            return original(self, *args, **kwargs)
 
-        monkeypatch.setattr(gm, "log_joint", interrupted)
+        monkeypatch.setattr(GraspLikelihood, "attempt_log_likelihoods", interrupted)
     with pytest.raises(KeyboardInterrupt):
         belief.update(Grasp(0.0, 0.0, 0.0), reading(0.001, 0.0))
     assert calls["n"] == nth
@@ -207,20 +217,20 @@ def test_failure_in_recovery_leaves_the_belief_as_it_was():
     # reweighted by every attempt); the models fail there.
     belief = make_belief()
     before = snapshot(belief)
-    belief.models = ToyModels(fail_on=2, error=RuntimeError("GP blew up in recovery"))
+    use(belief, ToyModels(fail_on=2, error=RuntimeError("GP blew up in recovery")))
     with pytest.raises(RuntimeError, match="recovery"), pytest.warns(RuntimeWarning):
         belief.update(Grasp(0.0, 0.0, 0.0), reading(5.0, 5.0))  # 5 m away: every likelihood far below the threshold
-    belief.models = before["models"]
+    restore_models(belief, before)
     assert_unchanged(belief, before)
 
 
 def test_mixture_prior_belief_is_restored_with_its_discrete_site():
     belief = make_belief(mixture_prior([(-0.02, 0.0, 0.0), (0.02, 0.0, 0.0)], sigma_xy=0.01, kappa=20.0))
     before = snapshot(belief)
-    belief.models = ToyModels(fail_on=3, error=KeyboardInterrupt())
+    use(belief, ToyModels(fail_on=3, error=KeyboardInterrupt()))
     with pytest.raises(KeyboardInterrupt):
         belief.update(Grasp(0.0, 0.0, 0.0), reading(0.001, 0.0))
-    belief.models = before["models"]
+    restore_models(belief, before)
     assert_unchanged(belief, before)
 
 
@@ -237,9 +247,9 @@ def test_physical_mode_failure_keeps_the_transition():
     belief = make_belief()
     belief.propagate(torch.zeros(3, dtype=D), torch.tensor([0.004, 0.004, 0.04], dtype=D))
     before = snapshot(belief)
-    belief.models = ToyModels(fail_on=2, error=KeyboardInterrupt())
+    use(belief, ToyModels(fail_on=2, error=KeyboardInterrupt()))
     with pytest.raises(KeyboardInterrupt):
         belief.update(Grasp(0.0, 0.0, 0.0), reading(0.001, 0.0))
-    belief.models = before["models"]
+    restore_models(belief, before)
     assert_unchanged(belief, before)
     assert belief.transition is not None and belief.to_dict()["transition"] == before["dict"]["transition"]
