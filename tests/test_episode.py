@@ -34,8 +34,12 @@ def test_episode_record_has_the_documented_fields(episode):
     if data["success"]:
         assert data["attempts"][-1]["stable"]  # an attempt that holds ends the episode
     for a in data["attempts"]:
-        for key in ("grasp", "mode", "expected_stability", "expected_entropy", "realised_entropy", "stable", "epsilon", "belief", "pose_error"):
+        for key in ("grasp", "mode", "expected_stability", "expected_entropy", "realised_entropy", "stable", "epsilon", "belief", "pose_error",
+                    "approach_shortfall", "approach_stop", "touched", "update", "pit", "hand_pit"):
             assert key in a
+        assert a["approach_stop"] in ("object", "table", "reached") and isinstance(a["touched"], bool)
+        assert set(a["update"]) == {"ess_before_resampling", "resampled", "recovered", "bridges"} and 1 <= a["update"]["ess_before_resampling"] <= 150
+        assert a["pit"] is None and a["hand_pit"] is None  # only a calibration episode records them
         assert 0.0 <= a["realised_entropy"] <= math.log(150) + 1e-9
         assert a["mode"] in ("explore", "exploit")
         assert 0.0 <= a["expected_stability"] <= 1.0
@@ -67,6 +71,29 @@ def test_episode_recording_holds_the_belief(episode):
     assert "world/sim/object" in data and "world/sim/hand/palm/f3_dist" in data
     logged = [v for v in data["plots/pose_error_position"]["Scalars:scalars"] if v is not None][1:]
     assert [v[0] if isinstance(v, list) else v for v in logged] == pytest.approx([a.pose_error["position"] for a in ep.attempts])
+
+
+def test_a_calibration_episode_makes_every_attempt_and_records_the_cdf_at_the_truth():
+    """``stop_on_success=False`` goes on after a grasp that held; ``calibration=True`` records the
+    belief's CDF at the truth after each update and changes nothing else."""
+    args = dict(true_pose=(0.0, 0.0, 0.0), attempts=2, seed=1, **SMALL)
+    study = run_episode(large_uncertainty(), "box", "stability", **args)
+    assert study.attempts_used == 1 and study.attempts[0].stable  # this pose's first grasp holds: a study stops there
+    every = run_episode(large_uncertainty(), "box", "stability", stop_on_success=False, **args)
+    measured = run_episode(large_uncertainty(), "box", "stability", stop_on_success=False, calibration=True, **args)
+    assert every.attempts_used == measured.attempts_used == 2
+    assert without_timings(every.to_dict())["attempts"][0] == without_timings(study.to_dict())["attempts"][0]
+    plain = {k: v for k, v in without_timings(measured.to_dict()).items() if k != "attempts"}
+    assert plain == {k: v for k, v in without_timings(every.to_dict()).items() if k != "attempts"}
+    for a, b in zip(without_timings(measured.to_dict())["attempts"], without_timings(every.to_dict())["attempts"]):
+        assert {k: v for k, v in a.items() if k not in ("pit", "hand_pit")} == {k: v for k, v in b.items() if k not in ("pit", "hand_pit")}
+    for a in measured.attempts:
+        assert set(a.pit) == {"x", "y", "theta"} and set(a.hand_pit) == {"x", "y"}  # the box has a heading (symmetry 2)
+        assert all(0.0 <= v <= 1.0 for v in [*a.pit.values(), *a.hand_pit.values()])
+    # The sweep runner passes both on to the episode.
+    trial = Trial("box", "large", "stability", 0, 1, derive_seed(1, "pose"), 2, 150, 40, 4, stop_on_success=False, calibration=True)
+    (run,) = run_trials([trial], workers=1, progress=False)
+    assert len(run["attempts"]) == 2 and all(a["pit"] is not None and a["hand_pit"] is not None for a in run["attempts"])
 
 
 def test_no_update_keeps_the_prior_and_physical_mode_runs():
