@@ -468,3 +468,60 @@ def test_bridging_in_physical_mode_targets_the_filtering_posterior():
     assert float(belief.covariance()[0, 0]) == pytest.approx(var_x[0], rel=0.25)
     assert abs(float(belief.mean()[1])) < 0.1 * math.sqrt(sigma0**2 + q**2)
     assert float(belief.covariance()[1, 1]) == pytest.approx(sigma0**2 + q**2, rel=0.15)  # static: sigma0^2, 5 times less
+
+
+def test_the_mh_target_is_the_pyro_models_log_joint():
+    """The moves' target, computed without a trace (a built-in prior's closed form, or a trace of
+    any other prior, plus the likelihood's rows), is the Pyro model's log joint."""
+    import pyro
+    import pyro.distributions as dist
+
+    def my_prior():
+        pyro.sample("x", dist.Normal(0.0, 0.02))
+        pyro.sample("y", dist.Uniform(-0.05, 0.05))
+        pyro.sample("theta", dist.VonMises(0.3, 5.0))
+
+    attempts = [(Grasp(0.005, 0.0, 0.3), reading(0.012, 0.004)), (Grasp(0.0, 0.01, 1.2), reading(-0.002, 0.003))]
+    for prior in (gaussian_prior(mean=(0.0, 0.01, 0.3), sigma_xy=0.015, kappa=10.0), mixture_prior(means=[(-0.01, 0.0, 0.0), (0.01, 0.0, 1.0)]),
+                  my_prior):
+        belief = ParticleBelief.from_prior(prior, 50, seed=16, models=LinearGaussianModels())
+        for shown in (attempts[:1], attempts):
+            torch.testing.assert_close(belief.log_target(belief.values, shown), gm.log_joint(prior, belief.likelihood, shown, belief.values))
+
+
+def test_a_belief_takes_models_or_their_likelihood():
+    models = LinearGaussianModels()
+    likelihood = GraspLikelihood(models)
+    from_models = ParticleBelief.from_prior(gaussian_prior(), 10, seed=17, models=models)
+    from_likelihood = ParticleBelief.from_prior(gaussian_prior(), 10, seed=17, models=likelihood)
+    assert isinstance(from_models.likelihood, GraspLikelihood) and from_models.likelihood.models is models and from_models.models is models
+    assert from_likelihood.likelihood is likelihood and from_likelihood.models is models
+    z = reading(0.003, -0.002)
+    from_models.update(Grasp(0, 0, 0), z)
+    from_likelihood.update(Grasp(0, 0, 0), z)
+    assert torch.equal(from_models.log_weights, from_likelihood.log_weights) and torch.equal(from_models.poses, from_likelihood.poses)
+
+
+def test_posterior_cdf_reads_the_weighted_cdf_at_the_truth():
+    from probgrasp.belief import posterior_cdf
+
+    values = {"x": torch.tensor([0.0, 0.01, 0.02, 0.03], dtype=D), "y": torch.tensor([0.0, -0.01, 0.01, 0.02], dtype=D),
+              "theta": torch.tensor([0.1, 0.2, 0.3, 0.4], dtype=D)}
+    log_w = torch.log(torch.tensor([0.1, 0.2, 0.3, 0.4], dtype=D))
+    belief = ParticleBelief(gaussian_prior(), LinearGaussianModels(), values, log_w)
+    cdf = posterior_cdf(belief, (0.015, 0.01, 0.25))
+    assert cdf["x"] == pytest.approx(0.3) and cdf["theta"] == pytest.approx(0.3)
+    assert cdf["y"] == pytest.approx(0.1 + 0.2 + 0.5 * 0.3)  # a tie counts half
+    # Along a grasp approaching along psi = pi/2: x is the world y, y is minus the world x.
+    along = posterior_cdf(belief, (0.015, 0.005, 0.25), psi=math.pi / 2)
+    assert set(along) == {"x", "y"} and along["x"] == pytest.approx(0.3) and along["y"] == pytest.approx(0.7)
+
+    class HalfTurn(LinearGaussianModels):
+        symmetry = 2
+
+    class Round(LinearGaussianModels):
+        symmetry = 0
+
+    turned = ParticleBelief(gaussian_prior(), HalfTurn(), values, log_w)
+    assert posterior_cdf(turned, (0.015, 0.01, 0.25 + math.pi))["theta"] == pytest.approx(0.3)  # the same heading of a box
+    assert set(posterior_cdf(ParticleBelief(gaussian_prior(), Round(), values, log_w), (0.015, 0.01, 0.25))) == {"x", "y"}  # no heading
