@@ -448,12 +448,11 @@ def benchmarks_page(results: list[Result], figures: Figures) -> str:
         d = r.data
         out.append(f"## {r.name}\n")
         if r.kind == "benchmark_sim":
-            out.append(f"{d.get('attempts')} grasp attempts of the {d.get('object')}, the same in every configuration:\n")
+            out.append(f"{d.get('attempts')} grasp attempts of the {d.get('object')}, the same in every configuration (start-up included; "
+                       f"start-up: a pool on one attempt per process):\n")
             out.append(table(["processes", "attempts per second", "speed-up", "start-up (s)"],
                              [[x.get("workers"), num(x.get("attempts_per_s"), 1), num(x.get("speedup"), 2), num(x.get("startup_seconds"), 1)]
                               for x in d.get("runs", [])]))
-            if "in_process_attempts_per_s" in d:
-                out.append(f"In one process without a pool (start-up included): {d['in_process_attempts_per_s']:.1f} attempts per second.\n")
         elif r.kind == "benchmark_belief":
             cur, base = d.get("current", {}), d.get("baseline", {})
             out.append(f"One belief update with rejuvenation (forced) at {d.get('particles')} particles after two attempts, median of "

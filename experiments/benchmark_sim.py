@@ -4,6 +4,9 @@
 
 Writes ``OUT/benchmark_sim.json``. The attempts are the same in every configuration: side
 grasps at random relative poses (seeded) that mix holds, touches and misses as training does.
+Each configuration runs ``probgrasp.runner.simulate_grasps`` twice: on one attempt per worker
+(``startup_seconds``: the pool, the worlds and a first attempt) and on every attempt
+(``attempts_per_s`` counts that whole run, start-up included).
 """
 
 from __future__ import annotations
@@ -16,12 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-import multiprocessing as mp
-
 from experiments._args import nonnegative_int, object_name, output_dir, positive_int
 from probgrasp.io import write_json
 from probgrasp.pose import Grasp
-from probgrasp.sim import parallel
 from probgrasp.runner import simulate_grasps
 
 
@@ -48,27 +48,19 @@ def main(argv=None) -> dict:
               "python": platform.python_version(), "runs": []}
     baseline = None
     for workers in args.workers:
-        # Steady state: worker start-up (imports, PyBullet clients) is timed apart.
         start = time.perf_counter()
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=parallel._init_worker, initargs=(args.object, 0, 0.0)) as pool:
-            pool.map(parallel._run, [(i, *jobs[i]) for i in range(workers)], chunksize=1)  # warm every worker
-            startup = time.perf_counter() - start
-            start = time.perf_counter()
-            results = [r for _, r in sorted(pool.imap_unordered(parallel._run, [(i, g, pose) for i, (g, pose) in enumerate(jobs)], chunksize=4))]
-            elapsed = time.perf_counter() - start
+        simulate_grasps(args.object, jobs[:workers], workers=workers, progress=False)
+        startup = time.perf_counter() - start
+        start = time.perf_counter()
+        results = simulate_grasps(args.object, jobs, workers=workers, progress=False)
+        elapsed = time.perf_counter() - start
         rate = len(jobs) / elapsed
         baseline = baseline or rate
         report["runs"].append({"workers": workers, "seconds": elapsed, "startup_seconds": startup, "attempts_per_s": rate,
                                "speedup": rate / baseline,
                                "stable_fraction": float(np.mean([r.stable for r in results])),
                                "touched_fraction": float(np.mean([r.touched for r in results]))})
-        print(f"{workers} worker(s): {rate:.1f} attempts/s ({elapsed:.1f} s after {startup:.1f} s start-up, speed-up {rate / baseline:.2f})")
-    # The same attempts through the public entry point, start-up included, in one process.
-    start = time.perf_counter()
-    simulate_grasps(args.object, jobs, workers=1, progress=False)
-    report["in_process_attempts_per_s"] = len(jobs) / (time.perf_counter() - start)
-    print(f"in-process (no pool): {report['in_process_attempts_per_s']:.1f} attempts/s")
+        print(f"{workers} worker(s): {rate:.1f} attempts/s ({elapsed:.1f} s, start-up about {startup:.1f} s, speed-up {rate / baseline:.2f})")
     print(f"wrote {write_json(args.out / 'benchmark_sim.json', report)}")
     return report
 

@@ -81,7 +81,17 @@ def main(argv=None) -> dict:
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be at least 1, got {getattr(args, name)}")
     for spec in args.methods.split(","):
-        method_spec(spec)
+        try:
+            method_spec(spec)
+        except argparse.ArgumentTypeError as e:
+            parser.error(f"argument --methods: {e}")
+    from probgrasp.sim.objects import get_object
+
+    for name in args.objects.split(","):
+        try:
+            get_object(name, models_dir=args.models_dir)
+        except ValueError as e:
+            parser.error(f"argument --objects: {e}")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} is a file, not a directory")
     started = time.perf_counter()

@@ -85,10 +85,13 @@ class ParticleBelief:
     scale: torch.Tensor | None = None  # the random walk's proposal std (3,), adapted
     transition: Transition | None = None  # physical mode, after the first move
 
+    def __setattr__(self, name, value):
+        if name == "models":  # the likelihood follows the models, however they are given
+            object.__setattr__(self, "likelihood", as_likelihood(value))
+            value = value.models if isinstance(value, (GraspLikelihood, ObjectLikelihood)) else value
+        object.__setattr__(self, name, value)
+
     def __post_init__(self):
-        self.likelihood = as_likelihood(self.models)
-        if isinstance(self.models, (GraspLikelihood, ObjectLikelihood)):
-            self.models = self.models.models
         self.generator = torch.Generator().manual_seed(self.seed)
         if self.scale is None:
             self.scale = torch.tensor(self.config.initial_scale, dtype=torch.float64)

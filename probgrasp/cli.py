@@ -71,13 +71,13 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescription
     pass
 
 
-def _check_object(parser: argparse.ArgumentParser, name: str, models_dir) -> None:
+def _check_object(parser: argparse.ArgumentParser, name: str, models_dir, argument: str = "--object") -> None:
     from probgrasp.sim.objects import get_object
 
     try:
         get_object(name, models_dir=models_dir)
     except ValueError as e:
-        parser.error(f"argument --object: {e}")
+        parser.error(f"argument {argument}: {e}")
 
 
 # --- commands -------------------------------------------------------------------------------
@@ -337,7 +337,7 @@ def _check(parser: argparse.ArgumentParser, args) -> None:
         if not (shipped_models_dir() / args.object / "recipe.toml").is_file():
             sub.error(f"argument --object: no shipped recipe for {args.object!r} (models/{args.object}/recipe.toml); give a recipe file")
     if args.command == "calibrate":
-        _check_object(sub, args.object, args.models_dir)
+        _check_object(sub, args.object, args.models_dir, argument="object")
     if args.command in ("demo", "grasp"):
         _check_object(sub, args.object, args.models_dir)
     if args.command == "study":

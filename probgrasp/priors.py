@@ -238,7 +238,8 @@ class UnknownObjectPrior:
         missing = [o for o in objects if not _has_models(o, models_dir)]
         if missing:
             raise ValueError(f"unknown_object objects {missing} have no learned models (looked for <object>/models.pt in the "
-                             f"user's and the shipped models directories; train one with `probgrasp train --object NAME`)")
+                             f"user's and the shipped models directories; build them with `probgrasp train --mesh PATH --name NAME`, or "
+                             f"`probgrasp build-models --object NAME` for a shipped object)")
         if not callable(pose) or isinstance(pose, UnknownObjectPrior):
             raise TypeError(f"unknown_object pose must be a pose prior (e.g. large_uncertainty()), got {pose!r}")
         k = len(objects)

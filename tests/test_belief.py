@@ -7,7 +7,10 @@ import pytest
 import torch
 
 from probgrasp import model as gm
-from probgrasp.belief import BeliefConfig, ParticleBelief, circular_mean, discrete_entropy, find_modes, knn_entropy, systematic_resample
+from probgrasp.belief import BeliefConfig, ParticleBelief
+from probgrasp.inference.smc import systematic_resample
+from probgrasp.inference.summaries import circular_mean, discrete_entropy, find_modes, knn_entropy
+from probgrasp.inference.target import Target
 from probgrasp.gp.prediction import Prediction, Readings, SensorParams
 from probgrasp.likelihood import GraspLikelihood
 from probgrasp.pose import Grasp
@@ -303,7 +306,7 @@ def test_a_failing_update_leaves_the_belief_unchanged(monkeypatch):
     belief.update(Grasp(0, 0, 0), reading(0.01, 0.0))
     before, rng = belief.to_dict(), belief.generator.get_state()
     calls = {"n": 0}
-    real = ParticleBelief.log_target
+    real = Target.__call__
 
     def interrupted(self, *args, **kwargs):
         calls["n"] += 1
@@ -311,7 +314,7 @@ def test_a_failing_update_leaves_the_belief_unchanged(monkeypatch):
             raise KeyboardInterrupt
         return real(self, *args, **kwargs)
 
-    monkeypatch.setattr(ParticleBelief, "log_target", interrupted)
+    monkeypatch.setattr(Target, "__call__", interrupted)
     with pytest.raises(KeyboardInterrupt):
         belief.update(Grasp(0, 0, 0.5), reading(0.012, 0.001))
     assert belief.to_dict() == before and torch.equal(belief.generator.get_state(), rng)
@@ -424,7 +427,7 @@ def test_bridging_with_one_step_is_the_update_without_it_and_keeps_the_grid_post
 def test_bridge_increment_hits_the_conditional_ess():
     """The step's power: all that is left when the ESS allows it; otherwise the power whose
     conditional ESS is the target, also from uneven weights; the floor when any step is too much."""
-    from probgrasp.belief import _bridge_increment, effective_sample_size
+    from probgrasp.inference.smc import bridge_increment as _bridge_increment, effective_sample_size
 
     g = torch.Generator().manual_seed(0)
     log_lik = -0.5 * (torch.randn(1000, generator=g, dtype=D) * 30) ** 2
@@ -486,7 +489,7 @@ def test_the_mh_target_is_the_pyro_models_log_joint():
                   my_prior):
         belief = ParticleBelief.from_prior(prior, 50, seed=16, models=LinearGaussianModels())
         for shown in (attempts[:1], attempts):
-            torch.testing.assert_close(belief.log_target(belief.values, shown), gm.log_joint(prior, belief.likelihood, shown, belief.values))
+            torch.testing.assert_close(Target(prior, belief.likelihood, shown)(belief.values), gm.log_joint(prior, belief.likelihood, shown, belief.values))
 
 
 def test_a_belief_takes_models_or_their_likelihood():
@@ -503,7 +506,7 @@ def test_a_belief_takes_models_or_their_likelihood():
 
 
 def test_posterior_cdf_reads_the_weighted_cdf_at_the_truth():
-    from probgrasp.belief import posterior_cdf
+    from probgrasp.inference.summaries import posterior_cdf
 
     values = {"x": torch.tensor([0.0, 0.01, 0.02, 0.03], dtype=D), "y": torch.tensor([0.0, -0.01, 0.01, 0.02], dtype=D),
               "theta": torch.tensor([0.1, 0.2, 0.3, 0.4], dtype=D)}

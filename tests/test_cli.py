@@ -65,9 +65,7 @@ def test_unknown_option_is_reported_as_such(capsys):
     (["calibrate", "box"], "the following arguments are required: --seed"),
     (["calibrate", "box", "--seed", "-1"], "argument --seed: must be a non-negative integer, got -1"),
     (["calibrate", "teapot", "--seed", "1"], "unknown object 'teapot'"),
-    pytest.param(["calibrate", "teapot", "--seed", "1"], "probgrasp calibrate: error: argument object: unknown object 'teapot'",
-                 marks=pytest.mark.xfail(strict=True, reason="library bug: probgrasp/cli.py _check_object always says 'argument --object:', "
-                                                             "but calibrate's object is the positional argument 'object'")),
+    (["calibrate", "teapot", "--seed", "1"], "probgrasp calibrate: error: argument object: unknown object 'teapot'"),
     (["study", "--out", "x", "--trials", "0"], "argument --trials: must be a positive integer, got 0"),
     (["study", "--out", "x", "--methods", "informative,psychic"], "argument --methods: unknown method 'psychic'"),
     (["study", "--out", "x", "--methods", "stability,informative@tau=x"], "argument --methods: method 'informative@tau=x': option tau must be a number"),

@@ -9,7 +9,9 @@ import pytest
 import torch
 
 from probgrasp import model as gm
-from probgrasp.belief import BeliefConfig, ParticleBelief, discrete_entropy, object_counts
+from probgrasp.belief import BeliefConfig, ParticleBelief
+from probgrasp.inference.smc import object_counts
+from probgrasp.inference.summaries import discrete_entropy
 from probgrasp.gp.prediction import Readings
 from probgrasp.identity import ObjectLikelihood, ObjectModels
 from probgrasp.likelihood import LIKELIHOOD_HEADS, SENSOR_HEADS, Calibration, GraspLikelihood, TypeCalibration, attempt_log_prob

@@ -96,9 +96,6 @@ def test_a_user_checkpoint_comes_before_the_shipped_one(tmp_path):
         load_models("teapot", models_dir=tmp_path)
 
 
-@pytest.mark.xfail(strict=True, reason="library bug: the missing-models errors name deleted commands: probgrasp/gp/checkpoint.py:151-152 "
-                   "(load_models: `python -m experiments.train_models --object NAME`) and probgrasp/priors.py:241 (unknown_object: "
-                   "`probgrasp train --object NAME`)")
 def test_missing_models_errors_name_commands_that_exist(tmp_path):
     with pytest.raises(FileNotFoundError) as missing:
         load_models("teapot", models_dir=tmp_path)

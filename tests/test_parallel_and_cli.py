@@ -2,13 +2,13 @@ import json
 
 from probgrasp.cli import main as cli_main
 from probgrasp.pose import Grasp
-from probgrasp.sim.parallel import simulate_many
+from probgrasp.runner import simulate_grasps
 
 
 def test_workers_give_the_same_results_in_order():
     jobs = [(Grasp(0.0, 0.0, 0.0), (0.0, dy, 0.0)) for dy in (0.0, 0.01, 0.15)]
-    serial = simulate_many("box", jobs, workers=1, progress=False)
-    parallel = simulate_many("box", jobs, workers=2, progress=False)
+    serial = simulate_grasps("box", jobs, workers=1, progress=False)
+    parallel = simulate_grasps("box", jobs, workers=2, progress=False)
     assert [r.to_dict() for r in serial] == [r.to_dict() for r in parallel]
     assert [r.object_pose[1] for r in parallel] == [0.0, 0.01, 0.15]
 

@@ -5,7 +5,8 @@ import math
 import pytest
 import torch
 
-from probgrasp.belief import ParticleBelief, discrete_entropy
+from probgrasp.belief import ParticleBelief
+from probgrasp.inference.summaries import discrete_entropy
 from probgrasp.gp.prediction import Prediction, SensorParams
 from probgrasp.likelihood import SENSOR_HEADS, Calibration, GraspLikelihood, TypeCalibration
 from probgrasp.planning import GraspSet, candidate_grasps, expected_entropy, expected_stability, make_planner

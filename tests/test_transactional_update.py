@@ -11,6 +11,7 @@ import torch
 
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.gp.prediction import Prediction, Readings, SensorParams
+from probgrasp.inference.target import Target
 from probgrasp.likelihood import GraspLikelihood
 from probgrasp.pose import Grasp
 from probgrasp.priors import gaussian_prior, mixture_prior
@@ -178,14 +179,14 @@ def test_nan_likelihoods_leave_the_belief_as_it_was():
     assert_later_update_unaffected(belief, ToyModels())
 
 
-@pytest.mark.parametrize("target", ["log_target", "attempt_log_likelihoods"])
+@pytest.mark.parametrize("target", ["mh_target", "attempt_log_likelihoods"])
 @pytest.mark.parametrize("nth", [1, 3])
 def test_keyboard_interrupt_during_rejuvenation_leaves_the_belief_as_it_was(monkeypatch, target, nth):
     belief = make_belief()
     before = snapshot(belief)
     calls = {"n": 0}
-    if target == "log_target":
-        original = ParticleBelief.log_target
+    if target == "mh_target":
+        original = Target.__call__
 
         def interrupted(self, *args, **kwargs):
             calls["n"] += 1
@@ -193,7 +194,7 @@ def test_keyboard_interrupt_during_rejuvenation_leaves_the_belief_as_it_was(monk
                 raise KeyboardInterrupt
             return original(self, *args, **kwargs)
 
-        monkeypatch.setattr(ParticleBelief, "log_target", interrupted)
+        monkeypatch.setattr(Target, "__call__", interrupted)
     else:  # the likelihood's rows, which the reweighting and every MH move call
         original = GraspLikelihood.attempt_log_likelihoods
 

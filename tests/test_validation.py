@@ -600,12 +600,7 @@ def test_checkpoint_with_a_matching_hash_but_bad_tensors_is_refused(tmp_path, ti
     ("benchmark_sim", ["--object", "teapot"], "--object"), ("model_accuracy", ["--object", "box", "--grasps", "0"], "--grasps"),
     ("calibration", ["--poses", "0"], "--poses"), ("calibration", ["--particles", "0"], "--particles"),
     ("calibration", ["--uncertainty", "huge"], "--uncertainty"),
-    pytest.param("calibration", ["--methods", "stability,psychic"], "--methods", marks=pytest.mark.xfail(strict=True, reason=(
-        "library bug: experiments/calibration.py main() calls method_spec after parsing, outside argparse, so an unknown method "
-        "ends in a bare argparse.ArgumentTypeError traceback, not a parser error (exit 2)"))),
-    pytest.param("calibration", ["--objects", "teapot"], "--objects", marks=pytest.mark.xfail(strict=True, reason=(
-        "library bug: experiments/calibration.py does not check --objects before work (experiments/identity.py does, with "
-        "check_objects): an unknown object is a FileNotFoundError from load_models once the trials run"))),
+    ("calibration", ["--methods", "stability,psychic"], "--methods"), ("calibration", ["--objects", "teapot"], "--objects"),
 ])
 def test_experiment_arguments_are_checked_first(tmp_path, capsys, module, argv, option):
     import importlib

@@ -31,7 +31,7 @@ import torch
 from probgrasp.gp.models import HEAD_OUTPUTS, HEADS, GraspTypeModels, LearnedGraspModels, feature_dim
 from probgrasp.gp.prediction import NUM_CONTINUOUS, NUM_JOINTS
 from probgrasp.io import atomic_write
-from probgrasp.paths import search_dirs, user_models_dir
+from probgrasp.paths import search_dirs, shipped_models_dir, user_models_dir
 from probgrasp.sim.hand import HAND_URDF
 
 FORMAT_VERSION = 3  # 3: warped-Gaussian marginals and the readings' correlation (no rates, stretches or offsets)
@@ -43,7 +43,11 @@ class CheckpointError(RuntimeError):
 
 
 def regenerate_command(object_name: str) -> str:
-    return f"probgrasp build-models --object {object_name}"
+    """The command that builds ``object_name``'s models: its shipped recipe, or for an object of
+    one's own the default recipe on its mesh."""
+    if (shipped_models_dir() / object_name / "recipe.toml").is_file():
+        return f"probgrasp build-models --object {object_name}"
+    return f"probgrasp train --mesh PATH --name {object_name}"
 
 
 def checkpoint_path(object_name: str, models_dir=None) -> Path:
@@ -148,8 +152,8 @@ def load_models(object_name_or_path, expected_object: str | None = None, models_
     hint = regenerate_command(expected_object or "NAME")
     if not path.exists():
         looked = "" if by_path else f" (looked in {', '.join(str(d) for d in search_dirs(models_dir))})"
-        raise FileNotFoundError(f"no checkpoint at {path}{looked}; train one with `{hint}` (in a checkout, a shipped object: "
-                                f"`python -m experiments.train_models --object {expected_object or 'NAME'}`)")
+        raise FileNotFoundError(f"no checkpoint at {path}{looked}; build one with `{hint}` (a shipped object: "
+                                f"`probgrasp build-models --object NAME`)")
     try:
         sidecar = json.loads(sidecar_path(path).read_text())
     except (OSError, json.JSONDecodeError) as e:

@@ -210,8 +210,11 @@ class Builder:
         self._save(models, report, metrics, config, "round 1")
         planned_runs = self._timed("planned", self._episodes, recipe.planned, "planned")
         planned = planned_datasets(planned_runs, recipe.models.types)
-        for kind, data in planned.items():
-            data.save(self.out / f"planned_{kind}.npz")
+        for kind in recipe.models.types:  # a type no planner chose this time leaves no stale file of an earlier build
+            if kind in planned:
+                planned[kind].save(self.out / f"planned_{kind}.npz")
+            else:
+                (self.out / f"planned_{kind}.npz").unlink(missing_ok=True)
         both = {kind: _concat(mixture[kind], planned.get(kind)) for kind in recipe.models.types}
         models, report, metrics, config = self._timed("fit_round2", self._fit, both, "round 2")
         if spec.name not in OBJECTS and spec.canonical_grasps is not None:
