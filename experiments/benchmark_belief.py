@@ -21,6 +21,7 @@ from pathlib import Path
 
 from experiments._args import output_dir, positive_int
 from probgrasp.io import write_json
+from probgrasp.paths import ENV_VAR
 
 OBJECTS = ("box", "cylinder", "mug")
 # Runs in the checkout it times, with that checkout's code and models: only names both the
@@ -56,10 +57,13 @@ print(json.dumps(out))
 """
 
 
-def time_checkout(checkout: Path, objects: tuple[str, ...], particles: int, repeats: int, python: str) -> dict:
+def time_checkout(checkout: Path, objects: tuple[str, ...], particles: int, repeats: int, python: str, baseline: bool = False) -> dict:
     """The timing code run in a fresh process at ``checkout`` (its ``probgrasp`` and models first
-    on the path), one torch thread."""
+    on the path), one torch thread; a baseline reads its own shipped models (the user's models
+    directory is left out: its checkpoints may be of another format)."""
     env = {**os.environ, "PYTHONPATH": str(checkout), "OMP_NUM_THREADS": "1"}
+    if baseline:
+        env.pop(ENV_VAR, None)
     done = subprocess.run([python, "-c", TIMING, ",".join(objects), str(particles), str(repeats)], cwd=checkout, env=env,
                           capture_output=True, text=True, check=False)
     if done.returncode != 0:
@@ -88,7 +92,7 @@ def main(argv=None) -> dict:
               "current": time_checkout(here, objects, args.particles, args.repeats, sys.executable)}
     if args.baseline is not None:
         report["baseline_commit"] = commit_of(args.baseline)
-        report["baseline"] = time_checkout(args.baseline, objects, args.particles, args.repeats, sys.executable)
+        report["baseline"] = time_checkout(args.baseline, objects, args.particles, args.repeats, sys.executable, baseline=True)
         report["ratio"] = {o: report["current"][o]["median_s"] / report["baseline"][o]["median_s"] for o in objects}
     box = report["current"].get("box", {}).get("median_s")
     if box:

@@ -10,6 +10,7 @@ from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.inference.smc import systematic_resample
 from probgrasp.inference.summaries import circular_mean, discrete_entropy, find_modes, knn_entropy
+from probgrasp.inference.kernels import GibbsSweep
 from probgrasp.inference.target import Target
 from probgrasp.gp.prediction import Prediction, Readings, SensorParams
 from probgrasp.likelihood import GraspLikelihood
@@ -346,7 +347,7 @@ def test_gibbs_sweep_draws_the_component_from_its_exact_conditional():
               "theta": torch.zeros(n, dtype=D)}
     belief = ParticleBelief(prior, LinearGaussianModels(), values, torch.full((n,), -math.log(n), dtype=D), seed=15)
     belief.attempts = [(Grasp(0, 0, 0), reading(0.004, 0.0))]
-    moved = belief._gibbs(belief.values, belief.attempts)
+    moved = GibbsSweep(gm.discrete_sites(prior)).move(belief.values, None, Target(prior, belief.likelihood, belief.attempts), belief.generator)[0]
     odds = [w * math.exp(-0.5 * ((0.004 - m) / 0.01) ** 2) for w, m in ((0.3, -0.01), (0.7, 0.02))]
     p1 = odds[1] / sum(odds)
     assert float(moved["component"].double().mean()) == pytest.approx(p1, abs=5 * math.sqrt(p1 * (1 - p1) / n))

@@ -104,11 +104,13 @@ def test_the_pages_render_real_result_files(tmp_path):
     for r in c["rows"]:
         lo90, hi90 = r["coverage90_ci"]
         lo50, hi50 = r["coverage50_ci"]
-        assert (f"| {r['object']} | {r['uncertainty']} | {r['attempt']} | {r['axis']} | {r['n']} | {r['coverage90']:.3f} | [{lo90:.3f}, {hi90:.3f}] | "
-                f"{r['coverage50']:.3f} | [{lo50:.3f}, {hi50:.3f}] |") in text["calibration.md"]
+        assert (f"| {r['object']} | {r['uncertainty']} | {r['method']} | {r['attempt']} | {r['axis']} | {r['n']} | {r['coverage90']:.3f} | "
+                f"[{lo90:.3f}, {hi90:.3f}] | {r['coverage50']:.3f} | [{lo50:.3f}, {hi50:.3f}] |") in text["calibration.md"]
     b90 = c["bands"]["90"]
     assert f"90% intervals, x and y: {b90['in_band']} of {b90['rows']} rows in 85%-95%" in text["calibration.md"]
-    assert "Given what the attempt sensed" in text["calibration.md"] and "Along each attempt's own grasp axes" in text["calibration.md"]
+    recipe = load(results, "calibration", "recipe-box")  # a recipe's own report, beside the experiment's
+    assert f"The recipe's report on its report seed {recipe['seed']}" in text["calibration.md"]
+    assert f"| box | large | stability | 1 | y | {recipe['rows'][1]['n']} | {recipe['rows'][1]['coverage90']:.3f} |" in text["calibration.md"]
 
     s = load(results, "study", "tiny")
     for r in s["rows"]:
@@ -131,8 +133,11 @@ def test_the_pages_render_real_result_files(tmp_path):
 
     sim = load(results, "benchmarks", "sim")["runs"][0]
     assert f"| {sim['workers']} | {sim['attempts_per_s']:.1f} | {sim['speedup']:.2f} |" in text["benchmarks.md"]
-    plan = load(results, "benchmarks", "planning")["rows"][0]
-    assert f"| {plan['particles']} | {plan['grasps']} | {plan['samples']} | {1000 * plan['expected_stability_s']:.0f} ms |" in text["benchmarks.md"]
+    plan = load(results, "benchmarks", "planning")
+    assert f"| {1000 * plan['stability_s']:.0f} ms | {plan['informative_s']:.2f} s | {plan['lookahead_s']:.2f} s |" in text["benchmarks.md"]
+    belief = load(results, "benchmarks", "belief")
+    assert (f"| box | {1000 * belief['current']['box']['median_s']:.0f} ms | {1000 * belief['baseline']['box']['median_s']:.0f} ms | "
+            f"{belief['ratio']['box']:.2f} |") in text["benchmarks.md"]
 
     # Every figure a page shows was drawn, as a PNG.
     for page in text.values():
@@ -188,13 +193,13 @@ def test_add_commits_the_summary_with_its_provenance(tmp_path):
     run = tmp_path / "logs" / "calibration"
     run.mkdir(parents=True)
     report = {"config": {"seed": 3}, "rows": [{"object": "box", "axis": "x", "pit": [0.1, 0.5], "coverage90": 1.0}], "bands": {},
-              "runs": [{"trial": 0, "attempts_log": []}]}
+              "episodes": [{"object": "box", "attempts": []}]}
     (run / "calibration.json").write_text(json.dumps(report))
     out = results_pages.add("calibration", run, "python -m experiments.calibration --seed 3 --out logs/calibration", name="seed3",
                             machine="a test machine", results=tmp_path / "results")
     assert out == tmp_path / "results" / "calibration" / "seed3.json"
     saved = json.loads(out.read_text())
-    assert "runs" not in saved and "pit" not in saved["rows"][0] and saved["rows"][0]["coverage90"] == 1.0
+    assert "episodes" not in saved and "pit" not in saved["rows"][0] and saved["rows"][0]["coverage90"] == 1.0
     p = saved["provenance"]
     assert p["kind"] == "calibration" and p["command"].startswith("python -m experiments.calibration") and p["machine"] == "a test machine"
     assert re.fullmatch(r"\d{4}-\d{2}-\d{2}", p["date"]) and "torch" in p["versions"]

@@ -207,7 +207,7 @@ def test_corrupt_truncated_and_mismatched_checkpoints_are_refused(tmp_path, lear
     (tmp_path / "models.json").unlink()
     with pytest.raises(CheckpointError, match="sidecar"):
         load_models(path)
-    with pytest.raises(FileNotFoundError, match="train_models"):
+    with pytest.raises(FileNotFoundError, match="build-models"):
         load_models(tmp_path / "absent.pt")
 
 

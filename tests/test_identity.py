@@ -10,8 +10,10 @@ import torch
 
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
+from probgrasp.inference.kernels import GibbsSweep
 from probgrasp.inference.smc import object_counts
 from probgrasp.inference.summaries import discrete_entropy
+from probgrasp.inference.target import Target
 from probgrasp.gp.prediction import Readings
 from probgrasp.identity import ObjectLikelihood, ObjectModels
 from probgrasp.likelihood import LIKELIHOOD_HEADS, SENSOR_HEADS, Calibration, GraspLikelihood, TypeCalibration, attempt_log_prob
@@ -144,12 +146,13 @@ def test_gibbs_move_draws_the_exact_conditional_of_the_object(models):
     rep = poses.repeat_interleave(copies, 0)
     values = {"object": torch.zeros(len(rep), dtype=torch.long), "x": rep[:, 0], "y": rep[:, 1], "theta": rep[:, 2]}
     belief = ParticleBelief(prior, models, values, torch.full((len(rep),), -math.log(len(rep)), dtype=torch.float64), seed=3)
-    moved = belief._gibbs(values, attempts)
+    sweep = GibbsSweep(gm.discrete_sites(prior))
+    moved = sweep.move(values, None, Target(prior, belief.likelihood, attempts), belief.generator)[0]
     freq = torch.stack([torch.bincount(moved["object"][i * copies:(i + 1) * copies], minlength=3) for i in range(3)]).double() / copies
     sigma = torch.sqrt(exact * (1 - exact) / copies)
     assert (torch.abs(freq - exact) <= 4 * sigma + 1e-3).all(), (freq, exact)
     assert torch.equal(moved["x"], values["x"])  # the pose is left as it was
-    prior_only = ParticleBelief(prior, models, values, belief.log_weights, seed=4)._gibbs(values, [])  # no data: the prior
+    prior_only = sweep.move(values, None, Target(prior, belief.likelihood, []), torch.Generator().manual_seed(4))[0]  # no data: the prior
     torch.testing.assert_close(torch.bincount(prior_only["object"], minlength=3).double() / len(rep), prior.probs, atol=0.01, rtol=0)
 
 
