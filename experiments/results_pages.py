@@ -47,6 +47,7 @@ from pathlib import Path
 
 from experiments._pages import (FIGURES, RENDER, Figures, Result, Section, interval, ms, not_yet_run, num, provenance_table, secs, table,
                                xy_band_counts)
+from probgrasp.io import atomic_write
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
@@ -200,12 +201,7 @@ def add(kind: str, path: Path, command: str, name: str | None = None, date: str 
         trimmed["rows"] = [{k: v for k, v in row.items() if k not in spec.drop_in_rows} for row in trimmed["rows"]]
     provenance = {"kind": kind, "command": command.strip(), "date": date, "machine": machine or machine_description(),
                   "versions": library_versions(), "commit": git_commit()}
-    out = results / spec.section / f"{name}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps({"provenance": provenance, **trimmed}, indent=1) + "\n")
-    tmp.replace(out)
-    return out
+    return atomic_write(results / spec.section / f"{name}.json", json.dumps({"provenance": provenance, **trimmed}, indent=1) + "\n")
 
 
 # --- reading the committed files ----------------------------------------------------------

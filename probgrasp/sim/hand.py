@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from probgrasp.io import atomic_write
 from probgrasp.paths import shipped_models_dir
 
 MODELS_DIR = shipped_models_dir()  # models/ in a checkout, the probgrasp._models package when installed
@@ -141,11 +142,7 @@ def build_urdf() -> str:
 
 
 def write_urdf(path: Path = HAND_URDF) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(build_urdf())
-    tmp.replace(path)
-    return path
+    return atomic_write(path, build_urdf())
 
 
 if __name__ == "__main__":
