@@ -27,7 +27,7 @@ from pathlib import Path
 from experiments._args import method_spec, uncertainty_levels
 from probgrasp.coverage import band_summary, coverage_rows, markdown, plot
 from probgrasp.io import atomic_write, write_json
-from probgrasp.runner import Trial, derive_seed, run_trials
+from probgrasp.runner import Trial, derive_seed, run_trials, sweep_output, unfinished
 
 PRESETS = {"tiny": dict(objects="box", uncertainty="large", methods="stability", poses=2, attempts=2, particles=100, grasps=20, workers=1)}
 
@@ -71,6 +71,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
+    parser.add_argument("--resume", action="store_true", help="continue the unfinished run in --out from its journal")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     if args.preset:  # the preset's sizes, where the command line left an option at its default
@@ -94,12 +95,16 @@ def main(argv=None) -> dict:
             parser.error(f"argument --objects: {e}")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"--out {args.out} is a file, not a directory")
-    started = time.perf_counter()
-    episodes = run_trials(trials(args), workers=args.workers, progress=not args.quiet)
+    if unfinished(args.out) and not args.resume:
+        parser.error(f"argument --out: {args.out} holds the journal of an unfinished run: add --resume to continue it")
     from probgrasp.gp.training import library_versions
 
-    config = {**{k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}, "versions": library_versions()}
-    return write_report(args.out, config, episodes, time.perf_counter() - started, args.quiet)
+    started = time.perf_counter()
+    with sweep_output(args.out, args.resume) as journal:
+        episodes = run_trials(trials(args), workers=args.workers, progress=not args.quiet, journal=journal)
+        config = {**{k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "resume"},
+                  "versions": library_versions()}
+        return write_report(args.out, config, episodes, time.perf_counter() - started, args.quiet)
 
 
 if __name__ == "__main__":

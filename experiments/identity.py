@@ -37,7 +37,7 @@ import torch
 
 from experiments._args import nonnegative_int, output_dir, positive_int
 from probgrasp.io import atomic_write, write_json
-from probgrasp.runner import Trial, derive_seed, run_trials
+from probgrasp.runner import Trial, derive_seed, run_trials, sweep_output, unfinished
 from probgrasp.coverage import wilson
 
 PRESETS = {"tiny": dict(objects="box,cylinder", methods="stability,known:stability", trials=1, attempts=2, particles=80, grasps=20,
@@ -285,6 +285,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--out", type=output_dir, required=True)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
+    parser.add_argument("--resume", action="store_true", help="continue the unfinished run in --out from its journal")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     if args.preset:
@@ -302,17 +303,23 @@ def main(argv=None) -> dict:
 
     if args.uncertainty not in PRIORS:
         parser.error(f"--uncertainty must be one of {', '.join(PRIORS)}, got {args.uncertainty!r}")
-
-
+    if unfinished(args.out) and not args.resume:
+        parser.error(f"argument --out: {args.out} holds the journal of an unfinished run: add --resume to continue it")
     started = time.perf_counter()
     sweep = trials(args)
-    episodes = run_trials(sweep, workers=args.workers, progress=not args.quiet)  # in trial order
+    with sweep_output(args.out, args.resume) as journal:
+        report = _run(args, sweep, journal, started)
+    return report
+
+
+def _run(args, sweep: list, journal: Path, started: float) -> dict:
+    episodes = run_trials(sweep, workers=args.workers, progress=not args.quiet, journal=journal)  # in trial order
     runs = [run_record(e, (KNOWN if t.objects is None else "") + t.method, args) for e, t in zip(episodes, sweep)]
     if args.reference_particles:
         add_references(runs, args)
     rows = summarise(runs, args.attempts)
     bins = reliability(runs)
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "resume"}
     report = {"config": config, "rows": rows, "reliability": bins, "runs": runs, "elapsed_s": time.perf_counter() - started}
     write_json(args.out / "identity.json", report, indent=1)
     tables = markdown(rows, args.attempts) + ("\nReliability of the identity (every attempt of every method that does not know the object):\n\n"

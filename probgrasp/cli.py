@@ -1,4 +1,4 @@
-"""The ``probgrasp`` command line: ``train``, ``demo``, ``grasp``, ``view`` and ``study``.
+"""The ``probgrasp`` command line: ``build-models``, ``train``, ``calibrate``, ``demo``, ``grasp``, ``view`` and ``study``.
 
 Arguments are checked before any work starts (a bad count, an output path that is a file, an
 unknown object or option: ``error: ...`` and exit status 2); a failure while running (a missing

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -24,6 +25,34 @@ def atomic_write(path, data: bytes | str) -> Path:
         Path(name).unlink(missing_ok=True)
         raise
     return path
+
+
+@contextlib.contextmanager
+def output_lock(directory):
+    """Hold ``directory`` (created) for one run: a second run on it is refused at once with a
+    ``RuntimeError`` naming the holder's process (an advisory ``fcntl`` lock on ``.lock``, released
+    when the run ends or dies)."""
+    import fcntl
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    lock = directory / ".lock"
+    with open(lock, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise RuntimeError(f"{directory} is being written by another run (pid {holder}); wait for it to end or choose another "
+                               f"output directory") from None
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        try:
+            yield directory
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def write_json(path, payload, indent: int | None = 2) -> Path:

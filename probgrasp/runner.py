@@ -9,12 +9,15 @@ backend and worker count. Each worker process loads an object's models once (``_
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing as mp
+import os
 import signal
 import threading
 import zlib
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 from tqdm.auto import tqdm
 
@@ -129,12 +132,27 @@ def sigterm_as_exit():
         signal.signal(signal.SIGTERM, previous)
 
 
+def _die_with_parent() -> None:
+    """Linux: this process gets SIGTERM when its parent dies (a SIGKILLed sweep leaves no worker
+    running, and none renames a recording into place after the run is gone)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() == 1:  # the parent died before the request took effect
+        raise SystemExit(128 + signal.SIGTERM)
+
+
 def _init_worker(initializer=None, initargs: tuple = ()) -> None:
     import torch
 
     torch.set_num_threads(1)
-    # The pool terminates its workers with SIGTERM (when the sweep fails or is killed).
+    # The pool terminates its workers with SIGTERM (when the sweep fails or is killed), and so
+    # does the kernel when the sweep's process dies.
     signal.signal(signal.SIGTERM, _exit_on_signal)
+    _die_with_parent()
     if initializer is not None:
         initializer(*initargs)
 
@@ -145,24 +163,30 @@ def _call(item: tuple) -> tuple[int, object]:
 
 
 def map_jobs(fn, jobs: Sequence, workers: int = 1, desc: str = "jobs", unit: str = "job", progress: bool = True,
-             initializer=None, initargs: tuple = (), chunksize: int = 1) -> list:
+             initializer=None, initargs: tuple = (), chunksize: int = 1, on_result=None) -> list:
     """``[fn(job) for job in jobs]``, in job order, on ``workers`` spawned processes (spawn, not
     fork: PyBullet clients and torch threads do not survive a fork) or here for one; each worker
     runs with one torch thread and calls ``initializer(*initargs)`` first. ``fn`` and
-    ``initializer`` must be module-level functions."""
+    ``initializer`` must be module-level functions. ``on_result(index, result)`` is called here
+    as each job finishes (in the order they finish)."""
     results: list = [None] * len(jobs)
+
+    def finished(i: int, result) -> None:
+        results[i] = result
+        if on_result is not None:
+            on_result(i, result)
+        bar.update()
+
     with tqdm(total=len(jobs), desc=desc, disable=not progress, unit=unit) as bar:
         if workers <= 1:
             if initializer is not None:
                 initializer(*initargs)
             for i, job in enumerate(jobs):
-                results[i] = fn(job)
-                bar.update()
+                finished(i, fn(job))
             return results
         with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(initializer, initargs)) as pool:
             for i, result in pool.imap_unordered(_call, [(fn, i, job) for i, job in enumerate(jobs)], chunksize=chunksize):
-                results[i] = result
-                bar.update()
+                finished(i, result)
             # Let idle workers exit on their own: the pool's exit would SIGTERM them, which the
             # workers turn into SystemExit (for cleanup mid-trial) and report as noise.
             pool.close()
@@ -171,27 +195,101 @@ def map_jobs(fn, jobs: Sequence, workers: int = 1, desc: str = "jobs", unit: str
 
 
 def run_trials(trials: list[Trial], workers: int = 2, backend: str = "local", address: str | None = None,
-               progress: bool = True) -> list[dict]:
+               progress: bool = True, journal: Path | None = None) -> list[dict]:
     """Run ``trials``; results in input order. ``backend="ray"`` starts a local Ray on demand
-    (``num_cpus=workers``) or joins the cluster at ``address``."""
+    (``num_cpus=workers``) or joins the cluster at ``address``. With a ``journal`` file, every
+    finished trial is appended to it at once (``Journal``) and the trials already in it are not
+    run again: a killed sweep rerun on the same journal gives the results an uninterrupted one
+    would."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; known: {', '.join(BACKENDS)}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     if not all(isinstance(t, Trial) for t in trials):
         raise TypeError(f"trials must be a list of Trial, got {[type(t).__name__ for t in trials if not isinstance(t, Trial)][:3]}")
+    book = Journal(journal) if journal is not None else None
+    done = book.load() if book is not None else {}
+    results = [done.get(trial_key(t)) for t in trials]
+    todo = [i for i, r in enumerate(results) if r is None]
+
+    def record(k: int, result: dict) -> None:
+        results[todo[k]] = result
+        if book is not None:
+            book.append(trial_key(trials[todo[k]]), result)
+
     with sigterm_as_exit():
+        pending = [trials[i] for i in todo]
         if backend == "ray":
-            return _run_on_ray(trials, workers, address, progress)
-        return map_jobs(run_trial, trials, workers, "episodes", "episode", progress)
+            _run_on_ray(pending, workers, address, progress, record)
+        else:
+            map_jobs(run_trial, pending, workers, "episodes", "episode", progress, on_result=record)
+    return results
 
 
-def _run_on_ray(trials: list[Trial], workers: int, address: str | None, progress: bool) -> list[dict]:
+JOURNAL = "journal.jsonl"  # a sweep's journal in its output directory
+
+
+def unfinished(out: Path) -> bool:
+    """Whether ``out`` holds the journal of a sweep that did not finish."""
+    return (Path(out) / JOURNAL).is_file()
+
+
+@contextlib.contextmanager
+def sweep_output(out: Path, resume: bool = False):
+    """The journal of a sweep writing into ``out``, with ``out`` locked for it (``output_lock``):
+    an unfinished run's journal is refused unless ``resume``, stale ``.partial`` recordings of a
+    killed run are removed, and the journal goes once the sweep's results are written (the
+    ``with`` block ends without an error)."""
+    from probgrasp.io import output_lock
+
+    out = Path(out)
+    with output_lock(out):
+        journal = out / JOURNAL
+        if journal.exists() and not resume:
+            raise RuntimeError(f"{out} holds the journal of an unfinished run ({journal.name}): rerun with --resume to continue "
+                               f"it, or choose another output directory")
+        for stale in out.rglob(".*.partial"):
+            stale.unlink()
+        yield journal
+        journal.unlink(missing_ok=True)
+
+
+def trial_key(trial: Trial) -> str:
+    """A trial's identity in a journal: its settings, as canonical JSON."""
+    return json.dumps(asdict(trial), sort_keys=True)
+
+
+class Journal:
+    """A sweep's finished trials, one JSON line each (``{"trial": key, "result": ...}``), appended
+    and flushed to disk as each finishes; a line cut short by a kill is ignored on loading."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def load(self) -> dict[str, dict]:
+        out = {}
+        if self.path.is_file():
+            for line in self.path.read_text().splitlines():
+                try:
+                    entry = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # the torn last line of a killed run
+                out[entry["trial"]] = entry["result"]
+        return out
+
+    def append(self, key: str, result: dict) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"trial": key, "result": result}) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def _run_on_ray(trials: list[Trial], workers: int, address: str | None, progress: bool, record) -> None:
     try:
         import ray
     except ImportError as e:
         raise RuntimeError("the ray backend needs the 'distributed' extra: pip install -e '.[distributed]'") from e
-    results: list[dict | None] = [None] * len(trials)
     started_here = not ray.is_initialized()
     if started_here:
         ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False, log_to_driver=False)
@@ -202,12 +300,11 @@ def _run_on_ray(trials: list[Trial], workers: int, address: str | None, progress
             while pending:
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
-                    results[pending.pop(ref)] = ray.get(ref)
+                    record(pending.pop(ref), ray.get(ref))
                     bar.update()
     finally:
         if started_here:
             ray.shutdown()
-    return results
 
 
 # -- simulated grasps ---------------------------------------------------------------------------

@@ -54,7 +54,7 @@ import numpy as np
 from probgrasp.coverage import wilson
 from probgrasp.io import write_json
 from probgrasp.paths import ENV_VAR, user_models_dir
-from probgrasp.runner import Trial, derive_seed, run_trials
+from probgrasp.runner import Trial, derive_seed, run_trials, sweep_output, unfinished
 
 PRESETS = {
     "tiny": dict(objects="box", uncertainty="large", methods="stability,informative", trials=2, attempts=2, particles=150,
@@ -283,6 +283,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help=f"user models directory (default ${ENV_VAR}, then the shipped models)")
     parser.add_argument("--merge", type=Path, nargs="+", default=None, metavar="RESULTS_JSON",
                         help="write OUT from these runs' results.json instead of running (each object from the last run that has it)")
+    parser.add_argument("--resume", action="store_true", help="continue the unfinished run in --out from its journal")
     parser.add_argument("--quiet", action="store_true")
     return parser
 
@@ -303,9 +304,11 @@ def run(args: argparse.Namespace) -> dict:
         os.environ[ENV_VAR] = str(user_models_dir(args.models_dir))
 
     started = time.perf_counter()
-    episodes = run_trials(make_trials(args), workers=args.workers, backend=args.backend, address=args.address, progress=not args.quiet)
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "func"}
-    return write_results(args.out, config, episodes, time.perf_counter() - started, args.quiet)
+    with sweep_output(args.out, args.resume) as journal:
+        episodes = run_trials(make_trials(args), workers=args.workers, backend=args.backend, address=args.address, progress=not args.quiet,
+                              journal=journal)
+        config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("func", "resume")}
+        return write_results(args.out, config, episodes, time.perf_counter() - started, args.quiet)
 
 
 def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: float | None, quiet: bool) -> dict:
@@ -387,6 +390,9 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         parser.error(f"argument --record-trials: must be a non-negative integer, got {args.record_trials}")
     if args.out.exists() and not args.out.is_dir():
         parser.error(f"argument --out: {args.out} is a file, not a directory")
+    if unfinished(args.out) and not args.resume:
+        parser.error(f"argument --out: {args.out} holds the journal of an unfinished run: add --resume to continue it, or choose "
+                     f"another directory")
     from probgrasp.planning.planners import make_planner
     from probgrasp.priors import PRIORS
     from probgrasp.sim.objects import get_object
