@@ -39,6 +39,10 @@ LARGE_KAPPA = 4.0  # ~0.5 rad std
 # (probgrasp.gp.dataset.POSITION_RANGE); wider and the models would extrapolate.
 VERY_LARGE_SIGMA_XY = 0.04  # m
 VERY_LARGE_KAPPA = 0.0  # any orientation
+# What a tabletop prior can mean: a position std beyond a metre, or a heading sharper than a
+# microradian (whose von Mises draws never return above about 1e17), is a mistake.
+MAX_SIGMA_XY = 1.0  # m
+MAX_KAPPA = 1e12
 
 
 class CircularUniform(dist.Uniform):
@@ -82,8 +86,11 @@ def _vec3(value, what: str) -> torch.Tensor:
     return t
 
 
-def _positive(value, what: str, allow_zero: bool = False) -> torch.Tensor:
-    return torch.tensor(checks.positive(value, what, allow_zero), dtype=torch.float64)
+def _positive(value, what: str, allow_zero: bool = False, at_most: float = math.inf) -> torch.Tensor:
+    value = checks.positive(value, what, allow_zero)
+    if value > at_most:
+        raise ValueError(f"{what} must be at most {at_most:g}, got {value!r}")
+    return torch.tensor(value, dtype=torch.float64)
 
 
 def _heading(mean: torch.Tensor, kappa: torch.Tensor):
@@ -104,8 +111,8 @@ class GaussianPrior:
 
     def __init__(self, mean=(0.0, 0.0, 0.0), sigma_xy: float = SMALL_SIGMA_XY, kappa: float = SMALL_KAPPA, label: str | None = None):
         self.mean = _vec3(mean, "mean")
-        self.sigma_xy = _positive(sigma_xy, "sigma_xy")
-        self.kappa = _positive(kappa, "kappa", allow_zero=True)
+        self.sigma_xy = _positive(sigma_xy, "sigma_xy", at_most=MAX_SIGMA_XY)
+        self.kappa = _positive(kappa, "kappa", allow_zero=True, at_most=MAX_KAPPA)
         self.label = label
 
     def __call__(self):
@@ -166,8 +173,8 @@ class MixturePrior:
         if w.shape != (k,) or not torch.isfinite(w).all() or (w < 0).any() or w.sum() <= 0:
             raise ValueError(f"mixture_prior weights must be {k} non-negative numbers with a positive sum, got {weights!r}")
         self.weights = w / w.sum()
-        self.sigma_xy = _positive(sigma_xy, "sigma_xy")
-        self.kappa = _positive(kappa, "kappa")
+        self.sigma_xy = _positive(sigma_xy, "sigma_xy", at_most=MAX_SIGMA_XY)
+        self.kappa = _positive(kappa, "kappa", at_most=MAX_KAPPA)
 
     def __call__(self):
         k = pyro.sample("component", dist.Categorical(probs=self.weights))

@@ -51,9 +51,13 @@ def knn_entropy(poses: torch.Tensor, weights: torch.Tensor, k: int = 5, max_poin
     where ``eps_i`` is the distance (angle wrapped) to particle ``i``'s ``k``-th nearest
     neighbour and ``W_i`` the weight those neighbours hold; with equal weights this is the
     classic estimator. Above ``max_points`` particles a random subset is used (weights
-    renormalised), which keeps the pairwise distances ``O(max_points^2)``.
+    renormalised), which keeps the pairwise distances ``O(max_points^2)``; ``k`` is at most
+    ``N - 1``, and one particle has no entropy to estimate (NaN).
     """
     n = poses.shape[0]
+    if n < 2:
+        return math.nan  # one point: no neighbour to measure by
+    k = min(k, n - 1)
     if n > max_points:
         generator = generator or torch.Generator().manual_seed(0)
         subset = torch.randperm(n, generator=generator)[:max_points]

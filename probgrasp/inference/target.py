@@ -61,8 +61,13 @@ def moved_particles(values: dict, mean, std, generator: torch.Generator, since: 
     """Particle values moved by ``O' = O + d``, ``d ~ N(mean, std)`` (world frame, ``(3,)`` each),
     and the ``Transition`` whose ancestors are the poses before the move; ``since`` is the
     number of attempts before it."""
-    mean = torch.as_tensor(mean, dtype=torch.float64).expand(3)
-    std = torch.as_tensor(std, dtype=torch.float64).expand(3)
+    try:
+        mean = torch.as_tensor(mean, dtype=torch.float64).expand(3)
+        std = torch.as_tensor(std, dtype=torch.float64).expand(3)
+    except (TypeError, ValueError, RuntimeError) as e:
+        raise ValueError(f"the displacement's mean and std must be 3 numbers (x, y, theta) each, got {mean!r} and {std!r}") from e
+    if not (torch.isfinite(mean).all() and torch.isfinite(std).all() and (std >= 0).all()):
+        raise ValueError(f"the displacement's mean must be finite and its std finite and >= 0, got {mean.tolist()} and {std.tolist()}")
     ancestors = poses_of(values)
     step = mean + torch.randn((len(ancestors), 3), generator=generator, dtype=torch.float64) * std
     moved = dict(values)
