@@ -216,7 +216,9 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
             start = time.perf_counter()
             decision = planner.decide(belief, step=t)
             planned = time.perf_counter()
-            result = world.execute(decision.grasp, Pose2D(*current), trace_every=TRACE_EVERY if recorder is not None else 0)
+            # The planner does not know the true pose: a grasp beyond the object's reach is a miss, and evidence.
+            result = world.execute(decision.grasp, Pose2D(*current), trace_every=TRACE_EVERY if recorder is not None else 0,
+                                   allow_miss=True)
             executed = time.perf_counter()
             realised = planner.realised_entropy(belief, decision.grasp, Readings.from_result(result), step=t)
             info = belief.update(decision.grasp, result) if planner.updates_belief else None

@@ -189,3 +189,12 @@ def test_a_touch_on_the_way_to_the_pre_grasp_pose_is_a_reading(world):
     result = world.execute(CENTRED, Pose2D(-0.33, 0.0, 0.0))
     assert result.approach_stop == "object" and result.approach_shortfall > PREGRASP_DISTANCE
     assert result.touched
+
+
+def test_a_grasp_beyond_reach_is_refused_or_executed_as_a_miss(world):
+    far = Grasp(0.11, 0.05, 1.9)  # the calibration's grasp of a belief 0.26 m from the box
+    with pytest.raises(ValueError, match="beyond the hand's reach"):
+        world.execute(far, Pose2D(-0.148, 0.036, 0.0))
+    result = world.execute(far, Pose2D(-0.148, 0.036, 0.0), allow_miss=True)
+    assert not result.stable and not any(result.pad_contacts) and result.epsilon == 0.0
+    assert result.object_pose_after == pytest.approx([-0.148, 0.036, 0.0], abs=1e-3)  # untouched

@@ -146,11 +146,11 @@ class GraspWorld:
                              f"for the {self.spec.name}")
         return x, y, theta
 
-    def check_grasp(self, grasp: Grasp, object_pose: tuple[float, float, float]) -> None:
+    def check_grasp(self, grasp: Grasp, object_pose: tuple[float, float, float], reach: bool = True) -> None:
         """Refuse a grasp the hand cannot carry out on this object: its grasp point off the
-        table, or the object beyond the hand's reach from anywhere on the approach (pre-grasp
-        to grasp point for a side grasp, the grasp point itself for a top grasp). Such a grasp
-        would only ever "fail", which says nothing about the object."""
+        table, or (``reach``) the object beyond the hand's reach from anywhere on the approach
+        (pre-grasp to grasp point for a side grasp, the grasp point itself for a top grasp).
+        Aimed at a known pose, such a grasp would only ever miss."""
         if not isinstance(grasp, Grasp):
             raise TypeError(f"grasp must be a probgrasp.Grasp, got {type(grasp).__name__}: {grasp!r}")
         if abs(grasp.x) > TABLE_HALF_EXTENT or abs(grasp.y) > TABLE_HALF_EXTENT:
@@ -163,10 +163,11 @@ class GraspWorld:
         centre = np.array(object_pose[:2])
         u = 0.0 if not segment.any() else float(np.clip((centre - start) @ segment / (segment @ segment), 0.0, 1.0))
         distance = float(np.linalg.norm(centre - (start + u * segment)))
-        reach = HAND_REACH + self.spec.footprint_radius
-        if distance > reach:
+        limit = HAND_REACH + self.spec.footprint_radius
+        if reach and distance > limit:
             raise ValueError(f"grasp {grasp} cannot reach the {self.spec.name} at ({centre[0]:.3f}, {centre[1]:.3f}): its approach "
-                             f"passes {distance:.3f} m from the object, beyond the hand's reach of {reach:.3f} m")
+                             f"passes {distance:.3f} m from the object, beyond the hand's reach of {limit:.3f} m (an episode, "
+                             f"whose planner does not know the pose, executes it as a miss: execute(..., allow_miss=True))")
 
     # -- the scene ---------------------------------------------------------------------------
     def _build_scene(self, x: float, y: float, theta: float, grasp: Grasp) -> None:
@@ -422,14 +423,16 @@ class GraspWorld:
             p.stepSimulation(physicsClientId=self.client)
             self._steps += 1
 
-    def execute(self, grasp: Grasp, object_pose: Pose2D, trace_every: int = 0) -> GraspResult:
+    def execute(self, grasp: Grasp, object_pose: Pose2D, trace_every: int = 0, allow_miss: bool = False) -> GraspResult:
         """Run one grasp attempt on the object placed at ``object_pose`` (world frame);
         ``trace_every > 0`` keeps a frame of the scene every that many steps in
-        ``result.trajectory`` (it does not change the physics)."""
+        ``result.trajectory`` (it does not change the physics). A grasp beyond the hand's reach of
+        the object is refused (``check_grasp``) unless ``allow_miss``: then it is simulated, and
+        misses, as a grasp planned from a belief far from the truth does."""
         if self.client is None:
             raise RuntimeError("this GraspWorld is closed; create a new one (or use it as a `with` block) to execute grasps")
         x, y, theta = self.check_object_pose(object_pose)
-        self.check_grasp(grasp, (x, y, theta))
+        self.check_grasp(grasp, (x, y, theta), reach=not allow_miss)
         if isinstance(trace_every, bool) or not isinstance(trace_every, int) or trace_every < 0:
             raise ValueError(f"trace_every must be an int >= 0, got {trace_every!r}")
         self._trace_every, self._trajectory = trace_every, []
