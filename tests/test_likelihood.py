@@ -252,3 +252,16 @@ def test_kronecker_terms_equal_the_full_factorisation():
     R = 0.8 * kernel + 0.2 * torch.eye(3, dtype=D)
     full = masked_gaussian_terms(z.reshape(3, -1), joint_covariance(kernel, C, 0.8), present.repeat(3)).reshape(3, 3, 7)
     assert torch.allclose(kronecker_gaussian_terms(z, R, C, present), full)
+
+
+def test_the_present_block_of_sigma_is_the_full_matrix_restricted():
+    from probgrasp.likelihood import present_covariance
+
+    gen = torch.Generator().manual_seed(3)
+    r = torch.rand(4, 3, 3, generator=gen, dtype=torch.float64) * 0.02
+    kernel = pose_kernel(r[:, :, None], r[:, None], (0.01, 0.01, 0.2), 1)
+    share, C = 0.9, _corr()
+    R = share * kernel + (1 - share) * torch.eye(3, dtype=torch.float64)
+    keep = torch.tensor([0, 2, 3, 8, 15, 20])
+    full = joint_covariance(kernel, C, share)
+    assert torch.allclose(present_covariance(R, C, keep), full[:, keep][:, :, keep])

@@ -51,7 +51,8 @@ from probgrasp.likelihood.attempt import (
     bernoulli_log_prob, clamp_prob, observed_stopped, present_readings, sample_readings, standard_noise, unused_outputs)
 from probgrasp.likelihood.calibration import CALIBRATION_FILE, CALIBRATION_KIND, CALIBRATION_VERSION, Calibration, TypeCalibration
 from probgrasp.likelihood.gaussian import (
-    grouped_gaussian_log_prob, joint_covariance, kronecker_gaussian_terms, masked_gaussian_terms, pose_kernel)
+    grouped_gaussian_log_prob, joint_covariance, kronecker_gaussian_terms, masked_gaussian_terms, pose_kernel,
+    present_covariance)
 from probgrasp.likelihood.joint import grasp_type, GraspLikelihood, likelihood_for, NextAttempt, NextAttempts
 
 __all__ = [
@@ -59,6 +60,6 @@ __all__ = [
     "GraspLikelihood", "LIKELIHOOD_HEADS", "NextAttempt", "NextAttempts", "PROB_EPS", "SENSOR_HEADS",
     "TIED_CHANNELS", "TypeCalibration", "attempt_log_prob", "attempt_terms", "bernoulli_log_prob",
     "clamp_prob", "grasp_type", "grouped_gaussian_log_prob", "joint_covariance", "kronecker_gaussian_terms",
-    "likelihood_for", "masked_gaussian_terms", "observed_stopped", "pose_kernel", "present_readings",
+    "likelihood_for", "masked_gaussian_terms", "observed_stopped", "pose_kernel", "present_covariance", "present_readings",
     "sample_readings", "standard_noise", "unused_outputs",
 ]

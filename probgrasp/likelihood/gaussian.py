@@ -35,6 +35,15 @@ def joint_covariance(kernel: torch.Tensor, reading_corr: torch.Tensor, share: fl
     return sigma.reshape(sigma.shape[:-4] + (T * NUM_CONTINUOUS, T * NUM_CONTINUOUS))
 
 
+def present_covariance(R: torch.Tensor, reading_corr: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """``(*N, P, P)``: the rows and columns ``keep (P,)`` (indices in the attempt-major ``7T`` order)
+    of ``Sigma = R kron C`` for ``R (*N, T, T)``, built without the whole ``(7T, 7T)`` matrix: the
+    present readings are the same for every particle, so the factorisation need not carry the
+    absent ones as identity rows."""
+    a, c = keep // NUM_CONTINUOUS, keep % NUM_CONTINUOUS
+    return R[..., a[:, None], a[None, :]] * reading_corr.to(R.dtype)[c[:, None], c[None, :]]
+
+
 def masked_gaussian_terms(z: torch.Tensor, sigma: torch.Tensor, present: torch.Tensor, mean: torch.Tensor | None = None) -> torch.Tensor:
     """``(..., n)``: the terms of ``log N(z; mean, sigma)`` restricted to the ``present`` entries,
     in the sequential factorisation of the entries' order (entry ``i``'s term is

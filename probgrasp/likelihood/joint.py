@@ -12,7 +12,8 @@ from probgrasp.gp.prediction import NUM_CONTINUOUS, Prediction, Readings
 from probgrasp.likelihood.attempt import (LIKELIHOOD_HEADS, _params_of, attempt_terms, sample_readings,
                                           standard_noise, unused_outputs)
 from probgrasp.likelihood.calibration import CALIBRATION_FILE, Calibration
-from probgrasp.likelihood.gaussian import grouped_gaussian_log_prob, joint_covariance, kronecker_gaussian_terms, masked_gaussian_terms, pose_kernel
+from probgrasp.likelihood.gaussian import (grouped_gaussian_log_prob, kronecker_gaussian_terms, masked_gaussian_terms, pose_kernel,
+                                           present_covariance)
 from probgrasp.pose import Grasp, Pose2D
 
 
@@ -60,18 +61,23 @@ class GraspLikelihood:
         return groups
 
     def _type_terms(self, kind: str, attempts: list, poses: torch.Tensor, include_stable: bool):
-        """One type's attempts at ``poses (N, 3)``: relative poses ``(N, T, 3)``, ``AttemptTerms``
-        stacked ``(N, T, ...)`` and a function that builds ``Sigma (N, 7T, 7T)`` when asked."""
+        """One type's attempts at ``poses (N, 3)``: relative poses ``(N, T, 3)`` and ``AttemptTerms``
+        stacked ``(N, T, ...)``."""
         frame = Pose2D.from_tensor(poses)
         r = torch.stack([g.relative(frame).as_tensor() for g, _ in attempts], dim=1)  # (N, T, 3)
         readings = Readings(*(torch.stack([getattr(z, name) for _, z in attempts]) for name in ("joint_angles", "pads", "approach", "stable")))
         params = _params_of(self.models, kind)
         pred = self.models.predict(r, kind, heads=LIKELIHOOD_HEADS, skip=frozenset() if params is None else unused_outputs(params, readings))
         terms = attempt_terms(pred, readings, include_stable)  # z (N, T, 7), present (T, 7)
-        return r, terms, lambda: joint_covariance(self._kernel(kind, r), pred.params.reading_corr, self.calibration.of(kind).share)
+        return r, terms
 
     def _kernel(self, kind: str, r: torch.Tensor) -> torch.Tensor:
         return pose_kernel(r[..., :, None, :], r[..., None, :, :], self.calibration.of(kind).lengthscale, self.symmetry)
+
+    def _attempt_correlation(self, kind: str, r: torch.Tensor) -> torch.Tensor:
+        """``R (N, T, T)`` of the module docstring for attempts at relative poses ``r (N, T, 3)``."""
+        share = self.calibration.of(kind).share
+        return share * self._kernel(kind, r) + (1.0 - share) * torch.eye(r.shape[-2], dtype=r.dtype)
 
     def attempt_log_likelihoods(self, attempts: list, poses: torch.Tensor, tempered: bool = True, include_stable: bool = True) -> torch.Tensor:
         """``(T, N)``: row ``t`` is ``log p(readings_t | readings of the attempts before t, O_i)`` at
@@ -80,14 +86,17 @@ class GraspLikelihood:
         poses = torch.as_tensor(poses, dtype=torch.float64)
         out = torch.zeros(len(attempts), poses.shape[0], dtype=torch.float64)
         for kind, ts in self._groups(attempts).items():
-            r, terms, sigma = self._type_terms(kind, [attempts[t] for t in ts], poses, include_stable)
+            r, terms = self._type_terms(kind, [attempts[t] for t in ts], poses, include_stable)
             N, T = terms.z.shape[:2]
+            R = self._attempt_correlation(kind, r)
             if bool((terms.present == terms.present[:1]).all()):  # the same readings present in every attempt: Kronecker factors
-                share = self.calibration.of(kind).share
-                R = share * self._kernel(kind, r) + (1.0 - share) * torch.eye(T, dtype=terms.z.dtype)
                 gauss = kronecker_gaussian_terms(terms.z, R, terms.reading_corr, terms.present[0]).sum(-1)
-            else:
-                gauss = masked_gaussian_terms(terms.z.reshape(N, -1), sigma(), terms.present.reshape(-1)).reshape(N, T, NUM_CONTINUOUS).sum(-1)
+            else:  # the present readings' block of Sigma only
+                keep = terms.present.reshape(-1).nonzero().reshape(-1)
+                flat = torch.zeros(N, T * NUM_CONTINUOUS, dtype=terms.z.dtype)
+                flat[:, keep] = masked_gaussian_terms(terms.z.reshape(N, -1)[:, keep], present_covariance(R, terms.reading_corr, keep),
+                                                      torch.ones(len(keep), dtype=torch.bool))
+                gauss = flat.reshape(N, T, NUM_CONTINUOUS).sum(-1)
             rows = terms.discrete + terms.jacobian + gauss  # (N, T)
             out[ts] = (rows * (self.rate(kind) if tempered else 1.0)).T
         return out
@@ -132,17 +141,17 @@ class GraspLikelihood:
         share = self.calibration.of(kind).share
         if not past or share == 0.0:
             return None, C  # the readings' own correlation, the same at every candidate and particle
-        r_past, terms, sigma = self._type_terms(kind, past, poses, include_stable=False)
-        sigma = sigma()
-        T = r_past.shape[1]
-        eye = torch.eye(T * NUM_CONTINUOUS, dtype=sigma.dtype)
-        present = terms.present.reshape(-1)  # (7T,)
-        L = torch.linalg.cholesky(torch.where(present[:, None] & present[None, :], sigma, eye) + 1e-9 * eye)  # (N, 7T, 7T)
-        w = torch.linalg.solve_triangular(L, terms.z.reshape(N, -1)[..., None], upper=False)[..., 0]  # (N, 7T)
+        r_past, terms = self._type_terms(kind, past, poses, include_stable=False)
+        keep = terms.present.reshape(-1).nonzero().reshape(-1)  # the past's present readings, (P,) of 7T
+        if len(keep) == 0:
+            return None, C
+        sigma = present_covariance(self._attempt_correlation(kind, r_past), C, keep)  # (N, P, P)
+        L = torch.linalg.cholesky(sigma + 1e-9 * torch.eye(len(keep), dtype=sigma.dtype))
+        w = torch.linalg.solve_triangular(L, terms.z.reshape(N, -1)[:, keep, None], upper=False)[..., 0]  # (N, P)
         kernel = pose_kernel(r[:, :, None, :], r_past[None], self.calibration.of(kind).lengthscale, self.symmetry)  # (G, N, T)
         cross = share * kernel[..., None, :, None] * C[:, None, :]  # (G, N, 7, T, 7)
-        cross = torch.where(present.reshape(T, NUM_CONTINUOUS), cross, 0.0).reshape(G, N, NUM_CONTINUOUS, -1)  # (G, N, 7, 7T)
-        A = torch.linalg.solve_triangular(L[None], cross.transpose(-1, -2), upper=False)  # (G, N, 7T, 7)
+        cross = cross.reshape(G, N, NUM_CONTINUOUS, -1)[..., keep]  # (G, N, 7, P)
+        A = torch.linalg.solve_triangular(L[None], cross.transpose(-1, -2), upper=False)  # (G, N, P, 7)
         mean = (A * w[None, :, :, None]).sum(-2)
         return mean, C - A.transpose(-1, -2) @ A
 
