@@ -1,6 +1,7 @@
 """One sequential-grasping episode: plan -> execute -> sense -> update, until a grasp holds.
 
-This is the one place where the simulated world and the belief meet. The same loop serves the
+This is the one place where a world (``probgrasp.sim.protocol.World``: the simulator, a replay of
+recorded attempts, a real hand) and the belief meet. The same loop serves the
 study (stop at the first grasp that holds), the calibration against the simulator and the
 recipe's episodes (``stop_on_success=False``: every attempt is made, and ``calibration=True``
 records the belief's CDF at the truth after each).
@@ -111,7 +112,7 @@ def pose_error(belief_mean: torch.Tensor, true_pose, symmetry: int = 1) -> dict:
 def run_episode(prior: Callable, object: str = "box", method: str = "informative", true_pose=None, attempts: int = 5, seed: int = 0,
                 recording=None, motion: str = "static", num_particles: int = 1000, models=None, planner_options: dict | None = None,
                 belief_config: BeliefConfig | None = None, progress=None, models_dir=None, stop_on_success: bool = True,
-                calibration: bool = False) -> Episode:
+                calibration: bool = False, world="pybullet", save_attempts=None) -> Episode:
     """Run one episode and return its record.
 
     ``prior``: any callable with ``pyro.sample`` sites ``x``, ``y``, ``theta`` (e.g.
@@ -129,6 +130,13 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     not the episode); ``calibration=True`` records the belief's CDF at the truth after each
     attempt (``AttemptRecord.pit``, ``hand_pit``).
 
+    ``world``: where the grasps are executed, a ``probgrasp.sim.protocol.World`` of ``object``
+    (the caller's: the episode does not close it) or a spec, ``"pybullet"`` (a ``GraspWorld``
+    seeded with ``seed``, the default) or ``"replay:PATH"`` (``probgrasp.sim.replay.ReplayWorld``:
+    the attempts recorded in PATH, served only to the grasps that were made; its true pose is
+    ``ReplayWorld.recorded_pose``). ``save_attempts``: a path to write every attempt's result
+    to, one JSON line each (``probgrasp.sim.attempts.AttemptLog``), for a later replay.
+
     A prior over the object's identity (``probgrasp.priors.unknown_object``, with ``objects``):
     ``object`` is the object really there (the world spawns it; it must be one of the prior's),
     the belief starts from the prior's identity, every object's models are loaded
@@ -138,8 +146,10 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     from probgrasp.gp.checkpoint import load_models
     from probgrasp.gp.prediction import Readings
     from probgrasp.planning.planners import parse_method, planner_options as options_of
-    from probgrasp.sim import GraspWorld
+    from probgrasp.sim.attempts import AttemptLog
     from probgrasp.sim.objects import OBJECTS, get_object
+    from probgrasp.sim.protocol import World
+    from probgrasp.sim.worlds import open_world, parse_world
 
     # Every argument is checked here, before any model is loaded or any grasp simulated.
     if not isinstance(object, str):
@@ -182,26 +192,39 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
         raise TypeError(f"belief_config must be a BeliefConfig or None, got {type(belief_config).__name__}")
     if progress is not None and not callable(progress):
         raise TypeError(f"progress must be a callable (attempt, record) or None, got {type(progress).__name__}")
+    if isinstance(world, World):
+        if world.object_name != object:
+            raise ValueError(f"the world holds the {world.object_name!r}, not the {object!r}")
+    elif isinstance(world, str):
+        parse_world(world)  # a known kind, a replay's file there
+    else:
+        raise TypeError(f"world must be a World or a spec string, got {type(world).__name__}: {world!r}")
+    if save_attempts is not None and Path(save_attempts).is_dir():
+        raise ValueError(f"save_attempts {save_attempts} is a directory; give a file name (attempts.jsonl)")
     if recording is not None:
         from probgrasp.record import EpisodeRecorder, check_recording_path
 
         recording = check_recording_path(recording)
 
-    seed_everything(seed)
-    planner = make_planner(method, seed=seed, **options)
-    if models is None:
-        models = ObjectModels.load(identity, models_dir=models_dir) if identity is not None else load_models(object, models_dir=models_dir)
+    # Everything from here on runs inside the stack: a world opened from a spec is closed on the way out, after the
+    # recorder and the attempts log, which leave first: on an exception (or Ctrl-C, or SIGTERM turned into SystemExit
+    # by the runner) they drop their partial files instead of finishing them.
+    with contextlib.ExitStack() as stack:
+        if isinstance(world, str):
+            world = stack.enter_context(open_world(world, object, seed=seed))  # a replay's lines are read and checked here
+        seed_everything(seed)
+        planner = make_planner(method, seed=seed, **options)
+        if models is None:
+            models = ObjectModels.load(identity, models_dir=models_dir) if identity is not None else load_models(object, models_dir=models_dir)
 
-    if true_pose is None:
-        drawn = gm.sample_prior(prior, 1, seed=seed + 7)
-        true_pose = [float(drawn["x"][0]), float(drawn["y"][0]), float(drawn["theta"][0])]
-    true_pose = as_pose2d(true_pose, "true_pose").tolist()
-    episode = Episode(object, method, seed, true_pose, motion, num_particles)
-    current = list(true_pose)
-    # The recorder leaves the stack first: on an exception (or Ctrl-C, or SIGTERM turned into
-    # SystemExit by the runner) it drops its partial file instead of finishing it.
-    with GraspWorld(object, seed=seed) as world, contextlib.ExitStack() as stack:
+        if true_pose is None:
+            drawn = gm.sample_prior(prior, 1, seed=seed + 7)
+            true_pose = [float(drawn["x"][0]), float(drawn["y"][0]), float(drawn["theta"][0])]
+        true_pose = as_pose2d(true_pose, "true_pose").tolist()
+        episode = Episode(object, method, seed, true_pose, motion, num_particles)
+        current = list(true_pose)
         world.check_object_pose(true_pose)
+        log = stack.enter_context(AttemptLog(save_attempts)) if save_attempts is not None else None
         belief = ParticleBelief.from_prior(prior, num_particles, seed=seed, models=models, config=belief_config)
         # The pose error is measured modulo the symmetry of the object really there.
         symmetry = int(models.of(object).symmetry) if identity is not None else belief.symmetry
@@ -220,6 +243,8 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
             result = world.execute(decision.grasp, Pose2D(*current), trace_every=TRACE_EVERY if recorder is not None else 0,
                                    allow_miss=True)
             executed = time.perf_counter()
+            if log is not None:
+                log.write(result)
             realised = planner.realised_entropy(belief, decision.grasp, Readings.from_result(result), step=t)
             info = belief.update(decision.grasp, result) if planner.updates_belief else None
             updated = time.perf_counter()

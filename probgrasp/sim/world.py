@@ -98,7 +98,8 @@ def hand_rotation(grasp: Grasp) -> np.ndarray:
 
 
 class GraspWorld:
-    """A PyBullet world (its own ``p.DIRECT`` client) in which grasps are executed.
+    """A PyBullet world (its own ``p.DIRECT`` client) in which grasps are executed; the default
+    ``probgrasp.sim.protocol.World``.
 
     >>> world = GraspWorld("box", seed=0)
     >>> result = world.execute(Grasp(0.0, 0.0, 0.0), Pose2D(0.0, 0.0, 0.0))  # doctest: +SKIP
@@ -116,6 +117,10 @@ class GraspWorld:
         self._joint_index = {}
         self._link_index = {}
         self._trace_every, self._trajectory = 0, []
+
+    @property
+    def object_name(self) -> str:
+        return self.spec.name
 
     # -- lifetime ----------------------------------------------------------------------------
     def close(self) -> None:
