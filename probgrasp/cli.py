@@ -60,6 +60,26 @@ def method_spec(text: str) -> str:
     return text
 
 
+def world_spec(text: str) -> str:
+    """A world: ``pybullet`` or ``replay:PATH`` with a file at PATH (``probgrasp.sim.worlds``);
+    returned as given."""
+    from probgrasp.sim.worlds import parse_world
+
+    try:
+        parse_world(text)
+    except (ValueError, FileNotFoundError) as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def output_file(text: str) -> Path:
+    """A file to write: absent or a file, not a directory."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory, not a file")
+    return path
+
+
 def existing_file(text: str) -> Path:
     path = Path(text)
     if not path.is_file():
@@ -115,9 +135,17 @@ def _demo(args) -> int:
     from probgrasp.priors import get_prior
 
     models = load_models(args.object, models_dir=args.models_dir)  # fails before anything is written
+    world, true_pose = args.world, None
+    if args.world.startswith("replay:"):
+        from probgrasp.sim.replay import ReplayWorld
+
+        world = ReplayWorld(args.world.partition(":")[2], object=args.object)  # every line checked before anything is written
+        true_pose = world.recorded_pose
     args.out.mkdir(parents=True, exist_ok=True)
     recording = args.out / "episode.rrd"
-    print(f"probgrasp demo: the {args.object}, {args.uncertainty} uncertainty, {args.method} planner, seed {args.seed}")
+    print(f"probgrasp demo: the {args.object}, {args.uncertainty} uncertainty, {args.method} planner, seed {args.seed}, world {args.world}")
+    if args.world.startswith("replay:") and true_pose is None:
+        print("the recording holds no true pose: the one drawn from the prior is not the object's, and neither are the pose errors")
     header = f"{'attempt':>7}  {'mode':7}  {'E[stable]':>9}  {'E[H]':>6}  {'stable':>6}  {'epsilon':>7}  {'H(w)':>6}  {'H(kNN)':>7}  {'ESS':>6}  {'pos err':>8}  {'ang err':>7}"
     lines = []
     bar = tqdm(total=args.attempts, desc="attempts", unit="attempt", leave=False)
@@ -130,7 +158,7 @@ def _demo(args) -> int:
 
     episode = run_episode(get_prior(args.uncertainty), args.object, args.method, attempts=args.attempts, seed=args.seed,
                           recording=recording, num_particles=args.particles, models=models, progress=report,
-                          models_dir=args.models_dir)
+                          models_dir=args.models_dir, world=world, true_pose=true_pose, save_attempts=args.save_attempts)
     bar.close()
     print(header)
     print("\n".join(lines))
@@ -138,6 +166,8 @@ def _demo(args) -> int:
     print(f"true pose ({episode.true_pose[0]:+.3f}, {episode.true_pose[1]:+.3f}, {math.degrees(episode.true_pose[2]):+.1f} deg): {outcome}")
     path = episode.save(args.out / "episode.json")
     print(f"wrote {path} and {recording} (open it with `probgrasp view {recording}`)")
+    if args.save_attempts is not None:
+        print(f"wrote {args.save_attempts} (replay it with `probgrasp demo --world replay:{args.save_attempts}` and the same options)")
     return 0
 
 
@@ -273,7 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.set_defaults(func=_calibrate)
 
     demo = command("demo", "one sequential-grasping episode", "One sequential-grasping episode on an object's learned models: a table of\n"
-                   "every attempt, OUT/episode.json and the recording OUT/episode.rrd.")
+                   "every attempt, OUT/episode.json and the recording OUT/episode.rrd. --world replay:PATH replays the\n"
+                   "attempts of a file that --save-attempts PATH wrote (or a real hand's, docs/guide/real-hand.md).")
     demo.add_argument("--object", default="mug", help="a shipped object (box, cylinder, mug) or one trained with `probgrasp train`")
     demo.add_argument("--method", default="informative", type=method_spec,
                       help=f"planner ({', '.join(PLANNERS)}), optionally with options: NAME@OPTION=VALUE, e.g. informative@tau=0.3")
@@ -283,6 +314,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", type=directory, default=Path("logs/demo"), help="output directory")
     demo.add_argument("--models-dir", type=directory, default=None, help=MODELS_DIR_HELP)
+    demo.add_argument("--world", type=world_spec, default="pybullet",
+                      help="where the grasps are made: pybullet (simulated), or replay:PATH (the attempts recorded in PATH, "
+                           "answered only to the grasps that were made)")
+    demo.add_argument("--save-attempts", type=output_file, default=None, metavar="PATH",
+                      help="write every attempt's result to PATH, one JSON line each, for --world replay:PATH")
     demo.set_defaults(func=_demo)
 
     grasp = command("grasp", "simulate one grasp and print its sensor readings",

@@ -41,7 +41,8 @@ class World(Protocol):
         """Make one grasp attempt on the object at ``object_pose`` and return what it produced.
 
         The readings the models use must be present and in range: ``joint_angles`` six finite
-        flexion angles in radians (``hand.FLEX_JOINTS`` order, within the joints' limits),
+        flexion angles in radians, in ``(-pi, pi]`` (``hand.FLEX_JOINTS`` order; as measured: a
+        finger pushed back by the object may read beyond its joint's limits, and does in PyBullet),
         ``pad_contacts`` seven booleans (``hand.PAD_LINKS``), ``approach_depth`` metres from the
         pre-grasp point ``PREGRASP_DISTANCE`` behind the grasp point (at most that distance),
         ``approach_stop`` one of ``APPROACH_STOPS`` and ``stable`` the shake test's outcome;
