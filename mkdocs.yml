@@ -86,6 +86,7 @@ nav:
       - Priors: guide/priors.md
       - Episodes and studies: guide/studies.md
       - Which object is it?: guide/identity.md
+      - Connecting a real hand: guide/real-hand.md
       - What is validated: guide/validation.md
       - Repository layout: guide/layout.md
   - API reference:
@@ -97,7 +98,7 @@ nav:
       - The belief: api/belief.md
       - Planning: api/planning.md
       - Episodes and recordings: api/episode.md
-      - The simulator: api/sim.md
+      - Worlds and the simulator: api/sim.md
       - Learned models: api/gp.md
       - Identity: api/identity.md
       - Sweeps and studies: api/runtime.md

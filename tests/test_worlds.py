@@ -303,3 +303,36 @@ def test_demo_saves_its_attempts_and_replays_them(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([*common, "--save-attempts", str(tmp_path)])
     assert "argument --save-attempts: " in capsys.readouterr().err
+
+
+# -- the guide ------------------------------------------------------------------------------------
+
+
+def test_the_real_hand_guide_runs(tmp_path, monkeypatch, recorded):
+    """Every Python block of docs/guide/real-hand.md, in order, in one namespace; the hand's
+    skeleton then passes the conformance checks on a driver that replays the simulator's attempts."""
+    import re
+    from pathlib import Path
+
+    page = Path(__file__).resolve().parents[1] / "docs" / "guide" / "real-hand.md"
+    blocks = re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
+    assert len(blocks) == 3
+    monkeypatch.chdir(tmp_path)
+    namespace = {}
+    for block in blocks:
+        exec(compile(block, str(page), "exec"), namespace)
+    assert namespace["world"].num_served == namespace["replayed"].attempts_used >= 1 and (tmp_path / "attempts.jsonl").is_file()
+
+    results, _ = recorded
+    fields = ("object", "grasp", "object_pose", "trajectory")
+
+    class Driver:  # what a real driver would measure: here, the simulator's readings of the same attempts
+        def __init__(self):
+            self.readings = iter([{k: v for k, v in r.to_dict().items() if k not in fields} for r in results])
+
+        def attempt(self, grasp):
+            return next(self.readings)
+
+    case = conformance.WorldCase("skeleton", "box", lambda: namespace["MyHandWorld"](Driver(), "box"), ATTEMPTS)
+    for check in conformance.CHECKS:
+        check(case)
