@@ -242,15 +242,24 @@ def calibration_page(results: list[Result], figures: Figures) -> str:
 
 
 def plot_coverage(rows: list[dict], path: Path) -> None:
+    """One row of panels per object and uncertainty level; per method, its 90% and 50% coverage by
+    attempt side by side (each level on one y scale, so panels compare)."""
     plt = _pyplot()
-    panels = list(dict.fromkeys((r["object"], r["uncertainty"], r.get("method", "")) for r in rows))
-    fig, axes = plt.subplots(2, len(panels), figsize=(3.6 * len(panels), 5.6), squeeze=False)
-    for j, (obj, unc, method) in enumerate(panels):
-        mine = [r for r in rows if (r["object"], r["uncertainty"], r.get("method", "")) == (obj, unc, method)]
-        for i, level in enumerate((90, 50)):
+    cells = list(dict.fromkeys((r["object"], r["uncertainty"]) for r in rows))
+    methods = list(dict.fromkeys(r.get("method", "") for r in rows))
+    columns = [(method, level) for method in methods for level in (90, 50)]
+    fig, axes = plt.subplots(len(cells), len(columns), figsize=(3.2 * len(columns), 2.6 * len(cells)), squeeze=False)
+    limits = {level: (min(min(r[f"coverage{level}_ci"][0] if r.get(f"coverage{level}_ci") else r[f"coverage{level}"] for r in rows), BANDS[level][0]) - 0.03,
+                      max(max(r[f"coverage{level}_ci"][1] if r.get(f"coverage{level}_ci") else r[f"coverage{level}"] for r in rows), BANDS[level][1]) + 0.03)
+              for level in (90, 50)}
+    for i, (obj, unc) in enumerate(cells):
+        for j, (method, level) in enumerate(columns):
             ax = axes[i, j]
-            lo, hi = BANDS[level]
-            ax.axhspan(lo, hi, color="0.85", zorder=0)
+            mine = [r for r in rows if (r["object"], r["uncertainty"], r.get("method", "")) == (obj, unc, method)]
+            if not mine:
+                ax.axis("off")
+                continue
+            ax.axhspan(*BANDS[level], color="0.85", zorder=0)
             axes_here = list(dict.fromkeys(r["axis"] for r in mine))
             for k, axis in enumerate(axes_here):
                 sel = sorted((r for r in mine if r["axis"] == axis), key=lambda r: r["attempt"])
@@ -259,11 +268,14 @@ def plot_coverage(rows: list[dict], path: Path) -> None:
                 ci = [r.get(f"coverage{level}_ci") or [v, v] for r, v in zip(sel, c)]
                 ax.errorbar(t, c, yerr=[[v - e[0] for v, e in zip(c, ci)], [e[1] - v for v, e in zip(c, ci)]], marker="o", capsize=3, label=axis)
             ax.set_xticks(sorted({r["attempt"] for r in mine}))
-            ax.set_xlabel("attempt")
-            ax.set_ylabel(f"{level}% interval holds truth")
+            ax.set_ylim(*limits[level])
+            ax.set_xlabel("attempt", fontsize=8)
+            ax.set_ylabel(f"{level}% interval holds truth", fontsize=8)
             ax.set_title(f"{obj}, {unc}, {method}", fontsize=9)
+            ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
-        axes[0, j].legend(fontsize=7)
+            if i == 0 and j == 0:
+                ax.legend(fontsize=7)
     _save(fig, path)
 
 

@@ -102,11 +102,11 @@ SECTIONS = {
         "45-55% for x and y), and the rank histograms of the truth under the belief. Report it on seeds that chose nothing "
         "(no fit, no model choice was made on their runs). Each object's recipe also reports on its own report seed when it builds the "
         "models (`models/<object>/calibration_report.json`).",
-        ("python -m experiments.calibration --objects box,cylinder,mug --uncertainty large --poses 800 --attempts 3 --seed 3 "
-         "--out logs/calibration_seed3",
-         'python -m experiments.results_pages add calibration logs/calibration_seed3 --name seed3 --command "python -m '
-         'experiments.calibration --objects box,cylinder,mug --uncertainty large --poses 800 --attempts 3 --seed 3 '
-         '--out logs/calibration_seed3"')),
+        ("python -m experiments.calibration --objects box,cylinder,mug --uncertainty large,very_large "
+         "--methods stability,informative --poses 400 --attempts 3 --seed 2027 --out logs/calibration_seed2027",
+         'python -m experiments.results_pages add calibration logs/calibration_seed2027 --name seed2027 --command "python -m '
+         'experiments.calibration --objects box,cylinder,mug --uncertainty large,very_large --methods stability,informative '
+         '--poses 400 --attempts 3 --seed 2027 --out logs/calibration_seed2027"')),
     "study": Section(
         "study.md", "The sequential-grasping study",
         "The paper's study: every planner on the same true poses, success by attempt (95% Wilson intervals) and each planner "
