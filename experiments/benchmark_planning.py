@@ -5,7 +5,7 @@
 The belief has taken two simulated attempts, so every simulated update is conditioned on earlier
 readings (``GraspLikelihood.next_attempt``). Timings are the best of ``--repeats``:
 
-* ``stability_s``, ``informative_s`` (``tau`` above 1: it always explores), ``lookahead_s``: one
+* ``stability_s``, ``informative_s`` (``tau = 1``: it explores unless a grasp is certain to hold), ``lookahead_s``: one
   decision each at the planners' defaults (expected entropy on a systematic subsample of
   ``DEFAULT_ENTROPY_PARTICLES`` particles);
 * ``per_grasp_loop_s``: the informative decision's expected entropies one candidate at a time (a
@@ -117,7 +117,7 @@ def main(argv=None) -> dict:
     belief = belief_after_attempts(likelihood, args.object, args.particles, seed=0)
     grasps = candidate_grasps(belief, likelihood.grasp_types, args.grasps, seed=0)
     report = {"object": args.object, "particles": args.particles, "grasps": args.grasps, "samples": args.samples, "torch_threads": 1}
-    for name, spec in (("stability", "stability"), ("informative", "informative@tau=2"), ("lookahead", "lookahead")):
+    for name, spec in (("stability", "stability"), ("informative", "informative@tau=1"), ("lookahead", "lookahead")):
         planner = make_planner(spec, num_grasps=args.grasps, num_samples=args.samples)
         report[f"{name}_s"] = best_time(lambda: planner.decide(belief, grasps=grasps), args.repeats)
     batched = lambda: expected_entropy(belief, grasps, num_samples=args.samples, seed=0, max_particles=DEFAULT_ENTROPY_PARTICLES)  # noqa: E731

@@ -102,17 +102,17 @@ class ParticleBelief:
     def from_prior(cls, prior: Callable, num_particles: int, seed: int = 0, models=None, config: BeliefConfig | None = None) -> "ParticleBelief":
         """``num_particles`` equally weighted draws from ``prior`` (one vectorised trace).
 
-        Refuses a non-int or non-positive ``num_particles`` or ``seed``, a ``config`` that is
-        not a ``BeliefConfig``, ``models`` without ``predict``, and a prior whose draws are not
-        finite (an infinite scale, say)."""
+        Refuses a non-int or non-positive ``num_particles``, a ``seed`` outside
+        ``[0, 2**32 - 1]``, a ``config`` that is not a ``BeliefConfig``, ``models`` without
+        ``predict``, and a prior whose draws of any site are not finite (an infinite scale, say)."""
         checks.integer(num_particles, "num_particles", 1)
-        checks.integer(seed, "seed", 0)
+        checks.seed(seed)
         if config is not None and not isinstance(config, BeliefConfig):
             raise TypeError(f"config must be a BeliefConfig or None, got {type(config).__name__}: {config!r}")
         _check_models(models)
         gm.check_prior(prior)
         values = gm.sample_prior(prior, num_particles, seed=seed)
-        bad = [name for name in POSE_SITES if not torch.isfinite(values[name]).all()]
+        bad = [name for name, value in values.items() if not torch.isfinite(torch.as_tensor(value)).all()]
         if bad:
             raise ValueError(f"prior {prior!r} drew non-finite values for {', '.join(bad)} (an infinite or NaN parameter?)")
         n = values["x"].shape[0]

@@ -1,5 +1,5 @@
-"""Checks of the values users pass in: real numbers, integers and positive quantities, each
-refusing bools, strings and NaN with an error that names the argument and what it got."""
+"""Checks of the values users pass in: real numbers, integers, positive quantities and seeds,
+each refusing bools, strings and NaN with an error that names the argument and what it got."""
 
 from __future__ import annotations
 
@@ -31,12 +31,13 @@ def real(value: Any, name: str, low: float = -math.inf, high: float = math.inf, 
 
 
 def positive(value: Any, name: str, allow_zero: bool = False) -> float:
-    """``value`` as a finite float above 0 (at least 0 with ``allow_zero``); ``ValueError`` for
-    anything else, bools and strings included."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0 \
-            or (value == 0 and not allow_zero):
+    """``value`` as a finite float above 0 (at least 0 with ``allow_zero``): a real number or a
+    one-element tensor or array, as ``real``. ``TypeError`` for a non-number, ``ValueError`` for
+    NaN, infinity or a value out of range."""
+    value = real(value, name)
+    if value < 0 or (value == 0 and not allow_zero):
         raise ValueError(f"{name} must be a {'non-negative' if allow_zero else 'positive'} finite number, got {value!r}")
-    return float(value)
+    return value
 
 
 def integer(value: Any, name: str, low: int = 0, hint: str = "") -> int:
@@ -45,3 +46,19 @@ def integer(value: Any, name: str, low: int = 0, hint: str = "") -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
         raise ValueError(f"{name} must be an int >= {low}{hint}, got {value!r}")
     return value
+
+
+# Seeds: numpy's legacy generator (``np.random.seed``, which Pyro's ``set_rng_seed`` calls) takes
+# 32-bit seeds only; torch's and numpy's newer generators take more, so 32 bits bound every seed
+# (the derived ones, seed + small offsets, stay within torch's 64 bits).
+MAX_SEED = 2**32 - 1
+
+
+def seed(value: Any, name: str = "seed") -> int:
+    """``value`` as a seed: an int in ``[0, MAX_SEED]`` (numpy integers too, bools refused).
+    ``TypeError`` for a non-int, ``ValueError`` outside the range."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an int in [0, 2**32 - 1], got {type(value).__name__}: {value!r}")
+    if not 0 <= value <= MAX_SEED:
+        raise ValueError(f"{name} must be an int in [0, 2**32 - 1], got {value!r}")
+    return int(value)

@@ -14,10 +14,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 import pyro
 import torch
 
+from probgrasp import checks
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.inference.summaries import posterior_cdf
@@ -95,9 +95,9 @@ class Episode:
 
 
 def seed_everything(seed: int) -> None:
-    """torch, numpy and Python's RNGs (through Pyro) from one seed."""
+    """torch, numpy and Python's RNGs (through Pyro) from one seed (``checks.MAX_SEED``: numpy's
+    legacy generator takes 32 bits)."""
     pyro.set_rng_seed(seed)
-    np.random.seed(seed % 2**32)
 
 
 def pose_error(belief_mean: torch.Tensor, true_pose, symmetry: int = 1) -> dict:
@@ -148,9 +148,10 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     planner_name, spec_options = parse_method(method)
     if motion not in MOTIONS:
         raise ValueError(f"unknown motion {motion!r}; known: {', '.join(MOTIONS)}")
-    for name, value, low in (("attempts", attempts, 1), ("num_particles", num_particles, 1), ("seed", seed, 0)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(f"{name} must be {'a positive int' if low else 'an int >= 0'}, got {value!r}")
+    for name, value in (("attempts", attempts), ("num_particles", num_particles)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive int, got {value!r}")
+    seed = checks.seed(seed)
     sites = gm.check_prior(prior)
     if true_pose is not None:
         true_pose = as_pose2d(true_pose, "true_pose")

@@ -32,7 +32,7 @@ from pyro import poutine
 from pyro.poutine.util import site_is_subsample
 from torch.distributions import constraints
 
-from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, Readings
+from probgrasp.gp.prediction import APPROACH_SHORTFALL_RANGE, JOINT_LIMITS, NUM_JOINTS, NUM_PADS, READING_TOLERANCE, Readings
 from probgrasp.identity import OBJECT_SITE, ObjectLikelihood
 from probgrasp.likelihood import clamp_prob, grasp_type
 from probgrasp.pose import Grasp, GraspSet, Pose2D, wrap_angle
@@ -119,12 +119,22 @@ class AttemptReadings(dist.TorchDistribution):
 
 # -- the model ---------------------------------------------------------------------------------
 def check_readings(readings) -> Readings:
-    """``readings`` if they are one attempt's ``Readings`` (unbatched, finite), else a clear error."""
+    """``readings`` if they are one attempt's ``Readings`` (unbatched, finite) that the hand can
+    produce: joint angles within its joint limits widened by ``READING_TOLERANCE``, the approach
+    shortfall within ``APPROACH_SHORTFALL_RANGE`` (``probgrasp.gp.prediction``); else a clear error."""
     if not isinstance(readings, Readings):
         raise TypeError(f"readings must be probgrasp.gp.prediction.Readings or None, got {type(readings).__name__}")
     if readings.joint_angles.shape != (NUM_JOINTS,) or readings.pads.shape != (NUM_PADS,) or readings.approach.ndim != 0:
         raise ValueError(f"readings must be one attempt's: joint_angles ({NUM_JOINTS},), pads ({NUM_PADS},), approach and stable scalars; "
                          f"got shapes {tuple(readings.joint_angles.shape)}, {tuple(readings.pads.shape)}, {tuple(readings.approach.shape)}")
+    joints = readings.joint_angles.tolist()
+    if any(not -READING_TOLERANCE <= q <= limit + READING_TOLERANCE for q, limit in zip(joints, JOINT_LIMITS)):
+        limits = ", ".join(f"{limit:.3f}" for limit in JOINT_LIMITS)
+        raise ValueError(f"Readings.joint_angles must lie within the hand's joint limits [0, limit] (limits {limits} rad) give or take "
+                         f"{READING_TOLERANCE} rad, got {[round(q, 4) for q in joints]}")
+    low, high = APPROACH_SHORTFALL_RANGE
+    if not low <= float(readings.approach) <= high:
+        raise ValueError(f"Readings.approach (the approach shortfall) must lie within [{low}, {high}] m, got {float(readings.approach)!r}")
     return readings
 
 

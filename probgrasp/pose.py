@@ -11,6 +11,7 @@ Every function broadcasts over leading dimensions, so a ``(G, 1)`` batch of gras
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -23,6 +24,9 @@ APPROACHES = ("side", "top")
 # The hand's spread joint range (probgrasp.sim.hand.SPREAD_LIMIT; not imported: pose must not
 # load pybullet). A test checks the two agree.
 SPREAD_LIMIT = math.pi
+# A grasp's approach direction may be given unwrapped, but within a few hundred turns: beyond
+# that float64 wrapping loses the angle (1e300 wraps to an arbitrary heading).
+MAX_PSI = 1000.0  # rad
 
 
 def wrap_angle(angle: torch.Tensor | float) -> torch.Tensor:
@@ -49,6 +53,8 @@ def _pose_field(value: Any, name: str) -> torch.Tensor:
         return _as_tensor(value)
     if isinstance(value, (str, bytes, bool, np.bool_, dict)) or value is None:
         raise TypeError(f"{name} must be a number, a sequence of numbers or a tensor, got {type(value).__name__}: {value!r}")
+    if isinstance(value, numbers.Real) and not math.isfinite(value):  # a plain number is a user's: checked (cheap)
+        raise ValueError(f"{name} must be finite, got {value!r}")
     try:
         t = torch.as_tensor(value, dtype=torch.float64)
     except (TypeError, ValueError, RuntimeError) as e:
@@ -63,7 +69,10 @@ class Pose2D:
     """Planar poses ``(x, y, theta)``, batched: each field is a tensor of shape ``(...,)``.
 
     Python floats become float64 scalars; tensors keep their dtype. ``theta`` is wrapped on
-    construction.
+    construction. A field given as a plain number must be finite; tensor fields are checked for
+    type and shape only (poses of particle tensors are built in the hot paths, where a
+    finiteness check would double the cost): where a pose enters from outside, its finiteness
+    is checked there (``as_pose2d``, ``GraspSet.check``, the belief's prior draws).
 
     >>> T_world_hand = Pose2D(1.0, 0.0, math.pi / 2)
     >>> T_hand_obj = Pose2D(0.1, 0.0, 0.0)
@@ -76,8 +85,8 @@ class Pose2D:
     theta: torch.Tensor
 
     def __post_init__(self) -> None:
-        # Types and shapes only (cheap: Pose2D is built in hot paths); finiteness is checked
-        # where one pose enters from outside (``as_pose2d``).
+        # Types and shapes, and plain numbers' finiteness (cheap: Pose2D is built in hot paths);
+        # tensors' finiteness is checked where poses enter from outside (``as_pose2d``).
         fields = {name: _pose_field(getattr(self, name), f"Pose2D.{name}") for name in ("x", "y", "theta")}
         try:
             x, y, theta = torch.broadcast_tensors(*fields.values())
@@ -205,7 +214,9 @@ class Grasp:
     side, opposite finger 3; pi/2: T; pi: fingers 1 and 2 opposite each other... see
     ``probgrasp.sim.hand``).
 
-    For an object at ``O``, ``Grasp(O.x, O.y, psi)`` is a centred grasp from ``psi``.
+    For an object at ``O``, ``Grasp(O.x, O.y, psi)`` is a centred grasp from ``psi``. ``x``,
+    ``y``, ``psi`` and ``spread`` are finite real numbers; ``|psi| <= MAX_PSI`` (1000 rad), wrapped
+    to ``(-pi, pi]``.
     """
 
     x: float
@@ -217,6 +228,7 @@ class Grasp:
     def __post_init__(self) -> None:
         for name in ("x", "y", "psi", "spread"):
             object.__setattr__(self, name, checks.real(getattr(self, name), f"Grasp.{name}"))
+        checks.real(self.psi, "Grasp.psi", -MAX_PSI, MAX_PSI)
         if not isinstance(self.approach, str) or self.approach not in APPROACHES:
             raise ValueError(f"unknown approach {self.approach!r}: Grasp.approach must be one of {', '.join(APPROACHES)}")
         if not 0.0 <= self.spread <= SPREAD_LIMIT:
@@ -267,10 +279,35 @@ def wrap_symmetric(angle: torch.Tensor | float, symmetry: int) -> torch.Tensor:
 @dataclass
 class GraspSet:
     """``G`` grasps as tensors: ``poses`` a ``Pose2D`` of shape ``(G,)``; ``approach`` a list of
-    ``G`` strings. Spread is 0 (the models' grasp types)."""
+    ``G`` strings, each ``side`` or ``top``. Spread is 0 (the models' grasp types).
+
+    Construction checks types, lengths and approaches (cheap: the planners build sets in their
+    loops); ``check`` also asks for at least one grasp and finite poses, where a set enters from
+    outside (``Planner.decide(grasps=...)``, ``expected_stability``, ``expected_entropy``)."""
 
     poses: Pose2D
     approach: list[str]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.poses, Pose2D) or self.poses.x.ndim != 1:
+            shape = tuple(self.poses.shape) if isinstance(self.poses, Pose2D) else type(self.poses).__name__
+            raise TypeError(f"GraspSet.poses must be a Pose2D of shape (G,), got {shape}")
+        if not isinstance(self.approach, list) or len(self.approach) != self.poses.shape[0]:
+            got = len(self.approach) if isinstance(self.approach, list) else type(self.approach).__name__
+            raise ValueError(f"GraspSet.approach must be a list of one approach per pose ({self.poses.shape[0]}), got {got}")
+        if not set(self.approach) <= set(APPROACHES):
+            raise ValueError(f"GraspSet.approach must hold {', '.join(APPROACHES)} only, got {sorted(map(str, set(self.approach)))}")
+
+    def check(self, name: str = "grasps") -> "GraspSet":
+        """This set if it holds at least one grasp and every pose is finite, else ``ValueError``
+        naming ``name`` and the first bad grasp."""
+        if len(self) == 0:
+            raise ValueError(f"{name} must hold at least one grasp, got an empty GraspSet")
+        finite = self.poses.is_finite()
+        if not bool(finite.all()):
+            i = int((~finite).nonzero()[0])
+            raise ValueError(f"{name}[{i}] has a pose that is not finite: (x, y, psi) = {self.poses[i].tolist()}")
+        return self
 
     def __len__(self) -> int:
         return len(self.approach)

@@ -86,6 +86,19 @@ def _vec3(value, what: str) -> torch.Tensor:
     return t
 
 
+def _probabilities(values, k: int, what: str) -> torch.Tensor:
+    """``(k,)`` probabilities from ``k`` finite non-negative ``values`` with a positive sum (equal
+    for ``None``); values whose sum overflows are divided by their largest first."""
+    if values is None:
+        return torch.full((k,), 1.0 / k, dtype=torch.float64)
+    w = _numbers(values, what)
+    if w.shape != (k,) or not torch.isfinite(w).all() or (w < 0).any() or not (w > 0).any():
+        raise ValueError(f"{what} must be {k} finite non-negative numbers with a positive sum, got {values!r}")
+    if not torch.isfinite(w.sum()):
+        w = w / w.max()
+    return w / w.sum()
+
+
 def _positive(value, what: str, allow_zero: bool = False, at_most: float = math.inf) -> torch.Tensor:
     value = checks.positive(value, what, allow_zero)
     if value > at_most:
@@ -168,11 +181,7 @@ class MixturePrior:
         self.means = _numbers(means, "mixture_prior means")
         if self.means.ndim != 2 or self.means.shape[1] != 3 or len(self.means) == 0 or not torch.isfinite(self.means).all():
             raise ValueError(f"mixture_prior means must be a non-empty list of (x, y, theta), got {means!r}")
-        k = len(self.means)
-        w = torch.ones(k, dtype=torch.float64) if weights is None else _numbers(weights, "mixture_prior weights")
-        if w.shape != (k,) or not torch.isfinite(w).all() or (w < 0).any() or w.sum() <= 0:
-            raise ValueError(f"mixture_prior weights must be {k} non-negative numbers with a positive sum, got {weights!r}")
-        self.weights = w / w.sum()
+        self.weights = _probabilities(weights, len(self.means), "mixture_prior weights")
         self.sigma_xy = _positive(sigma_xy, "sigma_xy", at_most=MAX_SIGMA_XY)
         self.kappa = _positive(kappa, "kappa", at_most=MAX_KAPPA)
 
@@ -249,11 +258,7 @@ class UnknownObjectPrior:
                              f"`probgrasp build-models --object NAME` for a shipped object)")
         if not callable(pose) or isinstance(pose, UnknownObjectPrior):
             raise TypeError(f"unknown_object pose must be a pose prior (e.g. large_uncertainty()), got {pose!r}")
-        k = len(objects)
-        p = torch.ones(k, dtype=torch.float64) if probs is None else _numbers(probs, "unknown_object probs")
-        if p.shape != (k,) or not torch.isfinite(p).all() or (p < 0).any() or p.sum() <= 0:
-            raise ValueError(f"unknown_object probs must be {k} non-negative numbers with a positive sum, got {probs!r}")
-        self.objects, self.pose, self.probs = tuple(objects), pose, p / p.sum()
+        self.objects, self.pose, self.probs = tuple(objects), pose, _probabilities(probs, len(objects), "unknown_object probs")
 
     def __call__(self):
         pyro.sample("object", dist.Categorical(probs=self.probs))

@@ -7,6 +7,7 @@ This is the contract between the GPs (``probgrasp.gp``) and the likelihood
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import torch
@@ -19,6 +20,15 @@ READING_SIZE = NUM_JOINTS + NUM_PADS
 # the joints (finger f's proximal at 1 + 2f, its distal at 2 + 2f).
 CONTINUOUS_READINGS = ("approach",) + tuple(f"joint_{j}" for j in range(NUM_JOINTS))
 NUM_CONTINUOUS = len(CONTINUOUS_READINGS)
+# The readings the hand can produce (an update refuses others: ``probgrasp.model.check_readings``).
+# Joint limits [0, limit] of probgrasp.sim.hand (PROXIMAL_LIMIT, DISTAL_LIMIT, not imported: gp
+# must not load pybullet; a test checks they agree), widened by READING_TOLERANCE for Bullet's
+# soft limits and encoder noise (GraspWorld's joint_noise_std is at most 0.1 rad).
+JOINT_LIMITS = (math.radians(140.0), math.radians(48.0)) * NUM_FINGERS  # flexion joints, FLEX_JOINTS order
+READING_TOLERANCE = 0.5  # rad
+# The approach shortfall is PREGRASP_DISTANCE (0.3 m) less the depth reached, which lies between
+# -PREGRASP_DISTANCE (a hand started further back) less the table backoff, and PREGRASP_DISTANCE.
+APPROACH_SHORTFALL_RANGE = (-0.01, 0.7)  # m
 # A finger whose proximal joint ends within this of its limit closed touching nothing.
 CLOSED_MARGIN = 0.3  # rad; observed readings are either below 1.0 or above 2.3
 APPROACH_BAND_SCALES = 4.0  # a shortfall within this many free_scale of free_mean reads as a free approach ...

@@ -66,7 +66,7 @@ def belief_state(data: dict, prior) -> dict:
     if scale.shape != (3,) or not (scale > 0).all():
         raise ValueError(f"scale must be 3 positive numbers, got {data['scale']!r}")
     return {"values": values, "log_weights": log_weights, "config": BeliefConfig.from_dict(data["config"]),
-            "attempts": attempts, "seed": checks.integer(data["seed"], "seed", 0), "scale": scale,
+            "attempts": attempts, "seed": checks.seed(data["seed"]), "scale": scale,
             "transition": _transition(data.get("transition"), n, len(attempts))}
 
 

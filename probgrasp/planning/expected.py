@@ -32,9 +32,17 @@ def _labels(belief, index: torch.Tensor | None = None) -> torch.Tensor | None:
     return labels if labels is None or index is None else labels[index]
 
 
-def _likelihood(belief, likelihood):
-    from probgrasp.belief import as_likelihood
+def _likelihood(belief, likelihood, grasps: GraspSet | None = None):
+    """The likelihood to plan with, after checking the public functions' inputs: ``belief`` a
+    ``ParticleBelief``, ``grasps`` (if given) a non-empty ``GraspSet`` of finite poses."""
+    from probgrasp.belief import ParticleBelief, as_likelihood
 
+    if not isinstance(belief, ParticleBelief):
+        raise TypeError(f"belief must be a probgrasp.ParticleBelief, got {type(belief).__name__}")
+    if grasps is not None:
+        if not isinstance(grasps, GraspSet):
+            raise TypeError(f"grasps must be a probgrasp.pose.GraspSet (GraspSet.from_grasps([...])), got {type(grasps).__name__}")
+        grasps.check()
     out = as_likelihood(likelihood) if likelihood is not None else belief.likelihood
     if out is None:
         raise ValueError("the belief has no learned models: pass models= to ParticleBelief.from_prior (e.g. load_models('box'))")
@@ -64,7 +72,7 @@ def expected_stability(belief, grasps: GraspSet, likelihood=None, measure: str =
     ``sum_i w_i E[epsilon | r_i(G)]`` (``measure="epsilon"``). Predicts only that head."""
     if measure not in ("shake", "epsilon"):
         raise ValueError(f"unknown stability measure {measure!r}; known: shake, epsilon")
-    likelihood = _likelihood(belief, likelihood)
+    likelihood = _likelihood(belief, likelihood, grasps)
     labels, weights = _labels(belief), belief.weights
     if measure == "shake":
         return stable_prob(likelihood, grasps, belief.poses, labels) @ weights
@@ -161,7 +169,7 @@ def _expected_after_update(belief, grasps, likelihood, num_samples, seed, max_el
                            measure) -> torch.Tensor:
     """``(G,)``: the mean over simulated readings of ``measure(log_w' (g, K, N), labels (N,) or
     None)`` of the weights after the update (``expected_entropy`` for the details)."""
-    likelihood = _likelihood(belief, likelihood)
+    likelihood = _likelihood(belief, likelihood, grasps)
     heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
     poses, log_w, labels = entropy_particles(belief, max_particles, seed)
     predictive = next_attempt(likelihood, belief, grasps, poses, labels, heads)

@@ -34,7 +34,8 @@ from dataclasses import dataclass
 
 import torch
 
-from probgrasp.belief import as_likelihood
+from probgrasp import checks
+from probgrasp.belief import ParticleBelief, as_likelihood
 from probgrasp.inference.summaries import discrete_entropy
 from probgrasp.identity import ObjectLikelihood
 from probgrasp.likelihood import SENSOR_HEADS
@@ -78,10 +79,11 @@ class Planner:
 
     def __post_init__(self) -> None:
         # Checked once here, never in the planners' inner loops.
-        for field_name, low in (("num_grasps", 1), ("num_samples", 1), ("seed", 0)):
+        for field_name, low in (("num_grasps", 1), ("num_samples", 1)):
             value = getattr(self, field_name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{self.name} planner option {field_name} must be an int >= {low}, got {value!r}")
+        checks.seed(self.seed, f"{self.name} planner seed")
         m = self.entropy_particles
         if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
             raise ValueError(f"{self.name} planner option entropy_particles must be None or an int >= 1, got {m!r}")
@@ -114,11 +116,17 @@ class Planner:
         """Plan the next grasp for ``belief`` under ``likelihood`` (the belief's own by default;
         learned models are read as their likelihood); ``step`` varies the random numbers per
         attempt; ``grasps`` replaces the planner's own candidates."""
+        if not isinstance(belief, ParticleBelief):
+            raise TypeError(f"belief must be a probgrasp.ParticleBelief, got {type(belief).__name__}")
+        if grasps is not None and not isinstance(grasps, GraspSet):
+            raise TypeError(f"grasps must be a probgrasp.pose.GraspSet (GraspSet.from_grasps([...])) or None, got {type(grasps).__name__}")
+        if grasps is not None:
+            grasps.check()
+        if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+            raise ValueError(f"step must be an int >= 0, got {step!r}")
         likelihood = as_likelihood(likelihood) or belief.likelihood
         if likelihood is None:
             raise ValueError("the belief has no learned models: pass models= to ParticleBelief.from_prior (e.g. load_models('box'))")
-        if grasps is not None and (not isinstance(grasps, GraspSet) or len(grasps) == 0):
-            raise ValueError(f"grasps must be a non-empty GraspSet, got {grasps!r}")
         grasps = grasps if grasps is not None else self.candidates(belief, likelihood)
         index, mode, stability, entropy = self._decide(belief, likelihood, grasps, step)
         chosen = GraspSet(grasps.poses[index:index + 1], [grasps.approach[index]])
@@ -138,16 +146,17 @@ class StabilityPlanner(Planner):
 
 @dataclass
 class InformativePlanner(Planner):
-    """``tau``: the expected-stability threshold below which the planner explores."""
+    """``tau``: the expected-stability threshold below which the planner explores, in ``[0, 1]``
+    (0 never explores; 1 explores unless a grasp is certain to hold)."""
 
     tau: float = 0.6
     name = "informative"
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        # An expected-stability threshold; NaN would always explore, and so does any tau above 1
-        # (on purpose: the planning benchmark times the exploring step that way).
-        self._check_real("tau", 0.0, math.inf)
+        # An expected-stability threshold, a probability: 0 never explores, 1 explores unless a
+        # grasp is certain to hold (the planning benchmark times the exploring step that way).
+        self._check_real("tau", 0.0, 1.0)
 
     def _decide(self, belief, likelihood, grasps, step):
         stability = expected_stability(belief, grasps, likelihood)

@@ -36,7 +36,7 @@ import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation
 
-from probgrasp import quality
+from probgrasp import checks, quality
 from probgrasp.pose import Grasp, Pose2D, as_pose2d
 from probgrasp.sim import hand
 from probgrasp.sim.objects import DATA_PATH, TABLE_HALF_EXTENT, ObjectSpec, base_offset_z, get_object, load_object
@@ -67,6 +67,9 @@ STABLE_DROP = 0.03
 STABLE_MAX_TILT = math.radians(30.0)
 SETTLE_STEPS = 24
 BASE_MAX_FORCE = 400.0  # N, the constraint that carries the palm (the "arm")
+# Encoder noise beyond a few degrees is not a sensor; and an update refuses joint readings more
+# than 0.5 rad beyond the joint limits (probgrasp.gp.prediction.READING_TOLERANCE, 5 std of this).
+MAX_JOINT_NOISE_STD = 0.1  # rad
 PARK_HEIGHT = 2.0  # m: where the hand waits while the object settles, if its pre-grasp pose overlaps it
 # An upper bound on how far from its grasp centre the hand can touch anything (metres): from the
 # grasp centre to a knuckle, plus a whole open finger, plus a pad's thickness.
@@ -103,14 +106,15 @@ class GraspWorld:
     >>> world = GraspWorld("box", seed=0)
     >>> result = world.execute(Grasp(0.0, 0.0, 0.0), Pose2D(0.0, 0.0, 0.0))  # doctest: +SKIP
 
-    ``seed`` seeds the joint-encoder noise (``joint_noise_std`` radians, 0 by default: Bullet
-    is deterministic, so the same seed and inputs give an identical ``GraspResult``).
+    ``seed`` (an int in ``[0, 2**32 - 1]``) seeds the joint-encoder noise (``joint_noise_std``
+    radians, in ``[0, MAX_JOINT_NOISE_STD]``, 0 by default: Bullet is deterministic, so the same
+    seed and inputs give an identical ``GraspResult``).
     """
 
     def __init__(self, object: str = "box", seed: int = 0, joint_noise_std: float = 0.0):
         self.spec: ObjectSpec = get_object(object)
-        self.seed = int(seed)
-        self.joint_noise_std = float(joint_noise_std)
+        self.seed = checks.seed(seed)
+        self.joint_noise_std = checks.real(joint_noise_std, "joint_noise_std", 0.0, MAX_JOINT_NOISE_STD)
         self._rng = np.random.default_rng(self.seed)
         self.client = p.connect(p.DIRECT)
         self._joint_index = {}
