@@ -5,15 +5,17 @@ directory is made)."""
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from probgrasp import cli
 
 
-# The same integer types as the package's command line.
+# The same types as the package's command line.
 positive_int = cli.positive_int
 nonnegative_int = cli.non_negative_int
 method_spec = cli.method_spec
+seed = cli.seed  # an int in [0, 2**32 - 1]
+output_dir = cli.directory  # writable, no file in the way; created by the run when it writes its first result
+existing_dir = cli.existing_directory  # a directory to read from (models), which must exist
 
 
 def positive_int_list(text: str) -> list[int]:
@@ -36,20 +38,6 @@ def choice_list(known: tuple[str, ...]):
             raise argparse.ArgumentTypeError(f"unknown {unknown or [text]}; known: {', '.join(known)}")
         return items
     return parse
-
-
-def output_dir(text: str) -> Path:
-    """A directory to write into: not an existing file, and no file where a parent should be.
-    Not created here: the run creates it when it writes its first result."""
-    if not text:
-        raise argparse.ArgumentTypeError("must be a directory path, got ''")
-    path = Path(text)
-    for candidate in (path, *path.parents):
-        if candidate.exists():
-            if not candidate.is_dir():
-                raise argparse.ArgumentTypeError(f"{candidate} is a file, not a directory" + ("" if candidate == path else f" (in {path})"))
-            break
-    return path
 
 
 def object_name(text: str) -> str:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from experiments._args import choice_list, nonnegative_int, output_dir, positive_int, positive_int_list
+from experiments._args import choice_list, output_dir, positive_int, positive_int_list, seed
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.inference.summaries import weighted_moments
@@ -236,7 +236,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--particles", type=positive_int_list, default=[100, 300, 1000, 3000, 10000])
     parser.add_argument("--attempts", type=positive_int, default=3)
     parser.add_argument("--repeats", type=positive_int, default=3)
-    parser.add_argument("--seed", type=nonnegative_int, default=0)
+    parser.add_argument("--seed", type=seed, default=0)
     parser.add_argument("--mcmc-steps", type=positive_int, default=BeliefConfig.mcmc_steps,
                         help="MH moves per rejuvenation (to measure what fewer would cost against the grid)")
     parser.add_argument("--bridging", action="store_true", help="also measure SMC+MH with bridged updates (BeliefConfig.bridging)")

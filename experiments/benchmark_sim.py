@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments._args import nonnegative_int, object_name, output_dir, positive_int
+from experiments._args import object_name, output_dir, positive_int, seed
 from probgrasp.io import write_json
 from probgrasp.pose import Grasp
 from probgrasp.runner import simulate_grasps
@@ -40,7 +40,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--attempts", type=positive_int, default=60)
     parser.add_argument("--object", type=object_name, default="box")
     parser.add_argument("--workers", type=positive_int, nargs="+", default=[1, 2])
-    parser.add_argument("--seed", type=nonnegative_int, default=0)
+    parser.add_argument("--seed", type=seed, default=0)
     args = parser.parse_args(argv)
 
     jobs = make_jobs(args.attempts, args.seed)

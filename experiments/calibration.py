@@ -24,7 +24,7 @@ import argparse
 import time
 from pathlib import Path
 
-from experiments._args import method_spec, uncertainty_levels
+from experiments._args import existing_dir, method_spec, output_dir, seed, uncertainty_levels
 from probgrasp.coverage import band_summary, coverage_rows, markdown, plot
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import Trial, derive_seed, run_trials, sweep_output, unfinished
@@ -66,10 +66,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--particles", type=int, default=500)
     parser.add_argument("--grasps", type=int, default=60, help="planner candidates per decision")
     parser.add_argument("--readings", type=int, default=8, help="simulated readings per candidate (informative planners)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--models-dir", type=Path, default=None, help="read the objects' models from here first")
+    parser.add_argument("--seed", type=seed, default=0)
+    parser.add_argument("--models-dir", type=existing_dir, default=None, help="read the objects' models from here first")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=output_dir, required=True)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
     parser.add_argument("--resume", action="store_true", help="continue the unfinished run in --out from its journal")
     parser.add_argument("--quiet", action="store_true")
@@ -93,8 +93,6 @@ def main(argv=None) -> dict:
             get_object(name, models_dir=args.models_dir)
         except ValueError as e:
             parser.error(f"argument --objects: {e}")
-    if args.out.exists() and not args.out.is_dir():
-        parser.error(f"--out {args.out} is a file, not a directory")
     if unfinished(args.out) and not args.resume:
         parser.error(f"argument --out: {args.out} holds the journal of an unfinished run: add --resume to continue it")
     from probgrasp.gp.training import library_versions

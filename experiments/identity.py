@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from experiments._args import nonnegative_int, output_dir, positive_int
+from experiments._args import nonnegative_int, output_dir, positive_int, seed
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import Trial, derive_seed, run_trials, sweep_output, unfinished
 from probgrasp.coverage import wilson
@@ -281,7 +281,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--reference-particles", type=nonnegative_int, default=0,
                         help="also compute P(true object) after attempt 2 by importance sampling with this many pose-prior draws "
                              "per object (the model's answer without the belief's particle approximation); 0: off")
-    parser.add_argument("--seed", type=nonnegative_int, default=0)
+    parser.add_argument("--seed", type=seed, default=0)
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--out", type=output_dir, required=True)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)

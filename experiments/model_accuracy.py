@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from experiments._args import nonnegative_int, object_name, output_dir, positive_int
+from experiments._args import object_name, output_dir, positive_int, seed
 from probgrasp.gp.checkpoint import load_models
 from probgrasp.gp.dataset import GraspDataset
 from probgrasp.accuracy import accuracy_report
@@ -161,7 +161,7 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--object", type=object_name, required=True)
     parser.add_argument("--grasps", type=positive_int, default=600, help="fresh grasps in all, split over the grasp types")
-    parser.add_argument("--seed", type=nonnegative_int, default=1)
+    parser.add_argument("--seed", type=seed, default=1)
     parser.add_argument("--out", type=output_dir, required=True)
     parser.add_argument("--workers", type=positive_int, default=2)
     parser.add_argument("--curve-type", default="side", help="grasp type whose learning curve is drawn ('' for none)")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import sys
 from pathlib import Path
 
@@ -40,11 +41,33 @@ positive_float = _number(float, "finite number", positive=True)
 non_negative_float = _number(float, "finite number", positive=False)
 
 
+def seed(text: str) -> int:
+    """A seed: an int in ``[0, 2**32 - 1]`` (``probgrasp.checks.seed``)."""
+    from probgrasp import checks
+
+    try:
+        return checks.seed(int(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an int in [0, 2**32 - 1], got {text!r}") from None
+
+
 def directory(text: str) -> Path:
-    """A directory to write into: absent (created later) or a directory, not a file."""
-    path = Path(text)
-    if path.exists() and not path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text} is a file, not a directory")
+    """A directory to write into: an existing directory or one that can be created, on a
+    writable file system (``probgrasp.io.check_output_dir``); not created here."""
+    from probgrasp.io import check_output_dir
+
+    try:
+        return check_output_dir(text, "directory")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def existing_directory(text: str) -> Path:
+    """A directory to read from, which must exist (a missing models directory would otherwise
+    fall back to the shipped models unnoticed)."""
+    path = Path(text).expanduser()
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"no directory at {text}" + (" (a file)" if path.exists() else ""))
     return path
 
 
@@ -64,6 +87,16 @@ def existing_file(text: str) -> Path:
     path = Path(text)
     if not path.is_file():
         raise argparse.ArgumentTypeError(f"no file at {text}")
+    return path
+
+
+def recording_file(text: str) -> Path:
+    """An existing rerun recording (``probgrasp.record.is_recording``)."""
+    from probgrasp.record import is_recording
+
+    path = existing_file(text)
+    if not is_recording(path):
+        raise argparse.ArgumentTypeError(f"{text} is not a rerun recording (.rrd); `probgrasp demo` writes one to OUT/episode.rrd")
     return path
 
 
@@ -115,8 +148,7 @@ def _demo(args) -> int:
     from probgrasp.priors import get_prior
 
     models = load_models(args.object, models_dir=args.models_dir)  # fails before anything is written
-    args.out.mkdir(parents=True, exist_ok=True)
-    recording = args.out / "episode.rrd"
+    recording = args.out / "episode.rrd"  # the recorder creates OUT
     print(f"probgrasp demo: the {args.object}, {args.uncertainty} uncertainty, {args.method} planner, seed {args.seed}")
     header = f"{'attempt':>7}  {'mode':7}  {'E[stable]':>9}  {'E[H]':>6}  {'stable':>6}  {'epsilon':>7}  {'H(w)':>6}  {'H(kNN)':>7}  {'ESS':>6}  {'pos err':>8}  {'ang err':>7}"
     lines = []
@@ -161,15 +193,22 @@ def _train(args) -> int:
     from probgrasp.sim.custom import create_object
 
     root = user_models_dir(args.models_dir)
-    create_object(args.name, args.mesh, root / args.name, scale=args.scale, mass=args.mass, friction=args.friction, up=args.up,
-                  symmetry=args.symmetry)
-    print(f"described {args.mesh} as {args.name!r} in {root / args.name / 'object.json'}")
-    recipe = default_recipe(args.name, grasps=args.grasps, types=tuple(args.types.split(",")), iterations=args.iterations,
-                            num_inducing=args.num_inducing, episodes=args.episodes, particles=args.particles)
-    if not args.quiet:
-        print(f"building its models with the default recipe ({root / args.name / 'recipe.toml'}): simulated grasps, two rounds of GP fits, "
-              f"episodes for the likelihood's calibration and a calibration report; about 30-45 minutes on 2 cores", flush=True)
-    build(recipe, root, workers=args.workers, progress=not args.quiet)
+    target = root / args.name
+    created = not target.exists()
+    try:
+        create_object(args.name, args.mesh, target, scale=args.scale, mass=args.mass, friction=args.friction, up=args.up,
+                      symmetry=args.symmetry)
+        print(f"described {args.mesh} as {args.name!r} in {target / 'object.json'}")
+        recipe = default_recipe(args.name, grasps=args.grasps, types=tuple(args.types.split(",")), iterations=args.iterations,
+                                num_inducing=args.num_inducing, episodes=args.episodes, particles=args.particles)
+        if not args.quiet:
+            print(f"building its models with the default recipe ({target / 'recipe.toml'}): simulated grasps, two rounds of GP fits, "
+                  f"episodes for the likelihood's calibration and a calibration report; about 30-45 minutes on 2 cores", flush=True)
+        build(recipe, root, workers=args.workers, progress=not args.quiet)
+    except BaseException:
+        if created:  # a failed or interrupted run leaves no half-built object behind (the build does not resume)
+            shutil.rmtree(target, ignore_errors=True)
+        raise
     print(f"calibration report: {root / args.name / 'calibration_report.md'}")
     print(f"next: probgrasp demo --object {args.name} --models-dir {root}")
     return 0
@@ -238,7 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "default recipe (probgrasp.recipe.spec.default_recipe): MODELS_DIR/NAME/ holds object.json, the\n"
                     "recipe, data, models, the likelihood's calibration and the calibration report (coverage of the\n"
                     "50% and 90% intervals of x, y and theta, on poses and seeds no fit saw). About 30-45 minutes on 2\n"
-                    "cores. Then: probgrasp demo --object NAME --models-dir MODELS_DIR.")
+                    "cores; a run that fails or is interrupted removes the MODELS_DIR/NAME/ it created. Then:\n"
+                    "probgrasp demo --object NAME --models-dir MODELS_DIR.")
     train.add_argument("--mesh", type=existing_file, required=True, help="an OBJ or STL mesh (decomposed into convex parts if concave) or a URDF")
     train.add_argument("--name", required=True, help="the new object's name")
     train.add_argument("--scale", type=positive_float, default=1.0, help="mesh units to metres (0.001 for millimetres)")
@@ -264,11 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "Rerun the calibration report of an object's models (the recipe's report round) on another seed:\n"
                         "coverage of the 50% and 90% intervals after each attempt, with binomial intervals.")
     calibrate.add_argument("object", help="a shipped object or one built into MODELS_DIR")
-    calibrate.add_argument("--seed", type=non_negative_int, required=True, help="the report's seed (not the recipe's: a replication)")
+    calibrate.add_argument("--seed", type=seed, required=True, help="the report's seed (not the recipe's: a replication)")
     calibrate.add_argument("--episodes", type=positive_int, default=None, help="per planner and level (default: the recipe's)")
     calibrate.add_argument("--out", type=directory, default=Path("logs/calibrate"), help="output directory")
     calibrate.add_argument("--workers", type=positive_int, default=2)
-    calibrate.add_argument("--models-dir", type=directory, default=None, help=MODELS_DIR_HELP)
+    calibrate.add_argument("--models-dir", type=existing_directory, default=None, help=MODELS_DIR_HELP)
     calibrate.add_argument("--quiet", action="store_true")
     calibrate.set_defaults(func=_calibrate)
 
@@ -280,9 +320,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--uncertainty", default="large", choices=list(PRIORS), help="prior over the object's pose")
     demo.add_argument("--attempts", type=positive_int, default=5, help="at most this many grasp attempts")
     demo.add_argument("--particles", type=positive_int, default=1000, help="belief particles")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=seed, default=0, help="an int in [0, 2**32 - 1]")
     demo.add_argument("--out", type=directory, default=Path("logs/demo"), help="output directory")
-    demo.add_argument("--models-dir", type=directory, default=None, help=MODELS_DIR_HELP)
+    demo.add_argument("--models-dir", type=existing_directory, default=None, help=MODELS_DIR_HELP)
     demo.set_defaults(func=_demo)
 
     grasp = command("grasp", "simulate one grasp and print its sensor readings",
@@ -296,13 +336,13 @@ def build_parser() -> argparse.ArgumentParser:
     grasp.add_argument("--psi", type=float, default=0.0, help="approach direction (radians)")
     grasp.add_argument("--approach", default="side", choices=["side", "top"])
     grasp.add_argument("--spread", type=float, default=0.0, help="finger spread (radians)")
-    grasp.add_argument("--seed", type=int, default=0)
+    grasp.add_argument("--seed", type=seed, default=0, help="an int in [0, 2**32 - 1]")
     grasp.add_argument("--out", type=directory, default=Path("logs/grasp"), help="output directory")
-    grasp.add_argument("--models-dir", type=directory, default=None, help=MODELS_DIR_HELP)
+    grasp.add_argument("--models-dir", type=existing_directory, default=None, help=MODELS_DIR_HELP)
     grasp.set_defaults(func=_grasp)
 
     view = command("view", "open a recording (.rrd) in the rerun viewer", "Open a recording in the rerun viewer (needs a display, or --web).")
-    view.add_argument("file", type=existing_file, help="an .rrd file")
+    view.add_argument("file", type=recording_file, help="an .rrd file")
     view.add_argument("--web", action="store_true", help="serve the web viewer instead of opening a window")
     view.set_defaults(func=_view)
 
@@ -328,6 +368,13 @@ def _check(parser: argparse.ArgumentParser, args) -> None:
             sub.error(f"argument --name: {e}")
         if args.mesh.suffix.lower() not in (".obj", ".stl", ".urdf"):
             sub.error(f"argument --mesh: {args.mesh} is neither OBJ, STL nor URDF")
+        if args.mesh.suffix.lower() != ".urdf":
+            from probgrasp.sim.meshes import read_mesh
+
+            try:
+                read_mesh(args.mesh)
+            except ValueError as e:
+                sub.error(f"argument --mesh: {e}")
         unknown = [t for t in args.types.split(",") if t not in ("side", "top")]
         if unknown:
             sub.error(f"argument --types: unknown grasp types {', '.join(unknown)}; known: side, top")
@@ -341,11 +388,12 @@ def _check(parser: argparse.ArgumentParser, args) -> None:
     if args.command in ("demo", "grasp"):
         _check_object(sub, args.object, args.models_dir)
     if args.command == "study":
-        from probgrasp.study import check_arguments, merge_inputs
+        from probgrasp.study import check_arguments, check_output, merge_inputs
 
         if args.merge is None:
             check_arguments(sub, args)
         else:
+            check_output(sub, args.out)
             try:
                 merge_inputs(args.merge)
             except ValueError as e:

@@ -27,6 +27,26 @@ def atomic_write(path, data: bytes | str) -> Path:
     return path
 
 
+def check_output_dir(path, name: str = "output directory") -> Path:
+    """``path`` as a ``Path`` if a run can write into it: an existing directory or one that can be
+    created there (no file at it or where a parent should be), on a writable file system. The
+    test writes and removes a temporary file in the nearest existing directory, so that a run is
+    refused before any work rather than at its first result (``/proc``, a read-only mount).
+    ``ValueError`` naming ``name`` and the path otherwise; nothing is created."""
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)) or str(path) == "":
+        raise TypeError(f"{name} must be a path (str or Path), got {type(path).__name__}: {path!r}")
+    path = Path(path)
+    existing = next(p for p in (path, *path.parents) if p.exists())  # at worst "/" or "."
+    if not existing.is_dir():
+        raise ValueError(f"{name} {path}: {existing} is a file, not a directory")
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as e:
+        raise ValueError(f"{name} {path} cannot be written: {existing} refuses new files ({e.strerror or e})") from None
+    return path
+
+
 @contextlib.contextmanager
 def output_lock(directory):
     """Hold ``directory`` (created) for one run: a second run on it is refused at once with a

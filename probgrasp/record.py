@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from probgrasp.io import check_output_dir
 from probgrasp.sim import hand
 from probgrasp.sim.objects import TABLE_HALF_EXTENT, ObjectSpec, get_object
 
@@ -308,19 +309,14 @@ class EpisodeRecorder:
 
 def check_recording_path(path) -> Path:
     """``path`` as a ``Path`` if a recording can be written there: not an existing directory,
-    and no file where a parent directory should be. Checked before any work starts."""
+    no file where a parent directory should be, on a writable file system
+    (``probgrasp.io.check_output_dir``). Checked before any work starts."""
     if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)) or str(path) == "":
         raise TypeError(f"recording must be a file path (str or Path), got {type(path).__name__}: {path!r}")
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"recording {path} is a directory; give a file path such as {path / 'episode.rrd'}")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise ValueError(f"recording {path}: {parent} is a file, not a directory")
-            if not os.access(parent, os.W_OK):
-                raise ValueError(f"recording {path}: directory {parent} is not writable")
-            break
+    check_output_dir(path.parent, f"recording {path}: directory")
     return path
 
 
@@ -379,16 +375,29 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+# The first bytes of every rerun recording file (its format's FourCC: "RRF" and a version digit).
+RRD_MAGIC = b"RRF"
+
+
+def is_recording(path) -> bool:
+    """Whether ``path`` is a file that starts as a rerun recording does (``RRD_MAGIC``)."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    with open(path, "rb") as f:
+        return f.read(len(RRD_MAGIC)) == RRD_MAGIC
+
+
 def view(path, *, web: bool = False) -> int:
     """Open ``path`` in the rerun viewer and wait for it to close; returns its exit code.
 
-    ``web=True`` serves the web viewer instead (no display needed). Without a display (no
-    ``DISPLAY`` or ``WAYLAND_DISPLAY`` on Linux) or a ``rerun`` executable, prints why to stderr
-    and returns 1.
+    ``web=True`` serves the web viewer instead (no display needed). For a path that is not a
+    recording (``is_recording``), without a display (no ``DISPLAY`` or ``WAYLAND_DISPLAY`` on
+    Linux) or a ``rerun`` executable, prints why to stderr and returns 1.
     """
     path = Path(path)
-    if not path.is_file():
-        print(f"no recording at {path}", file=sys.stderr)
+    if not is_recording(path):
+        print(f"no recording at {path}" if not path.is_file() else f"{path} is not a rerun recording (.rrd)", file=sys.stderr)
         return 1
     if not web and not _has_display():
         print(f"no display (DISPLAY / WAYLAND_DISPLAY unset) to show {path}; copy it to a machine with one and run `rerun {path}`, or use web=True", file=sys.stderr)

@@ -51,8 +51,9 @@ from pathlib import Path
 
 import numpy as np
 
+from probgrasp import checks
 from probgrasp.coverage import wilson
-from probgrasp.io import write_json
+from probgrasp.io import check_output_dir, write_json
 from probgrasp.paths import ENV_VAR, user_models_dir
 from probgrasp.runner import Trial, derive_seed, run_trials, sweep_output, unfinished
 
@@ -267,7 +268,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="comma-separated method specs: NAME or NAME@OPTION=VALUE[@OPTION=VALUE...], e.g. informative@tau=0.3")
     parser.add_argument("--trials", type=int, default=10, help="true poses per (object, uncertainty)")
     parser.add_argument("--attempts", type=int, default=4, help="attempts per episode")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="an int in [0, 2**32 - 1]")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--backend", default="local", choices=["local", "ray"])
@@ -380,16 +381,30 @@ def merge(paths: list[Path], out: Path, quiet: bool) -> dict:
     return write_results(out, config, [e for _, mine in taken.values() for e in mine], None, quiet)
 
 
+def check_output(parser: argparse.ArgumentParser, out: Path) -> None:
+    """``parser.error`` unless a run can write into ``out`` (``probgrasp.io.check_output_dir``)."""
+    try:
+        check_output_dir(out, "directory")
+    except ValueError as e:
+        parser.error(f"argument --out: {e}")
+
+
 def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """What argparse cannot check alone, before any work: counts, the output path, the objects,
-    methods and uncertainty levels (``parser.error`` names the option and the value)."""
+    """What argparse cannot check alone, before any work: counts, the seed, the models directory
+    (it must exist), the output path (writable), the objects, methods and uncertainty levels
+    (``parser.error`` names the option and the value)."""
     for name in ("trials", "attempts", "particles", "grasps", "samples", "workers", "bootstrap"):
         if getattr(args, name) < 1:
             parser.error(f"argument --{name}: must be a positive integer, got {getattr(args, name)}")
     if args.record_trials < 0:
         parser.error(f"argument --record-trials: must be a non-negative integer, got {args.record_trials}")
-    if args.out.exists() and not args.out.is_dir():
-        parser.error(f"argument --out: {args.out} is a file, not a directory")
+    try:
+        checks.seed(args.seed)
+    except ValueError as e:
+        parser.error(f"argument --seed: {e}")
+    if args.models_dir is not None and not args.models_dir.is_dir():
+        parser.error(f"argument --models-dir: no directory at {args.models_dir}")
+    check_output(parser, args.out)
     if unfinished(args.out) and not args.resume:
         parser.error(f"argument --out: {args.out} holds the journal of an unfinished run: add --resume to continue it, or choose "
                      f"another directory")
@@ -420,6 +435,7 @@ def main(argv=None) -> dict:
     parser = add_arguments(argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter))
     args = parser.parse_args(argv)
     if args.merge is not None:
+        check_output(parser, args.out)
         try:
             return merge(args.merge, args.out, args.quiet)
         except ValueError as e:

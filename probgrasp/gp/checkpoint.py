@@ -6,7 +6,8 @@ object and hand fingerprints, library versions, seed, data size and hash, hyperp
 training time, held-out metrics, and the checkpoint file's sha256. Loading refuses (with
 ``CheckpointError`` naming the problem and the command that regenerates the file):
 
-* a missing, truncated or corrupt file (unreadable, or its sha256 differs from the sidecar's);
+* a missing, truncated or corrupt file (unreadable, or its sha256 differs from the sidecar's),
+  and a sidecar or checkpoint without the entries ``save_models`` writes;
 * another format version;
 * a checkpoint of another object than the one asked for;
 * a checkpoint trained with another hand (URDF) or another object description (size, mass,
@@ -95,6 +96,7 @@ def _file_sha256(path: Path) -> str:
 
 SIDECAR_HEADER = ("kind", "format_version", "object", "grasp_types", "checkpoint_file", "checkpoint_sha256", "object_fingerprint",
                   "hand_fingerprint")  # written by save_models itself
+PAYLOAD_KEYS = ("kind", "format_version", "object", "object_fingerprint", "hand_fingerprint", "types")  # the checkpoint's own
 
 
 def resave_models(models: LearnedGraspModels, path: Path | str, metadata: dict) -> Path:
@@ -158,6 +160,10 @@ def load_models(object_name_or_path, expected_object: str | None = None, models_
         sidecar = json.loads(sidecar_path(path).read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise CheckpointError(f"checkpoint sidecar {sidecar_path(path)} is missing or unreadable ({e}); regenerate with `{hint}`") from e
+    missing = list(SIDECAR_HEADER) if not isinstance(sidecar, dict) else [k for k in SIDECAR_HEADER if k not in sidecar]
+    if missing:
+        what = f"a JSON {type(sidecar).__name__}, not an object" if not isinstance(sidecar, dict) else f"without {', '.join(missing)}"
+        raise CheckpointError(f"checkpoint sidecar {sidecar_path(path)} is {what}; regenerate with `{hint}`")
     if _file_sha256(path) != sidecar.get("checkpoint_sha256"):
         raise CheckpointError(f"checkpoint {path} is corrupt or truncated: its sha256 does not match {sidecar_path(path).name}; "
                               f"regenerate with `{hint}`")
@@ -170,6 +176,9 @@ def load_models(object_name_or_path, expected_object: str | None = None, models_
     if payload.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"checkpoint {path} has format version {payload.get('format_version')}, this probgrasp reads "
                               f"version {FORMAT_VERSION}; regenerate with `{hint}`")
+    missing = [k for k in PAYLOAD_KEYS if k not in payload]
+    if missing:
+        raise CheckpointError(f"checkpoint {path} lacks {', '.join(missing)}; regenerate with `{hint}`")
     name = payload["object"]
     if (path.parent / "object.json").is_file():  # a user object: its description lies beside its models
         from probgrasp.sim.objects import read_object, register_object

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +42,9 @@ def create_object(name: str, path, directory, scale: float = 1.0, mass: float = 
                   symmetry: int = 1, rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.65, 1.0)) -> ObjectSpec:
     """Describe the mesh or URDF at ``path`` as object ``name`` in ``directory`` and register it.
     ``symmetry``: its rotational symmetry order about the vertical (``ObjectSpec.symmetry``:
-    1 none, 2 a box, 0 a body of revolution); the models take the heading modulo it."""
+    1 none, 2 a box, 0 a body of revolution); the models take the heading modulo it. Every
+    argument and the mesh file itself are checked before anything is written; a failure leaves
+    no directory that this call created."""
     check_object_name(name)
     if isinstance(symmetry, bool) or not isinstance(symmetry, int) or symmetry < 0:
         raise ValueError(f"symmetry must be a non-negative int (0: full rotational symmetry), got {symmetry!r}")
@@ -53,19 +56,31 @@ def create_object(name: str, path, directory, scale: float = 1.0, mass: float = 
     path = Path(path).expanduser().resolve()
     if not path.is_file():
         raise FileNotFoundError(f"no mesh or URDF at {path}")
+    suffix = path.suffix.lower()
+    if suffix not in meshes.MESH_SUFFIXES + (".urdf",):
+        raise ValueError(f"{path} is not a mesh or URDF: give a .obj, .stl or .urdf file")
+    if suffix == ".urdf" and (scale != 1.0 or up != "z"):
+        raise ValueError("scale and up apply to meshes; a URDF carries its own mesh scale and orientation")
+    mesh = None if suffix == ".urdf" else meshes.read_mesh(path)  # a file that is no mesh is refused before anything is written
     directory = Path(directory).resolve()
     if directory.exists() and not directory.is_dir():
         raise ValueError(f"{directory} is a file, not a directory")
+    created = not directory.exists()
     directory.mkdir(parents=True, exist_ok=True)
+    try:
+        return _describe(name, path, directory, mesh, scale, mass, friction, up, symmetry, rgba)
+    except BaseException:
+        if created:  # a failed description leaves no directory behind
+            shutil.rmtree(directory, ignore_errors=True)
+        raise
+
+
+def _describe(name: str, path: Path, directory: Path, mesh, scale: float, mass: float, friction: float, up: str, symmetry: int,
+              rgba) -> ObjectSpec:
+    """``create_object``'s measuring and writing, its arguments checked: ``mesh`` the file's
+    ``(vertices, faces)``, ``None`` for a URDF."""
     source = {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "scale": scale, "up": up}
-    if path.suffix.lower() == ".urdf":
-        if scale != 1.0 or up != "z":
-            raise ValueError("scale and up apply to meshes; a URDF carries its own mesh scale and orientation")
-        fields = _from_urdf(path)
-    elif path.suffix.lower() in meshes.MESH_SUFFIXES:
-        fields = _from_mesh(path, directory, scale, up, source)
-    else:
-        raise ValueError(f"{path} is not a mesh or URDF: give a .obj, .stl or .urdf file")
+    fields = _from_urdf(path) if mesh is None else _from_mesh(mesh, directory, scale, up, source)
     height, radius = fields.pop("height"), fields.pop("footprint_radius")
     if not MIN_HEIGHT <= height <= MAX_HEIGHT or radius > MAX_FOOTPRINT_RADIUS:
         raise ValueError(f"{path} at scale {scale} is {height * 100:.1f} cm tall with a footprint radius of {radius * 100:.1f} cm: "
@@ -82,8 +97,8 @@ def create_object(name: str, path, directory, scale: float = 1.0, mass: float = 
     return register_object(spec)
 
 
-def _from_mesh(path: Path, directory: Path, scale: float, up: str, source: dict) -> dict:
-    vertices, faces = meshes.read_mesh(path)
+def _from_mesh(mesh: tuple[np.ndarray, np.ndarray], directory: Path, scale: float, up: str, source: dict) -> dict:
+    vertices, faces = mesh
     vertices = vertices @ meshes.UP_AXES[up].T * scale
     low, high = vertices.min(0), vertices.max(0)
     vertices = vertices - np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, low[2]])

@@ -52,18 +52,27 @@ def read_mesh(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """An OBJ's vertices and fan-triangulated faces; ``ValueError`` naming the file and line of a
+    vertex that is not three numbers or a face whose indices are not earlier vertices."""
     vertices, faces = [], []
-    for line in path.read_text(errors="replace").splitlines():
+    for number, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
         parts = line.split()
-        if not parts:
+        if not parts or parts[0] not in ("v", "f"):
             continue
-        if parts[0] == "v":
-            vertices.append([float(v) for v in parts[1:4]])
-        elif parts[0] == "f":
+        try:
+            if parts[0] == "v":
+                if len(parts) < 4:
+                    raise ValueError("a vertex needs three coordinates")
+                vertices.append([float(v) for v in parts[1:4]])
+                continue
             # "f 1 2 3", "f 1/1/1 2/2/2 3/3/3", negative indices count from the end.
             idx = [int(p.split("/")[0]) for p in parts[1:]]
             idx = [i - 1 if i > 0 else len(vertices) + i for i in idx]
-            faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+            if len(idx) < 3 or not all(0 <= i < len(vertices) for i in idx):
+                raise ValueError("a face needs at least three indices of vertices defined before it")
+        except ValueError as e:
+            raise ValueError(f"mesh {path}, line {number} ({line.strip()[:40]!r}) is not valid OBJ: {e}") from None
+        faces += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
     return np.asarray(vertices, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
 
 
@@ -74,8 +83,11 @@ def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
         records = np.frombuffer(data, dtype=np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]), count=count, offset=84)
         corners = records["v"].astype(np.float64).reshape(-1, 3)
     else:
-        corners = np.array([[float(v) for v in line.split()[1:4]] for line in data.decode(errors="replace").splitlines()
-                            if line.strip().startswith("vertex")], dtype=np.float64).reshape(-1, 3)
+        try:
+            corners = np.array([[float(v) for v in line.split()[1:4]] for line in data.decode(errors="replace").splitlines()
+                                if line.strip().startswith("vertex")], dtype=np.float64).reshape(-1, 3)
+        except ValueError as e:  # a vertex line that is not three numbers
+            raise ValueError(f"mesh {path} is neither binary STL nor valid ASCII STL: {e}") from None
     # STL repeats every corner: merge identical ones so the mesh is closed for the volume test.
     vertices, inverse = np.unique(corners, axis=0, return_inverse=True)
     return vertices, inverse.reshape(-1, 3).astype(np.int64)
