@@ -134,7 +134,7 @@ def check_readings(readings) -> Readings:
                          f"{READING_TOLERANCE} rad, got {[round(q, 4) for q in joints]}")
     low, high = APPROACH_SHORTFALL_RANGE
     if not low <= float(readings.approach) <= high:
-        raise ValueError(f"Readings.approach (the approach shortfall) must lie within [{low}, {high}] m, got {float(readings.approach)!r}")
+        raise ValueError(f"Readings.approach must lie within [{low}, {high}] m (the approach shortfall), got {float(readings.approach)!r}")
     return readings
 
 
