@@ -67,7 +67,7 @@ def existing_directory(text: str) -> Path:
     fall back to the shipped models unnoticed)."""
     path = Path(text).expanduser()
     if not path.is_dir():
-        raise argparse.ArgumentTypeError(f"no directory at {text}" + (" (a file)" if path.exists() else ""))
+        raise argparse.ArgumentTypeError(f"{text} is a file, not a directory" if path.exists() else f"no directory at {text}")
     return path
 
 

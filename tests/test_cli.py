@@ -63,7 +63,7 @@ def test_unknown_option_is_reported_as_such(capsys):
     (["build-models", "--object", "teapot"], "argument --object: no shipped recipe for 'teapot'"),
     (["build-models", "--object", "box", "--workers", "0"], "argument --workers: must be a positive integer, got 0"),
     (["calibrate", "box"], "the following arguments are required: --seed"),
-    (["calibrate", "box", "--seed", "-1"], "argument --seed: must be a non-negative integer, got -1"),
+    (["calibrate", "box", "--seed", "-1"], "argument --seed: must be an int in [0, 2**32 - 1], got '-1'"),
     (["calibrate", "teapot", "--seed", "1"], "unknown object 'teapot'"),
     (["calibrate", "teapot", "--seed", "1"], "probgrasp calibrate: error: argument object: unknown object 'teapot'"),
     (["study", "--out", "x", "--trials", "0"], "argument --trials: must be a positive integer, got 0"),

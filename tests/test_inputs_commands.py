@@ -122,3 +122,24 @@ def test_view_refuses_a_file_that_is_not_a_recording(tmp_path, capsys):
     with EpisodeRecorder(tmp_path / "episode.rrd", "box"):
         pass
     assert is_recording(tmp_path / "episode.rrd")
+
+
+def test_the_documented_ranges_are_the_enforced_ones():
+    import math
+    from pathlib import Path
+
+    from probgrasp import checks, priors
+    from probgrasp.gp import prediction
+    from probgrasp.pose import MAX_PSI
+    from probgrasp.sim import hand, world
+
+    text = " ".join((Path(__file__).resolve().parents[1] / "docs" / "guide" / "validation.md").read_text().split())
+    low, high = prediction.APPROACH_SHORTFALL_RANGE
+    documented = [f"`psi` within `[-{MAX_PSI:g}, {MAX_PSI:g}]` rad", "an int in `[0, 2**32 - 1]`",
+                  f"`GraspWorld(joint_noise_std=...)` is within `[0, {world.MAX_JOINT_NOISE_STD:g}]` rad",
+                  f"(`[0, {math.degrees(hand.PROXIMAL_LIMIT):.0f} deg]` proximal, `[0, {math.degrees(hand.DISTAL_LIMIT):.0f} deg]` distal) "
+                  f"give or take {prediction.READING_TOLERANCE:g} rad", f"within `[{low:g}, {high:g}]` m",
+                  f"`sigma_xy` in `(0, {priors.MAX_SIGMA_XY:g}]` m and `kappa` in `[0, {priors.MAX_KAPPA:.0e}]`".replace("e+", "e"),
+                  "`informative@tau=...` in `[0, 1]`"]
+    assert checks.MAX_SEED == 2**32 - 1
+    assert [d for d in documented if d not in text] == []

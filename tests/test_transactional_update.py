@@ -220,7 +220,7 @@ def test_failure_in_recovery_leaves_the_belief_as_it_was():
     before = snapshot(belief)
     use(belief, ToyModels(fail_on=2, error=RuntimeError("GP blew up in recovery")))
     with pytest.raises(RuntimeError, match="recovery"), pytest.warns(RuntimeWarning):
-        belief.update(Grasp(0.0, 0.0, 0.0), reading(5.0, 5.0))  # 5 m away: every likelihood far below the threshold
+        belief.update(Grasp(0.0, 0.0, 0.0), reading(1.3, 1.3))  # 1.3 m away: every likelihood far below the threshold
     restore_models(belief, before)
     assert_unchanged(belief, before)
 

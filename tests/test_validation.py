@@ -622,3 +622,83 @@ def test_experiment_output_directory_that_is_a_file(tmp_path, capsys, module):
     with pytest.raises(SystemExit):
         main(["--object", "box", "--out", str(blocker)] if module == "model_accuracy" else ["--out", str(blocker)])
     assert "is a file" in capsys.readouterr().err and blocker.read_text() == "keep"
+
+
+# -- properties: any input is refused with nothing changed, or gives a sound belief ----------
+any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+some_float = st.one_of(any_float, st.floats(-3.0, 3.0))  # wild values, and plausible ones often enough
+
+
+def _sound(belief) -> None:
+    """Finite particles (every site) and finite weights summing to one."""
+    assert all(torch.isfinite(torch.as_tensor(v)).all() for v in belief.values.values())
+    assert torch.isfinite(belief.weights).all() and abs(float(belief.weights.sum()) - 1.0) < 1e-9
+
+
+def _refused_or_sound(belief, change) -> None:
+    before, rng = belief.to_dict(), belief.generator.get_state()
+    try:
+        change()
+    except CLEAR:
+        assert belief.to_dict() == before and torch.equal(belief.generator.get_state(), rng)
+    else:
+        _sound(belief)
+
+
+@FAST
+@given(joints=st.lists(st.one_of(any_float, st.floats(0.0, 0.8)), min_size=5, max_size=7), approach=st.one_of(any_float, st.floats(0.0, 0.3)),
+       pads=st.lists(st.sampled_from([0.0, 1.0, 0.5, math.nan]), min_size=7, max_size=7), stable=st.sampled_from([0.0, 1.0, 2.0, math.nan]))
+def test_update_refuses_or_gives_a_sound_belief(joints, pads, approach, stable):
+    from test_transactional_update import ToyModels
+
+    belief = ParticleBelief.from_prior(gaussian_prior(sigma_xy=0.02, kappa=20.0), 20, seed=0, models=ToyModels())
+    _refused_or_sound(belief, lambda: belief.update(Grasp(0.0, 0.0, 0.0), Readings(joints, pads, approach, stable)))
+
+
+@FAST
+@given(mean=st.lists(some_float, min_size=2, max_size=4), std=st.lists(st.one_of(any_float, st.floats(0.0, 0.05)), min_size=2, max_size=4))
+def test_propagate_refuses_or_gives_a_sound_belief(mean, std):
+    belief = ParticleBelief.from_prior(large_uncertainty(), 20, seed=0)
+    _refused_or_sound(belief, lambda: belief.propagate(torch.tensor(mean, dtype=torch.float64), torch.tensor(std, dtype=torch.float64)))
+
+
+@FAST
+@given(mean=st.lists(some_float, min_size=3, max_size=3), sigma_xy=st.one_of(any_float, st.floats(1e-4, 1.0)),
+       kappa=st.one_of(any_float, st.floats(0.0, 1e3)), weights=st.lists(st.one_of(any_float, st.floats(0.0, 1e308)), min_size=2, max_size=2))
+def test_priors_are_refused_or_draw_sound_beliefs(mean, sigma_xy, kappa, weights):
+    for make in (lambda: gaussian_prior(mean, sigma_xy, kappa), lambda: mixture_prior([mean, (0, 0, 0)], weights, sigma_xy, max(kappa, 1e-3))):
+        try:
+            prior = make()
+        except CLEAR:
+            continue
+        _sound(ParticleBelief.from_prior(prior, 10, seed=0))
+
+
+@FAST
+@given(x=some_float, y=some_float, theta=some_float, psi=st.one_of(any_float, st.floats(-2e3, 2e3)))
+def test_poses_and_grasps_are_refused_or_finite(x, y, theta, psi):
+    try:
+        pose = Pose2D(x, y, theta)
+    except CLEAR:
+        assert not all(map(math.isfinite, (x, y, theta)))
+    else:
+        assert bool(pose.is_finite()) and -math.pi < float(pose.theta) <= math.pi
+    try:
+        grasp = Grasp(x, y, psi)
+    except CLEAR:
+        assert not all(map(math.isfinite, (x, y, psi))) or abs(psi) > 1000
+    else:
+        assert -math.pi < grasp.psi <= math.pi and math.isfinite(grasp.x)
+
+
+@FAST
+@given(size=st.integers(0, 4), approach=st.lists(st.sampled_from(["side", "top", "under", 3]), max_size=5))
+def test_grasp_sets_are_refused_or_consistent(size, approach):
+    from probgrasp.pose import GraspSet
+
+    try:
+        grasps = GraspSet(Pose2D(torch.zeros(size), torch.zeros(size), torch.zeros(size)), approach)
+    except CLEAR:
+        assert len(approach) != size or not set(approach) <= {"side", "top"}
+    else:
+        assert len(grasps) == size and all(grasps.grasp(i).approach == approach[i] for i in range(size))
