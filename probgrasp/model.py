@@ -32,7 +32,7 @@ from pyro import poutine
 from pyro.poutine.util import site_is_subsample
 from torch.distributions import constraints
 
-from probgrasp.gp.prediction import NUM_JOINTS, NUM_PADS, Readings
+from probgrasp.gp.prediction import APPROACH_SHORTFALL_RANGE, JOINT_RANGE, NUM_JOINTS, NUM_PADS, Readings
 from probgrasp.identity import OBJECT_SITE, ObjectLikelihood
 from probgrasp.likelihood import clamp_prob, grasp_type
 from probgrasp.pose import Grasp, GraspSet, Pose2D, wrap_angle
@@ -119,12 +119,22 @@ class AttemptReadings(dist.TorchDistribution):
 
 # -- the model ---------------------------------------------------------------------------------
 def check_readings(readings) -> Readings:
-    """``readings`` if they are one attempt's ``Readings`` (unbatched, finite), else a clear error."""
+    """``readings`` if they are one attempt's ``Readings`` (unbatched, finite) that the hand can
+    produce: joint angles within ``JOINT_RANGE``, the approach shortfall within
+    ``APPROACH_SHORTFALL_RANGE`` (``probgrasp.gp.prediction``); else a clear error."""
     if not isinstance(readings, Readings):
         raise TypeError(f"readings must be probgrasp.gp.prediction.Readings or None, got {type(readings).__name__}")
     if readings.joint_angles.shape != (NUM_JOINTS,) or readings.pads.shape != (NUM_PADS,) or readings.approach.ndim != 0:
         raise ValueError(f"readings must be one attempt's: joint_angles ({NUM_JOINTS},), pads ({NUM_PADS},), approach and stable scalars; "
                          f"got shapes {tuple(readings.joint_angles.shape)}, {tuple(readings.pads.shape)}, {tuple(readings.approach.shape)}")
+    joints = readings.joint_angles.tolist()
+    low, high = JOINT_RANGE
+    if any(not low <= q <= high for q in joints):
+        raise ValueError(f"Readings.joint_angles must lie within [-pi, pi] rad (angles of revolute joints, as measured), "
+                         f"got {[round(q, 4) for q in joints]}")
+    low, high = APPROACH_SHORTFALL_RANGE
+    if not low <= float(readings.approach) <= high:
+        raise ValueError(f"Readings.approach must lie within [{low}, {high}] m (the approach shortfall), got {float(readings.approach)!r}")
     return readings
 
 

@@ -7,6 +7,7 @@ This is the contract between the GPs (``probgrasp.gp``) and the likelihood
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import torch
@@ -19,6 +20,14 @@ READING_SIZE = NUM_JOINTS + NUM_PADS
 # the joints (finger f's proximal at 1 + 2f, its distal at 2 + 2f).
 CONTINUOUS_READINGS = ("approach",) + tuple(f"joint_{j}" for j in range(NUM_JOINTS))
 NUM_CONTINUOUS = len(CONTINUOUS_READINGS)
+# The readings the hand can produce (an update refuses others: ``probgrasp.model.check_readings``).
+# Joint angles are as measured, in [-pi, pi] (the World protocol's range), not within the joints'
+# limits: an object pushes a finger back beyond them (PyBullet's limits are soft: a distal joint
+# reads down to -0.74 rad against its limit 0 in 0.9% of the report seed's attempts).
+JOINT_RANGE = (-math.pi, math.pi)  # rad
+# The approach shortfall is PREGRASP_DISTANCE (0.3 m) less the depth reached, which lies between
+# -PREGRASP_DISTANCE (a hand started further back) less the table backoff, and PREGRASP_DISTANCE.
+APPROACH_SHORTFALL_RANGE = (-0.01, 0.7)  # m
 # A finger whose proximal joint ends within this of its limit closed touching nothing.
 CLOSED_MARGIN = 0.3  # rad; observed readings are either below 1.0 or above 2.3
 APPROACH_BAND_SCALES = 4.0  # a shortfall within this many free_scale of free_mean reads as a free approach ...
