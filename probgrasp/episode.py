@@ -145,7 +145,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     """
     from probgrasp.gp.checkpoint import load_models
     from probgrasp.gp.prediction import Readings
-    from probgrasp.planning.planners import parse_method, planner_options as options_of
+    from probgrasp.planning.planners import PLANNERS, parse_method, planner_options as options_of
     from probgrasp.sim.attempts import AttemptLog
     from probgrasp.sim.objects import OBJECTS, get_object
     from probgrasp.sim.protocol import World
@@ -178,6 +178,8 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
     if identity is None and models is not None and getattr(models, "object_name", None) != object:
         raise ValueError(f"models are for the {getattr(models, 'object_name', None)!r}, not the {object!r}: load them with "
                          f"load_models({object!r})")
+    if identity is not None and PLANNERS[planner_name].oracle:
+        raise ValueError(f"the {planner_name} oracle knows one object's pose; the prior is over the object's identity")
     if planner_options is not None and not isinstance(planner_options, dict):
         raise TypeError(f"planner_options must be a dict or None, got {type(planner_options).__name__}")
     options = dict(planner_options or {})
@@ -238,7 +240,8 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                                  **_identity_logs(belief))
         for t in range(attempts):
             start = time.perf_counter()
-            decision = planner.decide(belief, step=t)
+            # Only an oracle (the known_pose bound) is told where the object is.
+            decision = planner.decide(belief, step=t, true_pose=current) if planner.oracle else planner.decide(belief, step=t)
             planned = time.perf_counter()
             # The planner does not know the true pose: a grasp beyond the object's reach is a miss, and evidence.
             result = world.execute(decision.grasp, Pose2D(*current), trace_every=TRACE_EVERY if recorder is not None else 0,

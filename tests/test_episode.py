@@ -193,3 +193,10 @@ def test_episode_takes_a_method_spec():
     assert ep.method == "informative@tau=0.0" and ep.attempts[0].mode == "exploit"  # tau 0 never explores
     with pytest.raises(ValueError, match="given again"):
         run_episode(large_uncertainty(), "box", "informative@num_grasps=10", attempts=1, **SMALL)
+
+
+def test_the_known_pose_oracle_is_told_where_the_object_is():
+    truth = (0.03, -0.02, 0.7)
+    ep = run_episode(large_uncertainty(), "box", "known_pose", true_pose=truth, attempts=1, seed=5, **SMALL)
+    grasp = ep.attempts[0].grasp
+    assert (grasp["x"], grasp["y"]) == pytest.approx(truth[:2], abs=1e-9)

@@ -286,3 +286,34 @@ def test_lookahead_tempers_the_update_as_the_belief_does():
     b = 1 / (1 + 0.1**0.5)
     assert got[2].item() == pytest.approx(0.45 + 0.55 * 0.85 * b, abs=1e-5)
     assert got[1].item() == pytest.approx(0.4 + 0.6 * (0.5 * 0.9 + 0.5 * 0.85), abs=1e-5)  # the probe's reading still decides
+
+
+def test_the_known_pose_oracle_plans_at_the_truth_and_from_the_belief_before_from_attempt():
+    truth = (0.02, 0.0, 0.0)
+    wide = ParticleBelief.from_prior(gaussian_prior(mean=(0.0, 0.03, 0.5), sigma_xy=0.02, kappa=4.0), 200, seed=2, models=ToyModels())
+    sharp = two_pose_belief()
+    oracle = make_planner("known_pose")
+    # At the truth the toy's stability is a bump centred on the pose: the oracle's grasp is centred
+    # on the truth whatever the belief.
+    for belief in (wide, sharp):
+        d = oracle.decide(belief, true_pose=truth, step=0)
+        assert (d.grasp.x, d.grasp.y) == pytest.approx(truth[:2], abs=1e-12) and d.mode == "exploit"
+    # Before from_attempt it is the stability planner on the belief.
+    late = make_planner("known_pose@from_attempt=2", num_grasps=40, seed=3)
+    first = late.decide(wide, true_pose=truth, step=0)
+    assert first.grasp == make_planner("stability", num_grasps=40, seed=3).decide(wide, step=0).grasp
+    assert (first.grasp.x, first.grasp.y) != pytest.approx(truth[:2], abs=1e-3)
+    second = late.decide(wide, true_pose=truth, step=1)
+    assert (second.grasp.x, second.grasp.y) == pytest.approx(truth[:2], abs=1e-12)
+
+
+def test_the_known_pose_oracle_needs_the_truth_and_one_object():
+    with pytest.raises(ValueError, match="pass true_pose="):
+        make_planner("known_pose").decide(two_pose_belief())
+    make_planner("known_pose@from_attempt=2").decide(two_pose_belief(), step=0)  # not told yet: not needed
+    with pytest.raises(ValueError, match="from_attempt"):
+        make_planner("known_pose@from_attempt=0")
+    from probgrasp import priors, run_episode
+
+    with pytest.raises(ValueError, match="oracle knows one object's pose"):
+        run_episode(priors.unknown_object(["box", "mug"]), "box", "known_pose", attempts=1)

@@ -15,7 +15,9 @@
   (``probgrasp.planning.lookahead``); it exploits when that is the most stable candidate;
 * ``identify``: for a belief over the object's identity, while no object holds ``confidence``
   of it, the candidate with the lowest expected entropy of the identity after the attempt
-  (``expected_object_entropy``); otherwise, and for a known object, as ``informative``.
+  (``expected_object_entropy``); otherwise, and for a known object, as ``informative``;
+* ``known_pose``: the oracle bound, told the true pose: the canonical grasp most likely to hold
+  at it, from attempt ``from_attempt`` on (``stability`` before).
 
 A method is named by a spec, ``NAME`` or ``NAME@OPTION=VALUE[@OPTION=VALUE...]`` with numeric
 values (``informative@tau=0.3``, ``lookahead@next_grasps=40``): ``parse_method`` splits it,
@@ -43,7 +45,7 @@ from probgrasp.planning.candidates import candidate_grasps, canonical_grasps, pl
 from probgrasp.planning.expected import (STABILITY_HEADS, entropy_particles, expected_entropy, expected_object_entropy, expected_stability,
                                         next_attempt, realised_entropy, stable_prob)
 from probgrasp.planning.lookahead import lookahead_values
-from probgrasp.pose import Grasp, GraspSet
+from probgrasp.pose import Grasp, GraspSet, as_pose2d
 
 
 @dataclass
@@ -76,6 +78,7 @@ class Planner:
     entropy_particles: int | None = DEFAULT_ENTROPY_PARTICLES
     name = "base"
     updates_belief = True
+    oracle = False  # an oracle's decide takes the true pose (run_episode passes it)
 
     def __post_init__(self) -> None:
         # Checked once here, never in the planners' inner loops.
@@ -277,8 +280,56 @@ class RandomPlanner(Planner):
         return int(torch.randint(len(grasps), (1,), generator=g)), "explore", None, None
 
 
+@dataclass
+class KnownPosePlanner(Planner):
+    """The oracle bound, not a planner a robot can run: it is told the object's true pose.
+
+    From attempt ``from_attempt`` on (1: from the first) it takes the canonical grasp at the true
+    pose that the learned models give the highest probability of holding there, as
+    ``mean_pose`` does at the belief's mean; before that it plans as ``stability`` on the belief
+    (a first grasp must be planned from the prior). Its mean attempts bound every planner's from
+    below (``from_attempt=1``); with ``from_attempt=2`` they bound what the first attempt's
+    information could win. ``decide`` needs ``true_pose``; a belief over the object's identity
+    is refused (the oracle knows one object's pose)."""
+
+    from_attempt: int = 1
+    name = "known_pose"
+    oracle = True
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        checks.integer(self.from_attempt, f"{self.name} planner option from_attempt", 1)
+        self._truth: torch.Tensor | None = None  # (3,) while deciding with the true pose
+
+    def decide(self, belief, likelihood=None, step: int = 0, grasps: GraspSet | None = None, true_pose=None) -> Decision:
+        """As ``Planner.decide``; ``true_pose`` the object's pose now (``Pose2D``, ``(x, y, theta)``)."""
+        knows = isinstance(step, int) and not isinstance(step, bool) and step + 1 >= self.from_attempt
+        if knows:
+            if true_pose is None:
+                raise ValueError(f"{self.name} plans with the true pose from attempt {self.from_attempt}: pass true_pose= (run_episode does)")
+            if getattr(belief, "object_labels", None) is not None:
+                raise ValueError(f"{self.name} knows one object's pose; the belief is over the object's identity")
+            self._truth = torch.tensor(as_pose2d(true_pose, "true_pose").tolist(), dtype=torch.float64)
+        try:
+            return super().decide(belief, likelihood, step, grasps)
+        finally:
+            self._truth = None
+
+    def candidates(self, belief, likelihood) -> GraspSet:
+        if self._truth is None:
+            return super().candidates(belief, likelihood)
+        return place_grasps(self._truth[None], canonical_grasps(likelihood.grasp_types, likelihood.object_name))
+
+    def _decide(self, belief, likelihood, grasps, step):
+        if self._truth is None:
+            stability = expected_stability(belief, grasps, likelihood)
+            return int(torch.argmax(stability)), "exploit", stability, None
+        at_truth = stable_prob(likelihood, grasps, self._truth[None], None)[:, 0]
+        return int(torch.argmax(at_truth)), "exploit", None, None
+
+
 PLANNERS = {p.name: p for p in (InformativePlanner, StabilityPlanner, MeanPosePlanner, NoUpdatePlanner, RandomPlanner, HybridPlanner,
-                                 LookaheadPlanner, IdentifyPlanner)}
+                                 LookaheadPlanner, IdentifyPlanner, KnownPosePlanner)}
 
 
 def planner_options(name: str) -> tuple[str, ...]:
