@@ -27,7 +27,7 @@ from pathlib import Path
 from experiments._args import existing_dir, method_spec, output_dir, seed, uncertainty_levels
 from probgrasp.coverage import band_summary, coverage_rows, markdown, plot
 from probgrasp.io import atomic_write, write_json
-from probgrasp.runner import Trial, derive_seed, run_trials, sweep_output, unfinished
+from probgrasp.runner import Trial, apply_preset, derive_seed, run_trials, sweep_output, unfinished
 
 PRESETS = {"tiny": dict(objects="box", uncertainty="large", methods="stability", poses=2, attempts=2, particles=100, grasps=20, workers=1)}
 
@@ -74,10 +74,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--resume", action="store_true", help="continue the unfinished run in --out from its journal")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    if args.preset:  # the preset's sizes, where the command line left an option at its default
-        for key, value in PRESETS[args.preset].items():
-            if getattr(args, key) == parser.get_default(key):
-                setattr(args, key, value)
+    apply_preset(args, PRESETS, parser.parse_args(["--out", str(args.out)]))
     for name in ("poses", "attempts", "particles", "grasps", "readings", "workers"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be at least 1, got {getattr(args, name)}")

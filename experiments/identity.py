@@ -37,7 +37,7 @@ import torch
 
 from experiments._args import nonnegative_int, output_dir, positive_int, seed
 from probgrasp.io import atomic_write, write_json
-from probgrasp.runner import Trial, derive_seed, run_trials, sweep_output, unfinished
+from probgrasp.runner import Trial, apply_preset, derive_seed, run_trials, sweep_output, unfinished
 from probgrasp.coverage import wilson
 
 PRESETS = {"tiny": dict(objects="box,cylinder", methods="stability,known:stability", trials=1, attempts=2, particles=80, grasps=20,
@@ -288,9 +288,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--resume", action="store_true", help="continue the unfinished run in --out from its journal")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    if args.preset:
-        for key, value in PRESETS[args.preset].items():
-            setattr(args, key, value)
+    apply_preset(args, PRESETS, parser.parse_args(["--out", str(args.out)]))
     for name, check in (("objects", check_objects), ("methods", check_methods)):
         if isinstance(getattr(args, name), str):
             setattr(args, name, check(getattr(args, name)))

@@ -229,6 +229,16 @@ def run_trials(trials: list[Trial], workers: int = 2, backend: str = "local", ad
 JOURNAL = "journal.jsonl"  # a sweep's journal in its output directory
 
 
+def apply_preset(args, presets: dict, defaults) -> None:
+    """Set the values of the preset ``args.preset`` names (``presets[args.preset]``) on ``args``
+    where the command line left an option at its default (``defaults``: the parser's namespace
+    for the required options alone): an option given explicitly wins over the preset."""
+    if args.preset:
+        for key, value in presets[args.preset].items():
+            if getattr(args, key) == getattr(defaults, key):
+                setattr(args, key, value)
+
+
 def unfinished(out: Path) -> bool:
     """Whether ``out`` holds the journal of a sweep that did not finish."""
     return (Path(out) / JOURNAL).is_file()

@@ -55,7 +55,7 @@ from probgrasp import checks
 from probgrasp.coverage import wilson
 from probgrasp.io import check_output_dir, write_json
 from probgrasp.paths import ENV_VAR, user_models_dir
-from probgrasp.runner import Trial, derive_seed, run_trials, sweep_output, unfinished
+from probgrasp.runner import Trial, apply_preset, derive_seed, run_trials, sweep_output, unfinished
 
 PRESETS = {
     "tiny": dict(objects="box", uncertainty="large", methods="stability,informative", trials=2, attempts=2, particles=150,
@@ -279,7 +279,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--motion", default="static", choices=["static", "physical"])
     parser.add_argument("--record-trials", type=int, default=1, help="record the first N trials of every row")
     parser.add_argument("--bootstrap", type=int, default=2000, help="paired bootstrap resamples of the comparisons' intervals")
-    parser.add_argument("--preset", choices=sorted(PRESETS), default=None, help="override the sizes with a named preset")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default=None, help="a named preset's sizes, for the options left at their defaults")
     parser.add_argument("--models-dir", type=Path, default=None,
                         help=f"user models directory (default ${ENV_VAR}, then the shipped models)")
     parser.add_argument("--merge", type=Path, nargs="+", default=None, metavar="RESULTS_JSON",
@@ -297,9 +297,7 @@ def stage_totals(episodes: list[dict]) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     """Run the study described by parsed ``args`` (``add_arguments``) and write its outputs."""
-    if args.preset:
-        for key, value in PRESETS[args.preset].items():
-            setattr(args, key, value)
+    apply_preset(args, PRESETS, add_arguments(argparse.ArgumentParser()).parse_args(["--out", str(args.out)]))
     if args.models_dir is not None:
         # The trials run in worker processes (spawned, or Ray's), which inherit the environment.
         os.environ[ENV_VAR] = str(user_models_dir(args.models_dir))

@@ -115,6 +115,13 @@ def test_wilson_interval():
     assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == pytest.approx(1.0)
 
 
+def test_an_option_given_wins_over_the_preset_and_the_oracle_runs_in_a_study(tmp_path):
+    report = study_main(["--preset", "tiny", "--methods", "stability,known_pose", "--trials", "1", "--out", str(tmp_path),
+                         "--workers", "1", "--quiet", "--record-trials", "0"])
+    assert [(r["method"], r["trials"]) for r in report["rows"]] == [("stability", 1), ("known_pose", 1)]
+    assert report["config"]["particles"] == 150  # the preset's, where the command line left the default
+
+
 def test_study_tiny_preset(tmp_path):
     report = study_main(["--preset", "tiny", "--out", str(tmp_path), "--workers", "2", "--quiet"])
     saved = json.loads((tmp_path / "results.json").read_text())
