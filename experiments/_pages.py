@@ -206,7 +206,7 @@ def calibration_config(d: dict) -> str:
         return (f"{c.get('poses')} true poses per object and level, {', '.join(c.get('uncertainty') or [])} uncertainty, methods "
                 f"`{c.get('methods')}`, {c.get('attempts')} attempts (every one made), {c.get('particles')} particles, {c.get('grasps')} "
                 f"candidates, seed {c.get('seed')}.")
-    return (f"The recipe's report on its report seed {d.get('seed')} (`probgrasp build-models`): {d.get('episodes')} episodes per cell, "
+    return (f"The recipe's report on its report seed {d.get('seed')} (`probgrasp build-models` or `probgrasp train`): {d.get('episodes')} episodes per cell, "
             f"{', '.join(d.get('uncertainty') or [])} uncertainty, planners `{', '.join(d.get('planners') or [])}`.")
 
 
