@@ -121,11 +121,10 @@ SECTIONS = {
         "A uniform prior over several objects: how often the belief gives the object really there P >= 0.9 after two "
         "attempts, how the success compares with a planner that knows the object, and whether the stated identity "
         "probabilities mean what they say (reliability).",
-        ("python -m experiments.identity --objects box,cylinder,mug --trials 50 --attempts 3 --particles 300 --grasps 60 "
-         "--samples 8 --reference-particles 10000 --workers 2 --out logs/identity",
-         'python -m experiments.results_pages add identity logs/identity --name uniform3 --command "python -m experiments.identity '
-         '--objects box,cylinder,mug --trials 50 --attempts 3 --particles 300 --grasps 60 --samples 8 --reference-particles 10000 '
-         '--workers 2 --out logs/identity"')),
+        ("python -m experiments.identity --out logs/identity  # its defaults: the box, cylinder and mug, 50 poses each, "
+         "planners stability, informative, lookahead, identify and known:stability",
+         'python -m experiments.results_pages add identity logs/identity --name defaults --command "python -m experiments.identity '
+         '--out logs/identity"')),
     "benchmarks": Section(
         "benchmarks.md", "Benchmarks",
         "Wall-clock costs on the machine named below: simulated grasps per second, one belief update with rejuvenation, and "
