@@ -112,6 +112,7 @@ def test_readings_the_hand_cannot_produce_are_refused_by_update(joints, approach
     assert belief.to_dict() == before and torch.equal(belief.generator.get_state(), rng)
 
 
+@pytest.mark.filterwarnings("ignore:every particle has zero likelihood")  # the toy models explain no such reading
 def test_a_finger_pushed_back_beyond_its_joint_limit_is_a_reading():
     # PyBullet's joint limits are soft: distal joints read down to -0.74 rad (limit 0) on the report seed.
     belief = toy_belief()

@@ -117,9 +117,9 @@ def test_result_round_trips_through_json(centred):
 
 
 @pytest.mark.parametrize("pose, match", [
-    (Pose2D(float("nan"), 0.0, 0.0), "finite"),
-    (Pose2D(0.0, float("inf"), 0.0), "finite"),
-    (Pose2D(0.0, 0.0, float("nan")), "finite"),
+    ((float("nan"), 0.0, 0.0), "finite"),  # as a tuple: a Pose2D of plain numbers refuses NaN itself
+    ((0.0, float("inf"), 0.0), "finite"),
+    ((0.0, 0.0, float("nan")), "finite"),
     (Pose2D(0.7, 0.0, 0.0), "off the table"),
     (Pose2D(0.0, -0.49, 0.0), "off the table"),
 ])
