@@ -240,7 +240,7 @@ def _train(args) -> int:
                                 num_inducing=args.num_inducing, episodes=args.episodes, particles=args.particles)
         if not args.quiet:
             print(f"building its models with the default recipe ({target / 'recipe.toml'}): simulated grasps, two rounds of GP fits, "
-                  f"episodes for the likelihood's calibration and a calibration report; about 30-45 minutes on 2 cores", flush=True)
+                  f"episodes for the likelihood's calibration and a calibration report; about 15-25 minutes on 2 cores", flush=True)
         build(recipe, root, workers=args.workers, progress=not args.quiet)
     except BaseException:
         if created:  # a failed or interrupted run leaves no half-built object behind (the build does not resume)
@@ -313,7 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "Describe your own object (a mesh or URDF: --mesh PATH --name NAME) and build its models with the\n"
                     "default recipe (probgrasp.recipe.spec.default_recipe): MODELS_DIR/NAME/ holds object.json, the\n"
                     "recipe, data, models, the likelihood's calibration and the calibration report (coverage of the\n"
-                    "50% and 90% intervals of x, y and theta, on poses and seeds no fit saw). About 30-45 minutes on 2\n"
+                    "50% and 90% intervals of x, y and theta, on poses and seeds no fit saw). About 15-25 minutes on 2\n"
                     "cores; a run that fails or is interrupted removes the MODELS_DIR/NAME/ it created. Then:\n"
                     "probgrasp demo --object NAME --models-dir MODELS_DIR.")
     train.add_argument("--mesh", type=existing_file, required=True, help="an OBJ or STL mesh (decomposed into convex parts if concave) or a URDF")

@@ -11,8 +11,9 @@ script runs anywhere probgrasp is installed. On the command line the same is:
 
 ``train`` runs the default recipe (``probgrasp.recipe.spec.default_recipe``): simulated grasps
 (1,500 per grasp type, two types, in round 1), two rounds of GP fits, simulated episodes for the
-likelihood's calibration and a calibration report, 30-45 minutes on 2 cores. ``--tiny`` builds
-on 40 side grasps, 2 episodes per round and 40 particles, which is enough to run, not to trust.
+likelihood's calibration and a calibration report, 15-25 minutes on 2 cores (a YCB soup can:
+16). ``--tiny`` builds on 40 side grasps, 2 episodes per round and 40 particles, which is enough
+to run, not to trust.
 """
 
 import sys
