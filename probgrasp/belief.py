@@ -47,7 +47,7 @@ from probgrasp.inference.kernels import RandomWalk, rejuvenate, rejuvenation_ker
 from probgrasp.inference.recovery import recover
 from probgrasp.inference.smc import MIN_OBJECT_PROB, bridge_increment, effective_sample_size, resample_particles
 from probgrasp.inference.summaries import discrete_entropy, find_modes, knn_entropy, weighted_moments
-from probgrasp.inference.target import POSE_SITES, Target, Transition, moved_particles, poses_of
+from probgrasp.inference.target import Target, Transition, moved_particles, poses_of
 from probgrasp.likelihood import GraspLikelihood, likelihood_for
 from probgrasp.pose import Grasp
 

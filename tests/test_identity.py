@@ -16,11 +16,11 @@ from probgrasp.inference.summaries import discrete_entropy
 from probgrasp.inference.target import Target
 from probgrasp.gp.prediction import Readings
 from probgrasp.identity import ObjectLikelihood, ObjectModels
-from probgrasp.likelihood import LIKELIHOOD_HEADS, SENSOR_HEADS, Calibration, GraspLikelihood, TypeCalibration, attempt_log_prob
+from probgrasp.likelihood import SENSOR_HEADS, Calibration, GraspLikelihood, TypeCalibration
 from probgrasp.planning import candidate_grasps, expected_entropy, expected_stability, make_planner
 from probgrasp.planning.candidates import canonical_grasps
 from probgrasp.planning.expected import expected_object_entropy, reading_draws
-from probgrasp.pose import Grasp, GraspSet, Pose2D
+from probgrasp.pose import Grasp, GraspSet
 from probgrasp.priors import large_uncertainty, small_uncertainty, unknown_object
 
 OBJECTS = ["box", "cylinder", "mug"]

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from probgrasp.likelihood import Calibration, GraspLikelihood, TypeCalibration
-from probgrasp.pose import Grasp, GraspSet, Pose2D
+from probgrasp.pose import Grasp, GraspSet
 from probgrasp.recipe.shared_error import Episode, fit_rate, fit_shared_error
 from probgrasp.recipe.spec import RecipeError, default_recipe, parse
 

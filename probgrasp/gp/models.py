@@ -34,7 +34,6 @@ calls (used to check the fast path and as the unbatched baseline).
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 
 import torch

@@ -32,7 +32,7 @@ import torch
 
 from probgrasp.likelihood import (Calibration, GraspLikelihood, LIKELIHOOD_HEADS, TypeCalibration, attempt_terms, grasp_type, joint_covariance,
                                   masked_gaussian_terms, pose_kernel)
-from probgrasp.gp.prediction import NUM_CONTINUOUS, Readings
+from probgrasp.gp.prediction import Readings
 from probgrasp.pose import Grasp, Pose2D
 
 SHARES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99)
