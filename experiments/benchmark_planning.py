@@ -15,6 +15,9 @@ readings (``GraspLikelihood.next_attempt``). Timings are the best of ``--repeats
   particles: over ``--trials`` beliefs, how often its choice is the full computation's, and the
   regret (full expected entropy of the full choice minus that of the subsample's choice), beside
   the full computation's own Monte Carlo noise (another seed);
+* ``readings_effect``: how many simulated readings per candidate make the explore choice
+  stable: per size in ``--readings``, how often two independent sets of that many choose the
+  same grasp, and the regret of the choice under 256 independent readings;
 * ``next_grasps_effect``: the lookahead's second-step budget: agreement and regret of each size in
   ``--next-grasps`` against every candidate as a possible next grasp.
 
@@ -88,6 +91,26 @@ def subsample_accuracy(likelihood, object_name: str, num_particles: int, num_gra
             "full_other_seed_agreement": mean(noise_agree), "full_other_seed_regret_nats": mean(noise_regret)}
 
 
+def readings_effect(likelihood, object_name: str, num_particles: int, num_grasps: int, sizes: list[int], trials: int,
+                    reference_samples: int = 256) -> dict:
+    """How many simulated readings make the explore choice stable: per size ``K`` in ``sizes``,
+    over ``trials`` beliefs, how often the choice with ``K`` readings is the choice with ``K``
+    other readings (another seed), and the regret of each under a reference of
+    ``reference_samples`` independent readings (its expected entropy of the ``K`` choice minus
+    that of its own best), on the planners' entropy subsample."""
+    out = {str(k): {"agreement": [], "regret_nats": []} for k in sizes}
+    for t in range(trials):
+        belief = belief_after_attempts(likelihood, object_name, num_particles, seed=100 + t, truth=(0.01 * (t % 3 - 1), 0.006, 0.2 * t))
+        grasps = candidate_grasps(belief, likelihood.grasp_types, num_grasps, seed=t)
+        reference = expected_entropy(belief, grasps, num_samples=reference_samples, seed=t + 5000, max_particles=DEFAULT_ENTROPY_PARTICLES)
+        for k in sizes:
+            one = int(expected_entropy(belief, grasps, num_samples=k, seed=t, max_particles=DEFAULT_ENTROPY_PARTICLES).argmin())
+            two = int(expected_entropy(belief, grasps, num_samples=k, seed=t + 1000, max_particles=DEFAULT_ENTROPY_PARTICLES).argmin())
+            out[str(k)]["agreement"].append(one == two)
+            out[str(k)]["regret_nats"].append(float(reference[one] - reference.min()))
+    return {k: {name: float(sum(v) / len(v)) for name, v in row.items()} | {"trials": trials} for k, row in out.items()}
+
+
 def next_grasps_effect(belief, grasps: GraspSet, sizes: list[int], num_samples: int) -> dict:
     """Lookahead choices with second-step sets of each size against every candidate as a next grasp."""
     reference = LookaheadPlanner(num_grasps=len(grasps), num_samples=num_samples, next_grasps=len(grasps))
@@ -110,6 +133,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--repeats", type=positive_int, default=3)
     parser.add_argument("--trials", type=positive_int, default=10, help="beliefs for subsample_accuracy")
     parser.add_argument("--next-grasps", type=positive_int_list, default=[10, 20, 40, 80])
+    parser.add_argument("--readings", type=positive_int_list, default=[8, 16, 32, 64], help="simulated readings per candidate for readings_effect")
     parser.add_argument("--out", type=output_dir, default=Path("logs/benchmark_planning"))
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -129,6 +153,7 @@ def main(argv=None) -> dict:
     report["loop_agrees"] = int(looped.argmin()) == int(batched().argmin())
     report["loop_max_entropy_difference"] = float((looped - batched()).abs().max())
     report["subsample_accuracy"] = subsample_accuracy(likelihood, args.object, args.particles, min(args.grasps, 100), args.samples, args.trials)
+    report["readings_effect"] = readings_effect(likelihood, args.object, args.particles, min(args.grasps, 100), args.readings, args.trials)
     report["next_grasps_effect"] = next_grasps_effect(belief, GraspSet(grasps.poses[:80], grasps.approach[:80]), args.next_grasps, args.samples)
     write_json(args.out / "benchmark_planning.json", report)
     print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in report.items() if not isinstance(v, dict)})

@@ -58,6 +58,9 @@ class AttemptRecord:
     timings: dict
     approach_shortfall: float = 0.0  # where the guarded approach stopped, metres short of the grasp point
     approach_stop: str = "object"  # why it stopped (GraspResult.approach_stop)
+    # A planner that revalues its choice: the expected entropy under the readings that chose the
+    # grasp (``expected_entropy`` is then from independent readings); None otherwise.
+    chosen_entropy: float | None = None
     touched: bool = True  # some pad touched the object
     update: dict | None = None  # what the belief's update did (ESS before resampling, resampled, recovered)
     # With calibration=True: the belief's CDF at the true pose after this update, per axis
@@ -262,6 +265,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                 pose_error=pose_error(mean, current, symmetry), true_pose=list(current), object_pose_after=result.object_pose_after,
                 timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
                 approach_shortfall=float(result.approach_shortfall), approach_stop=result.approach_stop, touched=bool(result.touched),
+                chosen_entropy=decision.chosen_entropy,
                 update=None if info is None else {"ess_before_resampling": info.ess_before_resampling, "resampled": info.resampled,
                                                   "recovered": info.recovered, "bridges": info.bridges},
                 pit=posterior_cdf(belief, current) if calibration else None,

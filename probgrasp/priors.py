@@ -39,6 +39,7 @@ LARGE_KAPPA = 4.0  # ~0.5 rad std
 # (probgrasp.gp.dataset.POSITION_RANGE); wider and the models would extrapolate.
 VERY_LARGE_SIGMA_XY = 0.04  # m
 VERY_LARGE_KAPPA = 0.0  # any orientation
+EXTREME_SIGMA_XY = 0.05  # m: beyond what the models were trained on (extreme_uncertainty)
 # What a tabletop prior can mean: a position std beyond a metre, or a heading sharper than a
 # microradian (whose von Mises draws never return above about 1e17), is a mistake.
 MAX_SIGMA_XY = 1.0  # m
@@ -227,6 +228,14 @@ def very_large_uncertainty(mean=(0.0, 0.0, 0.0)) -> GaussianPrior:
     return GaussianPrior(mean, VERY_LARGE_SIGMA_XY, VERY_LARGE_KAPPA, label="very_large_uncertainty")
 
 
+def extreme_uncertainty(mean=(0.0, 0.0, 0.0)) -> GaussianPrior:
+    """Beyond the models' reach, for the regime sweep: ``gaussian_prior(mean, sigma_xy=0.05 m,
+    kappa=0)``. The models' +-12 cm of training positions are 2.4 standard deviations of it, so
+    about one true pose in 30 lies where the models extrapolate along each axis: a level where
+    the first grasp from the prior often misses and what the belief learns matters most."""
+    return GaussianPrior(mean, EXTREME_SIGMA_XY, VERY_LARGE_KAPPA, label="extreme_uncertainty")
+
+
 def uniform_prior(low, high) -> UniformPrior:
     """Independent uniforms on the box ``low = (x0, y0, th0)`` to ``high = (x1, y1, th1)``; density
     ``1 / prod(high - low)`` inside, 0 (log ``-inf``) outside. Needs ``-pi <= th0 < th1 <= pi``."""
@@ -288,11 +297,11 @@ def unknown_object(objects: Sequence[str], pose: Callable | None = None, probs: 
 
 
 PRIORS: dict[str, Callable[..., GaussianPrior]] = {"small": small_uncertainty, "large": large_uncertainty,
-                                                   "very_large": very_large_uncertainty}
+                                                   "very_large": very_large_uncertainty, "extreme": extreme_uncertainty}
 
 
 def get_prior(name: str, mean=(0.0, 0.0, 0.0)):
-    """The named uncertainty level (``"small"``, ``"large"`` or ``"very_large"``) centred on ``mean``."""
+    """The named uncertainty level (``"small"``, ``"large"``, ``"very_large"`` or ``"extreme"``) centred on ``mean``."""
     try:
         factory = PRIORS[name]
     except (KeyError, TypeError):

@@ -27,19 +27,30 @@ shared by all methods (``make_trials``): the methods are compared on the same pr
   against ``stability`` (when it ran): ``metric`` is ``success_by_attempt_<k>`` (k = 1..attempts)
   or ``mean_attempts``, ``difference`` the method's mean minus the baseline's over the paired
   trials, ``ci95`` its 95% paired bootstrap interval (trial indices resampled with replacement,
-  ``--bootstrap`` times, seeded by ``--seed``);
+  ``--bootstrap`` times, seeded by ``--seed``) and ``p_value`` its two-sided sign-flip p-value,
+  both uncorrected;
+* ``decisions``: the family the results page states, every planner's (not an oracle's)
+  mean-attempts comparison, Holm-corrected: ``p_holm``, the Bonferroni interval
+  ``ci_corrected``, the ``ratio`` of mean attempts to the baseline's and the ``decision``
+  ("explores pays", "explores costs", "not decided"; ``probgrasp.decisions``);
+* ``cells``, one per (object, uncertainty): the baseline's first-attempt success, its gap to
+  every oracle method (``known_pose``, told the true pose) with its interval, the ``room`` that
+  information can win at all (its gap to ``known_pose@from_attempt=2``) and the best planner;
 * ``information``, one per (object, uncertainty, method): the planner's expected posterior
   entropy of each attempt against the realised one (``expected_mean``, ``realised_mean``,
-  ``correlation`` over attempts; discrete entropies of the weights, in nats).
+  ``correlation`` over attempts; discrete entropies of the weights, in nats), and for planners
+  that revalue their choice, the choosing readings' value too (``chosen_mean``);
+* ``versions``: the code's commit and every object's models checksum.
 
 Also ``OUT/episodes.json`` (every episode), ``OUT/results.md`` (the rows' and the comparisons'
 tables), ``OUT/success.png``, ``OUT/entropy.png``, ``OUT/comparisons.png`` (the differences
 with their intervals) and recordings of the first ``--record-trials`` trials under
 ``OUT/recordings/``.
 
-``--merge A/results.json B/results.json --out OUT`` writes the same outputs (no recordings) from
-earlier runs, each object from the last run that has it: after one object's models change, rerun
-that object alone and merge it into the others' run.
+``--merge A/results.json B/results.json --out OUT`` writes the same outputs (no recordings) for
+a study run in stages, each stage a run of other cells (objects and levels) with the same
+settings, from the same clean commit and the same models (a merge of anything else is refused):
+``config.merged_from`` keeps each stage's time.
 """
 
 from __future__ import annotations
@@ -53,13 +64,23 @@ import numpy as np
 
 from probgrasp import checks
 from probgrasp.coverage import wilson
+from probgrasp.decisions import ALPHA, bootstrap_means, decision, holm, paired_bootstrap, percentile_interval, sign_flip_pvalues
 from probgrasp.io import check_output_dir, write_json
 from probgrasp.paths import ENV_VAR, user_models_dir
 from probgrasp.runner import Trial, apply_preset, derive_seed, run_trials, sweep_output, unfinished
 
+# The fair variant of the paper's explore rule that the sweep runs beside it: candidates that
+# probe, the shake outcome among the readings, a floor of half the best expected stability, the
+# chosen grasp valued on independent readings, and readings enough for a stable choice
+# (``experiments.benchmark_planning``, ``readings_effect``).
+FAIR_INFORMATIVE = "informative@probe=1@shake=1@floor=0.5@revalue=1@num_samples=32"
+SWEEP_METHODS = ",".join(["stability", "informative", FAIR_INFORMATIVE, "lookahead", "known_pose", "known_pose@from_attempt=2"])
 PRESETS = {
     "tiny": dict(objects="box", uncertainty="large", methods="stability,informative", trials=2, attempts=2, particles=150,
                  grasps=40, samples=4, record_trials=1),
+    # The paper-sized part of the regime sweep: the shipped objects at the paper's three levels.
+    "paper": dict(objects="box,cylinder,mug", uncertainty="small,large,very_large", methods=SWEEP_METHODS, trials=100, attempts=5,
+                  record_trials=0),
 }
 
 
@@ -97,56 +118,160 @@ def metric_names(attempts: int) -> list[str]:
     return [f"success_by_attempt_{k}" for k in range(1, attempts + 1)] + ["mean_attempts"]
 
 
-def paired_bootstrap(differences: np.ndarray, num_resamples: int, seed: int) -> np.ndarray:
-    """95% percentile intervals ``(m, 2)`` of the means of paired ``differences (n, m)`` (trials by
-    metrics): the trials resampled with replacement ``num_resamples`` times, the same resamples
-    for every metric."""
-    n = len(differences)
-    index = np.random.default_rng(seed).integers(0, n, size=(num_resamples, n))
-    means = differences[index].mean(1)  # (B, m)
-    return np.percentile(means, [2.5, 97.5], axis=0).T
+def paired_differences(episodes: list[dict], obj: str, unc: str, method: str, baseline: str, attempts: int) -> tuple[list[int], np.ndarray]:
+    """The trials ``method`` and ``baseline`` both ran in cell ``(obj, unc)`` and the paired
+    differences ``(n, m)`` of their ``metric_names``, method minus baseline. A trial whose two
+    episodes do not share the true pose and seed raises ``RuntimeError`` (they would not be paired)."""
+    def of(m):
+        return {e["trial"]["trial"]: e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == m}
+
+    mine, base = of(method), of(baseline)
+    trials = sorted(set(mine) & set(base))
+    for t in trials:
+        a, b = mine[t], base[t]
+        if a["true_pose"] != b["true_pose"] or a["seed"] != b["seed"]:
+            raise RuntimeError(f"{obj}, {unc}, trial {t}: {method} and {baseline} episodes do not share the true pose and seed")
+    diff = np.array([np.subtract(episode_metrics(mine[t], attempts), episode_metrics(base[t], attempts)) for t in trials])
+    return trials, diff.reshape(len(trials), attempts + 1)
 
 
 def comparisons(episodes: list[dict], objects: list[str], levels: list[str], methods: list[str], attempts: int,
-                num_resamples: int, seed: int) -> list[dict]:
+                num_resamples: int, seed: int, present: set | None = None) -> list[dict]:
     """Every method against ``BASELINE`` on the same trials (none when the baseline did not run):
-    paired differences of ``metric_names`` with paired bootstrap intervals. A trial whose two
-    episodes do not share the true pose and seed raises ``RuntimeError`` (they would not be paired)."""
+    paired differences of ``metric_names`` with paired bootstrap 95% intervals and sign-flip
+    p-values (``probgrasp.decisions``), uncorrected; ``decide`` corrects a family of them. Only
+    the ``present`` (object, level) cells (default: all)."""
     if BASELINE not in methods:
         return []
     out = []
     for obj in objects:
         for unc in levels:
-            by_method = {m: {e["trial"]["trial"]: e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc
-                             and e["method"] == m} for m in methods}
-            base = by_method[BASELINE]
+            if present is not None and (obj, unc) not in present:
+                continue
             for method in methods:
                 if method == BASELINE:
                     continue
-                trials = sorted(by_method[method])
-                for t in trials:
-                    a, b = by_method[method][t], base[t]
-                    if a["true_pose"] != b["true_pose"] or a["seed"] != b["seed"]:
-                        raise RuntimeError(f"{obj}, {unc}, trial {t}: {method} and {BASELINE} episodes do not share the true pose and seed")
-                diff = np.array([np.subtract(episode_metrics(by_method[method][t], attempts), episode_metrics(base[t], attempts))
-                                 for t in trials])
+                trials, diff = paired_differences(episodes, obj, unc, method, BASELINE, attempts)
                 ci = paired_bootstrap(diff, num_resamples, derive_seed(seed, "bootstrap", obj, unc, method))
+                p = sign_flip_pvalues(diff, num_resamples, derive_seed(seed, "sign-flip", obj, unc, method))
                 for j, metric in enumerate(metric_names(attempts)):
                     out.append({"object": obj, "uncertainty": unc, "method": method, "baseline": BASELINE, "metric": metric,
-                                "trials": len(trials), "difference": float(diff[:, j].mean()), "ci95": [float(ci[j, 0]), float(ci[j, 1])]})
+                                "trials": len(trials), "difference": float(diff[:, j].mean()), "ci95": [float(ci[j, 0]), float(ci[j, 1])],
+                                "p_value": float(p[j])})
+    return out
+
+
+def is_oracle(method: str) -> bool:
+    from probgrasp.planning.planners import PLANNERS, parse_method
+
+    return PLANNERS[parse_method(method)[0]].oracle
+
+
+def oracle_from(method: str) -> int | None:
+    """The attempt an oracle method knows the pose from (``known_pose``'s ``from_attempt``), or None."""
+    from probgrasp.planning.planners import PLANNERS, parse_method
+
+    name, options = parse_method(method)
+    return options.get("from_attempt", PLANNERS[name].from_attempt) if PLANNERS[name].oracle else None
+
+
+def decide(compared: list[dict], num_resamples: int, seed: int, episodes: list[dict], attempts: int) -> list[dict]:
+    """The study's decisions: the family of every planner's (not an oracle's) mean-attempts
+    comparison against ``BASELINE``, each with its Holm-adjusted p-value ``p_holm``, its
+    Bonferroni interval ``ci_corrected`` (level ``1 - ALPHA / m``, the same resamples as
+    ``ci95``), its ``ratio`` of mean attempts to the baseline's and its ``decision``
+    (``probgrasp.decisions.decision``). These are the comparisons the results page states."""
+    family = [c for c in compared if c["metric"] == "mean_attempts" and not is_oracle(c["method"])]
+    adjusted = holm([c["p_value"] for c in family])
+    level = 1 - ALPHA / max(1, len(family))
+    out = []
+    for c, p_holm in zip(family, adjusted):
+        obj, unc, method = c["object"], c["uncertainty"], c["method"]
+        _, diff = paired_differences(episodes, obj, unc, method, BASELINE, attempts)
+        means = bootstrap_means(diff[:, -1:], num_resamples, derive_seed(seed, "bootstrap", obj, unc, method))
+        lo, hi = percentile_interval(means, level)[0]
+        base = float(np.mean([attempts_to_success(e, attempts) for e in episodes if e["object"] == obj
+                              and e["trial"]["uncertainty"] == unc and e["method"] == BASELINE]))
+        out.append({"object": obj, "uncertainty": unc, "method": method, "baseline": BASELINE, "trials": c["trials"],
+                    "difference": c["difference"], "ratio": (base + c["difference"]) / base, "p_value": c["p_value"],
+                    "p_holm": float(p_holm), "ci_corrected": [float(lo), float(hi)], "level": level,
+                    "decision": decision(c["difference"], float(p_holm))})
+    return out
+
+
+ROOM = 0.2  # attempts: a cell whose baseline is this far above the second-attempt oracle leaves room
+TARGET_RATIO = 0.85  # a planner that needs at most this fraction of the baseline's attempts wins
+
+
+def cells(episodes: list[dict], objects: list[str], levels: list[str], methods: list[str], attempts: int, decided: list[dict],
+          num_resamples: int, seed: int, present: set | None = None) -> list[dict]:
+    """One summary per (object, uncertainty): the baseline's first-attempt success (Wilson 95%)
+    and mean attempts; every oracle method's mean attempts and the baseline's gap to it (paired
+    95% interval); with a second-attempt oracle (``from_attempt=2``), the ``room`` (the gap to
+    it), ``attainable_ratio`` (its mean attempts over the baseline's, paired 95% interval: no
+    planner that plans its first grasp from the prior does better) and whether the room is at
+    least ``ROOM``; the paper's claim (``informative``'s decision) and the best planner's."""
+    if BASELINE not in methods:
+        return []
+    out = []
+    for obj in objects:
+        for unc in levels:
+            if present is not None and (obj, unc) not in present:
+                continue
+
+            def of(m):
+                return sorted((e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == m),
+                              key=lambda e: e["trial"]["trial"])
+
+            base = of(BASELINE)
+            first = sum(bool(e["attempts"][0]["stable"]) for e in base)
+            base_attempts = np.array([attempts_to_success(e, attempts) for e in base], dtype=float)
+            cell = {"object": obj, "uncertainty": unc, "trials": len(base), "baseline": BASELINE,
+                    "baseline_first_success": first / len(base), "baseline_first_success_ci": list(wilson(first, len(base))),
+                    "baseline_mean_attempts": float(base_attempts.mean()), "oracles": {}}
+            for oracle in (m for m in methods if is_oracle(m)):
+                _, diff = paired_differences(episodes, obj, unc, BASELINE, oracle, attempts)
+                gap = diff[:, -1:]
+                ci = paired_bootstrap(gap, num_resamples, derive_seed(seed, "oracle", obj, unc, oracle))[0]
+                mean = float(base_attempts.mean() - gap.mean())
+                cell["oracles"][oracle] = {"from_attempt": oracle_from(oracle), "mean_attempts": mean, "gap": float(gap.mean()),
+                                           "gap_ci95": [float(ci[0]), float(ci[1])]}
+                if oracle_from(oracle) == 2:
+                    oracle_attempts = base_attempts - gap[:, 0]
+                    index = np.random.default_rng(derive_seed(seed, "ratio", obj, unc)).integers(0, len(gap), size=(num_resamples, len(gap)))
+                    ratios = oracle_attempts[index].mean(1) / base_attempts[index].mean(1)
+                    cell.update(room=float(gap.mean()), room_ci95=[float(ci[0]), float(ci[1])], has_room=bool(gap.mean() >= ROOM),
+                                attainable_ratio=float(oracle_attempts.mean() / base_attempts.mean()),
+                                attainable_ratio_ci95=[float(r) for r in np.percentile(ratios, [2.5, 97.5])])
+            mine = [d for d in decided if d["object"] == obj and d["uncertainty"] == unc]
+            paper = next((d for d in mine if d["method"] == "informative"), None)
+            cell["paper_claim"] = None if paper is None else {k: paper[k] for k in ("difference", "ratio", "p_holm", "ci_corrected", "decision")}
+            if mine:
+                best = min(mine, key=lambda d: d["difference"])
+                cell["best"] = {k: best[k] for k in ("method", "difference", "ratio", "p_holm", "ci_corrected", "decision")}
+                cell["best"]["meets_target"] = bool(best["ratio"] <= TARGET_RATIO and best["ci_corrected"][1] < 0)
+            out.append(cell)
     return out
 
 
 def information(episodes: list[dict]) -> dict:
     """Expected against realised posterior entropy over every attempt of ``episodes``: the
     number of attempts, the mean of each, and their Pearson correlation (``None`` with fewer
-    than 2 attempts or a constant series)."""
+    than 2 attempts or a constant series); over the attempts a planner revalued (``revalue``),
+    the choosing readings' value beside (``revalued``; None without any)."""
     pairs = np.array([(a["expected_entropy"], a["realised_entropy"]) for ep in episodes for a in ep["attempts"]], dtype=float).reshape(-1, 2)
     correlation = None
     if len(pairs) >= 2 and pairs.std(0).min() > 0:
         correlation = float(np.corrcoef(pairs.T)[0, 1])
+    revalued = np.array([(a["chosen_entropy"], a["expected_entropy"], a["realised_entropy"]) for ep in episodes for a in ep["attempts"]
+                         if a.get("chosen_entropy") is not None], dtype=float).reshape(-1, 3)
+    chosen = None
+    if len(revalued):
+        # The choosing readings' value of the chosen grasps, the independent readings' and the realised entropy.
+        chosen = {"attempts": len(revalued), "chosen_mean": float(revalued[:, 0].mean()), "expected_mean": float(revalued[:, 1].mean()),
+                  "realised_mean": float(revalued[:, 2].mean())}
     return {"attempts": len(pairs), "expected_mean": float(pairs[:, 0].mean()) if len(pairs) else None,
-            "realised_mean": float(pairs[:, 1].mean()) if len(pairs) else None, "correlation": correlation}
+            "realised_mean": float(pairs[:, 1].mean()) if len(pairs) else None, "correlation": correlation, "revalued": chosen}
 
 
 def summarise(episodes: list[dict], attempts: int) -> dict:
@@ -263,7 +388,7 @@ def markdown(rows: list[dict], attempts: int) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The study's options (shared by ``probgrasp study`` and ``python -m experiments.sequential_grasping``)."""
     parser.add_argument("--objects", default="box,cylinder,mug", help="comma-separated object names")
-    parser.add_argument("--uncertainty", default="small,large", help="comma-separated prior levels (small, large, very_large)")
+    parser.add_argument("--uncertainty", default="small,large", help="comma-separated prior levels (small, large, very_large, extreme)")
     parser.add_argument("--methods", default="informative,stability,mean_pose,no_update,random,hybrid,lookahead",
                         help="comma-separated method specs: NAME or NAME@OPTION=VALUE[@OPTION=VALUE...], e.g. informative@tau=0.3")
     parser.add_argument("--trials", type=int, default=10, help="true poses per (object, uncertainty)")
@@ -310,22 +435,51 @@ def run(args: argparse.Namespace) -> dict:
         return write_results(args.out, config, episodes, time.perf_counter() - started, args.quiet)
 
 
-def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: float | None, quiet: bool) -> dict:
+def code_and_models(objects: list[str]) -> dict:
+    """What the study's numbers rest on: the code's git commit (None outside a checkout),
+    whether its tracked files differ from it, and every object's models checksum."""
+    import subprocess
+
+    from probgrasp.gp.checkpoint import checkpoint_path, sidecar_path
+
+    root = Path(__file__).resolve().parent.parent
+    commit, dirty = None, None
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True,
+                                    check=True).stdout.strip())
+    except (OSError, subprocess.CalledProcessError):
+        pass
+    import json
+
+    models = {obj: json.loads(sidecar_path(checkpoint_path(obj)).read_text())["checkpoint_sha256"] for obj in objects}
+    return {"commit": commit, "dirty": dirty, "models": models}
+
+
+def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: float | None, quiet: bool, versions: dict | None = None,
+                  cells_present: set | None = None) -> dict:
     """Summarise ``episodes`` of the study ``config`` (its objects, levels, methods, attempts,
     bootstrap and seed) and write ``OUT/results.json``, ``episodes.json``, ``results.md`` and the
-    plots; returns the report (``elapsed_s`` None for a merge of earlier runs)."""
+    plots; returns the report (``elapsed_s`` None for a merge of runs made in stages, whose
+    ``cells_present`` are the (object, level) cells they ran; every cell otherwise)."""
     objects, levels, methods = names(config["objects"]), names(config["uncertainty"]), names(config["methods"])
     attempts = config["attempts"]
+    present = cells_present if cells_present is not None else {(o, u) for o in objects for u in levels}
     rows, info = [], []
     for obj in objects:
         for unc in levels:
+            if (obj, unc) not in present:
+                continue
             for method in methods:
                 chosen = [e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == method]
                 rows.append({"object": obj, "uncertainty": unc, "method": method, **summarise(chosen, attempts)})
                 info.append({"object": obj, "uncertainty": unc, "method": method, **information(chosen)})
-    compared = comparisons(episodes, objects, levels, methods, attempts, config["bootstrap"], config["seed"])
-    report = {"config": config, "rows": rows, "comparisons": compared, "information": info, "elapsed_s": elapsed_s,
-              "stage_totals_s": stage_totals(episodes)}
+    compared = comparisons(episodes, objects, levels, methods, attempts, config["bootstrap"], config["seed"], present)
+    decided = decide(compared, config["bootstrap"], config["seed"], episodes, attempts)
+    report = {"config": config, "versions": versions if versions is not None else code_and_models(objects), "rows": rows,
+              "comparisons": compared, "decisions": decided,
+              "cells": cells(episodes, objects, levels, methods, attempts, decided, config["bootstrap"], config["seed"], present),
+              "information": info, "elapsed_s": elapsed_s, "stage_totals_s": stage_totals(episodes)}
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "results.json", report, indent=1)
     write_json(out / "episodes.json", episodes, indent=1)
@@ -344,39 +498,63 @@ def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: floa
     return report
 
 
-# Settings that runs must share to merge (an object's episodes depend on these and its name only).
-MERGE_KEYS = ("uncertainty", "methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "bootstrap")
+# Settings that runs must share to merge (a cell's episodes depend on these, its object and level only).
+MERGE_KEYS = ("methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "bootstrap", "commit")
 
 
 def merge_inputs(paths: list[Path]) -> list[tuple[str, dict]]:
     """``(path, config)`` of each run to merge; ``ValueError`` for a path that is not a study's
-    ``results.json`` beside its ``episodes.json``, or runs that differ in ``MERGE_KEYS``."""
+    ``results.json`` beside its ``episodes.json``, runs that differ in ``MERGE_KEYS`` (the code's
+    commit and every model's checksum among them: one model version) or share a cell."""
     import json
 
     from probgrasp.io import check_mergeable
 
-    configs = []
+    configs, seen = [], {}
     for path in paths:
         if not path.is_file() or not (path.parent / "episodes.json").is_file():
             raise ValueError(f"{path} is not a study's results.json beside its episodes.json")
-        configs.append((str(path), json.loads(path.read_text())["config"]))
+        report = json.loads(path.read_text())
+        config = {**report["config"], "versions": report.get("versions")}
+        if config["versions"] is None or config["versions"].get("dirty") is not False:
+            raise ValueError(f"{path} was not run from a clean commit of the code (its versions: {config['versions']})")
+        config["commit"] = config["versions"]["commit"]
+        for obj in names(config["objects"]):
+            for unc in names(config["uncertainty"]):
+                if (obj, unc) in seen:
+                    raise ValueError(f"{path} and {seen[obj, unc]} both hold {obj} at {unc} uncertainty")
+                seen[obj, unc] = str(path)
+        configs.append((str(path), config))
     check_mergeable(configs, MERGE_KEYS)
     return configs
 
 
 def merge(paths: list[Path], out: Path, quiet: bool) -> dict:
-    """One study from earlier runs' ``results.json`` (checked by ``merge_inputs``): each object's
-    episodes from the last run that has it. A trial's pose and seed derive from the seed, the
-    object, the level and the trial index (``make_trials``), not from the other objects, so the
-    merge is the study of all of them. Recordings are not copied."""
+    """One study from runs made in stages (``merge_inputs`` checks them: the same settings, code
+    and models, no cell twice): a trial's pose and seed derive from the seed, the object, the
+    level and the trial index (``make_trials``), so the merge is the study of all their cells,
+    and each stage's time and stage totals are kept. Recordings are not copied."""
     import json
 
-    from probgrasp.io import last_per_object
-
     configs = merge_inputs(paths)
-    taken = last_per_object([(path, json.loads((Path(path).parent / "episodes.json").read_text())) for path, _ in configs])
-    config = {**configs[0][1], "objects": ",".join(taken), "out": str(out), "merged_from": {obj: path for obj, (path, _) in taken.items()}}
-    return write_results(out, config, [e for _, mine in taken.values() for e in mine], None, quiet)
+    episodes, stages_run = [], []
+    for path, config in configs:
+        episodes += json.loads((Path(path).parent / "episodes.json").read_text())
+        report = json.loads(Path(path).read_text())
+        stages_run.append({"results": path, "objects": config["objects"], "uncertainty": config["uncertainty"],
+                           "elapsed_s": report.get("elapsed_s"), "workers": config.get("workers"), "stage_totals_s": report.get("stage_totals_s")})
+    objects = list(dict.fromkeys(o for _, c in configs for o in names(c["objects"])))
+    levels = list(dict.fromkeys(u for _, c in configs for u in names(c["uncertainty"])))
+    models: dict = {}
+    for path, c in configs:
+        for obj, sha in c["versions"]["models"].items():
+            if models.setdefault(obj, sha) != sha:
+                raise ValueError(f"{path} used other {obj} models than an earlier run ({sha[:12]} against {models[obj][:12]})")
+    config = {**configs[0][1], "objects": ",".join(objects), "uncertainty": ",".join(levels), "out": str(out), "merged_from": stages_run}
+    versions = {"commit": config.pop("commit"), "dirty": False, "models": models}
+    config.pop("versions")
+    present = {(e["object"], e["trial"]["uncertainty"]) for e in episodes}
+    return write_results(out, config, episodes, None, quiet, versions=versions, cells_present=present)
 
 
 def check_output(parser: argparse.ArgumentParser, out: Path) -> None:

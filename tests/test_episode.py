@@ -2,14 +2,18 @@
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 
 from probgrasp.episode import run_episode
+from probgrasp.paths import shipped_models_dir
 from probgrasp.priors import large_uncertainty
 from probgrasp.runner import Trial, derive_seed, run_trials
 from experiments.sequential_grasping import main as study_main
 from experiments.sequential_grasping import wilson
+
+MODELS = shipped_models_dir()
 
 SMALL = dict(num_particles=150, planner_options={"num_grasps": 40, "num_samples": 4})
 
@@ -152,23 +156,41 @@ def test_study_tiny_preset(tmp_path):
     plan = sum(a["timings"]["plan_s"] for ep in episodes for a in ep["attempts"])
     assert saved["stage_totals_s"]["plan_s"] == pytest.approx(plan) and set(saved["stage_totals_s"]) == {"plan_s", "execute_s", "update_s"}
     assert 0 < saved["stage_totals_s"]["execute_s"] < 2 * saved["elapsed_s"]
-    # --merge takes each object from the last run that has it: after a run holding one trial, this
-    # run's own files rebuild the same study; the other order keeps the one trial's episodes.
-    one = tmp_path / "one_trial"
-    one.mkdir()
-    (one / "results.json").write_text((tmp_path / "results.json").read_text())
-    (one / "episodes.json").write_text(json.dumps([e for e in episodes if e["trial"]["trial"] == 0]))
-    merged = study_main(["--merge", str(one / "results.json"), str(tmp_path / "results.json"), "--out", str(tmp_path / "merged"), "--quiet"])
-    assert merged["rows"] == saved["rows"] and merged["comparisons"] == saved["comparisons"] and merged["elapsed_s"] is None
-    assert merged["config"]["merged_from"] == {"box": str(tmp_path / "results.json")}
-    reversed_order = study_main(["--merge", str(tmp_path / "results.json"), str(one / "results.json"), "--out", str(tmp_path / "rev"), "--quiet"])
-    assert [r["trials"] for r in reversed_order["rows"]] == [1, 1]
-    other = tmp_path / "other"
-    other.mkdir()
-    (other / "results.json").write_text(json.dumps({"config": {**saved["config"], "seed": saved["config"]["seed"] + 1}}))
-    (other / "episodes.json").write_text("[]")
-    with pytest.raises(SystemExit):
-        study_main(["--merge", str(tmp_path / "results.json"), str(other / "results.json"), "--out", str(tmp_path / "refused")])
+    assert saved["versions"]["models"]["box"] == json.loads((MODELS / "box" / "models.json").read_text())["checkpoint_sha256"]
+    check_merge_in_stages(tmp_path, saved, episodes)
+
+
+def write_stage(directory: Path, saved: dict, episodes: list, level: str, **versions) -> Path:
+    """A copy of the tiny study's run as a stage that ran ``level`` (its episodes relabelled),
+    from the clean commit ``abc`` unless ``versions`` say otherwise."""
+    directory.mkdir()
+    config = {**saved["config"], "uncertainty": level}
+    stamp = {"commit": "abc", "dirty": False, "models": dict(saved["versions"]["models"]), **versions}
+    (directory / "results.json").write_text(json.dumps({**saved, "config": config, "versions": stamp}))
+    (directory / "episodes.json").write_text(json.dumps([{**e, "trial": {**e["trial"], "uncertainty": level}} for e in episodes]))
+    return directory / "results.json"
+
+
+def check_merge_in_stages(tmp_path: Path, saved: dict, episodes: list) -> None:
+    # A study run in two stages of other cells is the study of both: each cell's rows as its stage had them.
+    large = write_stage(tmp_path / "large", saved, episodes, "large")
+    small = write_stage(tmp_path / "small", saved, episodes, "small")
+    merged = study_main(["--merge", str(large), str(small), "--out", str(tmp_path / "merged"), "--quiet"])
+    assert [(r["uncertainty"], r["method"]) for r in merged["rows"]] == [("large", "stability"), ("large", "informative"),
+                                                                         ("small", "stability"), ("small", "informative")]
+    assert [{**r, "uncertainty": "large"} for r in merged["rows"][2:]] == merged["rows"][:2] == saved["rows"]
+    assert merged["elapsed_s"] is None and [s["uncertainty"] for s in merged["config"]["merged_from"]] == ["large", "small"]
+    assert merged["versions"]["commit"] == "abc" and len(merged["cells"]) == 2
+    # Refused: a cell in two stages, another commit, other models, uncommitted code, other settings.
+    refused = [write_stage(tmp_path / "again", saved, episodes, "large"),
+               write_stage(tmp_path / "commit", saved, episodes, "very_large", commit="def"),
+               write_stage(tmp_path / "models", saved, episodes, "very_large", models={"box": "0" * 64}),
+               write_stage(tmp_path / "dirty", saved, episodes, "very_large", dirty=True)]
+    seed = write_stage(tmp_path / "seed", saved, episodes, "very_large")
+    seed.write_text(json.dumps({**json.loads(seed.read_text()), "config": {**saved["config"], "uncertainty": "very_large", "seed": 9}}))
+    for path in refused + [seed]:
+        with pytest.raises(SystemExit):
+            study_main(["--merge", str(large), str(path), "--out", str(tmp_path / f"refused_{path.parent.name}"), "--quiet"])
 
 
 def tiny_trials():

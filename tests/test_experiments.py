@@ -39,12 +39,14 @@ def test_benchmarks_tiny(tmp_path):
     assert b["ratio"]["box"] == b["current"]["box"]["median_s"] / b["baseline"]["box"]["median_s"]
     assert b["relative_to_box"]["box"] == 1.0
     p = benchmark_planning.main(["--particles", "80", "--grasps", "10", "--samples", "2", "--repeats", "1", "--trials", "2",
-                                 "--next-grasps", "2,10", "--out", str(tmp_path / "planning")])
+                                 "--next-grasps", "2,10", "--readings", "2,4", "--out", str(tmp_path / "planning")])
     for key in ("stability_s", "informative_s", "lookahead_s", "batched_s", "per_grasp_loop_s", "loop_speedup"):
         assert p[key] > 0
     assert p["loop_agrees"] and p["loop_max_entropy_difference"] < 1e-4  # one candidate at a time: the same entropies
     assert 0.0 <= p["subsample_accuracy"]["agreement"] <= 1.0 and p["subsample_accuracy"]["regret_nats"] >= 0.0
     assert p["next_grasps_effect"]["10"] == {"agrees": True, "regret": 0.0}  # every candidate: the reference itself
+    assert set(p["readings_effect"]) == {"2", "4"}
+    assert all(0.0 <= r["agreement"] <= 1.0 and r["regret_nats"] >= 0.0 and r["trials"] == 2 for r in p["readings_effect"].values())
 
 
 def test_calibration_tiny(tmp_path):

@@ -317,3 +317,83 @@ def test_the_known_pose_oracle_needs_the_truth_and_one_object():
 
     with pytest.raises(ValueError, match="oracle knows one object's pose"):
         run_episode(priors.unknown_object(["box", "mug"]), "box", "known_pose", attempts=1)
+
+
+# --- the options that make the explore rule fair ---------------------------------------------
+
+
+def test_floor_keeps_exploring_among_grasps_that_may_hold():
+    belief = two_pose_belief()
+    # Exploring always (tau 1): ACROSS (E[S] = e^-2 = 0.135) is the most informative; a floor of
+    # half the best expected stability (0.5) leaves only AT_A; a floor of 0.2 (0.1) admits ACROSS.
+    decide = lambda spec: make_planner(spec).decide(belief, grasps=GRASPS)  # noqa: E731
+    assert decide("informative@tau=1").grasp == ACROSS
+    floored = decide("informative@tau=1@floor=0.5")
+    assert floored.grasp == AT_A and floored.mode == "explore"
+    assert decide("informative@tau=1@floor=0.2").grasp == ACROSS
+
+
+def test_expected_logdet_closed_form_and_choice():
+    from probgrasp.planning.expected import COVARIANCE_JITTER, HEADING_SCALE, expected_logdet, pose_features
+
+    belief = two_pose_belief()
+    got = expected_logdet(belief, GRASPS, num_samples=64, dtype=D)
+    # ALONG tells nothing: the weights stay (1/2, 1/2), the x variance is 0.02^2, every other is 0.
+    j = COVARIANCE_JITTER
+    assert got[2].item() == pytest.approx(math.log((0.02**2 + j) * j**3), rel=1e-6)
+    # ACROSS tells A from B: one particle is left, every variance is the jitter alone.
+    assert got[1].item() == pytest.approx(4 * math.log(j), rel=1e-3)
+    assert pose_features(torch.tensor([[0.0, 0.0, math.pi / 2]], dtype=D), 2)[0, 2:].tolist() == pytest.approx([-HEADING_SCALE / 2, 0.0], abs=1e-12)
+    assert pose_features(belief.poses, 0).shape == (2, 2)  # a body of revolution has no heading
+    assert make_planner("informative@tau=1@measure=logdet").decide(belief, grasps=GRASPS).grasp == ACROSS
+
+
+def test_shake_option_simulates_and_realises_the_shake_outcome():
+    belief = two_pose_belief()
+    planner = make_planner("stability@shake=1@num_samples=64")
+    decision = planner.decide(belief, grasps=GRASPS)
+    with_outcome = expected_entropy(belief, GRASPS, num_samples=64, seed=0, include_stable=True, max_particles=planner.entropy_particles)
+    assert decision.expected_entropy == pytest.approx(float(with_outcome[0]), abs=1e-6)
+    (_, part), = belief.likelihood.next_attempt([], GRASPS, belief.poses, SENSOR_HEADS + STABILITY_HEADS).parts
+    readings = part.sample(torch.tensor([0]), seed=0)  # pose A at AT_A: it holds
+    reading = readings.map(lambda t: t[0, 0])
+    # The joints at AT_A tell nothing (r_y = 0 at both poses); the shake outcome tells A (holds) from B (e^-8).
+    assert make_planner("stability").realised_entropy(belief, AT_A, reading) == pytest.approx(math.log(2), abs=1e-9)
+    assert planner.realised_entropy(belief, AT_A, reading) < 0.01
+
+
+def test_revalue_values_the_choice_on_independent_readings():
+    from probgrasp.planning.planners import REVALUE_SEED_OFFSET
+
+    belief = two_pose_belief()
+    decision = make_planner("informative@tau=1@revalue=1@num_samples=4", seed=3).decide(belief, grasps=GRASPS, step=2)
+    choosing = expected_entropy(belief, GRASPS, num_samples=4, seed=5, max_particles=250)
+    valuing = expected_entropy(belief, GRASPS, num_samples=4, seed=5 + REVALUE_SEED_OFFSET, max_particles=250)
+    assert decision.index == int(choosing.argmin())
+    assert decision.chosen_entropy == pytest.approx(float(choosing[decision.index]))
+    assert decision.expected_entropy == pytest.approx(float(valuing[decision.index]))
+    assert make_planner("informative@tau=1").decide(belief, grasps=GRASPS).chosen_entropy is None
+
+
+def test_probing_anchors_sit_where_the_hypotheses_disagree():
+    from probgrasp.planning.candidates import PROBE_SPREAD, probing_anchors
+
+    belief = two_pose_belief()
+    anchors = probing_anchors(belief)
+    xs = sorted(round(a, 6) for a in anchors[:, 0].tolist())
+    # Between the two modes, and 1.5 standard deviations (2 cm) out both ways along x.
+    assert 0.0 in xs and round(PROBE_SPREAD * 0.02, 6) in xs and round(-PROBE_SPREAD * 0.02, 6) in xs
+    plain = candidate_grasps(belief, ("side",), 200, seed=0)
+    probing = candidate_grasps(belief, ("side",), 200, seed=0, probe=True)
+    assert len(probing) == len(plain) == 200
+    at_extreme = (probing.poses.x - PROBE_SPREAD * 0.02).abs() < 1e-9
+    assert at_extreme.any() and not ((plain.poses.x - PROBE_SPREAD * 0.02).abs() < 1e-9).any()
+
+
+def test_fair_options_parse_and_are_checked():
+    assert parse_method("informative@measure=logdet@probe=1@floor=0.5@revalue=0") == (
+        "informative", {"measure": "logdet", "probe": True, "floor": 0.5, "revalue": False})
+    for bad, match in [("informative@probe=2", "flag"), ("informative@measure=kde", "measure"), ("informative@floor=1.5", "floor"),
+                       ("mean_pose@probe=1", "probe"), ("stability@revalue=1", "not OPTION=VALUE")]:
+        with pytest.raises(ValueError, match=match):
+            make_planner(bad)

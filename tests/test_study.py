@@ -5,7 +5,8 @@ import argparse
 import numpy as np
 import pytest
 
-from probgrasp.study import add_arguments, check_arguments, comparisons, episode_metrics, information, make_trials, paired_bootstrap
+from probgrasp.decisions import paired_bootstrap
+from probgrasp.study import add_arguments, cells, check_arguments, comparisons, decide, episode_metrics, information, make_trials
 
 
 def args_for(*argv):
@@ -87,3 +88,34 @@ def test_bad_method_specs_are_argument_errors(methods, message, capsys):
         check_arguments(parser, parser.parse_args(["--out", "/tmp/unused", "--objects", "box", "--methods", methods]))
     err = capsys.readouterr().err
     assert "argument --methods: " in err and message in err
+
+
+def test_decisions_and_cells_on_a_cell_where_one_planner_pays():
+    # 40 trials: stability holds at attempt 2 (at 1 on every fourth), informative at 1 on all but
+    # one, lookahead as stability; the second-attempt oracle holds at 1 where stability does, else at 2.
+    n = 40
+    firsts = {"stability": [1 if t % 4 == 0 else 2 for t in range(n)], "informative": [2 if t == 0 else 1 for t in range(n)],
+              "lookahead": [1 if t % 4 == 0 else 2 for t in range(n)], "known_pose@from_attempt=2": [1 if t % 4 == 0 else 2 for t in range(n)],
+              "known_pose": [1] * n}
+    episodes = [fake_episode(m, t, f) for m, fs in firsts.items() for t, f in enumerate(fs)]
+    methods = list(firsts)
+    compared = comparisons(episodes, ["box"], ["large"], methods, 3, 2000, seed=0)
+    decided = decide(compared, 2000, 0, episodes, 3)
+    # The family is the planners' mean-attempts comparisons: not the oracles'.
+    assert [d["method"] for d in decided] == ["informative", "lookahead"]
+    by = {d["method"]: d for d in decided}
+    base = np.mean(firsts["stability"])
+    assert by["informative"]["difference"] == pytest.approx(np.mean(firsts["informative"]) - base)
+    assert by["informative"]["ratio"] == pytest.approx(np.mean(firsts["informative"]) / base)
+    assert by["informative"]["decision"] == "explores pays" and by["informative"]["p_holm"] < 0.05
+    assert by["informative"]["ci_corrected"][1] < 0 and by["informative"]["level"] == pytest.approx(1 - 0.05 / 2)
+    lo95, hi95 = next(c["ci95"] for c in compared if c["method"] == "informative" and c["metric"] == "mean_attempts")
+    assert by["informative"]["ci_corrected"][0] <= lo95 and hi95 <= by["informative"]["ci_corrected"][1]  # wider: corrected
+    assert by["lookahead"]["decision"] == "not decided" and by["lookahead"]["p_value"] == 1.0 and by["lookahead"]["p_holm"] == 1.0
+    (cell,) = cells(episodes, ["box"], ["large"], methods, 3, decided, 2000, 0)
+    assert cell["baseline_first_success"] == pytest.approx(0.25) and cell["baseline_mean_attempts"] == pytest.approx(base)
+    assert cell["oracles"]["known_pose"]["mean_attempts"] == pytest.approx(1.0)
+    assert cell["oracles"]["known_pose"]["gap"] == pytest.approx(base - 1.0)
+    assert cell["room"] == pytest.approx(0.0) and not cell["has_room"] and cell["attainable_ratio"] == pytest.approx(1.0)
+    assert cell["paper_claim"]["decision"] == "explores pays" and cell["best"]["method"] == "informative"
+    assert cell["best"]["meets_target"]  # 1.025 / 1.75 attempts, corrected interval below 0

@@ -1,5 +1,6 @@
 """Candidate grasps: each object's canonical object-frame grasps placed at representative poses
-of the belief (its modes, its mean and its heaviest particles), plus local perturbations."""
+of the belief (its modes, its mean and its heaviest particles) and, for planners that probe, at
+poses where its hypotheses disagree, plus local perturbations."""
 
 from __future__ import annotations
 
@@ -44,6 +45,32 @@ def anchor_poses(belief, num_particles: int = 4) -> torch.Tensor:
     return torch.stack(anchors)
 
 
+PROBE_SPREAD = 1.5  # standard deviations out along each principal axis of a belief
+
+
+def probing_anchors(belief, spread: float = PROBE_SPREAD) -> torch.Tensor:
+    """Poses ``(P, 3)`` where a belief's hypotheses disagree, for candidates that probe rather than
+    grasp: the midpoint of every pair of its modes, the mean moved ``spread`` standard deviations
+    both ways along each principal axis of its position covariance, and the mean turned
+    ``spread`` standard deviations of its heading both ways."""
+    mean, cov = belief.mean(), belief.covariance()
+    anchors = []
+    modes = [torch.tensor(m["pose"], dtype=torch.float64) for m in belief.modes()]
+    for i in range(len(modes)):
+        for j in range(i + 1, len(modes)):
+            a, b = modes[i], modes[j]
+            anchors.append(torch.stack([(a[0] + b[0]) / 2, (a[1] + b[1]) / 2, a[2] + wrap_angle(b[2] - a[2]) / 2]))
+    values, vectors = torch.linalg.eigh(cov[:2, :2])
+    for k in range(2):
+        step = spread * values[k].clamp_min(0).sqrt() * vectors[:, k]
+        for sign in (1.0, -1.0):
+            anchors.append(torch.cat([mean[:2] + sign * step, mean[2:]]))
+    turn = spread * cov[2, 2].clamp_min(0).sqrt()
+    for sign in (1.0, -1.0):
+        anchors.append(torch.stack([mean[0], mean[1], wrap_angle(mean[2] + sign * turn)]))
+    return torch.stack(anchors)
+
+
 def place_grasps(anchors: torch.Tensor, canonical: list[tuple[float, str]]) -> GraspSet:
     """Every canonical grasp at every anchor: centred on the anchor, approach ``theta + psi``."""
     a = anchors.repeat_interleave(len(canonical), 0)
@@ -62,11 +89,17 @@ def plausible_objects(belief, threshold: float = PLAUSIBLE) -> list[str]:
     return [name for i, name in enumerate(ranked) if i == 0 or probs[name] >= threshold]
 
 
-def _canonical_at_anchors(belief, grasp_types: tuple[str, ...]) -> GraspSet:
+def _anchors(belief, probe: bool) -> torch.Tensor:
+    anchors = anchor_poses(belief)
+    return torch.cat([anchors, probing_anchors(belief)]) if probe else anchors
+
+
+def _canonical_at_anchors(belief, grasp_types: tuple[str, ...], probe: bool = False) -> GraspSet:
     if getattr(belief, "object_labels", None) is None:
         object_name = getattr(getattr(belief, "models", None), "object_name", None)
-        return place_grasps(anchor_poses(belief), canonical_grasps(grasp_types, object_name))
-    sets = [place_grasps(anchor_poses(belief.given_object(name)), canonical_grasps(grasp_types, name)) for name in plausible_objects(belief)]
+        return place_grasps(_anchors(belief, probe), canonical_grasps(grasp_types, object_name))
+    sets = [place_grasps(_anchors(belief.given_object(name), probe), canonical_grasps(grasp_types, name))
+            for name in plausible_objects(belief)]
     # Interleaved (each object's first grasp, then each one's second...), so that a cut to fewer
     # candidates keeps every plausible object's best-anchored grasps.
     order = torch.argsort(torch.cat([torch.arange(len(g)) for g in sets]), stable=True)
@@ -76,13 +109,14 @@ def _canonical_at_anchors(belief, grasp_types: tuple[str, ...]) -> GraspSet:
 
 
 def candidate_grasps(belief, grasp_types: tuple[str, ...], num_grasps: int = 200, seed: int = 0,
-                     position_noise: float = 0.008, angle_noise: float = 0.15) -> GraspSet:
+                     position_noise: float = 0.008, angle_noise: float = 0.15, probe: bool = False) -> GraspSet:
     """``num_grasps`` candidates: canonical grasps at the belief's anchors first, then local
     perturbations of them (Gaussian, ``position_noise`` m, ``angle_noise`` rad) up to the count.
     The canonical grasps are those of the belief's models' object (``canonical_grasps``); for a
     belief over the object's identity, every plausible object's (``plausible_objects``) at the
-    anchors of its own particles, the most probable object first."""
-    base = _canonical_at_anchors(belief, grasp_types)
+    anchors of its own particles, the most probable object first. With ``probe``, the anchors
+    include the ``probing_anchors`` (after the representative ones, so a cut keeps those)."""
+    base = _canonical_at_anchors(belief, grasp_types, probe)
     if len(base) >= num_grasps:
         keep = torch.arange(num_grasps)
         return GraspSet(base.poses[keep], [base.approach[i] for i in keep])

@@ -101,13 +101,14 @@ def reading_draws(weights: torch.Tensor, num_samples: int, seed: int) -> torch.T
 
 
 def realised_entropy(likelihood, belief, grasp: Grasp, readings, poses: torch.Tensor, log_weights: torch.Tensor,
-                     labels: torch.Tensor | None = None) -> float:
+                     labels: torch.Tensor | None = None, include_stable: bool = False) -> float:
     """The discrete entropy of the weights ``log_weights (N,)`` of ``poses (N, 3)`` after
     reweighting by one attempt's ``readings`` at ``grasp`` given the belief's attempts (joints,
-    pads and where the approach stopped; not the shake outcome): what ``expected_entropy``
-    predicts, realised."""
-    (_, part), = next_attempt(likelihood, belief, GraspSet.from_grasps([grasp]), poses, labels, SENSOR_HEADS).parts
-    ll = part.log_prob(readings.map(lambda t: t[None, None]), include_stable=False)[0, 0]  # tempered as updates are
+    pads and where the approach stopped; the shake outcome too with ``include_stable``): what
+    ``expected_entropy`` predicts, realised."""
+    heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
+    (_, part), = next_attempt(likelihood, belief, GraspSet.from_grasps([grasp]), poses, labels, heads).parts
+    ll = part.log_prob(readings.map(lambda t: t[None, None]), include_stable=include_stable)[0, 0]  # tempered as updates are
     return float(discrete_entropy(log_weights + ll))
 
 
@@ -143,7 +144,7 @@ def expected_entropy(belief, grasps: GraspSet, likelihood=None, num_samples: int
     that many particles (``entropy_particles``).
     """
     return _expected_after_update(belief, grasps, likelihood, num_samples, seed, max_elements, include_stable, dtype, max_particles,
-                                  lambda log_w, labels: discrete_entropy(log_w))
+                                  lambda log_w, labels, poses: discrete_entropy(log_w))
 
 
 def expected_object_entropy(belief, grasps: GraspSet, likelihood=None, num_samples: int = 16, seed: int = 0,
@@ -157,7 +158,7 @@ def expected_object_entropy(belief, grasps: GraspSet, likelihood=None, num_sampl
         return torch.zeros(len(grasps), dtype=torch.float64)
     num_objects = len(belief.object_names)
 
-    def object_entropy(log_w: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    def object_entropy(log_w: torch.Tensor, labels: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
         members = torch.nn.functional.one_hot(labels, num_objects).to(log_w.dtype)  # (N, O)
         p = torch.softmax(log_w, -1) @ members  # (..., O)
         return -(p * torch.log(p.clamp_min(1e-30))).sum(-1)
@@ -165,10 +166,48 @@ def expected_object_entropy(belief, grasps: GraspSet, likelihood=None, num_sampl
     return _expected_after_update(belief, grasps, likelihood, num_samples, seed, max_elements, True, dtype, max_particles, object_entropy)
 
 
+# The pose features whose weighted covariance ``expected_logdet`` measures: a heading error of
+# one radian counts as this many metres, so that position and heading share one unit.
+HEADING_SCALE = 0.05  # m per rad
+COVARIANCE_JITTER = 1e-3**2  # m^2 added to every variance: a belief collapsed to one particle is finite
+
+
+def pose_features(poses: torch.Tensor, symmetry: int) -> torch.Tensor:
+    """``(N, D)`` features of ``poses (N, 3)``: ``x, y`` and, unless the object is a body of
+    revolution (``symmetry`` 0), the heading on the circle of its symmetry, ``HEADING_SCALE / s
+    * (cos s theta, sin s theta)`` (a box's ``theta`` and ``theta + pi`` are one feature)."""
+    if symmetry == 0:
+        return poses[:, :2]
+    s = max(1, int(symmetry))
+    heading = HEADING_SCALE / s * torch.stack([torch.cos(s * poses[:, 2]), torch.sin(s * poses[:, 2])], -1)
+    return torch.cat([poses[:, :2], heading], -1)
+
+
+def expected_logdet(belief, grasps: GraspSet, likelihood=None, num_samples: int = 16, seed: int = 0, max_elements: int = 100_000,
+                    include_stable: bool = False, dtype: torch.dtype = torch.float32, max_particles: int | None = None) -> torch.Tensor:
+    """``(G,)``: ``E_Z[log det Cov_{w'(Z, G)}(phi)]``, the expected log-determinant of the
+    posterior covariance of the pose features ``phi`` (``pose_features``) after an attempt: an
+    information measure that sees where the particles are (the weight entropy does not: two
+    particles far apart and two side by side count the same). The same simulated readings and
+    updates as ``expected_entropy`` (its docstring), in ``dtype``."""
+    symmetry = int(getattr(belief, "symmetry", 1))
+
+    def logdet(log_w: torch.Tensor, labels, poses: torch.Tensor) -> torch.Tensor:
+        phi = pose_features(poses, symmetry).to(log_w.dtype)  # (N, D)
+        p = torch.softmax(log_w, -1)  # (g, K, N)
+        mean = p @ phi  # (g, K, D)
+        second = (p @ (phi[:, :, None] * phi[:, None, :]).reshape(len(phi), -1)).reshape(*mean.shape, phi.shape[1])
+        cov = second - mean[..., :, None] * mean[..., None, :]
+        return torch.logdet(cov + COVARIANCE_JITTER * torch.eye(phi.shape[1], dtype=log_w.dtype))
+
+    return _expected_after_update(belief, grasps, likelihood, num_samples, seed, max_elements, include_stable, dtype, max_particles, logdet)
+
+
 def _expected_after_update(belief, grasps, likelihood, num_samples, seed, max_elements, include_stable, dtype, max_particles,
                            measure) -> torch.Tensor:
     """``(G,)``: the mean over simulated readings of ``measure(log_w' (g, K, N), labels (N,) or
-    None)`` of the weights after the update (``expected_entropy`` for the details)."""
+    None, poses (N, 3))`` of the weights after the update on the particles at ``poses``
+    (``expected_entropy`` for the details)."""
     likelihood = _likelihood(belief, likelihood, grasps)
     heads = SENSOR_HEADS + (STABILITY_HEADS if include_stable else ())
     poses, log_w, labels = entropy_particles(belief, max_particles, seed)
@@ -184,7 +223,7 @@ def _expected_after_update(belief, grasps, likelihood, num_samples, seed, max_el
         for start in range(0, len(out), chunk):
             sl = slice(start, start + chunk)
             ll = part.rows(sl).log_prob(readings.map(lambda t: t[sl]), include_stable)  # (g, K, N), tempered
-            out[sl] = measure(log_w + ll, labels).mean(-1)
+            out[sl] = measure(log_w + ll, labels, poses).mean(-1)
         return out
 
     return predictive.scatter(mean_measure)

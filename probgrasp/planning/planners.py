@@ -19,9 +19,18 @@
 * ``known_pose``: the oracle bound, told the true pose: the canonical grasp most likely to hold
   at it, from attempt ``from_attempt`` on (``stability`` before).
 
-A method is named by a spec, ``NAME`` or ``NAME@OPTION=VALUE[@OPTION=VALUE...]`` with numeric
-values (``informative@tau=0.3``, ``lookahead@next_grasps=40``): ``parse_method`` splits it,
-``make_planner`` accepts it.
+Options that make the information a planner buys a fair estimate (each off by default, so that
+``informative`` is the paper's rule exactly): ``probe=1`` adds candidates where the belief's
+hypotheses disagree (``probing_anchors``); ``shake=1`` puts the shake outcome among the simulated
+readings; and for ``informative`` (and ``identify``), ``floor=F`` explores only among grasps whose
+expected stability is at least ``F`` times the best, ``measure=logdet`` explores by the expected
+log-determinant of the posterior covariance (``expected_logdet``) instead of the weight entropy,
+and ``revalue=1`` values the chosen grasp with simulated readings independent of those that chose
+it (the minimum of noisy estimates is optimistic: the winner's curse), reporting both.
+
+A method is named by a spec, ``NAME`` or ``NAME@OPTION=VALUE[@OPTION=VALUE...]``
+(``informative@tau=0.3``, ``lookahead@next_grasps=40``, ``informative@measure=logdet@probe=1``):
+``parse_method`` splits it, ``make_planner`` accepts it.
 
 Every decision reports the chosen grasp with its expected stability and expected entropy under
 the current belief, and whether it explored or exploited. Every planner that simulates an update
@@ -42,8 +51,8 @@ from probgrasp.inference.summaries import discrete_entropy
 from probgrasp.identity import ObjectLikelihood
 from probgrasp.likelihood import SENSOR_HEADS
 from probgrasp.planning.candidates import candidate_grasps, canonical_grasps, place_grasps
-from probgrasp.planning.expected import (STABILITY_HEADS, entropy_particles, expected_entropy, expected_object_entropy, expected_stability,
-                                        next_attempt, realised_entropy, stable_prob)
+from probgrasp.planning.expected import (STABILITY_HEADS, entropy_particles, expected_entropy, expected_logdet, expected_object_entropy,
+                                        expected_stability, next_attempt, realised_entropy, stable_prob)
 from probgrasp.planning.lookahead import lookahead_values
 from probgrasp.pose import Grasp, GraspSet, as_pose2d
 
@@ -56,6 +65,9 @@ class Decision:
     mode: str  # "explore" or "exploit"
     index: int  # in the candidate set
     num_candidates: int
+    # With ``revalue``, the expected entropy of the chosen grasp under the readings that chose it
+    # (``expected_entropy`` is then from an independent set); None otherwise.
+    chosen_entropy: float | None = None
 
 
 # Entropies are computed on a systematic subsample of this many particles by default: over the
@@ -63,6 +75,10 @@ class Decision:
 # the full computation with other simulated readings does (its own Monte Carlo noise), at a
 # quarter of the cost at 1000 particles (``experiments.benchmark_planning``, ``subsample_accuracy``).
 DEFAULT_ENTROPY_PARTICLES = 250
+# Offset of the seed of the readings that value a chosen grasp (``revalue``) from those that chose
+# it: far from every attempt's own seed ``seed + step``.
+REVALUE_SEED_OFFSET = 7_919_000
+MEASURES = ("entropy", "logdet")
 
 
 @dataclass
@@ -70,12 +86,15 @@ class Planner:
     """Shared settings: ``num_grasps`` candidates, ``num_samples`` simulated readings per
     candidate for entropies, ``entropy_particles`` the particles entropies are computed on (a
     systematic subsample above it, ``DEFAULT_ENTROPY_PARTICLES`` by default; ``None``: all),
-    ``seed`` for candidates and readings."""
+    ``seed`` for candidates and readings; ``probe``: candidates at the ``probing_anchors`` too;
+    ``shake``: the shake outcome among the simulated (and realised) readings of entropies."""
 
     num_grasps: int = 200
     num_samples: int = 16
     seed: int = 0
     entropy_particles: int | None = DEFAULT_ENTROPY_PARTICLES
+    probe: bool = False
+    shake: bool = False
     name = "base"
     updates_belief = True
     oracle = False  # an oracle's decide takes the true pose (run_episode passes it)
@@ -90,6 +109,12 @@ class Planner:
         m = self.entropy_particles
         if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 1):
             raise ValueError(f"{self.name} planner option entropy_particles must be None or an int >= 1, got {m!r}")
+        for field_name in ("probe", "shake"):
+            self._check_flag(field_name)
+
+    def _check_flag(self, field_name: str) -> None:
+        if not isinstance(getattr(self, field_name), bool):
+            raise ValueError(f"{self.name} planner option {field_name} must be a bool (0 or 1 in a spec), got {getattr(self, field_name)!r}")
 
     def _check_real(self, field_name: str, low: float, high: float) -> None:
         value = getattr(self, field_name)
@@ -97,20 +122,21 @@ class Planner:
             raise ValueError(f"{self.name} planner option {field_name} must be a finite number in [{low:g}, {high:g}], got {value!r}")
 
     def candidates(self, belief, likelihood) -> GraspSet:
-        return candidate_grasps(belief, likelihood.grasp_types, self.num_grasps, seed=self.seed)
+        return candidate_grasps(belief, likelihood.grasp_types, self.num_grasps, seed=self.seed, probe=self.probe)
 
-    def _entropy(self, belief, grasps: GraspSet, likelihood, step: int) -> torch.Tensor:
-        """Expected entropies ``(G,)`` with this planner's sample count and per-attempt seed."""
-        return expected_entropy(belief, grasps, likelihood, num_samples=self.num_samples, seed=self.seed + step,
-                                max_particles=self.entropy_particles)
+    def _entropy(self, belief, grasps: GraspSet, likelihood, step: int, seed_offset: int = 0) -> torch.Tensor:
+        """Expected entropies ``(G,)`` with this planner's sample count, shake setting and
+        per-attempt seed (plus ``seed_offset``: independent readings)."""
+        return expected_entropy(belief, grasps, likelihood, num_samples=self.num_samples, seed=self.seed + step + seed_offset,
+                                max_particles=self.entropy_particles, include_stable=self.shake)
 
     def realised_entropy(self, belief, grasp: Grasp, readings, likelihood=None, step: int = 0) -> float:
         """What this planner's expected entropy predicted for ``grasp`` at ``step``, realised: the
-        discrete entropy after reweighting by the attempt's ``readings`` (no shake outcome) on the
-        same particles (``entropy_particles``), before any resampling."""
+        discrete entropy after reweighting by the attempt's ``readings`` (the shake outcome only
+        with ``shake``) on the same particles (``entropy_particles``), before any resampling."""
         likelihood = as_likelihood(likelihood) or belief.likelihood
         poses, log_w, labels = entropy_particles(belief, self.entropy_particles, self.seed + step)
-        return realised_entropy(likelihood, belief, grasp, readings, poses, log_w, labels)
+        return realised_entropy(likelihood, belief, grasp, readings, poses, log_w, labels, include_stable=self.shake)
 
     def _decide(self, belief, likelihood, grasps: GraspSet, step: int) -> tuple[int, str, torch.Tensor | None, torch.Tensor | None]:
         raise NotImplementedError
@@ -134,8 +160,14 @@ class Planner:
         index, mode, stability, entropy = self._decide(belief, likelihood, grasps, step)
         chosen = GraspSet(grasps.poses[index:index + 1], [grasps.approach[index]])
         s = float(stability[index]) if stability is not None else float(expected_stability(belief, chosen, likelihood)[0])
-        h = float(entropy[index]) if entropy is not None else float(self._entropy(belief, chosen, likelihood, step)[0])
-        return Decision(grasps.grasp(index), s, h, mode, int(index), len(grasps))
+        chosen_h = None
+        if getattr(self, "revalue", False):
+            # The readings that chose a grasp by its entropy flatter it; independent ones value it.
+            chosen_h = float(entropy[index]) if entropy is not None else None
+            h = float(self._entropy(belief, chosen, likelihood, step, REVALUE_SEED_OFFSET)[0])
+        else:
+            h = float(entropy[index]) if entropy is not None else float(self._entropy(belief, chosen, likelihood, step)[0])
+        return Decision(grasps.grasp(index), s, h, mode, int(index), len(grasps), chosen_h)
 
 
 @dataclass
@@ -150,9 +182,15 @@ class StabilityPlanner(Planner):
 @dataclass
 class InformativePlanner(Planner):
     """``tau``: the expected-stability threshold below which the planner explores, in ``[0, 1]``
-    (0 never explores; 1 explores unless a grasp is certain to hold)."""
+    (0 never explores; 1 explores unless a grasp is certain to hold). Exploring, it takes the
+    candidate of the lowest expected ``measure`` (``entropy``, the paper's, or ``logdet``)
+    among those whose expected stability is at least ``floor`` times the best (0: all, the
+    paper's rule); ``revalue``: the module docstring."""
 
     tau: float = 0.6
+    floor: float = 0.0
+    measure: str = "entropy"
+    revalue: bool = False
     name = "informative"
 
     def __post_init__(self) -> None:
@@ -160,13 +198,25 @@ class InformativePlanner(Planner):
         # An expected-stability threshold, a probability: 0 never explores, 1 explores unless a
         # grasp is certain to hold (the planning benchmark times the exploring step that way).
         self._check_real("tau", 0.0, 1.0)
+        self._check_real("floor", 0.0, 1.0)
+        self._check_flag("revalue")
+        if self.measure not in MEASURES:
+            raise ValueError(f"{self.name} planner option measure must be one of {', '.join(MEASURES)}, got {self.measure!r}")
+
+    def _explore_values(self, belief, grasps, likelihood, step) -> torch.Tensor:
+        if self.measure == "logdet":
+            return expected_logdet(belief, grasps, likelihood, num_samples=self.num_samples, seed=self.seed + step,
+                                   max_particles=self.entropy_particles, include_stable=self.shake)
+        return self._entropy(belief, grasps, likelihood, step)
 
     def _decide(self, belief, likelihood, grasps, step):
         stability = expected_stability(belief, grasps, likelihood)
         if float(stability.max()) >= self.tau:
             return int(torch.argmax(stability)), "exploit", stability, None
-        entropy = self._entropy(belief, grasps, likelihood, step)
-        return int(torch.argmin(entropy)), "explore", stability, entropy
+        values = self._explore_values(belief, grasps, likelihood, step)
+        allowed = stability >= self.floor * stability.max()  # the most stable candidate always is
+        index = int(torch.argmin(torch.where(allowed, values.to(torch.float64), math.inf)))
+        return index, "explore", stability, values if self.measure == "entropy" else None
 
 
 @dataclass
@@ -250,6 +300,11 @@ class MeanPosePlanner(Planner):
     over the object's identity, the most probable object the true one)."""
 
     name = "mean_pose"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.probe:
+            raise ValueError(f"{self.name} plans at the belief's mean only: option probe does not apply")
 
     def candidates(self, belief, likelihood) -> GraspSet:
         likelihood = _most_probable(belief, likelihood)
@@ -340,7 +395,8 @@ def planner_options(name: str) -> tuple[str, ...]:
 
 def parse_method(spec: str) -> tuple[str, dict]:
     """``"NAME"`` or ``"NAME@OPTION=VALUE[@OPTION=VALUE...]"`` -> ``(name, options)``; values are
-    ints (``next_grasps=40``) or floats (``tau=0.3``), ``entropy_particles=none`` is ``None``.
+    ints (``next_grasps=40``) or floats (``tau=0.3``), ``entropy_particles=none`` is ``None``, a
+    flag is 0 or 1 (``probe=1``), a word option is its text (``measure=logdet``).
     An unknown planner or option, a repeated option or a value that is not a number raises
     ``ValueError`` naming it; the values' ranges are the planner's to check (``make_planner``)."""
     if not isinstance(spec, str):
@@ -357,11 +413,19 @@ def parse_method(spec: str) -> tuple[str, dict]:
                              f"({', '.join(known)})")
         if key in options:
             raise ValueError(f"method {spec!r}: option {key} given twice")
-        options[key] = _option_value(spec, key, text)
+        options[key] = _option_value(spec, key, text, PLANNERS[name].__dataclass_fields__[key].default)
     return name, options
 
 
-def _option_value(spec: str, key: str, text: str):
+def _option_value(spec: str, key: str, text: str, default):
+    if isinstance(default, bool):
+        if text.lower() in ("1", "true"):
+            return True
+        if text.lower() in ("0", "false"):
+            return False
+        raise ValueError(f"method {spec!r}: option {key} is a flag: 0 or 1, got {text!r}")
+    if isinstance(default, str):
+        return text
     if text.lower() == "none":
         return None
     try:
