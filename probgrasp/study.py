@@ -40,7 +40,7 @@ shared by all methods (``make_trials``): the methods are compared on the same pr
   entropy of each attempt against the realised one (``expected_mean``, ``realised_mean``,
   ``correlation`` over attempts; discrete entropies of the weights, in nats), and for planners
   that revalue their choice, the choosing readings' value too (``chosen_mean``);
-* ``versions``: the code's commit and every object's models checksum.
+* ``versions``: the commit, the package's code (its tree hash) and every object's models checksum.
 
 Also ``OUT/episodes.json`` (every episode), ``OUT/results.md`` (the rows' and the comparisons'
 tables), ``OUT/success.png``, ``OUT/entropy.png``, ``OUT/comparisons.png`` (the differences
@@ -49,7 +49,8 @@ with their intervals) and recordings of the first ``--record-trials`` trials und
 
 ``--merge A/results.json B/results.json --out OUT`` writes the same outputs (no recordings) for
 a study run in stages, each stage a run of other cells (objects and levels) with the same
-settings, from the same clean commit and the same models (a merge of anything else is refused):
+settings, the same committed code of the package and the same models (a merge of anything else
+is refused):
 ``config.merged_from`` keeps each stage's time.
 """
 
@@ -436,24 +437,24 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def code_and_models(objects: list[str]) -> dict:
-    """What the study's numbers rest on: the code's git commit (None outside a checkout),
-    whether its tracked files differ from it, and every object's models checksum."""
+    """What the study's numbers rest on: the git commit it ran from and the tree hash of the
+    package's code at it (``code``; None outside a checkout), whether the package's files differ
+    from it (``dirty``), and every object's models checksum."""
+    import json
     import subprocess
 
     from probgrasp.gp.checkpoint import checkpoint_path, sidecar_path
 
-    root = Path(__file__).resolve().parent.parent
-    commit, dirty = None, None
+    package = Path(__file__).resolve().parent
+    git = lambda *a: subprocess.run(["git", *a], cwd=package, capture_output=True, text=True, check=True).stdout.strip()  # noqa: E731
+    commit = code = dirty = None
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True,
-                                    check=True).stdout.strip())
+        commit, code = git("rev-parse", "HEAD"), git("rev-parse", f"HEAD:{package.name}")
+        dirty = bool(git("status", "--porcelain", "--", "."))
     except (OSError, subprocess.CalledProcessError):
         pass
-    import json
-
     models = {obj: json.loads(sidecar_path(checkpoint_path(obj)).read_text())["checkpoint_sha256"] for obj in objects}
-    return {"commit": commit, "dirty": dirty, "models": models}
+    return {"commit": commit, "code": code, "dirty": dirty, "models": models}
 
 
 def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: float | None, quiet: bool, versions: dict | None = None,
@@ -499,13 +500,13 @@ def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: floa
 
 
 # Settings that runs must share to merge (a cell's episodes depend on these, its object and level only).
-MERGE_KEYS = ("methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "bootstrap", "commit")
+MERGE_KEYS = ("methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "bootstrap", "code")
 
 
 def merge_inputs(paths: list[Path]) -> list[tuple[str, dict]]:
     """``(path, config)`` of each run to merge; ``ValueError`` for a path that is not a study's
-    ``results.json`` beside its ``episodes.json``, runs that differ in ``MERGE_KEYS`` (the code's
-    commit and every model's checksum among them: one model version) or share a cell."""
+    ``results.json`` beside its ``episodes.json``, a run from uncommitted code, runs that differ in
+    ``MERGE_KEYS`` (the package's code among them) or share a cell (``merge`` checks the models)."""
     import json
 
     from probgrasp.io import check_mergeable
@@ -517,8 +518,8 @@ def merge_inputs(paths: list[Path]) -> list[tuple[str, dict]]:
         report = json.loads(path.read_text())
         config = {**report["config"], "versions": report.get("versions")}
         if config["versions"] is None or config["versions"].get("dirty") is not False:
-            raise ValueError(f"{path} was not run from a clean commit of the code (its versions: {config['versions']})")
-        config["commit"] = config["versions"]["commit"]
+            raise ValueError(f"{path} was not run from committed code (its versions: {config['versions']})")
+        config["code"] = config["versions"]["code"]
         for obj in names(config["objects"]):
             for unc in names(config["uncertainty"]):
                 if (obj, unc) in seen:
@@ -551,7 +552,8 @@ def merge(paths: list[Path], out: Path, quiet: bool) -> dict:
             if models.setdefault(obj, sha) != sha:
                 raise ValueError(f"{path} used other {obj} models than an earlier run ({sha[:12]} against {models[obj][:12]})")
     config = {**configs[0][1], "objects": ",".join(objects), "uncertainty": ",".join(levels), "out": str(out), "merged_from": stages_run}
-    versions = {"commit": config.pop("commit"), "dirty": False, "models": models}
+    versions = {"commits": list(dict.fromkeys(c["versions"]["commit"] for _, c in configs)), "code": config.pop("code"), "dirty": False,
+                "models": models}
     config.pop("versions")
     present = {(e["object"], e["trial"]["uncertainty"]) for e in episodes}
     return write_results(out, config, episodes, None, quiet, versions=versions, cells_present=present)

@@ -162,10 +162,10 @@ def test_study_tiny_preset(tmp_path):
 
 def write_stage(directory: Path, saved: dict, episodes: list, level: str, **versions) -> Path:
     """A copy of the tiny study's run as a stage that ran ``level`` (its episodes relabelled),
-    from the clean commit ``abc`` unless ``versions`` say otherwise."""
+    from the committed code ``abc`` unless ``versions`` say otherwise."""
     directory.mkdir()
     config = {**saved["config"], "uncertainty": level}
-    stamp = {"commit": "abc", "dirty": False, "models": dict(saved["versions"]["models"]), **versions}
+    stamp = {"commit": "c1", "code": "abc", "dirty": False, "models": dict(saved["versions"]["models"]), **versions}
     (directory / "results.json").write_text(json.dumps({**saved, "config": config, "versions": stamp}))
     (directory / "episodes.json").write_text(json.dumps([{**e, "trial": {**e["trial"], "uncertainty": level}} for e in episodes]))
     return directory / "results.json"
@@ -180,10 +180,10 @@ def check_merge_in_stages(tmp_path: Path, saved: dict, episodes: list) -> None:
                                                                          ("small", "stability"), ("small", "informative")]
     assert [{**r, "uncertainty": "large"} for r in merged["rows"][2:]] == merged["rows"][:2] == saved["rows"]
     assert merged["elapsed_s"] is None and [s["uncertainty"] for s in merged["config"]["merged_from"]] == ["large", "small"]
-    assert merged["versions"]["commit"] == "abc" and len(merged["cells"]) == 2
-    # Refused: a cell in two stages, another commit, other models, uncommitted code, other settings.
+    assert merged["versions"]["code"] == "abc" and merged["versions"]["commits"] == ["c1"] and len(merged["cells"]) == 2
+    # Refused: a cell in two stages, other code, other models, uncommitted code, other settings.
     refused = [write_stage(tmp_path / "again", saved, episodes, "large"),
-               write_stage(tmp_path / "commit", saved, episodes, "very_large", commit="def"),
+               write_stage(tmp_path / "code", saved, episodes, "very_large", code="def"),
                write_stage(tmp_path / "models", saved, episodes, "very_large", models={"box": "0" * 64}),
                write_stage(tmp_path / "dirty", saved, episodes, "very_large", dirty=True)]
     seed = write_stage(tmp_path / "seed", saved, episodes, "very_large")
