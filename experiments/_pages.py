@@ -308,6 +308,86 @@ def study_config(config: dict) -> str:
             f"seed {config.get('seed')}" + (" (merged, each object from its own run)" if config.get("merged_from") else "") + ".")
 
 
+ROOM, TARGET_RATIO = 0.2, 0.85  # probgrasp.study.ROOM and TARGET_RATIO
+
+
+def study_versions(d: dict) -> str:
+    v = d.get("versions") or {}
+    if not v:
+        return ""
+    models = ", ".join(f"{o} `{sha[:12]}`" for o, sha in v.get("models", {}).items())
+    return f"Every row from one model version: the package's code `{str(v.get('code'))[:12]}` and the models {models}.\n"
+
+
+def study_stages(d: dict) -> str:
+    stages = (d.get("config") or {}).get("merged_from")
+    if not isinstance(stages, list):
+        totals = d.get("stage_totals_s") or {}
+        return (f"One run: {secs(d.get('elapsed_s'))} with {(d.get('config') or {}).get('workers')} workers (summed over workers: planning "
+                f"{secs(totals.get('plan_s'))}, simulation {secs(totals.get('execute_s'))}, belief updates {secs(totals.get('update_s'))}).\n")
+    rows = [[f"`{st['results']}`", st["objects"], st["uncertainty"], secs(st.get("elapsed_s")), st.get("workers"),
+             secs((st.get("stage_totals_s") or {}).get("plan_s")), secs((st.get("stage_totals_s") or {}).get("execute_s")),
+             secs((st.get("stage_totals_s") or {}).get("update_s"))] for st in stages]
+    total = sum(st.get("elapsed_s") or 0 for st in stages)
+    return (f"Run in {len(stages)} stages, {secs(total)} in all (the planning, simulation and belief-update seconds are summed over the "
+            "workers):\n\n" + table(["stage", "objects", "levels", "wall time", "workers", "planning", "simulation", "updates"], rows))
+
+
+def why_not(cell: dict) -> str:
+    """Why no planner can meet the target in ``cell``, or what the best one did."""
+    best = cell.get("best")
+    if cell.get("room") is None or best is None:
+        return "-"
+    if not cell.get("has_room"):
+        return f"no room: stability is {num(cell['room'], 2)} {interval(cell.get('room_ci95'), 2)} attempts above the second-attempt oracle"
+    if best.get("meets_target"):
+        return f"`{best['method']}` needs {num(best['ratio'], 2)} of stability's attempts (corrected interval {interval(best['ci_corrected'], 2, True)})"
+    if (cell.get("attainable_ratio") or 0) > TARGET_RATIO:
+        return f"the second-attempt oracle itself needs {num(cell['attainable_ratio'], 2)} of stability's attempts (> {TARGET_RATIO})"
+    return f"best `{best['method']}`: {num(best['ratio'], 2)} of stability's attempts, corrected interval {interval(best['ci_corrected'], 2, True)}"
+
+
+def study_cells(r: Result, figures: Figures) -> list[str]:
+    d = r.data
+    cells, decided = d.get("cells") or [], d.get("decisions") or []
+    if not cells:
+        return []
+    out = ["### Where information can pay\n",
+           "Per cell: `stability`'s first-attempt success (95% Wilson interval) and mean attempts; the oracle bounds, `known_pose` told "
+           "the true pose from the first attempt and from the second (`known_pose@from_attempt=2`, the best a planner that must plan its "
+           f"first grasp from the prior can do); the room (stability minus the second-attempt oracle, paired 95% interval; a cell has room "
+           f"at {ROOM} attempts or more) and the attainable ratio (the second-attempt oracle's mean attempts over stability's):\n"]
+    rows = []
+    for c in cells:
+        oracles = c.get("oracles", {})
+        first = next((o for o in oracles.values() if o.get("from_attempt") == 1), None)
+        second = next((o for o in oracles.values() if o.get("from_attempt") == 2), None)
+        rows.append([c["object"], c["uncertainty"], f"{num(c['baseline_first_success'], 2)} {interval(c['baseline_first_success_ci'], 2)}",
+                     num(c["baseline_mean_attempts"], 2), num(first and first["mean_attempts"], 2), num(second and second["mean_attempts"], 2),
+                     f"{num(c.get('room'), 2)} {interval(c.get('room_ci95'), 2)}", "yes" if c.get("has_room") else "no",
+                     f"{num(c.get('attainable_ratio'), 2)} {interval(c.get('attainable_ratio_ci95'), 2)}"])
+    out.append(table(["object", "level", "stability success at 1", "stability attempts", "oracle", "oracle from 2", "room", "room >= 0.2",
+                      "attainable ratio"], rows))
+    name = figures.add(f"study-{r.name}-attempts.png", lambda path, rows=d.get("rows", []), cells=cells: plot_attempts(rows, cells, path))
+    out.append("Mean attempts per method (95% normal intervals), with the oracles' lines:\n\n" + figure(name, "mean attempts per method and cell"))
+    if decided:
+        m = len(decided)
+        out.append("### Decisions\n")
+        out.append(f"Every planner against `stability`, in mean attempts: the family of all {m} comparisons this page states, decided "
+                   f"by Holm's correction at 0.05 over sign-flip p-values; the corrected interval is Bonferroni's (level 1 - 0.05/{m}), "
+                   "so one that excludes 0 is a Holm rejection too:\n")
+        out.append(table(["object", "level", "method", "difference", "ratio", "corrected interval", "p", "Holm p", "decision"],
+                         [[x["object"], x["uncertainty"], x["method"], num(x["difference"], 2, True), num(x["ratio"], 2),
+                           interval(x["ci_corrected"], 2, True), f"{x['p_value']:.4f}", f"{x['p_holm']:.4f}", x["decision"]] for x in decided]))
+        out.append("Per cell, the paper's claim (`informative`, the paper's rule) and whether any planner needs at most "
+                   f"{TARGET_RATIO} of stability's attempts with its corrected interval below 0, or why none can:\n")
+        out.append(table(["object", "level", "room", "paper's rule", "Holm p", "best planner, or why none"],
+                         [[c["object"], c["uncertainty"], "yes" if c.get("has_room") else "no",
+                           (c.get("paper_claim") or {}).get("decision", "-"), f"{(c.get('paper_claim') or {}).get('p_holm', float('nan')):.4f}",
+                           why_not(c)] for c in cells]))
+    return out
+
+
 def study_page(results: list[Result], figures: Figures) -> str:
     out = []
     for r in results:
@@ -315,6 +395,9 @@ def study_page(results: list[Result], figures: Figures) -> str:
         rows = d.get("rows", [])
         attempts = max((len(x["success_by_attempt"]) for x in rows), default=0)
         out.append(f"## {r.name}\n")
+        out.append(study_versions(d) + study_stages(d))
+        out += study_cells(r, figures)
+        out.append("### Success by attempt\n")
         out.append(study_config(d.get("config", {})) + " Success by attempt (cumulative), mean attempts to the first success (a failure "
                    "counted as attempts + 1) and the share of attempts that explored:\n")
         out.append(table(["object", "uncertainty", "method", "trials"] + [f"success by {k}" for k in range(1, attempts + 1)] + ["mean attempts", "explore"],
@@ -324,7 +407,7 @@ def study_page(results: list[Result], figures: Figures) -> str:
             name = figures.add(f"study-{r.name}-success.png", lambda path, rows=rows: plot_success(rows, path))
             out.append("Success by attempt with 95% Wilson intervals:\n\n" + figure(name, "success by attempt"))
         mean = [c for c in d.get("comparisons", []) if c.get("metric") == "mean_attempts"]
-        if mean:
+        if mean and not d.get("decisions"):
             out.append(f"Against `{mean[0]['baseline']}`, paired over trials: the difference in mean attempts (negative: fewer) with its paired "
                        "bootstrap 95% interval; every metric's comparison is in the file's `comparisons`:\n")
             out.append(table(["object", "uncertainty", "method", "baseline", "trials", "difference", "95% CI"],
@@ -334,11 +417,62 @@ def study_page(results: list[Result], figures: Figures) -> str:
             out.append(figure(name, "differences in mean attempts"))
         info = [i for i in d.get("information", []) if i.get("attempts")]
         if info:
-            out.append("Expected against realised posterior entropy of the planners' attempts (nats; discrete entropies of the weights):\n")
-            out.append(table(["object", "uncertainty", "method", "attempts", "expected", "realised", "correlation"],
+            out.append("### Expected against realised information\n")
+            out.append("Expected against realised posterior entropy of the planners' attempts (nats; discrete entropies of the weights). "
+                       "For a planner that revalues its choice, the choosing readings' value of the grasps it chose by information, "
+                       "the independent readings' value of the same grasps and what they realised:\n")
+            out.append(table(["object", "uncertainty", "method", "attempts", "expected", "realised", "correlation", "revalued attempts",
+                              "choosing value", "independent value", "realised there"],
                              [[i["object"], i["uncertainty"], i["method"], i["attempts"], num(i.get("expected_mean"), 2), num(i.get("realised_mean"), 2),
-                               num(i.get("correlation"), 2)] for i in info]))
+                               num(i.get("correlation"), 2), (i.get("revalued") or {}).get("attempts", "-"),
+                               num((i.get("revalued") or {}).get("chosen_mean"), 2), num((i.get("revalued") or {}).get("expected_mean"), 2),
+                               num((i.get("revalued") or {}).get("realised_mean"), 2)] for i in info]))
+            name = figures.add(f"study-{r.name}-information.png", lambda path, info=info: plot_information(info, path))
+            out.append(figure(name, "expected against realised entropy"))
     return "\n".join(out)
+
+
+def plot_attempts(rows: list[dict], cells: list[dict], path: Path) -> None:
+    plt = _pyplot()
+    panels = [(c["object"], c["uncertainty"]) for c in cells]
+    columns = min(4, len(panels))
+    lines = math.ceil(len(panels) / columns)
+    fig, axes = plt.subplots(lines, columns, figsize=(3.6 * columns, 3.0 * lines), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.axis("off")
+    for ax, cell in zip(axes.flat, cells):
+        mine = [r for r in rows if (r["object"], r["uncertainty"]) == (cell["object"], cell["uncertainty"]) and not r["method"].startswith("known_pose")]
+        y = list(range(len(mine)))[::-1]
+        means = [r["mean_attempts"] for r in mine]
+        cis = [r.get("mean_attempts_ci95") or [m, m] for r, m in zip(mine, means)]
+        ax.errorbar(means, y, xerr=[[m - c[0] for m, c in zip(means, cis)], [c[1] - m for m, c in zip(means, cis)]], fmt="o", capsize=3)
+        for oracle, style in zip(cell.get("oracles", {}).values(), ("-", "--")):
+            ax.axvline(oracle["mean_attempts"], color="k", ls=style, lw=0.9, label=f"oracle from {oracle['from_attempt']}")
+        ax.set_yticks(y, [r["method"].replace("@", "\n@", 1) for r in mine], fontsize=5)
+        ax.set_xlabel("mean attempts", fontsize=7)
+        ax.set_title(f"{cell['object']}, {cell['uncertainty']}", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes.flat[0].legend(fontsize=5)
+    _save(fig, path)
+
+
+def plot_information(info: list[dict], path: Path) -> None:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4.6, 4.0))
+    for method in dict.fromkeys(i["method"] for i in info):
+        mine = [i for i in info if i["method"] == method and i.get("expected_mean") is not None]
+        ax.scatter([i["expected_mean"] for i in mine], [i["realised_mean"] for i in mine], s=14, label=method)
+        chosen = [i["revalued"] for i in mine if i.get("revalued")]
+        if chosen:
+            ax.scatter([c["chosen_mean"] for c in chosen], [c["realised_mean"] for c in chosen], s=14, marker="x",
+                       label=f"{method.split('@')[0]}: choosing readings' value")
+    lo, hi = ax.get_xlim()
+    ax.plot([lo, hi], [lo, hi], color="k", lw=0.8)
+    ax.set_xlabel("expected entropy (nats), mean per cell")
+    ax.set_ylabel("realised entropy (nats)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=5)
+    _save(fig, path)
 
 
 def plot_success(rows: list[dict], path: Path) -> None:

@@ -108,14 +108,19 @@ SECTIONS = {
          'experiments.calibration --objects box,cylinder,mug --uncertainty large,very_large --methods stability,informative '
          '--poses 400 --attempts 3 --seed 2027 --out logs/calibration_seed2027"')),
     "study": Section(
-        "study.md", "The sequential-grasping study",
-        "The paper's study: every planner on the same true poses, success by attempt (95% Wilson intervals) and each planner "
-        "against `stability` paired over trials (paired bootstrap 95% intervals).",
-        ("python -m experiments.sequential_grasping --objects box,cylinder,mug --uncertainty small,large,very_large "
-         "--trials 100 --attempts 5 --seed 0 --workers 2 --out logs/study",
-         'python -m experiments.results_pages add study logs/study --name paper --command "python -m experiments.sequential_grasping '
-         '--objects box,cylinder,mug --uncertainty small,large,very_large --trials 100 --attempts 5 --seed 0 --workers 2 '
-         '--out logs/study"')),
+        "study.md", "The sequential-grasping study and the regime sweep",
+        "Every planner on the same true poses, against `stability` paired over trials, and against two oracle bounds that "
+        "are told the true pose (from the first attempt, and from the second): where `stability` is far from the bound, "
+        "information can pay; the decisions are Holm-corrected over every comparison the page states. The sweep runs in "
+        "stages (the paper-sized part first, then the other objects and levels), merged only when the code and models agree.",
+        ("python -m experiments.sequential_grasping --preset paper --seed 5000 --workers 2 --out logs/sweep_paper",
+         "python -m experiments.sequential_grasping --preset paper --objects box,cylinder,mug --uncertainty extreme --seed 5000 "
+         "--workers 2 --out logs/sweep_extreme",
+         "python -m experiments.sequential_grasping --preset paper --objects soup_can,potted_meat_can --uncertainty small,large,very_large,extreme "
+         "--models-dir models/ycb --seed 5000 --workers 2 --out logs/sweep_ycb",
+         "python -m experiments.sequential_grasping --merge logs/sweep_paper/results.json logs/sweep_extreme/results.json "
+         "logs/sweep_ycb/results.json --out logs/sweep",
+         'python -m experiments.results_pages add study logs/sweep --name sweep-seed5000 --command "the four commands above"')),
     "identity": Section(
         "identity.md", "Which object is it?",
         "A uniform prior over several objects: how often the belief gives the object really there P >= 0.9 after two "
@@ -265,15 +270,27 @@ def headline(sections: dict[str, list[Result]]) -> list[tuple[str, str, str]]:
                 f"{far['attempt']}: {num(far['coverage90'])} {interval(far.get('coverage90_ci'))} ({far['n']} runs); `{cal.path}`" if far else missing)
     claims.append(("Calibration against the simulator: x and y rows whose 90% / 50% intervals hold the truth in 85-95% / 45-55% of runs",
                    text, "calibration"))
-    study = _largest(sections["study"], lambda r: r.data.get("config", {}).get("trials") or 0)
+    study = _largest(sections["study"], lambda r: (len(r.data.get("cells") or []), r.data.get("config", {}).get("trials") or 0))
     text = missing
-    if study is not None:
-        chosen = [c for c in study.data.get("comparisons", []) if c.get("metric") == "mean_attempts" and c.get("method") == "informative"
-                  and c.get("uncertainty") == "large" and c.get("baseline") == "stability"]
-        if chosen:
-            text = "; ".join(f"{c['object']} {num(c['difference'], 2, True)} {interval(c['ci95'], 2, True)}" for c in chosen) + f" ({chosen[0]['trials']} trials); `{study.path}`"
-    claims.append(("The paper's claim: under large uncertainty `informative` needs fewer attempts than `stability` "
-                   "(mean attempts, informative minus stability, paired 95% CI)", text, "study"))
+    if study is not None and study.data.get("cells"):
+        by_level: dict = {}
+        for c in study.data["cells"]:
+            claim = c.get("paper_claim") or {}
+            by_level.setdefault(c["uncertainty"], []).append(f"{c['object']} {claim.get('decision', '-')} "
+                                                             f"({num(claim.get('difference'), 2, True)}, Holm p {num(claim.get('p_holm'), 3)})")
+        text = "; ".join(f"**{level}**: " + ", ".join(parts) for level, parts in by_level.items()) + f"; `{study.path}`"
+    claims.append(("The paper's claim, per regime: `informative` (the paper's rule) against `stability` in mean attempts, decided by "
+                   "Holm-corrected sign-flip tests over every comparison the study page states", text, "study"))
+    if study is not None and study.data.get("cells"):
+        cells = study.data["cells"]
+        roomy = [c for c in cells if c.get("has_room")]
+        won = [c for c in roomy if (c.get("best") or {}).get("meets_target")]
+        text = (f"{len(roomy)} of {len(cells)} cells leave room (stability at least 0.2 attempts above the second-attempt oracle): "
+                + (", ".join(f"{c['object']} {c['uncertainty']} {num(c['room'], 2)}" for c in roomy) or "none")
+                + f"; a planner needs at most 0.85 of stability's attempts (corrected interval below 0) in {len(won)} of them"
+                + (": " + ", ".join(f"{c['object']} {c['uncertainty']} `{c['best']['method']}` {num(c['best']['ratio'], 2)}" for c in won) if won else "")
+                + f"; `{study.path}`")
+        claims.append(("Where information can pay at all: the room an oracle bound leaves, and who takes it", text, "study"))
     ident = _largest(sections["identity"], lambda r: r.data.get("config", {}).get("trials") or 0)
     text = missing
     if ident is not None:

@@ -17,7 +17,8 @@ shared by all methods (``make_trials``): the methods are compared on the same pr
 
 * ``rows``, one per (object, uncertainty, method): ``success_by_attempt`` (cumulative fraction
   of episodes that succeeded by attempt k), ``success_ci`` (95% Wilson intervals),
-  ``mean_attempts`` (attempts to the first success, a failure counted as ``attempts + 1``),
+  ``mean_attempts`` (attempts to the first success, a failure counted as ``attempts + 1``) with
+  its normal 95% interval ``mean_attempts_ci95``,
   ``mean_attempts_used`` (attempts made, a failure counted as ``attempts``),
   ``entropy_by_attempt`` and ``pose_error_by_attempt`` (means over episodes, an episode that
   ended early keeps its last value; the entropy is the particles' k-NN differential entropy,
@@ -275,6 +276,13 @@ def information(episodes: list[dict]) -> dict:
             "realised_mean": float(pairs[:, 1].mean()) if len(pairs) else None, "correlation": correlation, "revalued": chosen}
 
 
+def normal_interval(values) -> list[float]:
+    """The normal 95% interval of the mean of ``values``, ``mean +- 1.96 sd / sqrt(n)``."""
+    v = np.asarray(values, dtype=float)
+    half = 1.96 * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0
+    return [float(v.mean() - half), float(v.mean() + half)]
+
+
 def summarise(episodes: list[dict], attempts: int) -> dict:
     n = len(episodes)
     first_success = [next((k for k, a in enumerate(ep["attempts"]) if a["stable"]), None) for ep in episodes]
@@ -291,6 +299,7 @@ def summarise(episodes: list[dict], attempts: int) -> dict:
         "angle_error_by_attempt": by_attempt(episodes, attempts, lambda a: a["pose_error"]["angle"]),
         "explore_fraction": sum(m == "explore" for m in modes) / max(1, len(modes)),
         "mean_attempts": float(np.mean([attempts_to_success(ep, attempts) for ep in episodes])),
+        "mean_attempts_ci95": normal_interval([attempts_to_success(ep, attempts) for ep in episodes]),
         "mean_attempts_used": float(np.mean([ep["attempts_used"] for ep in episodes])),
     }
 
