@@ -368,6 +368,9 @@ def study_cells(r: Result, figures: Figures) -> list[str]:
                      f"{num(c.get('attainable_ratio'), 2)} {interval(c.get('attainable_ratio_ci95'), 2)}"])
     out.append(table(["object", "level", "stability success at 1", "stability attempts", "oracle", "oracle from 2", "room", "room >= 0.2",
                       "attainable ratio"], rows))
+    if any(c.get("room") is not None for c in cells):
+        name = figures.add(f"study-{r.name}-room.png", lambda path, cells=cells: plot_room(cells, path))
+        out.append(f"The room per cell with its paired 95% interval (the dashed line: {ROOM} attempts):\n\n" + figure(name, "room per cell"))
     name = figures.add(f"study-{r.name}-attempts.png", lambda path, rows=d.get("rows", []), cells=cells: plot_attempts(rows, cells, path))
     out.append("Mean attempts per method (95% normal intervals), with the oracles' lines:\n\n" + figure(name, "mean attempts per method and cell"))
     if decided:
@@ -453,6 +456,22 @@ def plot_attempts(rows: list[dict], cells: list[dict], path: Path) -> None:
         ax.set_title(f"{cell['object']}, {cell['uncertainty']}", fontsize=8)
         ax.grid(alpha=0.3)
     axes.flat[0].legend(fontsize=5)
+    _save(fig, path)
+
+
+def plot_room(cells: list[dict], path: Path) -> None:
+    plt = _pyplot()
+    mine = [c for c in cells if c.get("room") is not None]
+    fig, ax = plt.subplots(figsize=(5.5, 0.3 * len(mine) + 1.2))
+    y = list(range(len(mine)))[::-1]
+    room = [c["room"] for c in mine]
+    ax.errorbar(room, y, xerr=[[v - c["room_ci95"][0] for v, c in zip(room, mine)], [c["room_ci95"][1] - v for v, c in zip(room, mine)]],
+                fmt="o", capsize=3)
+    ax.axvline(ROOM, color="k", ls="--", lw=0.8)
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.set_yticks(y, [f"{c['object']}, {c['uncertainty']}" for c in mine], fontsize=7)
+    ax.set_xlabel("stability minus the second-attempt oracle (mean attempts)")
+    ax.grid(alpha=0.3)
     _save(fig, path)
 
 

@@ -119,3 +119,22 @@ def test_decisions_and_cells_on_a_cell_where_one_planner_pays():
     assert cell["room"] == pytest.approx(0.0) and not cell["has_room"] and cell["attainable_ratio"] == pytest.approx(1.0)
     assert cell["paper_claim"]["decision"] == "explores pays" and cell["best"]["method"] == "informative"
     assert cell["best"]["meets_target"]  # 1.025 / 1.75 attempts, corrected interval below 0
+
+
+def test_the_paper_preset_is_the_sweeps_paper_sized_part():
+    from probgrasp.planning import make_planner
+    from probgrasp.study import FAIR_INFORMATIVE, PRESETS
+
+    paper = PRESETS["paper"]
+    assert (paper["objects"], paper["uncertainty"], paper["trials"], paper["attempts"]) == ("box,cylinder,mug", "small,large,very_large", 100, 5)
+    methods = paper["methods"].split(",")
+    assert len(methods) == 6 and {"stability", "informative", FAIR_INFORMATIVE, "known_pose", "known_pose@from_attempt=2"} <= set(methods)
+    fair = make_planner(FAIR_INFORMATIVE)
+    assert (fair.probe, fair.shake, fair.floor, fair.revalue, fair.num_samples, fair.tau) == (True, True, 0.5, True, 32, 0.6)
+    assert [make_planner(m).oracle for m in methods].count(True) == 2
+    # Options on the command line win over the preset's.
+    args = args_for("--preset", "paper", "--objects", "soup_can", "--uncertainty", "extreme")
+    from probgrasp.runner import apply_preset
+
+    apply_preset(args, PRESETS, args_for())
+    assert (args.objects, args.uncertainty, args.trials, args.methods) == ("soup_can", "extreme", 100, paper["methods"])

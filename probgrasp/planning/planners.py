@@ -98,6 +98,7 @@ class Planner:
     name = "base"
     updates_belief = True
     oracle = False  # an oracle's decide takes the true pose (run_episode passes it)
+    revalues = False  # whether decide values its choice on independent readings (``revalue``)
 
     def __post_init__(self) -> None:
         # Checked once here, never in the planners' inner loops.
@@ -161,7 +162,7 @@ class Planner:
         chosen = GraspSet(grasps.poses[index:index + 1], [grasps.approach[index]])
         s = float(stability[index]) if stability is not None else float(expected_stability(belief, chosen, likelihood)[0])
         chosen_h = None
-        if getattr(self, "revalue", False):
+        if self.revalues:
             # The readings that chose a grasp by its entropy flatter it; independent ones value it.
             chosen_h = float(entropy[index]) if entropy is not None else None
             h = float(self._entropy(belief, chosen, likelihood, step, REVALUE_SEED_OFFSET)[0])
@@ -202,6 +203,10 @@ class InformativePlanner(Planner):
         self._check_flag("revalue")
         if self.measure not in MEASURES:
             raise ValueError(f"{self.name} planner option measure must be one of {', '.join(MEASURES)}, got {self.measure!r}")
+
+    @property
+    def revalues(self) -> bool:
+        return self.revalue
 
     def _explore_values(self, belief, grasps, likelihood, step) -> torch.Tensor:
         if self.measure == "logdet":
