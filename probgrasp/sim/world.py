@@ -1,6 +1,7 @@
 """The grasp world: one PyBullet client with a table, the hand and one object.
 
-An attempt (``GraspWorld.execute``), all at ``DT = 1/240`` s:
+An attempt (``GraspWorld.execute``; its world-independent parts and constants are in
+``probgrasp.sim.procedure``), all at ``DT = 1/240`` s:
 
 1. reset the simulation; put the object at ``object_pose`` on the table and let it settle;
 2. put the hand at a pre-grasp pose ``PREGRASP_DISTANCE`` behind the grasp centre, fingers open
@@ -34,69 +35,18 @@ import math
 
 import numpy as np
 import pybullet as p
-from scipy.spatial.transform import Rotation
 
-from probgrasp import checks, quality
-from probgrasp.pose import Grasp, Pose2D, as_pose2d
-from probgrasp.sim import hand
+from probgrasp import checks
+from probgrasp.pose import Grasp, Pose2D
+from probgrasp.sim import hand, procedure
 from probgrasp.sim.objects import DATA_PATH, TABLE_HALF_EXTENT, ObjectSpec, base_offset_z, get_object, load_object
+from probgrasp.sim.procedure import (
+    APPROACH_SPEED, CLOSING_TORQUE_FRACTION, DT, FINGER_FRICTION, GUARD_DISTANCE, HOLD_STEPS, LIFT_HEIGHT, LIFT_SPEED, MAX_CLOSE_STEPS,
+    MAX_JOINT_NOISE_STD, PARK_HEIGHT, SETTLE_STEPS, SHAKE_AMPLITUDE, SHAKE_CYCLES, SHAKE_FREQUENCY, SQUEEZE_DELTA, SQUEEZE_STEPS,
+    STABLE_DROP, STABLE_MAX_TILT, SWEEP_STEP, TABLE_BACKOFF, TABLE_FRICTION, FingerCloser, hand_rotation, quat_from_matrix, tilt)
 from probgrasp.sim.result import PREGRASP_DISTANCE, GraspResult
 
-DT = 1.0 / 240.0
-TABLE_FRICTION = 0.5
-FINGER_FRICTION = 1.0  # rubber pads; Bullet multiplies the two bodies' coefficients
-GUARD_DISTANCE = 0.006  # the last stretch before first contact runs in dynamics
-SWEEP_STEP = 0.005  # resolution of the kinematic free-space sweep
-APPROACH_SPEED = 0.15  # m/s in the guarded stretch
-TOP_GRASP_DEPTH = 0.035  # a top grasp's centre sits this far below the object's top
-TABLE_BACKOFF = 0.01  # retreat after a guarded stop on the table
-CLOSE_RATE = 2.5  # rad/s of the finger motor while closing
-CLOSING_TORQUE_FRACTION = 0.25
-STALL_WINDOW = 12  # steps
-STALL_TOLERANCE = 0.01  # rad moved over the window counts as stalled
-MAX_CLOSE_STEPS = 240
-SQUEEZE_STEPS = 40
-SQUEEZE_DELTA = 0.15  # rad
-LIFT_HEIGHT = 0.10
-LIFT_SPEED = 0.3  # m/s
-SHAKE_AMPLITUDE = 0.02  # m, vertical
-SHAKE_FREQUENCY = 2.5  # Hz
-SHAKE_CYCLES = 2
-HOLD_STEPS = 24
-STABLE_DROP = 0.03
-STABLE_MAX_TILT = math.radians(30.0)
-SETTLE_STEPS = 24
 BASE_MAX_FORCE = 400.0  # N, the constraint that carries the palm (the "arm")
-# Encoder noise beyond a few degrees is not a sensor.
-MAX_JOINT_NOISE_STD = 0.1  # rad
-PARK_HEIGHT = 2.0  # m: where the hand waits while the object settles, if its pre-grasp pose overlaps it
-# An upper bound on how far from its grasp centre the hand can touch anything (metres): from the
-# grasp centre to a knuckle, plus a whole open finger, plus a pad's thickness.
-HAND_REACH = (math.hypot(hand.KNUCKLE_X, hand.SPREAD_Y, hand.PALM_SIZE[2] / 2 + hand.KNUCKLE_HEIGHT - hand.GRASP_CENTRE_Z)
-              + hand.PROXIMAL_SIZE[2] + hand.DISTAL_SIZE[2] + hand.PROXIMAL_SIZE[0])
-
-
-def _quat_from_matrix(R: np.ndarray) -> list[float]:
-    """xyzw quaternion (PyBullet's order) of a rotation matrix, through scipy: a conversion by
-    hand loses the relative signs when the scalar part is 0 (every top grasp's half turn)."""
-    return [float(v) for v in Rotation.from_matrix(R).as_quat()]
-
-
-def _tilt(R: np.ndarray) -> float:
-    """Angle between a body's z axis (rotation ``R``, 3x3) and the world's vertical."""
-    return math.acos(max(-1.0, min(1.0, R[2, 2])))
-
-
-def hand_rotation(grasp: Grasp) -> np.ndarray:
-    """``R_world_palm`` (3, 3): palm +z along the approach, +x from finger 3 to fingers 1-2.
-
-    Side: z horizontal along ``psi``, y vertical (fingers 1 and 2 one above the other), so the
-    fingers close horizontally. Top: z down, x horizontal at ``psi + pi/2``.
-    """
-    c, s = math.cos(grasp.psi), math.sin(grasp.psi)
-    x = np.array([-s, c, 0.0])
-    z = np.array([c, s, 0.0]) if grasp.approach == "side" else np.array([0.0, 0.0, -1.0])
-    return np.column_stack([x, np.cross(z, x), z])
 
 
 class GraspWorld:
@@ -147,35 +97,12 @@ class GraspWorld:
     def check_object_pose(self, object_pose) -> tuple[float, float, float]:
         """``(x, y, theta)`` floats of one pose (``Pose2D``, sequence or tensor); NaN, inf,
         batched or off-table poses raise."""
-        x, y, theta = as_pose2d(object_pose, "object_pose").tolist()
-        limit = TABLE_HALF_EXTENT - self.spec.footprint_radius
-        if abs(x) > limit or abs(y) > limit:
-            raise ValueError(f"object pose ({x:.3f}, {y:.3f}) is off the table: |x| and |y| must be <= {limit:.3f} m "
-                             f"for the {self.spec.name}")
-        return x, y, theta
+        return procedure.check_object_pose(self.spec, object_pose)
 
     def check_grasp(self, grasp: Grasp, object_pose: tuple[float, float, float], reach: bool = True) -> None:
-        """Refuse a grasp the hand cannot carry out on this object: its grasp point off the
-        table, or (``reach``) the object beyond the hand's reach from anywhere on the approach
-        (pre-grasp to grasp point for a side grasp, the grasp point itself for a top grasp).
-        Aimed at a known pose, such a grasp would only ever miss."""
-        if not isinstance(grasp, Grasp):
-            raise TypeError(f"grasp must be a probgrasp.Grasp, got {type(grasp).__name__}: {grasp!r}")
-        if abs(grasp.x) > TABLE_HALF_EXTENT or abs(grasp.y) > TABLE_HALF_EXTENT:
-            raise ValueError(f"grasp point ({grasp.x:.3f}, {grasp.y:.3f}) is off the table (|x|, |y| <= {TABLE_HALF_EXTENT} m)")
-        point = np.array([grasp.x, grasp.y])
-        start = point
-        if grasp.approach == "side":
-            start = point - PREGRASP_DISTANCE * np.array([math.cos(grasp.psi), math.sin(grasp.psi)])
-        segment = point - start
-        centre = np.array(object_pose[:2])
-        u = 0.0 if not segment.any() else float(np.clip((centre - start) @ segment / (segment @ segment), 0.0, 1.0))
-        distance = float(np.linalg.norm(centre - (start + u * segment)))
-        limit = HAND_REACH + self.spec.footprint_radius
-        if reach and distance > limit:
-            raise ValueError(f"grasp {grasp} cannot reach the {self.spec.name} at ({centre[0]:.3f}, {centre[1]:.3f}): its approach "
-                             f"passes {distance:.3f} m from the object, beyond the hand's reach of {limit:.3f} m (an episode, "
-                             f"whose planner does not know the pose, executes it as a miss: execute(..., allow_miss=True))")
+        """Refuse a grasp the hand cannot carry out on this object (``procedure.check_grasp``):
+        its grasp point off the table, or (``reach``) the object beyond the hand's reach."""
+        procedure.check_grasp(self.spec, grasp, object_pose, reach)
 
     # -- the scene ---------------------------------------------------------------------------
     def _build_scene(self, x: float, y: float, theta: float, grasp: Grasp) -> None:
@@ -194,7 +121,7 @@ class GraspWorld:
         self.object = load_object(c, self.spec, [x, y, base_offset_z(self.spec) + 1e-4], orientation)
 
         self.R_palm = hand_rotation(grasp)
-        self.hand = p.loadURDF(str(hand.HAND_URDF), self._palm_position(grasp, 0.0), _quat_from_matrix(self.R_palm),
+        self.hand = p.loadURDF(str(hand.HAND_URDF), self._palm_position(grasp, 0.0), quat_from_matrix(self.R_palm),
                                flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
         if not self._joint_index:
             for j in range(p.getNumJoints(self.hand, physicsClientId=c)):
@@ -206,9 +133,9 @@ class GraspWorld:
             p.changeDynamics(self.hand, j, lateralFriction=FINGER_FRICTION, physicsClientId=c)
         p.changeDynamics(self.hand, -1, lateralFriction=FINGER_FRICTION, physicsClientId=c)
         self.base_constraint = p.createConstraint(self.hand, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
-                                                  self._palm_position(grasp, 0.0), childFrameOrientation=_quat_from_matrix(self.R_palm),
+                                                  self._palm_position(grasp, 0.0), childFrameOrientation=quat_from_matrix(self.R_palm),
                                                   physicsClientId=c)
-        self._orientation = _quat_from_matrix(self.R_palm)
+        self._orientation = quat_from_matrix(self.R_palm)
         self._flex = [self._joint_index[n] for n in hand.FLEX_JOINTS]
         self._spread = [self._joint_index[n] for n in hand.SPREAD_JOINTS]
         for j in self._spread:
@@ -220,17 +147,8 @@ class GraspWorld:
     def _max_torque(self, joint: int) -> float:
         return p.getJointInfo(self.hand, joint, physicsClientId=self.client)[10]
 
-    def _grasp_point(self, grasp: Grasp) -> np.ndarray:
-        if grasp.approach == "side":
-            return np.array([grasp.x, grasp.y, self.spec.grasp_height])
-        return np.array([grasp.x, grasp.y, self.spec.height - TOP_GRASP_DEPTH])
-
     def _palm_position(self, grasp: Grasp, depth: float) -> list[float]:
-        """Palm origin with the grasp centre ``depth`` metres along the approach from the
-        pre-grasp point (``depth = PREGRASP_DISTANCE`` puts it on the grasp point)."""
-        approach = self.R_palm[:, 2]
-        centre = self._grasp_point(grasp) + approach * (depth - PREGRASP_DISTANCE)
-        return list(centre - self.R_palm @ np.array([0.0, 0.0, hand.GRASP_CENTRE_Z]))
+        return procedure.palm_position(self.spec, grasp, self.R_palm, depth)
 
     def _move_base(self, position) -> None:
         p.changeConstraint(self.base_constraint, jointChildPivot=list(position), jointChildFrameOrientation=self._orientation,
@@ -270,7 +188,7 @@ class GraspWorld:
     def _object_pose2d(self) -> tuple[list[float], bool]:
         """Planar pose ``[x, y, theta]`` of the object and whether it stands upright."""
         position, R = self._object_state()
-        return [float(position[0]), float(position[1]), math.atan2(R[1, 0], R[0, 0])], _tilt(R) < STABLE_MAX_TILT
+        return [float(position[0]), float(position[1]), math.atan2(R[1, 0], R[0, 0])], tilt(R) < STABLE_MAX_TILT
 
     # -- the attempt -------------------------------------------------------------------------
     def _approach(self, grasp: Grasp) -> tuple[float, str]:
@@ -323,41 +241,13 @@ class GraspWorld:
         return depth, "reached"
 
     def _close_fingers(self) -> None:
-        """Guarded closing with the BH8 coupling; one motor per finger."""
-        dq = CLOSE_RATE * DT
-        fingers = [(self._joint_index[f"{f}_j1"], self._joint_index[f"{f}_j2"]) for f in hand.FINGERS]
-        state = {f: "coupled" for f in fingers}  # coupled -> distal -> stopped
-        history = []
-        links = {j: j for pair in fingers for j in pair}  # a joint's child link has the joint's index
+        """Guarded closing with the BH8 coupling (``procedure.FingerCloser``); a joint's child
+        link has the joint's index, so the touching links name the joints to stop."""
+        closer = FingerCloser((self._joint_index[f"{f}_j1"], self._joint_index[f"{f}_j2"]) for f in hand.FINGERS)
         for _ in range(MAX_CLOSE_STEPS):
             touching = self._touching_links()
             q = {j: v for j, v in zip(self._flex, self._joint_positions(self._flex))}
-            history.append(q)
-            stalled = {}
-            if len(history) > STALL_WINDOW:
-                old = history[-STALL_WINDOW - 1]
-                stalled = {j: abs(q[j] - old[j]) < STALL_TOLERANCE for j in self._flex}
-            for finger in fingers:
-                j1, j2 = finger
-                if state[finger] == "coupled":
-                    if links[j2] in touching or stalled.get(j2, False):
-                        state[finger] = "stopped"
-                    elif links[j1] in touching or stalled.get(j1, False) or self._targets[j1] >= hand.PROXIMAL_LIMIT:
-                        state[finger] = "distal"
-                    else:
-                        self._targets[j1] = min(hand.PROXIMAL_LIMIT, self._targets[j1] + dq)
-                        self._targets[j2] = min(hand.DISTAL_LIMIT, hand.DISTAL_COUPLING * self._targets[j1])
-                if state[finger] == "distal":
-                    self._targets[j1] = min(self._targets[j1], q[j1] + 0.01)  # hold where it was stopped
-                    if links[j2] in touching or stalled.get(j2, False) or self._targets[j2] >= hand.DISTAL_LIMIT:
-                        state[finger] = "stopped"
-                    else:
-                        self._targets[j2] = min(hand.DISTAL_LIMIT, self._targets[j2] + dq)
-                if state[finger] == "stopped":
-                    # Hold gently where the links are (targets a little inside keep the touch).
-                    self._targets[j1] = min(self._targets[j1], q[j1] + 0.01)
-                    self._targets[j2] = min(self._targets[j2], q[j2] + 0.01)
-            if all(s == "stopped" for s in state.values()):
+            if closer.update(q, touching, self._targets):
                 break
             self._step()
 
@@ -375,28 +265,11 @@ class GraspWorld:
         return "palm" if link == -1 else p.getJointInfo(self.hand, link, physicsClientId=self.client)[12].decode()
 
     def _epsilon(self) -> float:
-        """Ferrari-Canny epsilon of the current contacts, merged per link.
-
-        Bullet reports up to four manifold points per link pair; each link's contact is merged
-        into one point (force-weighted centroid, mean normal), so a finger counts once.
-        """
-        contacts = self._contacts()
-        if not contacts["points"]:
-            return 0.0
-        links = np.array(contacts["links"])
-        points, normals = np.array(contacts["points"]), np.array(contacts["normals"])
-        forces = np.array(contacts["forces"]) + 1e-9
-        merged_points, merged_normals = [], []
-        for link in np.unique(links):
-            mask = links == link
-            w = forces[mask] / forces[mask].sum()
-            merged_points.append(w @ points[mask])
-            n = w @ normals[mask]
-            merged_normals.append(n / max(np.linalg.norm(n), 1e-12))
+        """Ferrari-Canny epsilon of the current contacts, merged per link (Bullet reports up to
+        four manifold points per link pair)."""
         centre, _ = self._object_state()
         centre = centre + np.array([0, 0, self.spec.height / 2 - base_offset_z(self.spec)])
-        return quality.epsilon(np.array(merged_points), np.array(merged_normals), FINGER_FRICTION * self.spec.friction,
-                               center=centre, char_length=self.spec.char_length)
+        return procedure.contact_epsilon(self._contacts(), centre, self.spec)
 
     def _lift_and_shake(self, grasp: Grasp) -> None:
         base = np.array(self._palm_position(grasp, self._depth))
@@ -416,7 +289,7 @@ class GraspWorld:
     def _is_held(self, rest_z: float) -> bool:
         position, R = self._object_state()
         lifted = position[2] - rest_z > LIFT_HEIGHT - STABLE_DROP
-        upright = _tilt(R) < STABLE_MAX_TILT
+        upright = tilt(R) < STABLE_MAX_TILT
         fingers = {self._link_name(link).split("_")[0] for link in self._touching_links()} - {"palm"}
         return bool(lifted and upright and len(fingers) >= 2)
 
@@ -441,9 +314,7 @@ class GraspWorld:
             raise RuntimeError("this GraspWorld is closed; create a new one (or use it as a `with` block) to execute grasps")
         x, y, theta = self.check_object_pose(object_pose)
         self.check_grasp(grasp, (x, y, theta), reach=not allow_miss)
-        if isinstance(trace_every, bool) or not isinstance(trace_every, int) or trace_every < 0:
-            raise ValueError(f"trace_every must be an int >= 0, got {trace_every!r}")
-        self._trace_every, self._trajectory = trace_every, []
+        self._trace_every, self._trajectory = procedure.check_trace_every(trace_every), []
         self._build_scene(x, y, theta, grasp)
         if p.getClosestPoints(self.hand, self.object, 0.0, physicsClientId=self.client):
             # The pre-grasp pose overlaps the object: keep the hand out of the way while the
@@ -467,9 +338,8 @@ class GraspWorld:
         if any(pads):
             # Squeeze: full torque, but aim only SQUEEZE_DELTA beyond where each joint stopped, so
             # a finger that slips off does not swing through and fling the object.
-            limits = [hand.PROXIMAL_LIMIT, hand.DISTAL_LIMIT] * len(hand.FINGERS)
             q = self._joint_positions(self._flex)
-            self._targets.update({j: min(limit, qj + SQUEEZE_DELTA) for j, qj, limit in zip(self._flex, q, limits)})
+            self._targets.update({j: min(limit, qj + SQUEEZE_DELTA) for j, qj, limit in zip(self._flex, q, procedure.FLEX_LIMITS)})
             self._torque.update({j: self._max_torque(j) for j in self._flex})
             self._step(SQUEEZE_STEPS)
             epsilon = self._epsilon()
