@@ -76,6 +76,27 @@ def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(vertices, dtype=np.float64).reshape(-1, 3), np.asarray(faces, dtype=np.int64).reshape(-1, 3)
 
 
+def read_obj_parts(path) -> list[np.ndarray]:
+    """Vertices ``(V_k, 3)`` of each part (``o`` group) of an OBJ file, those its faces use; a file
+    without ``o`` lines is one part. What a simulator colliding with each part's convex hull
+    needs (a V-HACD decomposition's parts)."""
+    vertices, _ = read_mesh(path)  # checks every line and index
+    parts, current, seen = [], [], 0
+    for line in Path(path).read_text(errors="replace").splitlines():
+        fields = line.split()
+        if not fields:
+            continue
+        if fields[0] == "o" and current:
+            parts.append(current)
+            current = []
+        elif fields[0] == "v":
+            seen += 1
+        elif fields[0] == "f":
+            current += [i - 1 if i > 0 else seen + i for i in (int(v.split("/")[0]) for v in fields[1:])]
+    parts.append(current)
+    return [vertices[np.unique(part)] for part in parts if part]
+
+
 def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
     data = path.read_bytes()
     count = struct.unpack("<I", data[80:84])[0] if len(data) >= 84 else -1

@@ -75,7 +75,8 @@ OBJECTS: dict[str, ObjectSpec] = {
         ObjectSpec("box", "box", (0.07, 0.05, 0.14), mass=0.30, friction=0.6, grasp_height=0.07, char_length=0.07, footprint_radius=0.043, rgba=(0.85, 0.55, 0.2, 1.0), symmetry=2),
         ObjectSpec("cylinder", "cylinder", (0.035, 0.035, 0.14), mass=0.30, friction=0.6, grasp_height=0.07, char_length=0.07, footprint_radius=0.035, rgba=(0.2, 0.6, 0.85, 1.0), symmetry=0),
         # pybullet_data's mug: body radius 41 mm, 100 mm tall, handle along +y out to 81 mm.
-        # Bullet collides with the convex hull of its collision mesh, so the handle's hole is filled.
+        # Bullet collides with the convex hull of each part of its collision mesh: the body and the
+        # pieces of the handle, whose hole stays open.
         ObjectSpec("mug", "mesh", (0.041, 0.081, 0.10), mass=0.25, friction=0.6, grasp_height=0.05, char_length=0.05, footprint_radius=0.081, mesh_urdf="objects/mug.urdf", rgba=(0.9, 0.2, 0.2, 1.0)),
     )
 }
