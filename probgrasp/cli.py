@@ -84,13 +84,13 @@ def method_spec(text: str) -> str:
 
 
 def world_spec(text: str) -> str:
-    """A world: ``pybullet`` or ``replay:PATH`` with a file at PATH (``probgrasp.sim.worlds``);
-    returned as given."""
+    """A world: ``pybullet``, ``mujoco`` (with the mujoco package) or ``replay:PATH`` with a file at
+    PATH (``probgrasp.sim.worlds``); returned as given."""
     from probgrasp.sim.worlds import parse_world
 
     try:
         parse_world(text)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, ModuleNotFoundError) as e:
         raise argparse.ArgumentTypeError(str(e)) from None
     return text
 
@@ -183,6 +183,8 @@ def _demo(args) -> int:
         true_pose = world.recorded_pose
     recording = args.out / "episode.rrd"  # the recorder creates OUT
     print(f"probgrasp demo: the {args.object}, {args.uncertainty} uncertainty, {args.method} planner, seed {args.seed}, world {args.world}")
+    if args.world == "mujoco":
+        print("the models are per world: these were learned in the world their recipe names (the shipped ones in PyBullet)")
     if args.world.startswith("replay:") and true_pose is None:
         print("the recording holds no true pose: the one drawn from the prior is not the object's, and neither are the pose errors")
     header = f"{'attempt':>7}  {'mode':7}  {'E[stable]':>9}  {'E[H]':>6}  {'stable':>6}  {'epsilon':>7}  {'H(w)':>6}  {'H(kNN)':>7}  {'ESS':>6}  {'pos err':>8}  {'ang err':>7}"
@@ -362,8 +364,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=directory, default=Path("logs/demo"), help="output directory")
     demo.add_argument("--models-dir", type=existing_directory, default=None, help=MODELS_DIR_HELP)
     demo.add_argument("--world", type=world_spec, default="pybullet",
-                      help="where the grasps are made: pybullet (simulated), or replay:PATH (the attempts recorded in PATH, "
-                           "answered only to the grasps that were made)")
+                      help="where the grasps are made: pybullet (simulated), mujoco (simulated in MuJoCo: pip install "
+                           "probgrasp[mujoco]; the shipped models were learned in PyBullet), or replay:PATH (the attempts recorded "
+                           "in PATH, answered only to the grasps that were made)")
     demo.add_argument("--save-attempts", type=output_file, default=None, metavar="PATH",
                       help="write every attempt's result to PATH, one JSON line each, for --world replay:PATH")
     demo.set_defaults(func=_demo)

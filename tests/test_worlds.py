@@ -3,6 +3,7 @@ world serves recorded attempts only to the grasps that were made, and an episode
 the attempts it recorded ends with the same belief."""
 
 import dataclasses
+import importlib.util
 import json
 import math
 
@@ -16,6 +17,8 @@ from probgrasp.sim.attempts import AttemptLog, attempt_record, read_attempts
 from probgrasp.sim.replay import ReplayMismatch, ReplayWorld
 from probgrasp.sim.world import GraspWorld
 from probgrasp.sim.worlds import open_world, parse_world
+
+NO_MUJOCO = pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="the mujoco package is not installed (pip install probgrasp[mujoco])")
 
 POSE = (0.0, 0.01, 0.0)
 # A side grasp that holds, an off-centre top grasp that touches and fails, a grasp that misses (beyond
@@ -40,11 +43,17 @@ def recorded(tmp_path_factory):
     return results, files
 
 
-@pytest.fixture(scope="module", params=["pybullet", "replay", "replay-without-poses"])
+def mujoco_world(*args, **kwargs):
+    from probgrasp.sim.mujoco_world import MuJoCoWorld
+
+    return MuJoCoWorld(*args, **kwargs)
+
+
+@pytest.fixture(scope="module", params=["pybullet", pytest.param("mujoco", marks=NO_MUJOCO), "replay", "replay-without-poses"])
 def case(request, recorded):
     _, files = recorded
-    make = {"pybullet": lambda: GraspWorld("box", seed=0), "replay": lambda: ReplayWorld(files["known"]),
-            "replay-without-poses": lambda: ReplayWorld(files["unknown"])}[request.param]
+    make = {"pybullet": lambda: GraspWorld("box", seed=0), "mujoco": lambda: mujoco_world("box", seed=0),
+            "replay": lambda: ReplayWorld(files["known"]), "replay-without-poses": lambda: ReplayWorld(files["unknown"])}[request.param]
     return conformance.WorldCase(request.param, "box", make, ATTEMPTS)
 
 
@@ -187,8 +196,9 @@ def test_world_specs(recorded):
     _, files = recorded
     assert parse_world("pybullet") == ("pybullet", None)
     assert parse_world(f"replay:{files['known']}") == ("replay", files["known"])
-    for spec, error, match in (("mujoco", ValueError, "unknown world 'mujoco'; known: pybullet, replay:PATH"),
-                               ("pybullet:x", ValueError, "unknown world"), ("replay:", ValueError, "needs the attempts file"),
+    for spec, error, match in (("gazebo", ValueError, "unknown world 'gazebo'; known: pybullet, mujoco, replay:PATH"),
+                               ("pybullet:x", ValueError, "unknown world"), ("mujoco:x", ValueError, "unknown world"),
+                               ("replay:", ValueError, "needs the attempts file"),
                                ("replay:/no/such.jsonl", FileNotFoundError, "no attempts file at /no/such.jsonl"),
                                (3, ValueError, "a world is a World or one of")):
         with pytest.raises(error, match=match):
@@ -197,6 +207,36 @@ def test_world_specs(recorded):
         assert isinstance(world, ReplayWorld)
     with open_world("pybullet", "box", seed=4) as world:
         assert isinstance(world, GraspWorld) and world.seed == 4
+
+
+@NO_MUJOCO
+def test_the_mujoco_world_by_name():
+    from probgrasp.sim.mujoco_world import MuJoCoWorld
+
+    assert parse_world("mujoco") == ("mujoco", None)
+    with open_world("mujoco", "cylinder", seed=3) as world:
+        assert isinstance(world, MuJoCoWorld) and world.seed == 3 and world.object_name == "cylinder"
+
+
+def without_mujoco(monkeypatch):
+    """This process as if the mujoco package were not installed."""
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "mujoco" else find_spec(name, *a))
+
+
+def test_the_mujoco_world_without_mujoco_says_how_to_install_it(monkeypatch, capsys):
+    import probgrasp.gp.checkpoint as checkpoint
+    from probgrasp.cli import main
+
+    without_mujoco(monkeypatch)
+    with pytest.raises(ModuleNotFoundError, match=r"needs the mujoco package, which is not installed: pip install probgrasp\[mujoco\]"):
+        parse_world("mujoco")
+    monkeypatch.setattr(checkpoint, "load_models", lambda *a, **k: pytest.fail("models loaded before the world was checked"))
+    with pytest.raises(ModuleNotFoundError, match=r"pip install probgrasp\[mujoco\]"):
+        run_episode(large_uncertainty(), "box", "stability", world="mujoco")
+    with pytest.raises(SystemExit) as exit_:
+        main(["demo", "--world", "mujoco"])
+    assert exit_.value.code == 2 and "argument --world: world 'mujoco' needs the mujoco package" in capsys.readouterr().err
 
 
 # -- episodes ------------------------------------------------------------------------------------
@@ -252,7 +292,7 @@ def test_a_replay_with_another_planner_is_refused_and_saves_nothing(tmp_path):
 
 
 @pytest.mark.parametrize("world, error, match", [
-    ("mujoco", ValueError, "unknown world 'mujoco'"),
+    ("gazebo", ValueError, "unknown world 'gazebo'"),
     ("replay:/no/such.jsonl", FileNotFoundError, "no attempts file"),
     (object(), TypeError, "world must be a World or a spec string"),
 ])
@@ -274,7 +314,7 @@ def test_run_episode_refuses_a_world_of_another_object(recorded):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--world", "mujoco"], "argument --world: unknown world 'mujoco'; known: pybullet, replay:PATH"),
+    (["--world", "gazebo"], "argument --world: unknown world 'gazebo'; known: pybullet, mujoco, replay:PATH"),
     (["--world", "replay:/no/such.jsonl"], "argument --world: world 'replay:/no/such.jsonl': no attempts file at /no/such.jsonl"),
     (["--world", "replay:"], "argument --world: world 'replay:': a replay needs the attempts file"),
 ])

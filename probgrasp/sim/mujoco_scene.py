@@ -57,8 +57,8 @@ def build_model(spec: ObjectSpec) -> mujoco.MjModel:
     scene.worldbody.add_body(name=ARM_BODY, mocap=True)
     scene.add_equality(type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY, name1="palm", name2=ARM_BODY, solref=list(ARM_SOLREF),
                        data=[0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0])  # no offset: the palm sits on the arm's frame
-    # A plane: MuJoCo's plane colliders give a standing object several contacts (its box-box
-    # and convex ones would do too, with more work); nothing leaves the table's square anyway.
+    # A plane, whose colliders give a standing object several contacts; unlike PyBullet's 1 m
+    # square table it has no edge (an object pushed past |x| or |y| = 0.5 m would not fall).
     scene.worldbody.add_geom(name=TABLE_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[TABLE_HALF_EXTENT, TABLE_HALF_EXTENT, 0.05],
                              rgba=[0.6, 0.5, 0.4, 1])
     body = scene.worldbody.add_body(name=OBJECT_BODY)

@@ -1,24 +1,30 @@
-"""Worlds by name: ``"pybullet"`` (the simulator, the default) or ``"replay:PATH"`` (the attempts
-recorded in a file), as ``run_episode(world=...)`` and ``probgrasp demo --world`` take them."""
+"""Worlds by name: ``"pybullet"`` (the simulator, the default), ``"mujoco"`` (the same attempt in
+MuJoCo, with the optional ``mujoco`` package) or ``"replay:PATH"`` (the attempts recorded in a
+file), as ``run_episode(world=...)`` and ``probgrasp demo --world`` take them."""
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 from probgrasp.sim.protocol import World
 
-WORLD_KINDS = ("pybullet", "replay")
-WORLD_SPECS = "pybullet, replay:PATH"  # for messages and help
+WORLD_KINDS = ("pybullet", "mujoco", "replay")
+WORLD_SPECS = "pybullet, mujoco, replay:PATH"  # for messages and help
+MUJOCO_MISSING = "world 'mujoco' needs the mujoco package, which is not installed: pip install probgrasp[mujoco]"
 
 
 def parse_world(spec: str) -> tuple[str, Path | None]:
-    """``(kind, path)`` of a world spec: ``("pybullet", None)`` or ``("replay", PATH)``.
-    ``ValueError`` for another kind or a replay without a path, ``FileNotFoundError`` for a
-    replay file that is not there."""
+    """``(kind, path)`` of a world spec: ``("pybullet", None)``, ``("mujoco", None)`` or
+    ``("replay", PATH)``. ``ValueError`` for another kind or a replay without a path,
+    ``FileNotFoundError`` for a replay file that is not there, ``ModuleNotFoundError`` for
+    ``mujoco`` without the mujoco package (checked without importing it)."""
     if not isinstance(spec, str):
         raise ValueError(f"a world is a World or one of {WORLD_SPECS}, got {type(spec).__name__}: {spec!r}")
     kind, colon, rest = spec.partition(":")
-    if kind == "pybullet" and not colon:
+    if kind in ("pybullet", "mujoco") and not colon:
+        if kind == "mujoco" and importlib.util.find_spec("mujoco") is None:
+            raise ModuleNotFoundError(MUJOCO_MISSING, name="mujoco")
         return kind, None
     if kind == "replay":
         if not rest:
@@ -37,6 +43,10 @@ def open_world(spec: str, object: str, seed: int = 0) -> World:
         from probgrasp.sim.replay import ReplayWorld
 
         return ReplayWorld(path, object=object)
+    if kind == "mujoco":
+        from probgrasp.sim.mujoco_world import MuJoCoWorld
+
+        return MuJoCoWorld(object, seed=seed)
     from probgrasp.sim.world import GraspWorld
 
     return GraspWorld(object, seed=seed)
