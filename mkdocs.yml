@@ -86,6 +86,7 @@ nav:
       - Priors: guide/priors.md
       - Episodes and studies: guide/studies.md
       - Which object is it?: guide/identity.md
+      - "Worlds: PyBullet, MuJoCo, replays": guide/worlds.md
       - Connecting a real hand: guide/real-hand.md
       - What is validated: guide/validation.md
       - Repository layout: guide/layout.md
