@@ -137,3 +137,14 @@ def test_an_episode_runs_on_the_mujoco_world():
         assert len(attempt["joint_angles"]) == 6 and all(math.isfinite(v) for v in attempt["joint_angles"])
     assert world.model is not None  # an instance is the caller's: the episode leaves it open
     world.close()
+
+
+def test_the_comparison_of_worlds_tiny_preset(tmp_path):
+    import json
+
+    from experiments.compare_worlds import main
+
+    report = main(["--attempts", "2", "--objects", "box", "--out", str(tmp_path)])
+    (row,) = json.loads((tmp_path / "compare_worlds.json").read_text())["objects"]
+    assert row == report["objects"][0] and row["object"] == "box"
+    assert row["seconds_per_attempt"]["mujoco"] > 0 and 0.0 <= row["same_pads"] <= 1.0
