@@ -8,7 +8,8 @@ import pytest
 from probgrasp.cli import main
 from probgrasp.record import is_recording, view
 
-EXPERIMENTS = ("belief_accuracy", "benchmark_belief", "benchmark_planning", "benchmark_sim", "calibration", "identity", "model_accuracy")
+EXPERIMENTS = ("belief_accuracy", "benchmark_belief", "benchmark_planning", "benchmark_sim", "calibration", "compare_worlds", "identity",
+               "model_accuracy")
 
 
 def refused(capsys, main_, argv, option) -> str:
