@@ -126,4 +126,5 @@ nav:
       - "2026-12-19: how the current checkpoints were built": notes/2026-12-19-checkpoint-recipe.md
       - "2026-12-23: one likelihood with the error it has": notes/2026-12-23-joint-likelihood.md
       - "2026-12-23: room for information, against an oracle": notes/2026-12-23-oracle.md
+      - "2026-12-23: where information pays, a regime sweep": notes/2026-12-23-regime-sweep.md
   - Changelog: changelog.md

@@ -177,28 +177,44 @@ def oracle_from(method: str) -> int | None:
     return options.get("from_attempt", PLANNERS[name].from_attempt) if PLANNERS[name].oracle else None
 
 
+# Resamples per tail of a decision's corrected interval and p-value: a family of m comparisons
+# needs p-values resolved well below ALPHA / m, and intervals at level 1 - ALPHA / m whose tails
+# hold more than a few resamples.
+TAIL_RESAMPLES = 20
+
+
+def family_resamples(num_resamples: int, family_size: int) -> int:
+    """Resamples for a family of ``family_size`` decisions: ``num_resamples``, or more where the
+    corrected tails (``ALPHA / (2 m)``) would hold fewer than ``TAIL_RESAMPLES`` of them."""
+    return max(num_resamples, int(np.ceil(TAIL_RESAMPLES * 2 * max(1, family_size) / ALPHA)))
+
+
 def decide(compared: list[dict], num_resamples: int, seed: int, episodes: list[dict], attempts: int) -> list[dict]:
     """The study's decisions: the family of every planner's (not an oracle's) mean-attempts
-    comparison against ``BASELINE``, each with its Holm-adjusted p-value ``p_holm``, its
-    Bonferroni interval ``ci_corrected`` (level ``1 - ALPHA / m``, the same resamples as
-    ``ci95``), its ``ratio`` of mean attempts to the baseline's and its ``decision``
-    (``probgrasp.decisions.decision``). These are the comparisons the results page states."""
+    comparison against ``BASELINE``, each with its sign-flip p-value and Holm-adjusted p-value
+    ``p_holm``, its Bonferroni interval ``ci_corrected`` (level ``1 - ALPHA / m``), both on
+    ``family_resamples`` resamples (``resamples``), its ``ratio`` of mean attempts to the
+    baseline's and its ``decision`` (``probgrasp.decisions.decision``). These are the
+    comparisons the results page states."""
     family = [c for c in compared if c["metric"] == "mean_attempts" and not is_oracle(c["method"])]
-    adjusted = holm([c["p_value"] for c in family])
+    resamples = family_resamples(num_resamples, len(family))
     level = 1 - ALPHA / max(1, len(family))
-    out = []
-    for c, p_holm in zip(family, adjusted):
+    rows = []
+    for c in family:
         obj, unc, method = c["object"], c["uncertainty"], c["method"]
         _, diff = paired_differences(episodes, obj, unc, method, BASELINE, attempts)
-        means = bootstrap_means(diff[:, -1:], num_resamples, derive_seed(seed, "bootstrap", obj, unc, method))
-        lo, hi = percentile_interval(means, level)[0]
+        attempts_diff = diff[:, -1:]
+        p = float(sign_flip_pvalues(attempts_diff, resamples, derive_seed(seed, "sign-flip", obj, unc, method))[0])
+        lo, hi = percentile_interval(bootstrap_means(attempts_diff, resamples, derive_seed(seed, "bootstrap", obj, unc, method)), level)[0]
         base = float(np.mean([attempts_to_success(e, attempts) for e in episodes if e["object"] == obj
                               and e["trial"]["uncertainty"] == unc and e["method"] == BASELINE]))
-        out.append({"object": obj, "uncertainty": unc, "method": method, "baseline": BASELINE, "trials": c["trials"],
-                    "difference": c["difference"], "ratio": (base + c["difference"]) / base, "p_value": c["p_value"],
-                    "p_holm": float(p_holm), "ci_corrected": [float(lo), float(hi)], "level": level,
-                    "decision": decision(c["difference"], float(p_holm))})
-    return out
+        rows.append({"object": obj, "uncertainty": unc, "method": method, "baseline": BASELINE, "trials": c["trials"],
+                     "difference": c["difference"], "ratio": (base + c["difference"]) / base, "p_value": p,
+                     "ci_corrected": [float(lo), float(hi)], "level": level, "resamples": resamples})
+    for row, p_holm in zip(rows, holm([r["p_value"] for r in rows])):
+        row["p_holm"] = float(p_holm)
+        row["decision"] = decision(row["difference"], row["p_holm"])
+    return rows
 
 
 ROOM = 0.2  # attempts: a cell whose baseline is this far above the second-attempt oracle leaves room

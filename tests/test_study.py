@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from probgrasp.decisions import paired_bootstrap
-from probgrasp.study import add_arguments, cells, check_arguments, comparisons, decide, episode_metrics, information, make_trials
+from probgrasp.study import (add_arguments, cells, check_arguments, comparisons, decide, episode_metrics, family_resamples, information,
+                             make_trials)
 
 
 def args_for(*argv):
@@ -112,6 +113,9 @@ def test_decisions_and_cells_on_a_cell_where_one_planner_pays():
     lo95, hi95 = next(c["ci95"] for c in compared if c["method"] == "informative" and c["metric"] == "mean_attempts")
     assert by["informative"]["ci_corrected"][0] <= lo95 and hi95 <= by["informative"]["ci_corrected"][1]  # wider: corrected
     assert by["lookahead"]["decision"] == "not decided" and by["lookahead"]["p_value"] == 1.0 and by["lookahead"]["p_holm"] == 1.0
+    assert by["informative"]["resamples"] == 2000 == family_resamples(2000, 2)
+    # A family of 60 needs its p-values resolved below 0.05 / 60 and 20 resamples in each corrected tail.
+    assert family_resamples(2000, 60) == 48000 and 20 <= 48000 * 0.05 / (2 * 60)
     (cell,) = cells(episodes, ["box"], ["large"], methods, 3, decided, 2000, 0)
     assert cell["baseline_first_success"] == pytest.approx(0.25) and cell["baseline_mean_attempts"] == pytest.approx(base)
     assert cell["oracles"]["known_pose"]["mean_attempts"] == pytest.approx(1.0)
