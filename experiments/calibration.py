@@ -1,7 +1,8 @@
 """Simulation-based calibration of the belief against the simulator.
 
     python -m experiments.calibration --objects box,cylinder,mug --uncertainty large,very_large \\
-        --methods stability,informative --poses 400 --attempts 3 --seed S --out DIR [--particles 500] [--grasps 60]
+        --methods stability,informative --poses 400 --attempts 3 --seed S --out DIR [--particles 500] [--grasps 60] \\
+        [--world pybullet|mujoco|replay:DIR] [--save-attempts DIR]
 
 For each object, uncertainty level and method, ``--poses`` true poses are drawn from the prior
 (the same poses for every method); in each, the planner chooses ``--attempts`` grasps in turn,
@@ -11,6 +12,11 @@ belief's CDF at the truth is recorded for x, y and theta (theta modulo the objec
 the cylinder's heading is not reported; ``probgrasp.inference.summaries.posterior_cdf``). A calibrated
 belief holds the truth inside its central 90% interval in 90% of runs and inside its 50% one in
 50% (``probgrasp.coverage``).
+
+``--world`` says where the grasps are made (``pybullet``, the default, or ``mujoco``); a run with
+``--save-attempts DIR`` writes each trial's attempts to ``DIR/OBJECT_UNCERTAINTY_METHOD_POSE.jsonl``
+(``probgrasp.runner.Trial.attempts_file``), and ``--world replay:DIR`` with the same settings
+replays them: the same episodes, from the recorded readings.
 
 Writes ``OUT/calibration.json`` (the coverage rows with 95% Wilson intervals and rank
 histograms, the band counts, the config and library versions, and every episode with its
@@ -27,20 +33,21 @@ from pathlib import Path
 from experiments._args import existing_dir, method_spec, output_dir, seed, uncertainty_levels
 from probgrasp.coverage import band_summary, coverage_rows, markdown, plot
 from probgrasp.io import atomic_write, write_json
-from probgrasp.runner import Trial, apply_preset, derive_seed, run_trials, sweep_output, unfinished
+from probgrasp.runner import Trial, apply_preset, check_sweep_world, derive_seed, in_world, run_trials, sweep_output, unfinished
 
 PRESETS = {"tiny": dict(objects="box", uncertainty="large", methods="stability", poses=2, attempts=2, particles=100, grasps=20, workers=1)}
 
 
 def trials(args) -> list[Trial]:
     """One trial per object, level, method and pose; the true pose's seed leaves the method out,
-    so every method meets the same poses."""
-    return [Trial(object=obj, uncertainty=level, method=method, trial=i, seed=derive_seed(args.seed, "calibration-run", obj, level, method, i),
+    so every method meets the same poses. Each is made in ``--world`` (a replay's directory: each
+    trial's own file, ``probgrasp.runner.in_world``)."""
+    return in_world([Trial(object=obj, uncertainty=level, method=method, trial=i, seed=derive_seed(args.seed, "calibration-run", obj, level, method, i),
                   pose_seed=derive_seed(args.seed, "calibration", obj, level, i), attempts=args.attempts, num_particles=args.particles,
                   num_grasps=args.grasps, num_samples=args.readings, stop_on_success=False, calibration=True,
                   models_dir=None if args.models_dir is None else str(args.models_dir))
             for obj in args.objects.split(",") for level in args.uncertainty.split(",") for method in args.methods.split(",")
-            for i in range(args.poses)]
+            for i in range(args.poses)], args.world, args.save_attempts)
 
 
 def write_report(out: Path, config: dict, episodes: list[dict], elapsed_s: float, quiet: bool) -> dict:
@@ -69,6 +76,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--seed", type=seed, default=0)
     parser.add_argument("--models-dir", type=existing_dir, default=None, help="read the objects' models from here first")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--world", default="pybullet", metavar="SPEC",
+                        help="where the grasps are made: pybullet, mujoco (pip install probgrasp[mujoco]) or replay:DIR, a directory "
+                             "of attempts files, one per trial, as --save-attempts DIR writes them")
+    parser.add_argument("--save-attempts", type=output_dir, default=None, metavar="DIR",
+                        help="write every trial's attempts to DIR/OBJECT_UNCERTAINTY_METHOD_POSE.jsonl, for --world replay:DIR")
     parser.add_argument("--out", type=output_dir, required=True)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
     parser.add_argument("--resume", action="store_true", help="continue the unfinished run in --out from its journal")
@@ -90,6 +102,10 @@ def main(argv=None) -> dict:
             get_object(name, models_dir=args.models_dir)
         except ValueError as e:
             parser.error(f"argument --objects: {e}")
+    try:
+        check_sweep_world(args.world, trials(args))  # a replay: every trial's attempts file is there
+    except (ValueError, FileNotFoundError, ModuleNotFoundError) as e:
+        parser.error(f"argument --world: {e}")
     if unfinished(args.out) and not args.resume:
         parser.error(f"argument --out: {args.out} holds the journal of an unfinished run: add --resume to continue it")
     from probgrasp.gp.training import library_versions

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -98,6 +99,33 @@ class Episode:
         return write_json(path, self.to_dict())
 
 
+class ModelsWorldWarning(UserWarning):
+    """An episode in another world than its models were learned in: the belief weighs this world's
+    readings with another world's sensor model (models are per world)."""
+
+
+def models_world_mismatch(worlds: dict[str, str], world_kind: str | None) -> str | None:
+    """The note for models learned in ``worlds`` (``{object: world}``) used in a world of kind
+    ``world_kind`` (``"pybullet"``, ``"mujoco"``; a replay's or a real hand's is not known: None),
+    or None when they agree."""
+    other = {obj: w for obj, w in worlds.items() if world_kind is not None and w != world_kind}
+    if not other:
+        return None
+    learned = ", ".join(f"the {obj}'s in {w}" for obj, w in other.items())
+    return (f"the grasps are made in {world_kind}, the models were learned elsewhere ({learned}): the belief weighs "
+            f"{world_kind}'s readings with another world's sensor model; for {world_kind}, build models with a recipe whose "
+            f'world is "{world_kind}"')
+
+
+def learned_worlds(models) -> dict[str, str]:
+    """``{object: world}`` of the learned models behind ``models`` (``LearnedGraspModels``, a
+    likelihood of them, ``ObjectModels`` or ``ObjectLikelihood``); models that do not say are left out."""
+    if isinstance(models, ObjectLikelihood):
+        models = models.models
+    parts = models.models if isinstance(models, ObjectModels) else [models if hasattr(models, "metadata") else getattr(models, "models", None)]
+    return {m.object_name: m.world for m in parts if isinstance(getattr(m, "world", None), str)}
+
+
 def seed_everything(seed: int) -> None:
     """torch, numpy and Python's RNGs (through Pyro) from one seed (``checks.MAX_SEED``: numpy's
     legacy generator takes 32 bits)."""
@@ -135,10 +163,12 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
 
     ``world``: where the grasps are executed, a ``probgrasp.sim.protocol.World`` of ``object``
     (the caller's: the episode does not close it) or a spec, ``"pybullet"`` (a ``GraspWorld``
-    seeded with ``seed``, the default) or ``"replay:PATH"`` (``probgrasp.sim.replay.ReplayWorld``:
+    seeded with ``seed``, the default), ``"mujoco"`` (a ``MuJoCoWorld``) or ``"replay:PATH"`` (``probgrasp.sim.replay.ReplayWorld``:
     the attempts recorded in PATH, served only to the grasps that were made; its true pose is
     ``ReplayWorld.recorded_pose``). ``save_attempts``: a path to write every attempt's result
     to, one JSON line each (``probgrasp.sim.attempts.AttemptLog``), for a later replay.
+    Models learned in another world than the one the grasps are made in (``"mujoco"`` with the
+    shipped, PyBullet-learned models) give a ``ModelsWorldWarning``.
 
     A prior over the object's identity (``probgrasp.priors.unknown_object``, with ``objects``):
     ``object`` is the object really there (the world spawns it; it must be one of the prior's),
@@ -227,6 +257,9 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
             drawn = gm.sample_prior(prior, 1, seed=seed + 7)
             true_pose = [float(drawn["x"][0]), float(drawn["y"][0]), float(drawn["theta"][0])]
         true_pose = as_pose2d(true_pose, "true_pose").tolist()
+        note = models_world_mismatch(learned_worlds(models), getattr(world, "kind", None))
+        if note is not None:
+            warnings.warn(note, ModelsWorldWarning, stacklevel=2)
         episode = Episode(object, method, seed, true_pose, motion, num_particles)
         current = list(true_pose)
         world.check_object_pose(true_pose)

@@ -14,6 +14,7 @@ import multiprocessing as mp
 import os
 import signal
 import threading
+import warnings
 import zlib
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -48,6 +49,56 @@ class Trial:
     # The identity's candidates: the prior is uniform over these objects with the uncertainty's
     # pose prior (``probgrasp.priors.unknown_object``); ``object`` is the one really there.
     objects: tuple[str, ...] | None = None
+    # Where the grasps are made (``probgrasp.sim.worlds``): ``pybullet``, ``mujoco`` or ``replay:FILE``
+    # (a sweep's ``replay:DIR`` gives each trial its own file: ``in_world``).
+    world: str = "pybullet"
+    save_attempts: str | None = None  # a file to write the episode's attempts to, for a replay
+
+    @property
+    def attempts_file(self) -> str:
+        """The name of this trial's attempts file in a sweep's directory of them (``in_world``):
+        ``<object>_<uncertainty>_<method>_<trial>.jsonl``, unique within a study or a calibration."""
+        return f"{self.object}_{self.uncertainty}_{self.method}_{self.trial}.jsonl"
+
+
+def in_world(trials: list[Trial], world: str = "pybullet", save_attempts=None) -> list[Trial]:
+    """``trials`` made in the sweep's ``world``: ``pybullet`` or ``mujoco`` as it is, ``replay:DIR``
+    each trial replaying ``DIR/<trial.attempts_file>``; with a ``save_attempts`` directory, each
+    trial writes its attempts to ``save_attempts/<trial.attempts_file>`` (the file a replay of
+    that trial reads). The world's kind and a replay's files are not checked here (``check_sweep_world``)."""
+    import dataclasses
+
+    kind, colon, rest = world.partition(":")
+    out = []
+    for t in trials:
+        spec = f"replay:{Path(rest) / t.attempts_file}" if kind == "replay" and colon else world
+        saved = None if save_attempts is None else str(Path(save_attempts) / t.attempts_file)
+        out.append(dataclasses.replace(t, world=spec, save_attempts=saved))
+    return out
+
+
+def check_sweep_world(spec: str, trials: list[Trial] | None = None) -> str:
+    """A sweep's world spec, returned as given: ``pybullet``, ``mujoco`` (with the mujoco package)
+    or ``replay:DIR``, a directory holding every trial's attempts file (``Trial.attempts_file``;
+    checked for ``trials``, if given). ``ValueError``, ``FileNotFoundError`` or
+    ``ModuleNotFoundError`` naming the problem otherwise."""
+    from probgrasp.sim.worlds import WORLD_SPECS, parse_world
+
+    kind, colon, rest = spec.partition(":") if isinstance(spec, str) else ("", "", "")
+    if kind != "replay":
+        parse_world(spec)
+        return spec
+    if not rest:
+        raise ValueError(f"world {spec!r}: a sweep's replay needs the directory of its trials' attempts files, replay:DIR")
+    directory = Path(rest)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"world {spec!r}: no directory at {directory} (a sweep replays a directory of attempts files, one per "
+                                f"trial, as --save-attempts DIR writes them; known worlds: {WORLD_SPECS})")
+    missing = [t.attempts_file for t in trials or () if not (directory / t.attempts_file).is_file()]
+    if missing:
+        raise FileNotFoundError(f"world {spec!r}: {len(missing)} of the {len(trials)} trials have no attempts file in {directory} "
+                                f"(first: {missing[0]}); record them with --save-attempts {directory} and the same settings")
+    return spec
 
 
 def derive_seed(*parts) -> int:
@@ -86,7 +137,7 @@ def run_trial(trial: Trial) -> dict:
     import torch
 
     from probgrasp import model as gm
-    from probgrasp.episode import run_episode
+    from probgrasp.episode import ModelsWorldWarning, run_episode
     from probgrasp.planning.planners import parse_method
     from probgrasp.priors import get_prior, unknown_object
 
@@ -103,11 +154,14 @@ def run_trial(trial: Trial) -> dict:
         # The sweep's sizes, unless the method's spec sets its own (``lookahead@num_samples=4``).
         sizes = {"num_grasps": trial.num_grasps, "num_samples": trial.num_samples}
         spec_options = parse_method(trial.method)[1]
-        episode = run_episode(prior, trial.object, trial.method, true_pose=true_pose, attempts=trial.attempts, seed=trial.seed,
-                              recording=trial.recording, motion=trial.motion, num_particles=trial.num_particles,
-                              planner_options={k: v for k, v in sizes.items() if k not in spec_options},
-                              models=models, models_dir=trial.models_dir,
-                              stop_on_success=trial.stop_on_success, calibration=trial.calibration)
+        with warnings.catch_warnings():
+            # The sweep said it once, before its trials ran (``run_trials``): not again in every trial.
+            warnings.simplefilter("ignore", ModelsWorldWarning)
+            episode = run_episode(prior, trial.object, trial.method, true_pose=true_pose, attempts=trial.attempts, seed=trial.seed,
+                                  recording=trial.recording, motion=trial.motion, num_particles=trial.num_particles,
+                                  planner_options={k: v for k, v in sizes.items() if k not in spec_options},
+                                  models=models, models_dir=trial.models_dir, stop_on_success=trial.stop_on_success,
+                                  calibration=trial.calibration, world=trial.world, save_attempts=trial.save_attempts)
     finally:
         torch.set_num_threads(threads)
     return {"trial": asdict(trial), **episode.to_dict()}
@@ -207,6 +261,7 @@ def run_trials(trials: list[Trial], workers: int = 2, backend: str = "local", ad
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     if not all(isinstance(t, Trial) for t in trials):
         raise TypeError(f"trials must be a list of Trial, got {[type(t).__name__ for t in trials if not isinstance(t, Trial)][:3]}")
+    warn_models_worlds(trials)
     book = Journal(journal) if journal is not None else None
     done = book.load() if book is not None else {}
     results = [done.get(trial_key(t)) for t in trials]
@@ -224,6 +279,30 @@ def run_trials(trials: list[Trial], workers: int = 2, backend: str = "local", ad
         else:
             map_jobs(run_trial, pending, workers, "episodes", "episode", progress, on_result=record)
     return results
+
+
+def warn_models_worlds(trials: list[Trial]) -> None:
+    """A ``ModelsWorldWarning`` for each object whose models (their sidecar's world) were learned in
+    another world than its trials run in (``probgrasp.episode.models_world_mismatch``)."""
+    from probgrasp.episode import ModelsWorldWarning, models_world_mismatch
+    from probgrasp.gp.checkpoint import checkpoint_path, sidecar_path
+    from probgrasp.gp.models import learned_world
+
+    worlds: dict[tuple, dict[str, str]] = {}
+    for t in trials:
+        kind = t.world.partition(":")[0]
+        if kind == "replay":
+            continue  # a recording's world is not known
+        for obj in t.objects or (t.object,):
+            try:
+                sidecar = json.loads(sidecar_path(checkpoint_path(obj, t.models_dir)).read_text())
+            except (OSError, ValueError):
+                continue  # the trial itself says what is wrong with its models
+            worlds.setdefault((kind, t.models_dir), {})[obj] = learned_world(sidecar)
+    for (kind, _), learned in worlds.items():
+        note = models_world_mismatch(learned, kind)
+        if note is not None:
+            warnings.warn(note, ModelsWorldWarning, stacklevel=3)
 
 
 JOURNAL = "journal.jsonl"  # a sweep's journal in its output directory
@@ -264,9 +343,15 @@ def sweep_output(out: Path, resume: bool = False):
         journal.unlink(missing_ok=True)
 
 
+# Fields added since journals were first written, with the defaults that leave a trial's key as it was.
+_KEY_DEFAULTS = {"world": "pybullet", "save_attempts": None}
+
+
 def trial_key(trial: Trial) -> str:
-    """A trial's identity in a journal: its settings, as canonical JSON."""
-    return json.dumps(asdict(trial), sort_keys=True)
+    """A trial's identity in a journal: its settings, as canonical JSON; a field of
+    ``_KEY_DEFAULTS`` at its default is left out, so a journal written before it existed resumes."""
+    settings = {k: v for k, v in asdict(trial).items() if k not in _KEY_DEFAULTS or v != _KEY_DEFAULTS[k]}
+    return json.dumps(settings, sort_keys=True)
 
 
 class Journal:
@@ -318,14 +403,19 @@ def _run_on_ray(trials: list[Trial], workers: int, address: str | None, progress
 
 
 # -- simulated grasps ---------------------------------------------------------------------------
-_WORLD = None  # this worker's GraspWorld
+_WORLD = None  # this worker's world
 
 
-def _open_world(object_name: str, seed: int, joint_noise_std: float) -> None:
+def _open_world(object_name: str, seed: int, joint_noise_std: float, world: str = "pybullet") -> None:
     global _WORLD
-    from probgrasp.sim.world import GraspWorld
+    if world == "mujoco":
+        from probgrasp.sim.mujoco_world import MuJoCoWorld
 
-    _WORLD = GraspWorld(object_name, seed=seed, joint_noise_std=joint_noise_std)
+        _WORLD = MuJoCoWorld(object_name, seed=seed, joint_noise_std=joint_noise_std)
+    else:
+        from probgrasp.sim.world import GraspWorld
+
+        _WORLD = GraspWorld(object_name, seed=seed, joint_noise_std=joint_noise_std)
 
 
 def _execute(job: tuple) -> object:
@@ -335,10 +425,19 @@ def _execute(job: tuple) -> object:
     return _WORLD.execute(grasp, Pose2D(*pose))
 
 
+SIMULATORS = ("pybullet", "mujoco")  # the worlds that can make any grasp asked of them (a replay cannot)
+
+
 def simulate_grasps(object_name: str, jobs: Sequence, workers: int = 1, seed: int = 0, joint_noise_std: float = 0.0,
-                    progress: bool = True, desc: str = "grasps") -> list:
-    """``GraspResult`` s of ``(grasp, (x, y, theta))`` jobs, in job order, one ``GraspWorld`` per
-    worker process. Every worker's world gets ``seed``, which matters only for encoder noise:
-    with the default ``joint_noise_std = 0`` the results do not depend on the worker count (tested)."""
+                    progress: bool = True, desc: str = "grasps", world: str = "pybullet") -> list:
+    """``GraspResult`` s of ``(grasp, (x, y, theta))`` jobs, in job order, one world per worker
+    process: a ``GraspWorld`` (``world="pybullet"``) or a ``MuJoCoWorld`` (``"mujoco"``). Every
+    worker's world gets ``seed``, which matters only for encoder noise: with the default
+    ``joint_noise_std = 0`` the results do not depend on the worker count (tested)."""
+    if world not in SIMULATORS:
+        raise ValueError(f"simulated grasps need a simulator, one of {', '.join(SIMULATORS)}; got world {world!r}")
+    from probgrasp.sim.worlds import parse_world
+
+    parse_world(world)  # mujoco without its package: say so here, not in every worker
     jobs = [(g, tuple(float(v) for v in pose)) for g, pose in jobs]
-    return map_jobs(_execute, jobs, workers, desc, "grasp", progress, _open_world, (object_name, seed, joint_noise_std), chunksize=4)
+    return map_jobs(_execute, jobs, workers, desc, "grasp", progress, _open_world, (object_name, seed, joint_noise_std, world), chunksize=4)

@@ -58,6 +58,7 @@ is refused):
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import time
 from pathlib import Path
@@ -69,7 +70,7 @@ from probgrasp.coverage import wilson
 from probgrasp.decisions import ALPHA, bootstrap_means, decision, holm, paired_bootstrap, percentile_interval, sign_flip_pvalues
 from probgrasp.io import check_output_dir, write_json
 from probgrasp.paths import ENV_VAR, user_models_dir
-from probgrasp.runner import Trial, apply_preset, derive_seed, run_trials, sweep_output, unfinished
+from probgrasp.runner import Trial, apply_preset, check_sweep_world, derive_seed, in_world, run_trials, sweep_output, unfinished
 
 # The fair variant of the paper's explore rule that the sweep runs beside it: candidates that
 # probe, the shake outcome among the readings, a floor of half the best expected stability, the
@@ -306,7 +307,8 @@ def summarise(episodes: list[dict], attempts: int) -> dict:
 
 def make_trials(args) -> list[Trial]:
     """Every (object, uncertainty, trial, method); the true pose's seed and the episode's seed
-    depend on (object, uncertainty, trial) only, so every method meets the same problems."""
+    depend on (object, uncertainty, trial) only, so every method meets the same problems. Each
+    is made in ``--world`` (a replay's directory: each trial's own file, ``runner.in_world``)."""
     trials = []
     for obj in names(args.objects):
         for unc in names(args.uncertainty):
@@ -318,7 +320,7 @@ def make_trials(args) -> list[Trial]:
                         recording = str(args.out / "recordings" / f"{obj}_{unc}_{method}_{trial}.rrd")
                     trials.append(Trial(obj, unc, method, trial, derive_seed(args.seed, obj, unc, trial, "episode"), pose_seed,
                                         args.attempts, args.particles, args.grasps, args.samples, args.motion, recording))
-    return trials
+    return in_world(trials, args.world, args.save_attempts)
 
 
 def plot(rows: list[dict], key: str, ylabel: str, path: Path) -> None:
@@ -412,6 +414,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--grasps", type=int, default=100, help="candidate grasps per decision")
     parser.add_argument("--samples", type=int, default=8, help="simulated readings per candidate")
     parser.add_argument("--motion", default="static", choices=["static", "physical"])
+    parser.add_argument("--world", default="pybullet", metavar="SPEC",
+                        help="where the grasps are made: pybullet, mujoco (pip install probgrasp[mujoco]) or replay:DIR, a "
+                             "directory of attempts files, one per trial, as --save-attempts DIR writes them")
+    parser.add_argument("--save-attempts", type=Path, default=None, metavar="DIR",
+                        help="write every trial's attempts to DIR/OBJECT_UNCERTAINTY_METHOD_TRIAL.jsonl, for --world replay:DIR")
     parser.add_argument("--record-trials", type=int, default=1, help="record the first N trials of every row")
     parser.add_argument("--bootstrap", type=int, default=2000, help="paired bootstrap resamples of the comparisons' intervals")
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None, help="a named preset's sizes, for the options left at their defaults")
@@ -509,7 +516,7 @@ def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: floa
 
 
 # Settings that runs must share to merge (a cell's episodes depend on these, its object and level only).
-MERGE_KEYS = ("methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "bootstrap", "code")
+MERGE_KEYS = ("methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "world", "bootstrap", "code")
 
 
 def merge_inputs(paths: list[Path]) -> list[tuple[str, dict]]:
@@ -525,7 +532,7 @@ def merge_inputs(paths: list[Path]) -> list[tuple[str, dict]]:
         if not path.is_file() or not (path.parent / "episodes.json").is_file():
             raise ValueError(f"{path} is not a study's results.json beside its episodes.json")
         report = json.loads(path.read_text())
-        config = {**report["config"], "versions": report.get("versions")}
+        config = {"world": "pybullet", **report["config"], "versions": report.get("versions")}  # a run from before --world was in PyBullet
         if config["versions"] is None or config["versions"].get("dirty") is not False:
             raise ValueError(f"{path} was not run from committed code (its versions: {config['versions']})")
         config["code"] = config["versions"]["code"]
@@ -578,8 +585,9 @@ def check_output(parser: argparse.ArgumentParser, out: Path) -> None:
 
 def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """What argparse cannot check alone, before any work: counts, the seed, the models directory
-    (it must exist), the output path (writable), the objects, methods and uncertainty levels
-    (``parser.error`` names the option and the value)."""
+    (it must exist), the output paths (writable), the objects, methods and uncertainty levels, the
+    world (a replay's directory must hold every trial's file) (``parser.error`` names the option
+    and the value)."""
     for name in ("trials", "attempts", "particles", "grasps", "samples", "workers", "bootstrap"):
         if getattr(args, name) < 1:
             parser.error(f"argument --{name}: must be a positive integer, got {getattr(args, name)}")
@@ -592,6 +600,11 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
     if args.models_dir is not None and not args.models_dir.is_dir():
         parser.error(f"argument --models-dir: no directory at {args.models_dir}")
     check_output(parser, args.out)
+    if args.save_attempts is not None:
+        try:
+            check_output_dir(args.save_attempts, "directory")
+        except ValueError as e:
+            parser.error(f"argument --save-attempts: {e}")
     if unfinished(args.out) and not args.resume:
         parser.error(f"argument --out: {args.out} holds the journal of an unfinished run: add --resume to continue it, or choose "
                      f"another directory")
@@ -616,6 +629,12 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
             make_planner(spec)  # the spec's syntax, planner, options and their ranges
         except ValueError as e:
             parser.error(f"argument --methods: {e}")
+    planned = copy.copy(args)  # the trials as the run will make them: with the preset's sizes
+    apply_preset(planned, PRESETS, add_arguments(argparse.ArgumentParser()).parse_args(["--out", str(args.out)]))
+    try:
+        check_sweep_world(args.world, make_trials(planned))  # a replay: every trial's attempts file is there
+    except (ValueError, FileNotFoundError, ModuleNotFoundError) as e:
+        parser.error(f"argument --world: {e}")
 
 
 def main(argv=None) -> dict:

@@ -175,6 +175,8 @@ def check_merge_in_stages(tmp_path: Path, saved: dict, episodes: list) -> None:
     # A study run in two stages of other cells is the study of both: each cell's rows as its stage had them.
     large = write_stage(tmp_path / "large", saved, episodes, "large")
     small = write_stage(tmp_path / "small", saved, episodes, "small")
+    report = json.loads(small.read_text())  # a stage from before --world: its grasps were made in PyBullet
+    small.write_text(json.dumps({**report, "config": {k: v for k, v in report["config"].items() if k != "world"}}))
     merged = study_main(["--merge", str(large), str(small), "--out", str(tmp_path / "merged"), "--quiet"])
     assert [(r["uncertainty"], r["method"]) for r in merged["rows"]] == [("large", "stability"), ("large", "informative"),
                                                                          ("small", "stability"), ("small", "informative")]
@@ -188,9 +190,16 @@ def check_merge_in_stages(tmp_path: Path, saved: dict, episodes: list) -> None:
                write_stage(tmp_path / "dirty", saved, episodes, "very_large", dirty=True)]
     seed = write_stage(tmp_path / "seed", saved, episodes, "very_large")
     seed.write_text(json.dumps({**json.loads(seed.read_text()), "config": {**saved["config"], "uncertainty": "very_large", "seed": 9}}))
-    for path in refused + [seed]:
+    world = write_stage(tmp_path / "world", saved, episodes, "very_large")
+    world.write_text(json.dumps({**json.loads(world.read_text()), "config": {**saved["config"], "uncertainty": "very_large", "world": "mujoco"}}))
+    assert saved["config"]["world"] == "pybullet"
+    for path in refused + [seed, world]:
         with pytest.raises(SystemExit):
             study_main(["--merge", str(large), str(path), "--out", str(tmp_path / f"refused_{path.parent.name}"), "--quiet"])
+    from probgrasp.study import merge_inputs
+
+    with pytest.raises(ValueError, match=r"world/results.json differs from .*large/results.json in world"):
+        merge_inputs([large, world])
 
 
 def tiny_trials():

@@ -129,9 +129,12 @@ def test_a_urdf_object_of_several_links_is_refused(tmp_path, registry):
 
 
 def test_an_episode_runs_on_the_mujoco_world():
+    from probgrasp.episode import ModelsWorldWarning
+
     world = MuJoCoWorld("box", seed=5)
-    episode = run_episode(large_uncertainty(), "box", "stability", world=world, true_pose=(0.012, -0.008, 0.5), attempts=2, seed=5,
-                          stop_on_success=False, num_particles=120, planner_options={"num_grasps": 30})
+    with pytest.warns(ModelsWorldWarning, match="the grasps are made in mujoco, the models were learned elsewhere .the box's in pybullet"):
+        episode = run_episode(large_uncertainty(), "box", "stability", world=world, true_pose=(0.012, -0.008, 0.5), attempts=2, seed=5,
+                              stop_on_success=False, num_particles=120, planner_options={"num_grasps": 30})
     assert episode.attempts_used == 2
     for attempt in episode.to_dict()["attempts"]:
         assert len(attempt["joint_angles"]) == 6 and all(math.isfinite(v) for v in attempt["joint_angles"])

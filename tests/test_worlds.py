@@ -376,3 +376,112 @@ def test_the_real_hand_guide_runs(tmp_path, monkeypatch, recorded):
     case = conformance.WorldCase("skeleton", "box", lambda: namespace["MyHandWorld"](Driver(), "box"), ATTEMPTS)
     for check in conformance.CHECKS:
         check(case)
+
+
+# -- sweeps in a world ----------------------------------------------------------------------------
+
+
+def comparable_episodes(episodes: list[dict]) -> list[dict]:
+    """A sweep's episodes without their timings and the two fields that say where a trial's
+    attempts came from and went (``world``, ``save_attempts``)."""
+    drop = ("world", "save_attempts")
+    return [{**e, "trial": {k: v for k, v in e["trial"].items() if k not in drop},
+             "attempts": [{k: v for k, v in a.items() if k != "timings"} for a in e["attempts"]]} for e in episodes]
+
+
+def test_a_study_recorded_with_save_attempts_replays_to_the_same_episodes(tmp_path):
+    from probgrasp.runner import Trial
+    from probgrasp.study import main as study_main
+
+    tiny = ["--preset", "tiny", "--trials", "1", "--record-trials", "0", "--workers", "1", "--bootstrap", "50", "--quiet"]
+    attempts = tmp_path / "attempts"
+    live = study_main([*tiny, "--out", str(tmp_path / "live"), "--save-attempts", str(attempts)])
+    names = sorted(p.name for p in attempts.iterdir())
+    assert names == sorted(Trial("box", "large", m, 0, 0, 0, 2).attempts_file for m in ("stability", "informative"))
+    assert names == ["box_large_informative_0.jsonl", "box_large_stability_0.jsonl"]
+    replayed = study_main([*tiny, "--out", str(tmp_path / "replay"), "--world", f"replay:{attempts}"])
+    assert replayed["config"]["world"] == f"replay:{attempts}" and live["config"]["world"] == "pybullet"
+    live_episodes, replayed_episodes = (json.loads((tmp_path / run / "episodes.json").read_text()) for run in ("live", "replay"))
+    assert replayed_episodes[0]["trial"]["world"] == f"replay:{attempts / names[1]}"
+    assert comparable_episodes(replayed_episodes) == comparable_episodes(live_episodes)
+    assert replayed["rows"] == live["rows"] and replayed["comparisons"] == live["comparisons"]
+
+
+def test_a_calibration_recorded_with_save_attempts_replays_to_the_same_episodes(tmp_path):
+    from experiments import calibration
+
+    tiny = ["--preset", "tiny", "--poses", "1", "--quiet"]
+    attempts = tmp_path / "attempts"
+    live = calibration.main([*tiny, "--out", str(tmp_path / "live"), "--save-attempts", str(attempts)])
+    assert sorted(p.name for p in attempts.iterdir()) == ["box_large_stability_0.jsonl"]
+    replayed = calibration.main([*tiny, "--out", str(tmp_path / "replay"), "--world", f"replay:{attempts}"])
+    assert replayed["config"]["world"] == f"replay:{attempts}"
+    assert comparable_episodes(replayed["episodes"]) == comparable_episodes(live["episodes"])
+    assert len(live["episodes"][0]["attempts"]) == 2 and replayed["rows"] == live["rows"]
+
+
+@pytest.mark.parametrize("world, message", [
+    ("gazebo", "argument --world: unknown world 'gazebo'; known: pybullet, mujoco, replay:PATH"),
+    ("replay:", "argument --world: world 'replay:': a sweep's replay needs the directory of its trials' attempts files"),
+    ("replay:/no/such", "argument --world: world 'replay:/no/such': no directory at /no/such"),
+    ("replay:EMPTY", "of the 2 trials have no attempts file in"),
+])
+@pytest.mark.parametrize("command", ["study", "calibration"])
+def test_a_sweep_refuses_a_bad_world_before_any_work(tmp_path, capsys, monkeypatch, command, world, message):
+    import probgrasp.runner as runner
+    from experiments import calibration
+    from probgrasp.study import main as study_main
+
+    (tmp_path / "empty").mkdir()
+    world = world.replace("EMPTY", str(tmp_path / "empty"))
+    monkeypatch.setattr(runner, "run_trial", lambda trial: pytest.fail("a trial ran before the world was checked"))
+    main = study_main if command == "study" else calibration.main
+    argv = ["--preset", "tiny", "--quiet", "--out", str(tmp_path / "out"), "--world", world]
+    with pytest.raises(SystemExit) as exit_:
+        main(argv + (["--trials", "1"] if command == "study" else ["--methods", "stability,informative", "--poses", "1"]))
+    assert exit_.value.code == 2 and message in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_a_trial_in_the_default_world_keeps_the_key_of_journals_written_before(tmp_path):
+    from probgrasp.runner import Journal, Trial, in_world, run_trials, trial_key
+
+    trial = Trial("box", "large", "stability", 0, 1, 2, 1, 120, 30, 4)
+    before = {k: v for k, v in dataclasses.asdict(trial).items() if k not in ("world", "save_attempts")}  # the fields a journal had
+    assert trial_key(trial) == json.dumps(before, sort_keys=True)
+    journal = tmp_path / "journal.jsonl"
+    Journal(journal).append(json.dumps(before, sort_keys=True), {"from": "the journal"})
+    assert run_trials([trial], workers=1, progress=False, journal=journal) == [{"from": "the journal"}]  # resumed, not run
+    mujoco, saved = in_world([trial], "mujoco")[0], in_world([trial], save_attempts=tmp_path)[0]
+    assert mujoco.world == "mujoco" and trial_key(mujoco) != trial_key(trial) and '"world": "mujoco"' in trial_key(mujoco)
+    assert saved.save_attempts == str(tmp_path / "box_large_stability_0.jsonl") and trial_key(saved) != trial_key(trial)
+    replayed = in_world([trial], f"replay:{tmp_path}")[0]
+    assert replayed.world == f"replay:{tmp_path / 'box_large_stability_0.jsonl'}"
+
+
+@pytest.mark.parametrize("command", ["study", "calibration"])
+def test_a_sweep_refuses_a_save_attempts_directory_it_cannot_write(tmp_path, capsys, command):
+    from experiments import calibration
+    from probgrasp.study import main as study_main
+
+    (tmp_path / "file").write_text("keep")
+    with pytest.raises(SystemExit) as exit_:
+        (study_main if command == "study" else calibration.main)(
+            ["--preset", "tiny", "--quiet", "--out", str(tmp_path / "out"), "--save-attempts", str(tmp_path / "file" / "attempts")])
+    assert exit_.value.code == 2 and "argument --save-attempts: " in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_demo_notes_models_of_another_world(tmp_path, capsys, monkeypatch):
+    from probgrasp.cli import main
+    from probgrasp.gp.checkpoint import load_models
+
+    models = load_models("box")
+    assert models.world == "pybullet"  # the shipped sidecar's recipe names it
+    models.metadata = {**models.metadata, "world": "mujoco"}  # as if learned in MuJoCo
+    monkeypatch.setattr("probgrasp.gp.checkpoint.load_models", lambda *a, **k: models)
+    argv = ["demo", "--object", "box", "--method", "stability@num_grasps=20", "--particles", "60", "--attempts", "1"]
+    assert main([*argv, "--out", str(tmp_path / "other")]) == 0
+    out = capsys.readouterr().out
+    assert "note: the grasps are made in pybullet, the models were learned elsewhere (the box's in mujoco)" in out
+    models.metadata = {**models.metadata, "world": "pybullet"}
+    assert main([*argv, "--out", str(tmp_path / "same")]) == 0
+    assert "note:" not in capsys.readouterr().out

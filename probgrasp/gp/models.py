@@ -409,6 +409,11 @@ class GraspTypeModels:
         return cls(heads, state["constants"], config)
 
 
+def learned_world(sidecar: dict) -> str:
+    """The world a checkpoint's models were learned in, from its sidecar (``LearnedGraspModels.world``)."""
+    return sidecar.get("world") or (sidecar.get("recipe") or {}).get("world") or "pybullet"
+
+
 class LearnedGraspModels:
     """All grasp types of one object; implements ``probgrasp.model.GraspModels``.
 
@@ -436,6 +441,13 @@ class LearnedGraspModels:
     @property
     def grasp_types(self) -> tuple[str, ...]:
         return tuple(self.types)
+
+    @property
+    def world(self) -> str:
+        """The world these models were learned in (``probgrasp.sim.worlds``: ``"pybullet"``,
+        ``"mujoco"``): the sidecar's ``world``, else its recipe's; ``"pybullet"`` for a sidecar that
+        names neither (every model made before there was another world)."""
+        return learned_world(self.metadata)
 
     @property
     def symmetry(self) -> int:

@@ -61,6 +61,8 @@ class GraspWorld:
     seed and inputs give an identical ``GraspResult``).
     """
 
+    kind = "pybullet"  # its world spec (``probgrasp.sim.worlds``): the world models learned in it name
+
     def __init__(self, object: str = "box", seed: int = 0, joint_noise_std: float = 0.0):
         self.spec: ObjectSpec = get_object(object)
         self.seed = checks.seed(seed)
