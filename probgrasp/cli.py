@@ -11,6 +11,7 @@ import argparse
 import math
 import shutil
 import sys
+import warnings
 from pathlib import Path
 
 from probgrasp.paths import ENV_VAR
@@ -93,6 +94,27 @@ def world_spec(text: str) -> str:
     except (ValueError, FileNotFoundError, ModuleNotFoundError) as e:
         raise argparse.ArgumentTypeError(str(e)) from None
     return text
+
+
+def simulator_spec(text: str) -> str:
+    """A simulated world a recipe can build in: ``pybullet`` or ``mujoco`` (with the mujoco package)."""
+    from probgrasp.recipe.spec import WORLDS
+
+    if text not in WORLDS:
+        raise argparse.ArgumentTypeError(f"unknown world {text!r} for building models; known: {', '.join(WORLDS)} (a recipe simulates "
+                                         f"the grasps it asks for: a replay cannot serve them)")
+    return world_spec(text)
+
+
+def sweep_world_spec(text: str) -> str:
+    """A sweep's world: ``pybullet``, ``mujoco`` or ``replay:DIR``, a directory of attempts files,
+    one per trial (``probgrasp.runner.check_sweep_world``); returned as given."""
+    from probgrasp.runner import check_sweep_world
+
+    try:
+        return check_sweep_world(text)
+    except (ValueError, FileNotFoundError, ModuleNotFoundError) as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def output_file(text: str) -> Path:
@@ -183,8 +205,11 @@ def _demo(args) -> int:
         true_pose = world.recorded_pose
     recording = args.out / "episode.rrd"  # the recorder creates OUT
     print(f"probgrasp demo: the {args.object}, {args.uncertainty} uncertainty, {args.method} planner, seed {args.seed}, world {args.world}")
-    if args.world == "mujoco":
-        print("the models are per world: these were learned in the world their recipe names (the shipped ones in PyBullet)")
+    from probgrasp.episode import ModelsWorldWarning, models_world_mismatch
+
+    note = models_world_mismatch({args.object: models.world}, None if args.world.startswith("replay:") else args.world)
+    if note is not None:
+        print(f"note: {note}")
     if args.world.startswith("replay:") and true_pose is None:
         print("the recording holds no true pose: the one drawn from the prior is not the object's, and neither are the pose errors")
     header = f"{'attempt':>7}  {'mode':7}  {'E[stable]':>9}  {'E[H]':>6}  {'stable':>6}  {'epsilon':>7}  {'H(w)':>6}  {'H(kNN)':>7}  {'ESS':>6}  {'pos err':>8}  {'ang err':>7}"
@@ -197,9 +222,11 @@ def _demo(args) -> int:
                      f"{math.degrees(a.pose_error['angle']):5.1f}deg")
         bar.update()
 
-    episode = run_episode(get_prior(args.uncertainty), args.object, args.method, attempts=args.attempts, seed=args.seed,
-                          recording=recording, num_particles=args.particles, models=models, progress=report,
-                          models_dir=args.models_dir, world=world, true_pose=true_pose, save_attempts=args.save_attempts)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ModelsWorldWarning)  # noted above
+        episode = run_episode(get_prior(args.uncertainty), args.object, args.method, attempts=args.attempts, seed=args.seed,
+                              recording=recording, num_particles=args.particles, models=models, progress=report,
+                              models_dir=args.models_dir, world=world, true_pose=true_pose, save_attempts=args.save_attempts)
     bar.close()
     print(header)
     print("\n".join(lines))
@@ -239,9 +266,9 @@ def _train(args) -> int:
                       symmetry=args.symmetry)
         print(f"described {args.mesh} as {args.name!r} in {target / 'object.json'}")
         recipe = default_recipe(args.name, grasps=args.grasps, types=tuple(args.types.split(",")), iterations=args.iterations,
-                                num_inducing=args.num_inducing, episodes=args.episodes, particles=args.particles)
+                                num_inducing=args.num_inducing, episodes=args.episodes, particles=args.particles, world=args.world)
         if not args.quiet:
-            print(f"building its models with the default recipe ({target / 'recipe.toml'}): simulated grasps, two rounds of GP fits, "
+            print(f"building its models with the default recipe ({target / 'recipe.toml'}, world {args.world}): simulated grasps, two rounds of GP fits, "
                   f"episodes for the likelihood's calibration and a calibration report; about 15-25 minutes on 2 cores", flush=True)
         build(recipe, root, workers=args.workers, progress=not args.quiet)
     except BaseException:
@@ -258,7 +285,8 @@ def _calibrate(args) -> int:
     from probgrasp.recipe.build import rerun_report
 
     path = rerun_report(args.object, user_models_dir(args.models_dir) if args.models_dir is not None else None, args.seed, args.out,
-                        episodes=args.episodes, workers=args.workers, progress=not args.quiet)
+                        episodes=args.episodes, workers=args.workers, progress=not args.quiet, world=args.world,
+                        save_attempts=args.save_attempts)
     print(f"wrote {path}")
     return 0
 
@@ -333,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--episodes", type=positive_int, default=None,
                        help="episodes per planner and level in every round of episodes (default: the default recipe's)")
     train.add_argument("--particles", type=positive_int, default=None, help="belief particles in the recipe's episodes (default: the default recipe's)")
+    train.add_argument("--world", type=simulator_spec, default="pybullet",
+                       help="where the recipe simulates its grasps: pybullet or mujoco (pip install probgrasp[mujoco]); the models "
+                            "are this world's, and the recipe and the sidecar say so")
     train.add_argument("--workers", type=positive_int, default=2, help="simulation and episode processes")
     train.add_argument("--models-dir", type=directory, default=None, help="where to write NAME/ (default: $" + ENV_VAR
                        + ", else ~/.local/share/probgrasp/models)")
@@ -347,6 +378,11 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--episodes", type=positive_int, default=None, help="per planner and level (default: the recipe's)")
     calibrate.add_argument("--out", type=directory, default=Path("logs/calibrate"), help="output directory")
     calibrate.add_argument("--workers", type=positive_int, default=2)
+    calibrate.add_argument("--world", type=sweep_world_spec, default=None, metavar="SPEC",
+                           help="where the grasps are made: pybullet, mujoco or replay:DIR (a directory of attempts files, one per "
+                                "episode, as --save-attempts DIR writes them); default: the world the models' recipe names")
+    calibrate.add_argument("--save-attempts", type=directory, default=None, metavar="DIR",
+                           help="write every episode's attempts to DIR/OBJECT_UNCERTAINTY_METHOD_EPISODE.jsonl, for --world replay:DIR")
     calibrate.add_argument("--models-dir", type=existing_directory, default=None, help=MODELS_DIR_HELP)
     calibrate.add_argument("--quiet", action="store_true")
     calibrate.set_defaults(func=_calibrate)
@@ -465,7 +501,7 @@ def main(argv=None) -> int:
     _check(parser, args)
     try:
         return args.func(args)
-    except (FileNotFoundError, ValueError, CheckpointError) as e:  # a RecipeError is a ValueError
+    except (FileNotFoundError, ModuleNotFoundError, ValueError, CheckpointError) as e:  # a RecipeError is a ValueError
         print(f"probgrasp {args.command}: error: {e}", file=sys.stderr)
         return 1
 

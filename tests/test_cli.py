@@ -71,6 +71,12 @@ def test_unknown_option_is_reported_as_such(capsys):
     (["study", "--out", "x", "--methods", "stability,informative@tau=x"], "argument --methods: method 'informative@tau=x': option tau must be a number"),
     (["study", "--out", "x", "--methods", "stability,stability"], "argument --methods: 'stability,stability' names an entry twice"),
     (["study", "--out", "x", "--uncertainty", "huge"], "argument --uncertainty: unknown huge; known: small, large, very_large"),
+    (["study", "--out", "x", "--world", "gazebo"], "argument --world: unknown world 'gazebo'; known: pybullet, mujoco, replay:PATH"),
+    (["study", "--out", "x", "--world", "replay:absent"], "argument --world: world 'replay:absent': no directory at absent"),
+    (["train", "--mesh", SOME_URDF, "--name", "x", "--world", "gazebo"], "argument --world: unknown world 'gazebo' for building models; known: pybullet, mujoco"),
+    (["train", "--mesh", SOME_URDF, "--name", "x", "--world", "replay:a.jsonl"], "argument --world: unknown world 'replay:a.jsonl' for building models"),
+    (["calibrate", "box", "--seed", "1", "--world", "gazebo"], "argument --world: unknown world 'gazebo'; known: pybullet, mujoco, replay:PATH"),
+    (["calibrate", "box", "--seed", "1", "--world", "replay:absent"], "argument --world: world 'replay:absent': no directory at absent"),
     (["view", "absent.rrd"], "argument file: no file at absent.rrd"),
 ])
 def test_bad_arguments_are_clear_errors(argv, message, capsys, tmp_path, monkeypatch):

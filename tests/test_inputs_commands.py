@@ -112,6 +112,19 @@ def test_a_description_or_build_that_fails_removes_the_directory_it_created(tmp_
     assert (models / "kept" / "object.json").is_file()
 
 
+def test_train_world_is_the_recipes_it_builds(tmp_path, monkeypatch, capsys):
+    import probgrasp.recipe.build
+
+    built = []
+    monkeypatch.setattr(probgrasp.recipe.build, "build", lambda recipe, *a, **k: built.append(recipe))
+    mesh = _cube(tmp_path / "cube.obj", 0.06)
+    for world in ("mujoco", None):
+        name = f"cube_{world}"
+        argv = ["train", "--mesh", str(mesh), "--name", name, "--models-dir", str(tmp_path / "models"), "--quiet"]
+        assert main(argv + (["--world", world] if world else [])) == 0
+    assert [r.world for r in built] == ["mujoco", "pybullet"] and 'world = "mujoco"' in built[0].text
+
+
 def test_view_refuses_a_file_that_is_not_a_recording(tmp_path, capsys):
     text = tmp_path / "notes.rrd"
     text.write_text("hello")

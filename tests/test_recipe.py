@@ -2,7 +2,9 @@
 against synthetic episodes drawn from a known likelihood."""
 
 import hashlib
+import importlib.util
 import json
+import warnings
 
 import pytest
 import torch
@@ -51,6 +53,11 @@ seed = 13
 """
 
 
+MUJOCO = 'world = "mujoco"\n' + TINY
+
+NO_MUJOCO = pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="the mujoco package is not installed (pip install probgrasp[mujoco])")
+
+
 def test_a_recipe_file_is_parsed_and_checked():
     recipe = parse(TINY)
     assert recipe.object == "box" and recipe.models.types == ("side",) and recipe.fit.planners == ("stability", "informative")
@@ -58,11 +65,15 @@ def test_a_recipe_file_is_parsed_and_checked():
     assert parse(recipe.to_toml()).to_dict() == recipe.to_dict()
     for bad, message in ((TINY.replace("[data]", "[data]\nsize = 3"), "unknown key"), (TINY.replace('types = ["side"]', 'types = ["hand"]'), "unknown"),
                          (TINY.replace("seed = 12", "seed = 11"), "seeds of their own"), (TINY.replace('"informative"]', '"psychic"]'), "psychic"),
-                         (TINY.replace("grasps = 40", "grasps = 0"), "positive"), ("object = 3", "object"), ("[[", "TOML")):
+                         (TINY.replace("grasps = 40", "grasps = 0"), "positive"), ("object = 3", "object"), ("[[", "TOML"),
+                         (MUJOCO.replace('"mujoco"', '"gazebo"'), "world must be one of pybullet, mujoco"),
+                         (MUJOCO.replace('"mujoco"', '"replay:a.jsonl"'), "world must be one of pybullet, mujoco")):
         with pytest.raises(RecipeError, match=message):
             parse(bad)
     user = default_recipe("duck")
     assert user.object == "duck" and len({user.planned.seed, user.fit.seed, user.report.seed}) == 3
+    assert recipe.world == user.world == "pybullet" and parse(MUJOCO).world == "mujoco"
+    assert default_recipe("duck", world="mujoco").world == "mujoco" and 'world = "mujoco"' in default_recipe("duck", world="mujoco").text
 
 
 @pytest.mark.slow
@@ -88,6 +99,43 @@ def test_a_tiny_recipe_builds_its_models_and_rebuilds_them_bit_identically(tmp_p
     assert report["seed"] == 13 and report["episodes"] == 3 and {r["axis"] for r in report["rows"]} == {"x", "y", "theta"}
     assert set(report["bands"]) == {"90", "50"} and (out / "calibration_report.md").is_file()
     assert (out / "recipe.toml").read_text() == TINY
+
+
+@pytest.mark.slow
+@NO_MUJOCO
+def test_a_tiny_recipe_on_mujoco_builds_its_models_from_mujoco_grasps(tmp_path):
+    """``world = "mujoco"``: round 1's grasps and every round's episodes are made in MuJoCo, the
+    sidecar and the report say so, and an episode in PyBullet on these models is warned about."""
+    import numpy as np
+
+    from probgrasp.episode import ModelsWorldWarning, run_episode
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.gp.dataset import GraspDataset
+    from probgrasp.priors import large_uncertainty
+    from probgrasp.recipe.build import build, round_trials, simulate_dataset, stored_world
+
+    recipe = parse(MUJOCO)
+    path = build(recipe, tmp_path, workers=1, progress=False)
+    out = path.parent
+    sidecar = json.loads((out / "models.json").read_text())
+    assert sidecar["world"] == sidecar["recipe"]["world"] == "mujoco" and sidecar["recipe"]["sha256"] == recipe.sha256
+    assert json.loads((out / "calibration_report.json").read_text())["world"] == "mujoco" and stored_world(out) == "mujoco"
+    data = GraspDataset.load(out / "data_side.npz")
+    assert len(data) == 40
+    # The same 40 relative poses in each world (the recipe's data seed): MuJoCo's readings, not PyBullet's.
+    mujoco = simulate_dataset("box", "side", 40, recipe.data.seed, workers=1, progress=False, world="mujoco")
+    pybullet = simulate_dataset("box", "side", 40, recipe.data.seed, workers=1, progress=False, world="pybullet")
+    assert np.array_equal(data.relative, pybullet.relative) and np.array_equal(data.joint_angles, mujoco.joint_angles)
+    assert not np.allclose(data.joint_angles, pybullet.joint_angles, atol=1e-3)
+    assert {t.world for spec in (recipe.planned, recipe.fit, recipe.report) for t in round_trials(recipe, spec, "x", tmp_path)} == {"mujoco"}
+    models = load_models(path)
+    assert models.world == "mujoco" and load_models("box").world == "pybullet"  # the shipped models: their recipe's world
+    episode = dict(true_pose=(0.01, 0.0, 0.3), attempts=1, seed=0, num_particles=40, planner_options={"num_grasps": 8}, models=models)
+    with pytest.warns(ModelsWorldWarning, match="the grasps are made in pybullet, the models were learned elsewhere .the box's in mujoco"):
+        run_episode(large_uncertainty(), "box", "stability", **episode)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ModelsWorldWarning)
+        run_episode(large_uncertainty(), "box", "stability", world="mujoco", **episode)
 
 
 def synthetic_episodes(calibration: Calibration, count: int, seed: int) -> list[Episode]:

@@ -14,8 +14,9 @@ Stages (each writes its files into ``MODELS_DIR/<object>/`` atomically before th
    calibration; coverage of the 50% and 90% intervals of x, y and theta after each attempt
    with binomial intervals (``calibration_report.json`` and ``.md``, ``rank_histograms.png``).
 
-The recipe's text and hash go into the sidecar and the calibration record; the same recipe gives
-the same files (every stage is seeded by the recipe alone).
+Every grasp is made in the recipe's ``world`` (``pybullet`` or ``mujoco``), which the sidecar records
+(``world``): models are per world. The recipe's text and hash go into the sidecar and the
+calibration record; the same recipe gives the same files (every stage is seeded by the recipe alone).
 """
 
 from __future__ import annotations
@@ -40,23 +41,24 @@ from probgrasp.likelihood import CALIBRATION_FILE
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.recipe.shared_error import Episode, fit_calibration
 from probgrasp.recipe.spec import Recipe, RoundSpec
-from probgrasp.runner import Trial, derive_seed, run_trials, simulate_grasps
+from probgrasp.runner import Trial, check_sweep_world, derive_seed, in_world, run_trials, simulate_grasps
 
 REPORT_FILE = "calibration_report.json"
 
 
-def simulate_dataset(obj, approach: str, num_grasps: int, seed: int, workers: int, progress: bool = True) -> GraspDataset:
+def simulate_dataset(obj, approach: str, num_grasps: int, seed: int, workers: int, progress: bool = True,
+                     world: str = "pybullet") -> GraspDataset:
     """``num_grasps`` grasps of type ``approach`` at relative poses drawn with ``seed`` from the
-    training mixture, on the object ``obj`` (a name or an ``ObjectSpec``). The grasp sits at the
-    world origin and the object at ``G * r``: physics on the flat table depends only on ``r``
-    (tested in ``tests/test_sim.py``)."""
+    training mixture, on the object ``obj`` (a name or an ``ObjectSpec``), simulated in ``world``
+    (``"pybullet"`` or ``"mujoco"``). The grasp sits at the world origin and the object at
+    ``G * r``: physics on the flat table depends only on ``r`` (tested in ``tests/test_sim.py``)."""
     from probgrasp.sim.objects import get_object
 
     spec = get_object(obj)
     relative = sample_relative_poses(num_grasps, np.random.default_rng(seed))
     grasp = Grasp(0.0, 0.0, 0.0, approach=approach)
     jobs = [(grasp, tuple(grasp.pose.compose(Pose2D(*r)).as_tensor().tolist())) for r in relative]
-    results = simulate_grasps(spec, jobs, workers=workers, progress=progress, desc=f"{spec.name} {approach}")
+    results = simulate_grasps(spec, jobs, workers=workers, progress=progress, desc=f"{spec.name} {approach}", world=world)
     return GraspDataset.from_results(relative, results)
 
 
@@ -73,14 +75,26 @@ def stored_round_one(path: Path, num_grasps: int, seed: int) -> GraspDataset | N
     return data.subset(np.arange(num_grasps))
 
 
+def stored_world(directory: Path) -> str | None:
+    """The world of the recipe an object's directory was last built with (its ``recipe.toml``;
+    ``"pybullet"`` for one that names none), or None without a readable one."""
+    import tomllib
+
+    try:
+        return tomllib.loads((Path(directory) / "recipe.toml").read_text()).get("world", "pybullet")
+    except (OSError, tomllib.TOMLDecodeError):
+        return None
+
+
 def round_trials(recipe: Recipe, spec: RoundSpec, stage: str, models_dir: Path) -> list[Trial]:
     """The episodes of a round: ``spec.episodes`` per planner and level, every attempt made, the
-    belief's CDF at the truth recorded; true poses and seeds from the round's seed alone."""
+    belief's CDF at the truth recorded, in the recipe's world; true poses and seeds from the
+    round's seed alone."""
     e = recipe.episodes
     return [Trial(object=recipe.object, uncertainty=level, method=method, trial=i,
                   seed=derive_seed(spec.seed, stage, recipe.object, level, method, i), pose_seed=derive_seed(spec.seed, stage, recipe.object, level, i),
                   attempts=e.attempts, num_particles=e.particles, num_grasps=e.candidates, num_samples=e.readings, stop_on_success=False,
-                  calibration=True, models_dir=str(models_dir))
+                  calibration=True, models_dir=str(models_dir), world=recipe.world)
             for level in spec.uncertainty for method in spec.planners for i in range(spec.episodes)]
 
 
@@ -175,7 +189,7 @@ class Builder:
         return models, report, metrics, config
 
     def _save(self, models, report: dict, metrics: dict, config: TrainConfig, stage: str) -> Path:
-        meta = {"versions": library_versions(), "seed": self.recipe.models.seed, "stage": stage,
+        meta = {"versions": library_versions(), "seed": self.recipe.models.seed, "stage": stage, "world": self.recipe.world,
                 "recipe": {"sha256": self.recipe.sha256, "object": self.recipe.object, **self.recipe.to_dict()},
                 "command": f"probgrasp build-models {self.out / 'recipe.toml'}",
                 "data": report, "sampling": {"position_range_m": POSITION_RANGE, "core_sigma_m": CORE_SIGMA, "core_fraction": CORE_FRACTION,
@@ -189,9 +203,14 @@ class Builder:
         """Every stage; returns the checkpoint's path."""
         from probgrasp.sim.objects import OBJECTS, get_object
 
+        from probgrasp.sim.worlds import parse_world
+
         recipe = self.recipe
+        parse_world(recipe.world)  # mujoco without its package: said before anything is written
         spec = get_object(recipe.object, models_dir=self.models_dir)
         self.out.mkdir(parents=True, exist_ok=True)
+        # Grasps stored by a build in another world are not this recipe's (the recipe.toml is written before any data).
+        reuse = stored_world(self.out) == recipe.world
         atomic_write(self.out / "recipe.toml", recipe.text)
         for stale in (CALIBRATION_FILE, REPORT_FILE):  # fitted for earlier models
             (self.out / stale).unlink(missing_ok=True)
@@ -199,12 +218,14 @@ class Builder:
         mixture = {}
         for k, kind in enumerate(recipe.models.types):
             path, seed = self.out / f"data_{kind}.npz", recipe.data.seed + 1000 * k
-            stored = stored_round_one(path, recipe.data.grasps, seed)
+            stored = stored_round_one(path, recipe.data.grasps, seed) if reuse else None
             if stored is not None:
-                self.say(f"round 1 {kind}: reusing the {len(stored)} grasps stored in {path.name} (simulated at this recipe's poses)")
+                self.say(f"round 1 {kind}: reusing the {len(stored)} grasps stored in {path.name} (simulated at this recipe's poses "
+                         f"in {recipe.world})")
                 mixture[kind] = stored
             else:
-                mixture[kind] = self._timed("data", simulate_dataset, spec, kind, recipe.data.grasps, seed, self.workers, self.progress)
+                mixture[kind] = self._timed("data", simulate_dataset, spec, kind, recipe.data.grasps, seed, self.workers, self.progress,
+                                            recipe.world)
             mixture[kind].save(path)
         models, report, metrics, config = self._timed("fit_round1", self._fit, mixture, "round 1")
         self._save(models, report, metrics, config, "round 1")
@@ -243,10 +264,11 @@ def _fit_line(kind: str, rep: dict) -> str:
             f"(log score {s['log_score']:.1f} vs {s['log_score_independent']:.1f} independent, {s['episodes']} episodes); {rate}")
 
 
-def write_report(out: Path, recipe: Recipe, episodes: list[dict], timings: dict) -> dict:
-    """The calibration report of ``episodes`` (``REPORT_FILE``, its markdown and rank histograms)."""
+def write_report(out: Path, recipe: Recipe, episodes: list[dict], timings: dict, world: str | None = None) -> dict:
+    """The calibration report of ``episodes`` (``REPORT_FILE``, its markdown and rank histograms),
+    made in ``world`` (default: the recipe's)."""
     rows = coverage_rows(episodes)
-    report = {"object": recipe.object, "recipe_sha256": recipe.sha256, "seed": recipe.report.seed, "planners": list(recipe.report.planners),
+    report = {"object": recipe.object, "recipe_sha256": recipe.sha256, "world": recipe.world if world is None else world, "seed": recipe.report.seed, "planners": list(recipe.report.planners),
               "uncertainty": list(recipe.report.uncertainty), "episodes": len(episodes), "rows": [{k: v for k, v in r.items() if k != "pit"} for r in rows],
               "bands": band_summary(rows), "timings_s": timings, "versions": library_versions(),
               "rerun": f"probgrasp calibrate {recipe.object} --seed SEED (another seed than the recipe's {recipe.report.seed})"}
@@ -278,10 +300,13 @@ def build(recipe: Recipe, models_dir, workers: int = 2, progress: bool = True) -
     return Builder(recipe, models_dir, workers, progress).run()
 
 
-def rerun_report(object_name: str, models_dir, seed: int, out, episodes: int | None = None, workers: int = 2, progress: bool = True) -> Path:
+def rerun_report(object_name: str, models_dir, seed: int, out, episodes: int | None = None, workers: int = 2, progress: bool = True,
+                 world: str | None = None, save_attempts=None) -> Path:
     """The calibration report of ``object_name``'s models (from ``models_dir`` first, then the
     shipped ones) rerun with the report round of their recipe on another ``seed`` (and ``episodes``
-    per planner and level, if given); writes ``out/<object>/calibration_report.json``."""
+    per planner and level, if given); writes ``out/<object>/calibration_report.json``. The
+    episodes are made in ``world`` (default: the recipe's; ``replay:DIR`` replays each trial's
+    file of a run that had ``save_attempts=DIR``: ``probgrasp.runner.in_world``)."""
     from probgrasp.gp.checkpoint import checkpoint_path
     from probgrasp.recipe.spec import parse
 
@@ -292,10 +317,13 @@ def rerun_report(object_name: str, models_dir, seed: int, out, episodes: int | N
     spec = dataclasses.replace(recipe.report, seed=seed, episodes=episodes or recipe.report.episodes)
     if seed in (recipe.planned.seed, recipe.fit.seed):
         raise ValueError(f"seed {seed} is one of the recipe's fit seeds ({recipe.planned.seed}, {recipe.fit.seed}); a report needs poses no fit saw")
+    world = recipe.world if world is None else world
+    trials = in_world(round_trials(recipe, spec, "report", directory.parent), world, save_attempts)
+    check_sweep_world(world, trials)
     started = time.perf_counter()
-    runs = run_trials(round_trials(recipe, spec, "report", directory.parent), workers=workers, progress=progress)
+    runs = run_trials(trials, workers=workers, progress=progress)
     target = Path(out) / object_name
-    write_report(target, dataclasses.replace(recipe, report=spec), runs, {"report": time.perf_counter() - started})
+    write_report(target, dataclasses.replace(recipe, report=spec), runs, {"report": time.perf_counter() - started}, world=world)
     if progress:
         print((target / "calibration_report.md").read_text())
     return target / REPORT_FILE

@@ -3,6 +3,7 @@
 ::
 
     object = "box"             # a shipped object, or a user object described in the models directory
+    world = "pybullet"         # where every grasp of the recipe is simulated: "pybullet" or "mujoco"
 
     [models]                   # the GPs of each grasp type (probgrasp.gp.models.TrainConfig)
     types = ["side", "top"]
@@ -39,6 +40,9 @@
     episodes = 200
     seed = 300
 
+Models are per world: every grasp of the data and of the episodes is made in ``world`` (``"mujoco"``
+needs the mujoco package), recorded in the sidecar (``world``).
+
 Seeds have jobs: ``models.seed``, ``data.seed``, ``planned.seed`` and ``fit.seed`` are fit seeds;
 ``report.seed`` is read once, after every choice. ``Recipe.sha256`` is the hash of the file's
 bytes, recorded in the checkpoint's sidecar and the likelihood's calibration record.
@@ -54,6 +58,7 @@ from pathlib import Path
 from probgrasp.priors import PRIORS
 
 GRASP_TYPES = ("side", "top")
+WORLDS = ("pybullet", "mujoco")  # the simulators a recipe can build in (probgrasp.sim.worlds)
 
 
 class RecipeError(ValueError):
@@ -177,8 +182,9 @@ def parse(text: str, where: str = "recipe") -> Recipe:
     if not isinstance(obj, str) or not obj:
         raise RecipeError(f"{where} needs object = \"NAME\"")
     world = data.get("world", "pybullet")
-    if world != "pybullet":
-        raise RecipeError(f"{where}: world must be \"pybullet\" (the only world this probgrasp has), got {world!r}")
+    if world not in WORLDS:
+        raise RecipeError(f"{where}: world must be one of {', '.join(WORLDS)} (a simulator: the recipe makes the grasps it asks for), "
+                          f"got {world!r}")
     m = _section(data, "models", ModelsSpec, where)
     models = ModelsSpec(types=_names(m.get("types", list(GRASP_TYPES)), GRASP_TYPES, f"{where}: models.types"),
                         num_inducing=_positive_int(m.get("num_inducing", 32), f"{where}: models.num_inducing"),
@@ -219,14 +225,16 @@ def load(path) -> Recipe:
 
 
 def default_recipe(object_name: str, grasps: int | None = None, types: tuple[str, ...] | None = None, iterations: int | None = None,
-                   num_inducing: int | None = None, episodes: int | None = None, particles: int | None = None) -> Recipe:
+                   num_inducing: int | None = None, episodes: int | None = None, particles: int | None = None,
+                   world: str = "pybullet") -> Recipe:
     """The defaults for a user's own object (``probgrasp train --mesh``): sized to finish in well
     under 45 minutes on 2 cores, report included. Any argument given replaces its default:
     ``grasps`` per type in round 1, the grasp ``types``, the GPs' ``iterations`` and
-    ``num_inducing``, the ``episodes`` per planner and level of every round, their ``particles``."""
+    ``num_inducing``, the ``episodes`` per planner and level of every round, their ``particles``;
+    ``world`` is where its grasps are simulated (``WORLDS``)."""
     models = ModelsSpec(types=types or GRASP_TYPES, iterations=iterations or ModelsSpec.iterations, num_inducing=num_inducing or ModelsSpec.num_inducing)
     recipe = Recipe(object_name, models=models, data=DataSpec(grasps=grasps or 1500), episodes=EpisodeSpec(particles=particles or EpisodeSpec.particles),
                     planned=RoundSpec(uncertainty=("large",), episodes=episodes or 40, seed=100),
                     fit=RoundSpec(episodes=episodes or 40, seed=200),
-                    report=RoundSpec(planners=("stability",), uncertainty=("large",), episodes=episodes or 200, seed=300))
+                    report=RoundSpec(planners=("stability",), uncertainty=("large",), episodes=episodes or 200, seed=300), world=world)
     return parse(recipe.to_toml(), f"the default recipe of {object_name}")
