@@ -176,3 +176,33 @@ def test_the_rate_is_one_for_a_correct_model_and_below_one_for_an_overconfident_
     # errors, so the likelihood claims more than the episodes hold.
     naive = fit_rate(GraspLikelihood(FakeModels()), "side", episodes)
     assert naive["sandwich"] < correct["sandwich"] and naive["interval"][0] < 1.0
+
+
+@pytest.mark.parametrize("stored, reused", [("pybullet", True), ("mujoco", False)])
+def test_grasps_stored_by_a_build_in_another_world_are_not_reused(tmp_path, monkeypatch, stored, reused):
+    import numpy as np
+
+    import probgrasp.recipe.build as build_module
+    from probgrasp.gp.dataset import GraspDataset, sample_relative_poses
+
+    class Stop(Exception):
+        pass
+
+    out = tmp_path / "box"
+    out.mkdir()
+    (out / "recipe.toml").write_text(f'world = "{stored}"\n' + TINY)  # the last build's recipe
+    n = 40
+    relative = sample_relative_poses(n, np.random.default_rng(0))  # round 1's poses of TINY's data seed
+    GraspDataset(relative=relative, joint_angles=np.zeros((n, 6)), pads=np.zeros((n, 7)), stable=np.zeros(n), epsilon=np.zeros(n),
+                 approach_shortfall=np.zeros(n), approach_stop=np.zeros(n, dtype=np.int64), displacement=np.zeros((n, 3))).save(out / "data_side.npz")
+    simulated = []
+
+    def simulate(*args):
+        simulated.append(args)
+        raise Stop
+
+    monkeypatch.setattr(build_module, "simulate_dataset", simulate)
+    monkeypatch.setattr(build_module.Builder, "_fit", lambda self, *a: (_ for _ in ()).throw(Stop()))
+    with pytest.raises(Stop):
+        build_module.build(parse(TINY), tmp_path, workers=1, progress=False)  # a PyBullet recipe
+    assert (not simulated) == reused

@@ -485,3 +485,19 @@ def test_demo_notes_models_of_another_world(tmp_path, capsys, monkeypatch):
     models.metadata = {**models.metadata, "world": "pybullet"}
     assert main([*argv, "--out", str(tmp_path / "same")]) == 0
     assert "note:" not in capsys.readouterr().out
+
+
+def test_probgrasp_calibrate_records_its_attempts_and_replays_them(tmp_path, capsys):
+    from probgrasp.cli import main
+
+    common = ["calibrate", "box", "--seed", "5", "--episodes", "1", "--workers", "1", "--quiet"]
+    attempts = tmp_path / "attempts"
+    assert main([*common, "--out", str(tmp_path / "live"), "--save-attempts", str(attempts)]) == 0
+    assert sorted(p.name for p in attempts.iterdir()) == ["box_large_stability_0.jsonl"]  # the box's recipe reports on stability at large
+    assert main([*common, "--out", str(tmp_path / "replay"), "--world", f"replay:{attempts}"]) == 0
+    live, replayed = (json.loads((tmp_path / run / "box" / "calibration_report.json").read_text()) for run in ("live", "replay"))
+    assert live["world"] == "pybullet" and replayed["world"] == f"replay:{attempts}"  # the recipe's world, then the replay
+    assert replayed["rows"] == live["rows"] and len(live["rows"]) == 9  # x, y, theta after each of the 3 attempts
+    (attempts / "box_large_stability_0.jsonl").unlink()
+    assert main([*common, "--out", str(tmp_path / "missing"), "--world", f"replay:{attempts}"]) == 1
+    assert "1 of the 1 trials have no attempts file" in capsys.readouterr().err
