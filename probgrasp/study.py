@@ -3,13 +3,18 @@
     probgrasp study --objects box,cylinder,mug --uncertainty small,large,very_large \\
         --methods stability,informative,informative@tau=0.3,lookahead --trials 10 --attempts 4 \\
         --seed 0 --out logs/study [--workers 2] [--backend local|ray] [--address ADDR] [--preset tiny] \\
-        [--models-dir DIR] [--bootstrap 2000]
+        [--models-dir DIR] [--bootstrap 2000] [--world pybullet|mujoco|replay:DIR] [--save-attempts DIR]
 
 (``python -m experiments.sequential_grasping`` takes the same options.)
 
 ``--methods`` takes method specs (``probgrasp.planning.parse_method``): a planner name, or a
 name with options, ``NAME@OPTION=VALUE[@OPTION=VALUE...]``; each spec is a method of its own,
 labelled by its text, so ``informative@tau=0.3,informative@tau=0.9`` sweeps the threshold.
+
+``--world`` says where the grasps are made (``probgrasp.sim.worlds``; ``pybullet`` by default).
+``--save-attempts DIR`` writes each trial's attempts to ``DIR/<Trial.attempts_file>``
+(``OBJECT_UNCERTAINTY_METHOD_TRIAL.jsonl``), and ``--world replay:DIR`` with the same settings
+replays them, each trial its own file: the recorded run's episodes again.
 
 Every (object, uncertainty, trial) has one true pose drawn from the prior and one episode seed,
 shared by all methods (``make_trials``): the methods are compared on the same problems. Writes
@@ -50,8 +55,8 @@ with their intervals) and recordings of the first ``--record-trials`` trials und
 
 ``--merge A/results.json B/results.json --out OUT`` writes the same outputs (no recordings) for
 a study run in stages, each stage a run of other cells (objects and levels) with the same
-settings, the same committed code of the package and the same models (a merge of anything else
-is refused):
+settings (the world among them), the same committed code of the package and the same models (a
+merge of anything else is refused):
 ``config.merged_from`` keeps each stage's time.
 """
 
