@@ -288,17 +288,16 @@ def warn_models_worlds(trials: list[Trial]) -> None:
     from probgrasp.gp.checkpoint import checkpoint_path, sidecar_path
     from probgrasp.gp.models import learned_world
 
+    wanted = dict.fromkeys((t.world.partition(":")[0], t.models_dir, obj) for t in trials for obj in t.objects or (t.object,))
     worlds: dict[tuple, dict[str, str]] = {}
-    for t in trials:
-        kind = t.world.partition(":")[0]
+    for kind, models_dir, obj in wanted:
         if kind == "replay":
             continue  # a recording's world is not known
-        for obj in t.objects or (t.object,):
-            try:
-                sidecar = json.loads(sidecar_path(checkpoint_path(obj, t.models_dir)).read_text())
-            except (OSError, ValueError):
-                continue  # the trial itself says what is wrong with its models
-            worlds.setdefault((kind, t.models_dir), {})[obj] = learned_world(sidecar)
+        try:
+            sidecar = json.loads(sidecar_path(checkpoint_path(obj, models_dir)).read_text())
+        except (OSError, ValueError):
+            continue  # the trial itself says what is wrong with its models
+        worlds.setdefault((kind, models_dir), {})[obj] = learned_world(sidecar)
     for (kind, _), learned in worlds.items():
         note = models_world_mismatch(learned, kind)
         if note is not None:

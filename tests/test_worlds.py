@@ -501,3 +501,24 @@ def test_probgrasp_calibrate_records_its_attempts_and_replays_them(tmp_path, cap
     (attempts / "box_large_stability_0.jsonl").unlink()
     assert main([*common, "--out", str(tmp_path / "missing"), "--world", f"replay:{attempts}"]) == 1
     assert "1 of the 1 trials have no attempts file" in capsys.readouterr().err
+
+
+@NO_MUJOCO
+def test_a_study_on_mujoco_makes_its_grasps_there_and_warns_once_of_the_models_world(tmp_path):
+    import warnings
+
+    from probgrasp.episode import ModelsWorldWarning
+    from probgrasp.study import main as study_main
+
+    tiny = ["--preset", "tiny", "--methods", "stability", "--trials", "1", "--record-trials", "0", "--workers", "1", "--bootstrap", "50",
+            "--quiet"]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mujoco = study_main([*tiny, "--out", str(tmp_path / "mujoco"), "--world", "mujoco"])
+    said = [w for w in caught if issubclass(w.category, ModelsWorldWarning)]
+    assert len(said) == 1 and "the grasps are made in mujoco" in str(said[0].message)  # once for the sweep, not per trial
+    study_main([*tiny, "--out", str(tmp_path / "pybullet")])
+    (live,), (other,) = (json.loads((tmp_path / run / "episodes.json").read_text()) for run in ("mujoco", "pybullet"))
+    assert mujoco["config"]["world"] == live["trial"]["world"] == "mujoco" and other["trial"]["world"] == "pybullet"
+    assert live["true_pose"] == other["true_pose"]  # the same problem, in another simulator
+    assert live["attempts"][0]["joint_angles"] != other["attempts"][0]["joint_angles"]
