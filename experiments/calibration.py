@@ -111,7 +111,7 @@ def main(argv=None) -> dict:
     from probgrasp.gp.training import library_versions
 
     started = time.perf_counter()
-    with sweep_output(args.out, args.resume) as journal:
+    with sweep_output(args.out, args.resume, args.save_attempts) as journal:
         episodes = run_trials(trials(args), workers=args.workers, progress=not args.quiet, journal=journal)
         config = {**{k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "resume"},
                   "versions": library_versions()}

@@ -323,10 +323,11 @@ def unfinished(out: Path) -> bool:
 
 
 @contextlib.contextmanager
-def sweep_output(out: Path, resume: bool = False):
+def sweep_output(out: Path, resume: bool = False, attempts_dir=None):
     """The journal of a sweep writing into ``out``, with ``out`` locked for it (``output_lock``):
     an unfinished run's journal is refused unless ``resume``, stale ``.partial`` recordings of a
-    killed run are removed, and the journal goes once the sweep's results are written (the
+    killed run are removed (and the temporary files of attempts logs it left in ``attempts_dir``,
+    its ``--save-attempts``), and the journal goes once the sweep's results are written (the
     ``with`` block ends without an error)."""
     from probgrasp.io import output_lock
 
@@ -338,6 +339,9 @@ def sweep_output(out: Path, resume: bool = False):
                                f"it, or choose another output directory")
         for stale in out.rglob(".*.partial"):
             stale.unlink()
+        if attempts_dir is not None and Path(attempts_dir).is_dir():
+            for stale in Path(attempts_dir).glob(".*.jsonl.*.tmp"):  # an AttemptLog's, cut short
+                stale.unlink()
         yield journal
         journal.unlink(missing_ok=True)
 

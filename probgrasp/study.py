@@ -450,7 +450,7 @@ def run(args: argparse.Namespace) -> dict:
         os.environ[ENV_VAR] = str(user_models_dir(args.models_dir))
 
     started = time.perf_counter()
-    with sweep_output(args.out, args.resume) as journal:
+    with sweep_output(args.out, args.resume, args.save_attempts) as journal:
         episodes = run_trials(make_trials(args), workers=args.workers, backend=args.backend, address=args.address, progress=not args.quiet,
                               journal=journal)
         config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("func", "resume")}

@@ -522,3 +522,18 @@ def test_a_study_on_mujoco_makes_its_grasps_there_and_warns_once_of_the_models_w
     assert mujoco["config"]["world"] == live["trial"]["world"] == "mujoco" and other["trial"]["world"] == "pybullet"
     assert live["true_pose"] == other["true_pose"]  # the same problem, in another simulator
     assert live["attempts"][0]["joint_angles"] != other["attempts"][0]["joint_angles"]
+
+
+def test_a_sweep_removes_the_attempts_logs_a_killed_run_left_half_written(tmp_path):
+    from probgrasp.runner import sweep_output
+    from probgrasp.sim.attempts import AttemptLog
+
+    attempts = tmp_path / "attempts"
+    cut = AttemptLog(attempts / "box_large_stability_0.jsonl")  # a trial killed mid-episode: its temporary file stays
+    cut._file.close()
+    kept = attempts / "box_large_stability_1.jsonl"
+    kept.write_text("{}\n")
+    assert len(list(attempts.glob(".*.tmp"))) == 1
+    with sweep_output(tmp_path / "out", attempts_dir=attempts):
+        pass
+    assert sorted(p.name for p in attempts.iterdir()) == [kept.name]
