@@ -3,13 +3,18 @@
     probgrasp study --objects box,cylinder,mug --uncertainty small,large,very_large \\
         --methods stability,informative,informative@tau=0.3,lookahead --trials 10 --attempts 4 \\
         --seed 0 --out logs/study [--workers 2] [--backend local|ray] [--address ADDR] [--preset tiny] \\
-        [--models-dir DIR] [--bootstrap 2000]
+        [--models-dir DIR] [--bootstrap 2000] [--world pybullet|mujoco|replay:DIR] [--save-attempts DIR]
 
 (``python -m experiments.sequential_grasping`` takes the same options.)
 
 ``--methods`` takes method specs (``probgrasp.planning.parse_method``): a planner name, or a
 name with options, ``NAME@OPTION=VALUE[@OPTION=VALUE...]``; each spec is a method of its own,
 labelled by its text, so ``informative@tau=0.3,informative@tau=0.9`` sweeps the threshold.
+
+``--world`` says where the grasps are made (``probgrasp.sim.worlds``; ``pybullet`` by default).
+``--save-attempts DIR`` writes each trial's attempts to ``DIR/<Trial.attempts_file>``
+(``OBJECT_UNCERTAINTY_METHOD_TRIAL.jsonl``), and ``--world replay:DIR`` with the same settings
+replays them, each trial its own file: the recorded run's episodes again.
 
 Every (object, uncertainty, trial) has one true pose drawn from the prior and one episode seed,
 shared by all methods (``make_trials``): the methods are compared on the same problems. Writes
@@ -50,14 +55,15 @@ with their intervals) and recordings of the first ``--record-trials`` trials und
 
 ``--merge A/results.json B/results.json --out OUT`` writes the same outputs (no recordings) for
 a study run in stages, each stage a run of other cells (objects and levels) with the same
-settings, the same committed code of the package and the same models (a merge of anything else
-is refused):
+settings (the world among them), the same committed code of the package and the same models (a
+merge of anything else is refused):
 ``config.merged_from`` keeps each stage's time.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import time
 from pathlib import Path
@@ -69,7 +75,7 @@ from probgrasp.coverage import wilson
 from probgrasp.decisions import ALPHA, bootstrap_means, decision, holm, paired_bootstrap, percentile_interval, sign_flip_pvalues
 from probgrasp.io import check_output_dir, write_json
 from probgrasp.paths import ENV_VAR, user_models_dir
-from probgrasp.runner import Trial, apply_preset, derive_seed, run_trials, sweep_output, unfinished
+from probgrasp.runner import Trial, apply_preset, check_sweep_world, derive_seed, in_world, run_trials, sweep_output, unfinished
 
 # The fair variant of the paper's explore rule that the sweep runs beside it: candidates that
 # probe, the shake outcome among the readings, a floor of half the best expected stability, the
@@ -322,7 +328,8 @@ def summarise(episodes: list[dict], attempts: int) -> dict:
 
 def make_trials(args) -> list[Trial]:
     """Every (object, uncertainty, trial, method); the true pose's seed and the episode's seed
-    depend on (object, uncertainty, trial) only, so every method meets the same problems."""
+    depend on (object, uncertainty, trial) only, so every method meets the same problems. Each
+    is made in ``--world`` (a replay's directory: each trial's own file, ``runner.in_world``)."""
     trials = []
     for obj in names(args.objects):
         for unc in names(args.uncertainty):
@@ -334,7 +341,7 @@ def make_trials(args) -> list[Trial]:
                         recording = str(args.out / "recordings" / f"{obj}_{unc}_{method}_{trial}.rrd")
                     trials.append(Trial(obj, unc, method, trial, derive_seed(args.seed, obj, unc, trial, "episode"), pose_seed,
                                         args.attempts, args.particles, args.grasps, args.samples, args.motion, recording))
-    return trials
+    return in_world(trials, args.world, args.save_attempts)
 
 
 def plot(rows: list[dict], key: str, ylabel: str, path: Path) -> None:
@@ -428,6 +435,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--grasps", type=int, default=100, help="candidate grasps per decision")
     parser.add_argument("--samples", type=int, default=8, help="simulated readings per candidate")
     parser.add_argument("--motion", default="static", choices=["static", "physical"])
+    parser.add_argument("--world", default="pybullet", metavar="SPEC",
+                        help="where the grasps are made: pybullet, mujoco (pip install probgrasp[mujoco]) or replay:DIR, a "
+                             "directory of attempts files, one per trial, as --save-attempts DIR writes them")
+    parser.add_argument("--save-attempts", type=Path, default=None, metavar="DIR",
+                        help="write every trial's attempts to DIR/OBJECT_UNCERTAINTY_METHOD_TRIAL.jsonl, for --world replay:DIR")
     parser.add_argument("--record-trials", type=int, default=1, help="record the first N trials of every row")
     parser.add_argument("--bootstrap", type=int, default=2000, help="paired bootstrap resamples of the comparisons' intervals")
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None, help="a named preset's sizes, for the options left at their defaults")
@@ -454,7 +466,7 @@ def run(args: argparse.Namespace) -> dict:
         os.environ[ENV_VAR] = str(user_models_dir(args.models_dir))
 
     started = time.perf_counter()
-    with sweep_output(args.out, args.resume) as journal:
+    with sweep_output(args.out, args.resume, args.save_attempts) as journal:
         episodes = run_trials(make_trials(args), workers=args.workers, backend=args.backend, address=args.address, progress=not args.quiet,
                               journal=journal)
         config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("func", "resume")}
@@ -525,7 +537,7 @@ def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: floa
 
 
 # Settings that runs must share to merge (a cell's episodes depend on these, its object and level only).
-MERGE_KEYS = ("methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "bootstrap", "code")
+MERGE_KEYS = ("methods", "trials", "attempts", "seed", "particles", "grasps", "samples", "motion", "world", "bootstrap", "code")
 
 
 def merge_inputs(paths: list[Path]) -> list[tuple[str, dict]]:
@@ -541,7 +553,7 @@ def merge_inputs(paths: list[Path]) -> list[tuple[str, dict]]:
         if not path.is_file() or not (path.parent / "episodes.json").is_file():
             raise ValueError(f"{path} is not a study's results.json beside its episodes.json")
         report = json.loads(path.read_text())
-        config = {**report["config"], "versions": report.get("versions")}
+        config = {"world": "pybullet", **report["config"], "versions": report.get("versions")}  # a run from before --world was in PyBullet
         if config["versions"] is None or config["versions"].get("dirty") is not False:
             raise ValueError(f"{path} was not run from committed code (its versions: {config['versions']})")
         config["code"] = config["versions"]["code"]
@@ -594,8 +606,9 @@ def check_output(parser: argparse.ArgumentParser, out: Path) -> None:
 
 def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """What argparse cannot check alone, before any work: counts, the seed, the models directory
-    (it must exist), the output path (writable), the objects, methods and uncertainty levels
-    (``parser.error`` names the option and the value)."""
+    (it must exist), the output paths (writable), the objects, methods and uncertainty levels, the
+    world (a replay's directory must hold every trial's file) (``parser.error`` names the option
+    and the value)."""
     for name in ("trials", "attempts", "particles", "grasps", "samples", "workers", "bootstrap"):
         if getattr(args, name) < 1:
             parser.error(f"argument --{name}: must be a positive integer, got {getattr(args, name)}")
@@ -608,6 +621,11 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
     if args.models_dir is not None and not args.models_dir.is_dir():
         parser.error(f"argument --models-dir: no directory at {args.models_dir}")
     check_output(parser, args.out)
+    if args.save_attempts is not None:
+        try:
+            check_output_dir(args.save_attempts, "directory")
+        except ValueError as e:
+            parser.error(f"argument --save-attempts: {e}")
     if unfinished(args.out) and not args.resume:
         parser.error(f"argument --out: {args.out} holds the journal of an unfinished run: add --resume to continue it, or choose "
                      f"another directory")
@@ -632,6 +650,12 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
             make_planner(spec)  # the spec's syntax, planner, options and their ranges
         except ValueError as e:
             parser.error(f"argument --methods: {e}")
+    planned = copy.copy(args)  # the trials as the run will make them: with the preset's sizes
+    apply_preset(planned, PRESETS, add_arguments(argparse.ArgumentParser()).parse_args(["--out", str(args.out)]))
+    try:
+        check_sweep_world(args.world, make_trials(planned))  # a replay: every trial's attempts file is there
+    except (ValueError, FileNotFoundError, ModuleNotFoundError) as e:
+        parser.error(f"argument --world: {e}")
 
 
 def main(argv=None) -> dict:

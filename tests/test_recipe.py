@@ -2,7 +2,9 @@
 against synthetic episodes drawn from a known likelihood."""
 
 import hashlib
+import importlib.util
 import json
+import warnings
 
 import pytest
 import torch
@@ -51,6 +53,11 @@ seed = 13
 """
 
 
+MUJOCO = 'world = "mujoco"\n' + TINY
+
+NO_MUJOCO = pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="the mujoco package is not installed (pip install probgrasp[mujoco])")
+
+
 def test_a_recipe_file_is_parsed_and_checked():
     recipe = parse(TINY)
     assert recipe.object == "box" and recipe.models.types == ("side",) and recipe.fit.planners == ("stability", "informative")
@@ -58,11 +65,15 @@ def test_a_recipe_file_is_parsed_and_checked():
     assert parse(recipe.to_toml()).to_dict() == recipe.to_dict()
     for bad, message in ((TINY.replace("[data]", "[data]\nsize = 3"), "unknown key"), (TINY.replace('types = ["side"]', 'types = ["hand"]'), "unknown"),
                          (TINY.replace("seed = 12", "seed = 11"), "seeds of their own"), (TINY.replace('"informative"]', '"psychic"]'), "psychic"),
-                         (TINY.replace("grasps = 40", "grasps = 0"), "positive"), ("object = 3", "object"), ("[[", "TOML")):
+                         (TINY.replace("grasps = 40", "grasps = 0"), "positive"), ("object = 3", "object"), ("[[", "TOML"),
+                         (MUJOCO.replace('"mujoco"', '"gazebo"'), "world must be one of pybullet, mujoco"),
+                         (MUJOCO.replace('"mujoco"', '"replay:a.jsonl"'), "world must be one of pybullet, mujoco")):
         with pytest.raises(RecipeError, match=message):
             parse(bad)
     user = default_recipe("duck")
     assert user.object == "duck" and len({user.planned.seed, user.fit.seed, user.report.seed}) == 3
+    assert recipe.world == user.world == "pybullet" and parse(MUJOCO).world == "mujoco"
+    assert default_recipe("duck", world="mujoco").world == "mujoco" and 'world = "mujoco"' in default_recipe("duck", world="mujoco").text
 
 
 @pytest.mark.slow
@@ -88,6 +99,43 @@ def test_a_tiny_recipe_builds_its_models_and_rebuilds_them_bit_identically(tmp_p
     assert report["seed"] == 13 and report["episodes"] == 3 and {r["axis"] for r in report["rows"]} == {"x", "y", "theta"}
     assert set(report["bands"]) == {"90", "50"} and (out / "calibration_report.md").is_file()
     assert (out / "recipe.toml").read_text() == TINY
+
+
+@pytest.mark.slow
+@NO_MUJOCO
+def test_a_tiny_recipe_on_mujoco_builds_its_models_from_mujoco_grasps(tmp_path):
+    """``world = "mujoco"``: round 1's grasps and every round's episodes are made in MuJoCo, the
+    sidecar and the report say so, and an episode in PyBullet on these models is warned about."""
+    import numpy as np
+
+    from probgrasp.episode import ModelsWorldWarning, run_episode
+    from probgrasp.gp.checkpoint import load_models
+    from probgrasp.gp.dataset import GraspDataset
+    from probgrasp.priors import large_uncertainty
+    from probgrasp.recipe.build import build, round_trials, simulate_dataset, stored_world
+
+    recipe = parse(MUJOCO)
+    path = build(recipe, tmp_path, workers=1, progress=False)
+    out = path.parent
+    sidecar = json.loads((out / "models.json").read_text())
+    assert sidecar["world"] == sidecar["recipe"]["world"] == "mujoco" and sidecar["recipe"]["sha256"] == recipe.sha256
+    assert json.loads((out / "calibration_report.json").read_text())["world"] == "mujoco" and stored_world(out) == "mujoco"
+    data = GraspDataset.load(out / "data_side.npz")
+    assert len(data) == 40
+    # The same 40 relative poses in each world (the recipe's data seed): MuJoCo's readings, not PyBullet's.
+    mujoco = simulate_dataset("box", "side", 40, recipe.data.seed, workers=1, progress=False, world="mujoco")
+    pybullet = simulate_dataset("box", "side", 40, recipe.data.seed, workers=1, progress=False, world="pybullet")
+    assert np.array_equal(data.relative, pybullet.relative) and np.array_equal(data.joint_angles, mujoco.joint_angles)
+    assert not np.allclose(data.joint_angles, pybullet.joint_angles, atol=1e-3)
+    assert {t.world for spec in (recipe.planned, recipe.fit, recipe.report) for t in round_trials(recipe, spec, "x", tmp_path)} == {"mujoco"}
+    models = load_models(path)
+    assert models.world == "mujoco" and load_models("box").world == "pybullet"  # the shipped models: their recipe's world
+    episode = dict(true_pose=(0.01, 0.0, 0.3), attempts=1, seed=0, num_particles=40, planner_options={"num_grasps": 8}, models=models)
+    with pytest.warns(ModelsWorldWarning, match="the grasps are made in pybullet, the models were learned elsewhere .the box's in mujoco"):
+        run_episode(large_uncertainty(), "box", "stability", **episode)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ModelsWorldWarning)
+        run_episode(large_uncertainty(), "box", "stability", world="mujoco", **episode)
 
 
 def synthetic_episodes(calibration: Calibration, count: int, seed: int) -> list[Episode]:
@@ -128,3 +176,33 @@ def test_the_rate_is_one_for_a_correct_model_and_below_one_for_an_overconfident_
     # errors, so the likelihood claims more than the episodes hold.
     naive = fit_rate(GraspLikelihood(FakeModels()), "side", episodes)
     assert naive["sandwich"] < correct["sandwich"] and naive["interval"][0] < 1.0
+
+
+@pytest.mark.parametrize("stored, reused", [("pybullet", True), ("mujoco", False)])
+def test_grasps_stored_by_a_build_in_another_world_are_not_reused(tmp_path, monkeypatch, stored, reused):
+    import numpy as np
+
+    import probgrasp.recipe.build as build_module
+    from probgrasp.gp.dataset import GraspDataset, sample_relative_poses
+
+    class Stop(Exception):
+        pass
+
+    out = tmp_path / "box"
+    out.mkdir()
+    (out / "recipe.toml").write_text(f'world = "{stored}"\n' + TINY)  # the last build's recipe
+    n = 40
+    relative = sample_relative_poses(n, np.random.default_rng(0))  # round 1's poses of TINY's data seed
+    GraspDataset(relative=relative, joint_angles=np.zeros((n, 6)), pads=np.zeros((n, 7)), stable=np.zeros(n), epsilon=np.zeros(n),
+                 approach_shortfall=np.zeros(n), approach_stop=np.zeros(n, dtype=np.int64), displacement=np.zeros((n, 3))).save(out / "data_side.npz")
+    simulated = []
+
+    def simulate(*args):
+        simulated.append(args)
+        raise Stop
+
+    monkeypatch.setattr(build_module, "simulate_dataset", simulate)
+    monkeypatch.setattr(build_module.Builder, "_fit", lambda self, *a: (_ for _ in ()).throw(Stop()))
+    with pytest.raises(Stop):
+        build_module.build(parse(TINY), tmp_path, workers=1, progress=False)  # a PyBullet recipe
+    assert (not simulated) == reused
