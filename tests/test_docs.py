@@ -116,13 +116,15 @@ def test_the_pages_render_real_result_files(tmp_path):
     for r in s["rows"]:
         assert (f"| {r['object']} | {r['uncertainty']} | {r['method']} | {r['trials']} | "
                 + " | ".join(f"{v:.2f}" for v in r["success_by_attempt"]) + f" | {r['mean_attempts']:.2f} | {r['explore_fraction']:.2f} |") in text["study.md"]
-    m = next(x for x in s["comparisons"] if x["metric"] == "mean_attempts")
-    row = (f"| {m['object']} | {m['uncertainty']} | {m['method']} | {m['baseline']} | {m['trials']} | {m['difference']:+.2f} | "
-           f"[{m['ci95'][0]:+.2f}, {m['ci95'][1]:+.2f}] |")
-    assert row in text["study.md"]
-    for x in s["comparisons"]:  # the table shows the mean attempts' comparisons, each once
-        line = f"| {x['object']} | {x['uncertainty']} | {x['method']} | {x['baseline']} | {x['trials']} |"
-        assert text["study.md"].count(line) == (x["metric"] == "mean_attempts") or x["metric"] != "mean_attempts"
+    assert s["decisions"]  # the page states the Holm-corrected decisions, each once
+    for x in s["decisions"]:
+        lo, hi = x["ci_corrected"]
+        row = (f"| {x['object']} | {x['uncertainty']} | {x['method']} | {x['difference']:+.2f} | {x['ratio']:.2f} | [{lo:+.2f}, {hi:+.2f}] | "
+               f"{x['p_value']:.4f} | {x['p_holm']:.4f} | {x['decision']} |")
+        assert text["study.md"].count(row) == 1
+    for c in s["cells"]:
+        lo, hi = c["baseline_first_success_ci"]
+        assert f"| {c['object']} | {c['uncertainty']} | {c['baseline_first_success']:.2f} [{lo:.2f}, {hi:.2f}] | {c['baseline_mean_attempts']:.2f} |" in text["study.md"]
 
     i = load(results, "identity", "tiny")
     for r in i["rows"]:
@@ -148,7 +150,8 @@ def test_the_pages_render_real_result_files(tmp_path):
     # The README's headline table: a line per claim, from the files, none "not yet".
     block = readme.read_text()
     assert "no result committed yet" not in block and "](docs/results/calibration.md)" in block
-    assert f"{a['shake_auc']:.3f}" in block and f"{m['difference']:+.2f} [{m['ci95'][0]:+.2f}, {m['ci95'][1]:+.2f}]" in block
+    claim = s["cells"][0]["paper_claim"]  # the paper's claim per regime, as the decisions decide it
+    assert f"{a['shake_auc']:.3f}" in block and f"{claim['decision']} ({claim['difference']:+.2f}, Holm p {claim['p_holm']:.3f})" in block
     assert results_pages.check(results, pages, readme) == []
 
 
@@ -176,8 +179,8 @@ def test_check_fails_when_a_page_and_its_files_disagree(tmp_path):
     assert any("calibration.md" in p for p in results_pages.check(results, pages, readme))
     page.write_text(original)
     data = load(results, "study", "tiny")  # a result file changed without regenerating
-    for c in data["comparisons"]:
-        c["difference"] += 0.5  # the comparison the README's headline quotes, too
+    for x in data["decisions"] + [c["paper_claim"] for c in data["cells"]]:
+        x["difference"] += 0.5  # the paper's claim the README's headline quotes, too
     (results / "study" / "tiny.json").write_text(json.dumps(data))
     problems = results_pages.check(results, pages, readme)
     assert any("study.md" in p for p in problems) and any("README" in p for p in problems)
