@@ -343,7 +343,7 @@ def why_not(cell: dict) -> str:
     if best.get("meets_target"):
         return f"`{best['method']}` needs {num(best['ratio'], 2)} of stability's attempts (corrected interval {interval(best['ci_corrected'], 2, True)})"
     if (cell.get("attainable_ratio") or 0) > TARGET_RATIO:
-        return f"the second-attempt oracle itself needs {num(cell['attainable_ratio'], 2)} of stability's attempts (> {TARGET_RATIO})"
+        return f"the second-attempt oracle itself needs {num(cell['attainable_ratio'], 3)} of stability's attempts (> {TARGET_RATIO})"
     return f"best `{best['method']}`: {num(best['ratio'], 2)} of stability's attempts, corrected interval {interval(best['ci_corrected'], 2, True)}"
 
 
