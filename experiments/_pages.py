@@ -455,7 +455,8 @@ def plot_attempts(rows: list[dict], cells: list[dict], path: Path) -> None:
         ax.set_xlabel("mean attempts", fontsize=7)
         ax.set_title(f"{cell['object']}, {cell['uncertainty']}", fontsize=8)
         ax.grid(alpha=0.3)
-    axes.flat[0].legend(fontsize=5)
+    if axes.flat[0].get_legend_handles_labels()[0]:  # the oracles' lines, when the study ran them
+        axes.flat[0].legend(fontsize=5)
     _save(fig, path)
 
 
