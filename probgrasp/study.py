@@ -126,14 +126,22 @@ def metric_names(attempts: int) -> list[str]:
     return [f"success_by_attempt_{k}" for k in range(1, attempts + 1)] + ["mean_attempts"]
 
 
+def cell_episodes(episodes: list[dict], obj: str, unc: str, method: str) -> list[dict]:
+    """The episodes of ``method`` in cell ``(obj, unc)``, in trial order."""
+    return sorted((e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == method),
+                  key=lambda e: e["trial"]["trial"])
+
+
+def study_cells(objects: list[str], levels: list[str], present: set | None = None) -> list[tuple[str, str]]:
+    """The (object, level) cells of a study in its order, only the ``present`` ones (default: all)."""
+    return [(obj, unc) for obj in objects for unc in levels if present is None or (obj, unc) in present]
+
+
 def paired_differences(episodes: list[dict], obj: str, unc: str, method: str, baseline: str, attempts: int) -> tuple[list[int], np.ndarray]:
     """The trials ``method`` and ``baseline`` both ran in cell ``(obj, unc)`` and the paired
     differences ``(n, m)`` of their ``metric_names``, method minus baseline. A trial whose two
     episodes do not share the true pose and seed raises ``RuntimeError`` (they would not be paired)."""
-    def of(m):
-        return {e["trial"]["trial"]: e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == m}
-
-    mine, base = of(method), of(baseline)
+    mine, base = ({e["trial"]["trial"]: e for e in cell_episodes(episodes, obj, unc, m)} for m in (method, baseline))
     trials = sorted(set(mine) & set(base))
     for t in trials:
         a, b = mine[t], base[t]
@@ -152,20 +160,17 @@ def comparisons(episodes: list[dict], objects: list[str], levels: list[str], met
     if BASELINE not in methods:
         return []
     out = []
-    for obj in objects:
-        for unc in levels:
-            if present is not None and (obj, unc) not in present:
+    for obj, unc in study_cells(objects, levels, present):
+        for method in methods:
+            if method == BASELINE:
                 continue
-            for method in methods:
-                if method == BASELINE:
-                    continue
-                trials, diff = paired_differences(episodes, obj, unc, method, BASELINE, attempts)
-                ci = paired_bootstrap(diff, num_resamples, derive_seed(seed, "bootstrap", obj, unc, method))
-                p = sign_flip_pvalues(diff, num_resamples, derive_seed(seed, "sign-flip", obj, unc, method))
-                for j, metric in enumerate(metric_names(attempts)):
-                    out.append({"object": obj, "uncertainty": unc, "method": method, "baseline": BASELINE, "metric": metric,
-                                "trials": len(trials), "difference": float(diff[:, j].mean()), "ci95": [float(ci[j, 0]), float(ci[j, 1])],
-                                "p_value": float(p[j])})
+            trials, diff = paired_differences(episodes, obj, unc, method, BASELINE, attempts)
+            ci = paired_bootstrap(diff, num_resamples, derive_seed(seed, "bootstrap", obj, unc, method))
+            p = sign_flip_pvalues(diff, num_resamples, derive_seed(seed, "sign-flip", obj, unc, method))
+            for j, metric in enumerate(metric_names(attempts)):
+                out.append({"object": obj, "uncertainty": unc, "method": method, "baseline": BASELINE, "metric": metric,
+                            "trials": len(trials), "difference": float(diff[:, j].mean()), "ci95": [float(ci[j, 0]), float(ci[j, 1])],
+                            "p_value": float(p[j])})
     return out
 
 
@@ -212,8 +217,7 @@ def decide(compared: list[dict], num_resamples: int, seed: int, episodes: list[d
         attempts_diff = diff[:, -1:]
         p = float(sign_flip_pvalues(attempts_diff, resamples, derive_seed(seed, "sign-flip", obj, unc, method))[0])
         lo, hi = percentile_interval(bootstrap_means(attempts_diff, resamples, derive_seed(seed, "bootstrap", obj, unc, method)), level)[0]
-        base = float(np.mean([attempts_to_success(e, attempts) for e in episodes if e["object"] == obj
-                              and e["trial"]["uncertainty"] == unc and e["method"] == BASELINE]))
+        base = float(np.mean([attempts_to_success(e, attempts) for e in cell_episodes(episodes, obj, unc, BASELINE)]))
         rows.append({"object": obj, "uncertainty": unc, "method": method, "baseline": BASELINE, "trials": c["trials"],
                      "difference": c["difference"], "ratio": (base + c["difference"]) / base, "p_value": p,
                      "ci_corrected": [float(lo), float(hi)], "level": level, "resamples": resamples})
@@ -238,43 +242,35 @@ def cells(episodes: list[dict], objects: list[str], levels: list[str], methods: 
     if BASELINE not in methods:
         return []
     out = []
-    for obj in objects:
-        for unc in levels:
-            if present is not None and (obj, unc) not in present:
-                continue
-
-            def of(m):
-                return sorted((e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == m),
-                              key=lambda e: e["trial"]["trial"])
-
-            base = of(BASELINE)
-            first = sum(bool(e["attempts"][0]["stable"]) for e in base)
-            base_attempts = np.array([attempts_to_success(e, attempts) for e in base], dtype=float)
-            cell = {"object": obj, "uncertainty": unc, "trials": len(base), "baseline": BASELINE,
-                    "baseline_first_success": first / len(base), "baseline_first_success_ci": list(wilson(first, len(base))),
-                    "baseline_mean_attempts": float(base_attempts.mean()), "oracles": {}}
-            for oracle in (m for m in methods if is_oracle(m)):
-                _, diff = paired_differences(episodes, obj, unc, BASELINE, oracle, attempts)
-                gap = diff[:, -1:]
-                ci = paired_bootstrap(gap, num_resamples, derive_seed(seed, "oracle", obj, unc, oracle))[0]
-                mean = float(base_attempts.mean() - gap.mean())
-                cell["oracles"][oracle] = {"from_attempt": oracle_from(oracle), "mean_attempts": mean, "gap": float(gap.mean()),
-                                           "gap_ci95": [float(ci[0]), float(ci[1])]}
-                if oracle_from(oracle) == 2:
-                    oracle_attempts = base_attempts - gap[:, 0]
-                    index = np.random.default_rng(derive_seed(seed, "ratio", obj, unc)).integers(0, len(gap), size=(num_resamples, len(gap)))
-                    ratios = oracle_attempts[index].mean(1) / base_attempts[index].mean(1)
-                    cell.update(room=float(gap.mean()), room_ci95=[float(ci[0]), float(ci[1])], has_room=bool(gap.mean() >= ROOM),
-                                attainable_ratio=float(oracle_attempts.mean() / base_attempts.mean()),
-                                attainable_ratio_ci95=[float(r) for r in np.percentile(ratios, [2.5, 97.5])])
-            mine = [d for d in decided if d["object"] == obj and d["uncertainty"] == unc]
-            paper = next((d for d in mine if d["method"] == "informative"), None)
-            cell["paper_claim"] = None if paper is None else {k: paper[k] for k in ("difference", "ratio", "p_holm", "ci_corrected", "decision")}
-            if mine:
-                best = min(mine, key=lambda d: d["difference"])
-                cell["best"] = {k: best[k] for k in ("method", "difference", "ratio", "p_holm", "ci_corrected", "decision")}
-                cell["best"]["meets_target"] = bool(best["ratio"] <= TARGET_RATIO and best["ci_corrected"][1] < 0)
-            out.append(cell)
+    for obj, unc in study_cells(objects, levels, present):
+        base = cell_episodes(episodes, obj, unc, BASELINE)
+        first = sum(bool(e["attempts"][0]["stable"]) for e in base)
+        base_attempts = np.array([attempts_to_success(e, attempts) for e in base], dtype=float)
+        cell = {"object": obj, "uncertainty": unc, "trials": len(base), "baseline": BASELINE,
+                "baseline_first_success": first / len(base), "baseline_first_success_ci": list(wilson(first, len(base))),
+                "baseline_mean_attempts": float(base_attempts.mean()), "oracles": {}}
+        for oracle in (m for m in methods if is_oracle(m)):
+            _, diff = paired_differences(episodes, obj, unc, BASELINE, oracle, attempts)
+            gap = diff[:, -1:]
+            ci = paired_bootstrap(gap, num_resamples, derive_seed(seed, "oracle", obj, unc, oracle))[0]
+            mean = float(base_attempts.mean() - gap.mean())
+            cell["oracles"][oracle] = {"from_attempt": oracle_from(oracle), "mean_attempts": mean, "gap": float(gap.mean()),
+                                       "gap_ci95": [float(ci[0]), float(ci[1])]}
+            if oracle_from(oracle) == 2:
+                oracle_attempts = base_attempts - gap[:, 0]
+                index = np.random.default_rng(derive_seed(seed, "ratio", obj, unc)).integers(0, len(gap), size=(num_resamples, len(gap)))
+                ratios = oracle_attempts[index].mean(1) / base_attempts[index].mean(1)
+                cell.update(room=float(gap.mean()), room_ci95=[float(ci[0]), float(ci[1])], has_room=bool(gap.mean() >= ROOM),
+                            attainable_ratio=float(oracle_attempts.mean() / base_attempts.mean()),
+                            attainable_ratio_ci95=[float(r) for r in np.percentile(ratios, [2.5, 97.5])])
+        mine = [d for d in decided if d["object"] == obj and d["uncertainty"] == unc]
+        paper = next((d for d in mine if d["method"] == "informative"), None)
+        cell["paper_claim"] = None if paper is None else {k: paper[k] for k in ("difference", "ratio", "p_holm", "ci_corrected", "decision")}
+        if mine:
+            best = min(mine, key=lambda d: d["difference"])
+            cell["best"] = {k: best[k] for k in ("method", "difference", "ratio", "p_holm", "ci_corrected", "decision")}
+            cell["best"]["meets_target"] = bool(best["ratio"] <= TARGET_RATIO and best["ci_corrected"][1] < 0)
+        out.append(cell)
     return out
 
 
@@ -504,14 +500,11 @@ def write_results(out: Path, config: dict, episodes: list[dict], elapsed_s: floa
     attempts = config["attempts"]
     present = cells_present if cells_present is not None else {(o, u) for o in objects for u in levels}
     rows, info = [], []
-    for obj in objects:
-        for unc in levels:
-            if (obj, unc) not in present:
-                continue
-            for method in methods:
-                chosen = [e for e in episodes if e["object"] == obj and e["trial"]["uncertainty"] == unc and e["method"] == method]
-                rows.append({"object": obj, "uncertainty": unc, "method": method, **summarise(chosen, attempts)})
-                info.append({"object": obj, "uncertainty": unc, "method": method, **information(chosen)})
+    for obj, unc in study_cells(objects, levels, present):
+        for method in methods:
+            chosen = cell_episodes(episodes, obj, unc, method)
+            rows.append({"object": obj, "uncertainty": unc, "method": method, **summarise(chosen, attempts)})
+            info.append({"object": obj, "uncertainty": unc, "method": method, **information(chosen)})
     compared = comparisons(episodes, objects, levels, methods, attempts, config["bootstrap"], config["seed"], present)
     decided = decide(compared, config["bootstrap"], config["seed"], episodes, attempts)
     report = {"config": config, "versions": versions if versions is not None else code_and_models(objects), "rows": rows,

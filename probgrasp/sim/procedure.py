@@ -187,6 +187,30 @@ class FingerCloser:
         return self.done
 
 
+def lift_and_shake_path(base: np.ndarray) -> list[tuple[np.ndarray, int]]:
+    """The palm's positions after the squeeze, each with the steps to run there: up
+    ``LIFT_HEIGHT`` at ``LIFT_SPEED`` from ``base (3,)``, a vertical shake of ``SHAKE_CYCLES``
+    cycles, then ``HOLD_STEPS`` at the top."""
+    path = []
+    lift_steps = int(round(LIFT_HEIGHT / (LIFT_SPEED * DT)))
+    for k in range(1, lift_steps + 1):
+        path.append((base + np.array([0, 0, LIFT_HEIGHT * k / lift_steps]), 1))
+    top = base + np.array([0, 0, LIFT_HEIGHT])
+    shake_steps = int(round(SHAKE_CYCLES / (SHAKE_FREQUENCY * DT)))
+    for k in range(1, shake_steps + 1):
+        path.append((top + np.array([0, 0, SHAKE_AMPLITUDE * math.sin(2 * math.pi * SHAKE_FREQUENCY * k * DT)]), 1))
+    path.append((top, HOLD_STEPS))
+    return path
+
+
+def is_held(height: float, rest_z: float, R: np.ndarray, touching_links) -> bool:
+    """The shake test's verdict: the object still lifted (within ``STABLE_DROP`` of the lift from
+    its rest height ``rest_z``), tilted less than ``STABLE_MAX_TILT`` (rotation ``R (3, 3)``) and
+    touched by at least two fingers (``touching_links``: hand link names)."""
+    fingers = {link.split("_")[0] for link in touching_links} - {"palm"}
+    return bool(height - rest_z > LIFT_HEIGHT - STABLE_DROP and tilt(R) < STABLE_MAX_TILT and len(fingers) >= 2)
+
+
 def contact_epsilon(contacts: dict, centre: np.ndarray, spec: ObjectSpec) -> float:
     """Ferrari-Canny epsilon of an attempt's contacts (``GraspResult.contacts``: links, world
     points, inward normals, normal forces), merged per link about the object's centre ``(3,)``.

@@ -41,9 +41,9 @@ from probgrasp.pose import Grasp, Pose2D
 from probgrasp.sim import hand, procedure
 from probgrasp.sim.objects import DATA_PATH, TABLE_HALF_EXTENT, ObjectSpec, base_offset_z, get_object, load_object
 from probgrasp.sim.procedure import (
-    APPROACH_SPEED, CLOSING_TORQUE_FRACTION, DT, FINGER_FRICTION, GUARD_DISTANCE, HOLD_STEPS, LIFT_HEIGHT, LIFT_SPEED, MAX_CLOSE_STEPS,
-    MAX_JOINT_NOISE_STD, PARK_HEIGHT, SETTLE_STEPS, SHAKE_AMPLITUDE, SHAKE_CYCLES, SHAKE_FREQUENCY, SQUEEZE_DELTA, SQUEEZE_STEPS,
-    STABLE_DROP, STABLE_MAX_TILT, SWEEP_STEP, TABLE_BACKOFF, TABLE_FRICTION, FingerCloser, hand_rotation, quat_from_matrix, tilt)
+    APPROACH_SPEED, CLOSING_TORQUE_FRACTION, DT, FINGER_FRICTION, GUARD_DISTANCE, MAX_CLOSE_STEPS, MAX_JOINT_NOISE_STD, PARK_HEIGHT,
+    SETTLE_STEPS, SQUEEZE_DELTA, SQUEEZE_STEPS, STABLE_MAX_TILT, SWEEP_STEP, TABLE_BACKOFF, TABLE_FRICTION, FingerCloser, hand_rotation,
+    quat_from_matrix, tilt)
 from probgrasp.sim.result import PREGRASP_DISTANCE, GraspResult
 
 BASE_MAX_FORCE = 400.0  # N, the constraint that carries the palm (the "arm")
@@ -274,26 +274,13 @@ class GraspWorld:
         return procedure.contact_epsilon(self._contacts(), centre, self.spec)
 
     def _lift_and_shake(self, grasp: Grasp) -> None:
-        base = np.array(self._palm_position(grasp, self._depth))
-        lift_steps = int(round(LIFT_HEIGHT / (LIFT_SPEED * DT)))
-        for k in range(1, lift_steps + 1):
-            self._move_base(base + np.array([0, 0, LIFT_HEIGHT * k / lift_steps]))
-            self._step()
-        top = base + np.array([0, 0, LIFT_HEIGHT])
-        shake_steps = int(round(SHAKE_CYCLES / (SHAKE_FREQUENCY * DT)))
-        for k in range(1, shake_steps + 1):
-            dz = SHAKE_AMPLITUDE * math.sin(2 * math.pi * SHAKE_FREQUENCY * k * DT)
-            self._move_base(top + np.array([0, 0, dz]))
-            self._step()
-        self._move_base(top)
-        self._step(HOLD_STEPS)
+        for position, steps in procedure.lift_and_shake_path(np.array(self._palm_position(grasp, self._depth))):
+            self._move_base(position)
+            self._step(steps)
 
     def _is_held(self, rest_z: float) -> bool:
         position, R = self._object_state()
-        lifted = position[2] - rest_z > LIFT_HEIGHT - STABLE_DROP
-        upright = tilt(R) < STABLE_MAX_TILT
-        fingers = {self._link_name(link).split("_")[0] for link in self._touching_links()} - {"palm"}
-        return bool(lifted and upright and len(fingers) >= 2)
+        return procedure.is_held(position[2], rest_z, R, (self._link_name(link) for link in self._touching_links()))
 
     def _release(self) -> None:
         """Open the hand and take it away (removed: teleporting it could fling the object),
