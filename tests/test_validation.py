@@ -18,7 +18,7 @@ import pyro
 import pyro.distributions as dist
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from probgrasp import Grasp, Pose2D, run_episode
@@ -657,6 +657,7 @@ def test_update_refuses_or_gives_a_sound_belief(joints, pads, approach, stable):
 
 @FAST
 @given(mean=st.lists(some_float, min_size=2, max_size=4), std=st.lists(st.one_of(any_float, st.floats(0.0, 0.05)), min_size=2, max_size=4))
+@example(mean=[0.0, 0.0, 0.0], std=[0.0, 0.0, 8.909500629965444e307])  # once drew infinite headings
 def test_propagate_refuses_or_gives_a_sound_belief(mean, std):
     belief = ParticleBelief.from_prior(large_uncertainty(), 20, seed=0)
     _refused_or_sound(belief, lambda: belief.propagate(torch.tensor(mean, dtype=torch.float64), torch.tensor(std, dtype=torch.float64)))

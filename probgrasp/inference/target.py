@@ -57,6 +57,11 @@ class Transition:
         return replace(self, ancestors=self.ancestors[index])
 
 
+# A displacement std beyond a thousand kilometres or radians is a mistake, and a std near the
+# float range would draw infinite steps.
+MAX_DISPLACEMENT_STD = 1e6
+
+
 def moved_particles(values: dict, mean, std, generator: torch.Generator, since: int) -> tuple[dict, Transition]:
     """Particle values moved by ``O' = O + d``, ``d ~ N(mean, std)`` (world frame, ``(3,)`` each),
     and the ``Transition`` whose ancestors are the poses before the move; ``since`` is the
@@ -66,8 +71,9 @@ def moved_particles(values: dict, mean, std, generator: torch.Generator, since: 
         std = torch.as_tensor(std, dtype=torch.float64).expand(3)
     except (TypeError, ValueError, RuntimeError) as e:
         raise ValueError(f"the displacement's mean and std must be 3 numbers (x, y, theta) each, got {mean!r} and {std!r}") from e
-    if not (torch.isfinite(mean).all() and torch.isfinite(std).all() and (std >= 0).all()):
-        raise ValueError(f"the displacement's mean must be finite and its std finite and >= 0, got {mean.tolist()} and {std.tolist()}")
+    if not (torch.isfinite(mean).all() and torch.isfinite(std).all() and (std >= 0).all() and (std <= MAX_DISPLACEMENT_STD).all()):
+        raise ValueError(f"the displacement's mean must be finite and its std in [0, {MAX_DISPLACEMENT_STD:g}], got {mean.tolist()} and "
+                         f"{std.tolist()}")
     ancestors = poses_of(values)
     step = mean + torch.randn((len(ancestors), 3), generator=generator, dtype=torch.float64) * std
     moved = dict(values)
