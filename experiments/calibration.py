@@ -34,6 +34,7 @@ from experiments._args import existing_dir, method_spec, output_dir, seed, uncer
 from probgrasp.coverage import band_summary, coverage_rows, markdown, plot
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import Trial, apply_preset, check_sweep_world, derive_seed, in_world, run_trials, sweep_output, unfinished
+from probgrasp.sim.installed import DEFAULT_WORLD
 
 PRESETS = {"tiny": dict(objects="box", uncertainty="large", methods="stability", poses=2, attempts=2, particles=100, grasps=20, workers=1)}
 
@@ -76,9 +77,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--seed", type=seed, default=0)
     parser.add_argument("--models-dir", type=existing_dir, default=None, help="read the objects' models from here first")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--world", default="pybullet", metavar="SPEC",
+    parser.add_argument("--world", default=DEFAULT_WORLD, metavar="SPEC",
                         help="where the grasps are made: pybullet, mujoco (pip install probgrasp[mujoco]) or replay:DIR, a directory "
-                             "of attempts files, one per trial, as --save-attempts DIR writes them")
+                             "of attempts files, one per trial, as --save-attempts DIR writes them (default: pybullet where "
+                             "installed, else mujoco)")
     parser.add_argument("--save-attempts", type=output_dir, default=None, metavar="DIR",
                         help="write every trial's attempts to DIR/OBJECT_UNCERTAINTY_METHOD_POSE.jsonl, for --world replay:DIR")
     parser.add_argument("--out", type=output_dir, required=True)

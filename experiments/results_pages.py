@@ -158,18 +158,6 @@ def machine_description() -> str:
     return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.machine()}"
 
 
-def library_versions() -> dict:
-    from importlib import metadata
-
-    out = {"python": platform.python_version()}
-    for name in ("torch", "gpytorch", "pyro-ppl", "pybullet", "numpy", "scipy", "linear_operator"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
-
-
 def git_commit() -> str | None:
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
@@ -203,6 +191,8 @@ def add(kind: str, path: Path, command: str, name: str | None = None, date: str 
     trimmed = {k: v for k, v in report.items() if k not in spec.drop and k != "provenance"}
     if spec.drop_in_rows and isinstance(trimmed.get("rows"), list):
         trimmed["rows"] = [{k: v for k, v in row.items() if k not in spec.drop_in_rows} for row in trimmed["rows"]]
+    from probgrasp.gp.training import library_versions
+
     provenance = {"kind": kind, "command": command.strip(), "date": date, "machine": machine or machine_description(),
                   "versions": library_versions(), "commit": git_commit()}
     return atomic_write(results / spec.section / f"{name}.json", json.dumps({"provenance": provenance, **trimmed}, indent=1) + "\n")

@@ -15,6 +15,7 @@ import warnings
 from pathlib import Path
 
 from probgrasp.paths import ENV_VAR
+from probgrasp.sim.installed import DEFAULT_WORLD
 
 MODELS_DIR_HELP = f"user models directory, read before the shipped models (default: ${ENV_VAR}, else ~/.local/share/probgrasp/models)"
 
@@ -168,11 +169,11 @@ def _check_object(parser: argparse.ArgumentParser, name: str, models_dir, argume
 def _grasp(args) -> int:
     from probgrasp.pose import Grasp, Pose2D
     from probgrasp.sim import hand
-    from probgrasp.sim.world import GraspWorld
+    from probgrasp.sim.worlds import open_world
 
     grasp = Grasp(args.x, args.y, args.psi, approach=args.approach, spread=args.spread)
     pose = Pose2D(args.object_x, args.object_y, args.object_theta)
-    with GraspWorld(args.object, seed=args.seed) as world:
+    with open_world(args.world, args.object, seed=args.seed) as world:
         result = world.execute(grasp, pose)
     print(f"{args.object} at (x={args.object_x:+.3f} m, y={args.object_y:+.3f} m, theta={math.degrees(args.object_theta):+.1f} deg); "
           f"{args.approach} grasp at (x={args.x:+.3f}, y={args.y:+.3f}) approaching along psi={math.degrees(args.psi):+.1f} deg")
@@ -361,9 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--episodes", type=positive_int, default=None,
                        help="episodes per planner and level in every round of episodes (default: the default recipe's)")
     train.add_argument("--particles", type=positive_int, default=None, help="belief particles in the recipe's episodes (default: the default recipe's)")
-    train.add_argument("--world", type=simulator_spec, default="pybullet",
+    train.add_argument("--world", type=simulator_spec, default=DEFAULT_WORLD,
                        help="where the recipe simulates its grasps: pybullet or mujoco (pip install probgrasp[mujoco]); the models "
-                            "are this world's, and the recipe and the sidecar say so")
+                            "are this world's, and the recipe and the sidecar say so (default: pybullet where installed, else mujoco)")
     train.add_argument("--workers", type=positive_int, default=2, help="simulation and episode processes")
     train.add_argument("--models-dir", type=directory, default=None, help="where to write NAME/ (default: $" + ENV_VAR
                        + ", else ~/.local/share/probgrasp/models)")
@@ -399,10 +400,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=seed, default=0, help="an int in [0, 2**32 - 1]")
     demo.add_argument("--out", type=directory, default=Path("logs/demo"), help="output directory")
     demo.add_argument("--models-dir", type=existing_directory, default=None, help=MODELS_DIR_HELP)
-    demo.add_argument("--world", type=world_spec, default="pybullet",
+    demo.add_argument("--world", type=world_spec, default=DEFAULT_WORLD,
                       help="where the grasps are made: pybullet (simulated), mujoco (simulated in MuJoCo: pip install "
                            "probgrasp[mujoco]; the shipped models were learned in PyBullet), or replay:PATH (the attempts recorded "
-                           "in PATH, answered only to the grasps that were made)")
+                           "in PATH, answered only to the grasps that were made); default: pybullet where installed, else mujoco")
     demo.add_argument("--save-attempts", type=output_file, default=None, metavar="PATH",
                       help="write every attempt's result to PATH, one JSON line each, for --world replay:PATH")
     demo.set_defaults(func=_demo)
@@ -419,6 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     grasp.add_argument("--approach", default="side", choices=["side", "top"])
     grasp.add_argument("--spread", type=float, default=0.0, help="finger spread (radians)")
     grasp.add_argument("--seed", type=seed, default=0, help="an int in [0, 2**32 - 1]")
+    grasp.add_argument("--world", type=simulator_spec, default=DEFAULT_WORLD,
+                       help="the simulator: pybullet or mujoco (default: pybullet where installed, else mujoco)")
     grasp.add_argument("--out", type=directory, default=Path("logs/grasp"), help="output directory")
     grasp.add_argument("--models-dir", type=existing_directory, default=None, help=MODELS_DIR_HELP)
     grasp.set_defaults(func=_grasp)

@@ -27,6 +27,7 @@ from probgrasp.identity import OBJECT_SITE, ObjectLikelihood, ObjectModels
 from probgrasp.io import write_json
 from probgrasp.planning import make_planner
 from probgrasp.pose import Pose2D, as_pose2d, wrap_symmetric
+from probgrasp.sim.installed import DEFAULT_WORLD
 
 MOTIONS = ("static", "physical")
 # Physical mode's transition model: documented process noise added to every particle after an
@@ -143,7 +144,7 @@ def pose_error(belief_mean: torch.Tensor, true_pose, symmetry: int = 1) -> dict:
 def run_episode(prior: Callable, object: str = "box", method: str = "informative", true_pose=None, attempts: int = 5, seed: int = 0,
                 recording=None, motion: str = "static", num_particles: int = 1000, models=None, planner_options: dict | None = None,
                 belief_config: BeliefConfig | None = None, progress=None, models_dir=None, stop_on_success: bool = True,
-                calibration: bool = False, world="pybullet", save_attempts=None) -> Episode:
+                calibration: bool = False, world=DEFAULT_WORLD, save_attempts=None) -> Episode:
     """Run one episode and return its record.
 
     ``prior``: any callable with ``pyro.sample`` sites ``x``, ``y``, ``theta`` (e.g.

@@ -44,6 +44,9 @@ EXTREME_SIGMA_XY = 0.05  # m: beyond what the models were trained on (extreme_un
 # microradian (whose von Mises draws never return above about 1e17), is a mistake.
 MAX_SIGMA_XY = 1.0  # m
 MAX_KAPPA = 1e12
+# The least positive kappa: below it a von Mises heading is uniform to 1e-12 (kappa = 0 says so),
+# and at a subnormal kappa torch's sampler never returns.
+MIN_KAPPA = 1e-12
 
 
 class CircularUniform(dist.Uniform):
@@ -100,10 +103,12 @@ def _probabilities(values, k: int, what: str) -> torch.Tensor:
     return w / w.sum()
 
 
-def _positive(value, what: str, allow_zero: bool = False, at_most: float = math.inf) -> torch.Tensor:
+def _positive(value, what: str, allow_zero: bool = False, at_most: float = math.inf, at_least: float = 0.0) -> torch.Tensor:
     value = checks.positive(value, what, allow_zero)
     if value > at_most:
         raise ValueError(f"{what} must be at most {at_most:g}, got {value!r}")
+    if 0.0 < value < at_least:
+        raise ValueError(f"{what} must be {'0 or ' if allow_zero else ''}at least {at_least:g}, got {value!r}")
     return torch.tensor(value, dtype=torch.float64)
 
 
@@ -126,7 +131,7 @@ class GaussianPrior:
     def __init__(self, mean=(0.0, 0.0, 0.0), sigma_xy: float = SMALL_SIGMA_XY, kappa: float = SMALL_KAPPA, label: str | None = None):
         self.mean = _vec3(mean, "mean")
         self.sigma_xy = _positive(sigma_xy, "sigma_xy", at_most=MAX_SIGMA_XY)
-        self.kappa = _positive(kappa, "kappa", allow_zero=True, at_most=MAX_KAPPA)
+        self.kappa = _positive(kappa, "kappa", allow_zero=True, at_most=MAX_KAPPA, at_least=MIN_KAPPA)
         self.label = label
 
     def __call__(self):
@@ -184,7 +189,7 @@ class MixturePrior:
             raise ValueError(f"mixture_prior means must be a non-empty list of (x, y, theta), got {means!r}")
         self.weights = _probabilities(weights, len(self.means), "mixture_prior weights")
         self.sigma_xy = _positive(sigma_xy, "sigma_xy", at_most=MAX_SIGMA_XY)
-        self.kappa = _positive(kappa, "kappa", at_most=MAX_KAPPA)
+        self.kappa = _positive(kappa, "kappa", at_most=MAX_KAPPA, at_least=MIN_KAPPA)
 
     def __call__(self):
         k = pyro.sample("component", dist.Categorical(probs=self.weights))

@@ -22,6 +22,8 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
+from probgrasp.sim.installed import DEFAULT_WORLD
+
 BACKENDS = ("local", "ray")
 
 
@@ -51,7 +53,7 @@ class Trial:
     objects: tuple[str, ...] | None = None
     # Where the grasps are made (``probgrasp.sim.worlds``): ``pybullet``, ``mujoco`` or ``replay:FILE``
     # (a sweep's ``replay:DIR`` gives each trial its own file: ``in_world``).
-    world: str = "pybullet"
+    world: str = DEFAULT_WORLD
     save_attempts: str | None = None  # a file to write the episode's attempts to, for a replay
 
     @property
@@ -61,7 +63,7 @@ class Trial:
         return f"{self.object}_{self.uncertainty}_{self.method}_{self.trial}.jsonl"
 
 
-def in_world(trials: list[Trial], world: str = "pybullet", save_attempts=None) -> list[Trial]:
+def in_world(trials: list[Trial], world: str = DEFAULT_WORLD, save_attempts=None) -> list[Trial]:
     """``trials`` made in the sweep's ``world``: ``pybullet`` or ``mujoco`` as it is, ``replay:DIR``
     each trial replaying ``DIR/<trial.attempts_file>``; with a ``save_attempts`` directory, each
     trial writes its attempts to ``save_attempts/<trial.attempts_file>`` (the file a replay of
@@ -409,7 +411,7 @@ def _run_on_ray(trials: list[Trial], workers: int, address: str | None, progress
 _WORLD = None  # this worker's world
 
 
-def _open_world(object_name: str, seed: int, joint_noise_std: float, world: str = "pybullet") -> None:
+def _open_world(object_name: str, seed: int, joint_noise_std: float, world: str = DEFAULT_WORLD) -> None:
     global _WORLD
     if world == "mujoco":
         from probgrasp.sim.mujoco_world import MuJoCoWorld
@@ -432,7 +434,7 @@ SIMULATORS = ("pybullet", "mujoco")  # the worlds that can make any grasp asked 
 
 
 def simulate_grasps(object_name: str, jobs: Sequence, workers: int = 1, seed: int = 0, joint_noise_std: float = 0.0,
-                    progress: bool = True, desc: str = "grasps", world: str = "pybullet") -> list:
+                    progress: bool = True, desc: str = "grasps", world: str = DEFAULT_WORLD) -> list:
     """``GraspResult`` s of ``(grasp, (x, y, theta))`` jobs, in job order, one world per worker
     process: a ``GraspWorld`` (``world="pybullet"``) or a ``MuJoCoWorld`` (``"mujoco"``). Every
     worker's world gets ``seed``, which matters only for encoder noise: with the default

@@ -76,6 +76,7 @@ from probgrasp.decisions import ALPHA, bootstrap_means, decision, holm, paired_b
 from probgrasp.io import check_output_dir, write_json
 from probgrasp.paths import ENV_VAR, user_models_dir
 from probgrasp.runner import Trial, apply_preset, check_sweep_world, derive_seed, in_world, run_trials, sweep_output, unfinished
+from probgrasp.sim.installed import DEFAULT_WORLD
 
 # The fair variant of the paper's explore rule that the sweep runs beside it: candidates that
 # probe, the shake outcome among the readings, a floor of half the best expected stability, the
@@ -431,9 +432,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--grasps", type=int, default=100, help="candidate grasps per decision")
     parser.add_argument("--samples", type=int, default=8, help="simulated readings per candidate")
     parser.add_argument("--motion", default="static", choices=["static", "physical"])
-    parser.add_argument("--world", default="pybullet", metavar="SPEC",
+    parser.add_argument("--world", default=DEFAULT_WORLD, metavar="SPEC",
                         help="where the grasps are made: pybullet, mujoco (pip install probgrasp[mujoco]) or replay:DIR, a "
-                             "directory of attempts files, one per trial, as --save-attempts DIR writes them")
+                             "directory of attempts files, one per trial, as --save-attempts DIR writes them (default: pybullet "
+                             "where installed, else mujoco)")
     parser.add_argument("--save-attempts", type=Path, default=None, metavar="DIR",
                         help="write every trial's attempts to DIR/OBJECT_UNCERTAINTY_METHOD_TRIAL.jsonl, for --world replay:DIR")
     parser.add_argument("--record-trials", type=int, default=1, help="record the first N trials of every row")

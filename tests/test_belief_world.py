@@ -4,6 +4,9 @@ import math
 
 import pytest
 import torch
+from simulators import PYBULLET_REASON
+
+pytest.importorskip("pybullet", reason=PYBULLET_REASON)
 
 from probgrasp.belief import ParticleBelief
 from probgrasp.gp.checkpoint import load_models

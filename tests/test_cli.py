@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from simulators import needs_pybullet
 
 from probgrasp.cli import main
 
@@ -114,6 +115,7 @@ def test_missing_checkpoint_fails_before_writing(tmp_path, capsys):
     assert not out.exists()
 
 
+@needs_pybullet
 def test_commands_do_not_print_the_pybullet_banner(tmp_path):
     run = subprocess.run([sys.executable, "-m", "probgrasp.cli", "grasp", "--object", "box", "--out", str(tmp_path)],
                          capture_output=True, text=True, timeout=120)

@@ -19,7 +19,9 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 TUTORIALS = sorted((DOCS / "tutorials").glob("*.py"))
 FIXTURES = Path(__file__).parent / "fixtures" / "results"  # one small real file per kind, from the experiments' tiny runs
-NEEDS = {"ray_sweep.py": "ray"}  # a tutorial's optional dependency: skipped where it is not installed
+# A tutorial's optional dependency: skipped where it is not installed (the PyBullet world's GraspWorld,
+# and the duck of pybullet_data).
+NEEDS = {"ray_sweep.py": "ray", "belief_by_hand.py": "pybullet", "own_object.py": "pybullet"}
 
 
 def test_every_tutorial_is_shown_on_a_page():
@@ -56,6 +58,8 @@ def test_the_api_reference_covers_every_public_name_of_the_front_door():
     for page in (DOCS / "api").glob("*.md"):  # every target exists
         for target in re.findall(r"^::: ([\w.]+)", page.read_text(), flags=re.M):
             module, _, name = target.rpartition(".")
+            if name == "GraspWorld" and importlib.util.find_spec("pybullet") is None:
+                continue  # the PyBullet world, imported when asked for
             if importlib.util.find_spec(target) is None:
                 assert hasattr(importlib.import_module(module), name), f"{page.name}: no {target}"
 

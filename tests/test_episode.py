@@ -175,8 +175,9 @@ def check_merge_in_stages(tmp_path: Path, saved: dict, episodes: list) -> None:
     # A study run in two stages of other cells is the study of both: each cell's rows as its stage had them.
     large = write_stage(tmp_path / "large", saved, episodes, "large")
     small = write_stage(tmp_path / "small", saved, episodes, "small")
-    report = json.loads(small.read_text())  # a stage from before --world: its grasps were made in PyBullet
-    small.write_text(json.dumps({**report, "config": {k: v for k, v in report["config"].items() if k != "world"}}))
+    if saved["config"]["world"] == "pybullet":  # a stage from before --world: its grasps were made in PyBullet
+        report = json.loads(small.read_text())
+        small.write_text(json.dumps({**report, "config": {k: v for k, v in report["config"].items() if k != "world"}}))
     merged = study_main(["--merge", str(large), str(small), "--out", str(tmp_path / "merged"), "--quiet"])
     assert [(r["uncertainty"], r["method"]) for r in merged["rows"]] == [("large", "stability"), ("large", "informative"),
                                                                          ("small", "stability"), ("small", "informative")]
@@ -191,8 +192,7 @@ def check_merge_in_stages(tmp_path: Path, saved: dict, episodes: list) -> None:
     seed = write_stage(tmp_path / "seed", saved, episodes, "very_large")
     seed.write_text(json.dumps({**json.loads(seed.read_text()), "config": {**saved["config"], "uncertainty": "very_large", "seed": 9}}))
     world = write_stage(tmp_path / "world", saved, episodes, "very_large")
-    world.write_text(json.dumps({**json.loads(world.read_text()), "config": {**saved["config"], "uncertainty": "very_large", "world": "mujoco"}}))
-    assert saved["config"]["world"] == "pybullet"
+    world.write_text(json.dumps({**json.loads(world.read_text()), "config": {**saved["config"], "uncertainty": "very_large", "world": "elsewhere"}}))
     for path in refused + [seed, world]:
         with pytest.raises(SystemExit):
             study_main(["--merge", str(large), str(path), "--out", str(tmp_path / f"refused_{path.parent.name}"), "--quiet"])
@@ -207,6 +207,7 @@ def tiny_trials():
 
 
 def test_ray_backend_matches_local():
+    pytest.importorskip("ray", reason="the distributed extra is not installed")
     local = run_trials(tiny_trials(), workers=1, backend="local", progress=False)
     remote = run_trials(tiny_trials(), workers=2, backend="ray", progress=False)
     assert [without_timings(e) for e in remote] == [without_timings(e) for e in local]

@@ -8,8 +8,10 @@ import torch
 
 from experiments import belief_accuracy, benchmark_belief, benchmark_planning, calibration, model_accuracy
 from probgrasp.coverage import band_summary, coverage_rows, wilson
+from simulators import needs_pybullet
 
 
+@needs_pybullet  # the shipped models against the simulator they were learned in
 def test_model_accuracy_tiny(tmp_path):
     report = model_accuracy.main(["--object", "box", "--grasps", "20", "--seed", "3", "--out", str(tmp_path), "--workers", "1",
                                   "--curve-type", ""])
@@ -22,6 +24,7 @@ def test_model_accuracy_tiny(tmp_path):
     assert set(structure) >= {"as_trained", "independent_readings", "no_tie", "independent"}
 
 
+@needs_pybullet  # the shipped models against the simulator they were learned in
 def test_belief_accuracy_tiny(tmp_path):
     belief_accuracy.main(["--out", str(tmp_path), "--cases", "gaussian", "--particles", "200", "--attempts", "1", "--repeats", "1",
                           "--mcmc-steps", "3", "--bridging"])
@@ -32,6 +35,7 @@ def test_belief_accuracy_tiny(tmp_path):
         assert r["case"] == "gaussian" and 0.0 <= r["tv_distance"] <= 1.0 and r["mean_error_mm"] >= 0.0
 
 
+@needs_pybullet  # the shipped models against the simulator they were learned in
 def test_benchmarks_tiny(tmp_path):
     b = benchmark_belief.main(["--out", str(tmp_path / "belief"), "--particles", "60", "--repeats", "1", "--objects", "box,mug",
                                "--baseline", "."])  # this checkout against itself: both sides run the same code

@@ -1,9 +1,11 @@
 """The hand model: URDF in sync with its generator, pytorch-kinematics agrees with PyBullet."""
 
 import numpy as np
-import pybullet as p
 import pytest
 import torch
+from simulators import PYBULLET_REASON
+
+p = pytest.importorskip("pybullet", reason=PYBULLET_REASON)
 
 from probgrasp.kinematics import HandKinematics
 from probgrasp.sim import hand

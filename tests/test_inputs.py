@@ -95,10 +95,10 @@ def test_mixture_weights_whose_sum_overflows_are_normalised():
 
 @pytest.mark.parametrize("std", [-1.0, math.nan, math.inf, 0.5, "0.1"])
 def test_joint_noise_must_be_between_0_and_a_tenth_of_a_radian(std):
-    from probgrasp.sim import GraspWorld
+    from simulators import world_class
 
     with pytest.raises((TypeError, ValueError), match="joint_noise_std"):
-        GraspWorld("box", joint_noise_std=std)
+        world_class()("box", joint_noise_std=std)
 
 
 @pytest.mark.parametrize("joints, approach, named", [([1e6] * 6, 0.0, "joint_angles"), ([0.5, 3.2, 0.5, 0.5, 0.5, 0.5], 0.0, "joint_angles"),
@@ -186,13 +186,13 @@ BAD_SEEDS = [(-1, ValueError), (2**32, ValueError), (2**70, ValueError), (1.5, T
 
 @pytest.mark.parametrize("seed, error", BAD_SEEDS)
 def test_every_seed_is_an_int_in_the_32_bit_range(seed, error, monkeypatch):
-    from probgrasp.sim import GraspWorld
+    from simulators import world_class
 
     message = r"seed must be an int in \[0, 2\*\*32 - 1\]"
     with pytest.raises(error, match=message):
         ParticleBelief.from_prior(priors.large_uncertainty(), 10, seed=seed)
     with pytest.raises(error, match=message):
-        GraspWorld("box", seed=seed)
+        world_class()("box", seed=seed)
     with pytest.raises(error, match=message):
         make_planner("stability", seed=seed)
     import probgrasp.gp.checkpoint as checkpoint

@@ -7,6 +7,7 @@ import pytest
 
 from probgrasp.cli import main
 from probgrasp.record import is_recording, view
+from probgrasp.sim.installed import DEFAULT_WORLD
 
 EXPERIMENTS = ("belief_accuracy", "benchmark_belief", "benchmark_planning", "benchmark_sim", "calibration", "compare_worlds", "identity",
                "model_accuracy")
@@ -122,7 +123,7 @@ def test_train_world_is_the_recipes_it_builds(tmp_path, monkeypatch, capsys):
         name = f"cube_{world}"
         argv = ["train", "--mesh", str(mesh), "--name", name, "--models-dir", str(tmp_path / "models"), "--quiet"]
         assert main(argv + (["--world", world] if world else [])) == 0
-    assert [r.world for r in built] == ["mujoco", "pybullet"] and 'world = "mujoco"' in built[0].text
+    assert [r.world for r in built] == ["mujoco", DEFAULT_WORLD] and 'world = "mujoco"' in built[0].text  # pybullet where installed
 
 
 def test_view_refuses_a_file_that_is_not_a_recording(tmp_path, capsys):
@@ -145,15 +146,16 @@ def test_the_documented_ranges_are_the_enforced_ones():
     from probgrasp import checks, priors
     from probgrasp.gp import prediction
     from probgrasp.pose import MAX_PSI
-    from probgrasp.sim import world
+    from probgrasp.sim import procedure
 
     text = " ".join((Path(__file__).resolve().parents[1] / "docs" / "guide" / "validation.md").read_text().split())
     low, high = prediction.APPROACH_SHORTFALL_RANGE
     documented = [f"`psi` within `[-{MAX_PSI:g}, {MAX_PSI:g}]` rad", "an int in `[0, 2**32 - 1]`",
-                  f"`GraspWorld(joint_noise_std=...)` is within `[0, {world.MAX_JOINT_NOISE_STD:g}]` rad",
+                  f"`GraspWorld(joint_noise_std=...)` is within `[0, {procedure.MAX_JOINT_NOISE_STD:g}]` rad",
                   "each joint angle within `[-pi, pi]`" if prediction.JOINT_RANGE == (-math.pi, math.pi) else "JOINT_RANGE changed",
                   f"within `[{low:g}, {high:g}]` m",
                   f"`sigma_xy` in `(0, {priors.MAX_SIGMA_XY:g}]` m and `kappa` in `[0, {priors.MAX_KAPPA:.0e}]`".replace("e+", "e"),
+                  f"and 0 or at least `{priors.MIN_KAPPA:g}`",
                   "`informative@tau=...` in `[0, 1]`"]
     assert checks.MAX_SEED == 2**32 - 1
     assert [d for d in documented if d not in text] == []

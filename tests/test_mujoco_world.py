@@ -6,15 +6,14 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pybullet_data
 import pytest
+from simulators import needs_pybullet
 
 from probgrasp.episode import run_episode
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.priors import large_uncertainty
 from probgrasp.sim import meshes, objects
 from probgrasp.sim.custom import create_object
-from probgrasp.sim.world import GraspWorld
 
 pytest.importorskip("mujoco", reason="the mujoco package is not installed (pip install probgrasp[mujoco])")
 
@@ -43,10 +42,13 @@ def test_the_conformance_attempts_hold_touch_and_miss():
     assert results[2].approach_depth == pytest.approx(0.30) and results[2].epsilon == 0.0
 
 
+@needs_pybullet
 @pytest.mark.parametrize("grasp", [HOLD, ON_THE_TABLE], ids=["side", "top-onto-the-table"])
 def test_readings_are_the_pybullet_worlds_in_frame_and_unit(grasp):
     """Where the physics hardly matters (where the approach stops, where the palm is, where the
     proximal links stop on the box's faces, which links touch), both worlds read the same."""
+    from probgrasp.sim.world import GraspWorld
+
     with GraspWorld("box") as pb, MuJoCoWorld("box") as mj:
         a, b = pb.execute(grasp, Pose2D(*POSE)), mj.execute(grasp, Pose2D(*POSE))
     assert b.approach_stop == a.approach_stop and b.stable == a.stable
@@ -101,7 +103,7 @@ def test_objects_are_built_as_pybullet_builds_them(tmp_path, registry):
     with MuJoCoWorld("box") as world:
         (box,) = object_geoms(world)
         assert world.model.geom_size[box] == pytest.approx([0.035, 0.025, 0.07])
-    mug_parts = meshes.read_obj_parts(Path(pybullet_data.getDataPath()) / "objects" / "mug_col.obj")
+    mug_parts = meshes.read_obj_parts(Path(objects.DATA_PATH) / "objects" / "mug_col.obj")
     with MuJoCoWorld("mug") as world:
         geoms = object_geoms(world)
         assert len(geoms) == len(mug_parts) == 6  # the body and the handle's pieces: the handle's hole is open
@@ -142,6 +144,7 @@ def test_an_episode_runs_on_the_mujoco_world():
     world.close()
 
 
+@needs_pybullet
 def test_the_comparison_of_worlds_tiny_preset(tmp_path):
     import json
 

@@ -8,8 +8,10 @@ import struct
 from pathlib import Path
 
 import numpy as np
-import pybullet_data
 import pytest
+from simulators import PYBULLET_REASON
+
+pybullet_data = pytest.importorskip("pybullet_data", reason=PYBULLET_REASON)
 
 from probgrasp import Grasp, Pose2D, run_episode
 from probgrasp.cli import main as cli_main

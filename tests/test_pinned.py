@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from simulators import needs_pybullet
 
 PINNED = Path(__file__).parent / "fixtures" / "pinned.json"
 
@@ -40,6 +41,7 @@ def numbers(tmp: Path) -> dict:
     return {"study": study_numbers(tmp / "study"), "calibration": calibration_numbers(tmp / "calibration")}
 
 
+@needs_pybullet  # the pins are PyBullet's grasps
 def test_the_tiny_presets_reproduce_their_pinned_numbers(tmp_path):
     if os.environ.get("PROBGRASP_MODELS_DIR"):
         pytest.skip("PROBGRASP_MODELS_DIR is set: the pins are of the shipped models")

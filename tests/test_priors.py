@@ -210,3 +210,8 @@ def test_bad_parameters_raise():
         gaussian_prior(mean=(0, 0))
     with pytest.raises(ValueError, match="num_particles"):
         sample_prior(small_uncertainty(), 0)
+    # Below 1e-12 a heading is uniform (kappa = 0 says so); at a subnormal one torch's sampler never returns.
+    with pytest.raises(ValueError, match=r"kappa must be 0 or at least 1e-12, got 1e-310"):
+        gaussian_prior(kappa=1e-310)
+    with pytest.raises(ValueError, match=r"kappa must be at least 1e-12, got 1e-13"):
+        mixture_prior([(0, 0, 0), (0.01, 0, 0)], kappa=1e-13)

@@ -5,6 +5,7 @@ import re
 from pathlib import Path
 
 import pytest
+from simulators import HAS_PYBULLET, PYBULLET_REASON
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -40,6 +41,8 @@ def test_readme_links_lead_somewhere():
 
 @pytest.mark.parametrize("index", range(len(BLOCKS)))
 def test_readme_example_runs(index, tmp_path, monkeypatch):
+    if "GraspWorld" in BLOCKS[index] and not HAS_PYBULLET:
+        pytest.skip(PYBULLET_REASON)
     monkeypatch.chdir(tmp_path)
     namespace = {}
     exec(compile(BLOCKS[index], f"README.md example {index + 1}", "exec"), namespace)

@@ -2,7 +2,6 @@
 against synthetic episodes drawn from a known likelihood."""
 
 import hashlib
-import importlib.util
 import json
 import warnings
 
@@ -13,7 +12,9 @@ from probgrasp.likelihood import Calibration, GraspLikelihood, TypeCalibration
 from probgrasp.pose import Grasp, GraspSet
 from probgrasp.recipe.shared_error import Episode, fit_rate, fit_shared_error
 from probgrasp.recipe.spec import RecipeError, default_recipe, parse
+from probgrasp.sim.installed import DEFAULT_WORLD
 
+from simulators import needs_mujoco, needs_pybullet
 from test_likelihood import FakeModels
 
 TINY = """
@@ -55,7 +56,6 @@ seed = 13
 
 MUJOCO = 'world = "mujoco"\n' + TINY
 
-NO_MUJOCO = pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="the mujoco package is not installed (pip install probgrasp[mujoco])")
 
 
 def test_a_recipe_file_is_parsed_and_checked():
@@ -72,10 +72,11 @@ def test_a_recipe_file_is_parsed_and_checked():
             parse(bad)
     user = default_recipe("duck")
     assert user.object == "duck" and len({user.planned.seed, user.fit.seed, user.report.seed}) == 3
-    assert recipe.world == user.world == "pybullet" and parse(MUJOCO).world == "mujoco"
+    assert recipe.world == "pybullet" and user.world == DEFAULT_WORLD and parse(MUJOCO).world == "mujoco"  # a file that names none: PyBullet
     assert default_recipe("duck", world="mujoco").world == "mujoco" and 'world = "mujoco"' in default_recipe("duck", world="mujoco").text
 
 
+@needs_pybullet  # a PyBullet recipe
 @pytest.mark.slow
 def test_a_tiny_recipe_builds_its_models_and_rebuilds_them_bit_identically(tmp_path):
     from probgrasp.gp.checkpoint import load_models
@@ -102,7 +103,8 @@ def test_a_tiny_recipe_builds_its_models_and_rebuilds_them_bit_identically(tmp_p
 
 
 @pytest.mark.slow
-@NO_MUJOCO
+@needs_mujoco
+@needs_pybullet  # compared with PyBullet's grasps
 def test_a_tiny_recipe_on_mujoco_builds_its_models_from_mujoco_grasps(tmp_path):
     """``world = "mujoco"``: round 1's grasps and every round's episodes are made in MuJoCo, the
     sidecar and the report say so, and an episode in PyBullet on these models is warned about."""
@@ -178,6 +180,7 @@ def test_the_rate_is_one_for_a_correct_model_and_below_one_for_an_overconfident_
     assert naive["sandwich"] < correct["sandwich"] and naive["interval"][0] < 1.0
 
 
+@needs_pybullet  # a PyBullet recipe
 @pytest.mark.parametrize("stored, reused", [("pybullet", True), ("mujoco", False)])
 def test_grasps_stored_by_a_build_in_another_world_are_not_reused(tmp_path, monkeypatch, stored, reused):
     import numpy as np

@@ -14,7 +14,7 @@ from probgrasp.kinematics import HandKinematics
 from probgrasp.record import EpisodeRecorder, read_recording, view
 from probgrasp.sim import hand
 from probgrasp.sim.objects import get_object
-from probgrasp.sim.world import GraspResult
+from probgrasp.sim.result import GraspResult
 
 NUM_PARTICLES = 50
 TRUE_POSES = [np.array([0.01, -0.02, 0.3]), np.array([0.015, -0.01, 0.5])]

@@ -4,6 +4,9 @@ import math
 
 import numpy as np
 import pytest
+from simulators import PYBULLET_REASON
+
+pytest.importorskip("pybullet", reason=PYBULLET_REASON)
 
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.sim import hand

@@ -353,14 +353,14 @@ def no_work(monkeypatch):
     """Fail the test if an episode loads models, plans or simulates: refusals come first."""
     import probgrasp.gp.checkpoint as checkpoint
     from probgrasp.planning.planners import Planner
-    from probgrasp.sim import GraspWorld
+    from simulators import world_class
 
     def work(*args, **kwargs):
         raise AssertionError("work started before the arguments were checked")
 
     monkeypatch.setattr(checkpoint, "load_models", work)
     monkeypatch.setattr(Planner, "decide", work)
-    monkeypatch.setattr(GraspWorld, "execute", work)
+    monkeypatch.setattr(world_class(), "execute", work)
 
 
 class OtherObjectModels(ToyModels):
@@ -398,9 +398,9 @@ def test_recording_into_a_directory_is_refused_first_and_leaves_nothing(no_work,
 # -- the simulator's entry -------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def world():
-    from probgrasp.sim import GraspWorld
+    from simulators import world_class
 
-    with GraspWorld("box", seed=0) as w:
+    with world_class()("box", seed=0) as w:
         yield w
 
 
@@ -438,9 +438,9 @@ def test_execute_refuses_far_grasps_non_grasps_and_bad_poses_before_simulating(w
 
 
 def test_a_kilometre_away_is_refused_and_a_closed_world_says_so():
-    from probgrasp.sim import GraspWorld
+    from simulators import world_class
 
-    w = GraspWorld("box")
+    w = world_class()("box")
     raises_naming("off the table", w.execute, Grasp(1000.0, 0.0, 0.0), Pose2D(0.0, 0.0, 0.0))
     w.close()
     with pytest.raises(RuntimeError, match="closed"):
@@ -666,6 +666,7 @@ def test_propagate_refuses_or_gives_a_sound_belief(mean, std):
 @FAST
 @given(mean=st.lists(some_float, min_size=3, max_size=3), sigma_xy=st.one_of(any_float, st.floats(1e-4, 1.0)),
        kappa=st.one_of(any_float, st.floats(0.0, 1e3)), weights=st.lists(st.one_of(any_float, st.floats(0.0, 1e308)), min_size=2, max_size=2))
+@example(mean=[0.0, 0.0, 0.0], sigma_xy=0.01, kappa=5e-324, weights=[1.0, 1.0])  # a subnormal kappa: torch's sampler never returned
 def test_priors_are_refused_or_draw_sound_beliefs(mean, sigma_xy, kappa, weights):
     for make in (lambda: gaussian_prior(mean, sigma_xy, kappa), lambda: mixture_prior([mean, (0, 0, 0)], weights, sigma_xy, max(kappa, 1e-3))):
         try:

@@ -6,19 +6,18 @@ import dataclasses
 import importlib.util
 import json
 import math
+from pathlib import Path
 
 import pytest
 
 import world_conformance as conformance
+from simulators import SIMULATOR, needs_mujoco, needs_pybullet
 from probgrasp.episode import run_episode
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.priors import large_uncertainty
 from probgrasp.sim.attempts import AttemptLog, attempt_record, read_attempts
 from probgrasp.sim.replay import ReplayMismatch, ReplayWorld
-from probgrasp.sim.world import GraspWorld
 from probgrasp.sim.worlds import open_world, parse_world
-
-NO_MUJOCO = pytest.mark.skipif(importlib.util.find_spec("mujoco") is None, reason="the mujoco package is not installed (pip install probgrasp[mujoco])")
 
 POSE = (0.0, 0.01, 0.0)
 # A side grasp that holds, an off-centre top grasp that touches and fails, a grasp that misses (beyond
@@ -29,10 +28,10 @@ SMALL = dict(num_particles=120, planner_options={"num_grasps": 30, "num_samples"
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """The ``ATTEMPTS`` made in the PyBullet world: their results, and files of them with and
-    without the true poses."""
+    """The ``ATTEMPTS`` made in a simulator (PyBullet where installed): their results, and files of
+    them with and without the true poses."""
     folder = tmp_path_factory.mktemp("attempts")
-    with GraspWorld("box", seed=0) as world:
+    with open_world(SIMULATOR, "box", seed=0) as world:
         results = conformance.run(world, ATTEMPTS)
     files = {}
     for name, pose_known in (("known", True), ("unknown", False)):
@@ -43,16 +42,11 @@ def recorded(tmp_path_factory):
     return results, files
 
 
-def mujoco_world(*args, **kwargs):
-    from probgrasp.sim.mujoco_world import MuJoCoWorld
-
-    return MuJoCoWorld(*args, **kwargs)
-
-
-@pytest.fixture(scope="module", params=["pybullet", pytest.param("mujoco", marks=NO_MUJOCO), "replay", "replay-without-poses"])
+@pytest.fixture(scope="module", params=[pytest.param("pybullet", marks=needs_pybullet), pytest.param("mujoco", marks=needs_mujoco), "replay",
+                                        "replay-without-poses"])
 def case(request, recorded):
     _, files = recorded
-    make = {"pybullet": lambda: GraspWorld("box", seed=0), "mujoco": lambda: mujoco_world("box", seed=0),
+    make = {"pybullet": lambda: open_world("pybullet", "box", seed=0), "mujoco": lambda: open_world("mujoco", "box", seed=0),
             "replay": lambda: ReplayWorld(files["known"]), "replay-without-poses": lambda: ReplayWorld(files["unknown"])}[request.param]
     return conformance.WorldCase(request.param, "box", make, ATTEMPTS)
 
@@ -194,7 +188,7 @@ def test_a_replay_of_another_object_or_bad_tolerances_is_refused(recorded):
 
 def test_world_specs(recorded):
     _, files = recorded
-    assert parse_world("pybullet") == ("pybullet", None)
+    assert parse_world("mujoco" if SIMULATOR == "mujoco" else "pybullet") == (SIMULATOR, None)
     assert parse_world(f"replay:{files['known']}") == ("replay", files["known"])
     for spec, error, match in (("gazebo", ValueError, "unknown world 'gazebo'; known: pybullet, mujoco, replay:PATH"),
                                ("pybullet:x", ValueError, "unknown world"), ("mujoco:x", ValueError, "unknown world"),
@@ -205,11 +199,14 @@ def test_world_specs(recorded):
             parse_world(spec)
     with open_world(f"replay:{files['known']}", "box") as world:
         assert isinstance(world, ReplayWorld)
-    with open_world("pybullet", "box", seed=4) as world:
-        assert isinstance(world, GraspWorld) and world.seed == 4
+    if importlib.util.find_spec("pybullet") is not None:
+        from probgrasp.sim.world import GraspWorld
+
+        with open_world("pybullet", "box", seed=4) as world:
+            assert isinstance(world, GraspWorld) and world.seed == 4
 
 
-@NO_MUJOCO
+@needs_mujoco
 def test_the_mujoco_world_by_name():
     from probgrasp.sim.mujoco_world import MuJoCoWorld
 
@@ -237,6 +234,41 @@ def test_the_mujoco_world_without_mujoco_says_how_to_install_it(monkeypatch, cap
     with pytest.raises(SystemExit) as exit_:
         main(["demo", "--world", "mujoco"])
     assert exit_.value.code == 2 and "argument --world: world 'mujoco' needs the mujoco package" in capsys.readouterr().err
+
+
+def without_pybullet(monkeypatch):
+    """This process as if the pybullet package were not installed (and not yet imported)."""
+    import sys
+
+    import probgrasp.sim
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "pybullet" else find_spec(name, *a))
+    monkeypatch.setitem(sys.modules, "pybullet", None)  # importing it fails as a missing module does
+    for name in ("probgrasp.sim.bullet", "probgrasp.sim.world"):
+        monkeypatch.delitem(sys.modules, name, raising=False)
+    for name in ("bullet", "world"):
+        monkeypatch.delattr(probgrasp.sim, name, raising=False)
+
+
+def test_the_pybullet_world_without_pybullet_says_what_to_use_instead(monkeypatch, capsys, tmp_path):
+    from probgrasp.cli import main
+    from probgrasp.sim import meshes
+    from probgrasp.sim.custom import create_object
+
+    without_pybullet(monkeypatch)
+    use = r"needs the pybullet package, which is not installed .*: use --world mujoco \(pip install probgrasp\[mujoco\]\)"
+    with pytest.raises(ModuleNotFoundError, match=use):
+        parse_world("pybullet")
+    with pytest.raises(ModuleNotFoundError, match=use):
+        from probgrasp.sim import GraspWorld  # noqa: F401
+    with pytest.raises(SystemExit) as exit_:
+        main(["demo", "--world", "pybullet"])
+    assert exit_.value.code == 2 and "argument --world: world 'pybullet' needs the pybullet package" in capsys.readouterr().err
+    with pytest.raises(ModuleNotFoundError, match=r"is concave: probgrasp splits .* V-HACD, and pybullet is not installed"):
+        meshes.decompose(tmp_path / "duck.obj", tmp_path / "parts.obj", tmp_path / "vhacd.log")
+    with pytest.raises(ModuleNotFoundError, match=r"describing the URDF object .* measures it in PyBullet, and pybullet is not"):
+        create_object("thing", Path(__file__).parents[1] / "models" / "objects" / "mug.urdf", tmp_path / "thing")
 
 
 # -- episodes ------------------------------------------------------------------------------------
@@ -400,7 +432,7 @@ def test_a_study_recorded_with_save_attempts_replays_to_the_same_episodes(tmp_pa
     assert names == sorted(Trial("box", "large", m, 0, 0, 0, 2).attempts_file for m in ("stability", "informative"))
     assert names == ["box_large_informative_0.jsonl", "box_large_stability_0.jsonl"]
     replayed = study_main([*tiny, "--out", str(tmp_path / "replay"), "--world", f"replay:{attempts}"])
-    assert replayed["config"]["world"] == f"replay:{attempts}" and live["config"]["world"] == "pybullet"
+    assert replayed["config"]["world"] == f"replay:{attempts}" and live["config"]["world"] == SIMULATOR
     live_episodes, replayed_episodes = (json.loads((tmp_path / run / "episodes.json").read_text()) for run in ("live", "replay"))
     assert replayed_episodes[0]["trial"]["world"] == f"replay:{attempts / names[1]}"
     assert comparable_episodes(replayed_episodes) == comparable_episodes(live_episodes)
@@ -445,7 +477,7 @@ def test_a_sweep_refuses_a_bad_world_before_any_work(tmp_path, capsys, monkeypat
 def test_a_trial_in_the_default_world_keeps_the_key_of_journals_written_before(tmp_path):
     from probgrasp.runner import Journal, Trial, in_world, run_trials, trial_key
 
-    trial = Trial("box", "large", "stability", 0, 1, 2, 1, 120, 30, 4)
+    trial = Trial("box", "large", "stability", 0, 1, 2, 1, 120, 30, 4, world="pybullet")  # the default where PyBullet is installed
     before = {k: v for k, v in dataclasses.asdict(trial).items() if k not in ("world", "save_attempts")}  # the fields a journal had
     assert trial_key(trial) == json.dumps(before, sort_keys=True)
     journal = tmp_path / "journal.jsonl"
@@ -476,17 +508,19 @@ def test_demo_notes_models_of_another_world(tmp_path, capsys, monkeypatch):
 
     models = load_models("box")
     assert models.world == "pybullet"  # the shipped sidecar's recipe names it
-    models.metadata = {**models.metadata, "world": "mujoco"}  # as if learned in MuJoCo
+    elsewhere = "mujoco" if SIMULATOR == "pybullet" else "pybullet"
+    models.metadata = {**models.metadata, "world": elsewhere}  # as if learned in the other simulator
     monkeypatch.setattr("probgrasp.gp.checkpoint.load_models", lambda *a, **k: models)
-    argv = ["demo", "--object", "box", "--method", "stability@num_grasps=20", "--particles", "60", "--attempts", "1"]
+    argv = ["demo", "--object", "box", "--method", "stability@num_grasps=20", "--particles", "60", "--attempts", "1"]  # the default world
     assert main([*argv, "--out", str(tmp_path / "other")]) == 0
     out = capsys.readouterr().out
-    assert "note: the grasps are made in pybullet, the models were learned elsewhere (the box's in mujoco)" in out
-    models.metadata = {**models.metadata, "world": "pybullet"}
+    assert f"note: the grasps are made in {SIMULATOR}, the models were learned elsewhere (the box's in {elsewhere})" in out
+    models.metadata = {**models.metadata, "world": SIMULATOR}
     assert main([*argv, "--out", str(tmp_path / "same")]) == 0
     assert "note:" not in capsys.readouterr().out
 
 
+@needs_pybullet  # the box's recipe names PyBullet
 def test_probgrasp_calibrate_records_its_attempts_and_replays_them(tmp_path, capsys):
     from probgrasp.cli import main
 
@@ -503,7 +537,8 @@ def test_probgrasp_calibrate_records_its_attempts_and_replays_them(tmp_path, cap
     assert "1 of the 1 trials have no attempts file" in capsys.readouterr().err
 
 
-@NO_MUJOCO
+@needs_mujoco
+@needs_pybullet  # compared with PyBullet's
 def test_a_study_on_mujoco_makes_its_grasps_there_and_warns_once_of_the_models_world(tmp_path):
     import warnings
 

@@ -8,6 +8,7 @@ episodes belong to the recipe (``probgrasp.recipe``).
 
 from __future__ import annotations
 
+import contextlib
 import platform
 import time
 from importlib import metadata
@@ -24,8 +25,11 @@ HELD_OUT_FRACTION = 0.2
 def library_versions() -> dict:
     """The versions of the libraries a simulated grasp, a fit or a belief depends on (recorded
     beside results: the last bits of their numerics can flip a planner's choice)."""
-    names = ["probgrasp", "torch", "gpytorch", "linear_operator", "pyro-ppl", "pybullet", "numpy", "scipy"]
-    versions = {name: metadata.version(name) for name in names}
+    names = ["probgrasp", "torch", "gpytorch", "linear_operator", "pyro-ppl", "pybullet", "mujoco", "numpy", "scipy"]
+    versions = {}
+    for name in names:
+        with contextlib.suppress(metadata.PackageNotFoundError):  # a simulator that is not installed
+            versions[name] = metadata.version(name)
     versions["python"] = platform.python_version()
     return versions
 

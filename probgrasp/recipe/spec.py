@@ -56,6 +56,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from probgrasp.priors import PRIORS
+from probgrasp.sim.installed import DEFAULT_WORLD
 
 GRASP_TYPES = ("side", "top")
 WORLDS = ("pybullet", "mujoco")  # the simulators a recipe can build in (probgrasp.sim.worlds)
@@ -226,7 +227,7 @@ def load(path) -> Recipe:
 
 def default_recipe(object_name: str, grasps: int | None = None, types: tuple[str, ...] | None = None, iterations: int | None = None,
                    num_inducing: int | None = None, episodes: int | None = None, particles: int | None = None,
-                   world: str = "pybullet") -> Recipe:
+                   world: str = DEFAULT_WORLD) -> Recipe:
     """The defaults for a user's own object (``probgrasp train --mesh``): sized to finish in well
     under 45 minutes on 2 cores, report included. Any argument given replaces its default:
     ``grasps`` per type in round 1, the grasp ``types``, the GPs' ``iterations`` and

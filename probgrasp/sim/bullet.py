@@ -2,8 +2,9 @@
 
 PyBullet prints its build banner on import and V-HACD writes its progress to standard output,
 both from C, past ``sys.stdout``; ``quiet()`` silences the process's file descriptors 1 and 2 for
-the duration. ``probgrasp.sim`` imports pybullet through here first, so no command prints the
-banner (spawned worker processes included).
+the duration. probgrasp imports pybullet only through here, so no command prints the banner
+(spawned worker processes included). PyBullet is optional (it has no wheels past CPython 3.11):
+without it, importing this module raises a ``ModuleNotFoundError`` that says what to use instead.
 """
 
 from __future__ import annotations
@@ -36,7 +37,14 @@ def quiet():
             os.close(fd)
 
 
-with quiet():
-    import pybullet  # noqa: E402
+from probgrasp.sim.installed import PYBULLET_MISSING  # noqa: E402
+
+try:
+    with quiet():
+        import pybullet  # noqa: E402
+except ModuleNotFoundError as e:
+    if e.name != "pybullet":
+        raise
+    raise ModuleNotFoundError(PYBULLET_MISSING, name="pybullet") from None
 
 __all__ = ["pybullet", "quiet"]

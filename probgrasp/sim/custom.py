@@ -127,6 +127,9 @@ def _footprint_axis(vertices: np.ndarray) -> float:
 
 
 def _from_urdf(path: Path) -> dict:
+    from probgrasp.sim.installed import require
+
+    require("pybullet", f"describing the URDF object {path} measures it in PyBullet")
     from probgrasp.sim.bullet import pybullet as p, quiet
 
     client = p.connect(p.DIRECT)

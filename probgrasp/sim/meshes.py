@@ -141,7 +141,11 @@ def is_convex(vertices: np.ndarray, faces: np.ndarray) -> bool:
 
 
 def decompose(mesh_obj, out_obj, log_file) -> Path:
-    """V-HACD convex decomposition of ``mesh_obj`` into the multi-part OBJ ``out_obj``."""
+    """V-HACD convex decomposition of ``mesh_obj`` into the multi-part OBJ ``out_obj`` (PyBullet's:
+    ``ModuleNotFoundError`` without pybullet)."""
+    from probgrasp.sim.installed import require
+
+    require("pybullet", f"{mesh_obj} is concave: probgrasp splits a concave mesh into convex parts with PyBullet's V-HACD")
     from probgrasp.sim.bullet import pybullet as p, quiet
 
     out_obj = Path(out_obj)

@@ -17,9 +17,8 @@ import re
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-import pybullet_data
-
 from probgrasp.io import atomic_write
+from probgrasp.paths import shipped_models_dir
 
 TABLE_HALF_EXTENT = 0.5  # the table top is a 1 m square centred on the world origin, at z = 0
 OBJECT_SIDECAR = "object.json"
@@ -49,7 +48,7 @@ class ObjectSpec:
     grasp_height: float
     char_length: float
     footprint_radius: float
-    mesh_urdf: str | None = None  # URDF for shape == "mesh": pybullet_data-relative (the mug) or absolute
+    mesh_urdf: str | None = None  # URDF for shape == "mesh": relative to DATA_PATH (the mug) or absolute
     rgba: tuple[float, float, float, float] = (0.8, 0.5, 0.2, 1.0)
     extras: dict = field(default_factory=dict)
     symmetry: int = 1
@@ -228,4 +227,6 @@ def base_offset_z(spec: ObjectSpec) -> float:
     return spec.origin_height if spec.shape == "mesh" else spec.height / 2
 
 
-DATA_PATH = pybullet_data.getDataPath()
+# Where a shipped object's relative ``mesh_urdf`` lies: the package's models (the mug's URDF and
+# meshes, copied from pybullet_data, so that no world needs PyBullet to load it).
+DATA_PATH = str(shipped_models_dir())

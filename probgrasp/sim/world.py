@@ -34,11 +34,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pybullet as p
 
 from probgrasp import checks
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.sim import hand, procedure
+from probgrasp.sim.bullet import pybullet as p
 from probgrasp.sim.objects import DATA_PATH, TABLE_HALF_EXTENT, ObjectSpec, base_offset_z, get_object, load_object
 from probgrasp.sim.procedure import (
     APPROACH_SPEED, CLOSING_TORQUE_FRACTION, DT, FINGER_FRICTION, GUARD_DISTANCE, MAX_CLOSE_STEPS, MAX_JOINT_NOISE_STD, PARK_HEIGHT,

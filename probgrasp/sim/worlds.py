@@ -1,30 +1,28 @@
 """Worlds by name: ``"pybullet"`` (the simulator, the default), ``"mujoco"`` (the same attempt in
 MuJoCo, with the optional ``mujoco`` package) or ``"replay:PATH"`` (the attempts recorded in a
-file), as ``run_episode(world=...)`` and ``probgrasp demo --world`` take them."""
+file), as ``run_episode(world=...)`` and ``probgrasp demo --world`` take them.
+
+Where none is named, the world is ``probgrasp.sim.installed.DEFAULT_WORLD``."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
+from probgrasp.sim.installed import require
 from probgrasp.sim.protocol import World
 
 WORLD_KINDS = ("pybullet", "mujoco", "replay")
 WORLD_SPECS = "pybullet, mujoco, replay:PATH"  # for messages and help
-MUJOCO_MISSING = "world 'mujoco' needs the mujoco package, which is not installed: pip install probgrasp[mujoco]"
-
-
 def parse_world(spec: str) -> tuple[str, Path | None]:
     """``(kind, path)`` of a world spec: ``("pybullet", None)``, ``("mujoco", None)`` or
     ``("replay", PATH)``. ``ValueError`` for another kind or a replay without a path,
-    ``FileNotFoundError`` for a replay file that is not there, ``ModuleNotFoundError`` for
-    ``mujoco`` without the mujoco package (checked without importing it)."""
+    ``FileNotFoundError`` for a replay file that is not there, ``ModuleNotFoundError`` for a
+    simulator whose package is not installed (checked without importing it)."""
     if not isinstance(spec, str):
         raise ValueError(f"a world is a World or one of {WORLD_SPECS}, got {type(spec).__name__}: {spec!r}")
     kind, colon, rest = spec.partition(":")
     if kind in ("pybullet", "mujoco") and not colon:
-        if kind == "mujoco" and importlib.util.find_spec("mujoco") is None:
-            raise ModuleNotFoundError(MUJOCO_MISSING, name="mujoco")
+        require(kind)
         return kind, None
     if kind == "replay":
         if not rest:
@@ -50,3 +48,4 @@ def open_world(spec: str, object: str, seed: int = 0) -> World:
     from probgrasp.sim.world import GraspWorld
 
     return GraspWorld(object, seed=seed)
+
