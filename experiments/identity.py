@@ -2,7 +2,7 @@
 
     python -m experiments.identity --objects box,cylinder,mug --methods stability,informative,known:stability \\
         --trials 50 --attempts 3 --out logs/identity [--true-objects box] [--particles 300] [--grasps 60] [--samples 8] \\
-        [--seed 0] [--workers 2] [--preset tiny]
+        [--seed 0] [--workers 2] [--world pybullet|mujoco] [--preset tiny]
 
 The prior is uniform over ``--objects`` with the ``--uncertainty`` pose prior
 (``probgrasp.priors.unknown_object``). For each true object and trial a true pose is drawn from
@@ -23,7 +23,7 @@ learned models' (``reference_p_true``). ``reliability``: whether the identity me
 says, the most probable object's stated probability against how often it was the object there.
 Writes ``OUT/identity.json`` (config, rows, reliability, every episode's summary, each attempt's
 grasp and readings), ``OUT/identity.md`` and ``OUT/identity.png``. The episodes run on
-``probgrasp.runner.run_trials``, as the study's and the calibration's do.
+``probgrasp.runner.run_trials``, as the study's and the calibration's do, in ``--world``'s simulator.
 """
 
 from __future__ import annotations
@@ -37,7 +37,8 @@ import torch
 
 from experiments._args import nonnegative_int, output_dir, positive_int, seed
 from probgrasp.io import atomic_write, write_json
-from probgrasp.runner import Trial, apply_preset, derive_seed, run_trials, sweep_output, unfinished
+from probgrasp.runner import SIMULATORS, Trial, apply_preset, derive_seed, run_trials, sweep_output, unfinished
+from probgrasp.sim.installed import DEFAULT_WORLD
 from probgrasp.coverage import wilson
 
 PRESETS = {"tiny": dict(objects="box,cylinder", methods="stability,known:stability", trials=1, attempts=2, particles=80, grasps=20,
@@ -88,7 +89,7 @@ def trials(args) -> list:
                 out.append(Trial(obj, args.uncertainty, method[len(KNOWN):] if known else method, i,
                                  seed=derive_seed(args.seed, "identity-episode", obj, i), pose_seed=derive_seed(args.seed, "identity", obj, i),
                                  attempts=args.attempts, num_particles=args.particles, num_grasps=args.grasps, num_samples=args.samples,
-                                 objects=None if known else tuple(args.objects)))
+                                 objects=None if known else tuple(args.objects), world=args.world))
     return out
 
 
@@ -283,6 +284,9 @@ def main(argv=None) -> dict:
                              "per object (the model's answer without the belief's particle approximation); 0: off")
     parser.add_argument("--seed", type=seed, default=0)
     parser.add_argument("--workers", type=positive_int, default=2)
+    parser.add_argument("--world", default=DEFAULT_WORLD, metavar="SPEC",
+                        help="the simulator the grasps are made in: pybullet or mujoco (pip install probgrasp[mujoco]); default: "
+                             "pybullet where installed, else mujoco")
     parser.add_argument("--out", type=output_dir, required=True)
     parser.add_argument("--preset", choices=sorted(PRESETS), default=None)
     parser.add_argument("--resume", action="store_true", help="continue the unfinished run in --out from its journal")
@@ -301,6 +305,14 @@ def main(argv=None) -> dict:
 
     if args.uncertainty not in PRIORS:
         parser.error(f"--uncertainty must be one of {', '.join(PRIORS)}, got {args.uncertainty!r}")
+    if args.world not in SIMULATORS:  # a replay's files are named by method: a known:NAME baseline's would be its planner's
+        parser.error(f"argument --world: the identity study simulates its grasps: {' or '.join(SIMULATORS)}, got {args.world!r}")
+    from probgrasp.sim.worlds import parse_world
+
+    try:
+        parse_world(args.world)
+    except ModuleNotFoundError as e:
+        parser.error(f"argument --world: {e}")
     if unfinished(args.out) and not args.resume:
         parser.error(f"argument --out: {args.out} holds the journal of an unfinished run: add --resume to continue it")
     started = time.perf_counter()

@@ -8,7 +8,7 @@ import torch
 
 from experiments import belief_accuracy, benchmark_belief, benchmark_planning, calibration, model_accuracy
 from probgrasp.coverage import band_summary, coverage_rows, wilson
-from simulators import needs_pybullet
+from simulators import SIMULATOR, needs_pybullet
 
 
 @needs_pybullet  # the shipped models against the simulator they were learned in
@@ -91,11 +91,22 @@ def test_coverage_rows_and_bands_by_hand():
     assert b["90"]["calibrated_all_in_band"] > 0.99 and 0.9 < b["50"]["calibrated_all_in_band"] < 0.99
 
 
+@pytest.mark.parametrize("world, message", [("replay:/tmp", "the identity study simulates its grasps: pybullet or mujoco"),
+                                            ("gazebo", "the identity study simulates its grasps")])
+def test_identity_refuses_a_world_it_cannot_simulate_in(tmp_path, capsys, world, message):
+    from experiments import identity
+
+    with pytest.raises(SystemExit) as exit_:
+        identity.main(["--preset", "tiny", "--out", str(tmp_path / "out"), "--quiet", "--world", world])
+    assert exit_.value.code == 2 and message in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
 def test_identity_tiny(tmp_path):
     from experiments import identity
 
     report = identity.main(["--preset", "tiny", "--out", str(tmp_path), "--quiet"])
     saved = json.loads((tmp_path / "identity.json").read_text())
+    assert saved["config"]["world"] == SIMULATOR
     rows = saved["rows"]
     assert {(r["object"], r["method"]) for r in rows} == {(o, m) for o in ("box", "cylinder") for m in ("stability", "known:stability")}
     for r in rows:
