@@ -127,5 +127,6 @@ nav:
       - "2026-12-23: one likelihood with the error it has": notes/2026-12-23-joint-likelihood.md
       - "2026-12-23: room for information, against an oracle": notes/2026-12-23-oracle.md
       - "2026-12-23: where information pays, a regime sweep": notes/2026-12-23-regime-sweep.md
+      - "2026-12-23: the fair options one by one, and why no planner takes the room": notes/2026-12-23-fair-options.md
       - "2026-12-23: without PyBullet, and the box in MuJoCo": notes/2026-12-23-without-pybullet.md
   - Changelog: changelog.md

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from probgrasp.coverage import BANDS  # the calibration's target for every x and y row
+from probgrasp.study import BASELINE, ROOM, TARGET_RATIO, told_from
 
 FIGURES = "figures"  # below the pages' directory
 IDENTIFIED = 0.9  # P(true object) that counts as identified (experiments.identity.IDENTIFIED)
@@ -308,9 +309,6 @@ def study_config(config: dict) -> str:
             f"seed {config.get('seed')}" + (" (merged, each object from its own run)" if config.get("merged_from") else "") + ".")
 
 
-ROOM, TARGET_RATIO = 0.2, 0.85  # probgrasp.study.ROOM and TARGET_RATIO
-
-
 def study_versions(d: dict) -> str:
     v = d.get("versions") or {}
     if not v:
@@ -333,18 +331,50 @@ def study_stages(d: dict) -> str:
             "workers):\n\n" + table(["stage", "objects", "levels", "wall time", "workers", "planning", "simulation", "updates"], rows))
 
 
-def why_not(cell: dict) -> str:
-    """Why no planner can meet the target in ``cell``, or what the best one did."""
+def has_room(cell: dict) -> str:
+    return "-" if cell.get("room") is None else "yes" if cell.get("has_room") else "no"
+
+
+def verdict(cell: dict, rows: list[dict]) -> tuple[str, str]:
+    """``(kind, text)``: whether a planner in ``cell`` met the target, or why none could.
+
+    ``kind`` is ``"met"``; ``"no oracle"`` (the run had no second-attempt oracle); ``"no room"``;
+    ``"bounded"`` (the second-attempt oracle itself needs more than ``TARGET_RATIO`` of the
+    baseline's attempts); ``"noise"`` (the room is smaller than what a win needs: the target's
+    ``1 - TARGET_RATIO`` of the baseline's attempts, and the corrected interval's half-width at
+    these trials, estimated from the best planner's); ``"second attempt"`` (the room is the second
+    attempt's: the baseline told the pose from attempt 3, ``told_from`` its row in ``rows``, needs
+    more than ``TARGET_RATIO`` of its attempts, so a win must come by attempt 2, where the
+    baseline's grasp is already the most stable under the belief every planner shares after its
+    first attempt); or ``"untaken"`` (room a planner could take, and none does)."""
     best = cell.get("best")
-    if cell.get("room") is None or best is None:
-        return "-"
-    if not cell.get("has_room"):
-        return f"no room: stability is {num(cell['room'], 2)} {interval(cell.get('room_ci95'), 2)} attempts above the second-attempt oracle"
+    if best is None:
+        return "no oracle", "-"
+    said = f"`{best['method']}` needs {num(best['ratio'], 2)} of stability's attempts (corrected interval {interval(best['ci_corrected'], 2, True)})"
     if best.get("meets_target"):
-        return f"`{best['method']}` needs {num(best['ratio'], 2)} of stability's attempts (corrected interval {interval(best['ci_corrected'], 2, True)})"
+        return "met", said
+    if cell.get("room") is None:
+        return "no oracle", f"no second-attempt oracle in this run; best {said}"
+    if not cell.get("has_room"):
+        return "no room", f"no room: stability is {num(cell['room'], 2)} {interval(cell.get('room_ci95'), 2)} attempts above the second-attempt oracle"
     if (cell.get("attainable_ratio") or 0) > TARGET_RATIO:
-        return f"the second-attempt oracle itself needs {num(cell['attainable_ratio'], 3)} of stability's attempts (> {TARGET_RATIO})"
-    return f"best `{best['method']}`: {num(best['ratio'], 2)} of stability's attempts, corrected interval {interval(best['ci_corrected'], 2, True)}"
+        return "bounded", f"the second-attempt oracle itself needs {num(cell['attainable_ratio'], 3)} of stability's attempts (> {TARGET_RATIO})"
+    base = cell["baseline_mean_attempts"]
+    target, half = (1 - TARGET_RATIO) * base, (best["ci_corrected"][1] - best["ci_corrected"][0]) / 2
+    need = max(target, half)
+    if cell["room"] < need:
+        return "noise", (f"within the noise: a win needs {num(need, 2)} attempts (the larger of {1 - TARGET_RATIO:.2f} of stability's "
+                         f"attempts, {num(target, 2)}, and the corrected half-width at {cell['trials']} trials, {num(half, 2)}), more "
+                         f"than the room, {num(cell['room'], 2)}")
+    row = next((x for x in rows if (x["object"], x["uncertainty"], x["method"]) == (cell["object"], cell["uncertainty"], BASELINE)), None)
+    late = row and told_from(row["success_by_attempt"], 3) / base
+    if late and late > TARGET_RATIO:
+        return "second attempt", (f"the room is the second attempt's: told the pose from attempt 3, stability would need {num(late, 3)} "
+                                  f"of its attempts (> {TARGET_RATIO}), so a win must come by attempt 2: a first grasp whose readings make "
+                                  "the second hold more often than stability's second does, or a second grasp that holds more often "
+                                  f"than the most stable one under the same belief; best {said}")
+    return "untaken", (f"room a planner could take (a win needs {num(need, 2)} attempts, {100 * need / cell['room']:.0f}% of the room, "
+                       f"{num(cell['room'], 2)}), and none does: best {said}")
 
 
 def study_cells(r: Result, figures: Figures) -> list[str]:
@@ -364,7 +394,7 @@ def study_cells(r: Result, figures: Figures) -> list[str]:
         second = next((o for o in oracles.values() if o.get("from_attempt") == 2), None)
         rows.append([c["object"], c["uncertainty"], f"{num(c['baseline_first_success'], 2)} {interval(c['baseline_first_success_ci'], 2)}",
                      num(c["baseline_mean_attempts"], 2), num(first and first["mean_attempts"], 2), num(second and second["mean_attempts"], 2),
-                     f"{num(c.get('room'), 2)} {interval(c.get('room_ci95'), 2)}", "yes" if c.get("has_room") else "no",
+                     f"{num(c.get('room'), 2)} {interval(c.get('room_ci95'), 2)}", has_room(c),
                      f"{num(c.get('attainable_ratio'), 2)} {interval(c.get('attainable_ratio_ci95'), 2)}"])
     out.append(table(["object", "level", "stability success at 1", "stability attempts", "oracle", "oracle from 2", "room", "room >= 0.2",
                       "attainable ratio"], rows))
@@ -383,11 +413,16 @@ def study_cells(r: Result, figures: Figures) -> list[str]:
                          [[x["object"], x["uncertainty"], x["method"], num(x["difference"], 2, True), num(x["ratio"], 2),
                            interval(x["ci_corrected"], 2, True), f"{x['p_value']:.4f}", f"{x['p_holm']:.4f}", x["decision"]] for x in decided]))
         out.append("Per cell, the paper's claim (`informative`, the paper's rule) and whether any planner needs at most "
-                   f"{TARGET_RATIO} of stability's attempts with its corrected interval below 0, or why none can:\n")
+                   f"{TARGET_RATIO} of stability's attempts with its corrected interval below 0, or why none can: no room; the "
+                   "second-attempt oracle itself above the target; the room within the noise (smaller than a win needs: "
+                   f"{1 - TARGET_RATIO:.2f} of stability's attempts, and the corrected interval's half-width at these trials); or the "
+                   "room the second attempt's (stability told the pose from attempt 3, its episodes capped there, would still need more "
+                   f"than {TARGET_RATIO} of its attempts, so a win must come by attempt 2, where stability's first grasp is the most "
+                   "stable under the prior and its second the most stable under the belief the first left):\n")
         out.append(table(["object", "level", "room", "paper's rule", "Holm p", "best planner, or why none"],
-                         [[c["object"], c["uncertainty"], "yes" if c.get("has_room") else "no",
+                         [[c["object"], c["uncertainty"], has_room(c),
                            (c.get("paper_claim") or {}).get("decision", "-"), f"{(c.get('paper_claim') or {}).get('p_holm', float('nan')):.4f}",
-                           why_not(c)] for c in cells]))
+                           verdict(c, d.get("rows", []))[1]] for c in cells]))
     return out
 
 

@@ -45,9 +45,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from experiments._pages import (FIGURES, RENDER, Figures, Result, Section, interval, ms, not_yet_run, num, provenance_table, secs, table,
+from experiments._pages import (FIGURES, RENDER, Figures, Result, Section, interval, ms, not_yet_run, num, provenance_table, secs, table, verdict,
                                xy_band_counts)
 from probgrasp.io import atomic_write
+from probgrasp.study import ROOM, TARGET_RATIO
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
@@ -226,6 +227,22 @@ def _largest(results: list[Result], size) -> Result | None:
     return best
 
 
+WHY_NONE = {"bounded": "the second-attempt oracle itself above the target", "noise": "the room within the noise",
+            "second attempt": "the room the second attempt's (told the pose from attempt 3, stability would need more than "
+                              f"{TARGET_RATIO} of its attempts)",
+            "untaken": "room that no planner takes"}
+
+
+def untaken(cells: list[dict], rows: list[dict]) -> dict[str, list[tuple[str, str]]]:
+    """The cells with room where no planner met the target, ``(object, uncertainty)`` by why (``WHY_NONE``)."""
+    out: dict[str, list[tuple[str, str]]] = {}
+    for c in cells:
+        kind = verdict(c, rows)[0]
+        if kind in WHY_NONE:
+            out.setdefault(WHY_NONE[kind], []).append((c["object"], c["uncertainty"]))
+    return {why: out[why] for why in WHY_NONE.values() if why in out}
+
+
 def headline(sections: dict[str, list[Result]]) -> list[tuple[str, str, str]]:
     """``(claim, measured, section)`` per headline claim; ``measured`` says where no result is
     committed yet."""
@@ -275,10 +292,11 @@ def headline(sections: dict[str, list[Result]]) -> list[tuple[str, str, str]]:
         cells = study.data["cells"]
         roomy = [c for c in cells if c.get("has_room")]
         won = [c for c in roomy if (c.get("best") or {}).get("meets_target")]
-        text = (f"{len(roomy)} of {len(cells)} cells leave room (stability at least 0.2 attempts above the second-attempt oracle): "
+        text = (f"{len(roomy)} of {len(cells)} cells leave room (stability at least {ROOM} attempts above the second-attempt oracle): "
                 + (", ".join(f"{c['object']} {c['uncertainty']} {num(c['room'], 2)}" for c in roomy) or "none")
-                + f"; a planner needs at most 0.85 of stability's attempts (corrected interval below 0) in {len(won)} of them"
+                + f"; a planner needs at most {TARGET_RATIO} of stability's attempts (corrected interval below 0) in {len(won)} of them"
                 + (": " + ", ".join(f"{c['object']} {c['uncertainty']} `{c['best']['method']}` {num(c['best']['ratio'], 2)}" for c in won) if won else "")
+                + "".join(f"; {why} in {', '.join(f'{c[0]} {c[1]}' for c in which)}" for why, which in untaken(roomy, study.data.get("rows", [])).items())
                 + f"; `{study.path}`")
         claims.append(("Where information can pay at all: the room an oracle bound leaves, and who takes it", text, "study"))
     ident = _largest(sections["identity"], lambda r: r.data.get("config", {}).get("trials") or 0)

@@ -116,6 +116,17 @@ def attempts_to_success(episode: dict, attempts: int) -> int:
     return next((k + 1 for k, a in enumerate(episode["attempts"]) if a["stable"]), attempts + 1)
 
 
+def told_from(success_by_attempt: list[float], attempt: int) -> float:
+    """Mean attempts to success of a planner that makes a method's attempts before ``attempt``
+    and is then told the pose, so that its attempt ``attempt`` holds (as ``known_pose``'s do):
+    ``1 + sum_{k < attempt} (1 - success_by_attempt[k - 1])``, the method's mean attempts with
+    every episode capped at ``attempt``. ``success_by_attempt`` is a row's cumulative success
+    (length T); ``attempt`` in 1..T+1 (T+1 gives the row's own mean attempts)."""
+    if not 1 <= attempt <= len(success_by_attempt) + 1:
+        raise ValueError(f"attempt must be in 1..{len(success_by_attempt) + 1}, got {attempt}")
+    return 1.0 + sum(1.0 - s for s in success_by_attempt[:attempt - 1])
+
+
 def episode_metrics(episode: dict, attempts: int) -> list[float]:
     """``[success by attempt 1, ..., success by attempt T, attempts to success]`` of one episode
     (``metric_names``)."""

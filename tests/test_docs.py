@@ -196,6 +196,39 @@ def test_check_fails_when_a_page_and_its_files_disagree(tmp_path):
     assert any("notes.md" in p for p in results_pages.check(results, pages, readme))
 
 
+SLOW = [0.2, 0.3, 0.4, 0.5, 0.6]  # stability's success by attempt: 4.0 attempts, 2.5 of them by attempt 3
+LATE_ROOM = [0.2, 0.3, 1.0]  # 2.5 attempts, every one of them by attempt 3
+
+
+def study_cell(success, room=None, ratio=1.0, ci=(-0.3, 0.3)):
+    """A study cell as ``probgrasp.study.cells`` writes it, with stability's row (its cumulative
+    ``success`` by attempt) and its best planner at ``ratio``."""
+    from probgrasp.study import told_from
+
+    baseline = told_from(success, len(success) + 1)
+    cell = {"object": "box", "uncertainty": "large", "trials": 100, "baseline_mean_attempts": baseline,
+            "best": {"method": "informative", "ratio": ratio, "ci_corrected": list(ci), "meets_target": ratio <= 0.85 and ci[1] < 0}}
+    if room is not None:
+        cell.update(room=room, room_ci95=[room - 0.1, room + 0.1], has_room=room >= 0.2, attainable_ratio=(baseline - room) / baseline)
+    return cell, [{"object": "box", "uncertainty": "large", "method": "stability", "success_by_attempt": success}]
+
+
+@pytest.mark.parametrize("cell, kind, said", [
+    (study_cell(SLOW), "no oracle", "-"),
+    (study_cell(SLOW, room=1.5, ratio=0.8, ci=(-1.2, -0.1)), "met", "`informative` needs 0.80"),
+    (study_cell(SLOW, room=0.1), "no room", "0.10 [0.00, 0.20]"),
+    (study_cell(SLOW, room=0.4), "bounded", "needs 0.900 of stability's"),  # (4.0 - 0.4) / 4.0
+    (study_cell(SLOW, room=0.7, ci=(-0.9, 0.9)), "noise", "a win needs 0.90 attempts"),  # the half-width, more than the room
+    (study_cell(SLOW, room=1.5, ci=(-0.35, 0.35)), "untaken", "a win needs 0.60 attempts, 40% of the room"),  # 0.15 of 4.0
+    (study_cell(LATE_ROOM, room=1.0, ci=(-0.35, 0.35)), "second attempt", "stability would need 1.000 of its attempts"),
+])
+def test_the_study_page_says_per_cell_why_no_planner_wins(cell, kind, said):
+    from experiments._pages import verdict
+
+    got, text = verdict(*cell)
+    assert got == kind and said in text
+
+
 def test_add_commits_the_summary_with_its_provenance(tmp_path):
     run = tmp_path / "logs" / "calibration"
     run.mkdir(parents=True)

@@ -7,7 +7,7 @@ import pytest
 
 from probgrasp.decisions import paired_bootstrap
 from probgrasp.study import (add_arguments, cells, check_arguments, comparisons, decide, episode_metrics, family_resamples, information,
-                             make_trials)
+                             make_trials, told_from)
 
 
 def args_for(*argv):
@@ -36,6 +36,18 @@ def fake_episode(method, trial, first_success, attempts=3, pose=(0.0, 0.0, 0.0),
 def test_episode_metrics_count_a_failure_as_attempts_plus_one():
     assert episode_metrics(fake_episode("m", 0, 2), 3) == [0.0, 1.0, 1.0, 2.0]
     assert episode_metrics(fake_episode("m", 0, None), 3) == [0.0, 0.0, 0.0, 4.0]
+
+
+def test_told_from_is_the_mean_of_attempts_capped_where_the_pose_is_told():
+    episodes = [fake_episode("m", i, first) for i, first in enumerate([1, 2, 3, None, 2])]
+    attempts = np.array([min(first, 4) for first in [1, 2, 3, 4, 2]], dtype=float)  # a failure counts 4
+    metrics = np.array([episode_metrics(e, 3) for e in episodes])
+    success = list(metrics[:, :3].mean(0))  # a row's success_by_attempt
+    for told in (1, 2, 3, 4):
+        assert told_from(success, told) == pytest.approx(np.minimum(attempts, told).mean())
+    assert told_from(success, 4) == pytest.approx(metrics[:, 3].mean())  # the row's own mean attempts
+    with pytest.raises(ValueError, match="attempt must be in 1..4"):
+        told_from(success, 5)
 
 
 def test_paired_bootstrap_equals_a_loop_and_is_seeded():
