@@ -467,7 +467,56 @@ def study_page(results: list[Result], figures: Figures) -> str:
                                num((i.get("revalued") or {}).get("realised_mean"), 2)] for i in info]))
             name = figures.add(f"study-{r.name}-information.png", lambda path, info=info: plot_information(info, path))
             out.append(figure(name, "expected against realised entropy"))
+        out += study_reliability(r, figures)
     return "\n".join(out)
+
+
+RELIABILITY_ATTEMPTS = 3  # the page's columns: later attempts are few
+
+
+def study_reliability(r: Result, figures: Figures) -> list[str]:
+    """The belief's prediction of its own success, where the rows hold it (``stability_reliability``
+    with the stability model at the true pose)."""
+    rows = [x for x in r.data.get("rows", []) if any(a.get("at_truth") is not None for a in x.get("stability_reliability") or [])]
+    if not rows:
+        return []
+    out = ["### The belief's prediction of its own success\n",
+           "Per attempt, over the episodes that made it: the belief's expected stability of the grasps the method chose, the stability "
+           "model's P(stable) of the same grasps at the true pose, and the fraction that held (attempts made in brackets). Where the "
+           "model at the true pose matches what held but the belief's expectation does not, the gap is the belief's: under-confident "
+           "below, over-confident above:\n"]
+    k = min(RELIABILITY_ATTEMPTS, max(len(x["stability_reliability"]) for x in rows))
+    cells = []
+    for x in rows:
+        by = {a["attempt"]: a for a in x["stability_reliability"]}
+        cells.append([x["object"], x["uncertainty"], x["method"]]
+                     + [f"{num(by[j]['expected'], 2)} / {num(by[j]['at_truth'], 2)} / {num(by[j]['held'], 2)} ({by[j]['attempts']})"
+                        if j in by else "-" for j in range(1, k + 1)])
+    out.append(table(["object", "uncertainty", "method"] + [f"attempt {j}: expected / at truth / held" for j in range(1, k + 1)], cells))
+    name = figures.add(f"study-{r.name}-reliability.png", lambda path, rows=rows: plot_stability_reliability(rows, path))
+    out.append(figure(name, "expected stability against what held"))
+    return out
+
+
+def plot_stability_reliability(rows: list[dict], path: Path) -> None:
+    """What held against the belief's expected stability (filled) and the model's at the true pose
+    (open), one point per row and attempt with at least 10 attempts made."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4.6, 4.2))
+    for (obj, unc), colour in zip(dict.fromkeys((x["object"], x["uncertainty"]) for x in rows), plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4):
+        made = [a for x in rows if (x["object"], x["uncertainty"]) == (obj, unc) for a in x["stability_reliability"]
+                if a["attempts"] >= 10 and a.get("at_truth") is not None]
+        ax.scatter([a["expected"] for a in made], [a["held"] for a in made], s=16, color=colour, label=f"{obj}, {unc}: belief")
+        ax.scatter([a["at_truth"] for a in made], [a["held"] for a in made], s=16, facecolors="none", edgecolors=colour,
+                   label=f"{obj}, {unc}: at the true pose")
+    ax.plot([0, 1], [0, 1], color="k", lw=0.8)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("predicted P(stable), mean per row and attempt")
+    ax.set_ylabel("fraction that held")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=5)
+    _save(fig, path)
 
 
 def plot_attempts(rows: list[dict], cells: list[dict], path: Path) -> None:

@@ -26,7 +26,8 @@ from probgrasp.inference.summaries import posterior_cdf
 from probgrasp.identity import OBJECT_SITE, ObjectLikelihood, ObjectModels
 from probgrasp.io import write_json
 from probgrasp.planning import make_planner
-from probgrasp.pose import Pose2D, as_pose2d, wrap_symmetric
+from probgrasp.planning.expected import stable_prob
+from probgrasp.pose import GraspSet, Pose2D, as_pose2d, wrap_symmetric
 from probgrasp.sim.installed import DEFAULT_WORLD
 
 MOTIONS = ("static", "physical")
@@ -63,6 +64,10 @@ class AttemptRecord:
     # A planner that revalues its choice: the expected entropy under the readings that chose the
     # grasp (``expected_entropy`` is then from independent readings); None otherwise.
     chosen_entropy: float | None = None
+    # The stability model's P(stable) of this grasp at the true pose (what expected_stability
+    # would be for a belief that knew the pose): beside it and ``stable``, the belief's prediction
+    # of its own success is checked (the study's ``stability_reliability``).
+    true_stability: float | None = None
     touched: bool = True  # some pad touched the object
     update: dict | None = None  # what the belief's update did (ESS before resampling, resampled, recovered)
     # With calibration=True: the belief's CDF at the true pose after this update, per axis
@@ -268,6 +273,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
         belief = ParticleBelief.from_prior(prior, num_particles, seed=seed, models=models, config=belief_config)
         # The pose error is measured modulo the symmetry of the object really there.
         symmetry = int(models.of(object).symmetry) if identity is not None else belief.symmetry
+        label = models.index(object) if identity is not None else None
         recorder = None
         if recording is not None:
             recorder = stack.enter_context(EpisodeRecorder(recording, object))
@@ -299,7 +305,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                 pose_error=pose_error(mean, current, symmetry), true_pose=list(current), object_pose_after=result.object_pose_after,
                 timings={"plan_s": planned - start, "execute_s": executed - planned, "update_s": updated - executed},
                 approach_shortfall=float(result.approach_shortfall), approach_stop=result.approach_stop, touched=bool(result.touched),
-                chosen_entropy=decision.chosen_entropy,
+                chosen_entropy=decision.chosen_entropy, true_stability=stability_at(belief, decision.grasp, current, label),
                 update=None if info is None else {"ess_before_resampling": info.ess_before_resampling, "resampled": info.resampled,
                                                   "recovered": info.recovered, "bridges": info.bridges},
                 pit=posterior_cdf(belief, current) if calibration else None,
@@ -323,6 +329,13 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
                 if planner.updates_belief:
                     belief.propagate(torch.zeros(3, dtype=torch.float64), torch.tensor(PROCESS_NOISE, dtype=torch.float64))
     return episode
+
+
+def stability_at(belief, grasp, pose, label: int | None = None) -> float:
+    """The belief's stability model's P(stable) of ``grasp`` at ``pose`` (of the object with
+    particle label ``label`` in a belief over identity)."""
+    labels = None if label is None else torch.tensor([label])
+    return float(stable_prob(belief.likelihood, GraspSet.from_grasps([grasp]), torch.tensor([pose], dtype=torch.float64), labels)[0, 0])
 
 
 def _identity_logs(belief) -> dict:

@@ -28,7 +28,8 @@ shared by all methods (``make_trials``): the methods are compared on the same pr
   ``entropy_by_attempt`` and ``pose_error_by_attempt`` (means over episodes, an episode that
   ended early keeps its last value; the entropy is the particles' k-NN differential entropy,
   because the paper's discrete entropy of the weights is log N again after every resampling),
-  ``explore_fraction``;
+  ``explore_fraction``, and ``stability_reliability`` per attempt (the belief's expected
+  stability of the grasps chosen, the stability model's at the true pose, and how many held);
 * ``comparisons``, one per (object, uncertainty, method, baseline, metric) for every method
   against ``stability`` (when it ran): ``metric`` is ``success_by_attempt_<k>`` (k = 1..attempts)
   or ``mean_attempts``, ``difference`` the method's mean minus the baseline's over the paired
@@ -331,7 +332,26 @@ def summarise(episodes: list[dict], attempts: int) -> dict:
         "mean_attempts": float(np.mean([attempts_to_success(ep, attempts) for ep in episodes])),
         "mean_attempts_ci95": normal_interval([attempts_to_success(ep, attempts) for ep in episodes]),
         "mean_attempts_used": float(np.mean([ep["attempts_used"] for ep in episodes])),
+        "stability_reliability": stability_reliability(episodes, attempts),
     }
+
+
+def stability_reliability(episodes: list[dict], attempts: int) -> list[dict]:
+    """Per attempt k = 1..``attempts`` (over the episodes that made it): ``attempts`` made,
+    ``expected`` (the belief's mean expected stability of the grasps chosen), ``at_truth`` (the
+    stability model's mean P(stable) of them at the true pose; None where an episode did not
+    record it) and ``held`` (the fraction that held). The belief predicts its own success where
+    ``expected`` matches ``held``; ``at_truth`` against ``held`` checks the stability model alone,
+    so a gap between ``expected`` and ``at_truth`` is the belief's."""
+    out = []
+    for k in range(attempts):
+        made = [ep["attempts"][k] for ep in episodes if len(ep["attempts"]) > k]
+        if not made:
+            break
+        truth = [a.get("true_stability") for a in made]
+        out.append({"attempt": k + 1, "attempts": len(made), "expected": float(np.mean([a["expected_stability"] for a in made])),
+                    "at_truth": None if None in truth else float(np.mean(truth)), "held": float(np.mean([bool(a["stable"]) for a in made]))})
+    return out
 
 
 def make_trials(args) -> list[Trial]:

@@ -126,6 +126,10 @@ def test_the_pages_render_real_result_files(tmp_path):
         row = (f"| {x['object']} | {x['uncertainty']} | {x['method']} | {x['difference']:+.2f} | {x['ratio']:.2f} | [{lo:+.2f}, {hi:+.2f}] | "
                f"{x['p_value']:.4f} | {x['p_holm']:.4f} | {x['decision']} |")
         assert text["study.md"].count(row) == 1
+    for r in s["rows"]:  # the belief's prediction of its own success, per attempt
+        first = r["stability_reliability"][0]
+        assert (f"| {r['object']} | {r['uncertainty']} | {r['method']} | {first['expected']:.2f} / {first['at_truth']:.2f} / "
+                f"{first['held']:.2f} ({first['attempts']}) |") in text["study.md"]
     for c in s["cells"]:
         lo, hi = c["baseline_first_success_ci"]
         assert f"| {c['object']} | {c['uncertainty']} | {c['baseline_first_success']:.2f} [{lo:.2f}, {hi:.2f}] | {c['baseline_mean_attempts']:.2f} |" in text["study.md"]

@@ -8,7 +8,7 @@ import pytest
 
 from probgrasp.episode import run_episode
 from probgrasp.paths import shipped_models_dir
-from probgrasp.priors import large_uncertainty
+from probgrasp.priors import gaussian_prior, large_uncertainty
 from probgrasp.runner import Trial, derive_seed, run_trials
 from experiments.sequential_grasping import main as study_main
 from experiments.sequential_grasping import wilson
@@ -39,14 +39,14 @@ def test_episode_record_has_the_documented_fields(episode):
         assert data["attempts"][-1]["stable"]  # an attempt that holds ends the episode
     for a in data["attempts"]:
         for key in ("grasp", "mode", "expected_stability", "expected_entropy", "realised_entropy", "stable", "epsilon", "belief", "pose_error",
-                    "approach_shortfall", "approach_stop", "touched", "update", "pit", "hand_pit"):
+                    "approach_shortfall", "approach_stop", "touched", "update", "pit", "hand_pit", "true_stability"):
             assert key in a
         assert a["approach_stop"] in ("object", "table", "reached") and isinstance(a["touched"], bool)
         assert set(a["update"]) == {"ess_before_resampling", "resampled", "recovered", "bridges"} and 1 <= a["update"]["ess_before_resampling"] <= 150
         assert a["pit"] is None and a["hand_pit"] is None  # only a calibration episode records them
         assert 0.0 <= a["realised_entropy"] <= math.log(150) + 1e-9
         assert a["mode"] in ("explore", "exploit")
-        assert 0.0 <= a["expected_stability"] <= 1.0
+        assert 0.0 <= a["expected_stability"] <= 1.0 and 0.0 <= a["true_stability"] <= 1.0
         assert set(a["pose_error"]) == {"position", "angle"} and 0 <= a["pose_error"]["angle"] <= math.pi
         # The pose error is that of the belief mean after the update.
         mean = a["belief"]["mean"]
@@ -239,3 +239,13 @@ def test_the_known_pose_oracle_is_told_where_the_object_is():
     ep = run_episode(large_uncertainty(), "box", "known_pose", true_pose=truth, attempts=1, seed=5, **SMALL)
     grasp = ep.attempts[0].grasp
     assert (grasp["x"], grasp["y"]) == pytest.approx(truth[:2], abs=1e-9)
+
+
+def test_a_belief_that_knows_the_pose_expects_the_stability_at_the_true_pose():
+    truth = (0.01, -0.005, 0.3)
+    sure = gaussian_prior(truth, sigma_xy=1e-5, kappa=1e8)  # every particle within 0.1 mm and 1e-4 rad of the truth
+    ep = run_episode(sure, "box", "stability", true_pose=truth, attempts=1, seed=2, **SMALL)
+    a = ep.attempts[0]
+    assert a.expected_stability == pytest.approx(a.true_stability, abs=5e-3)
+    broad = run_episode(large_uncertainty(), "box", "stability", true_pose=truth, attempts=1, seed=2, **SMALL).attempts[0]
+    assert abs(broad.expected_stability - broad.true_stability) > 5e-3  # the check can fail: a wide belief expects otherwise

@@ -7,7 +7,7 @@ import pytest
 
 from probgrasp.decisions import paired_bootstrap
 from probgrasp.study import (add_arguments, cells, check_arguments, comparisons, decide, episode_metrics, family_resamples, information,
-                             make_trials, told_from)
+                             make_trials, stability_reliability, told_from)
 
 
 def args_for(*argv):
@@ -48,6 +48,20 @@ def test_told_from_is_the_mean_of_attempts_capped_where_the_pose_is_told():
     assert told_from(success, 4) == pytest.approx(metrics[:, 3].mean())  # the row's own mean attempts
     with pytest.raises(ValueError, match="attempt must be in 1..4"):
         told_from(success, 5)
+
+
+def test_stability_reliability_by_hand():
+    episodes = [fake_episode("m", i, first) for i, first in enumerate([1, 2, None])]
+    for e, expected, truth in zip(episodes, [(0.8,), (0.2, 0.6), (0.4, 0.5, 0.3)], [(0.9,), (0.1, 0.7), (0.3, 0.2, 0.1)]):
+        for a, x, t in zip(e["attempts"], expected, truth):
+            a.update(expected_stability=x, true_stability=t)
+    got = stability_reliability(episodes, 3)
+    assert [g["attempts"] for g in got] == [3, 2, 1]
+    assert got[0]["expected"] == pytest.approx(1.4 / 3) and got[0]["at_truth"] == pytest.approx(1.3 / 3) and got[0]["held"] == pytest.approx(1 / 3)
+    assert got[1] == pytest.approx({"attempt": 2, "attempts": 2, "expected": 0.55, "at_truth": 0.45, "held": 0.5})
+    assert got[2]["held"] == 0.0
+    del episodes[2]["attempts"][0]["true_stability"]  # recorded before the model at the true pose was
+    assert stability_reliability(episodes, 3)[0]["at_truth"] is None
 
 
 def test_paired_bootstrap_equals_a_loop_and_is_seeded():
