@@ -128,5 +128,6 @@ nav:
       - "2026-12-23: room for information, against an oracle": notes/2026-12-23-oracle.md
       - "2026-12-23: where information pays, a regime sweep": notes/2026-12-23-regime-sweep.md
       - "2026-12-23: the fair options one by one, and why no planner takes the room": notes/2026-12-23-fair-options.md
+      - "2026-12-24: does the belief know how likely its grasps are to hold?": notes/2026-12-24-belief-rates-its-grasps.md
       - "2026-12-23: without PyBullet, and the box in MuJoCo": notes/2026-12-23-without-pybullet.md
   - Changelog: changelog.md

@@ -345,8 +345,8 @@ def verdict(cell: dict, rows: list[dict]) -> tuple[str, str]:
     these trials, estimated from the best planner's); ``"second attempt"`` (the room is the second
     attempt's: the baseline told the pose from attempt 3, ``told_from`` its row in ``rows``, needs
     more than ``TARGET_RATIO`` of its attempts, so a win must come by attempt 2, where the
-    baseline's grasp is already the most stable under the belief every planner shares after its
-    first attempt); or ``"untaken"`` (room a planner could take, and none does)."""
+    baseline's grasps are the most stable under the prior and under the belief its first attempt
+    left); or ``"untaken"`` (room a planner could take, and none does)."""
     best = cell.get("best")
     if best is None:
         return "no oracle", "-"
@@ -482,9 +482,10 @@ def study_reliability(r: Result, figures: Figures) -> list[str]:
         return []
     out = ["### The belief's prediction of its own success\n",
            "Per attempt, over the episodes that made it: the belief's expected stability of the grasps the method chose, the stability "
-           "model's P(stable) of the same grasps at the true pose, and the fraction that held (attempts made in brackets). Where the "
-           "model at the true pose matches what held but the belief's expectation does not, the gap is the belief's: under-confident "
-           "below, over-confident above:\n"]
+           "model's P(stable) of the same grasps at the true pose, and the fraction that held (attempts made in brackets; for an oracle, "
+           "the belief's rating of the grasps it chose knowing the pose). Where the model at the true pose matches what held and the "
+           "belief's expectation does not, the gap is the belief's: below what held, it under-rates its own grasps (as a belief "
+           "wider than its errors does around a well-placed grasp); above, it over-rates them:\n"]
     k = min(RELIABILITY_ATTEMPTS, max(len(x["stability_reliability"]) for x in rows))
     cells = []
     for x in rows:
