@@ -233,6 +233,14 @@ def calibration_page(results: list[Result], figures: Figures) -> str:
             out.append(f"{level}% intervals, x and y: {b['in_band']} of {b['rows']} rows in {lo:.0%}-{hi:.0%}, {b['ci_excludes_nominal']} whose "
                        f"95% CI excludes {level}%; a calibrated belief at these sizes: {b['calibrated_expected_in_band']:.1f} in band expected, "
                        f"all in band with probability {b['calibrated_all_in_band']:.2f}.\n")
+        split = d.get("by_approach") or []
+        if len({x["approach"] for x in split}) > 1:  # one approach only: the table above already says it
+            out.append("The x and y coverage split by the approach of the attempt just made (an update's sharpness can differ by the "
+                       "kind of grasp it read, and planners differ in which they choose):\n")
+            out.append(table(["object", "uncertainty", "method", "attempt", "approach", "axis", "n", "90% interval holds truth", "95% CI",
+                              "50% interval holds truth"],
+                             [[x["object"], x["uncertainty"], x["method"], x["attempt"], x["approach"], x["axis"], x["n"], num(x["coverage90"]),
+                               interval(x["coverage90_ci"]), num(x["coverage50"])] for x in split]))
         if rows:
             name = figures.add(f"calibration-{r.name}-coverage.png", lambda path, rows=rows: plot_coverage(rows, path))
             out.append("Coverage by attempt (grey: the target bands; bars: 95% Wilson intervals):\n\n" + figure(name, "coverage by attempt"))

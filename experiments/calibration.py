@@ -19,7 +19,8 @@ belief holds the truth inside its central 90% interval in 90% of runs and inside
 replays them: the same episodes, from the recorded readings.
 
 Writes ``OUT/calibration.json`` (the coverage rows with 95% Wilson intervals and rank
-histograms, the band counts, the config and library versions, and every episode with its
+histograms, the band counts, the x and y coverage split by the approach of the attempt just made
+(``by_approach``), the config and library versions, and every episode with its
 grasps, readings and PITs), ``OUT/calibration.md`` and ``OUT/rank_histograms.png``. Seeds have
 jobs: a report seed is run once, after every choice, and reported as it comes out.
 """
@@ -31,7 +32,7 @@ import time
 from pathlib import Path
 
 from experiments._args import existing_dir, method_spec, output_dir, seed, uncertainty_levels
-from probgrasp.coverage import band_summary, coverage_rows, markdown, plot
+from probgrasp.coverage import band_summary, coverage_by_approach, coverage_rows, markdown, plot
 from probgrasp.io import atomic_write, write_json
 from probgrasp.runner import Trial, apply_preset, check_sweep_world, derive_seed, in_world, run_trials, sweep_output, unfinished
 from probgrasp.sim.installed import DEFAULT_WORLD
@@ -53,7 +54,8 @@ def trials(args) -> list[Trial]:
 
 def write_report(out: Path, config: dict, episodes: list[dict], elapsed_s: float, quiet: bool) -> dict:
     rows = coverage_rows(episodes)
-    report = {"config": config, "rows": rows, "bands": band_summary(rows), "elapsed_s": elapsed_s, "episodes": episodes}
+    report = {"config": config, "rows": rows, "bands": band_summary(rows), "by_approach": coverage_by_approach(episodes),
+              "elapsed_s": elapsed_s, "episodes": episodes}
     write_json(out / "calibration.json", report, indent=1)
     text = markdown(rows)
     atomic_write(out / "calibration.md", text)

@@ -59,6 +59,28 @@ def coverage_rows(episodes: list[dict]) -> list[dict]:
     return rows
 
 
+def coverage_by_approach(episodes: list[dict], axes: tuple[str, ...] = ("x", "y")) -> list[dict]:
+    """``coverage_rows``' coverage of ``axes`` split by the approach of the attempt just made
+    (``side``, ``top``): per (object, uncertainty, method, attempt, approach, axis) ``n`` and
+    ``coverage90``/``coverage50`` with Wilson intervals. An update's sharpness can differ by the
+    kind of grasp it read, and planners differ in which kinds they choose."""
+    rows = []
+    for cell in sorted({_cell(e) for e in episodes}):
+        mine = [e for e in episodes if _cell(e) == cell]
+        for t in range(max(len(e["attempts"]) for e in mine)):
+            made = [e["attempts"][t] for e in mine if len(e["attempts"]) > t]
+            for approach in sorted({a["grasp"]["approach"] for a in made}):
+                for axis in axes:
+                    u = np.array([a["pit"][axis] for a in made if a["grasp"]["approach"] == approach and axis in a["pit"]])
+                    if len(u) == 0:
+                        continue
+                    in90, in50 = int(((u >= 0.05) & (u <= 0.95)).sum()), int(((u >= 0.25) & (u <= 0.75)).sum())
+                    rows.append({"object": cell[0], "uncertainty": cell[1], "method": cell[2], "attempt": t + 1, "approach": approach,
+                                 "axis": axis, "n": len(u), "coverage90": in90 / len(u), "coverage90_ci": list(wilson(in90, len(u))),
+                                 "coverage50": in50 / len(u), "coverage50_ci": list(wilson(in50, len(u)))})
+    return rows
+
+
 def in_band(row: dict, level: int) -> bool:
     lo, hi = BANDS[level]
     return lo <= row[f"coverage{level}"] <= hi

@@ -163,6 +163,20 @@ def test_the_pages_render_real_result_files(tmp_path):
     assert results_pages.check(results, pages, readme) == []
 
 
+def test_the_calibration_page_splits_coverage_by_approach_when_a_run_has_both(tmp_path):
+    results, pages, readme = render_fixtures(tmp_path)
+    assert "split by the approach" not in (pages / "calibration.md").read_text()  # the fixtures have none
+    data = load(results, "calibration", "tiny")
+    data["by_approach"] = [{"object": "box", "uncertainty": "large", "method": "informative", "attempt": 1, "approach": approach, "axis": "x",
+                            "n": 40, "coverage90": c90, "coverage90_ci": [c90 - 0.1, c90 + 0.05], "coverage50": c50}
+                           for approach, c90, c50 in (("side", 0.9, 0.5), ("top", 0.625, 0.3))]
+    (results / "calibration" / "tiny.json").write_text(json.dumps(data))
+    results_pages.write(results, pages, readme)
+    page = (pages / "calibration.md").read_text()
+    assert "| box | large | informative | 1 | top | x | 40 | 0.625 | [0.525, 0.675] | 0.300 |" in page
+    assert "| box | large | informative | 1 | side | x | 40 | 0.900 | [0.800, 0.950] | 0.500 |" in page
+
+
 def test_without_result_files_every_page_says_not_yet_run(tmp_path):
     results, pages, readme = tmp_path / "results", tmp_path / "pages", readme_with_block(tmp_path / "README.md")
     results.mkdir()

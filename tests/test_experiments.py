@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from experiments import belief_accuracy, benchmark_belief, benchmark_planning, calibration, model_accuracy
-from probgrasp.coverage import band_summary, coverage_rows, wilson
+from probgrasp.coverage import band_summary, coverage_by_approach, coverage_rows, wilson
 from simulators import SIMULATOR, needs_pybullet
 
 
@@ -89,6 +89,20 @@ def test_coverage_rows_and_bands_by_hand():
     big = [{"axis": "x", "n": 400, "coverage90": 0.9, "coverage90_ci": [0.87, 0.93], "coverage50": 0.5, "coverage50_ci": [0.45, 0.55]}]
     b = band_summary(big)
     assert b["90"]["calibrated_all_in_band"] > 0.99 and 0.9 < b["50"]["calibrated_all_in_band"] < 0.99
+
+
+def test_coverage_by_approach_splits_each_attempt_by_its_grasp():
+    def episode(*attempts):
+        return {"object": "box", "method": "informative", "trial": {"uncertainty": "large"},
+                "attempts": [{"grasp": {"approach": approach}, "pit": {"x": p, "y": 0.5}} for approach, p in attempts]}
+
+    episodes = [episode(("top", 0.5), ("side", 0.97)), episode(("top", 0.99), ("top", 0.6)), episode(("side", 0.02), ("top", 0.5))]
+    rows = {(r["attempt"], r["approach"], r["axis"]): r for r in coverage_by_approach(episodes)}
+    assert set(rows) == {(t, a, axis) for t in (1, 2) for a in ("side", "top") for axis in ("x", "y")}
+    assert rows[(1, "top", "x")]["n"] == 2 and rows[(1, "top", "x")]["coverage90"] == 0.5 and rows[(1, "top", "x")]["coverage50"] == 0.5
+    assert rows[(1, "side", "x")]["coverage90"] == 0.0 and rows[(2, "side", "x")]["coverage90"] == 0.0
+    assert rows[(2, "top", "x")]["n"] == 2 and rows[(2, "top", "x")]["coverage90"] == 1.0 and rows[(2, "top", "x")]["coverage90_ci"] == list(wilson(2, 2))
+    assert all(rows[(t, a, "y")]["coverage50"] == 1.0 for t in (1, 2) for a in ("side", "top"))
 
 
 @pytest.mark.parametrize("world, message", [("replay:/tmp", "the identity study simulates its grasps: pybullet or mujoco"),
