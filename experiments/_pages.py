@@ -375,7 +375,7 @@ def verdict(cell: dict, rows: list[dict]) -> tuple[str, str]:
                          f"attempts, {num(target, 2)}, and the corrected half-width at {cell['trials']} trials, {num(half, 2)}), more "
                          f"than the room, {num(cell['room'], 2)}")
     row = next((x for x in rows if (x["object"], x["uncertainty"], x["method"]) == (cell["object"], cell["uncertainty"], BASELINE)), None)
-    late = row and told_from(row["success_by_attempt"], 3) / base
+    late = row and len(row["success_by_attempt"]) >= 2 and told_from(row["success_by_attempt"], 3) / base  # a one-attempt study has no second
     if late and late > TARGET_RATIO:
         return "second attempt", (f"the room is the second attempt's: told the pose from attempt 3, stability would need {num(late, 3)} "
                                   f"of its attempts (> {TARGET_RATIO}), so a win must come by attempt 2: a first grasp whose readings make "
