@@ -273,7 +273,7 @@ def run_episode(prior: Callable, object: str = "box", method: str = "informative
         belief = ParticleBelief.from_prior(prior, num_particles, seed=seed, models=models, config=belief_config)
         # The pose error is measured modulo the symmetry of the object really there.
         symmetry = int(models.of(object).symmetry) if identity is not None else belief.symmetry
-        label = models.index(object) if identity is not None else None
+        label = list(belief.likelihood.names).index(object) if identity is not None else None  # the particles' label of the true object
         recorder = None
         if recording is not None:
             recorder = stack.enter_context(EpisodeRecorder(recording, object))

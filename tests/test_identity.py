@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 
+from probgrasp import load_models
 from probgrasp import model as gm
 from probgrasp.belief import BeliefConfig, ParticleBelief
 from probgrasp.inference.kernels import GibbsSweep
@@ -17,6 +18,7 @@ from probgrasp.inference.target import Target
 from probgrasp.gp.prediction import Readings
 from probgrasp.identity import ObjectLikelihood, ObjectModels
 from probgrasp.likelihood import SENSOR_HEADS, Calibration, GraspLikelihood, TypeCalibration
+from probgrasp.likelihood.joint import likelihood_for
 from probgrasp.planning import candidate_grasps, expected_entropy, expected_stability, make_planner
 from probgrasp.planning.candidates import canonical_grasps
 from probgrasp.planning.expected import expected_object_entropy, reading_draws
@@ -399,9 +401,13 @@ def test_episode_with_a_true_object_reports_object_probs(tmp_path, models):
     ep = run_episode(prior, object="cylinder", method="stability", true_pose=(0.01, 0.0, 0.3), attempts=2, seed=0, num_particles=120,
                      planner_options={"num_grasps": 24}, recording=path)
     assert ep.object == "cylinder"
+    cylinder = likelihood_for(load_models("cylinder"))
     for a in ep.attempts:
         probs = a.belief["object_probs"]
         assert list(probs) == OBJECTS and sum(probs.values()) == pytest.approx(1.0)
+        # The stability at the true pose is the true object's, not another's.
+        truth = cylinder.stable_prob(GraspSet.from_grasps([Grasp.from_dict(a.grasp)]), torch.tensor([a.true_pose], dtype=torch.float64))
+        assert a.true_stability == pytest.approx(float(truth[0, 0]), abs=1e-9)
     data = read_recording(path)
     for name in OBJECTS:
         assert f"plots/object_probs/{name}" in data
