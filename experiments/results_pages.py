@@ -45,12 +45,14 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from experiments._pages import (FIGURES, RENDER, Figures, Result, Section, interval, ms, not_yet_run, num, provenance_table, secs, table, verdict,
+from experiments._pages import (FIGURES, RENDER, Figures, Result, Section, interval, ms, not_yet_run, num, provenance_table, secs, table,
                                xy_band_counts)
+from experiments._study_page import study_page, verdict
 from probgrasp.io import atomic_write
-from probgrasp.study import ROOM, TARGET_RATIO
+from probgrasp.study_stats import ROOM, TARGET_RATIO
 
 ROOT = Path(__file__).resolve().parents[1]
+RENDERERS = {**RENDER, "study": study_page}  # a page's renderer by section
 RESULTS = ROOT / "results"
 PAGES = ROOT / "docs" / "results"
 README = ROOT / "README.md"
@@ -356,7 +358,7 @@ def render(results: Path) -> tuple[dict[str, str], dict[str, object], str]:
     pages["index.md"] = "\n".join(index)
     for key, section in SECTIONS.items():
         found = sections[key]
-        body = provenance_table(found) + "\n" + RENDER[key](found, figures) if found else not_yet_run(section, key)
+        body = provenance_table(found) + "\n" + RENDERERS[key](found, figures) if found else not_yet_run(section, key)
         pages[section.page] = f"{GENERATED}\n\n# {section.title}\n\n{section.about}\n\n{body}"
     block = headline_table(claims, "docs/results/")
     return {name: text.rstrip("\n") + "\n" for name, text in pages.items()}, figures.draw, block

@@ -219,9 +219,9 @@ LATE_ROOM = [0.2, 0.3, 1.0]  # 2.5 attempts, every one of them by attempt 3
 
 
 def study_cell(success, room=None, ratio=1.0, ci=(-0.3, 0.3)):
-    """A study cell as ``probgrasp.study.cells`` writes it, with stability's row (its cumulative
+    """A study cell as ``probgrasp.study_stats.cells`` writes it, with stability's row (its cumulative
     ``success`` by attempt) and its best planner at ``ratio``."""
-    from probgrasp.study import told_from
+    from probgrasp.study_stats import told_from
 
     baseline = told_from(success, len(success) + 1)
     cell = {"object": "box", "uncertainty": "large", "trials": 100, "baseline_mean_attempts": baseline,
@@ -241,7 +241,7 @@ def study_cell(success, room=None, ratio=1.0, ci=(-0.3, 0.3)):
     (study_cell(LATE_ROOM, room=1.0, ci=(-0.35, 0.35)), "second attempt", "stability would need 1.000 of its attempts"),
 ])
 def test_the_study_page_says_per_cell_why_no_planner_wins(cell, kind, said):
-    from experiments._pages import verdict
+    from experiments._study_page import verdict
 
     got, text = verdict(*cell)
     assert got == kind and said in text

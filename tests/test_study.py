@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from probgrasp.decisions import paired_bootstrap
-from probgrasp.study import (add_arguments, cells, check_arguments, comparisons, decide, episode_metrics, family_resamples, information,
-                             make_trials, stability_reliability, told_from)
+from probgrasp.study import add_arguments, check_arguments, make_trials
+from probgrasp.study_stats import (cells, comparisons, decide, episode_metrics, family_resamples, information, stability_reliability,
+                                   told_from)
 
 
 def args_for(*argv):
