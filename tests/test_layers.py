@@ -26,3 +26,12 @@ def test_no_import_cycles():
     cycles = sorted((m, n) for m in graph.modules for n in graph.find_modules_directly_imported_by(m)
                     if graph.chain_exists(importer=n, imported=m))
     assert not cycles, f"modules importing each other (directly or through others): {cycles}"
+
+
+MAX_LINES = 600  # a module past this holds more than one job: split it
+
+
+def test_no_module_is_too_long():
+    long = {str(p.relative_to(ROOT)): n for p in sorted((ROOT / "probgrasp").rglob("*.py")) + sorted((ROOT / "experiments").glob("*.py"))
+            if (n := len(p.read_text().splitlines())) > MAX_LINES}
+    assert not long, f"modules over {MAX_LINES} lines: {long}"
