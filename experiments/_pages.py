@@ -1,5 +1,6 @@
 """The results pages' sections: formatting helpers, one page renderer per section and its
-figures (``experiments.results_pages`` reads the files and writes the pages)."""
+figures, the study's in ``experiments._study_page`` (``experiments.results_pages`` reads the
+files and writes the pages)."""
 
 from __future__ import annotations
 
