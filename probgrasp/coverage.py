@@ -38,6 +38,14 @@ def _cell(episode: dict) -> tuple[str, str, str]:
     return episode["object"], trial.get("uncertainty", ""), episode["method"]
 
 
+def _coverage(u: np.ndarray) -> dict:
+    """``n`` and the share of the PITs ``u (n,)`` inside the central 90% and 50% intervals, with
+    their Wilson intervals."""
+    n = len(u)
+    in90, in50 = int(((u >= 0.05) & (u <= 0.95)).sum()), int(((u >= 0.25) & (u <= 0.75)).sum())
+    return {"n": n, "coverage90": in90 / n, "coverage90_ci": list(wilson(in90, n)), "coverage50": in50 / n, "coverage50_ci": list(wilson(in50, n))}
+
+
 def coverage_rows(episodes: list[dict]) -> list[dict]:
     """Per (object, uncertainty, method, attempt, axis): ``n``, ``coverage90``/``coverage50`` with
     their Wilson intervals ``..._ci``, the PIT ``histogram`` (10 bins) and the PITs themselves."""
@@ -50,11 +58,7 @@ def coverage_rows(episodes: list[dict]) -> list[dict]:
                 u = np.array([e["attempts"][t]["pit"][axis] for e in mine if len(e["attempts"]) > t and axis in e["attempts"][t]["pit"]])
                 if len(u) == 0:
                     continue
-                n = len(u)
-                in90, in50 = int(((u >= 0.05) & (u <= 0.95)).sum()), int(((u >= 0.25) & (u <= 0.75)).sum())
-                rows.append({"object": cell[0], "uncertainty": cell[1], "method": cell[2], "attempt": t + 1, "axis": axis, "n": n,
-                             "coverage90": in90 / n, "coverage90_ci": list(wilson(in90, n)),
-                             "coverage50": in50 / n, "coverage50_ci": list(wilson(in50, n)),
+                rows.append({"object": cell[0], "uncertainty": cell[1], "method": cell[2], "attempt": t + 1, "axis": axis, **_coverage(u),
                              "histogram": np.histogram(u, bins=10, range=(0, 1))[0].tolist(), "pit": u.tolist()})
     return rows
 
@@ -74,10 +78,8 @@ def coverage_by_approach(episodes: list[dict], axes: tuple[str, ...] = ("x", "y"
                     u = np.array([a["pit"][axis] for a in made if a["grasp"]["approach"] == approach and axis in a["pit"]])
                     if len(u) == 0:
                         continue
-                    in90, in50 = int(((u >= 0.05) & (u <= 0.95)).sum()), int(((u >= 0.25) & (u <= 0.75)).sum())
                     rows.append({"object": cell[0], "uncertainty": cell[1], "method": cell[2], "attempt": t + 1, "approach": approach,
-                                 "axis": axis, "n": len(u), "coverage90": in90 / len(u), "coverage90_ci": list(wilson(in90, len(u))),
-                                 "coverage50": in50 / len(u), "coverage50_ci": list(wilson(in50, len(u)))})
+                                 "axis": axis, **_coverage(u)})
     return rows
 
 

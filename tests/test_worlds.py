@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 import world_conformance as conformance
-from simulators import SIMULATOR, needs_mujoco, needs_pybullet
+from simulators import HAS_PYBULLET, SIMULATOR, needs_mujoco, needs_pybullet
 from probgrasp.episode import run_episode
 from probgrasp.pose import Grasp, Pose2D
 from probgrasp.priors import large_uncertainty
@@ -188,7 +188,7 @@ def test_a_replay_of_another_object_or_bad_tolerances_is_refused(recorded):
 
 def test_world_specs(recorded):
     _, files = recorded
-    assert parse_world("mujoco" if SIMULATOR == "mujoco" else "pybullet") == (SIMULATOR, None)
+    assert parse_world(SIMULATOR) == (SIMULATOR, None)
     assert parse_world(f"replay:{files['known']}") == ("replay", files["known"])
     for spec, error, match in (("gazebo", ValueError, "unknown world 'gazebo'; known: pybullet, mujoco, replay:PATH"),
                                ("pybullet:x", ValueError, "unknown world"), ("mujoco:x", ValueError, "unknown world"),
@@ -199,7 +199,7 @@ def test_world_specs(recorded):
             parse_world(spec)
     with open_world(f"replay:{files['known']}", "box") as world:
         assert isinstance(world, ReplayWorld)
-    if importlib.util.find_spec("pybullet") is not None:
+    if HAS_PYBULLET:
         from probgrasp.sim.world import GraspWorld
 
         with open_world("pybullet", "box", seed=4) as world:

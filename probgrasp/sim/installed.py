@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import importlib.util
 
-MUJOCO_MISSING = "world 'mujoco' needs the mujoco package, which is not installed: pip install probgrasp[mujoco]"
+INSTALL = {"pybullet": "pip install pybullet (it has wheels for CPython 3.11 and older)", "mujoco": "pip install probgrasp[mujoco]"}
+MUJOCO_MISSING = f"world 'mujoco' needs the mujoco package, which is not installed: {INSTALL['mujoco']}"
 PYBULLET_MISSING = ("world 'pybullet' needs the pybullet package, which is not installed (it has wheels for CPython 3.11 and "
                     "older): use --world mujoco (pip install probgrasp[mujoco]), or pip install pybullet")
 MISSING = {"pybullet": PYBULLET_MISSING, "mujoco": MUJOCO_MISSING}
@@ -26,5 +27,4 @@ def require(package: str, why: str | None = None) -> None:
         return
     if why is None:
         raise ModuleNotFoundError(MISSING[package], name=package)
-    install = "pip install pybullet (it has wheels for CPython 3.11 and older)" if package == "pybullet" else "pip install probgrasp[mujoco]"
-    raise ModuleNotFoundError(f"{why}, and {package} is not installed: {install}", name=package)
+    raise ModuleNotFoundError(f"{why}, and {package} is not installed: {INSTALL[package]}", name=package)

@@ -262,7 +262,7 @@ class MuJoCoWorld:
 
     def _is_held(self, rest_z: float) -> bool:
         position, R = self._object_state()
-        return procedure.is_held(position[2], rest_z, R, (self._touching_links()))
+        return procedure.is_held(position[2], rest_z, R, self._touching_links())
 
     def _release(self) -> None:
         """Open the hand, take it away, let the object come to rest."""

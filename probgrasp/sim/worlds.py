@@ -13,6 +13,8 @@ from probgrasp.sim.protocol import World
 
 WORLD_KINDS = ("pybullet", "mujoco", "replay")
 WORLD_SPECS = "pybullet, mujoco, replay:PATH"  # for messages and help
+
+
 def parse_world(spec: str) -> tuple[str, Path | None]:
     """``(kind, path)`` of a world spec: ``("pybullet", None)``, ``("mujoco", None)`` or
     ``("replay", PATH)``. ``ValueError`` for another kind or a replay without a path,
@@ -48,4 +50,3 @@ def open_world(spec: str, object: str, seed: int = 0) -> World:
     from probgrasp.sim.world import GraspWorld
 
     return GraspWorld(object, seed=seed)
-
